@@ -1,0 +1,1 @@
+//! de_opt (placeholder until filled by the core work).

@@ -1,0 +1,1 @@
+//! kde (placeholder until filled by the core work).

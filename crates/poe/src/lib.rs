@@ -1,0 +1,1 @@
+//! poe (placeholder until filled by the core work).

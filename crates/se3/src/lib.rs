@@ -1,0 +1,1 @@
+//! se3 (placeholder until filled by the core work).
