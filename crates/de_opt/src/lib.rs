@@ -1,1 +1,493 @@
-//! de_opt (placeholder until filled by the core work).
+//! Differential evolution (Storn & Price) minimisation over box bounds.
+//!
+//! Each generation builds every trial vector serially from one seeded ChaCha stream, then evaluates
+//! the whole batch (in parallel with rayon in [`minimize`], or through a caller's batch function
+//! in [`minimize_batch`]), then selects. Because the random stream never depends on evaluation
+//! order, results are bit-identical for a seed whatever the number of threads.
+//!
+//! Stopping is on `max_generations` or on an *absolute* tolerance: the standard deviation of the
+//! population's objective values `<= tol`. (scipy's rule `std <= atol + tol * |mean|` makes the
+//! stopping point depend on a constant offset added to the objective; this one does not.)
+//!
+//! `popsize` is the total number of individuals (scipy's `popsize` is a multiplier of D).
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// Errors of the optimiser.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DeError {
+    #[error("bounds: expected at least one dimension, got none")]
+    EmptyBounds,
+    #[error("bounds: expected finite low <= high, got [{low}, {high}] for dimension {index}")]
+    BadBounds { index: usize, low: f64, high: f64 },
+    #[error("popsize: strategy {strategy} needs at least {min} individuals, got {got}")]
+    PopulationTooSmall {
+        strategy: &'static str,
+        min: usize,
+        got: usize,
+    },
+    #[error("init: expected rows of {dim} values, got {len} values in all")]
+    InitShape { dim: usize, len: usize },
+    #[error("init: expected at most popsize = {popsize} rows, got {rows}")]
+    InitTooLarge { rows: usize, popsize: usize },
+    #[error("init: expected finite values, got {value} at flat index {index}")]
+    InitNonFinite { index: usize, value: f64 },
+    #[error("mutation: expected 0 <= F <= 2 (and min <= max for dither), got {0}")]
+    BadMutation(String),
+    #[error("recombination: expected 0 <= CR <= 1, got {0}")]
+    BadRecombination(f64),
+    #[error("tol: expected a finite number >= 0, got {0}")]
+    BadTol(f64),
+    #[error("unknown strategy {0:?}: expected one of rand1bin, best1bin, currenttobest1bin, rand2bin, best2bin")]
+    UnknownStrategy(String),
+    #[error("the objective function failed")]
+    Aborted,
+}
+
+/// Mutation strategy (scipy names).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Strategy {
+    /// `r0 + F (r1 - r2)`
+    Rand1Bin,
+    /// `best + F (r0 - r1)`
+    Best1Bin,
+    /// `x_i + F (best - x_i) + F (r0 - r1)`
+    CurrentToBest1Bin,
+    /// `r0 + F (r1 - r2 + r3 - r4)`
+    Rand2Bin,
+    /// `best + F (r0 - r1 + r2 - r3)`
+    Best2Bin,
+}
+
+impl Strategy {
+    /// Parses a scipy-style name.
+    ///
+    /// # Errors
+    /// [`DeError::UnknownStrategy`].
+    pub fn parse(name: &str) -> Result<Self, DeError> {
+        match name {
+            "rand1bin" => Ok(Self::Rand1Bin),
+            "best1bin" => Ok(Self::Best1Bin),
+            "currenttobest1bin" => Ok(Self::CurrentToBest1Bin),
+            "rand2bin" => Ok(Self::Rand2Bin),
+            "best2bin" => Ok(Self::Best2Bin),
+            other => Err(DeError::UnknownStrategy(other.to_string())),
+        }
+    }
+
+    /// The scipy-style name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rand1Bin => "rand1bin",
+            Self::Best1Bin => "best1bin",
+            Self::CurrentToBest1Bin => "currenttobest1bin",
+            Self::Rand2Bin => "rand2bin",
+            Self::Best2Bin => "best2bin",
+        }
+    }
+
+    /// Number of random individuals drawn, all distinct from each other and from the target.
+    fn n_random(self) -> usize {
+        match self {
+            Self::Rand1Bin => 3,
+            Self::Best1Bin | Self::CurrentToBest1Bin => 2,
+            Self::Rand2Bin => 5,
+            Self::Best2Bin => 4,
+        }
+    }
+
+    /// Smallest population the strategy can run with.
+    pub fn min_popsize(self) -> usize {
+        self.n_random() + 1
+    }
+}
+
+/// The differential weight F.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Mutation {
+    /// A constant F.
+    Constant(f64),
+    /// F drawn uniformly from `[min, max)` once per generation (dither).
+    Dither(f64, f64),
+}
+
+/// Options of [`minimize`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeOptions {
+    /// Total number of individuals.
+    pub popsize: usize,
+    /// Maximum number of generations (0 evaluates the initial population only).
+    pub max_generations: usize,
+    /// Absolute tolerance on the standard deviation of the population's objective values.
+    pub tol: f64,
+    pub seed: u64,
+    pub strategy: Strategy,
+    pub mutation: Mutation,
+    /// Crossover probability CR.
+    pub recombination: f64,
+    /// Initial individuals, row-major (rows x D), clipped to the bounds; the remaining
+    /// `popsize - rows` are drawn by Latin hypercube sampling.
+    pub init: Option<Vec<f64>>,
+}
+
+impl Default for DeOptions {
+    fn default() -> Self {
+        Self {
+            popsize: 60,
+            max_generations: 1000,
+            tol: 1e-8,
+            seed: 0,
+            strategy: Strategy::Rand1Bin,
+            mutation: Mutation::Dither(0.5, 1.0),
+            recombination: 0.7,
+            init: None,
+        }
+    }
+}
+
+/// The outcome of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeResult {
+    /// Best point found (D,).
+    pub x: Vec<f64>,
+    /// Its objective value.
+    pub fun: f64,
+    /// Number of objective evaluations.
+    pub nfev: usize,
+    /// Number of generations run.
+    pub nit: usize,
+    /// True when the population spread fell to `tol`.
+    pub converged: bool,
+    /// Final population (popsize x D, row-major) and its objective values.
+    pub population: Vec<f64>,
+    pub population_fun: Vec<f64>,
+    /// Initial population (after clipping and filling) and its objective values.
+    pub init_population: Vec<f64>,
+    pub init_fun: Vec<f64>,
+}
+
+fn uniform01(rng: &mut ChaCha8Rng) -> f64 {
+    use rand::Rng;
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+fn below(rng: &mut ChaCha8Rng, n: usize) -> usize {
+    ((uniform01(rng) * n as f64) as usize).min(n - 1)
+}
+
+/// NaN objective values count as +inf so that they never win a selection.
+fn sanitize(v: f64) -> f64 {
+    if v.is_nan() {
+        f64::INFINITY
+    } else {
+        v
+    }
+}
+
+fn validate(bounds: &[(f64, f64)], opts: &DeOptions) -> Result<(), DeError> {
+    if bounds.is_empty() {
+        return Err(DeError::EmptyBounds);
+    }
+    for (index, &(low, high)) in bounds.iter().enumerate() {
+        if !(low.is_finite() && high.is_finite() && low <= high) {
+            return Err(DeError::BadBounds { index, low, high });
+        }
+    }
+    let min = opts.strategy.min_popsize();
+    if opts.popsize < min {
+        return Err(DeError::PopulationTooSmall {
+            strategy: opts.strategy.name(),
+            min,
+            got: opts.popsize,
+        });
+    }
+    let f_ok = |f: f64| f.is_finite() && (0.0..=2.0).contains(&f);
+    match opts.mutation {
+        Mutation::Constant(f) if !f_ok(f) => return Err(DeError::BadMutation(format!("{f}"))),
+        Mutation::Dither(a, b) if !(f_ok(a) && f_ok(b) && a <= b) => {
+            return Err(DeError::BadMutation(format!("({a}, {b})")))
+        }
+        _ => {}
+    }
+    if !(opts.recombination.is_finite() && (0.0..=1.0).contains(&opts.recombination)) {
+        return Err(DeError::BadRecombination(opts.recombination));
+    }
+    if !(opts.tol.is_finite() && opts.tol >= 0.0) {
+        return Err(DeError::BadTol(opts.tol));
+    }
+    if let Some(init) = &opts.init {
+        let d = bounds.len();
+        if !init.len().is_multiple_of(d) {
+            return Err(DeError::InitShape {
+                dim: d,
+                len: init.len(),
+            });
+        }
+        if init.len() / d > opts.popsize {
+            return Err(DeError::InitTooLarge {
+                rows: init.len() / d,
+                popsize: opts.popsize,
+            });
+        }
+        if let Some(index) = init.iter().position(|v| !v.is_finite()) {
+            return Err(DeError::InitNonFinite {
+                index,
+                value: init[index],
+            });
+        }
+    }
+    Ok(())
+}
+
+fn spread(f: &[f64]) -> f64 {
+    if f.iter().any(|v| !v.is_finite()) {
+        return f64::INFINITY;
+    }
+    let n = f.len() as f64;
+    let mean = f.iter().sum::<f64>() / n;
+    (f.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt()
+}
+
+fn argmin(f: &[f64]) -> usize {
+    let mut best = 0;
+    for (i, v) in f.iter().enumerate() {
+        if *v < f[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Minimises `f` over `bounds`, evaluating each generation's trial vectors in parallel.
+///
+/// # Errors
+/// The argument errors of [`DeError`].
+pub fn minimize<F>(f: F, bounds: &[(f64, f64)], opts: &DeOptions) -> Result<DeResult, DeError>
+where
+    F: Fn(&[f64]) -> f64 + Sync,
+{
+    let d = bounds.len().max(1);
+    minimize_batch(
+        |xs: &[f64], out: &mut [f64]| {
+            xs.par_chunks_exact(d)
+                .zip(out.par_iter_mut())
+                .for_each(|(x, o)| *o = f(x));
+            Ok(())
+        },
+        bounds,
+        opts,
+    )
+}
+
+/// Minimises with a batch objective: `eval(xs, out)` gets the candidates row-major (n x D) and
+/// writes their n values. It is called serially, so it may hold a lock (the Python GIL) or
+/// evaluate in any order it likes; returning `Err` aborts the run with that error.
+///
+/// # Errors
+/// The argument errors of [`DeError`], or the evaluator's error.
+pub fn minimize_batch<E>(
+    mut eval: E,
+    bounds: &[(f64, f64)],
+    opts: &DeOptions,
+) -> Result<DeResult, DeError>
+where
+    E: FnMut(&[f64], &mut [f64]) -> Result<(), DeError>,
+{
+    validate(bounds, opts)?;
+    let d = bounds.len();
+    let p = opts.popsize;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+
+    // Initial population: the user's rows (clipped), then a Latin hypercube for the rest.
+    let mut pop = Vec::with_capacity(p * d);
+    if let Some(init) = &opts.init {
+        for row in init.chunks_exact(d) {
+            pop.extend(
+                row.iter()
+                    .zip(bounds)
+                    .map(|(v, (lo, hi))| v.clamp(*lo, *hi)),
+            );
+        }
+    }
+    let n_fill = p - pop.len() / d;
+    if n_fill > 0 {
+        let mut fill = vec![0.0; n_fill * d];
+        for (j, &(lo, hi)) in bounds.iter().enumerate() {
+            let mut strata: Vec<usize> = (0..n_fill).collect();
+            for k in (1..n_fill).rev() {
+                strata.swap(k, below(&mut rng, k + 1));
+            }
+            for (k, s) in strata.iter().enumerate() {
+                let u = (*s as f64 + uniform01(&mut rng)) / n_fill as f64;
+                fill[k * d + j] = lo + u * (hi - lo);
+            }
+        }
+        pop.extend(fill);
+    }
+    let mut fpop = vec![0.0; p];
+    eval(&pop, &mut fpop)?;
+    fpop.iter_mut().for_each(|v| *v = sanitize(*v));
+    let init_population = pop.clone();
+    let init_fun = fpop.clone();
+    let mut nfev = p;
+    let mut nit = 0;
+    let mut converged = spread(&fpop) <= opts.tol;
+
+    let mut trials = vec![0.0; p * d];
+    let mut ftrial = vec![0.0; p];
+    let mut picks = vec![0usize; opts.strategy.n_random()];
+    while !converged && nit < opts.max_generations {
+        let f = match opts.mutation {
+            Mutation::Constant(f) => f,
+            Mutation::Dither(a, b) => a + (b - a) * uniform01(&mut rng),
+        };
+        let best = argmin(&fpop);
+        for i in 0..p {
+            for k in 0..picks.len() {
+                let mut c = below(&mut rng, p);
+                while c == i || picks[..k].contains(&c) {
+                    c = below(&mut rng, p);
+                }
+                picks[k] = c;
+            }
+            let row = |r: usize| &pop[r * d..(r + 1) * d];
+            let j_rand = below(&mut rng, d);
+            for j in 0..d {
+                let cross = uniform01(&mut rng) < opts.recombination || j == j_rand;
+                let v = if cross {
+                    let r = |k: usize| row(picks[k])[j];
+                    match opts.strategy {
+                        Strategy::Rand1Bin => r(0) + f * (r(1) - r(2)),
+                        Strategy::Best1Bin => row(best)[j] + f * (r(0) - r(1)),
+                        Strategy::CurrentToBest1Bin => {
+                            row(i)[j] + f * (row(best)[j] - row(i)[j]) + f * (r(0) - r(1))
+                        }
+                        Strategy::Rand2Bin => r(0) + f * (r(1) - r(2) + r(3) - r(4)),
+                        Strategy::Best2Bin => row(best)[j] + f * (r(0) - r(1) + r(2) - r(3)),
+                    }
+                } else {
+                    row(i)[j]
+                };
+                let (lo, hi) = bounds[j];
+                // Out-of-bounds parameters are redrawn uniformly (as scipy does), which keeps
+                // the population from piling up on the box faces.
+                trials[i * d + j] = if (lo..=hi).contains(&v) {
+                    v
+                } else {
+                    lo + uniform01(&mut rng) * (hi - lo)
+                };
+            }
+        }
+        eval(&trials, &mut ftrial)?;
+        nfev += p;
+        for i in 0..p {
+            let ft = sanitize(ftrial[i]);
+            if ft <= fpop[i] {
+                fpop[i] = ft;
+                pop[i * d..(i + 1) * d].copy_from_slice(&trials[i * d..(i + 1) * d]);
+            }
+        }
+        nit += 1;
+        converged = spread(&fpop) <= opts.tol;
+    }
+    let best = argmin(&fpop);
+    Ok(DeResult {
+        x: pop[best * d..(best + 1) * d].to_vec(),
+        fun: fpop[best],
+        nfev,
+        nit,
+        converged,
+        population: pop,
+        population_fun: fpop,
+        init_population,
+        init_fun,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sphere(x: &[f64]) -> f64 {
+        x.iter().map(|v| v * v).sum()
+    }
+
+    #[test]
+    fn errors() {
+        let o = DeOptions {
+            popsize: 3,
+            ..DeOptions::default()
+        };
+        assert!(matches!(
+            minimize(sphere, &[(0.0, 1.0)], &o),
+            Err(DeError::PopulationTooSmall { min: 4, .. })
+        ));
+        let o = DeOptions::default();
+        assert!(matches!(
+            minimize(sphere, &[(1.0, 0.0)], &o),
+            Err(DeError::BadBounds { index: 0, .. })
+        ));
+        assert_eq!(minimize(sphere, &[], &o), Err(DeError::EmptyBounds));
+        let o = DeOptions {
+            init: Some(vec![0.0; 3]),
+            ..DeOptions::default()
+        };
+        assert!(matches!(
+            minimize(sphere, &[(0.0, 1.0), (0.0, 1.0)], &o),
+            Err(DeError::InitShape { .. })
+        ));
+        assert!(Strategy::parse("rand3exp").is_err());
+    }
+
+    #[test]
+    fn init_is_clipped_and_used() {
+        let o = DeOptions {
+            popsize: 5,
+            max_generations: 0,
+            init: Some(vec![5.0, -5.0]),
+            ..DeOptions::default()
+        };
+        let r = minimize(sphere, &[(-1.0, 1.0), (-1.0, 1.0)], &o).expect("de");
+        assert_eq!(&r.init_population[..2], &[1.0, -1.0]);
+        assert_eq!(r.nfev, 5);
+        assert_eq!(r.nit, 0);
+        assert!(r.init_population.iter().all(|v| (-1.0..=1.0).contains(v)));
+    }
+
+    #[test]
+    fn absolute_tol_is_offset_invariant() {
+        let bounds = [(-2.0, 2.0); 3];
+        let o = DeOptions {
+            tol: 1e-6,
+            seed: 3,
+            ..DeOptions::default()
+        };
+        let a = minimize(sphere, &bounds, &o).expect("de");
+        let b = minimize(|x| sphere(x) + 1e6, &bounds, &o).expect("de");
+        assert!(a.converged);
+        // Same trajectory up to rounding of the offset: the stopping generation barely moves.
+        assert!(
+            (a.nit as i64 - b.nit as i64).abs() <= 2,
+            "{} vs {}",
+            a.nit,
+            b.nit
+        );
+    }
+
+    #[test]
+    fn nan_never_wins() {
+        let o = DeOptions {
+            max_generations: 50,
+            ..DeOptions::default()
+        };
+        let r = minimize(
+            |x| if x[0] > 0.0 { f64::NAN } else { x[0] * x[0] },
+            &[(-1.0, 1.0)],
+            &o,
+        )
+        .expect("de");
+        assert!(r.x[0] <= 0.0 && r.fun.is_finite());
+    }
+}

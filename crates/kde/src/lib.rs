@@ -1,1 +1,1032 @@
-//! kde (placeholder until filled by the core work).
+//! Memory-based kernel densities with diagonal Gaussian kernels and their conditionals
+//! (Kopicki et al., eqs. 8-14).
+//!
+//! A [`KernelDensity`] stores its N x D joint samples column by column (struct of arrays), so the
+//! scans that dominate the cost (distances over a subset of dimensions) run over contiguous memory,
+//! and [`KernelDensity::add`] appends without rebuilding anything. Kernel `j` is a Gaussian whose
+//! standard deviation is the bandwidth `h_j`.
+//!
+//! Every density is computed in log space with log-sum-exp: a product of 18 kernels underflows f64
+//! long before it stops mattering.
+//!
+//! Note on eq. 10 of the paper: it writes the kernel as `exp(-(x)^2 / h^2) / (sqrt(2 pi) h)`, which
+//! is not normalised. We use the real Gaussian `exp(-x^2 / (2 h^2)) / (sqrt(2 pi) h)`, consistent
+//! with eqs. 8, 13 and 14.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// Smallest bandwidth a rule of thumb may produce. Constant columns (planar motion: z, roll,
+/// pitch all zero) have zero variance and would give h = 0 and an infinite density; a micrometre
+/// / microradian is below any resolution the pushing data has, so it keeps such a column sharp
+/// without dividing by zero. User-supplied bandwidths must be positive but are not floored.
+pub const MIN_BANDWIDTH: f64 = 1e-6;
+
+/// Default maximum squared Mahalanobis distance for the conditional (eq. 11). A sample at
+/// `d = 50` has weight `exp(-25) ~ 1e-11` relative to an exact match, so samples beyond it are
+/// negligible whenever a close sample exists.
+pub const DEFAULT_D_MAX: f64 = 50.0;
+
+/// Default number of samples the `Nearest` fallback keeps: enough for a smooth density over the
+/// six motion dimensions (a handful per dimension), few enough to stay local. The NumPy
+/// reference uses the same value.
+pub const DEFAULT_K_NEAREST: usize = 32;
+
+/// Chunk length for parallel scans over samples: large enough to amortise rayon's task overhead.
+const SCAN_CHUNK: usize = 4096;
+
+/// Samples per block of the conditional's scan: the partial distances (2 KiB) stay in L1.
+const BLOCK: usize = 256;
+
+/// Conditioning columns between two early-exit checks of a block: a check costs about as much as
+/// one column, so checking every fourth keeps the overhead near 25% of a column.
+const EXIT_STRIDE: usize = 4;
+
+/// Blocks per parallel task (16 K samples): enough work to amortise rayon's scheduling.
+const BLOCKS_PER_TASK: usize = 64;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Errors of the kernel-density crate.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KdeError {
+    #[error("expected at least one sample, got none")]
+    EmptySamples,
+    #[error("expected dimension >= 1, got 0")]
+    ZeroDim,
+    #[error("{what}: expected {expected} values, got {got}")]
+    LenMismatch {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{what}: expected finite values, got {value} at flat index {index}")]
+    NonFinite {
+        what: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("bandwidth: expected positive finite values, got {value} at index {index}")]
+    BadBandwidth { index: usize, value: f64 },
+    #[error("dims: expected indices in 0..{dim}, got {got}")]
+    DimOutOfRange { dim: usize, got: usize },
+    #[error("dims: expected distinct indices, got {got} twice")]
+    DuplicateDim { got: usize },
+    #[error("dims: expected fewer than {dim} conditioning dimensions, got {got}")]
+    NoFreeDims { dim: usize, got: usize },
+    #[error("d_max: expected a positive finite number, got {0}")]
+    BadDMax(f64),
+    #[error("k_nearest: expected at least 1, got 0")]
+    BadKNearest,
+    #[error("max_samples: expected at least 1, got 0")]
+    BadMaxSamples,
+    #[error("the conditional is empty: no sample within d_max of the conditioning vector")]
+    EmptyConditional,
+}
+
+/// How the bandwidth is chosen.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BandwidthRule {
+    /// Silverman's multivariate rule of thumb: `h_j = sigma_j (4 / ((D + 2) N))^(1 / (D + 4))`.
+    Silverman,
+    /// Scott's rule: `h_j = sigma_j N^(-1 / (D + 4))`.
+    Scott,
+    /// Fixed user bandwidths (kernel standard deviations), one per dimension.
+    Fixed(Vec<f64>),
+}
+
+/// What a conditional does when no sample lies within `d_max`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fallback {
+    /// Return an empty conditional (flagged; its log density is `-inf`, sampling is an error).
+    Empty,
+    /// Use the `k` samples with the smallest distances, weights `exp(-d_i / 2)` renormalised.
+    Nearest(usize),
+}
+
+fn check_finite(what: &'static str, v: &[f64]) -> Result<(), KdeError> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(KdeError::NonFinite {
+            what,
+            index,
+            value: v[index],
+        }),
+        None => Ok(()),
+    }
+}
+
+/// `log(sum(exp(v)))`, `-inf` for an empty slice.
+pub fn logsumexp(v: &[f64]) -> f64 {
+    let m = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        return m;
+    }
+    m + v.iter().map(|x| (x - m).exp()).sum::<f64>().ln()
+}
+
+/// Uniform draw in `[0, 1)` with 53 random bits.
+pub fn uniform01<R: Rng + ?Sized>(rng: &mut R) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Standard normal draw (Box-Muller; one of the pair is discarded to keep the stream simple).
+pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
+    let u1 = 1.0 - uniform01(rng); // (0, 1]
+    let u2 = uniform01(rng);
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// A joint sample set with diagonal Gaussian kernels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KernelDensity {
+    dim: usize,
+    n: usize,
+    /// `cols[j][i]` is dimension j of sample i.
+    cols: Vec<Vec<f64>>,
+    rule: BandwidthRule,
+    h: Vec<f64>,
+}
+
+impl KernelDensity {
+    /// Builds a density from `rows` (row-major N x `dim`).
+    ///
+    /// # Errors
+    /// [`KdeError::EmptySamples`], [`KdeError::LenMismatch`] if `rows.len()` is not a multiple of
+    /// `dim`, [`KdeError::NonFinite`], [`KdeError::BadBandwidth`] for a bad fixed bandwidth.
+    pub fn new(rows: &[f64], dim: usize, rule: BandwidthRule) -> Result<Self, KdeError> {
+        if dim == 0 {
+            return Err(KdeError::ZeroDim);
+        }
+        if let BandwidthRule::Fixed(h) = &rule {
+            if h.len() != dim {
+                return Err(KdeError::LenMismatch {
+                    what: "bandwidth",
+                    expected: dim,
+                    got: h.len(),
+                });
+            }
+            if let Some(index) = h.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+                return Err(KdeError::BadBandwidth {
+                    index,
+                    value: h[index],
+                });
+            }
+        }
+        let mut kde = Self {
+            dim,
+            n: 0,
+            cols: vec![Vec::new(); dim],
+            rule,
+            h: vec![1.0; dim],
+        };
+        if rows.is_empty() {
+            return Err(KdeError::EmptySamples);
+        }
+        kde.add(rows)?;
+        Ok(kde)
+    }
+
+    /// Appends samples (row-major, `dim` columns) and recomputes a rule-of-thumb bandwidth.
+    ///
+    /// The bandwidth of a rule (Silverman/Scott) always describes the current sample set: it is
+    /// recomputed from all samples in O(N D), which is cheap next to any query. Fixed bandwidths
+    /// stay as given.
+    ///
+    /// # Errors
+    /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`]; the density is unchanged on error.
+    pub fn add(&mut self, rows: &[f64]) -> Result<(), KdeError> {
+        if !rows.len().is_multiple_of(self.dim) {
+            return Err(KdeError::LenMismatch {
+                what: "samples",
+                expected: self.dim * (rows.len() / self.dim + 1),
+                got: rows.len(),
+            });
+        }
+        check_finite("samples", rows)?;
+        for row in rows.chunks_exact(self.dim) {
+            for (col, &v) in self.cols.iter_mut().zip(row) {
+                col.push(v);
+            }
+        }
+        self.n += rows.len() / self.dim;
+        self.update_bandwidth();
+        Ok(())
+    }
+
+    fn update_bandwidth(&mut self) {
+        let factor = match &self.rule {
+            BandwidthRule::Fixed(h) => {
+                self.h.clone_from(h);
+                return;
+            }
+            BandwidthRule::Silverman => (4.0 / ((self.dim as f64 + 2.0) * self.n as f64))
+                .powf(1.0 / (self.dim as f64 + 4.0)),
+            BandwidthRule::Scott => (self.n as f64).powf(-1.0 / (self.dim as f64 + 4.0)),
+        };
+        for (h, col) in self.h.iter_mut().zip(&self.cols) {
+            *h = (std_dev(col) * factor).max(MIN_BANDWIDTH);
+        }
+    }
+
+    /// Number of dimensions D.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of samples N.
+    pub fn n_samples(&self) -> usize {
+        self.n
+    }
+
+    /// Kernel standard deviations h (D,).
+    pub fn bandwidth(&self) -> &[f64] {
+        &self.h
+    }
+
+    /// The bandwidth rule.
+    pub fn rule(&self) -> &BandwidthRule {
+        &self.rule
+    }
+
+    /// Column `j` (N,).
+    pub fn column(&self, j: usize) -> &[f64] {
+        &self.cols[j]
+    }
+
+    /// All samples, row-major N x D.
+    pub fn to_rows(&self) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.n * self.dim);
+        for i in 0..self.n {
+            out.extend(self.cols.iter().map(|c| c[i]));
+        }
+        out
+    }
+
+    /// Joint log density (eq. 9, normalised) at each row of `x` (row-major M x D).
+    ///
+    /// # Errors
+    /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`].
+    pub fn log_density(&self, x: &[f64]) -> Result<Vec<f64>, KdeError> {
+        if !x.len().is_multiple_of(self.dim) {
+            return Err(KdeError::LenMismatch {
+                what: "x",
+                expected: self.dim * (x.len() / self.dim + 1),
+                got: x.len(),
+            });
+        }
+        check_finite("x", x)?;
+        let dims: Vec<usize> = (0..self.dim).collect();
+        let norm = -(self.n as f64).ln()
+            - self.h.iter().map(|h| h.ln()).sum::<f64>()
+            - 0.5 * self.dim as f64 * LN_2PI;
+        Ok(x.par_chunks_exact(self.dim)
+            .map(|row| {
+                let d = self.sq_distances_serial(row, &dims);
+                let neg: Vec<f64> = d.iter().map(|v| -0.5 * v).collect();
+                logsumexp(&neg) + norm
+            })
+            .collect())
+    }
+
+    fn sq_distances_serial(&self, y: &[f64], dims: &[usize]) -> Vec<f64> {
+        let mut acc = vec![0.0; self.n];
+        for (&j, &yj) in dims.iter().zip(y) {
+            let ih = 1.0 / self.h[j];
+            for (a, &c) in acc.iter_mut().zip(&self.cols[j]) {
+                let u = (yj - c) * ih;
+                *a += u * u;
+            }
+        }
+        acc
+    }
+
+    /// Squared Mahalanobis distances (eq. 11) of every sample to `y` over the dimensions `dims`
+    /// (`y[k]` pairs with `dims[k]`), using the conditioning part of the bandwidth.
+    ///
+    /// # Errors
+    /// See [`KernelDensity::conditional`].
+    pub fn sq_mahalanobis(&self, y: &[f64], dims: &[usize]) -> Result<Vec<f64>, KdeError> {
+        self.check_dims(y, dims)?;
+        let mut acc = vec![0.0; self.n];
+        acc.par_chunks_mut(SCAN_CHUNK)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                let start = c * SCAN_CHUNK;
+                for (&j, &yj) in dims.iter().zip(y) {
+                    let ih = 1.0 / self.h[j];
+                    let col = &self.cols[j][start..start + chunk.len()];
+                    for (a, &v) in chunk.iter_mut().zip(col) {
+                        let u = (yj - v) * ih;
+                        *a += u * u;
+                    }
+                }
+            });
+        Ok(acc)
+    }
+
+    fn check_dims(&self, y: &[f64], dims: &[usize]) -> Result<(), KdeError> {
+        if y.len() != dims.len() {
+            return Err(KdeError::LenMismatch {
+                what: "y",
+                expected: dims.len(),
+                got: y.len(),
+            });
+        }
+        check_finite("y", y)?;
+        let mut seen = vec![false; self.dim];
+        for &d in dims {
+            if d >= self.dim {
+                return Err(KdeError::DimOutOfRange {
+                    dim: self.dim,
+                    got: d,
+                });
+            }
+            if seen[d] {
+                return Err(KdeError::DuplicateDim { got: d });
+            }
+            seen[d] = true;
+        }
+        if dims.len() >= self.dim {
+            return Err(KdeError::NoFreeDims {
+                dim: self.dim,
+                got: dims.len(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The conditional `p(z | y)` (eqs. 11-14): samples whose squared Mahalanobis distance `d_i`
+    /// over `dims` is at most `d_max`, weighted `exp(-d_i / 2)` and normalised to sum to one.
+    ///
+    /// `z` is the vector of the remaining dimensions in increasing index order. When no sample is
+    /// within `d_max` the result is flagged [`Conditional::is_empty_match`] and `fallback`
+    /// decides: [`Fallback::Empty`] leaves it without samples, [`Fallback::Nearest`] keeps the `k`
+    /// closest samples (ties broken by index) with weights `exp(-d_i / 2)` renormalised.
+    ///
+    /// # Errors
+    /// [`KdeError::LenMismatch`] if `y.len() != dims.len()`, [`KdeError::DimOutOfRange`],
+    /// [`KdeError::DuplicateDim`], [`KdeError::NoFreeDims`], [`KdeError::BadDMax`],
+    /// [`KdeError::BadKNearest`], [`KdeError::NonFinite`].
+    pub fn conditional(
+        &self,
+        y: &[f64],
+        dims: &[usize],
+        d_max: f64,
+        fallback: Fallback,
+    ) -> Result<Conditional, KdeError> {
+        self.conditional_capped(y, dims, d_max, fallback, None)
+    }
+
+    /// As [`KernelDensity::conditional`], keeping at most `max_samples` samples: when more lie
+    /// within `d_max`, only the `max_samples` with the smallest `d_i` (ties by index) are kept, in
+    /// increasing index order, and their weights renormalised. This is the conditional with an
+    /// adaptive `d_max` (the `max_samples`-th smallest distance); [`Conditional::n_within`] says
+    /// how many samples were within `d_max` and [`Conditional::dropped_mass`] how much of the
+    /// uncapped weight was left out.
+    ///
+    /// # Errors
+    /// As [`KernelDensity::conditional`]; [`KdeError::BadMaxSamples`] for `Some(0)`.
+    pub fn conditional_capped(
+        &self,
+        y: &[f64],
+        dims: &[usize],
+        d_max: f64,
+        fallback: Fallback,
+        max_samples: Option<usize>,
+    ) -> Result<Conditional, KdeError> {
+        if !(d_max.is_finite() && d_max > 0.0) {
+            return Err(KdeError::BadDMax(d_max));
+        }
+        if fallback == Fallback::Nearest(0) {
+            return Err(KdeError::BadKNearest);
+        }
+        if max_samples == Some(0) {
+            return Err(KdeError::BadMaxSamples);
+        }
+        self.check_dims(y, dims)?;
+        // (index, d) of the samples within d_max, in increasing index order.
+        let mut sel = self.within(y, dims, d_max);
+        let n_within = sel.len();
+        let empty = sel.is_empty();
+        let mut fallback_used = false;
+        let mut dropped_mass = 0.0;
+        let key = |a: &(usize, f64), b: &(usize, f64)| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0));
+        if empty {
+            if let Fallback::Nearest(k) = fallback {
+                let d = self.sq_mahalanobis(y, dims)?;
+                let mut all: Vec<(usize, f64)> = d.into_iter().enumerate().collect();
+                let k = k.min(self.n);
+                if k < self.n {
+                    all.select_nth_unstable_by(k - 1, key);
+                    all.truncate(k);
+                }
+                all.sort_unstable_by(key);
+                sel = all;
+                fallback_used = true;
+            }
+        } else if let Some(cap) = max_samples {
+            if sel.len() > cap {
+                let full: Vec<f64> = sel.iter().map(|p| -0.5 * p.1).collect();
+                let lse_full = logsumexp(&full);
+                sel.select_nth_unstable_by(cap - 1, key);
+                sel.truncate(cap);
+                sel.sort_unstable_by_key(|p| p.0);
+                let kept: Vec<f64> = sel.iter().map(|p| -0.5 * p.1).collect();
+                dropped_mass = (-(logsumexp(&kept) - lse_full).exp_m1()).max(0.0);
+            }
+        }
+        let mut is_cond = vec![false; self.dim];
+        for &j in dims {
+            is_cond[j] = true;
+        }
+        let free: Vec<usize> = (0..self.dim).filter(|&j| !is_cond[j]).collect();
+        let l = free.len();
+        let mut z = vec![0.0; sel.len() * l];
+        for (k, &j) in free.iter().enumerate() {
+            let col = &self.cols[j];
+            for (row, &(i, _)) in z.chunks_exact_mut(l).zip(&sel) {
+                row[k] = col[i];
+            }
+        }
+        let indices: Vec<usize> = sel.iter().map(|p| p.0).collect();
+        let sq_dist: Vec<f64> = sel.iter().map(|p| p.1).collect();
+        let mut log_w: Vec<f64> = sq_dist.iter().map(|v| -0.5 * v).collect();
+        let lse = logsumexp(&log_w);
+        if lse.is_finite() {
+            log_w.iter_mut().for_each(|v| *v -= lse);
+        }
+        Ok(Conditional {
+            free_dims: free.clone(),
+            h: free.iter().map(|&j| self.h[j]).collect(),
+            z,
+            log_w,
+            indices,
+            sq_dist,
+            empty,
+            fallback_used,
+            n_within,
+            dropped_mass,
+        })
+    }
+
+    /// `(index, d_i)` of every sample with `d_i <= d_max`, in increasing index order.
+    ///
+    /// Blocks of [`BLOCK`] samples are scanned in parallel. Within a block the distance is
+    /// accumulated one conditioning column at a time (contiguous loads, no allocation), and after
+    /// every [`EXIT_STRIDE`] columns the block stops early once every partial sum exceeds `d_max`
+    /// (partial sums only grow). The arithmetic per sample is the same whatever the thread count,
+    /// so the result is too.
+    fn within(&self, y: &[f64], dims: &[usize], d_max: f64) -> Vec<(usize, f64)> {
+        let scaled: Vec<(&[f64], f64, f64)> = dims
+            .iter()
+            .zip(y)
+            .map(|(&j, &yj)| (self.cols[j].as_slice(), yj, 1.0 / self.h[j]))
+            .collect();
+        let n_blocks = self.n.div_ceil(BLOCK);
+        let scan = |b: usize, out: &mut Vec<(usize, f64)>| {
+            let start = b * BLOCK;
+            let len = BLOCK.min(self.n - start);
+            let mut acc = [0.0f64; BLOCK];
+            let acc = &mut acc[..len];
+            for (k, &(col, yj, ih)) in scaled.iter().enumerate() {
+                for (a, &v) in acc.iter_mut().zip(&col[start..start + len]) {
+                    let u = (yj - v) * ih;
+                    *a += u * u;
+                }
+                if (k + 1) % EXIT_STRIDE == 0
+                    && k + 1 < scaled.len()
+                    && acc.iter().all(|&a| a > d_max)
+                {
+                    return;
+                }
+            }
+            out.extend(
+                acc.iter()
+                    .enumerate()
+                    .filter(|(_, a)| **a <= d_max)
+                    .map(|(i, a)| (start + i, *a)),
+            );
+        };
+        if n_blocks <= BLOCKS_PER_TASK {
+            let mut out = Vec::new();
+            (0..n_blocks).for_each(|b| scan(b, &mut out));
+            return out;
+        }
+        let parts: Vec<Vec<(usize, f64)>> = (0..n_blocks.div_ceil(BLOCKS_PER_TASK))
+            .into_par_iter()
+            .map(|t| {
+                let mut out = Vec::new();
+                let hi = ((t + 1) * BLOCKS_PER_TASK).min(n_blocks);
+                (t * BLOCKS_PER_TASK..hi).for_each(|b| scan(b, &mut out));
+                out
+            })
+            .collect();
+        parts.concat()
+    }
+}
+
+fn std_dev(col: &[f64]) -> f64 {
+    let n = col.len();
+    if n < 2 {
+        return 0.0;
+    }
+    let mean = col.iter().sum::<f64>() / n as f64;
+    let ss: f64 = col.iter().map(|v| (v - mean) * (v - mean)).sum();
+    (ss / (n - 1) as f64).sqrt()
+}
+
+/// A weighted sample set representing `p(z | y)` (eq. 14), a mixture of Gaussians with the
+/// remaining part of the bandwidth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Conditional {
+    free_dims: Vec<usize>,
+    h: Vec<f64>,
+    /// Row-major M x L.
+    z: Vec<f64>,
+    log_w: Vec<f64>,
+    indices: Vec<usize>,
+    sq_dist: Vec<f64>,
+    empty: bool,
+    fallback_used: bool,
+    n_within: usize,
+    dropped_mass: f64,
+}
+
+impl Conditional {
+    /// Number of free dimensions L = D - K.
+    pub fn dim(&self) -> usize {
+        self.h.len()
+    }
+
+    /// Number of weighted samples M.
+    pub fn len(&self) -> usize {
+        self.log_w.len()
+    }
+
+    /// True when the conditional holds no sample (only with [`Fallback::Empty`]).
+    pub fn is_empty(&self) -> bool {
+        self.log_w.is_empty()
+    }
+
+    /// True when no sample was within `d_max` (whatever the fallback did).
+    pub fn is_empty_match(&self) -> bool {
+        self.empty
+    }
+
+    /// True when the nearest-samples fallback supplied the samples.
+    pub fn fallback_used(&self) -> bool {
+        self.fallback_used
+    }
+
+    /// Number of samples that lay within `d_max` (before any `max_samples` cap).
+    pub fn n_within(&self) -> usize {
+        self.n_within
+    }
+
+    /// Fraction of the uncapped conditional's weight left out by a `max_samples` cap (0 when
+    /// nothing was dropped).
+    pub fn dropped_mass(&self) -> f64 {
+        self.dropped_mass
+    }
+
+    /// The free (output) dimensions of the joint, increasing.
+    pub fn free_dims(&self) -> &[usize] {
+        &self.free_dims
+    }
+
+    /// Bandwidth of the free dimensions (L,).
+    pub fn bandwidth(&self) -> &[f64] {
+        &self.h
+    }
+
+    /// Selected samples, row-major M x L.
+    pub fn samples(&self) -> &[f64] {
+        &self.z
+    }
+
+    /// Normalised log weights (M,), `logsumexp = 0`.
+    pub fn log_weights(&self) -> &[f64] {
+        &self.log_w
+    }
+
+    /// Normalised weights (M,).
+    pub fn weights(&self) -> Vec<f64> {
+        self.log_w.iter().map(|v| v.exp()).collect()
+    }
+
+    /// Row indices of the selected samples in the joint sample set.
+    pub fn indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    /// Squared Mahalanobis distances of the selected samples (M,).
+    pub fn sq_distances(&self) -> &[f64] {
+        &self.sq_dist
+    }
+
+    /// Normalised log density at one point `z` (L,): `-inf` for an empty conditional.
+    pub fn log_density_one(&self, z: &[f64]) -> f64 {
+        let l = self.dim();
+        if self.is_empty() {
+            return f64::NEG_INFINITY;
+        }
+        let norm = -self.h.iter().map(|h| h.ln()).sum::<f64>() - 0.5 * l as f64 * LN_2PI;
+        let ih: Vec<f64> = self.h.iter().map(|h| 1.0 / h).collect();
+        let terms: Vec<f64> = self
+            .z
+            .chunks_exact(l)
+            .zip(&self.log_w)
+            .map(|(zi, lw)| {
+                let q: f64 = zi
+                    .iter()
+                    .zip(z)
+                    .zip(&ih)
+                    .map(|((a, b), s)| {
+                        let u = (b - a) * s;
+                        u * u
+                    })
+                    .sum();
+                lw - 0.5 * q
+            })
+            .collect();
+        logsumexp(&terms) + norm
+    }
+
+    /// Normalised log density at each row of `z` (row-major M' x L).
+    ///
+    /// # Errors
+    /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`].
+    pub fn log_density(&self, z: &[f64]) -> Result<Vec<f64>, KdeError> {
+        let l = self.dim();
+        if !z.len().is_multiple_of(l) {
+            return Err(KdeError::LenMismatch {
+                what: "z",
+                expected: l * (z.len() / l + 1),
+                got: z.len(),
+            });
+        }
+        check_finite("z", z)?;
+        Ok(z.par_chunks_exact(l)
+            .map(|row| self.log_density_one(row))
+            .collect())
+    }
+
+    /// Draws `n` samples (row-major n x L) by importance resampling plus Gaussian kernel noise.
+    ///
+    /// # Errors
+    /// [`KdeError::EmptyConditional`] if the conditional holds no sample.
+    pub fn sample(&self, n: usize, seed: u64) -> Result<Vec<f64>, KdeError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        self.sample_with(n, &mut rng)
+    }
+
+    /// As [`Conditional::sample`] with a caller's generator.
+    ///
+    /// # Errors
+    /// [`KdeError::EmptyConditional`] if the conditional holds no sample.
+    pub fn sample_with<R: Rng + ?Sized>(
+        &self,
+        n: usize,
+        rng: &mut R,
+    ) -> Result<Vec<f64>, KdeError> {
+        if self.is_empty() {
+            return Err(KdeError::EmptyConditional);
+        }
+        let l = self.dim();
+        let mut cdf = Vec::with_capacity(self.len());
+        let mut acc = 0.0;
+        for lw in &self.log_w {
+            acc += lw.exp();
+            cdf.push(acc);
+        }
+        let total = acc;
+        let mut out = Vec::with_capacity(n * l);
+        for _ in 0..n {
+            let u = uniform01(rng) * total;
+            let i = cdf.partition_point(|c| *c <= u).min(self.len() - 1);
+            let zi = &self.z[i * l..(i + 1) * l];
+            for (a, h) in zi.iter().zip(&self.h) {
+                out.push(a + h * standard_normal(rng));
+            }
+        }
+        Ok(out)
+    }
+
+    /// The weighted mean of the samples (L,): the kernel-regression answer.
+    ///
+    /// # Errors
+    /// [`KdeError::EmptyConditional`] if the conditional holds no sample.
+    pub fn mean(&self) -> Result<Vec<f64>, KdeError> {
+        if self.is_empty() {
+            return Err(KdeError::EmptyConditional);
+        }
+        let l = self.dim();
+        let mut m = vec![0.0; l];
+        for (zi, lw) in self.z.chunks_exact(l).zip(&self.log_w) {
+            let w = lw.exp();
+            for (a, b) in m.iter_mut().zip(zi) {
+                *a += w * b;
+            }
+        }
+        Ok(m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn gaussian_rows(n: usize, seed: u64, f: impl Fn(f64, f64) -> [f64; 2]) -> Vec<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::with_capacity(2 * n);
+        for _ in 0..n {
+            let a = standard_normal(&mut rng);
+            let b = standard_normal(&mut rng);
+            out.extend(f(a, b));
+        }
+        out
+    }
+
+    #[test]
+    fn silverman_and_scott_bandwidths() {
+        let rows = [0.0, 1.0, 2.0, 3.0];
+        let k = KernelDensity::new(&rows, 1, BandwidthRule::Silverman).expect("kde");
+        let sigma = (5.0f64 / 3.0).sqrt();
+        let f = (4.0f64 / (3.0 * 4.0)).powf(1.0 / 5.0);
+        assert!((k.bandwidth()[0] - sigma * f).abs() < 1e-14);
+        let k = KernelDensity::new(&rows, 1, BandwidthRule::Scott).expect("kde");
+        assert!((k.bandwidth()[0] - sigma * 4.0f64.powf(-0.2)).abs() < 1e-14);
+    }
+
+    #[test]
+    fn constant_column_gets_floor() {
+        let rows = [0.0, 1.0, 1.0, 1.0, 2.0, 1.0];
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Silverman).expect("kde");
+        assert_eq!(k.bandwidth()[1], MIN_BANDWIDTH);
+        assert!(k.log_density(&[1.0, 1.0]).expect("ld")[0].is_finite());
+    }
+
+    #[test]
+    fn add_appends_and_updates_bandwidth() {
+        let mut k = KernelDensity::new(&[0.0, 1.0], 1, BandwidthRule::Silverman).expect("kde");
+        let h0 = k.bandwidth()[0];
+        k.add(&[2.0, 3.0]).expect("add");
+        assert_eq!(k.n_samples(), 4);
+        assert_ne!(k.bandwidth()[0], h0);
+        let fresh =
+            KernelDensity::new(&[0.0, 1.0, 2.0, 3.0], 1, BandwidthRule::Silverman).expect("kde");
+        assert_eq!(k, fresh);
+        assert!(k.add(&[f64::NAN]).is_err());
+        assert_eq!(k.n_samples(), 4);
+    }
+
+    #[test]
+    fn integrates_to_one_1d() {
+        let rows = gaussian_rows(50, 1, |a, _| [a, 0.0]);
+        let x: Vec<f64> = rows.chunks(2).map(|r| r[0]).collect();
+        let k = KernelDensity::new(&x, 1, BandwidthRule::Silverman).expect("kde");
+        let grid: Vec<f64> = (0..4001)
+            .map(|i| -10.0 + 20.0 * i as f64 / 4000.0)
+            .collect();
+        let ld = k.log_density(&grid).expect("ld");
+        let integral: f64 = ld.iter().map(|v| v.exp()).sum::<f64>() * (20.0 / 4000.0);
+        assert!((integral - 1.0).abs() < 1e-6, "{integral}");
+    }
+
+    #[test]
+    fn integrates_to_one_2d() {
+        let rows = gaussian_rows(30, 2, |a, b| [a, 0.5 * a + 0.3 * b]);
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Scott).expect("kde");
+        let m = 301;
+        let step = 16.0 / (m - 1) as f64;
+        let mut grid = Vec::with_capacity(2 * m * m);
+        for i in 0..m {
+            for j in 0..m {
+                grid.extend([-8.0 + step * i as f64, -8.0 + step * j as f64]);
+            }
+        }
+        let ld = k.log_density(&grid).expect("ld");
+        let integral: f64 = ld.iter().map(|v| v.exp()).sum::<f64>() * step * step;
+        assert!((integral - 1.0).abs() < 1e-4, "{integral}");
+        // The conditional density integrates to one as well.
+        let c = k
+            .conditional(&[0.3], &[0], 9.0, Fallback::Empty)
+            .expect("cond");
+        let g: Vec<f64> = (0..4001)
+            .map(|i| -10.0 + 20.0 * i as f64 / 4000.0)
+            .collect();
+        let ci: f64 = c
+            .log_density(&g)
+            .expect("ld")
+            .iter()
+            .map(|v| v.exp())
+            .sum::<f64>()
+            * 0.005;
+        assert!((ci - 1.0).abs() < 1e-6, "{ci}");
+    }
+
+    #[test]
+    fn conditional_approaches_gaussian_conditional() {
+        // (y, z) with z = 0.8 y + 0.6 e: z | y ~ N(0.8 y, 0.36).
+        let rows = gaussian_rows(200_000, 3, |a, b| [a, 0.8 * a + 0.6 * b]);
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Silverman).expect("kde");
+        let y = 0.5;
+        let c = k
+            .conditional(&[y], &[0], 1.0, Fallback::Empty)
+            .expect("cond");
+        assert!(c.len() > 1000);
+        let mean = c.mean().expect("mean")[0];
+        assert!((mean - 0.8 * y).abs() < 0.02, "{mean}");
+        // Compare densities: the kernel smoothing inflates the variance by ~h_z^2 + 0.64 h_y^2.
+        let hy = k.bandwidth()[0];
+        let hz = k.bandwidth()[1];
+        let var = 0.36 + hz * hz + 0.64 * hy * hy;
+        for z in [0.0, 0.4, 0.8] {
+            let got = c.log_density(&[z]).expect("ld")[0];
+            let want = -0.5 * (z - 0.8 * y) * (z - 0.8 * y) / var - 0.5 * (LN_2PI + var.ln());
+            assert!((got - want).abs() < 0.03, "z={z}: {got} vs {want}");
+        }
+        let s = c.sample(20_000, 7).expect("sample");
+        let sm = s.iter().sum::<f64>() / s.len() as f64;
+        let sv = s.iter().map(|v| (v - sm) * (v - sm)).sum::<f64>() / s.len() as f64;
+        assert!((sm - 0.8 * y).abs() < 0.02, "{sm}");
+        assert!((sv - (0.36 + hz * hz)).abs() < 0.04, "{sv}");
+    }
+
+    #[test]
+    fn empty_conditional_and_nearest_fallback() {
+        let rows = [0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0];
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Fixed(vec![0.1, 0.1])).expect("kde");
+        let c = k
+            .conditional(&[100.0], &[0], 4.0, Fallback::Empty)
+            .expect("cond");
+        assert!(c.is_empty() && c.is_empty_match());
+        assert_eq!(c.log_density(&[0.0]).expect("ld")[0], f64::NEG_INFINITY);
+        assert_eq!(c.sample(3, 0), Err(KdeError::EmptyConditional));
+        assert_eq!(c.mean(), Err(KdeError::EmptyConditional));
+        let c = k
+            .conditional(&[100.0], &[0], 4.0, Fallback::Nearest(2))
+            .expect("cond");
+        assert!(!c.is_empty() && c.is_empty_match() && c.fallback_used());
+        assert_eq!(c.indices(), &[3, 2]);
+        let w = c.weights();
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        // d differ by (970^2 - 980^2) / 1 ... the closer sample dominates completely.
+        assert!(w[0] > 0.999_999);
+        assert!(c.log_density(&[3.0]).expect("ld")[0].is_finite());
+    }
+
+    #[test]
+    fn argument_errors() {
+        assert_eq!(
+            KernelDensity::new(&[], 2, BandwidthRule::Silverman),
+            Err(KdeError::EmptySamples)
+        );
+        assert!(matches!(
+            KernelDensity::new(&[1.0, 2.0, 3.0], 2, BandwidthRule::Silverman),
+            Err(KdeError::LenMismatch { .. })
+        ));
+        let k =
+            KernelDensity::new(&[0.0, 1.0, 2.0, 3.0], 2, BandwidthRule::Silverman).expect("kde");
+        assert_eq!(
+            k.conditional(&[0.0], &[0], 0.0, Fallback::Empty),
+            Err(KdeError::BadDMax(0.0))
+        );
+        assert!(matches!(
+            k.conditional(&[0.0], &[2], 1.0, Fallback::Empty),
+            Err(KdeError::DimOutOfRange { .. })
+        ));
+        assert!(matches!(
+            k.conditional(&[0.0, 0.0], &[0, 1], 1.0, Fallback::Empty),
+            Err(KdeError::NoFreeDims { .. })
+        ));
+        assert!(matches!(
+            KernelDensity::new(&[0.0], 1, BandwidthRule::Fixed(vec![0.0])),
+            Err(KdeError::BadBandwidth { .. })
+        ));
+    }
+
+    #[test]
+    fn blocked_scan_matches_brute_force_and_threads() {
+        // Large enough for the parallel path (> BLOCKS_PER_TASK blocks) and a ragged last block.
+        let n = 3 * BLOCK * BLOCKS_PER_TASK + 77;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let rows: Vec<f64> = (0..n * 7).map(|_| standard_normal(&mut rng)).collect();
+        let k = KernelDensity::new(&rows, 7, BandwidthRule::Silverman).expect("kde");
+        let dims = [4, 0, 2, 5, 1];
+        let y = [0.3, -0.2, 0.1, 0.0, 0.5];
+        let d = k.sq_mahalanobis(&y, &dims).expect("d");
+        for d_max in [0.5, 5.0, 30.0] {
+            let want: Vec<usize> = (0..n).filter(|&i| d[i] <= d_max).collect();
+            let run = |threads: usize| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("pool")
+                    .install(|| k.conditional(&y, &dims, d_max, Fallback::Empty))
+                    .expect("cond")
+            };
+            let c1 = run(1);
+            assert_eq!(c1.indices(), want.as_slice());
+            assert_eq!(c1, run(2));
+            for (&i, &di) in c1.indices().iter().zip(c1.sq_distances()) {
+                assert_eq!(di.to_bits(), d[i].to_bits());
+            }
+        }
+    }
+
+    #[test]
+    fn cap_keeps_the_closest_samples() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let rows: Vec<f64> = (0..3 * 2000).map(|_| standard_normal(&mut rng)).collect();
+        let k = KernelDensity::new(&rows, 3, BandwidthRule::Silverman).expect("kde");
+        let full = k
+            .conditional(&[0.1], &[0], 4.0, Fallback::Empty)
+            .expect("cond");
+        let c = k
+            .conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(100))
+            .expect("cond");
+        assert!(full.len() > 100 && c.len() == 100 && c.n_within() == full.len());
+        assert!(c.indices().windows(2).all(|w| w[0] < w[1]));
+        let kept_max = c.sq_distances().iter().copied().fold(0.0, f64::max);
+        let dropped_min = full
+            .indices()
+            .iter()
+            .zip(full.sq_distances())
+            .filter(|(i, _)| !c.indices().contains(i))
+            .map(|(_, d)| *d)
+            .fold(f64::INFINITY, f64::min);
+        assert!(kept_max <= dropped_min);
+        // dropped mass = the weight the full conditional gives the samples that were left out.
+        let w_kept: f64 = full
+            .indices()
+            .iter()
+            .zip(full.weights())
+            .filter(|(i, _)| c.indices().contains(i))
+            .map(|(_, w)| w)
+            .sum();
+        assert!((c.dropped_mass() - (1.0 - w_kept)).abs() < 1e-12);
+        assert!((c.weights().iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        let same = k
+            .conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(10 * full.len()))
+            .expect("cond");
+        assert_eq!(same, full);
+        assert_eq!(
+            k.conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(0)),
+            Err(KdeError::BadMaxSamples)
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn capped_weights_sum_to_one(
+            rows in prop::collection::vec(-5.0f64..5.0, 6..300),
+            y in -5.0f64..5.0,
+            cap in 1usize..20,
+        ) {
+            let n = rows.len() / 2 * 2;
+            let k = KernelDensity::new(&rows[..n], 2, BandwidthRule::Silverman).expect("kde");
+            let c = k
+                .conditional_capped(&[y], &[0], 50.0, Fallback::Nearest(3), Some(cap))
+                .expect("cond");
+            prop_assert!(!c.is_empty() && c.len() <= cap.max(3));
+            prop_assert!((c.weights().iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            prop_assert!((0.0..=1.0).contains(&c.dropped_mass()));
+        }
+
+        #[test]
+        fn kde_integrates_to_one_1d(
+            pts in prop::collection::vec(-3.0f64..3.0, 2..40),
+        ) {
+            let k = KernelDensity::new(&pts, 1, BandwidthRule::Scott).expect("kde");
+            let h = k.bandwidth()[0];
+            // The grid below resolves kernels down to h = 0.01 (30 points per h).
+            prop_assume!(h > 0.01);
+            let (lo, hi) = (-3.0 - 10.0 * h, 3.0 + 10.0 * h);
+            let m = 20_000;
+            let step = (hi - lo) / m as f64;
+            let grid: Vec<f64> = (0..=m).map(|i| lo + step * i as f64).collect();
+            let ld = k.log_density(&grid).expect("ld");
+            let integral: f64 = ld.iter().map(|v| v.exp()).sum::<f64>() * step;
+            prop_assert!((integral - 1.0).abs() < 1e-6, "{}", integral);
+        }
+
+        #[test]
+        fn conditional_weights_sum_to_one(
+            rows in prop::collection::vec(-5.0f64..5.0, 3..60),
+            y in -5.0f64..5.0,
+            d_max in 0.5f64..100.0,
+        ) {
+            let n = rows.len() / 3 * 3;
+            let k = KernelDensity::new(&rows[..n], 3, BandwidthRule::Silverman).expect("kde");
+            let c = k.conditional(&[y], &[1], d_max, Fallback::Nearest(3)).expect("cond");
+            prop_assert!(!c.is_empty());
+            let s: f64 = c.weights().iter().sum();
+            prop_assert!((s - 1.0).abs() < 1e-12);
+            prop_assert!(c.sq_distances().iter().all(|d| c.fallback_used() || *d <= d_max));
+            prop_assert!(c.log_density(&[0.0, 0.0]).expect("ld")[0].is_finite());
+        }
+    }
+}

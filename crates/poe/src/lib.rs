@@ -1,1 +1,961 @@
-//! poe (placeholder until filled by the core work).
+//! Product of experts over rigid-body motions (Kopicki et al., eq. 5).
+//!
+//! An [`Expert`] is a kernel density over joint vectors `[y, z]`: `y` its conditioning vector and
+//! `z` the object's motion `[tx, ty, tz, rx, ry, rz]` expressed in the expert's own frame. Given
+//! every expert's `y_e` and the frame offset `L_e`, [`ProductOfExperts::predict`] finds the motion
+//! `x` in the common frame that maximises
+//!
+//! `score(x) = sum_e log p_e(log(L_e^-1 exp(x) L_e) | y_e)`
+//!
+//! with differential evolution. The population is seeded by sampling each expert's conditional
+//! and mapping the draws back to the common frame (`x = log(L_e exp(z) L_e^-1)`), and the box
+//! bounds come from the selected samples (mapped the same way) plus a margin of a few bandwidths.
+//!
+//! The score is the hot loop (popsize x generations x experts x selected samples), so each
+//! expert's selected samples are stored as contiguous columns pre-divided by the bandwidth,
+//! sorted by decreasing weight, and summed in vectorisable blocks with a libm-free `exp`; once
+//! the weights alone fall [`KERNEL_CUTOFF`] nats below the running maximum the scan stops. The
+//! cost of a step is then proportional to the selected samples, which
+//! [`PredictOptions::max_samples`] bounds (the closest samples in the conditioning space).
+
+use de_opt::{DeError, DeOptions, Mutation, Strategy};
+use kde::{Conditional, Fallback, KdeError, KernelDensity};
+use nalgebra::Isometry3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use se3::{FrameOffset, Motion};
+use std::f64::consts::PI;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Dimension of a motion.
+pub const MOTION_DIM: usize = 6;
+
+/// Log-space cutoff of the kernel sum: once the largest remaining weight is more than 36 nats
+/// below the largest term so far, every remaining term is below `exp(-36) ~ 2e-16` of it, under
+/// f64 resolution, so stopping changes the log score by at most `M * 2e-16` (`M` selected
+/// samples).
+pub const KERNEL_CUTOFF: f64 = 36.0;
+
+/// Default absolute tolerance on the standard deviation of the population's log scores: 0.01 nats
+/// is a 1% density difference, a fraction of a bandwidth from the mode.
+pub const DEFAULT_TOL: f64 = 1e-2;
+
+/// Default cap on each expert's conditional ([`PredictOptions::max_samples`]): the 1024 samples
+/// closest to `y_e` in Mahalanobis distance. The bandwidth of a 24-D rule of thumb shrinks only as
+/// `N^(-1/28)`, so without a cap the selected set, and the cost of every score, grows linearly
+/// with N. On the benchmark's synthetic data (docs/benchmarks.md) the capped prediction is as
+/// accurate as the uncapped one at N = 10,000 and more accurate at 100,000 (its conditional is
+/// more local), at a bounded cost.
+pub const DEFAULT_MAX_SAMPLES: usize = 1024;
+
+/// Default margin of the search box beyond the selected samples, in bandwidths.
+pub const DEFAULT_BOUNDS_MARGIN: f64 = 3.0;
+
+/// Default separation of distinct modes, in bandwidths (scaled Euclidean distance).
+pub const DEFAULT_MODE_SEPARATION: f64 = 3.0;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Errors of the product of experts.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PoeError {
+    #[error("experts: expected at least one expert, got none")]
+    NoExperts,
+    #[error("cond_dims[{expert}]: {msg}")]
+    BadCondDims { expert: usize, msg: String },
+    #[error("{what}: expected {expected} entries (one per expert), got {got}")]
+    CountMismatch {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("expert {expert}: {source}")]
+    Kde { expert: usize, source: KdeError },
+    #[error("expert {expert} has an empty conditional (no sample within d_max) and fallback is \"error\"")]
+    EmptyConditional { expert: usize },
+    #[error(
+        "every expert has an empty conditional (no sample within d_max) and fallback is \"skip\""
+    )]
+    AllExpertsEmpty,
+    #[error("{0}")]
+    Option(String),
+    #[error(transparent)]
+    De(#[from] DeError),
+}
+
+/// What an expert does when no sample lies within `d_max`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EmptyPolicy {
+    /// Use its `k` nearest samples (see [`kde::Fallback::Nearest`]).
+    Nearest(usize),
+    /// The expert contributes nothing to the score.
+    Skip,
+    /// Fail with [`PoeError::EmptyConditional`].
+    Error,
+}
+
+/// The conditionals' `d_max` (eq. 11): one value for every expert, or one per expert (experts
+/// with more conditioning dimensions have larger typical distances, so callers often scale it by
+/// each expert's dimension).
+#[derive(Debug, Clone, PartialEq)]
+pub enum DMax {
+    All(f64),
+    PerExpert(Vec<f64>),
+}
+
+impl DMax {
+    /// The value for expert `e` (the last value for out-of-range `e`; [`DMax::check`] first).
+    pub fn get(&self, e: usize) -> f64 {
+        match self {
+            Self::All(v) => *v,
+            Self::PerExpert(v) => v.get(e).or(v.last()).copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    /// Checks the count (`n_experts` values for `PerExpert`) and that every value is positive
+    /// and finite.
+    ///
+    /// # Errors
+    /// [`PoeError::CountMismatch`] or [`PoeError::Option`] naming `d_max`.
+    pub fn check(&self, n_experts: usize) -> Result<(), PoeError> {
+        let vals: &[f64] = match self {
+            Self::All(v) => std::slice::from_ref(v),
+            Self::PerExpert(v) => {
+                if v.len() != n_experts {
+                    return Err(PoeError::CountMismatch {
+                        what: "d_max",
+                        expected: n_experts,
+                        got: v.len(),
+                    });
+                }
+                v
+            }
+        };
+        match vals.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+            Some(i) => Err(PoeError::Option(format!(
+                "d_max: expected positive finite numbers, got {} for expert {i}",
+                vals[i]
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
+impl From<f64> for DMax {
+    fn from(v: f64) -> Self {
+        Self::All(v)
+    }
+}
+
+/// How each expert's conditional is built for one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CondOptions {
+    pub d_max: DMax,
+    pub fallback: EmptyPolicy,
+    /// Keep at most this many samples per conditional, the closest ones
+    /// (see [`kde::KernelDensity::conditional_capped`]); `None` keeps all within `d_max`.
+    pub max_samples: Option<usize>,
+}
+
+impl Default for CondOptions {
+    fn default() -> Self {
+        Self {
+            d_max: DMax::All(kde::DEFAULT_D_MAX),
+            fallback: EmptyPolicy::Nearest(kde::DEFAULT_K_NEAREST),
+            max_samples: Some(DEFAULT_MAX_SAMPLES),
+        }
+    }
+}
+
+/// Options of [`ProductOfExperts::predict`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictOptions {
+    pub seed: u64,
+    pub popsize: usize,
+    pub max_generations: usize,
+    /// Absolute tolerance on the std of the population's log scores.
+    pub tol: f64,
+    pub n_modes: usize,
+    pub d_max: DMax,
+    pub fallback: EmptyPolicy,
+    /// See [`CondOptions::max_samples`].
+    pub max_samples: Option<usize>,
+    pub strategy: Strategy,
+    pub mutation: Mutation,
+    pub recombination: f64,
+    /// Margin of the search box beyond the selected samples, in bandwidths.
+    pub bounds_margin: f64,
+    /// Minimum scaled distance between reported modes, in bandwidths.
+    pub mode_separation: f64,
+}
+
+impl PredictOptions {
+    /// The conditional part of the options.
+    pub fn cond(&self) -> CondOptions {
+        CondOptions {
+            d_max: self.d_max.clone(),
+            fallback: self.fallback,
+            max_samples: self.max_samples,
+        }
+    }
+}
+
+impl Default for PredictOptions {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            popsize: 90,
+            max_generations: 100,
+            tol: DEFAULT_TOL,
+            n_modes: 1,
+            d_max: DMax::All(kde::DEFAULT_D_MAX),
+            fallback: EmptyPolicy::Nearest(kde::DEFAULT_K_NEAREST),
+            max_samples: Some(DEFAULT_MAX_SAMPLES),
+            strategy: Strategy::Rand1Bin,
+            mutation: Mutation::Dither(0.5, 1.0),
+            recombination: 0.7,
+            bounds_margin: DEFAULT_BOUNDS_MARGIN,
+            mode_separation: DEFAULT_MODE_SEPARATION,
+        }
+    }
+}
+
+/// One expert: a joint density and which of its columns are the conditioning vector `y`; the
+/// other six, in increasing order, are the motion `z` in the expert's frame.
+#[derive(Debug, Clone)]
+pub struct Expert {
+    kde: Arc<KernelDensity>,
+    cond_dims: Vec<usize>,
+}
+
+impl Expert {
+    /// # Errors
+    /// [`PoeError::BadCondDims`] if the dims are out of range, repeated, or leave other than six
+    /// free dimensions (`expert` is set to 0; [`ProductOfExperts::new`] sets the index).
+    pub fn new(kde: Arc<KernelDensity>, cond_dims: Vec<usize>) -> Result<Self, PoeError> {
+        let d = kde.dim();
+        let bad = |msg: String| PoeError::BadCondDims { expert: 0, msg };
+        let mut seen = vec![false; d];
+        for &c in &cond_dims {
+            if c >= d {
+                return Err(bad(format!("expected indices in 0..{d}, got {c}")));
+            }
+            if seen[c] {
+                return Err(bad(format!("expected distinct indices, got {c} twice")));
+            }
+            seen[c] = true;
+        }
+        if d - cond_dims.len() != MOTION_DIM {
+            return Err(bad(format!(
+                "expected {} conditioning dims so that 6 motion dims remain (KDE has {d} dims), got {}",
+                d.saturating_sub(MOTION_DIM),
+                cond_dims.len()
+            )));
+        }
+        Ok(Self { kde, cond_dims })
+    }
+
+    pub fn kde(&self) -> &KernelDensity {
+        &self.kde
+    }
+
+    pub fn cond_dims(&self) -> &[usize] {
+        &self.cond_dims
+    }
+}
+
+/// Kernels per block of the score's inner loop: their terms (1 KiB) stay in L1 and the block's
+/// loops vectorise.
+const SCORE_BLOCK: usize = 128;
+
+/// `exp(x)` for `x <= 0` (clamped below at -708, where `exp` leaves the normal range), without a
+/// libm call so that the kernel loop vectorises. Range reduction `x = k ln 2 + r`, `|r| <= ln2 / 2`,
+/// then a degree-11 Taylor polynomial (truncation error `|r|^12 / 12! < 7e-15`); the relative
+/// error is below 1e-14 (tested), far below the 1e-9 the tests hold the densities to.
+#[inline(always)]
+pub fn exp_nonpositive(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding it rounds to an integer
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let x = x.clamp(-708.0, 0.0);
+    let t = x * LOG2E + MAGIC;
+    let k = t - MAGIC;
+    let n = t.to_bits().wrapping_sub(MAGIC.to_bits()) as i64;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let mut p = 1.0 / 39_916_800.0;
+    for c in [
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    p * f64::from_bits(((n + 1023) as u64) << 52)
+}
+
+/// Independent accumulators of the blocked reductions. A float sum in one accumulator is a
+/// serial dependency chain that the compiler must not reorder (and so cannot vectorise); fixed
+/// lanes are summed in a fixed order, so the result stays identical on every run.
+const LANES: usize = 8;
+
+/// Largest value of `t` (`-inf` for an empty slice).
+#[inline(always)]
+fn lanes_max(t: &[f64]) -> f64 {
+    let mut mx = [f64::NEG_INFINITY; LANES];
+    let mut chunks = t.chunks_exact(LANES);
+    for c in &mut chunks {
+        for k in 0..LANES {
+            mx[k] = if c[k] > mx[k] { c[k] } else { mx[k] };
+        }
+    }
+    let mut out = f64::NEG_INFINITY;
+    for &v in mx.iter().chain(chunks.remainder()) {
+        out = if v > out { v } else { out };
+    }
+    out
+}
+
+/// `sum_k exp(t_k - m)` for `t_k <= m`.
+#[inline(always)]
+fn lanes_exp_sum(t: &[f64], m: f64) -> f64 {
+    let mut acc = [0.0f64; LANES];
+    let mut chunks = t.chunks_exact(LANES);
+    for c in &mut chunks {
+        for k in 0..LANES {
+            acc[k] += exp_nonpositive(c[k] - m);
+        }
+    }
+    let mut tail = 0.0;
+    for &v in chunks.remainder() {
+        tail += exp_nonpositive(v - m);
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// Precomputed per-expert data for the score's inner loop.
+#[derive(Debug, Clone)]
+struct ExpertScorer {
+    offset: FrameOffset,
+    /// Selected samples divided by the bandwidth, one column per motion dimension (struct of
+    /// arrays), sorted by decreasing log weight.
+    cols: [Vec<f64>; MOTION_DIM],
+    log_w: Vec<f64>,
+    inv_h: [f64; MOTION_DIM],
+    norm: f64,
+}
+
+impl ExpertScorer {
+    fn new(cond: &Conditional, l: &Isometry3<f64>) -> Self {
+        let mut order: Vec<usize> = (0..cond.len()).collect();
+        let lw = cond.log_weights();
+        order.sort_by(|a, b| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b)));
+        let s = cond.samples();
+        let h = cond.bandwidth();
+        let mut inv_h = [0.0; MOTION_DIM];
+        for (a, b) in inv_h.iter_mut().zip(h) {
+            *a = 1.0 / b;
+        }
+        let cols = std::array::from_fn(|j| {
+            order
+                .iter()
+                .map(|&i| s[i * MOTION_DIM + j] * inv_h[j])
+                .collect()
+        });
+        Self {
+            offset: FrameOffset::new(l),
+            cols,
+            log_w: order.iter().map(|&i| lw[i]).collect(),
+            inv_h,
+            norm: -h.iter().map(|v| v.ln()).sum::<f64>() - 0.5 * MOTION_DIM as f64 * LN_2PI,
+        }
+    }
+
+    /// `log p_e(log(L^-1 exp(x) L) | y_e)`.
+    ///
+    /// Blocks of [`SCORE_BLOCK`] kernels: the terms `log w_i - q_i / 2` of a block are computed
+    /// into a stack buffer, the running maximum is updated once per block, and the block's
+    /// `exp`s are summed with [`exp_nonpositive`]. Weights decrease along the samples, so once a
+    /// block's largest weight is [`KERNEL_CUTOFF`] nats below the running maximum no later kernel
+    /// can matter and the scan stops. No allocation; the order of the sums is fixed, so the
+    /// result does not depend on the thread that computes it.
+    fn score(&self, x: &Motion) -> f64 {
+        let z = self.offset.express_motion(x);
+        let zs: [f64; MOTION_DIM] = std::array::from_fn(|j| z[j] * self.inv_h[j]);
+        #[cfg(target_arch = "x86_64")]
+        if simd::has_avx2() {
+            return simd::log_kernel_sum_avx2(self, &zs) + self.norm;
+        }
+        self.log_kernel_sum(&zs) + self.norm
+    }
+
+    /// `log sum_i exp(log w_i - |zs - Z_i / h|^2 / 2)` for the scaled query `zs`.
+    #[inline(always)]
+    fn log_kernel_sum(&self, zs: &[f64; MOTION_DIM]) -> f64 {
+        let mut m = f64::NEG_INFINITY;
+        let mut s = 0.0;
+        let mut buf = [0.0f64; SCORE_BLOCK];
+        let n = self.log_w.len();
+        let mut start = 0;
+        while start < n {
+            let end = (start + SCORE_BLOCK).min(n);
+            if self.log_w[start] < m - KERNEL_CUTOFF {
+                break; // weights only decrease from here
+            }
+            let t = &mut buf[..end - start];
+            t.copy_from_slice(&self.log_w[start..end]);
+            for (col, &zj) in self.cols.iter().zip(zs) {
+                for (tk, &c) in t.iter_mut().zip(&col[start..end]) {
+                    let u = zj - c;
+                    *tk -= 0.5 * u * u;
+                }
+            }
+            let bm = lanes_max(t);
+            if bm > m {
+                if m > f64::NEG_INFINITY {
+                    s *= exp_nonpositive(m - bm);
+                }
+                m = bm;
+            }
+            s += lanes_exp_sum(t, m);
+            start = end;
+        }
+        m + s.ln()
+    }
+}
+
+/// The kernel sum compiled for AVX2 / AVX-512 (4- / 8-wide f64) and chosen at run time. The
+/// instructions are the same IEEE operations in the same order as the portable path (no FMA
+/// contraction), so every path gives bit-identical scores; only the speed differs.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod simd {
+    use super::{ExpertScorer, MOTION_DIM};
+
+    /// True when the CPU has AVX2 (the check is cached by the standard library).
+    #[inline]
+    pub(super) fn has_avx2() -> bool {
+        std::is_x86_feature_detected!("avx2")
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn sum_avx2(s: &ExpertScorer, zs: &[f64; MOTION_DIM]) -> f64 {
+        s.log_kernel_sum(zs)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn sum_avx512(s: &ExpertScorer, zs: &[f64; MOTION_DIM]) -> f64 {
+        s.log_kernel_sum(zs)
+    }
+
+    /// [`ExpertScorer::log_kernel_sum`] with AVX-512F or AVX2 enabled; call only when
+    /// [`has_avx2`] is true.
+    pub(super) fn log_kernel_sum_avx2(s: &ExpertScorer, zs: &[f64; MOTION_DIM]) -> f64 {
+        debug_assert!(has_avx2());
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: a `target_feature` function only requires that the CPU has the feature,
+            // checked on the line above.
+            return unsafe { sum_avx512(s, zs) };
+        }
+        // SAFETY: as above; every caller checks `has_avx2()` first.
+        unsafe { sum_avx2(s, zs) }
+    }
+}
+
+/// The experts' conditionals for one prediction step, ready to score hypotheses.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    conds: Vec<Option<Conditional>>,
+    offsets: Vec<Isometry3<f64>>,
+    scorers: Vec<ExpertScorer>,
+    empty: Vec<bool>,
+    n_selected: Vec<usize>,
+    n_within: Vec<usize>,
+    dropped_mass: Vec<f64>,
+}
+
+impl Prepared {
+    /// Sum of the contributing experts' conditional log densities at `x` (common frame).
+    pub fn score(&self, x: &Motion) -> f64 {
+        self.scorers.iter().map(|s| s.score(x)).sum()
+    }
+
+    /// Which experts had no sample within `d_max`.
+    pub fn empty(&self) -> &[bool] {
+        &self.empty
+    }
+
+    /// How many samples each expert's conditional holds (0 for a skipped expert).
+    pub fn n_selected(&self) -> &[usize] {
+        &self.n_selected
+    }
+}
+
+/// The result of [`ProductOfExperts::predict`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// The best motion in the common frame.
+    pub motion: Motion,
+    /// Its log score (sum of the experts' conditional log densities).
+    pub log_score: f64,
+    pub nfev: usize,
+    pub nit: usize,
+    pub converged: bool,
+    /// Up to `n_modes` distinct local maxima, best first (`modes[0] == motion`).
+    pub modes: Vec<Motion>,
+    pub mode_scores: Vec<f64>,
+    pub empty: Vec<bool>,
+    pub n_selected: Vec<usize>,
+    /// Per expert: samples within `d_max` before a `max_samples` cap (0 for a skipped expert).
+    pub n_within: Vec<usize>,
+    /// Per expert: fraction of the uncapped conditional weight a `max_samples` cap left out.
+    pub dropped_mass: Vec<f64>,
+    /// The search box, (low, high) per motion dimension.
+    pub bounds: Vec<(f64, f64)>,
+}
+
+/// Wall-clock time of the parts of one [`ProductOfExperts::predict_timed`] call, in seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Timings {
+    /// Building the conditionals, seeds and bounds.
+    pub conditional_s: f64,
+    /// Differential evolution.
+    pub optimise_s: f64,
+}
+
+/// A product of experts.
+#[derive(Debug, Clone)]
+pub struct ProductOfExperts {
+    experts: Vec<Expert>,
+}
+
+impl ProductOfExperts {
+    /// # Errors
+    /// [`PoeError::NoExperts`].
+    pub fn new(experts: Vec<Expert>) -> Result<Self, PoeError> {
+        if experts.is_empty() {
+            return Err(PoeError::NoExperts);
+        }
+        Ok(Self { experts })
+    }
+
+    /// Builds the experts from densities and conditioning dims.
+    ///
+    /// # Errors
+    /// [`PoeError::NoExperts`], [`PoeError::CountMismatch`], [`PoeError::BadCondDims`].
+    pub fn from_parts(
+        kdes: Vec<Arc<KernelDensity>>,
+        cond_dims: Vec<Vec<usize>>,
+    ) -> Result<Self, PoeError> {
+        if kdes.len() != cond_dims.len() {
+            return Err(PoeError::CountMismatch {
+                what: "cond_dims",
+                expected: kdes.len(),
+                got: cond_dims.len(),
+            });
+        }
+        let experts = kdes
+            .into_iter()
+            .zip(cond_dims)
+            .enumerate()
+            .map(|(e, (k, c))| {
+                Expert::new(k, c).map_err(|err| match err {
+                    PoeError::BadCondDims { msg, .. } => PoeError::BadCondDims { expert: e, msg },
+                    other => other,
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Self::new(experts)
+    }
+
+    pub fn experts(&self) -> &[Expert] {
+        &self.experts
+    }
+
+    /// Computes every expert's conditional for one step.
+    ///
+    /// # Errors
+    /// [`PoeError::CountMismatch`], [`PoeError::Kde`], [`PoeError::EmptyConditional`] (policy
+    /// `Error`), [`PoeError::AllExpertsEmpty`] (policy `Skip`, every expert empty).
+    pub fn prepare(
+        &self,
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        cond: &CondOptions,
+    ) -> Result<Prepared, PoeError> {
+        let fallback = cond.fallback;
+        let e = self.experts.len();
+        for (what, got) in [("ys", ys.len()), ("offsets", offsets.len())] {
+            if got != e {
+                return Err(PoeError::CountMismatch {
+                    what,
+                    expected: e,
+                    got,
+                });
+            }
+        }
+        cond.d_max.check(e)?;
+        if cond.max_samples == Some(0) {
+            return Err(PoeError::Option(
+                "max_samples: expected at least 1, got 0".into(),
+            ));
+        }
+        let kfb = match fallback {
+            EmptyPolicy::Nearest(k) => Fallback::Nearest(k),
+            EmptyPolicy::Skip | EmptyPolicy::Error => Fallback::Empty,
+        };
+        let mut conds = Vec::with_capacity(e);
+        let mut empty = Vec::with_capacity(e);
+        let mut n_selected = Vec::with_capacity(e);
+        let mut n_within = Vec::with_capacity(e);
+        let mut dropped_mass = Vec::with_capacity(e);
+        let mut scorers = Vec::new();
+        for (i, ((ex, y), l)) in self.experts.iter().zip(ys).zip(offsets).enumerate() {
+            let c = ex
+                .kde
+                .conditional_capped(y, &ex.cond_dims, cond.d_max.get(i), kfb, cond.max_samples)
+                .map_err(|source| PoeError::Kde { expert: i, source })?;
+            empty.push(c.is_empty_match());
+            n_within.push(c.n_within());
+            dropped_mass.push(c.dropped_mass());
+            if c.is_empty() {
+                if fallback == EmptyPolicy::Error {
+                    return Err(PoeError::EmptyConditional { expert: i });
+                }
+                n_selected.push(0);
+                conds.push(None);
+                continue;
+            }
+            n_selected.push(c.len());
+            scorers.push(ExpertScorer::new(&c, l));
+            conds.push(Some(c));
+        }
+        if scorers.is_empty() {
+            return Err(PoeError::AllExpertsEmpty);
+        }
+        Ok(Prepared {
+            conds,
+            offsets: offsets.to_vec(),
+            scorers,
+            empty,
+            n_selected,
+            n_within,
+            dropped_mass,
+        })
+    }
+
+    /// Log scores of the hypotheses `xs` (common frame), one per motion.
+    ///
+    /// # Errors
+    /// As [`ProductOfExperts::prepare`].
+    pub fn log_score(
+        &self,
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        xs: &[Motion],
+        cond: &CondOptions,
+    ) -> Result<Vec<f64>, PoeError> {
+        let p = self.prepare(ys, offsets, cond)?;
+        Ok(xs.par_iter().map(|x| p.score(x)).collect())
+    }
+
+    /// Predicts the motion maximising the product of the experts' conditionals.
+    ///
+    /// # Errors
+    /// As [`ProductOfExperts::prepare`]; [`PoeError::Option`] for bad options; [`PoeError::De`].
+    pub fn predict(
+        &self,
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        opts: &PredictOptions,
+    ) -> Result<Prediction, PoeError> {
+        self.predict_timed(ys, offsets, opts).map(|(p, _)| p)
+    }
+
+    /// As [`ProductOfExperts::predict`], also returning where the time went.
+    ///
+    /// # Errors
+    /// As [`ProductOfExperts::predict`].
+    pub fn predict_timed(
+        &self,
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        opts: &PredictOptions,
+    ) -> Result<(Prediction, Timings), PoeError> {
+        let t0 = Instant::now();
+        if opts.n_modes == 0 {
+            return Err(PoeError::Option(
+                "n_modes: expected at least 1, got 0".into(),
+            ));
+        }
+        for (name, v) in [
+            ("bounds_margin", opts.bounds_margin),
+            ("mode_separation", opts.mode_separation),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(PoeError::Option(format!(
+                    "{name}: expected a finite number >= 0, got {v}"
+                )));
+            }
+        }
+        let prep = self.prepare(ys, offsets, &opts.cond())?;
+
+        // Per-group scale: the largest bandwidth over contributing experts, translation and
+        // rotation separately (frames rotate the axes within a group, never across).
+        let mut scale = [0.0f64; MOTION_DIM];
+        for c in prep.conds.iter().flatten() {
+            let h = c.bandwidth();
+            let ht = h[..3].iter().copied().fold(0.0, f64::max);
+            let hr = h[3..].iter().copied().fold(0.0, f64::max);
+            for j in 0..3 {
+                scale[j] = scale[j].max(ht);
+                scale[j + 3] = scale[j + 3].max(hr);
+            }
+        }
+
+        // Seeds and bounds from the selected samples, mapped to the common frame.
+        let active: Vec<usize> = (0..prep.conds.len())
+            .filter(|&i| prep.conds[i].is_some())
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        let mut lo = [f64::INFINITY; MOTION_DIM];
+        let mut hi = [f64::NEG_INFINITY; MOTION_DIM];
+        let mut seeds: Vec<f64> = Vec::with_capacity(opts.popsize * MOTION_DIM);
+        let per = opts.popsize / active.len();
+        let extra = opts.popsize % active.len();
+        for (k, &i) in active.iter().enumerate() {
+            let Some(c) = &prep.conds[i] else { continue };
+            let back = FrameOffset::new(&prep.offsets[i].inverse());
+            let to_common = |z: &[f64]| {
+                let mut m = [0.0; MOTION_DIM];
+                m.copy_from_slice(z);
+                back.express_motion(&m)
+            };
+            for z in c.samples().chunks_exact(MOTION_DIM) {
+                let x = to_common(z);
+                for j in 0..MOTION_DIM {
+                    lo[j] = lo[j].min(x[j]);
+                    hi[j] = hi[j].max(x[j]);
+                }
+            }
+            let n = per + usize::from(k < extra);
+            if n == 0 {
+                continue;
+            }
+            // The heaviest sample itself, then draws from the conditional.
+            let lw = c.log_weights();
+            let best = (0..c.len()).fold(0, |b, t| if lw[t] > lw[b] { t } else { b });
+            seeds.extend(to_common(
+                &c.samples()[best * MOTION_DIM..(best + 1) * MOTION_DIM],
+            ));
+            let draws = c
+                .sample_with(n - 1, &mut rng)
+                .map_err(|source| PoeError::Kde { expert: i, source })?;
+            for z in draws.chunks_exact(MOTION_DIM) {
+                seeds.extend(to_common(z));
+            }
+        }
+        let bounds: Vec<(f64, f64)> = (0..MOTION_DIM)
+            .map(|j| {
+                let m = opts.bounds_margin * scale[j];
+                let (mut a, mut b) = (lo[j] - m, hi[j] + m);
+                if j >= 3 {
+                    a = a.max(-PI);
+                    b = b.min(PI);
+                }
+                (a, b.max(a))
+            })
+            .collect();
+
+        let t1 = Instant::now();
+        let de_opts = DeOptions {
+            popsize: opts.popsize,
+            max_generations: opts.max_generations,
+            tol: opts.tol,
+            seed: opts.seed ^ 0x9E37_79B9_7F4A_7C15,
+            strategy: opts.strategy,
+            mutation: opts.mutation,
+            recombination: opts.recombination,
+            init: Some(seeds),
+        };
+        let res = de_opt::minimize(
+            |x: &[f64]| {
+                let mut m = [0.0; MOTION_DIM];
+                m.copy_from_slice(x);
+                -prep.score(&m)
+            },
+            &bounds,
+            &de_opts,
+        )?;
+
+        let t2 = Instant::now();
+        // Distinct modes from the final population and the seeds, best first.
+        let mut cands: Vec<(f64, Motion)> = res
+            .population
+            .chunks_exact(MOTION_DIM)
+            .zip(&res.population_fun)
+            .chain(
+                res.init_population
+                    .chunks_exact(MOTION_DIM)
+                    .zip(&res.init_fun),
+            )
+            .map(|(x, f)| {
+                let mut m = [0.0; MOTION_DIM];
+                m.copy_from_slice(x);
+                (-f, m)
+            })
+            .collect();
+        cands.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let sep2 = opts.mode_separation * opts.mode_separation;
+        let mut modes: Vec<Motion> = Vec::new();
+        let mut mode_scores = Vec::new();
+        for (s, m) in cands {
+            if modes.len() == opts.n_modes {
+                break;
+            }
+            let distinct = modes.iter().all(|o| {
+                let d2: f64 = (0..MOTION_DIM)
+                    .map(|j| ((m[j] - o[j]) / scale[j]).powi(2))
+                    .sum();
+                d2 > sep2
+            });
+            if distinct {
+                modes.push(m);
+                mode_scores.push(s);
+            }
+        }
+        let prediction = Prediction {
+            motion: modes[0],
+            log_score: mode_scores[0],
+            nfev: res.nfev,
+            nit: res.nit,
+            converged: res.converged,
+            modes,
+            mode_scores,
+            empty: prep.empty.clone(),
+            n_selected: prep.n_selected.clone(),
+            n_within: prep.n_within.clone(),
+            dropped_mass: prep.dropped_mass.clone(),
+            bounds,
+        };
+        let timings = Timings {
+            conditional_s: (t1 - t0).as_secs_f64(),
+            optimise_s: (t2 - t1).as_secs_f64(),
+        };
+        Ok((prediction, timings))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kde_from(rows: &[f64], dim: usize) -> Arc<KernelDensity> {
+        Arc::new(KernelDensity::new(rows, dim, kde::BandwidthRule::Silverman).expect("kde"))
+    }
+
+    #[test]
+    fn cond_dims_must_leave_six() {
+        let k = kde_from(&[0.0; 14], 7);
+        assert!(Expert::new(k.clone(), vec![0]).is_ok());
+        assert!(matches!(
+            Expert::new(k.clone(), vec![0, 1]),
+            Err(PoeError::BadCondDims { .. })
+        ));
+        assert!(matches!(
+            ProductOfExperts::from_parts(vec![k.clone()], vec![vec![9]]),
+            Err(PoeError::BadCondDims { expert: 0, .. })
+        ));
+        assert!(matches!(
+            ProductOfExperts::from_parts(vec![], vec![]),
+            Err(PoeError::NoExperts)
+        ));
+    }
+
+    #[test]
+    fn fast_exp_is_accurate() {
+        for i in 0..=200_000 {
+            let x = -745.0 * (i as f64 / 200_000.0).powi(3);
+            let want = x.max(-708.0).exp();
+            let got = exp_nonpositive(x);
+            assert!((got - want).abs() <= 1e-14 * want, "{x}: {got} vs {want}");
+        }
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn simd_path_is_bit_identical() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let rows: Vec<f64> = (0..7 * 3000)
+            .map(|_| kde::standard_normal(&mut rng))
+            .collect();
+        let k = kde_from(&rows, 7);
+        let c = k
+            .conditional(&[0.2], &[0], 20.0, Fallback::Empty)
+            .expect("cond");
+        let s = ExpertScorer::new(&c, &Isometry3::identity());
+        if !simd::has_avx2() {
+            return;
+        }
+        for t in 0..50 {
+            let zs: [f64; MOTION_DIM] =
+                std::array::from_fn(|j| 0.1 * (t as f64 - 25.0) * (j as f64 - 2.0));
+            let a = s.log_kernel_sum(&zs);
+            let b = simd::log_kernel_sum_avx2(&s, &zs);
+            assert_eq!(a.to_bits(), b.to_bits(), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn d_max_checks() {
+        assert!(DMax::All(1.0).check(3).is_ok());
+        assert!(DMax::PerExpert(vec![1.0, 2.0]).check(2).is_ok());
+        assert!(matches!(
+            DMax::PerExpert(vec![1.0]).check(2),
+            Err(PoeError::CountMismatch { what: "d_max", .. })
+        ));
+        for bad in [DMax::All(0.0), DMax::PerExpert(vec![1.0, f64::NAN])] {
+            let e = bad.check(2).expect_err("bad d_max");
+            assert!(e.to_string().starts_with("d_max"), "{e}");
+        }
+        assert_eq!(DMax::PerExpert(vec![1.0, 2.0]).get(1), 2.0);
+        assert_eq!(DMax::from(3.0).get(7), 3.0);
+    }
+
+    #[test]
+    fn scorer_matches_conditional_density() {
+        // 7-D joint with varied data; the fast scorer (cutoff, frame offset) must agree with the
+        // plain conditional log density of the re-expressed motion.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let rows: Vec<f64> = (0..7 * 300)
+            .map(|_| kde::standard_normal(&mut rng) * 0.3)
+            .collect();
+        let k = kde_from(&rows, 7);
+        let c = k
+            .conditional(&[0.1], &[0], 50.0, Fallback::Empty)
+            .expect("cond");
+        let l = se3::exp(&[0.1, -0.2, 0.3, 0.4, -0.5, 0.6]);
+        let s = ExpertScorer::new(&c, &l);
+        for t in 0..20 {
+            let x: Motion = std::array::from_fn(|j| 0.05 * (t as f64) * ((j as f64) - 2.5) / 3.0);
+            let z = se3::express_motion(&x, &l);
+            let want = c.log_density_one(&z);
+            let got = s.score(&x);
+            assert!(
+                (got - want).abs() < 1e-10 * want.abs().max(1.0),
+                "{got} vs {want}"
+            );
+        }
+    }
+}

@@ -1,11 +1,1133 @@
 //! PyO3 bindings for pushrs: argument checks, array conversion, GIL release, error mapping.
-use pyo3::prelude::*;
+//!
+//! Every argument is checked here before Rust computes (shape, NaN/inf, unit quaternions, ...)
+//! and a bad one raises `ValueError` naming it; domain failures raise `PushrsError`. Nothing in
+//! this crate unwraps: a panic would reach Python as `PanicException`.
 
-pyo3::create_exception!(_core, PushrsError, pyo3::exceptions::PyException, "Domain failure inside the pushrs core.");
+use de_opt::{DeError, DeOptions, Mutation, Strategy};
+use kde::{BandwidthRule, Conditional, Fallback, KdeError, KernelDensity};
+use nalgebra::Isometry3;
+use numpy::ndarray::Array2;
+use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArrayLikeDyn, PyUntypedArrayMethods};
+use poe::{CondOptions, DMax, EmptyPolicy, PoeError, PredictOptions, ProductOfExperts};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyString;
+use std::sync::{Arc, Mutex};
+
+pyo3::create_exception!(
+    _core,
+    PushrsError,
+    pyo3::exceptions::PyException,
+    "Domain failure inside the pushrs core."
+);
+
+type AnyArray<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
+
+fn value_err(msg: impl Into<String>) -> PyErr {
+    PyValueError::new_err(msg.into())
+}
+
+/// A checked row-major matrix read from an array argument.
+struct Rows {
+    data: Vec<f64>,
+    rows: usize,
+    cols: usize,
+    one_d: bool,
+}
+
+fn shape_str(shape: &[usize]) -> String {
+    let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
+    }
+}
+
+/// Reads `a` as (N, cols) or, if `allow_1d`, (cols,); `cols = None` accepts any width >= 1.
+fn read_rows(a: &AnyArray, name: &str, cols: Option<usize>, allow_1d: bool) -> PyResult<Rows> {
+    let view = a.as_array();
+    let shape = a.shape().to_vec();
+    let want = match cols {
+        Some(c) if allow_1d => format!("shape (N, {c}) or ({c},)"),
+        Some(c) => format!("shape (N, {c})"),
+        None if allow_1d => "a 1-D or 2-D array".to_string(),
+        None => "a 2-D array".to_string(),
+    };
+    let (rows, width, one_d) = match shape.as_slice() {
+        [n] if allow_1d => (1, *n, true),
+        [r, c] => (*r, *c, false),
+        _ => {
+            return Err(value_err(format!(
+                "{name}: expected {want}, got shape {}",
+                shape_str(&shape)
+            )))
+        }
+    };
+    if cols.is_some_and(|c| c != width) || width == 0 {
+        return Err(value_err(format!(
+            "{name}: expected {want}, got shape {}",
+            shape_str(&shape)
+        )));
+    }
+    let data: Vec<f64> = view.iter().copied().collect();
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(value_err(format!(
+            "{name}: expected finite values, got {} at row {}, column {}",
+            data[i],
+            i / width,
+            i % width
+        )));
+    }
+    Ok(Rows {
+        data,
+        rows,
+        cols: width,
+        one_d,
+    })
+}
+
+fn read_vec(a: &AnyArray, name: &str, len: Option<usize>) -> PyResult<Vec<f64>> {
+    let shape = a.shape().to_vec();
+    let ok = shape.len() == 1 && len.is_none_or(|l| l == shape[0]);
+    if !ok {
+        let want = len.map_or("a 1-D array".to_string(), |l| format!("shape ({l},)"));
+        return Err(value_err(format!(
+            "{name}: expected {want}, got shape {}",
+            shape_str(&shape)
+        )));
+    }
+    let data: Vec<f64> = a.as_array().iter().copied().collect();
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(value_err(format!(
+            "{name}: expected finite values, got {} at index {i}",
+            data[i]
+        )));
+    }
+    Ok(data)
+}
+
+fn to_poses(r: &Rows, name: &str) -> PyResult<Vec<Isometry3<f64>>> {
+    r.data
+        .chunks_exact(7)
+        .enumerate()
+        .map(|(i, p)| {
+            let mut a = [0.0; 7];
+            a.copy_from_slice(p);
+            se3::pose_to_iso(&a).map_err(|e| {
+                if r.one_d {
+                    value_err(format!("{name}: {e}"))
+                } else {
+                    value_err(format!("{name}[{i}]: {e}"))
+                }
+            })
+        })
+        .collect()
+}
+
+fn out_rows<'py>(
+    py: Python<'py>,
+    data: Vec<f64>,
+    cols: usize,
+    one_d: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    if one_d {
+        return Ok(data.into_pyarray(py).into_any());
+    }
+    let rows = data.len() / cols.max(1);
+    let arr = Array2::from_shape_vec((rows, cols), data)
+        .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
+    Ok(arr.into_pyarray(py).into_any())
+}
+
+fn kde_err(e: KdeError) -> PyErr {
+    match e {
+        KdeError::EmptyConditional => PushrsError::new_err(e.to_string()),
+        other => value_err(other.to_string()),
+    }
+}
+
+fn de_err(e: DeError) -> PyErr {
+    match e {
+        DeError::Aborted => PushrsError::new_err(e.to_string()),
+        other => value_err(other.to_string()),
+    }
+}
+
+fn poe_err(e: PoeError) -> PyErr {
+    match e {
+        PoeError::EmptyConditional { .. } | PoeError::AllExpertsEmpty => {
+            PushrsError::new_err(e.to_string())
+        }
+        PoeError::Kde {
+            source: KdeError::EmptyConditional,
+            ..
+        } => PushrsError::new_err(e.to_string()),
+        other => value_err(other.to_string()),
+    }
+}
+
+/// A seed from an int >= 0 or a `numpy.random.Generator` (one 63-bit draw).
+fn read_seed(seed: &Bound<'_, PyAny>) -> PyResult<u64> {
+    if let Ok(s) = seed.extract::<i128>() {
+        return u64::try_from(s)
+            .map_err(|_| value_err(format!("seed: expected an int in [0, 2**64), got {s}")));
+    }
+    if seed.hasattr("integers")? {
+        let v: i64 = seed.call_method1("integers", (0i64, i64::MAX))?.extract()?;
+        return u64::try_from(v).map_err(|_| value_err("seed: generator returned a negative int"));
+    }
+    Err(value_err(format!(
+        "seed: expected an int >= 0 or a numpy.random.Generator, got {}",
+        seed.get_type().name()?
+    )))
+}
+
+fn read_dims(dims: &[i64], name: &str) -> PyResult<Vec<usize>> {
+    dims.iter()
+        .map(|&d| {
+            usize::try_from(d)
+                .map_err(|_| value_err(format!("{name}: expected indices >= 0, got {d}")))
+        })
+        .collect()
+}
+
+fn read_mutation(m: &Bound<'_, PyAny>) -> PyResult<Mutation> {
+    if let Ok(f) = m.extract::<f64>() {
+        return Ok(Mutation::Constant(f));
+    }
+    if let Ok((a, b)) = m.extract::<(f64, f64)>() {
+        return Ok(Mutation::Dither(a, b));
+    }
+    Err(value_err(
+        "mutation: expected a float F or a (min, max) tuple for dither",
+    ))
+}
+
+fn read_strategy(s: &str) -> PyResult<Strategy> {
+    Strategy::parse(s).map_err(|e| value_err(format!("strategy: {e}")))
+}
+
+// ---------------------------------------------------------------------------------------------
+// se3
+
+fn map_motions<F>(
+    py: Python<'_>,
+    v: AnyArray,
+    name: &str,
+    cin: usize,
+    cout: usize,
+    f: F,
+) -> PyResult<Py<PyAny>>
+where
+    F: Fn(&[f64]) -> PyResult<Vec<f64>> + Send + Sync,
+{
+    let r = read_rows(&v, name, Some(cin), true)?;
+    let out = py.detach(|| -> PyResult<Vec<f64>> {
+        let mut out = Vec::with_capacity(r.rows * cout);
+        for row in r.data.chunks_exact(cin) {
+            out.extend(f(row)?);
+        }
+        Ok(out)
+    })?;
+    Ok(out_rows(py, out, cout, r.one_d)?.unbind())
+}
+
+/// Motions (N, 6) [t, rotvec] -> poses (N, 7) [x, y, z, qw, qx, qy, qz].
+#[pyfunction]
+fn se3_exp(py: Python<'_>, v: AnyArray) -> PyResult<Py<PyAny>> {
+    map_motions(py, v, "v", 6, 7, |m| {
+        let mut a = [0.0; 6];
+        a.copy_from_slice(m);
+        Ok(se3::iso_to_pose(&se3::exp(&a)).to_vec())
+    })
+}
+
+/// Poses (N, 7) -> motions (N, 6) with |r| <= pi.
+#[pyfunction]
+fn se3_log(py: Python<'_>, p: AnyArray) -> PyResult<Py<PyAny>> {
+    let r = read_rows(&p, "p", Some(7), true)?;
+    let poses = to_poses(&r, "p")?;
+    let out: Vec<f64> = py.detach(|| poses.iter().flat_map(se3::log).collect());
+    Ok(out_rows(py, out, 6, r.one_d)?.unbind())
+}
+
+/// Pairs rows of two pose arrays, broadcasting a single row.
+fn binary_poses<F>(
+    py: Python<'_>,
+    a: AnyArray,
+    b: AnyArray,
+    names: (&str, &str),
+    f: F,
+) -> PyResult<Py<PyAny>>
+where
+    F: Fn(&Isometry3<f64>, &Isometry3<f64>) -> Isometry3<f64> + Send + Sync,
+{
+    let ra = read_rows(&a, names.0, Some(7), true)?;
+    let rb = read_rows(&b, names.1, Some(7), true)?;
+    if ra.rows != rb.rows && ra.rows != 1 && rb.rows != 1 {
+        return Err(value_err(format!(
+            "{}, {}: expected the same number of rows or one row, got {} and {}",
+            names.0, names.1, ra.rows, rb.rows
+        )));
+    }
+    let pa = to_poses(&ra, names.0)?;
+    let pb = to_poses(&rb, names.1)?;
+    let n = ra.rows.max(rb.rows);
+    let out: Vec<f64> = py.detach(|| {
+        (0..n)
+            .flat_map(|i| {
+                let x = &pa[if pa.len() == 1 { 0 } else { i }];
+                let y = &pb[if pb.len() == 1 { 0 } else { i }];
+                se3::iso_to_pose(&f(x, y))
+            })
+            .collect()
+    });
+    Ok(out_rows(py, out, 7, ra.one_d && rb.one_d)?.unbind())
+}
+
+/// Composition a b of poses (N, 7).
+#[pyfunction]
+fn se3_compose(py: Python<'_>, a: AnyArray, b: AnyArray) -> PyResult<Py<PyAny>> {
+    binary_poses(py, a, b, ("a", "b"), se3::compose)
+}
+
+/// Relative transform a^-1 b of poses (N, 7).
+#[pyfunction]
+fn se3_relative(py: Python<'_>, a: AnyArray, b: AnyArray) -> PyResult<Py<PyAny>> {
+    binary_poses(py, a, b, ("a", "b"), se3::relative)
+}
+
+/// Re-expresses motion poses m in frame l: l^-1 m l.
+#[pyfunction]
+fn se3_express(py: Python<'_>, m: AnyArray, l: AnyArray) -> PyResult<Py<PyAny>> {
+    binary_poses(py, m, l, ("m", "l"), se3::express)
+}
+
+/// Inverse of poses (N, 7).
+#[pyfunction]
+fn se3_inverse(py: Python<'_>, a: AnyArray) -> PyResult<Py<PyAny>> {
+    let r = read_rows(&a, "a", Some(7), true)?;
+    let poses = to_poses(&r, "a")?;
+    let out: Vec<f64> = py.detach(|| {
+        poses
+            .iter()
+            .flat_map(|p| se3::iso_to_pose(&se3::inverse(p)))
+            .collect()
+    });
+    Ok(out_rows(py, out, 7, r.one_d)?.unbind())
+}
+
+/// Applies one pose (7,) to points (M, 3): R p + t.
+#[pyfunction]
+fn se3_transform_points(py: Python<'_>, pose: AnyArray, pts: AnyArray) -> PyResult<Py<PyAny>> {
+    let pv = read_vec(&pose, "pose", Some(7))?;
+    let pr = Rows {
+        data: pv,
+        rows: 1,
+        cols: 7,
+        one_d: true,
+    };
+    let t = to_poses(&pr, "pose")?;
+    let pts = read_rows(&pts, "pts", Some(3), true)?;
+    let t0 = t[0];
+    let out: Vec<f64> = py.detach(|| {
+        pts.data
+            .chunks_exact(3)
+            .flat_map(|p| se3::transform_point(&t0, &[p[0], p[1], p[2]]))
+            .collect()
+    });
+    Ok(out_rows(py, out, 3, pts.one_d)?.unbind())
+}
+
+// ---------------------------------------------------------------------------------------------
+// kde
+
+/// Kernel density over joint samples (N, D) with diagonal Gaussian kernels.
+#[pyclass(name = "KernelDensity", module = "pushrs._core")]
+struct PyKde {
+    inner: Arc<KernelDensity>,
+}
+
+fn read_bandwidth(bw: Option<&Bound<'_, PyAny>>) -> PyResult<BandwidthRule> {
+    let Some(bw) = bw else {
+        return Ok(BandwidthRule::Silverman);
+    };
+    if bw.is_none() {
+        return Ok(BandwidthRule::Silverman);
+    }
+    if let Ok(s) = bw.cast::<PyString>() {
+        return match s.to_str()? {
+            "silverman" => Ok(BandwidthRule::Silverman),
+            "scott" => Ok(BandwidthRule::Scott),
+            other => Err(value_err(format!(
+                "bandwidth: expected \"silverman\", \"scott\" or an array of D positive values, got {other:?}"
+            ))),
+        };
+    }
+    let a: AnyArray = bw.extract().map_err(|_| {
+        value_err("bandwidth: expected \"silverman\", \"scott\" or an array of D positive values")
+    })?;
+    Ok(BandwidthRule::Fixed(read_vec(&a, "bandwidth", None)?))
+}
+
+#[pymethods]
+impl PyKde {
+    #[new]
+    #[pyo3(signature = (samples, bandwidth=None))]
+    fn new(
+        py: Python<'_>,
+        samples: AnyArray,
+        bandwidth: Option<Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let r = read_rows(&samples, "samples", None, false)?;
+        if r.rows == 0 {
+            return Err(value_err(
+                "samples: expected at least one row, got shape (0, D)",
+            ));
+        }
+        let rule = read_bandwidth(bandwidth.as_ref())?;
+        let kde = py
+            .detach(|| KernelDensity::new(&r.data, r.cols, rule))
+            .map_err(kde_err)?;
+        Ok(Self {
+            inner: Arc::new(kde),
+        })
+    }
+
+    /// Kernel standard deviations (D,).
+    #[getter]
+    fn bandwidth<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.bandwidth().to_vec().into_pyarray(py)
+    }
+
+    #[getter]
+    fn n_samples(&self) -> usize {
+        self.inner.n_samples()
+    }
+
+    #[getter]
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+
+    /// The joint samples (N, D), a copy.
+    #[getter]
+    fn samples(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {
+        Ok(out_rows(py, self.inner.to_rows(), self.inner.dim(), false)?.unbind())
+    }
+
+    /// Appends samples (M, D); a rule-of-thumb bandwidth is recomputed from all samples.
+    fn add(&mut self, py: Python<'_>, samples: AnyArray) -> PyResult<()> {
+        let r = read_rows(&samples, "samples", Some(self.inner.dim()), true)?;
+        let inner = Arc::make_mut(&mut self.inner);
+        py.detach(|| inner.add(&r.data)).map_err(kde_err)
+    }
+
+    /// Joint log density at x (M, D) -> (M,).
+    fn log_density<'py>(
+        &self,
+        py: Python<'py>,
+        x: AnyArray,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let r = read_rows(&x, "x", Some(self.inner.dim()), true)?;
+        let inner = &self.inner;
+        let out = py.detach(|| inner.log_density(&r.data)).map_err(kde_err)?;
+        Ok(out.into_pyarray(py))
+    }
+
+    /// Conditional p(z | y) on the columns `dims` (y[k] pairs with dims[k]).
+    #[pyo3(signature = (y, dims, d_max=kde::DEFAULT_D_MAX, fallback="empty",
+                        k_nearest=kde::DEFAULT_K_NEAREST, max_samples=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn conditional(
+        &self,
+        py: Python<'_>,
+        y: AnyArray,
+        dims: Vec<i64>,
+        d_max: f64,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+    ) -> PyResult<PyConditional> {
+        check_max_samples(max_samples)?;
+        let y = read_vec(&y, "y", Some(dims.len()))?;
+        let dims = read_dims(&dims, "dims")?;
+        if !(d_max.is_finite() && d_max > 0.0) {
+            return Err(value_err(format!(
+                "d_max: expected a positive finite number, got {d_max}"
+            )));
+        }
+        let fb = match fallback {
+            "empty" => Fallback::Empty,
+            "nearest" => {
+                if k_nearest == 0 {
+                    return Err(value_err("k_nearest: expected at least 1, got 0"));
+                }
+                Fallback::Nearest(k_nearest)
+            }
+            other => {
+                return Err(value_err(format!(
+                    "fallback: expected \"empty\" or \"nearest\", got {other:?}"
+                )))
+            }
+        };
+        let inner = &self.inner;
+        let c = py
+            .detach(|| inner.conditional_capped(&y, &dims, d_max, fb, max_samples))
+            .map_err(kde_err)?;
+        Ok(PyConditional { inner: c })
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "KernelDensity(n_samples={}, dim={})",
+            self.inner.n_samples(),
+            self.inner.dim()
+        )
+    }
+}
+
+/// A weighted sample set representing p(z | y).
+#[pyclass(name = "Conditional", module = "pushrs._core", frozen)]
+struct PyConditional {
+    inner: Conditional,
+}
+
+#[pymethods]
+impl PyConditional {
+    /// Normalised weights (M,).
+    #[getter]
+    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.weights().into_pyarray(py)
+    }
+
+    /// Normalised log weights (M,).
+    #[getter]
+    fn log_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.log_weights().to_vec().into_pyarray(py)
+    }
+
+    /// Selected samples of the free dimensions (M, D-K).
+    #[getter]
+    fn samples(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {
+        let l = self.inner.dim();
+        let data = self.inner.samples().to_vec();
+        let arr = Array2::from_shape_vec((data.len() / l, l), data)
+            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
+        Ok(arr.into_pyarray(py).into_any().unbind())
+    }
+
+    /// Bandwidth of the free dimensions (D-K,).
+    #[getter]
+    fn bandwidth<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.bandwidth().to_vec().into_pyarray(py)
+    }
+
+    /// The free (output) columns of the joint, increasing.
+    #[getter]
+    fn dims(&self) -> Vec<usize> {
+        self.inner.free_dims().to_vec()
+    }
+
+    /// Row indices of the selected samples in the joint sample set (M,).
+    #[getter]
+    fn indices<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
+        let v: Vec<i64> = self.inner.indices().iter().map(|&i| i as i64).collect();
+        v.into_pyarray(py)
+    }
+
+    /// Squared Mahalanobis distances of the selected samples (M,).
+    #[getter]
+    fn sq_distances<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.sq_distances().to_vec().into_pyarray(py)
+    }
+
+    /// True when no sample was within d_max (even if the "nearest" fallback filled it).
+    #[getter]
+    fn empty(&self) -> bool {
+        self.inner.is_empty_match()
+    }
+
+    /// True when the "nearest" fallback supplied the samples.
+    #[getter]
+    fn fallback_used(&self) -> bool {
+        self.inner.fallback_used()
+    }
+
+    /// Samples that lay within d_max before a max_samples cap.
+    #[getter]
+    fn n_within(&self) -> usize {
+        self.inner.n_within()
+    }
+
+    /// Fraction of the uncapped weight that a max_samples cap left out.
+    #[getter]
+    fn dropped_mass(&self) -> f64 {
+        self.inner.dropped_mass()
+    }
+
+    #[getter]
+    fn n_samples(&self) -> usize {
+        self.inner.len()
+    }
+
+    /// Normalised log density at z (M', D-K) -> (M',); -inf everywhere when it has no samples.
+    fn log_density<'py>(
+        &self,
+        py: Python<'py>,
+        z: AnyArray,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let r = read_rows(&z, "z", Some(self.inner.dim()), true)?;
+        let inner = &self.inner;
+        let out = py.detach(|| inner.log_density(&r.data)).map_err(kde_err)?;
+        Ok(out.into_pyarray(py))
+    }
+
+    /// n draws (n, D-K): importance resampling plus Gaussian kernel noise.
+    #[pyo3(signature = (n, seed=None))]
+    fn sample(
+        &self,
+        py: Python<'_>,
+        n: usize,
+        seed: Option<Bound<'_, PyAny>>,
+    ) -> PyResult<Py<PyAny>> {
+        let seed = match &seed {
+            Some(s) => read_seed(s)?,
+            None => 0,
+        };
+        let inner = &self.inner;
+        let out = py.detach(|| inner.sample(n, seed)).map_err(kde_err)?;
+        let l = self.inner.dim();
+        let arr = Array2::from_shape_vec((n, l), out)
+            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
+        Ok(arr.into_pyarray(py).into_any().unbind())
+    }
+
+    /// Weighted mean of the samples (D-K,): the kernel-regression answer.
+    fn mean<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        Ok(self.inner.mean().map_err(kde_err)?.into_pyarray(py))
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.len()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Conditional(n_samples={}, dim={}, empty={})",
+            self.inner.len(),
+            self.inner.dim(),
+            self.inner.is_empty_match()
+        )
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// differential evolution
+
+/// Result of `differential_evolution`.
+#[pyclass(name = "DEResult", module = "pushrs._core", frozen, get_all)]
+struct PyDeResult {
+    x: Py<PyAny>,
+    fun: f64,
+    nfev: usize,
+    nit: usize,
+    converged: bool,
+}
+
+#[pymethods]
+impl PyDeResult {
+    fn __repr__(&self) -> String {
+        format!(
+            "DEResult(fun={}, nfev={}, nit={}, converged={})",
+            self.fun, self.nfev, self.nit, self.converged
+        )
+    }
+}
+
+fn read_bounds(bounds: &AnyArray) -> PyResult<Vec<(f64, f64)>> {
+    let r = read_rows(bounds, "bounds", Some(2), false)?;
+    if r.rows == 0 {
+        return Err(value_err(
+            "bounds: expected shape (D, 2) with D >= 1, got (0, 2)",
+        ));
+    }
+    let b: Vec<(f64, f64)> = r.data.chunks_exact(2).map(|p| (p[0], p[1])).collect();
+    if let Some(i) = b.iter().position(|(lo, hi)| lo > hi) {
+        return Err(value_err(format!(
+            "bounds: expected low <= high, got [{}, {}] in row {i}",
+            b[i].0, b[i].1
+        )));
+    }
+    Ok(b)
+}
+
+/// Minimises `func(x: (D,)) -> float` over `bounds` (D, 2) by differential evolution; `func` is
+/// called serially with the GIL held.
+#[pyfunction]
+#[pyo3(signature = (func, bounds, *, popsize=None, max_generations=1000, tol=1e-8, seed=None,
+                    strategy="rand1bin", init=None, mutation=None, recombination=0.7))]
+#[allow(clippy::too_many_arguments)]
+fn differential_evolution(
+    py: Python<'_>,
+    func: Bound<'_, PyAny>,
+    bounds: AnyArray,
+    popsize: Option<usize>,
+    max_generations: usize,
+    tol: f64,
+    seed: Option<Bound<'_, PyAny>>,
+    strategy: &str,
+    init: Option<AnyArray>,
+    mutation: Option<Bound<'_, PyAny>>,
+    recombination: f64,
+) -> PyResult<PyDeResult> {
+    if !func.is_callable() {
+        return Err(value_err("func: expected a callable f(x: (D,)) -> float"));
+    }
+    let b = read_bounds(&bounds)?;
+    let d = b.len();
+    let strategy = read_strategy(strategy)?;
+    let popsize = popsize.unwrap_or_else(|| (15 * d).max(strategy.min_popsize()));
+    if popsize < strategy.min_popsize() {
+        return Err(value_err(format!(
+            "popsize: strategy {} needs at least {} individuals, got {popsize}",
+            strategy.name(),
+            strategy.min_popsize()
+        )));
+    }
+    let init = match &init {
+        Some(a) => {
+            let r = read_rows(a, "init", Some(d), false)?;
+            if r.rows > popsize {
+                return Err(value_err(format!(
+                    "init: expected at most popsize = {popsize} rows, got {}",
+                    r.rows
+                )));
+            }
+            Some(r.data)
+        }
+        None => None,
+    };
+    let mutation = match &mutation {
+        Some(m) => read_mutation(m)?,
+        None => Mutation::Dither(0.5, 1.0),
+    };
+    let seed = match &seed {
+        Some(s) => read_seed(s)?,
+        None => 0,
+    };
+    let opts = DeOptions {
+        popsize,
+        max_generations,
+        tol,
+        seed,
+        strategy,
+        mutation,
+        recombination,
+        init,
+    };
+    let mut failure: Option<PyErr> = None;
+    let res = de_opt::minimize_batch(
+        |xs: &[f64], out: &mut [f64]| {
+            for (x, o) in xs.chunks_exact(d).zip(out.iter_mut()) {
+                let arr = x.to_vec().into_pyarray(py);
+                match func.call1((arr,)).and_then(|v| v.extract::<f64>()) {
+                    Ok(v) => *o = v,
+                    Err(e) => {
+                        failure = Some(e);
+                        return Err(DeError::Aborted);
+                    }
+                }
+            }
+            Ok(())
+        },
+        &b,
+        &opts,
+    );
+    let res = match (res, failure) {
+        (_, Some(e)) => return Err(e),
+        (r, None) => r.map_err(de_err)?,
+    };
+    Ok(PyDeResult {
+        x: res.x.into_pyarray(py).into_any().unbind(),
+        fun: res.fun,
+        nfev: res.nfev,
+        nit: res.nit,
+        converged: res.converged,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// product of experts
+
+/// Product of experts over 6-D motions; expert e is a KernelDensity over [y_e, z_e].
+#[pyclass(name = "ProductOfExperts", module = "pushrs._core", frozen)]
+struct PyPoe {
+    experts: Vec<Py<PyKde>>,
+    cond_dims: Vec<Vec<usize>>,
+}
+
+/// Result of `ProductOfExperts.predict`.
+#[pyclass(name = "Prediction", module = "pushrs._core", frozen, get_all)]
+struct PyPrediction {
+    motion: Py<PyAny>,
+    log_score: f64,
+    nfev: usize,
+    nit: usize,
+    converged: bool,
+    modes: Py<PyAny>,
+    mode_scores: Py<PyAny>,
+    empty: Py<PyAny>,
+    n_selected: Py<PyAny>,
+    n_within: Py<PyAny>,
+    dropped_mass: Py<PyAny>,
+    bounds: Py<PyAny>,
+    time_conditional: f64,
+    time_optimise: f64,
+}
+
+#[pymethods]
+impl PyPrediction {
+    fn __repr__(&self) -> String {
+        format!(
+            "Prediction(log_score={}, nfev={}, nit={}, converged={})",
+            self.log_score, self.nfev, self.nit, self.converged
+        )
+    }
+}
+
+fn check_max_samples(max_samples: Option<usize>) -> PyResult<()> {
+    if max_samples == Some(0) {
+        return Err(value_err(
+            "max_samples: expected None or an int >= 1, got 0",
+        ));
+    }
+    Ok(())
+}
+
+/// `d_max`: one positive float for every expert, or a sequence of one per expert.
+fn read_d_max(d_max: &Bound<'_, PyAny>, n_experts: usize) -> PyResult<DMax> {
+    let bad = |v: f64, what: &str| {
+        value_err(format!(
+            "d_max: expected a positive finite number{what}, got {v}"
+        ))
+    };
+    if let Ok(v) = d_max.extract::<f64>() {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(bad(v, ""));
+        }
+        return Ok(DMax::All(v));
+    }
+    let Ok(vals) = d_max.extract::<Vec<f64>>() else {
+        return Err(value_err(format!(
+            "d_max: expected a float or a sequence of {n_experts} floats (one per expert), got {}",
+            d_max.get_type().name()?
+        )));
+    };
+    if vals.len() != n_experts {
+        return Err(value_err(format!(
+            "d_max: expected {n_experts} values (one per expert), got {}",
+            vals.len()
+        )));
+    }
+    if let Some(i) = vals.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(bad(vals[i], &format!(" for expert {i}")));
+    }
+    Ok(DMax::PerExpert(vals))
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (cached per count), or on the global pool.
+fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyResult<T> {
+    static POOLS: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>> = Mutex::new(Vec::new());
+    let Some(n) = threads else {
+        return Ok(f());
+    };
+    if n == 0 {
+        return Err(value_err("threads: expected None or an int >= 1, got 0"));
+    }
+    let pool = {
+        let mut pools = POOLS
+            .lock()
+            .map_err(|_| PushrsError::new_err("thread-pool cache poisoned"))?;
+        match pools.iter().find(|(k, _)| *k == n) {
+            Some((_, p)) => p.clone(),
+            None => {
+                let p = Arc::new(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(n)
+                        .build()
+                        .map_err(|e| PushrsError::new_err(format!("thread pool: {e}")))?,
+                );
+                pools.push((n, p.clone()));
+                p
+            }
+        }
+    };
+    Ok(pool.install(f))
+}
+
+fn read_policy(fallback: &str, k_nearest: usize) -> PyResult<EmptyPolicy> {
+    match fallback {
+        "nearest" if k_nearest == 0 => Err(value_err("k_nearest: expected at least 1, got 0")),
+        "nearest" => Ok(EmptyPolicy::Nearest(k_nearest)),
+        "skip" => Ok(EmptyPolicy::Skip),
+        "error" => Ok(EmptyPolicy::Error),
+        other => Err(value_err(format!(
+            "fallback: expected \"nearest\", \"skip\" or \"error\", got {other:?}"
+        ))),
+    }
+}
+
+/// One step's checked inputs: the experts' conditioning vectors and frame offsets.
+type Step = (Vec<Vec<f64>>, Vec<Isometry3<f64>>);
+
+impl PyPoe {
+    fn build(&self, py: Python<'_>) -> PyResult<ProductOfExperts> {
+        let kdes = self
+            .experts
+            .iter()
+            .map(|e| e.borrow(py).inner.clone())
+            .collect();
+        ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)
+    }
+
+    fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray, py: Python<'_>) -> PyResult<Step> {
+        let e = self.experts.len();
+        if ys.len() != e {
+            return Err(value_err(format!(
+                "ys: expected {e} conditioning vectors (one per expert), got {}",
+                ys.len()
+            )));
+        }
+        let ys = ys
+            .iter()
+            .enumerate()
+            .map(|(i, y)| read_vec(y, &format!("ys[{i}]"), Some(self.cond_dims[i].len())))
+            .collect::<PyResult<Vec<_>>>()?;
+        let r = read_rows(&offsets, "offsets", Some(7), e == 1)?;
+        if r.rows != e {
+            return Err(value_err(format!(
+                "offsets: expected {e} poses (7,) (one per expert), got {}",
+                r.rows
+            )));
+        }
+        let _ = py;
+        Ok((ys, to_poses(&r, "offsets")?))
+    }
+}
+
+#[pymethods]
+impl PyPoe {
+    #[new]
+    fn new(
+        py: Python<'_>,
+        experts: Vec<Bound<'_, PyKde>>,
+        cond_dims: Vec<Vec<i64>>,
+    ) -> PyResult<Self> {
+        if experts.is_empty() {
+            return Err(value_err(
+                "experts: expected at least one KernelDensity, got none",
+            ));
+        }
+        if experts.len() != cond_dims.len() {
+            return Err(value_err(format!(
+                "cond_dims: expected {} lists (one per expert), got {}",
+                experts.len(),
+                cond_dims.len()
+            )));
+        }
+        let cond_dims = cond_dims
+            .iter()
+            .enumerate()
+            .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
+            .collect::<PyResult<Vec<_>>>()?;
+        let s = Self {
+            experts: experts.into_iter().map(Bound::unbind).collect(),
+            cond_dims,
+        };
+        s.build(py)?;
+        Ok(s)
+    }
+
+    #[getter]
+    fn n_experts(&self) -> usize {
+        self.experts.len()
+    }
+
+    #[getter]
+    fn cond_dims(&self) -> Vec<Vec<usize>> {
+        self.cond_dims.clone()
+    }
+
+    /// Predicts the motion (6,) in the common frame maximising the product of the experts'
+    /// conditionals; expert e scores log p_e(log(L_e^-1 exp(x) L_e) | y_e).
+    #[pyo3(signature = (ys, offsets, *, seed=None, popsize=90, max_generations=100,
+                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
+                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
+                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
+                        recombination=0.7, threads=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seed: Option<Bound<'_, PyAny>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+    ) -> PyResult<PyPrediction> {
+        let (ys, offsets) = self.read_step(ys, offsets, py)?;
+        let d_max = match &d_max {
+            Some(d) => read_d_max(d, self.experts.len())?,
+            None => DMax::All(kde::DEFAULT_D_MAX),
+        };
+        check_max_samples(max_samples)?;
+        let strategy = read_strategy(strategy)?;
+        if popsize < strategy.min_popsize() {
+            return Err(value_err(format!(
+                "popsize: strategy {} needs at least {} individuals, got {popsize}",
+                strategy.name(),
+                strategy.min_popsize()
+            )));
+        }
+        if n_modes == 0 {
+            return Err(value_err("n_modes: expected at least 1, got 0"));
+        }
+        let opts = PredictOptions {
+            seed: match &seed {
+                Some(s) => read_seed(s)?,
+                None => 0,
+            },
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max,
+            fallback: read_policy(fallback, k_nearest)?,
+            max_samples,
+            strategy,
+            mutation: match &mutation {
+                Some(m) => read_mutation(m)?,
+                None => Mutation::Dither(0.5, 1.0),
+            },
+            recombination,
+            ..PredictOptions::default()
+        };
+        let poe = self.build(py)?;
+        let (p, timings) = py
+            .detach(|| with_threads(threads, || poe.predict_timed(&ys, &offsets, &opts)))?
+            .map_err(poe_err)?;
+        let k = p.modes.len();
+        let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
+        let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
+        let n_sel: Vec<i64> = p.n_selected.iter().map(|&n| n as i64).collect();
+        let n_within: Vec<i64> = p.n_within.iter().map(|&n| n as i64).collect();
+        let modes = Array2::from_shape_vec((k, 6), modes)
+            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
+        let bounds = Array2::from_shape_vec((6, 2), bounds)
+            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
+        Ok(PyPrediction {
+            motion: p.motion.to_vec().into_pyarray(py).into_any().unbind(),
+            log_score: p.log_score,
+            nfev: p.nfev,
+            nit: p.nit,
+            converged: p.converged,
+            modes: modes.into_pyarray(py).into_any().unbind(),
+            mode_scores: p.mode_scores.into_pyarray(py).into_any().unbind(),
+            empty: p.empty.into_pyarray(py).into_any().unbind(),
+            n_selected: n_sel.into_pyarray(py).into_any().unbind(),
+            n_within: n_within.into_pyarray(py).into_any().unbind(),
+            dropped_mass: p.dropped_mass.into_pyarray(py).into_any().unbind(),
+            bounds: bounds.into_pyarray(py).into_any().unbind(),
+            time_conditional: timings.conditional_s,
+            time_optimise: timings.optimise_s,
+        })
+    }
+
+    /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).
+    #[pyo3(signature = (ys, offsets, x, *, d_max=None, fallback="nearest",
+                        k_nearest=kde::DEFAULT_K_NEAREST, max_samples=Some(poe::DEFAULT_MAX_SAMPLES),
+                        threads=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn log_score<'py>(
+        &self,
+        py: Python<'py>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        x: AnyArray,
+        d_max: Option<Bound<'py, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (ys, offsets) = self.read_step(ys, offsets, py)?;
+        let xr = read_rows(&x, "x", Some(6), true)?;
+        let d_max = match &d_max {
+            Some(d) => read_d_max(d, self.experts.len())?,
+            None => DMax::All(kde::DEFAULT_D_MAX),
+        };
+        check_max_samples(max_samples)?;
+        let cond = CondOptions {
+            d_max,
+            fallback: read_policy(fallback, k_nearest)?,
+            max_samples,
+        };
+        let xs: Vec<se3::Motion> = xr
+            .data
+            .chunks_exact(6)
+            .map(|c| std::array::from_fn(|j| c[j]))
+            .collect();
+        let poe = self.build(py)?;
+        let out = py
+            .detach(|| with_threads(threads, || poe.log_score(&ys, &offsets, &xs, &cond)))?
+            .map_err(poe_err)?;
+        Ok(out.into_pyarray(py))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("ProductOfExperts(n_experts={})", self.experts.len())
+    }
+}
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("PushrsError", m.py().get_type::<PushrsError>())?;
+    m.add("MIN_BANDWIDTH", kde::MIN_BANDWIDTH)?;
+    m.add("DEFAULT_D_MAX", kde::DEFAULT_D_MAX)?;
+    m.add("DEFAULT_K_NEAREST", kde::DEFAULT_K_NEAREST)?;
+    m.add("DEFAULT_TOL", poe::DEFAULT_TOL)?;
+    m.add("DEFAULT_MAX_SAMPLES", poe::DEFAULT_MAX_SAMPLES)?;
+    m.add("QUAT_NORM_TOL", se3::QUAT_NORM_TOL)?;
+    m.add_class::<PyKde>()?;
+    m.add_class::<PyConditional>()?;
+    m.add_class::<PyDeResult>()?;
+    m.add_class::<PyPoe>()?;
+    m.add_class::<PyPrediction>()?;
+    m.add_function(wrap_pyfunction!(differential_evolution, m)?)?;
+    for f in [
+        wrap_pyfunction!(se3_exp, m)?,
+        wrap_pyfunction!(se3_log, m)?,
+        wrap_pyfunction!(se3_compose, m)?,
+        wrap_pyfunction!(se3_inverse, m)?,
+        wrap_pyfunction!(se3_relative, m)?,
+        wrap_pyfunction!(se3_express, m)?,
+        wrap_pyfunction!(se3_transform_points, m)?,
+    ] {
+        m.add_function(f)?;
+    }
     Ok(())
 }

@@ -1,0 +1,176 @@
+"""Type stubs for the Rust extension ``pushrs._core``."""
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__version__: str
+MIN_BANDWIDTH: float
+DEFAULT_D_MAX: float
+DEFAULT_K_NEAREST: int
+DEFAULT_TOL: float
+DEFAULT_MAX_SAMPLES: int
+QUAT_NORM_TOL: float
+
+Seed = int | np.random.Generator | None
+
+class PushrsError(Exception): ...
+
+def se3_exp(v: ArrayLike) -> NDArray[np.float64]: ...
+def se3_log(p: ArrayLike) -> NDArray[np.float64]: ...
+def se3_compose(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]: ...
+def se3_inverse(a: ArrayLike) -> NDArray[np.float64]: ...
+def se3_relative(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]: ...
+def se3_express(m: ArrayLike, l: ArrayLike) -> NDArray[np.float64]: ...  # noqa: E741
+def se3_transform_points(pose: ArrayLike, pts: ArrayLike) -> NDArray[np.float64]: ...
+
+class Conditional:
+    """Weighted samples representing p(z | y) (eqs. 11-14)."""
+
+    @property
+    def weights(self) -> NDArray[np.float64]:
+        """(M,) normalised weights."""
+    @property
+    def log_weights(self) -> NDArray[np.float64]: ...
+    @property
+    def samples(self) -> NDArray[np.float64]:
+        """(M, D-K) selected samples of the free dims."""
+    @property
+    def bandwidth(self) -> NDArray[np.float64]:
+        """(D-K,) kernel standard deviations of the free dims."""
+    @property
+    def dims(self) -> list[int]:
+        """The free columns of the joint, increasing."""
+    @property
+    def indices(self) -> NDArray[np.int64]: ...
+    @property
+    def sq_distances(self) -> NDArray[np.float64]: ...
+    @property
+    def empty(self) -> bool:
+        """True when no sample lay within d_max (even if the "nearest" fallback filled it)."""
+    @property
+    def fallback_used(self) -> bool: ...
+    @property
+    def n_within(self) -> int:
+        """Samples within d_max before a max_samples cap."""
+    @property
+    def dropped_mass(self) -> float:
+        """Fraction of the uncapped weight that a max_samples cap left out (0 if none)."""
+    @property
+    def n_samples(self) -> int: ...
+    def log_density(self, z: ArrayLike) -> NDArray[np.float64]:
+        """(M', D-K) -> (M',) normalised log density; -inf when there are no samples."""
+    def sample(self, n: int, seed: Seed = None) -> NDArray[np.float64]:
+        """(n, D-K) draws; raises PushrsError when there are no samples."""
+    def mean(self) -> NDArray[np.float64]:
+        """(D-K,) weighted mean; raises PushrsError when there are no samples."""
+    def __len__(self) -> int: ...
+
+class KernelDensity:
+    """Joint samples (N, D) with diagonal Gaussian kernels of std ``bandwidth``."""
+
+    def __init__(
+        self, samples: ArrayLike, bandwidth: str | ArrayLike | None = "silverman"
+    ) -> None: ...
+    @property
+    def bandwidth(self) -> NDArray[np.float64]: ...
+    @property
+    def n_samples(self) -> int: ...
+    @property
+    def dim(self) -> int: ...
+    @property
+    def samples(self) -> NDArray[np.float64]: ...
+    def add(self, samples: ArrayLike) -> None: ...
+    def log_density(self, x: ArrayLike) -> NDArray[np.float64]: ...
+    def conditional(
+        self,
+        y: ArrayLike,
+        dims: Sequence[int],
+        d_max: float = 50.0,
+        fallback: str = "empty",
+        k_nearest: int = 32,
+        max_samples: int | None = None,
+    ) -> Conditional: ...
+
+class DEResult:
+    x: NDArray[np.float64]
+    fun: float
+    nfev: int
+    nit: int
+    converged: bool
+
+def differential_evolution(
+    func: Callable[[NDArray[np.float64]], float],
+    bounds: ArrayLike,
+    *,
+    popsize: int | None = None,
+    max_generations: int = 1000,
+    tol: float = 1e-8,
+    seed: Seed = None,
+    strategy: str = "rand1bin",
+    init: ArrayLike | None = None,
+    mutation: float | tuple[float, float] | None = (0.5, 1.0),
+    recombination: float = 0.7,
+) -> DEResult: ...
+
+class Prediction:
+    motion: NDArray[np.float64]
+    log_score: float
+    nfev: int
+    nit: int
+    converged: bool
+    modes: NDArray[np.float64]
+    mode_scores: NDArray[np.float64]
+    empty: NDArray[np.bool_]
+    n_selected: NDArray[np.int64]
+    n_within: NDArray[np.int64]
+    dropped_mass: NDArray[np.float64]
+    bounds: NDArray[np.float64]
+    time_conditional: float
+    """Seconds spent building the conditionals, seeds and bounds."""
+    time_optimise: float
+    """Seconds spent in differential evolution."""
+
+class ProductOfExperts:
+    def __init__(
+        self, experts: Sequence[KernelDensity], cond_dims: Sequence[Sequence[int]]
+    ) -> None: ...
+    @property
+    def n_experts(self) -> int: ...
+    @property
+    def cond_dims(self) -> list[list[int]]: ...
+    def predict(
+        self,
+        ys: Sequence[ArrayLike],
+        offsets: ArrayLike,
+        *,
+        seed: Seed = None,
+        popsize: int = 90,
+        max_generations: int = 100,
+        tol: float = 0.01,
+        n_modes: int = 1,
+        d_max: float | Sequence[float] | None = 50.0,
+        fallback: str = "nearest",
+        k_nearest: int = 32,
+        max_samples: int | None = 1024,
+        strategy: str = "rand1bin",
+        mutation: float | tuple[float, float] | None = (0.5, 1.0),
+        recombination: float = 0.7,
+        threads: int | None = None,
+    ) -> Prediction:
+        """d_max: one float for every expert or one per expert; max_samples: cap on each
+        conditional (its closest samples), None for no cap; threads: a rayon pool of that size
+        (None: the global pool). Results are identical whatever ``threads``."""
+    def log_score(
+        self,
+        ys: Sequence[ArrayLike],
+        offsets: ArrayLike,
+        x: ArrayLike,
+        *,
+        d_max: float | Sequence[float] | None = 50.0,
+        fallback: str = "nearest",
+        k_nearest: int = 32,
+        max_samples: int | None = 1024,
+        threads: int | None = None,
+    ) -> NDArray[np.float64]: ...

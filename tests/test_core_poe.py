@@ -1,0 +1,212 @@
+"""ProductOfExperts: scores against an independent NumPy computation, the two-mode step, errors."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pushrs import KernelDensity, ProductOfExperts, PushrsError
+from pushrs import reference as ref
+
+LN2PI = np.log(2 * np.pi)
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+# Common-frame motions [t, rotvec] of the synthetic step.
+SLIDE = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.05])
+TOPPLE = np.array([0.01, 0.0, 0.005, 0.0, 0.4, 0.0])
+SPIN = np.array([0.0, 0.02, 0.0, 0.0, 0.0, -0.3])
+NOISE = np.array([0.001, 0.001, 0.001, 0.01, 0.01, 0.01])
+# The local expert's frame: offset and turned 90 degrees about z.
+OFFSET_B = np.array([0.05, 0.0, 0.02, np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
+
+
+def lse(a, axis=-1):
+    m = np.max(a, axis=axis, keepdims=True)
+    return (m + np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True))).squeeze(axis)
+
+
+def np_express(x, pose):
+    """log(L^-1 exp(x) L) for motions x (S, 6), with SciPy rotations (independent of pushrs)."""
+    rl = Rotation.from_quat(pose[[4, 5, 6, 3]])
+    tl = pose[:3]
+    r = Rotation.from_rotvec(x[:, 3:])
+    t = rl.inv().apply(r.apply(tl) + x[:, :3] - tl)
+    return np.hstack([t, (rl.inv() * r * rl).as_rotvec()])
+
+
+def np_expert_log_density(samples, h, cond_dims, y, d_max, max_samples, z):
+    """Eqs. 11-14 in NumPy: the conditional's log density at z (S, 6)."""
+    free = [j for j in range(samples.shape[1]) if j not in cond_dims]
+    d = np.sum(((samples[:, cond_dims] - y) / h[cond_dims]) ** 2, axis=1)
+    sel = np.flatnonzero(d <= d_max)
+    if max_samples is not None and sel.size > max_samples:
+        sel = np.sort(sel[np.lexsort((sel, d[sel]))[:max_samples]])
+    lw = -0.5 * d[sel]
+    lw -= lse(lw)
+    zs, hz = samples[np.ix_(sel, free)], h[free]
+    u = (z[:, None, :] - zs[None, :, :]) / hz
+    return lse(lw[None, :] - 0.5 * np.sum(u * u, axis=2)) - np.sum(np.log(hz)) - 3 * LN2PI
+
+
+def draw(n, n_cond, modes, frame, rng):
+    """Joint samples [y (n_cond), z (6)]: y carries no information, z is one of the modes."""
+    y = rng.normal(size=(n, n_cond))
+    probs = np.array([p for p, _ in modes])
+    pick = rng.choice(len(modes), size=n, p=probs / probs.sum())
+    x = np.array([m for _, m in modes])[pick] + NOISE * rng.normal(size=(n, 6))
+    return np.hstack([y, np_express(x, frame)])
+
+
+@pytest.fixture(name="step", scope="module")
+def fixture_step():
+    """Expert A (identity frame) sees slide or topple; expert B (another frame) topple or spin.
+
+    Only topple is feasible for both, so the product must pick it, while A's weighted mean
+    (kernel regression) lands between slide and topple.
+    """
+    rng = np.random.default_rng(1)
+    a = draw(3000, 2, [(0.6, SLIDE), (0.4, TOPPLE)], IDENTITY, rng)
+    b = draw(3000, 1, [(0.5, TOPPLE), (0.5, SPIN)], OFFSET_B, rng)
+    ka, kb = KernelDensity(a), KernelDensity(b)
+    poe = ProductOfExperts([ka, kb], [[0, 1], [0]])
+    ys = [np.array([0.1, -0.2]), np.array([0.3])]
+    offsets = np.array([IDENTITY, OFFSET_B])
+    return poe, (a, b), (ka, kb), ys, offsets
+
+
+def scaled(m):
+    return np.linalg.norm((m - TOPPLE) / NOISE)
+
+
+def test_product_picks_the_feasible_mode_and_beats_the_mean(step):
+    poe, _, (ka, _), ys, offsets = step
+    p = poe.predict(ys, offsets, seed=7, n_modes=3)
+    assert scaled(p.motion) < 2.0, p.motion
+    np.testing.assert_array_equal(p.modes[0], p.motion)
+    assert p.mode_scores[0] == p.log_score and np.all(np.diff(p.mode_scores) <= 0)
+    mean = ka.conditional(ys[0], [0, 1], d_max=50.0).mean()
+    assert scaled(mean) > 5 * scaled(p.motion)
+    # The product's score at the answer beats its score at the regression answer by far.
+    s = poe.log_score(ys, offsets, np.array([p.motion, mean]))
+    assert s[0] == pytest.approx(p.log_score, rel=1e-12)
+    assert s[0] > s[1] + 10
+    np.testing.assert_array_equal(p.empty, [False, False])
+    assert p.nfev == 90 * (p.nit + 1) and p.time_conditional >= 0 and p.time_optimise > 0
+
+
+@pytest.mark.parametrize("max_samples", [None, 200])
+def test_log_score_matches_numpy(step, max_samples):
+    poe, (a, b), (ka, kb), ys, offsets = step
+    d_max = [3.0, 1.5]
+    x = TOPPLE + np.random.default_rng(2).normal(size=(40, 6)) * NOISE * 3
+    x[:5] = SLIDE  # far from B's samples: large negative scores, still finite
+    got = poe.log_score(ys, offsets, x, d_max=d_max, max_samples=max_samples)
+    want = np_expert_log_density(a, ka.bandwidth, [0, 1], ys[0], 3.0, max_samples, x)
+    want += np_expert_log_density(b, kb.bandwidth, [0], ys[1], 1.5, max_samples,
+                                  np_express(x, OFFSET_B))
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    # The NumPy/SciPy reference implementation agrees too.
+    rpoe = ref.ReferenceProductOfExperts(
+        [ref.ReferenceKDE(a, ka.bandwidth), ref.ReferenceKDE(b, kb.bandwidth)], [[0, 1], [0]]
+    )
+    rs = rpoe.log_score(x, ys, list(offsets), d_max=d_max, max_samples=max_samples)
+    np.testing.assert_allclose(got, rs, rtol=1e-9)
+
+
+def test_per_expert_d_max_cap_and_threads(step):
+    poe, _, (ka, kb), ys, offsets = step
+    p = poe.predict(ys, offsets, seed=4, d_max=[2.0, 1.0], max_samples=None)
+    n_a = len(ka.conditional(ys[0], [0, 1], d_max=2.0))
+    n_b = len(kb.conditional(ys[1], [0], d_max=1.0))
+    np.testing.assert_array_equal(p.n_selected, [n_a, n_b])
+    np.testing.assert_array_equal(p.n_within, [n_a, n_b])
+    np.testing.assert_array_equal(p.dropped_mass, [0.0, 0.0])
+    # A scalar d_max is the same as that value for every expert.
+    s1 = poe.predict(ys, offsets, seed=4, d_max=2.0, max_samples=None)
+    s2 = poe.predict(ys, offsets, seed=4, d_max=[2.0, 2.0], max_samples=None)
+    np.testing.assert_array_equal(s1.motion, s2.motion)
+    q = poe.predict(ys, offsets, seed=4, d_max=[2.0, 1.0], max_samples=64)
+    np.testing.assert_array_equal(q.n_selected, [64, 64])
+    assert np.all((q.dropped_mass > 0) & (q.dropped_mass < 1))
+    one = poe.predict(ys, offsets, seed=5, n_modes=2, threads=1)
+    two = poe.predict(ys, offsets, seed=5, n_modes=2, threads=2)
+    np.testing.assert_array_equal(one.motion, two.motion)
+    np.testing.assert_array_equal(one.modes, two.modes)
+    assert one.log_score == two.log_score and one.nfev == two.nfev
+    other = poe.predict(ys, offsets, seed=6)
+    assert not np.array_equal(other.motion, one.motion)
+
+
+def test_empty_policies(step):
+    poe, _, _, _, offsets = step
+    far = [np.array([40.0, 40.0]), np.array([40.0])]
+    with pytest.raises(PushrsError, match="skip"):
+        poe.predict(far, offsets, seed=0, fallback="skip")
+    with pytest.raises(PushrsError, match="expert 0"):
+        poe.predict(far, offsets, seed=0, fallback="error")
+    p = poe.predict(far, offsets, seed=0, k_nearest=10)
+    np.testing.assert_array_equal(p.empty, [True, True])
+    np.testing.assert_array_equal(p.n_selected, [10, 10])
+    assert np.isfinite(p.log_score)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"d_max": 0.0}, "d_max: expected a positive"),
+        ({"d_max": -1.0}, "d_max"),
+        ({"d_max": float("nan")}, "d_max"),
+        ({"d_max": [1.0]}, "d_max: expected 2 values"),
+        ({"d_max": [1.0, 2.0, 3.0]}, "d_max: expected 2 values"),
+        ({"d_max": [1.0, 0.0]}, "d_max: expected a positive finite number for expert 1"),
+        ({"d_max": "big"}, "d_max"),
+        ({"max_samples": 0}, "max_samples"),
+        ({"threads": 0}, "threads"),
+        ({"k_nearest": 0}, "k_nearest"),
+        ({"fallback": "guess"}, "fallback"),
+        ({"popsize": 3}, "popsize: strategy rand1bin needs at least 4"),
+        ({"n_modes": 0}, "n_modes"),
+        ({"strategy": "rand9"}, "strategy"),
+        ({"recombination": 2.0}, "recombination"),
+        ({"seed": -1}, "seed"),
+    ],
+)
+def test_predict_bad_options(step, kwargs, match):
+    poe, _, _, ys, offsets = step
+    with pytest.raises(ValueError, match=match):
+        poe.predict(ys, offsets, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (lambda ys, off: ([ys[0]], off), "ys: expected 2"),
+        (lambda ys, off: ([ys[0], np.zeros(2)], off), r"ys\[1\]: expected shape \(1,\)"),
+        (lambda ys, off: ([ys[0], np.array([np.nan])], off), r"ys\[1\]: expected finite"),
+        (lambda ys, off: (ys, off[:1]), "offsets: expected 2 poses"),
+        (lambda ys, off: (ys, off[:, :6]), r"offsets: expected shape \(N, 7\)"),
+        (lambda ys, off: (ys, off * np.array([1, 1, 1, 2, 2, 2, 2])), "offsets.*unit quaternion"),
+    ],
+)
+def test_predict_bad_inputs(step, args, match):
+    poe, _, _, ys, offsets = step
+    ys2, off2 = args(ys, offsets)
+    with pytest.raises(ValueError, match=match):
+        poe.predict(ys2, off2, seed=0)
+    with pytest.raises(ValueError, match=match):
+        poe.log_score(ys2, off2, np.zeros((1, 6)))
+
+
+def test_constructor_and_log_score_errors(step):
+    poe, _, (ka, kb), ys, offsets = step
+    with pytest.raises(ValueError, match="experts"):
+        ProductOfExperts([], [])
+    with pytest.raises(ValueError, match="cond_dims"):
+        ProductOfExperts([ka, kb], [[0, 1]])
+    with pytest.raises(ValueError, match=r"cond_dims\[1\]"):
+        ProductOfExperts([ka, kb], [[0, 1], [0, 1]])
+    with pytest.raises(ValueError, match=r"x: expected shape \(N, 6\)"):
+        poe.log_score(ys, offsets, np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="x: expected finite"):
+        poe.log_score(ys, offsets, np.full((1, 6), np.inf))
+    with pytest.raises(ValueError, match="d_max: expected 2 values"):
+        poe.log_score(ys, offsets, np.zeros((1, 6)), d_max=[1.0])
