@@ -1,0 +1,366 @@
+"""Push trials and datasets: validated arrays, lazily computed contact geometry, one file format.
+
+A `Trial` is what one push recorded: finger poses A_t and object poses B_t, `(T, 7)` float64
+`[x, y, z, qw, qx, qy, qz]`, sampled every `dt` seconds, plus the object's `Shape`. Trials from
+other simulators or from real rigs are built from plain arrays the same way; closest points and
+local contact frames come from the shape's geometry (`pushrs.geometry`).
+
+A `Dataset` is a sequence of trials of one shape with the physics parameters, seed and failures of
+the collection; `Dataset.save` / `Dataset.load` use the format of docs/data-format.md.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Iterator, Sequence
+from typing import Any, overload
+
+import numpy as np
+
+import pushrs
+from pushrs import shapes as _shapes
+from pushrs._io import atomic_savez
+from pushrs.errors import DatasetFormatError
+from pushrs.geometry import Proximity, ProximityQuery, local_frames
+
+__all__ = [
+    "DEFAULT_FINGER_RADIUS",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "QUAT_NORM_TOLERANCE",
+    "Dataset",
+    "Trial",
+    "validate_poses",
+]
+
+#: Quaternions whose norm differs from 1 by more than this are rejected; smaller deviations
+#: (float32 storage, rounding in other tools) are normalised away.
+QUAT_NORM_TOLERANCE = 1e-3
+#: Quaternions are renormalised only when their norm is off by more than this, so arrays that are
+#: already unit to rounding (e.g. a loaded dataset) keep their exact bits.
+_RENORMALISE_ABOVE = 1e-12
+#: Finger sphere radius assumed when a trial does not say (the push world's fingertip).
+DEFAULT_FINGER_RADIUS = 0.015
+#: The `format` field of a pushrs dataset file's metadata.
+FORMAT_NAME = "pushrs-dataset"
+#: Version of the file format written; files with a larger version are refused.
+FORMAT_VERSION = 1
+
+_query_cache: dict[tuple[str, float], ProximityQuery] = {}
+
+
+def _proximity_query(shape: _shapes.Shape, radius: float) -> ProximityQuery:
+    key = (json.dumps(shape.to_dict(), sort_keys=True), float(radius))
+    q = _query_cache.get(key)
+    if q is None:
+        if len(_query_cache) > 32:
+            _query_cache.clear()
+        q = _query_cache[key] = ProximityQuery(shape, radius)
+    return q
+
+
+def validate_poses(name: str, a: Any, *, min_rows: int = 2) -> np.ndarray:
+    """Check and copy a (T, 7) pose array: finite, unit quaternions (normalised within tolerance).
+
+    Raises:
+        ValueError: naming `name`, for a non-numeric array, a shape other than (T, 7) with
+            T >= min_rows, NaN/inf, or a quaternion norm off by more than QUAT_NORM_TOLERANCE.
+    """
+    try:
+        arr = np.array(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: not a numeric array ({exc})") from exc
+    if arr.ndim != 2 or arr.shape[1] != 7:
+        raise ValueError(f"{name}: expected shape (T, 7), got {arr.shape}")
+    if arr.shape[0] < min_rows:
+        raise ValueError(
+            f"{name}: expected at least {min_rows} poses (T >= {min_rows}), got {arr.shape[0]}"
+        )
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
+        raise ValueError(f"{name}: contains NaN or infinite values (first at row {bad})")
+    norms = np.linalg.norm(arr[:, 3:], axis=1)
+    dev = np.abs(norms - 1.0)
+    if np.any(dev > QUAT_NORM_TOLERANCE):
+        bad = int(np.argmax(dev))
+        raise ValueError(
+            f"{name}: quaternion at row {bad} has norm {norms[bad]:.6g}; expected unit quaternions "
+            f"(tolerance {QUAT_NORM_TOLERANCE})"
+        )
+    fix = dev > _RENORMALISE_ABOVE
+    if np.any(fix):
+        arr[fix, 3:] /= norms[fix, None]
+    return arr
+
+
+class Trial:
+    """One push: finger and object poses over T samples, with the object's shape.
+
+    Args:
+        shape: the object (`pushrs.shapes.Shape`) or a preset name.
+        finger_pose: (T, 7) finger poses A_t [x, y, z, qw, qx, qy, qz]; the origin is the centre of
+            the finger's sphere tip.
+        object_pose: (T, 7) object poses B_t (the shape's object frame), same T.
+        dt: sampling interval in seconds (> 0).
+        meta: optional JSON-able dict (seed, push parameters, tracking errors...).
+        finger_radius: radius of the finger's sphere tip in metres.
+
+    Raises:
+        ValueError: naming the argument, for arrays that are not (T, 7) with T >= 2, contain NaN or
+            infinities, or hold quaternions whose norm is off by more than QUAT_NORM_TOLERANCE
+            (smaller deviations are normalised); for T differing between the two; a non-positive
+            `dt` or `finger_radius`.
+    """
+
+    def __init__(
+        self,
+        shape: _shapes.Shape | str,
+        finger_pose: Any,
+        object_pose: Any,
+        dt: float,
+        *,
+        meta: dict[str, Any] | None = None,
+        finger_radius: float = DEFAULT_FINGER_RADIUS,
+    ) -> None:
+        self.shape = _shapes.as_shape(shape)
+        fp = validate_poses("finger_pose", finger_pose)
+        op = validate_poses("object_pose", object_pose)
+        if fp.shape != op.shape:
+            raise ValueError(
+                f"object_pose: expected shape {fp.shape} like finger_pose, got {op.shape}"
+            )
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a positive number, got {dt}")
+        fr = float(finger_radius)
+        if not (np.isfinite(fr) and fr > 0):
+            raise ValueError(f"finger_radius: must be a positive number, got {fr}")
+        if meta is not None and not isinstance(meta, dict):
+            raise ValueError(f"meta: expected a dict or None, got {type(meta).__name__}")
+        fp.flags.writeable = False
+        op.flags.writeable = False
+        self.finger_pose = fp
+        self.object_pose = op
+        self.dt = dt
+        self.finger_radius = fr
+        self.meta: dict[str, Any] = dict(meta or {})
+        self._proximity: Proximity | None = None
+        self._frames: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __repr__(self) -> str:
+        return f"Trial({self.shape.name!r}, n_steps={self.n_steps}, dt={self.dt})"
+
+    @property
+    def n_steps(self) -> int:
+        """Number of recorded poses T (the trial holds T - 1 motions)."""
+        return int(self.finger_pose.shape[0])
+
+    @property
+    def time(self) -> np.ndarray:
+        """(T,) sample times in seconds, starting at 0."""
+        return np.arange(self.n_steps) * self.dt
+
+    @property
+    def proximity(self) -> Proximity:
+        """Closest points and normals between finger sphere and object at every sample (lazy)."""
+        if self._proximity is None:
+            q = _proximity_query(self.shape, self.finger_radius)
+            self._proximity = q.query(self.finger_pose, self.object_pose)
+        return self._proximity
+
+    @property
+    def finger_motion_dir(self) -> np.ndarray:
+        """(T, 3) the finger's direction of motion: forward differences, the last row repeated."""
+        d = np.diff(self.finger_pose[:, :3], axis=0)
+        return np.concatenate([d, d[-1:]], axis=0)
+
+    def _local_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._frames is None:
+            self._frames = local_frames(self.proximity, self.finger_motion_dir)
+        return self._frames
+
+    @property
+    def finger_contact_frame(self) -> np.ndarray:
+        """(T, 7) A^p_t, the finger's local frame at its closest point (docs/frames.md)."""
+        return self._local_frames()[0]
+
+    @property
+    def object_contact_frame(self) -> np.ndarray:
+        """(T, 7) B^p_t, the object's local frame at its closest point (docs/frames.md)."""
+        return self._local_frames()[1]
+
+    def equal(self, other: Trial) -> bool:
+        """True when both trials hold the same shape, dt, radius and bit-identical arrays."""
+        return (
+            self.shape == other.shape
+            and self.dt == other.dt
+            and self.finger_radius == other.finger_radius
+            and np.array_equal(self.finger_pose, other.finger_pose)
+            and np.array_equal(self.object_pose, other.object_pose)
+        )
+
+
+class Dataset(Sequence[Trial]):
+    """A sequence of trials of one shape, with how they were made.
+
+    Args:
+        trials: the trials (all of `shape`).
+        shape: the object (default: the first trial's shape).
+        physics: JSON-able physics parameters (`PhysicsParams.to_dict()`), or None.
+        config: JSON-able trial configuration (`TrialConfig.to_dict()`), or None.
+        seed: the collection's seed, or None.
+        failures: list of {"seed": int, "error": str} for trials that failed.
+
+    Raises:
+        TypeError: if an item of `trials` is not a `Trial`.
+        ValueError: if a trial's shape differs from `shape`, or no shape can be determined.
+    """
+
+    def __init__(
+        self,
+        trials: Sequence[Trial],
+        *,
+        shape: _shapes.Shape | str | None = None,
+        physics: dict[str, Any] | None = None,
+        config: dict[str, Any] | None = None,
+        seed: int | None = None,
+        failures: list[dict[str, Any]] | None = None,
+    ) -> None:
+        self._trials = list(trials)
+        if shape is None:
+            if not self._trials:
+                raise ValueError("shape: needed for an empty dataset")
+            shape = self._trials[0].shape
+        self.shape = _shapes.as_shape(shape)
+        for i, t in enumerate(self._trials):
+            if not isinstance(t, Trial):
+                raise TypeError(f"trials: item {i} is a {type(t).__name__}, not a Trial")
+            if t.shape != self.shape:
+                raise ValueError(f"trials: trial {i} has shape {t.shape.name!r}, "
+                                 f"expected {self.shape.name!r}")
+        self.physics = None if physics is None else dict(physics)
+        self.config = None if config is None else dict(config)
+        self.seed = seed
+        self.failures = list(failures or [])
+
+    def __repr__(self) -> str:
+        return (f"Dataset({self.shape.name!r}, {len(self)} trials, {self.n_samples} samples, "
+                f"{len(self.failures)} failures)")
+
+    def __len__(self) -> int:
+        return len(self._trials)
+
+    @overload
+    def __getitem__(self, i: int) -> Trial: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[Trial]: ...
+    def __getitem__(self, i):  # type: ignore[no-untyped-def]
+        return self._trials[i]
+
+    def __iter__(self) -> Iterator[Trial]:
+        return iter(self._trials)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of motions (learning samples): the sum over trials of T - 1."""
+        return sum(t.n_steps - 1 for t in self._trials)
+
+    # ------------------------------------------------------------------ file format
+
+    def _metadata(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "library_version": pushrs.__version__,
+            "shape": self.shape.to_dict(),
+            "physics": self.physics,
+            "config": self.config,
+            "seed": self.seed,
+            "failures": self.failures,
+            "n_trials": len(self),
+            "trials": [
+                {"dt": t.dt, "finger_radius": t.finger_radius, "meta": t.meta} for t in self
+            ],
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the dataset to `path` (format: docs/data-format.md), atomically.
+
+        The file is written to a temporary file in the same directory, flushed and fsynced, then
+        renamed over `path` with `os.replace`; an interrupted save leaves no file under `path` (an
+        existing file there stays as it was).
+
+        Raises:
+            OSError: if the directory is not writable.
+            TypeError: if a trial's meta is not JSON-serialisable.
+        """
+        path = os.fspath(path)
+        meta = json.dumps(self._metadata(), allow_nan=False).encode("utf-8")
+        counts = np.array([t.n_steps for t in self], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        empty = np.zeros((0, 7))
+        arrays = {
+            "metadata": np.frombuffer(meta, dtype=np.uint8),
+            "offsets": offsets,
+            "finger_pose": np.concatenate([t.finger_pose for t in self]) if len(self) else empty,
+            "object_pose": np.concatenate([t.object_pose for t in self]) if len(self) else empty,
+        }
+        atomic_savez(path, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Dataset:
+        """Read a dataset written by `save` (any format version up to FORMAT_VERSION).
+
+        Raises:
+            FileNotFoundError: if `path` does not exist.
+            DatasetFormatError: (a `PushrsError` and a `ValueError`) if the file is not a pushrs
+                dataset, is damaged, or has a newer format version than this library reads.
+        """
+        path = os.fspath(path)
+        with open(path, "rb") as f:
+            raw = f.read()
+        try:
+            npz = np.load(io.BytesIO(raw), allow_pickle=False)
+            if not hasattr(npz, "files"):
+                raise DatasetFormatError(f"{path!r} is not a pushrs dataset (not an .npz archive)")
+            files = set(npz.files)
+            if "metadata" not in files:
+                raise DatasetFormatError(f"{path!r} is not a pushrs dataset (no metadata entry)")
+            meta = json.loads(npz["metadata"].tobytes().decode("utf-8"))
+        except DatasetFormatError:
+            raise
+        except Exception as exc:
+            raise DatasetFormatError(
+                f"{path!r} is not a pushrs dataset ({exc.__class__.__name__}: {exc})"
+            ) from exc
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+            raise DatasetFormatError(f"{path!r} is not a pushrs dataset (format field "
+                                     f"{meta.get('format') if isinstance(meta, dict) else None!r})")
+        version = meta.get("format_version")
+        if not isinstance(version, int) or version < 1:
+            raise DatasetFormatError(f"{path!r}: bad format_version {version!r}")
+        if version > FORMAT_VERSION:
+            raise DatasetFormatError(
+                f"{path!r} has format version {version}, newer than the {FORMAT_VERSION} this "
+                f"pushrs {pushrs.__version__} reads; upgrade pushrs"
+            )
+        try:
+            offsets = npz["offsets"]
+            fp_all = npz["finger_pose"]
+            op_all = npz["object_pose"]
+            shape = _shapes.from_dict(meta["shape"])
+            tmeta = meta["trials"]
+            if len(offsets) != len(tmeta) + 1 or offsets[-1] != len(fp_all):
+                raise ValueError("offsets do not match the trials")
+            trials = [
+                Trial(shape, fp_all[offsets[i]:offsets[i + 1]], op_all[offsets[i]:offsets[i + 1]],
+                      tm["dt"], meta=tm.get("meta") or {},
+                      finger_radius=tm.get("finger_radius", DEFAULT_FINGER_RADIUS))
+                for i, tm in enumerate(tmeta)
+            ]
+        except Exception as exc:
+            raise DatasetFormatError(f"{path!r}: damaged pushrs dataset ({exc})") from exc
+        return cls(trials, shape=shape, physics=meta.get("physics"), config=meta.get("config"),
+                   seed=meta.get("seed"), failures=meta.get("failures") or [])

@@ -1,0 +1,628 @@
+"""Parametric rigid objects for the push world: polyflaps, boxes, convex meshes and primitives.
+
+A `Shape` is a union of convex pieces (boxes, convex polyhedra, cylinders, spheres) given in the
+object frame. It knows its MJCF (`mjcf_assets`, `mjcf_geoms`), samples points uniformly in its
+volume, reports its axis-aligned extent and round-trips through a JSON-able dict.
+
+Lengths are in metres, angles in degrees. Presets (`PRESET_NAMES`, `preset(name)`) are the paper's
+objects (Kopicki et al., Tables I and II); docs/world.md lists exactly what each one changes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from pushrs.geometry import mat_to_quat
+
+__all__ = [
+    "PRESET_NAMES",
+    "Shape",
+    "box",
+    "cylinder",
+    "from_dict",
+    "mesh",
+    "polyflap",
+    "preset",
+    "sphere",
+]
+
+#: Paper's polyflap: two square 14 x 14 cm flaps (Kopicki et al., Section V).
+POLYFLAP_SIZE = 0.14
+#: Bend (angle between the two flaps) of the default polyflap: an L / inverted-V profile.
+POLYFLAP_BEND_DEG = 90.0
+#: Sheet thickness: thin like card, thick enough for stable MuJoCo contacts at a 2 ms timestep.
+POLYFLAP_THICKNESS = 0.005
+#: Paper's box: a 16 x 5 x 12 cm parallelepiped (width x depth x height).
+BOX_SIZE = (0.16, 0.05, 0.12)
+#: Points on a sphere's/cylinder's surface used as its hull for drop heights and extents.
+_ROUND_POINTS = 96
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: must be a positive finite number, got {value}")
+    return value
+
+
+# ---------------------------------------------------------------------------- convex pieces
+
+
+class _Piece:
+    """One convex part of a shape, in the object frame."""
+
+    kind: str
+
+    def volume(self) -> float:
+        raise NotImplementedError
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        raise NotImplementedError
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def hull_points(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def mjcf_asset(self, name: str) -> str:
+        return ""
+
+    def mjcf_geom(self, name: str, attrs: str) -> str:
+        raise NotImplementedError
+
+
+def _fmt(v: Sequence[float]) -> str:
+    return " ".join(repr(float(x)) for x in v)
+
+
+class _BoxPiece(_Piece):
+    kind = "box"
+
+    def __init__(self, half: Sequence[float], pos: Sequence[float], rot: np.ndarray) -> None:
+        self.half = np.asarray(half, dtype=np.float64)
+        self.pos = np.asarray(pos, dtype=np.float64)
+        self.rot = np.asarray(rot, dtype=np.float64)
+
+    def volume(self) -> float:
+        return float(8 * np.prod(self.half))
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        local = rng.uniform(-1.0, 1.0, size=(n, 3)) * self.half
+        return local @ self.rot.T + self.pos
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        local = (p - self.pos) @ self.rot
+        return np.all(np.abs(local) <= self.half * (1 + 1e-9), axis=1)
+
+    def hull_points(self) -> np.ndarray:
+        signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+        return (signs * self.half) @ self.rot.T + self.pos
+
+    def mjcf_geom(self, name: str, attrs: str) -> str:
+        q = mat_to_quat(self.rot)
+        return (
+            f'<geom name="{name}" type="box" size="{_fmt(self.half)}" pos="{_fmt(self.pos)}" '
+            f'quat="{_fmt(q)}" {attrs}/>'
+        )
+
+
+class _ConvexPiece(_Piece):
+    kind = "convex"
+
+    def __init__(self, vertices: np.ndarray) -> None:
+        v = np.asarray(vertices, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
+            raise ValueError(f"vertices: expected (M >= 4, 3), got {v.shape}")
+        try:
+            hull = ConvexHull(v)
+        except Exception as exc:  # qhull: flat or degenerate point sets
+            raise ValueError(f"vertices: do not span a volume ({exc.__class__.__name__})") from exc
+        self.vertices = v[hull.vertices]
+        self._eq = hull.equations  # (F, 4): n . x + c <= 0 inside
+        centre = self.vertices.mean(axis=0)
+        tets = np.stack(
+            [np.broadcast_to(centre, (len(hull.simplices), 3))]
+            + [v[hull.simplices[:, i]] for i in range(3)],
+            axis=1,
+        )  # (F, 4, 3)
+        e = tets[:, 1:] - tets[:, :1]
+        vols = np.abs(np.linalg.det(e)) / 6.0
+        self._tets = tets
+        self._vol = float(vols.sum())
+        if self._vol <= 0:
+            raise ValueError("vertices: do not span a volume")
+        self._p = vols / self._vol
+
+    def volume(self) -> float:
+        return self._vol
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        idx = rng.choice(len(self._tets), size=n, p=self._p)
+        w = rng.dirichlet(np.ones(4), size=n)  # uniform in a simplex
+        return np.einsum("nk,nkd->nd", w, self._tets[idx])
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        return np.all(p @ self._eq[:, :3].T + self._eq[:, 3] <= 1e-9, axis=1)
+
+    def hull_points(self) -> np.ndarray:
+        return self.vertices
+
+    def mjcf_asset(self, name: str) -> str:
+        return f'<mesh name="{name}" vertex="{_fmt(self.vertices.ravel())}"/>'
+
+    def mjcf_geom(self, name: str, attrs: str) -> str:
+        return f'<geom name="{name}" type="mesh" mesh="{name}" {attrs}/>'
+
+
+class _CylinderPiece(_Piece):
+    kind = "cylinder"
+
+    def __init__(self, radius: float, half_height: float) -> None:
+        self.radius = radius
+        self.half_height = half_height
+
+    def volume(self) -> float:
+        return math.pi * self.radius**2 * 2 * self.half_height
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        r = self.radius * np.sqrt(rng.uniform(size=n))
+        a = rng.uniform(0, 2 * math.pi, size=n)
+        z = rng.uniform(-self.half_height, self.half_height, size=n)
+        return np.stack([r * np.cos(a), r * np.sin(a), z], axis=1)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        return (np.hypot(p[:, 0], p[:, 1]) <= self.radius) & (np.abs(p[:, 2]) <= self.half_height)
+
+    def hull_points(self) -> np.ndarray:
+        a = np.linspace(0, 2 * math.pi, _ROUND_POINTS, endpoint=False)
+        ring = np.stack([self.radius * np.cos(a), self.radius * np.sin(a)], axis=1)
+        return np.concatenate(
+            [np.c_[ring, np.full(len(a), -self.half_height)],
+             np.c_[ring, np.full(len(a), self.half_height)]]
+        )
+
+    def mjcf_geom(self, name: str, attrs: str) -> str:
+        return (
+            f'<geom name="{name}" type="cylinder" size="{self.radius!r} {self.half_height!r}" '
+            f"{attrs}/>"
+        )
+
+
+class _SpherePiece(_Piece):
+    kind = "sphere"
+
+    def __init__(self, radius: float) -> None:
+        self.radius = radius
+
+    def volume(self) -> float:
+        return 4.0 / 3.0 * math.pi * self.radius**3
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        d = rng.normal(size=(n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d * (self.radius * np.cbrt(rng.uniform(size=n)))[:, None]
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(p, axis=1) <= self.radius
+
+    def hull_points(self) -> np.ndarray:
+        k = np.arange(_ROUND_POINTS) + 0.5  # Fibonacci sphere
+        z = 1 - 2 * k / _ROUND_POINTS
+        a = math.pi * (1 + 5**0.5) * k
+        r = np.sqrt(1 - z * z)
+        return self.radius * np.stack([r * np.cos(a), r * np.sin(a), z], axis=1)
+
+    def mjcf_geom(self, name: str, attrs: str) -> str:
+        return f'<geom name="{name}" type="sphere" size="{self.radius!r}" {attrs}/>'
+
+
+# ---------------------------------------------------------------------------- Shape
+
+
+class Shape:
+    """A rigid object: a union of convex pieces in the object frame.
+
+    Build shapes with `polyflap`, `box`, `mesh`, `cylinder`, `sphere` or `preset`; do not call the
+    constructor directly.
+
+    Attributes:
+        name: the preset name, or a descriptive name.
+        kind: "polyflap", "box", "mesh", "cylinder" or "sphere".
+        params: the construction parameters (JSON-able), as `to_dict()["params"]`.
+    """
+
+    def __init__(self, kind: str, name: str, params: dict[str, Any], pieces: list[_Piece]):
+        self.kind = kind
+        self.name = name
+        self.params = params
+        self._pieces = pieces
+        vols = np.array([p.volume() for p in pieces])
+        self._piece_p = vols / vols.sum()
+
+    def __repr__(self) -> str:
+        return f"Shape({self.name!r}, kind={self.kind!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Shape) and self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash((self.kind, self.name))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able description {"kind", "name", "params"}; `from_dict` rebuilds the shape."""
+        return {"kind": self.kind, "name": self.name, "params": _jsonable(self.params)}
+
+    @property
+    def hull_points(self) -> np.ndarray:
+        """(M, 3) points whose convex hull contains the shape (vertices; round parts sampled)."""
+        return np.concatenate([p.hull_points() for p in self._pieces])
+
+    @property
+    def extent(self) -> np.ndarray:
+        """(3,) axis-aligned size of the shape in the object frame, in metres."""
+        h = self.hull_points
+        return h.max(axis=0) - h.min(axis=0)
+
+    @property
+    def volume(self) -> float:
+        """Sum of the pieces' volumes in m^3 (overlaps at polyflap hinges counted twice)."""
+        return float(sum(p.volume() for p in self._pieces))
+
+    @property
+    def n_geoms(self) -> int:
+        """Number of MuJoCo geoms the shape becomes."""
+        return len(self._pieces)
+
+    def sample_points(self, n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
+        """Points uniformly distributed in the shape's volume, in the object frame.
+
+        Overlapping pieces are handled by rejection: a point drawn from one piece is kept with
+        probability 1 / (number of pieces containing it), which makes the union uniform.
+
+        Args:
+            n: number of points (>= 0).
+            rng: a `numpy.random.Generator` or a seed.
+
+        Returns:
+            (n, 3) float64 points.
+
+        Raises:
+            ValueError: if `n` is negative.
+        """
+        if n < 0:
+            raise ValueError(f"n: must be >= 0, got {n}")
+        rng = np.random.default_rng(rng)
+        if len(self._pieces) == 1:
+            return self._pieces[0].sample(n, rng)
+        out: list[np.ndarray] = []
+        have = 0
+        while have < n:
+            m = max(2 * (n - have), 16)
+            idx = rng.choice(len(self._pieces), size=m, p=self._piece_p)
+            for k, piece in enumerate(self._pieces):
+                sel = idx == k
+                if not sel.any():
+                    continue
+                pts = piece.sample(int(sel.sum()), rng)
+                count = sum(q.contains(pts).astype(int) for q in self._pieces)
+                keep = rng.uniform(size=len(pts)) * np.maximum(count, 1) < 1.0
+                out.append(pts[keep])
+                have += int(keep.sum())
+        pts = np.concatenate(out)
+        return pts[rng.permutation(len(pts))[:n]]
+
+    def mjcf_assets(self, prefix: str) -> str:
+        """MJCF `<asset>` children (meshes) for this shape; geoms name them `{prefix}_{i}`."""
+        return "".join(p.mjcf_asset(f"{prefix}_{i}") for i, p in enumerate(self._pieces))
+
+    def mjcf_geoms(self, prefix: str, **attrs: Any) -> str:
+        """MJCF `<geom>` elements (object frame) for the body that carries this shape.
+
+        Args:
+            prefix: geom (and mesh) names are `{prefix}_{i}`.
+            **attrs: extra geom attributes, e.g. contype=1, rgba="1 0 0 1"; a value that is a list
+                gives one value per geom (used for per-geom masses).
+        """
+        out = []
+        for i, p in enumerate(self._pieces):
+            parts = []
+            for k, v in attrs.items():
+                if isinstance(v, (list, tuple)):
+                    v = v[i]
+                parts.append(f'{k}="{v}"')
+            out.append(p.mjcf_geom(f"{prefix}_{i}", " ".join(parts)))
+        return "\n".join(out)
+
+    def piece_volumes(self) -> list[float]:
+        """Volume of each geom in m^3, in geom order."""
+        return [p.volume() for p in self._pieces]
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return float(v)
+    if isinstance(v, (np.integer, int)) and not isinstance(v, bool):
+        return int(v)
+    return v
+
+
+# ---------------------------------------------------------------------------- families
+
+
+def _rot_columns(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=1)
+
+
+def polyflap(
+    width: float = POLYFLAP_SIZE,
+    length: float = POLYFLAP_SIZE,
+    bend_angle: float = POLYFLAP_BEND_DEG,
+    skew_angle: float = 0.0,
+    thickness: float = POLYFLAP_THICKNESS,
+    *,
+    name: str | None = None,
+) -> Shape:
+    """A polyflap: two flat flaps of one sheet joined along an edge (the hinge) at a bend angle.
+
+    Think of a `width` x `2 length` sheet of card folded across its middle. Each flap is `width`
+    along the hinge (object y axis) and `length` from the hinge to its far edge; the flaps are
+    symmetric about the object's x = 0 plane, forming an inverted V (hinge on top) in the object
+    frame, whose origin is the centre of the axis-aligned bounding box. With `skew_angle` != 0 the
+    sheet is sheared before folding: the edges across the hinge lean by `skew_angle`, so each flap
+    is a parallelogram with the same width, the same perpendicular length and the same area, whose
+    far edge is offset by `length * tan(skew)` along the hinge (+y for one flap, -y for the other).
+
+    Unskewed flaps are MuJoCo boxes; skewed ones are convex meshes (parallelepipeds), both of
+    `thickness` centred on the flap's mid-surface.
+
+    Args:
+        width: flap size along the hinge in metres (> 0).
+        length: flap size from hinge to far edge in metres (> 0).
+        bend_angle: angle between the flaps in degrees, in (0, 180]; 180 is a flat sheet.
+        skew_angle: shear of the flaps in degrees, in (-90, 90).
+        thickness: sheet thickness in metres (> 0).
+        name: shape name (default "polyflap").
+
+    Raises:
+        ValueError: naming the parameter, for non-positive sizes, a bend outside (0, 180] or a
+            skew with |skew| >= 90.
+    """
+    width = _positive("width", width)
+    length = _positive("length", length)
+    thickness = _positive("thickness", thickness)
+    bend_angle = float(bend_angle)
+    skew_angle = float(skew_angle)
+    if not (math.isfinite(bend_angle) and 0.0 < bend_angle <= 180.0):
+        raise ValueError(f"bend_angle: must be in (0, 180] degrees, got {bend_angle}")
+    if not (math.isfinite(skew_angle) and abs(skew_angle) < 90.0):
+        raise ValueError(f"skew_angle: must be in (-90, 90) degrees, got {skew_angle}")
+    half = math.radians(bend_angle) / 2
+    y = np.array([0.0, 1.0, 0.0])
+    shear = length * math.tan(math.radians(skew_angle))
+    flaps = []
+    for sign in (1.0, -1.0):
+        u = np.array([sign * math.sin(half), 0.0, -math.cos(half)])  # from hinge to far edge
+        nrm = np.cross(u, y)
+        flaps.append((u, nrm, sign * shear))
+    # Bounding-box centre from the flaps' corners, so the object frame is centred.
+    corners = []
+    for u, nrm, off in flaps:
+        for a in (-0.5, 0.5):
+            for b in (0.0, 1.0):
+                for c in (-0.5, 0.5):
+                    corners.append(a * width * y + b * (length * u + off * y) + c * thickness * nrm)
+    corners = np.array(corners)
+    centre = 0.5 * (corners.max(axis=0) + corners.min(axis=0))
+    pieces: list[_Piece] = []
+    for u, nrm, off in flaps:
+        if skew_angle == 0.0:
+            pos = 0.5 * length * u - centre
+            pieces.append(_BoxPiece((length / 2, width / 2, thickness / 2), pos, _rot_columns(u, y)))
+        else:
+            v = []
+            for a in (-0.5, 0.5):
+                for b in (0.0, 1.0):
+                    for c in (-0.5, 0.5):
+                        v.append(a * width * y + b * (length * u + off * y) + c * thickness * nrm)
+            pieces.append(_ConvexPiece(np.array(v) - centre))
+    params = {"width": width, "length": length, "bend_angle": bend_angle, "skew_angle": skew_angle,
+                  "thickness": thickness}
+    return Shape("polyflap", name or "polyflap", params, pieces)
+
+
+def box(
+    width: float = BOX_SIZE[0],
+    depth: float = BOX_SIZE[1],
+    height: float = BOX_SIZE[2],
+    *,
+    name: str | None = None,
+) -> Shape:
+    """A box (parallelepiped) `width` x `depth` x `height` along the object's x, y, z, centred.
+
+    Args:
+        width, depth, height: full sizes in metres (> 0); the paper's box is 0.16 x 0.05 x 0.12.
+        name: shape name (default "box").
+
+    Raises:
+        ValueError: naming the parameter, for non-positive sizes.
+    """
+    size = (_positive("width", width), _positive("depth", depth), _positive("height", height))
+    piece = _BoxPiece(np.array(size) / 2, (0.0, 0.0, 0.0), np.eye(3))
+    return Shape("box", name or "box", {"width": size[0], "depth": size[1], "height": size[2]}, [piece])
+
+
+def cylinder(radius: float, height: float, *, name: str | None = None) -> Shape:
+    """A solid cylinder with its axis along the object's z, centred at the origin.
+
+    Raises:
+        ValueError: naming the parameter, for non-positive sizes.
+    """
+    radius = _positive("radius", radius)
+    height = _positive("height", height)
+    return Shape("cylinder", name or "cylinder", {"radius": radius, "height": height},
+                 [_CylinderPiece(radius, height / 2)])
+
+
+def sphere(radius: float, *, name: str | None = None) -> Shape:
+    """A solid sphere centred at the origin.
+
+    Raises:
+        ValueError: naming the parameter, for a non-positive radius.
+    """
+    radius = _positive("radius", radius)
+    return Shape("sphere", name or "sphere", {"radius": radius}, [_SpherePiece(radius)])
+
+
+def _read_mesh_vertices(path: str) -> np.ndarray:
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".obj", ".stl"):
+        raise ValueError(f"path: expected an .obj or .stl file, got {path!r}")
+    with open(path, "rb") as f:
+        raw = f.read()
+    if ext == ".obj":
+        verts = []
+        for line in raw.decode("utf-8", errors="replace").splitlines():
+            parts = line.split()
+            if len(parts) >= 4 and parts[0] == "v":
+                verts.append([float(p) for p in parts[1:4]])
+        return np.array(verts, dtype=np.float64).reshape(-1, 3)
+    if ext == ".stl":
+        if raw[:5].lower() == b"solid" and b"facet" in raw[:1000]:
+            verts = []
+            for line in raw.decode("utf-8", errors="replace").splitlines():
+                parts = line.split()
+                if len(parts) == 4 and parts[0] == "vertex":
+                    verts.append([float(p) for p in parts[1:4]])
+            return np.array(verts, dtype=np.float64).reshape(-1, 3)
+        if len(raw) < 84:
+            raise ValueError(f"path: {path!r} is too short to be a binary STL")
+        (count,) = struct.unpack("<I", raw[80:84])
+        if len(raw) < 84 + 50 * count:
+            raise ValueError(f"path: {path!r} is a truncated binary STL")
+        rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
+                                                  ("a", "<u2")]), count=count, offset=84)
+        return rec["v"].reshape(-1, 3).astype(np.float64)
+    raise ValueError(f"path: expected an .obj or .stl file, got {path!r}")
+
+
+def mesh(path: str | os.PathLike[str], *, scale: float = 1.0, name: str | None = None) -> Shape:
+    """A convex object from an OBJ or STL file: the convex hull of the file's vertices.
+
+    The object frame is the file's frame (vertices times `scale`, in metres). The hull's vertices
+    are kept in `to_dict()`, so a saved dataset does not need the file.
+
+    Args:
+        path: an .obj or .stl (binary or ASCII) file.
+        scale: factor applied to the file's coordinates (> 0), e.g. 0.001 for millimetres.
+        name: shape name (default: the file's stem).
+
+    Raises:
+        ValueError: for an unknown extension, an unreadable or flat mesh, a non-positive scale.
+        FileNotFoundError: if the file does not exist.
+    """
+    scale = _positive("scale", scale)
+    path = os.fspath(path)
+    verts = _read_mesh_vertices(path) * scale
+    if len(verts) < 4:
+        raise ValueError(f"path: {path!r} has fewer than 4 vertices")
+    stem = os.path.splitext(os.path.basename(path))[0]
+    return _mesh_from_vertices(verts, name or stem, source=path)
+
+
+def _mesh_from_vertices(verts: np.ndarray, name: str, source: str | None = None) -> Shape:
+    piece = _ConvexPiece(verts)
+    params = {"vertices": piece.vertices.tolist(), "source": source}
+    return Shape("mesh", name, params, [piece])
+
+
+def from_dict(d: dict[str, Any]) -> Shape:
+    """Rebuild a shape from `Shape.to_dict()`.
+
+    Raises:
+        ValueError: if `d` does not describe a known shape kind.
+    """
+    try:
+        kind, name, params = d["kind"], d["name"], dict(d["params"])
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"d: not a shape dict ({exc})") from exc
+    if kind == "polyflap":
+        return polyflap(**params, name=name)
+    if kind == "box":
+        return box(**params, name=name)
+    if kind == "cylinder":
+        return cylinder(**params, name=name)
+    if kind == "sphere":
+        return sphere(**params, name=name)
+    if kind == "mesh":
+        return _mesh_from_vertices(np.asarray(params["vertices"], float), name,
+                                   params.get("source"))
+    raise ValueError(f"d: unknown shape kind {kind!r}")
+
+
+# ---------------------------------------------------------------------------- presets
+
+#: Preset name -> (constructor, keyword arguments). See docs/world.md for what each one changes.
+_PRESETS: dict[str, tuple[Any, dict[str, float]]] = {
+    # The paper's polyflap: two 14 x 14 cm square flaps at 90 degrees.
+    "polyflap": (polyflap, {}),
+    # Flap width (along the hinge) x 0.5: 7 x 14 cm flaps.
+    "polyflap-narrowed-50": (polyflap, {"width": POLYFLAP_SIZE * 0.5}),
+    # Flap width (along the hinge) x 1.4: 19.6 x 14 cm flaps.
+    "polyflap-widened-40": (polyflap, {"width": POLYFLAP_SIZE * 1.4}),
+    # Sheet sheared by 15 / 30 / 40 degrees before folding (parallelogram flaps, same area).
+    "polyflap-skewed-15": (polyflap, {"skew_angle": 15.0}),
+    "polyflap-skewed-30": (polyflap, {"skew_angle": 30.0}),
+    "polyflap-skewed-40": (polyflap, {"skew_angle": 40.0}),
+    # The paper's box: 16 x 5 x 12 cm (width x depth x height).
+    "box": (box, {}),
+    # Width (the 16 cm side) x 0.6 -> 9.6 cm; depth and height unchanged.
+    "box-narrowed-40": (box, {"width": BOX_SIZE[0] * 0.6}),
+    # Width (the 16 cm side) x 1.3 -> 20.8 cm; depth and height unchanged.
+    "box-widened-30": (box, {"width": BOX_SIZE[0] * 1.3}),
+    # All three sides x 1.3 -> 20.8 x 6.5 x 15.6 cm.
+    "box-enlarged-30": (box, {"width": BOX_SIZE[0] * 1.3, "depth": BOX_SIZE[1] * 1.3,
+                              "height": BOX_SIZE[2] * 1.3}),
+}
+
+#: Names accepted by `preset`, in the paper's order (Tables I and II).
+PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
+
+
+def preset(name: str) -> Shape:
+    """One of the paper's objects by name (see `PRESET_NAMES` and docs/world.md).
+
+    Raises:
+        ValueError: for an unknown name (the message lists the known ones).
+    """
+    try:
+        ctor, kwargs = _PRESETS[name]
+    except KeyError:
+        raise ValueError(f"name: unknown preset {name!r}; known: {', '.join(PRESET_NAMES)}") from None
+    return ctor(**kwargs, name=name)
+
+
+def as_shape(shape: Shape | str) -> Shape:
+    """A `Shape` from a Shape or a preset name.
+
+    Raises:
+        ValueError: for an unknown preset name.
+        TypeError: for anything else.
+    """
+    if isinstance(shape, Shape):
+        return shape
+    if isinstance(shape, str):
+        return preset(shape)
+    raise TypeError(f"shape: expected a pushrs.shapes.Shape or a preset name, got {type(shape)}")
