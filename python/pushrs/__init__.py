@@ -1,5 +1,36 @@
 """pushrs: learn from pushes to predict how a rigid object moves (Kopicki et al.), with a Rust core."""
 
-from pushrs._core import PushrsError, __version__
+from pushrs import features, geometry, metrics, outcomes, se3, shapes, sim
+from pushrs._core import (
+    Conditional,
+    KernelDensity,
+    ProductOfExperts,
+    PushrsError,
+    __version__,
+    differential_evolution,
+)
+from pushrs.data import Dataset, Trial
+from pushrs.errors import SimulationError
+from pushrs.predictor import PredictorConfig, PushPredictor, StepPrediction
 
-__all__ = ["PushrsError", "__version__"]
+__all__ = [
+    "Conditional",
+    "Dataset",
+    "KernelDensity",
+    "PredictorConfig",
+    "ProductOfExperts",
+    "PushPredictor",
+    "PushrsError",
+    "SimulationError",
+    "StepPrediction",
+    "Trial",
+    "__version__",
+    "differential_evolution",
+    "features",
+    "geometry",
+    "metrics",
+    "outcomes",
+    "se3",
+    "shapes",
+    "sim",
+]

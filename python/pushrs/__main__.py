@@ -1,0 +1,7 @@
+"""``python -m pushrs`` runs the command line."""
+
+import sys
+
+from pushrs.cli import main
+
+sys.exit(main())

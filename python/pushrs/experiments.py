@@ -1,0 +1,350 @@
+"""The paper's experiments (Kopicki et al., Section V): Fig. 6 and Tables I-III, with baselines.
+
+Each experiment learns from random push trials of one object and predicts fresh random test
+trials (same variability, independent seeds) of the same or another object, with the product of
+experts and every baseline of :data:`pushrs.predictor.METHODS`, scored in the same run on the same
+trials and the same attached points. Results are returned as rows and written as CSV and JSON (and
+a PNG for Fig. 6).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+import zlib
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+import pushrs
+from pushrs import metrics, outcomes, sim
+from pushrs.predictor import PAPER_CONFIG, PushPredictor
+
+METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static")
+"""What the experiments compare, all on the same learning and test trials:
+
+- ``poe``: this library's predictor (default :class:`PushPredictor` settings);
+- ``poe-paper``: the paper's predictor (:data:`pushrs.predictor.PAPER_CONFIG`);
+- ``global`` / ``local``: one expert alone; ``regression``: the kernel-weighted mean of the
+  neighbours' motions; ``static``: the object never moves (all with the default settings).
+"""
+
+PAPER_TABLES: dict[str, list[tuple[str, str, float]]] = {
+    "table1": [
+        ("polyflap", "polyflap", 0.76),
+        ("polyflap", "polyflap-narrowed-50", 0.72),
+        ("polyflap", "polyflap-widened-40", 1.3),
+        ("polyflap", "polyflap-skewed-15", 1.16),
+        ("polyflap", "polyflap-skewed-30", 1.26),
+        ("polyflap", "polyflap-skewed-40", 1.35),
+    ],
+    "table2": [
+        ("box", "box", 1.68),
+        ("box", "box-narrowed-40", 1.72),
+        ("box", "box-widened-30", 2.15),
+        ("box", "box-enlarged-30", 2.75),
+    ],
+    "table3": [
+        ("box", "polyflap", 2.38),
+        ("polyflap", "box", 3.13),
+    ],
+}
+"""(learned shape, predicted shape, the paper's E in cm) for each row of Tables I-III."""
+
+PAPER_FIG6_NOTE = (
+    "Fig. 6 of the paper is a curve without a table; it falls from about 2 cm at a few hundred "
+    "samples to about 0.8 cm at 10,000-20,000 samples (read off the figure)."
+)
+PAPER_FIG6_POINTS = [(500, 2.0), (2000, 1.2), (5000, 0.95), (10000, 0.8), (20000, 0.76)]
+"""Approximate points read off the paper's Fig. 6 (samples, E in cm), for the plot only."""
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Sizes of an experiment run.
+
+    Attributes:
+        learn_trials: learning trials per learned object (about 100 samples each).
+        test_trials: test trials per predicted object.
+        fig6_trials: learning-set sizes, in trials, of the points of Fig. 6.
+    """
+
+    learn_trials: int
+    test_trials: int
+    fig6_trials: tuple[int, ...]
+
+
+SCALES = {
+    "tiny": Scale(learn_trials=6, test_trials=2, fig6_trials=(2, 6)),
+    "small": Scale(learn_trials=30, test_trials=8, fig6_trials=(5, 15, 30)),
+    "paper": Scale(learn_trials=100, test_trials=50, fig6_trials=(3, 10, 30, 100, 200)),
+}
+
+
+@dataclass
+class MethodResult:
+    """Scores of one method on one predicted object (E and final error in cm)."""
+
+    method: str
+    error_cm: float
+    error_sem_cm: float
+    final_error_cm: float
+    outcome_agreement: float
+    seconds: float
+    per_trial_cm: list[float] = field(default_factory=list)
+
+
+@dataclass
+class Row:
+    """One row of a table: a learned object, a predicted object and every method's scores."""
+
+    learned: str
+    predicted: str
+    n_learning_samples: int
+    n_test_trials: int
+    paper_cm: float | None
+    results: dict[str, MethodResult]
+    true_outcomes: dict[str, int]
+
+
+def _seed_for(seed: int, *words: str) -> int:
+    """A seed for a named part of an experiment, stable across runs and Python versions."""
+    return int(np.random.SeedSequence([seed, *(zlib.crc32(w.encode()) for w in words)])
+               .generate_state(1)[0])
+
+
+def predictors(learn, methods=METHODS, config: dict | None = None) -> dict[str, PushPredictor]:
+    """Fit the predictors that ``methods`` need on ``learn`` and return one per method.
+
+    The default-settings model is fitted once and shared by ``poe`` and the baselines (through
+    :meth:`PushPredictor.with_config`); ``poe-paper`` gets its own model with the paper's
+    representation and bandwidth. ``config`` overrides settings of both.
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"methods: unknown method {unknown[0]!r}; expected some of {METHODS}")
+    out: dict[str, PushPredictor] = {}
+    base = None
+    for m in methods:
+        if m == "poe-paper":
+            out[m] = PushPredictor(**{**(config or {}), **PAPER_CONFIG}).fit(learn)
+            continue
+        if base is None:
+            base = PushPredictor(**(config or {})).fit(learn)
+        out[m] = base.with_config(method=m)
+    return out
+
+
+def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
+             label: str = "") -> dict[str, MethodResult]:
+    """Predict every test trial with every method and score them on the same attached points.
+
+    Args:
+        models: method name -> fitted predictor (see :func:`predictors`), or one fitted
+            predictor, which is then run with each of ``methods`` through ``with_config``.
+        test: a :class:`pushrs.Dataset` of test trials.
+        methods: with a single predictor, the methods of :data:`pushrs.predictor.METHODS` to
+            compare (default ``poe`` and ``static``).
+        seed: seed of predictions and of the attached points.
+        progress: show a progress bar.
+        label: text in the progress bar.
+
+    Returns:
+        method name -> :class:`MethodResult`.
+    """
+    from tqdm.auto import tqdm
+
+    if isinstance(models, PushPredictor):
+        models = {m: models.with_config(method=m) for m in (methods or ("poe", "static"))}
+    shape = test.shape
+    trials = list(test)
+    bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
+               unit="trial", disable=not progress, leave=False)
+    results = {}
+    for method, predictor in models.items():
+        errors, finals, preds = [], [], []
+        start = time.perf_counter()
+        for k, trial in enumerate(trials):
+            pred = predictor.predict_trajectory(shape, trial.object_pose[0], trial.finger_pose,
+                                                seed=_seed_for(seed, "predict", str(k)))
+            point_seed = _seed_for(seed, "points", str(k))
+            errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
+                                                   seed=point_seed))
+            finals.append(metrics.final_error(shape, trial.object_pose, pred, seed=point_seed))
+            preds.append(pred)
+            bar.update()
+        seconds = time.perf_counter() - start
+        e = np.asarray(errors) * 100
+        results[method] = MethodResult(
+            method=method,
+            error_cm=float(e.mean()),
+            error_sem_cm=float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else 0.0,
+            final_error_cm=float(np.mean(finals) * 100),
+            outcome_agreement=metrics.outcome_agreement([t.object_pose for t in trials], preds),
+            seconds=seconds,
+            per_trial_cm=e.tolist(),
+        )
+    bar.close()
+    return results
+
+
+def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
+              progress: bool = True, config: dict | None = None) -> list[Row]:
+    """Run Table I, II or III.
+
+    Args:
+        name: ``"table1"``, ``"table2"`` or ``"table3"``.
+        scale: a key of :data:`SCALES`.
+        seed: the experiment's seed (learning and test trials, predictions, points).
+        methods: methods compared.
+        workers: simulation worker processes.
+        progress: show progress bars.
+        config: predictor settings (see :class:`pushrs.predictor.PredictorConfig`).
+
+    Returns:
+        One :class:`Row` per predicted object.
+    """
+    if name not in PAPER_TABLES:
+        raise ValueError(f"name: expected one of {sorted(PAPER_TABLES)}, got {name!r}")
+    sizes = _scale(scale)
+    models: dict[str, dict[str, PushPredictor]] = {}
+    rows = []
+    for learned, predicted, paper in PAPER_TABLES[name]:
+        if learned not in models:
+            learn = sim.collect(learned, sizes.learn_trials, seed=_seed_for(seed, "learn", learned),
+                                workers=workers, progress=progress)
+            models[learned] = predictors(learn, methods, config)
+        test = sim.collect(predicted, sizes.test_trials, seed=_seed_for(seed, "test", predicted),
+                           workers=workers, progress=progress)
+        results = evaluate(models[learned], test, seed=seed, progress=progress, label=predicted)
+        n = next(iter(models[learned].values())).n_samples
+        rows.append(Row(learned, predicted, n, len(test), paper, results,
+                        outcomes.outcome_counts(test)))
+    return rows
+
+
+def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
+             progress: bool = True, config: dict | None = None) -> list[Row]:
+    """Fig. 6: polyflap prediction error against the number of learning samples.
+
+    The learning sets are nested prefixes of one collection, predicted on the same test trials.
+    """
+    sizes = _scale(scale)
+    largest = max(sizes.fig6_trials)
+    learn = sim.collect("polyflap", largest, seed=_seed_for(seed, "learn", "polyflap"),
+                        workers=workers, progress=progress)
+    test = sim.collect("polyflap", sizes.test_trials, seed=_seed_for(seed, "test", "polyflap"),
+                       workers=workers, progress=progress)
+    trials = list(learn)
+    rows = []
+    for n in sorted(sizes.fig6_trials):
+        # Each point is a fresh fit on the first n trials (the same as adding trials online:
+        # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
+        models = predictors(trials[: min(n, len(trials))], methods, config)
+        n_samples = next(iter(models.values())).n_samples
+        results = evaluate(models, test, seed=seed, progress=progress,
+                           label=f"{n_samples} samples")
+        rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
+                        outcomes.outcome_counts(test)))
+    return rows
+
+
+def _scale(scale: str) -> Scale:
+    if scale not in SCALES:
+        raise ValueError(f"scale: expected one of {sorted(SCALES)}, got {scale!r}")
+    return SCALES[scale]
+
+
+def format_table(rows: list[Row], methods=METHODS) -> str:
+    """Aligned text table: E in cm for each method, with the paper's figure beside ours."""
+    head = ["learned", "predicted", "samples", "tests", "paper"] + list(methods) + ["poe agree"]
+    lines = [head]
+    for r in rows:
+        cells = [r.learned, r.predicted, str(r.n_learning_samples), str(r.n_test_trials),
+                 "-" if r.paper_cm is None else f"{r.paper_cm:.2f}"]
+        for m in methods:
+            res = r.results.get(m)
+            cells.append("-" if res is None else f"{res.error_cm:.2f}±{res.error_sem_cm:.2f}")
+        best = r.results.get("poe") or next(iter(r.results.values()))
+        cells.append(f"{best.outcome_agreement:.0%}")
+        lines.append(cells)
+    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
+    text = ["  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in lines]
+    text.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(text)
+
+
+def save_rows(rows: list[Row], out_dir, name: str, *, meta: dict) -> dict[str, str]:
+    """Write ``{name}.csv`` and ``{name}.json`` to ``out_dir``; returns their paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    csv_path = os.path.join(out_dir, f"{name}.csv")
+    json_path = os.path.join(out_dir, f"{name}.json")
+    with open(csv_path + ".tmp", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["learned", "predicted", "samples", "test_trials", "paper_cm", "method",
+                    "error_cm", "error_sem_cm", "final_error_cm", "outcome_agreement", "seconds"])
+        for r in rows:
+            for m, res in r.results.items():
+                w.writerow([r.learned, r.predicted, r.n_learning_samples, r.n_test_trials,
+                            r.paper_cm, m, f"{res.error_cm:.4f}", f"{res.error_sem_cm:.4f}",
+                            f"{res.final_error_cm:.4f}", f"{res.outcome_agreement:.4f}",
+                            f"{res.seconds:.2f}"])
+    os.replace(csv_path + ".tmp", csv_path)
+    payload = {"meta": meta, "rows": [asdict(r) for r in rows]}
+    with open(json_path + ".tmp", "w") as f:
+        json.dump(payload, f, indent=1)
+    os.replace(json_path + ".tmp", json_path)
+    return {"csv": csv_path, "json": json_path}
+
+
+def plot_fig6(rows: list[Row], path) -> str:
+    """Plot E against learning samples for each method with the paper's curve; returns path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    n = [r.n_learning_samples for r in rows]
+    for m in rows[0].results:
+        e = [r.results[m].error_cm for r in rows]
+        s = [r.results[m].error_sem_cm for r in rows]
+        ax.errorbar(n, e, yerr=s, marker="o", capsize=3, label=m)
+    px, py = zip(*PAPER_FIG6_POINTS)
+    ax.plot(px, py, "k--", marker="x", label="paper (read off Fig. 6)")
+    ax.set_xscale("log")
+    ax.set_xlabel("learning samples")
+    ax.set_ylabel("prediction error E [cm]")
+    ax.set_title("Polyflap: error vs learning samples")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return str(path)
+
+
+def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", workers=None,
+        progress: bool = True, methods=METHODS, config: dict | None = None) -> dict:
+    """Run one experiment end to end, print its table and write its files.
+
+    Returns:
+        ``{"rows": [...], "files": {...}, "seconds": wall time, "table": text}``.
+    """
+    start = time.perf_counter()
+    if name == "fig6":
+        rows = run_fig6(scale=scale, seed=seed, methods=methods, workers=workers,
+                        progress=progress, config=config)
+    else:
+        rows = run_table(name, scale=scale, seed=seed, methods=methods, workers=workers,
+                         progress=progress, config=config)
+    seconds = time.perf_counter() - start
+    meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
+            "pushrs_version": pushrs.__version__, "config": config or {},
+            "date": time.strftime("%Y-%m-%d")}
+    files = save_rows(rows, out_dir, name, meta=meta)
+    if name == "fig6":
+        files["png"] = plot_fig6(rows, os.path.join(out_dir, "fig6.png"))
+    return {"rows": rows, "files": files, "seconds": seconds, "table": format_table(rows, methods)}

@@ -1,0 +1,207 @@
+"""Joint feature vectors of the two experts (Kopicki et al., Section IV, eqs. 6 and 7).
+
+Every quantity is a rigid transform written as a 6-vector ``[tx, ty, tz, rx, ry, rz]``
+(translation in metres, rotation vector in radians; see :mod:`pushrs.se3`). With finger pose
+``A_t``, object pose ``B_t`` (world frame), contact frames ``A^p_t``, ``B^p_t`` (world frame, see
+``docs/frames.md``) and the finger's world motion ``M_A = A_{t+1} A_t^-1``:
+
+Global expert, joint vector of 24 numbers ``[y (18), z (6)]``:
+
+=========  ==========================================  ==================================
+columns    quantity                                    frame
+=========  ==========================================  ==================================
+0-5        ``T^{A_t,B_t}``: pose of the finger          object frame ``B_t`` (``B_t^-1 A_t``)
+6-11       ``T^{B_t,O}``: pose of the object            world ``O`` (``B_t``)
+12-17      ``T^{A_t,A_t+1}``: finger motion             object frame (``B_t^-1 M_A B_t``)
+18-23      ``T^{B_t,B_t+1}``: object motion             object frame (``B_t^-1 B_{t+1}``)
+=========  ==========================================  ==================================
+
+Local expert, joint vector of 18 numbers ``[y (12), z (6)]``:
+
+=========  ==========================================  ==================================
+columns    quantity                                    frame
+=========  ==========================================  ==================================
+0-5        ``T^{A^p_t,B^p_t}``: pose of ``B^p_t``       finger contact frame ``A^p_t``
+6-11       ``T^{A_t,A_t+1}``: finger motion             object contact frame ``B^p_t``
+12-17      ``T^{B_t,B_t+1}``: object motion             object contact frame ``B^p_t``
+=========  ==========================================  ==================================
+
+The product of experts searches over the object's motion in the object frame ``x = B_t^-1 B_{t+1}``
+(the global expert's own frame, offset identity); the local expert sees it through the offset
+``L = B_t^-1 B^p_t``, because ``(B^p_t)^-1 (B_t x B_t^-1) B^p_t = L^-1 x L``.
+
+The ``"gravity"`` representation (an improvement over the paper, see ``docs/predictor.md``)
+replaces the object's world pose ``T^{B_t,O}``, whose horizontal position and yaw carry no
+information on a uniform table and whose rotation vector wraps at pi, by the object's height and
+the world's up direction in the object frame (4 numbers), and drops the finger's orientation from
+``T^{A_t,B_t}`` and the rotation from its motion (a sphere tip has no orientation that matters; the
+arm's wrist turns it in ways unrelated to the push): 3 + 4 + 3 = 10 conditioning numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pushrs import se3
+
+MOTION_DIM = 6
+"""Length of a motion 6-vector: the part of each joint vector the experts predict."""
+
+REPRESENTATIONS = ("paper", "gravity")
+
+_IDENTITY = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class ExpertInputs:
+    """Conditioning vectors and frame offsets for one prediction step.
+
+    Attributes:
+        global_y: (K_g,) conditioning vector of the global expert.
+        local_y: (12,) conditioning vector of the local expert.
+        global_offset: (7,) pose mapping the object-frame motion into the global expert's frame
+            (identity).
+        local_offset: (7,) pose of the object contact frame in the object frame, ``B_t^-1 B^p_t``.
+    """
+
+    global_y: np.ndarray
+    local_y: np.ndarray
+    global_offset: np.ndarray
+    local_offset: np.ndarray
+
+
+def global_cond_dim(representation: str = "paper") -> int:
+    """Number of conditioning numbers of the global expert for a representation."""
+    _check_representation(representation)
+    return 18 if representation == "paper" else 10
+
+
+LOCAL_COND_DIM = 12
+"""Number of conditioning numbers of the local expert."""
+
+
+def _check_representation(representation: str) -> None:
+    if representation not in REPRESENTATIONS:
+        raise ValueError(
+            f"representation: expected one of {REPRESENTATIONS}, got {representation!r}"
+        )
+
+
+def _rows(pose: np.ndarray) -> np.ndarray:
+    return np.atleast_2d(np.asarray(pose, dtype=np.float64))
+
+
+def _world_up_in_body(pose: np.ndarray) -> np.ndarray:
+    """World up (0, 0, 1) seen from the body frame, i.e. the third row of R: (T, 3)."""
+    w, x, y, z = pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
+    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)
+
+
+def global_condition(
+    finger_pose: np.ndarray,
+    next_finger_pose: np.ndarray,
+    object_pose: np.ndarray,
+    representation: str = "paper",
+) -> np.ndarray:
+    """Conditioning vectors of the global expert.
+
+    Args:
+        finger_pose: (T, 7) finger poses ``A_t``.
+        next_finger_pose: (T, 7) finger poses ``A_{t+1}``.
+        object_pose: (T, 7) object poses ``B_t``.
+        representation: ``"paper"`` (18 numbers) or ``"gravity"`` (13 numbers).
+
+    Returns:
+        (T, K_g) conditioning vectors.
+    """
+    _check_representation(representation)
+    a, a1, b = _rows(finger_pose), _rows(next_finger_pose), _rows(object_pose)
+    finger_in_object = se3.log(se3.relative(b, a))
+    finger_motion = se3.log(se3.express(se3.compose(a1, se3.inverse(a)), b))
+    if representation == "paper":
+        return np.hstack([finger_in_object, se3.log(b), finger_motion])
+    # World up (0, 0, 1) in the object frame is the third row of R_B.
+    up_in_object = _world_up_in_body(b)
+    return np.hstack([finger_in_object[:, :3], b[:, 2:3], up_in_object, finger_motion[:, :3]])
+
+
+def local_condition(
+    finger_pose: np.ndarray,
+    next_finger_pose: np.ndarray,
+    finger_contact: np.ndarray,
+    object_contact: np.ndarray,
+) -> np.ndarray:
+    """Conditioning vectors of the local expert.
+
+    Args:
+        finger_pose: (T, 7) finger poses ``A_t``.
+        next_finger_pose: (T, 7) finger poses ``A_{t+1}``.
+        finger_contact: (T, 7) finger contact frames ``A^p_t`` (world).
+        object_contact: (T, 7) object contact frames ``B^p_t`` (world).
+
+    Returns:
+        (T, 12) conditioning vectors.
+    """
+    a, a1 = _rows(finger_pose), _rows(next_finger_pose)
+    ap, bp = _rows(finger_contact), _rows(object_contact)
+    contact = se3.log(se3.relative(ap, bp))
+    finger_motion = se3.log(se3.express(se3.compose(a1, se3.inverse(a)), bp))
+    return np.hstack([contact, finger_motion])
+
+
+def local_offset(object_pose: np.ndarray, object_contact: np.ndarray) -> np.ndarray:
+    """Pose of the object contact frame in the object frame, ``B_t^-1 B^p_t``: (T, 7)."""
+    return se3.relative(_rows(object_pose), _rows(object_contact))
+
+
+def object_motion(object_pose: np.ndarray, next_object_pose: np.ndarray) -> np.ndarray:
+    """The object's motion in its own frame, ``log(B_t^-1 B_{t+1})``: (T, 6)."""
+    return se3.log(se3.relative(_rows(object_pose), _rows(next_object_pose)))
+
+
+def trial_features(trial, representation: str = "paper") -> tuple[np.ndarray, np.ndarray]:
+    """Joint learning samples of one trial, one per step ``t -> t+1``.
+
+    Args:
+        trial: a :class:`pushrs.Trial` with T poses.
+        representation: the global expert's representation.
+
+    Returns:
+        ``(global_samples (T-1, K_g + 6), local_samples (T-1, 18))``.
+    """
+    a, b = trial.finger_pose, trial.object_pose
+    ap, bp = trial.finger_contact_frame, trial.object_contact_frame
+    x = object_motion(b[:-1], b[1:])
+    gy = global_condition(a[:-1], a[1:], b[:-1], representation)
+    ly = local_condition(a[:-1], a[1:], ap[:-1], bp[:-1])
+    lz = se3.log(se3.express(se3.exp(x), local_offset(b[:-1], bp[:-1])))
+    return np.hstack([gy, x]), np.hstack([ly, lz])
+
+
+def dataset_features(dataset, representation: str = "paper") -> tuple[np.ndarray, np.ndarray]:
+    """Stacked :func:`trial_features` of every trial: ``(global (N, K_g+6), local (N, 18))``."""
+    parts = [trial_features(trial, representation) for trial in dataset]
+    if not parts:
+        raise ValueError("dataset: expected at least one trial, got none")
+    return np.vstack([g for g, _ in parts]), np.vstack([lo for _, lo in parts])
+
+
+def step_inputs(
+    finger_pose: np.ndarray,
+    next_finger_pose: np.ndarray,
+    object_pose: np.ndarray,
+    finger_contact: np.ndarray,
+    object_contact: np.ndarray,
+    representation: str = "paper",
+) -> ExpertInputs:
+    """Conditioning vectors and offsets of both experts for a single step (all poses (7,))."""
+    gy = global_condition(finger_pose, next_finger_pose, object_pose, representation)[0]
+    ly = local_condition(finger_pose, next_finger_pose, finger_contact, object_contact)[0]
+    return ExpertInputs(
+        global_y=gy,
+        local_y=ly,
+        global_offset=_IDENTITY.copy(),
+        local_offset=local_offset(object_pose, object_contact)[0],
+    )

@@ -1,0 +1,571 @@
+"""The push predictor: learn from trials, predict an object's motion step by step (Section III-IV).
+
+A :class:`PushPredictor` stores every learning sample of two joint sets (see
+:mod:`pushrs.features`), and predicts one step ``t -> t+1`` by maximising the product of the
+global and the local expert's conditional densities over the object's motion with differential
+evolution (eq. 5). A trajectory is predicted by chaining steps along the finger's path; the contact
+frames are recomputed at every step between the finger and the *predicted* object pose, from the
+shape's geometry.
+
+Methods, all in one class so that baselines run through the same code path:
+
+- ``"poe"``: the product of both experts (the paper's predictor);
+- ``"global"`` / ``"local"``: one expert alone, maximised the same way;
+- ``"regression"``: the kernel-weighted mean of the global expert's neighbours' motions;
+- ``"static"``: the object never moves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import pushrs
+from pushrs import features, se3, shapes
+from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
+from pushrs._io import atomic_savez
+from pushrs.geometry import ProximityQuery, local_frames
+
+METHODS = ("poe", "global", "local", "regression", "static")
+
+BANDWIDTH_RULES = ("silverman-moving", "silverman", "scott")
+"""Bandwidth rules: ``"silverman"`` / ``"scott"`` apply the rule of thumb to every dimension (the
+paper); ``"silverman-moving"`` (default) takes the spread of the motion dimensions from the samples
+in which the object moves (see :func:`moving_bandwidth`)."""
+
+PAPER_CONFIG = {"representation": "paper", "bandwidth": "silverman", "non_penetration": False}
+"""Settings that make :class:`PushPredictor` the paper's predictor, without this library's
+improvements (see docs/predictor.md)."""
+
+MODEL_FORMAT = "pushrs-model"
+MODEL_FORMAT_VERSION = 1
+
+REST_TRANSLATION = 5e-4
+"""An object whose step moves it less than 0.5 mm ...""" 
+REST_ROTATION = np.deg2rad(0.25)
+"""... and turns it less than 0.25 deg counts as at rest in that step (simulation noise is far
+below both)."""
+
+PENETRATION_MARGIN = 0.002
+"""Metres of interpenetration allowed beyond the deepest seen in the learning data before
+``non_penetration`` rejects a predicted mode."""
+
+REST_DISTANCE_MARGIN = 0.01
+"""Metres added to the largest finger distance at which a resting object was seen to start moving
+in the learning data, before the rest shortcut trusts that the finger is out of reach."""
+
+
+@dataclass
+class PredictorConfig:
+    """Settings of a :class:`PushPredictor`.
+
+    Attributes:
+        method: one of :data:`METHODS`.
+        representation: the global expert's representation, ``"gravity"`` (default) or
+            ``"paper"`` (see :mod:`pushrs.features`).
+        bandwidth: one of :data:`BANDWIDTH_RULES`, or a list of per-dimension kernel standard
+            deviations for the global expert followed by those of the local expert.
+        d_max: largest squared Mahalanobis distance of a sample in a conditional (eq. 11), as a
+            multiple of the number of conditioning dimensions (so one value suits both experts).
+        k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
+        popsize: differential evolution population.
+        max_generations: differential evolution generations.
+        tol: absolute tolerance on the spread of the population's scores that stops DE early.
+        n_modes: distinct modes returned by :meth:`PushPredictor.predict_step`.
+        rest_shortcut: skip the optimisation while the object is at rest and the finger is
+            farther away than any distance at which the learning data saw a resting object start
+            to move; the step is then the identity, as those data say.
+        non_penetration: among the ``candidate_modes`` best distinct modes of the product, take
+            the best-scoring one that does not push the object into the finger's next position
+            deeper than the learning data ever saw (rigid bodies do not interpenetrate); when all
+            do, the one that penetrates least. Off, the best mode is taken (the paper).
+        candidate_modes: distinct modes examined by ``non_penetration``.
+        seed: default seed of predictions.
+    """
+
+    method: str = "poe"
+    representation: str = "gravity"
+    bandwidth: str | list = "silverman-moving"
+    d_max: float = 4.0
+    k_nearest: int = 32
+    popsize: int = 90
+    max_generations: int = 100
+    tol: float = 1e-4
+    n_modes: int = 1
+    rest_shortcut: bool = True
+    non_penetration: bool = True
+    candidate_modes: int = 8
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting."""
+        if self.method not in METHODS:
+            raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
+        if self.representation not in features.REPRESENTATIONS:
+            raise ValueError(
+                f"representation: expected one of {features.REPRESENTATIONS}, "
+                f"got {self.representation!r}"
+            )
+        if isinstance(self.bandwidth, str) and self.bandwidth not in BANDWIDTH_RULES:
+            raise ValueError(
+                f"bandwidth: expected one of {BANDWIDTH_RULES} or an array, got {self.bandwidth!r}"
+            )
+        if not (np.isfinite(self.d_max) and self.d_max > 0):
+            raise ValueError(f"d_max: expected a positive number, got {self.d_max!r}")
+        for name in ("k_nearest", "popsize", "max_generations", "n_modes", "candidate_modes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        if not (np.isfinite(self.tol) and self.tol >= 0):
+            raise ValueError(f"tol: expected a non-negative number, got {self.tol!r}")
+
+
+@dataclass
+class StepPrediction:
+    """One predicted step.
+
+    Attributes:
+        object_pose: (7,) predicted pose ``B_{t+1}``.
+        motion: (6,) predicted motion in the object frame, ``log(B_t^-1 B_{t+1})``.
+        log_score: log of the experts' product at ``motion`` (nan for static/regression/skips).
+        modes: (k, 6) distinct modes, best first.
+        mode_scores: (k,) their log scores.
+        nfev: objective evaluations spent.
+        skipped: True when the rest shortcut decided the step without optimisation.
+        distance: finger-object distance at ``t`` in metres.
+    """
+
+    object_pose: np.ndarray
+    motion: np.ndarray
+    log_score: float
+    modes: np.ndarray
+    mode_scores: np.ndarray
+    nfev: int
+    skipped: bool
+    distance: float
+    empty: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+def _as_pose(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (7,):
+        raise ValueError(f"{name}: expected shape (7,) [x, y, z, qw, qx, qy, qz], got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    norm = np.linalg.norm(arr[3:])
+    if abs(norm - 1.0) > pushrs.data.QUAT_NORM_TOLERANCE:
+        raise ValueError(f"{name}: expected a unit quaternion, got norm {norm:.6g}")
+    out = arr.copy()
+    out[3:] /= norm
+    return out
+
+
+def _motion_at_rest(motion: np.ndarray) -> bool:
+    return (
+        float(np.linalg.norm(motion[:3])) < REST_TRANSLATION
+        and float(np.linalg.norm(motion[3:])) < REST_ROTATION
+    )
+
+
+class PushPredictor:
+    """Memory-based push predictor (Kopicki et al.): fit on trials, predict steps and trajectories.
+
+    Args:
+        **config: fields of :class:`PredictorConfig`.
+
+    Example:
+        >>> model = pushrs.PushPredictor(method="poe").fit(dataset)        # doctest: +SKIP
+        >>> poses = model.predict_trajectory(shape, trial.object_pose[0], trial.finger_pose)
+    """
+
+    def __init__(self, **config):
+        names = {f.name for f in dataclasses.fields(PredictorConfig)}
+        unknown = sorted(set(config) - names)
+        if unknown:
+            raise ValueError(f"{unknown[0]}: unknown setting; expected one of {sorted(names)}")
+        self.config = PredictorConfig(**config)
+        self.config.validate()
+        self._global: KernelDensity | None = None
+        self._local: KernelDensity | None = None
+        self._poe: dict[str, ProductOfExperts] = {}
+        self.finger_radius: float | None = None
+        self.rest_distance: float = 0.0
+        self.contact_depth: float = 0.0
+        self.training_shapes: list[dict] = []
+        self._queries: dict[str, ProximityQuery] = {}
+
+    # ------------------------------------------------------------------ learning
+    @property
+    def fitted(self) -> bool:
+        """Whether the predictor holds learning samples."""
+        return self._global is not None
+
+    @property
+    def n_samples(self) -> int:
+        """Number of stored learning samples (the same for both experts)."""
+        return 0 if self._global is None else int(self._global.n_samples)
+
+    def _bandwidths(self, g: np.ndarray, lo: np.ndarray) -> tuple:
+        """Bandwidths of both experts for the joint samples ``g`` and ``lo``."""
+        bw = self.config.bandwidth
+        if isinstance(bw, str):
+            if bw == "silverman-moving":
+                moving = ~_rest_rows(g[:, -features.MOTION_DIM:])
+                return (moving_bandwidth(g, moving), moving_bandwidth(lo, moving))
+            return bw, bw
+        arr = np.asarray(bw, dtype=np.float64)
+        want = g.shape[1] + lo.shape[1]
+        if arr.shape != (want,):
+            raise ValueError(f"bandwidth: expected {want} values, got shape {arr.shape}")
+        return arr[: g.shape[1]], arr[g.shape[1] :]
+
+    def fit(self, dataset) -> PushPredictor:
+        """Forget everything and learn from ``dataset`` (a :class:`pushrs.Dataset` or trials)."""
+        self._global = self._local = None
+        self._poe = {}
+        self.training_shapes = []
+        self.rest_distance = 0.0
+        self.contact_depth = 0.0
+        return self.add(dataset)
+
+    def add(self, dataset) -> PushPredictor:
+        """Store the samples of more trials (memory-based learning grows online).
+
+        Args:
+            dataset: a :class:`pushrs.Dataset` or a sequence of :class:`pushrs.Trial`.
+
+        Returns:
+            self.
+
+        Raises:
+            ValueError: if the trials are empty or their finger radius differs from the model's.
+        """
+        trials = list(dataset)
+        if not trials:
+            raise ValueError("dataset: expected at least one trial, got none")
+        radius = float(trials[0].finger_radius)
+        if any(float(t.finger_radius) != radius for t in trials):
+            raise ValueError("dataset: expected one finger radius for all trials")
+        if self.finger_radius is not None and radius != self.finger_radius:
+            raise ValueError(
+                f"dataset: finger radius {radius} differs from the model's {self.finger_radius}"
+            )
+        rep = self.config.representation
+        g, lo = features.dataset_features(trials, rep)
+        if self._global is None:
+            bw_g, bw_l = self._bandwidths(g, lo)
+            self._global = KernelDensity(g, bandwidth=bw_g)
+            self._local = KernelDensity(lo, bandwidth=bw_l)
+        elif self.config.bandwidth == "silverman-moving":
+            # The rule depends on which samples move: recompute it on the grown memory.
+            g = np.vstack([np.asarray(self._global.samples), g])
+            lo = np.vstack([np.asarray(self._local.samples), lo])
+            bw_g, bw_l = self._bandwidths(g, lo)
+            self._global = KernelDensity(g, bandwidth=bw_g)
+            self._local = KernelDensity(lo, bandwidth=bw_l)
+        else:
+            self._global.add(g)
+            self._local.add(lo)
+        self._poe = {}
+        self.finger_radius = radius
+        self.rest_distance = max(self.rest_distance, _rest_distance(trials))
+        self.contact_depth = max(self.contact_depth, _contact_depth(trials))
+        for t in trials:
+            d = t.shape.to_dict()
+            if d not in self.training_shapes:
+                self.training_shapes.append(d)
+        return self
+
+    def _require_fitted(self) -> None:
+        if self._global is None:
+            raise PushrsError("PushPredictor is not fitted: call fit(dataset) first")
+
+    def _product(self, method: str) -> ProductOfExperts:
+        if method not in self._poe:
+            kg = self._global.dim - 6
+            experts = {"poe": [0, 1], "global": [0], "local": [1]}[method]
+            kdes = [self._global, self._local]
+            dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))]
+            self._poe[method] = ProductOfExperts([kdes[e] for e in experts],
+                                                 [dims[e] for e in experts])
+        return self._poe[method]
+
+    # ------------------------------------------------------------------ prediction
+    def _query(self, shape) -> ProximityQuery:
+        key = json.dumps(shape.to_dict(), sort_keys=True)
+        if key not in self._queries:
+            self._queries[key] = ProximityQuery(shape, self.finger_radius)
+        return self._queries[key]
+
+    def predict_step(
+        self,
+        shape,
+        object_pose,
+        finger_pose,
+        next_finger_pose,
+        *,
+        seed=None,
+        at_rest: bool = False,
+    ) -> StepPrediction:
+        """Predict the object's pose after the finger moves from ``finger_pose`` to the next.
+
+        Args:
+            shape: the object's shape (a :class:`pushrs.shapes.Shape` or a preset name).
+            object_pose: (7,) object pose ``B_t``.
+            finger_pose: (7,) finger pose ``A_t``.
+            next_finger_pose: (7,) finger pose ``A_{t+1}``.
+            seed: seed of the optimisation (default: the config's).
+            at_rest: whether the object was at rest in the previous step (enables the rest
+                shortcut, see :class:`PredictorConfig`).
+
+        Returns:
+            A :class:`StepPrediction`.
+
+        Raises:
+            PushrsError: if the predictor is not fitted.
+            ValueError: on malformed poses.
+        """
+        self._require_fitted()
+        shape = shapes.preset(shape) if isinstance(shape, str) else shape
+        b = _as_pose(object_pose, "object_pose")
+        a = _as_pose(finger_pose, "finger_pose")
+        a1 = _as_pose(next_finger_pose, "next_finger_pose")
+        seed = self.config.seed if seed is None else seed
+        return self._step(shape, b, a, a1, int(seed), at_rest)
+
+    def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
+        cfg = self.config
+        prox = self._query(shape).query(a[None], b[None])
+        distance = float(prox.distance[0])
+        identity = np.zeros(6)
+
+        def done(motion, score=np.nan, modes=None, scores=None, nfev=0, skipped=False, empty=None):
+            modes = motion[None] if modes is None else modes
+            scores = np.array([score]) if scores is None else scores
+            return StepPrediction(
+                object_pose=se3.compose(b, se3.exp(motion)),
+                motion=motion,
+                log_score=float(score),
+                modes=modes,
+                mode_scores=scores,
+                nfev=nfev,
+                skipped=skipped,
+                distance=distance,
+                empty=np.zeros(0, dtype=bool) if empty is None else empty,
+            )
+
+        if cfg.method == "static":
+            return done(identity)
+        if cfg.rest_shortcut and at_rest and distance > self.rest_distance + REST_DISTANCE_MARGIN:
+            return done(identity, skipped=True)
+        ap, bp = local_frames(prox, (a1[:3] - a[:3])[None])
+        inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation)
+        kg = self._global.dim - 6
+        if cfg.method == "regression":
+            cond = self._global.conditional(
+                inputs.global_y, list(range(kg)), d_max=cfg.d_max * kg,
+                fallback="nearest", k_nearest=cfg.k_nearest,
+            )
+            return done(_wrap_motion(cond.mean()), empty=np.array([cond.empty]))
+        ys = {"poe": [inputs.global_y, inputs.local_y], "global": [inputs.global_y],
+              "local": [inputs.local_y]}[cfg.method]
+        offsets = {"poe": [inputs.global_offset, inputs.local_offset],
+                   "global": [inputs.global_offset], "local": [inputs.local_offset]}[cfg.method]
+        # One d_max for both experts, scaled by each one's conditioning dimension: the mean
+        # squared Mahalanobis distance grows linearly with it.
+        d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
+        n_modes = max(cfg.n_modes, cfg.candidate_modes) if cfg.non_penetration else cfg.n_modes
+        res = self._product(cfg.method).predict(
+            ys, offsets, seed=seed, popsize=cfg.popsize, max_generations=cfg.max_generations,
+            tol=cfg.tol, n_modes=n_modes, d_max=list(d_max), fallback="nearest",
+            k_nearest=cfg.k_nearest,
+        )
+        modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
+        best = 0
+        if cfg.non_penetration and len(modes) > 1:
+            best = self._least_penetrating(shape, b, a1, modes)
+            order = np.r_[best, np.delete(np.arange(len(modes)), best)]
+            modes, scores = modes[order], scores[order]
+        modes, scores = modes[: cfg.n_modes], scores[: cfg.n_modes]
+        return done(modes[0].copy(), float(scores[0]), modes, scores, int(res.nfev),
+                    empty=np.asarray(res.empty))
+
+    def _least_penetrating(self, shape, b, a1, modes: np.ndarray) -> int:
+        """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
+        object within the learned contact depth, else of the one that penetrates least."""
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        dist = self._query(shape).query(np.repeat(a1[None], len(modes), axis=0), poses).distance
+        ok = np.flatnonzero(dist >= -(self.contact_depth + PENETRATION_MARGIN))
+        return int(ok[0]) if len(ok) else int(np.argmax(dist))
+
+    def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
+                           return_steps: bool = False):
+        """Predict the object's poses along a finger trajectory by chaining steps.
+
+        Args:
+            shape: the object's shape (or a preset name); may differ from the learned ones.
+            initial_object_pose: (7,) object pose at ``t = 0`` (at rest).
+            finger_pose: (T, 7) the finger's poses ``A_0 .. A_{T-1}``.
+            seed: seed of the whole rollout (step t uses a seed derived from it and t).
+            return_steps: also return the list of :class:`StepPrediction`.
+
+        Returns:
+            (T, 7) predicted object poses, the first equal to ``initial_object_pose``; with
+            ``return_steps``, a tuple ``(poses, steps)``.
+
+        Raises:
+            PushrsError: if the predictor is not fitted.
+            ValueError: on malformed poses.
+        """
+        self._require_fitted()
+        shape = shapes.preset(shape) if isinstance(shape, str) else shape
+        b = _as_pose(initial_object_pose, "initial_object_pose")
+        fingers = pushrs.data.validate_poses("finger_pose", finger_pose, min_rows=1)
+        seed = self.config.seed if seed is None else seed
+        step_seeds = np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
+        poses = np.empty((len(fingers), 7))
+        poses[0] = b
+        steps = []
+        at_rest = True
+        for t in range(len(fingers) - 1):
+            step = self._step(shape, poses[t], fingers[t], fingers[t + 1],
+                              int(step_seeds[t] >> np.uint64(1)), at_rest)
+            poses[t + 1] = step.object_pose
+            at_rest = _motion_at_rest(step.motion)
+            steps.append(step)
+        return (poses, steps) if return_steps else poses
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path) -> None:
+        """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
+        self._require_fitted()
+        meta = {
+            "format": MODEL_FORMAT,
+            "format_version": MODEL_FORMAT_VERSION,
+            "pushrs_version": pushrs.__version__,
+            "config": dataclasses.asdict(self.config),
+            "finger_radius": self.finger_radius,
+            "rest_distance": self.rest_distance,
+            "contact_depth": self.contact_depth,
+            "training_shapes": self.training_shapes,
+            "global_bandwidth": np.asarray(self._global.bandwidth).tolist(),
+            "local_bandwidth": np.asarray(self._local.bandwidth).tolist(),
+        }
+        atomic_savez(
+            path,
+            meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+            global_samples=np.asarray(self._global.samples),
+            local_samples=np.asarray(self._local.samples),
+        )
+
+    @classmethod
+    def load(cls, path) -> PushPredictor:
+        """Read a model written by :meth:`save`.
+
+        Raises:
+            ValueError: if the file is not a pushrs model or comes from a newer format.
+        """
+        path = os.fspath(path)
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                meta = json.loads(bytes(f["meta"]).decode())
+                g, lo = f["global_samples"], f["local_samples"]
+        except (OSError, KeyError, ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"path: {path!r} is not a pushrs model file ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+            raise ValueError(f"path: {path!r} is not a pushrs model file")
+        if int(meta.get("format_version", 0)) > MODEL_FORMAT_VERSION:
+            raise ValueError(
+                f"path: {path!r} has model format version {meta['format_version']}, newer than "
+                f"this pushrs reads ({MODEL_FORMAT_VERSION}); upgrade pushrs"
+            )
+        model = cls(**meta["config"])
+        model._global = KernelDensity(g, bandwidth=np.asarray(meta["global_bandwidth"]))
+        model._local = KernelDensity(lo, bandwidth=np.asarray(meta["local_bandwidth"]))
+        model.finger_radius = meta["finger_radius"]
+        model.rest_distance = meta["rest_distance"]
+        model.contact_depth = meta.get("contact_depth", 0.0)
+        model.training_shapes = meta["training_shapes"]
+        return model
+
+    def with_config(self, **changes) -> PushPredictor:
+        """A predictor with some settings changed that shares this one's learning samples.
+
+        Useful to compare methods on one memory: ``model.with_config(method="regression")``.
+        """
+        other = PushPredictor(**{**dataclasses.asdict(self.config), **changes})
+        other._global, other._local = self._global, self._local
+        other.finger_radius, other.rest_distance = self.finger_radius, self.rest_distance
+        other.contact_depth = self.contact_depth
+        other.training_shapes = self.training_shapes
+        other._queries = self._queries
+        return other
+
+    def __repr__(self) -> str:
+        return f"PushPredictor(method={self.config.method!r}, n_samples={self.n_samples})"
+
+
+def _rest_rows(motion: np.ndarray) -> np.ndarray:
+    """Boolean mask of the (N, 6) object motions that count as at rest."""
+    return (np.linalg.norm(motion[:, :3], axis=1) < REST_TRANSLATION) & (
+        np.linalg.norm(motion[:, 3:], axis=1) < REST_ROTATION
+    )
+
+
+def moving_bandwidth(samples: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    """Silverman's rule with the motion dimensions' spread taken from the moving samples.
+
+    Most learning samples are of an object at rest (the finger approaching, or parked against it):
+    their motions are a point mass at zero. The rule of thumb assumes one Gaussian, so the spread
+    of that mixture makes the kernels of the motion dimensions far narrower than the spread of the
+    motions that actually happen; the density's maximum then lands on the point mass at zero
+    whenever a few resting samples are in the conditional, and a pushed object is predicted to stay
+    put. This rule keeps Silverman's factor ``(4 / ((D + 2) N))^(1 / (D + 4))`` over all N samples
+    but takes ``sigma_j`` of the last six (motion) columns from the moving samples only (when at
+    least ``D + 1`` move; otherwise it is plain Silverman). Conditioning columns are unchanged.
+
+    Args:
+        samples: (N, D) joint samples, the object's motion in the last six columns.
+        moving: (N,) mask of the samples in which the object moves.
+
+    Returns:
+        (D,) kernel standard deviations.
+    """
+    samples = np.asarray(samples, dtype=np.float64)
+    n, d = samples.shape
+    bw = np.asarray(KernelDensity(samples, bandwidth="silverman").bandwidth, dtype=np.float64)
+    if int(np.sum(moving)) > d:
+        factor = (4.0 / ((d + 2) * n)) ** (1.0 / (d + 4))
+        sigma = samples[moving, -features.MOTION_DIM:].std(axis=0, ddof=1)
+        bw[-features.MOTION_DIM:] = np.maximum(sigma * factor, bw[-features.MOTION_DIM:])
+    return bw
+
+
+def _wrap_motion(motion: np.ndarray) -> np.ndarray:
+    """Bring the rotation vector of a motion into the ball of radius pi."""
+    return se3.log(se3.exp(np.asarray(motion, dtype=np.float64)))
+
+
+def _contact_depth(trials) -> float:
+    """Deepest finger-object interpenetration in ``trials`` (metres, >= 0)."""
+    return max(0.0, max(float(-np.min(t.proximity.distance)) for t in trials))
+
+
+def _rest_distance(trials) -> float:
+    """Largest finger distance at which a resting object started to move in ``trials``.
+
+    A step ``t -> t+1`` counts when the object was at rest in step ``t-1 -> t`` (or ``t = 0``) and
+    moves in ``t -> t+1``. Returns 0 when no resting object ever started moving.
+    """
+    worst = 0.0
+    for trial in trials:
+        motion = features.object_motion(trial.object_pose[:-1], trial.object_pose[1:])
+        rest = np.array([_motion_at_rest(m) for m in motion])
+        starts = ~rest & np.concatenate([[True], rest[:-1]])
+        if np.any(starts):
+            worst = max(worst, float(np.max(trial.proximity.distance[:-1][starts])))
+    return worst

@@ -1,0 +1,75 @@
+"""The experts' joint vectors: frames and consistency between learning and prediction."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pushrs import features
+
+
+def _pose(xyz, rotvec):
+    q = Rotation.from_rotvec(rotvec).as_quat()  # scalar last
+    return np.array([*xyz, q[3], q[0], q[1], q[2]])
+
+
+def _matrix(pose):
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat([pose[4], pose[5], pose[6], pose[3]]).as_matrix()
+    m[:3, 3] = pose[:3]
+    return m
+
+
+def _log(m):
+    return np.concatenate([m[:3, 3], Rotation.from_matrix(m[:3, :3]).as_rotvec()])
+
+
+RNG = np.random.default_rng(3)
+A0 = _pose([0.3, -0.1, 0.05], RNG.normal(size=3) * 0.5)
+A1 = _pose([0.31, -0.09, 0.05], RNG.normal(size=3) * 0.5)
+B0 = _pose([0.4, 0.0, 0.03], [0.1, -0.2, 1.0])
+B1 = _pose([0.405, 0.002, 0.031], [0.12, -0.2, 1.05])
+AP = _pose([0.37, -0.02, 0.05], [0.0, 1.2, 0.3])
+BP = _pose([0.38, -0.02, 0.05], [0.0, 1.2, 0.3])
+
+
+def test_global_condition_matches_matrix_algebra():
+    y = features.global_condition(A0, A1, B0)[0]
+    ma, ma1, mb = _matrix(A0), _matrix(A1), _matrix(B0)
+    finger_in_object = _log(np.linalg.inv(mb) @ ma)
+    finger_motion = _log(np.linalg.inv(mb) @ (ma1 @ np.linalg.inv(ma)) @ mb)
+    np.testing.assert_allclose(y[:6], finger_in_object, atol=1e-12)
+    np.testing.assert_allclose(y[6:12], _log(mb), atol=1e-12)
+    np.testing.assert_allclose(y[12:], finger_motion, atol=1e-12)
+
+
+def test_local_condition_matches_matrix_algebra():
+    y = features.local_condition(A0, A1, AP, BP)[0]
+    ma, ma1, map_, mbp = _matrix(A0), _matrix(A1), _matrix(AP), _matrix(BP)
+    np.testing.assert_allclose(y[:6], _log(np.linalg.inv(map_) @ mbp), atol=1e-12)
+    motion = np.linalg.inv(mbp) @ (ma1 @ np.linalg.inv(ma)) @ mbp
+    np.testing.assert_allclose(y[6:], _log(motion), atol=1e-12)
+
+
+def test_local_offset_maps_object_motion_into_the_contact_frame():
+    x = features.object_motion(B0, B1)[0]
+    mb, mb1, mbp = _matrix(B0), _matrix(B1), _matrix(BP)
+    np.testing.assert_allclose(x, _log(np.linalg.inv(mb) @ mb1), atol=1e-12)
+    offset = features.local_offset(B0, BP)[0]
+    from pushrs import se3
+
+    z = se3.log(se3.express(se3.exp(x), offset))
+    world_motion = mb1 @ np.linalg.inv(mb)
+    np.testing.assert_allclose(z, _log(np.linalg.inv(mbp) @ world_motion @ mbp), atol=1e-12)
+
+
+def test_gravity_representation_has_height_and_up_vector():
+    y = features.global_condition(A0, A1, B0, "gravity")[0]
+    assert y.shape == (features.global_cond_dim("gravity"),)
+    mb = _matrix(B0)
+    np.testing.assert_allclose(y[3], B0[2])
+    np.testing.assert_allclose(y[4:7], mb[:3, :3].T @ [0, 0, 1], atol=1e-12)
+
+
+def test_unknown_representation():
+    with pytest.raises(ValueError, match="representation"):
+        features.global_condition(A0, A1, B0, "nope")

@@ -1,0 +1,168 @@
+"""The push predictor end to end on a small simulated dataset."""
+
+import numpy as np
+import pytest
+
+import pushrs
+from pushrs import metrics
+from pushrs.predictor import PAPER_CONFIG, PushPredictor, moving_bandwidth
+
+LEARN_TRIALS = 30
+TEST_TRIALS = 6
+
+
+@pytest.fixture(scope="module")
+def learn():
+    return pushrs.sim.collect("polyflap", LEARN_TRIALS, seed=11, workers=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def test_set():
+    return pushrs.sim.collect("polyflap", TEST_TRIALS, seed=12, workers=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def model(learn):
+    return PushPredictor(popsize=40, max_generations=40).fit(learn)
+
+
+def _mean_error(model, test_set, method):
+    predictor = model.with_config(method=method)
+    errors = []
+    for k, trial in enumerate(test_set):
+        pred = predictor.predict_trajectory(test_set.shape, trial.object_pose[0],
+                                            trial.finger_pose, seed=k)
+        errors.append(metrics.trajectory_error(test_set.shape, trial.object_pose, pred, seed=k))
+    return float(np.mean(errors))
+
+
+@pytest.mark.slow
+def test_product_of_experts_beats_static_and_regression(model, test_set):
+    poe = _mean_error(model, test_set, "poe")
+    static = _mean_error(model, test_set, "static")
+    regression = _mean_error(model, test_set, "regression")
+    print(f"E poe {poe * 100:.2f} cm, static {static * 100:.2f} cm, "
+          f"regression {regression * 100:.2f} cm")
+    assert poe < static
+    assert poe < regression
+
+
+def test_finger_that_never_reaches_leaves_object_still(model, learn):
+    trial = learn[0]
+    far = trial.finger_pose.copy()
+    far[:, 1] += 1.0  # a metre to the side of every recorded finger position
+    pred = model.predict_trajectory(learn.shape, trial.object_pose[0], far, seed=0)
+    np.testing.assert_allclose(pred, np.repeat(trial.object_pose[:1], len(far), axis=0),
+                               atol=1e-9)
+
+
+def test_same_seed_same_prediction(model, learn):
+    trial = learn[1]
+    a = model.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=5)
+    b = model.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=5)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_save_load_gives_identical_predictions(model, learn, tmp_path):
+    path = tmp_path / "model.npz"
+    model.save(path)
+    loaded = PushPredictor.load(path)
+    assert loaded.n_samples == model.n_samples
+    trial = learn[2]
+    a = model.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=3)
+    b = loaded.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=3)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_add_grows_memory(learn):
+    trials = list(learn)
+    model = PushPredictor().fit(trials[:4])
+    n = model.n_samples
+    model.add(trials[4:6])
+    assert model.n_samples == n + sum(t.n_steps - 1 for t in trials[4:6])
+
+
+def test_fit_all_equals_fit_then_add(learn):
+    trials = list(learn)
+    whole = PushPredictor(popsize=20, max_generations=15).fit(trials[:8])
+    grown = PushPredictor(popsize=20, max_generations=15).fit(trials[:5]).add(trials[5:8])
+    np.testing.assert_array_equal(whole._global.bandwidth, grown._global.bandwidth)
+    trial = trials[9]
+    a = whole.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=2)
+    b = grown.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=2)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_moving_bandwidth_widens_only_motion_columns():
+    rng = np.random.default_rng(0)
+    n = 2000
+    samples = rng.normal(size=(n, 9))
+    moving = np.zeros(n, dtype=bool)
+    moving[:200] = True
+    samples[~moving, 3:] = 0.0  # resting samples: a point mass at zero motion
+    samples[moving, 3:] *= 0.01
+    silverman = np.asarray(pushrs.KernelDensity(samples).bandwidth)
+    bw = moving_bandwidth(samples, moving)
+    np.testing.assert_array_equal(bw[:3], silverman[:3])
+    factor = (4.0 / (11 * n)) ** (1.0 / 13)
+    np.testing.assert_allclose(bw[3:], samples[moving, 3:].std(axis=0, ddof=1) * factor)
+    assert np.all(bw[3:] > 2 * silverman[3:])
+
+
+def test_paper_config_predicts(learn):
+    model = PushPredictor(**PAPER_CONFIG, popsize=20, max_generations=15).fit(list(learn)[:6])
+    assert model._global.dim == 24 and model._local.dim == 18
+    trial = learn[7]
+    pred = model.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose, seed=1)
+    assert pred.shape == trial.object_pose.shape and np.all(np.isfinite(pred))
+
+
+def test_unknown_shape_is_named(model, learn):
+    trial = learn[0]
+    with pytest.raises(ValueError, match="shape"):
+        model.predict_trajectory("no-such-shape", trial.object_pose[0], trial.finger_pose)
+
+
+def test_predict_before_fit_is_an_error():
+    with pytest.raises(pushrs.PushrsError, match="not fitted"):
+        PushPredictor().predict_trajectory("box", np.array([0, 0, 0, 1, 0, 0, 0.0]),
+                                           np.tile([0, 0, 0, 1, 0, 0, 0.0], (3, 1)))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"method": "magic"}, "method"),
+        ({"d_max": 0}, "d_max"),
+        ({"popsize": 0}, "popsize"),
+        ({"bandwidth": "wide"}, "bandwidth"),
+        ({"colour": 1}, "colour"),
+    ],
+)
+def test_bad_config_is_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PushPredictor(**kwargs)
+
+
+def test_bad_trajectory_arrays_are_named(model, learn):
+    trial = learn[0]
+    bad = trial.finger_pose.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ValueError, match="finger_pose"):
+        model.predict_trajectory(learn.shape, trial.object_pose[0], bad)
+    with pytest.raises(ValueError, match="initial_object_pose"):
+        model.predict_trajectory(learn.shape, np.array([0, 0, 0, 2.0, 0, 0, 0]),
+                                 trial.finger_pose)
+    with pytest.raises(ValueError, match="finger_pose"):
+        model.predict_trajectory(learn.shape, trial.object_pose[0], trial.finger_pose[:, :6])
+
+
+def test_loading_a_foreign_file_is_an_error(tmp_path):
+    path = tmp_path / "not-a-model.npz"
+    np.savez(path, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a pushrs model"):
+        PushPredictor.load(path)
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    with pytest.raises(ValueError, match="not a pushrs model"):
+        PushPredictor.load(text)
