@@ -22,7 +22,7 @@ def test_sphere_and_rosenbrock():
 
 
 def test_deterministic_and_init():
-    f = lambda x: float(np.sum(x**2 - 10 * np.cos(2 * np.pi * x)))  # noqa: E731
+    f = lambda x: float(np.sum(x**2 - 10 * np.cos(2 * np.pi * x)))
     a = differential_evolution(f, [[-5, 5]] * 2, popsize=20, max_generations=30, seed=7)
     b = differential_evolution(f, [[-5, 5]] * 2, popsize=20, max_generations=30, seed=7)
     np.testing.assert_array_equal(a.x, b.x)

@@ -428,3 +428,26 @@ def test_predict_rejects_bad_arguments():
         poe.predict(ys, offsets[:1], seed=0)
     with pytest.raises(ValueError, match="cond_dims"):
         ref.ReferenceProductOfExperts(poe.experts, [[0], [3]])
+
+
+def test_conditional_cap_and_per_expert_d_max():
+    rng = np.random.default_rng(21)
+    x = rng.normal(size=(3000, 3))
+    kde = ref.ReferenceKDE(x)
+    full = kde.conditional([0.2], [0], d_max=4.0)
+    capped = kde.conditional([0.2], [0], d_max=4.0, max_samples=100)
+    assert full.n_samples > 100 and capped.n_samples == 100
+    assert np.all(np.diff(capped.indices) > 0)
+    dropped = np.setdiff1d(full.indices, capped.indices)
+    d = kde.sq_mahalanobis([0.2], [0])
+    assert d[capped.indices].max() <= d[dropped].min()
+    assert capped.weights.sum() == pytest.approx(1.0, abs=1e-12)
+    with pytest.raises(ValueError, match="max_samples"):
+        kde.conditional([0.2], [0], max_samples=0)
+    poe, ys, _ = two_mode_problem()
+    conds = poe.conditionals(ys, d_max=[2.0, 1.0], max_samples=None)
+    want = [len(poe.experts[0].conditional(ys[0], [0], d_max=2.0).indices),
+            len(poe.experts[1].conditional(ys[1], [3, 4], d_max=1.0).indices)]
+    assert [c.n_samples for c in conds] == want
+    with pytest.raises(ValueError, match="d_max"):
+        poe.conditionals(ys, d_max=[1.0, 2.0, 3.0])

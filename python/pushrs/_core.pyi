@@ -1,6 +1,7 @@
 """Type stubs for the Rust extension ``pushrs._core``."""
 
 from collections.abc import Callable, Sequence
+from typing import TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -13,7 +14,7 @@ DEFAULT_TOL: float
 DEFAULT_MAX_SAMPLES: int
 QUAT_NORM_TOL: float
 
-Seed = int | np.random.Generator | None
+Seed: TypeAlias = int | np.random.Generator | None
 
 class PushrsError(Exception): ...
 
@@ -22,7 +23,7 @@ def se3_log(p: ArrayLike) -> NDArray[np.float64]: ...
 def se3_compose(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]: ...
 def se3_inverse(a: ArrayLike) -> NDArray[np.float64]: ...
 def se3_relative(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]: ...
-def se3_express(m: ArrayLike, l: ArrayLike) -> NDArray[np.float64]: ...  # noqa: E741
+def se3_express(m: ArrayLike, l: ArrayLike) -> NDArray[np.float64]: ...
 def se3_transform_points(pose: ArrayLike, pts: ArrayLike) -> NDArray[np.float64]: ...
 
 class Conditional:

@@ -52,7 +52,7 @@ def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _core.se3_relative(a, b)
 
 
-def express(m: np.ndarray, l: np.ndarray) -> np.ndarray:  # noqa: E741
+def express(m: np.ndarray, l: np.ndarray) -> np.ndarray:
     """Re-expresses motion poses ``m`` given in frame F in frame ``F l``: ``l^-1 m l``."""
     return _core.se3_express(m, l)
 

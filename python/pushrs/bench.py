@@ -1,0 +1,401 @@
+"""Benchmark of the prediction step: Rust core vs the NumPy/SciPy reference vs MuJoCo.
+
+Run ``python -m pushrs.bench`` (all sizes, about 10 minutes on 2 cores) or
+``python -m pushrs.bench --quick`` (N = 1,000 and 10,000, fewer queries). It prints an aligned
+table and writes JSON (``--json``, default ``bench.json``).
+
+The data are synthetic, drawn from a known generating function, so that the prediction error of
+both implementations can be measured against the truth: a latent push parameter ``u`` (4-D,
+uniform in ``[-1, 1]``) determines a global conditioning vector (18-D), a local one (12-D), the
+local expert's frame ``L(u)`` and the object's motion ``m(u)`` (6-D, with noise). The global
+expert's joint samples are ``[y_g, m]`` (frame: identity), the local expert's
+``[y_l, log(L^-1 exp(m) L)]``, exactly the layout of the real experts (``pushrs.features``). A
+query draws a fresh ``u``; the error is that of the predicted motion against ``m(u)``.
+
+Every step uses the same settings on both sides: population 90, at most 100 generations,
+absolute tolerance ``DEFAULT_TOL`` on the population's log scores, ``d_max`` of 4 per
+conditioning dimension (72 and 48, as ``PushPredictor`` uses), and the same ``max_samples`` cap.
+
+Rows:
+
+- ``rust`` / ``reference``: median and p90 wall time of one step, its split into conditional build
+  and DE, and the translation (mm) and rotation (deg) error against ``m(u)``;
+- ``rust 1 thread`` vs ``rust 2 threads`` (a rayon pool per call; the answers are identical);
+- ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``);
+- ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor;
+- memory per stored joint sample (both experts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from pushrs import _core, se3
+from pushrs import reference as ref
+from pushrs._io import atomic_write_text
+
+__all__ = ["Synthetic", "main", "run"]
+
+LATENT = 4
+KG, KL = 18, 12
+# Per-dimension d_max, scaled by each expert's conditioning dimension (as PushPredictor does).
+D_MAX_PER_DIM = 4.0
+MOTION_NOISE = np.array([1e-3, 1e-3, 3e-4, 3e-3, 3e-3, 1e-2])
+Y_NOISE = 0.02
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+SIZES = (1_000, 10_000, 100_000, 1_000_000)
+
+
+class Synthetic:
+    """The generating function of the benchmark's push data (fixed for a seed, whatever N)."""
+
+    def __init__(self, seed: int = 2026) -> None:
+        r = np.random.default_rng(seed)
+        self.ag = r.normal(size=(KG, LATENT))
+        self.bg = r.normal(scale=0.3, size=KG)
+        self.al = r.normal(size=(KL, LATENT))
+        self.bl = r.normal(scale=0.3, size=KL)
+
+    @staticmethod
+    def motion(u: np.ndarray) -> np.ndarray:
+        """(n, 4) latent -> (n, 6) object motion [t (m), rotvec (rad)] in the object frame."""
+        u0, u1, u2, u3 = u.T
+        return np.column_stack([
+            0.02 * (1 + 0.5 * u0), 0.01 * u1, 0.002 * u0 * u1,
+            0.02 * u3, 0.02 * u2 * u0, 0.3 * np.sin(2 * u2) + 0.1 * u3,
+        ])
+
+    @staticmethod
+    def frame(u: np.ndarray) -> np.ndarray:
+        """(n, 4) latent -> (n, 7) pose of the local expert's frame in the object frame."""
+        n = len(u)
+        z = np.zeros(n)
+        return se3.exp(np.column_stack(
+            [0.05 * u[:, 0], 0.05 * u[:, 1], np.full(n, 0.01), z, z, 0.8 * u[:, 3]]))
+
+    def conditions(self, u: np.ndarray, rng: np.random.Generator):
+        yg = np.tanh(u @ self.ag.T + self.bg) + Y_NOISE * rng.standard_normal((len(u), KG))
+        yl = np.tanh(u @ self.al.T + self.bl) + Y_NOISE * rng.standard_normal((len(u), KL))
+        return yg, yl
+
+    def samples(self, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Joint samples of the global (n, 24) and local (n, 18) experts."""
+        rng = np.random.default_rng(seed)
+        u = rng.uniform(-1, 1, (n, LATENT))
+        yg, yl = self.conditions(u, rng)
+        m = self.motion(u) + MOTION_NOISE * rng.standard_normal((n, 6))
+        zl = se3.log(se3.express(se3.exp(m), self.frame(u)))
+        return np.hstack([yg, m]), np.hstack([yl, zl])
+
+    def queries(self, q: int, seed: int):
+        """q steps: global ys (q, 18), local ys (q, 12), local frames (q, 7), true motions (q, 6)."""
+        rng = np.random.default_rng(seed)
+        u = rng.uniform(-0.8, 0.8, (q, LATENT))
+        yg, yl = self.conditions(u, rng)
+        return yg, yl, self.frame(u), self.motion(u)
+
+
+def motion_errors(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Translation error (mm) and rotation error (deg, angle of the relative rotation)."""
+    t = 1e3 * float(np.linalg.norm(pred[:3] - truth[:3]))
+    rel = se3.relative(se3.exp(np.r_[0, 0, 0, truth[3:]]), se3.exp(np.r_[0, 0, 0, pred[3:]]))
+    return t, math.degrees(float(np.linalg.norm(se3.log(rel)[3:])))
+
+
+def _rss_bytes() -> int | None:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _stats(ts: Sequence[float]) -> dict:
+    a = np.asarray(ts, dtype=float)
+    return {"median_s": float(np.median(a)), "p90_s": float(np.percentile(a, 90)), "n": len(a)}
+
+
+def _step_settings(max_samples: int | None) -> dict:
+    return {"popsize": 90, "max_generations": 100, "tol": _core.DEFAULT_TOL,
+            "d_max": [D_MAX_PER_DIM * KG, D_MAX_PER_DIM * KL], "max_samples": max_samples,
+            "fallback": "nearest", "k_nearest": _core.DEFAULT_K_NEAREST}
+
+
+def _time_steps(step, truth: np.ndarray, queries: int) -> dict:
+    """Times ``step(i) -> (motion, time_conditional, time_optimise, nit, n_selected)``."""
+    ts, tc, to, te, re, nit, nsel = [], [], [], [], [], [], []
+    for i in range(queries):
+        t0 = time.perf_counter()
+        motion, c, o, it, ns = step(i)
+        ts.append(time.perf_counter() - t0)
+        tc.append(c)
+        to.append(o)
+        e = motion_errors(np.asarray(motion), truth[i])
+        te.append(e[0])
+        re.append(e[1])
+        nit.append(it)
+        nsel.append(ns)
+    return {**_stats(ts), "conditional_s": float(np.median(tc)),
+            "optimise_s": float(np.median(to)), "t_err_mm": float(np.mean(te)),
+            "r_err_deg": float(np.mean(re)), "nit": float(np.mean(nit)),
+            "n_selected": float(np.mean(nsel))}
+
+
+def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
+               max_samples: int | None, seed: int = 0) -> dict:
+    """One row group: the Rust and reference steps at N = n joint samples per expert.
+
+    With ``uncapped``, also both implementations without the ``max_samples`` cap (the paper's
+    algorithm as written), on at most 4 queries.
+    """
+    synth = Synthetic()
+    g, lo = synth.samples(n, seed + 1)
+    rss0 = _rss_bytes()
+    kg, kl = _core.KernelDensity(g), _core.KernelDensity(lo)
+    rss1 = _rss_bytes()
+    poe = _core.ProductOfExperts([kg, kl], [list(range(KG)), list(range(KL))])
+    yg, yl, frames, truth = synth.queries(queries, seed + 2)
+    settings = _step_settings(max_samples)
+    out: dict = {"n": n, "settings": settings,
+                 "bytes_per_sample_layout": 8 * (kg.dim + kl.dim)}
+    if rss0 is not None and rss1 is not None:
+        out["bytes_per_sample_rss"] = (rss1 - rss0) / n
+
+    def rust(threads, cap):
+        def step(i):
+            p = poe.predict([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), seed=i,
+                            threads=threads, **{**settings, "max_samples": cap})
+            return p.motion, p.time_conditional, p.time_optimise, p.nit, int(sum(p.n_selected))
+        return step
+
+    rust(None, max_samples)(0)  # warm up (pages, thread pools)
+    out["rust_1t"] = _time_steps(rust(1, max_samples), truth, queries)
+    out["rust_2t"] = _time_steps(rust(2, max_samples), truth, queries)
+    few = min(queries, 4)
+    if uncapped and max_samples is not None:
+        out["rust_uncapped"] = _time_steps(rust(2, None), truth, few)
+    if reference:
+        rpoe = ref.ReferenceProductOfExperts(
+            [ref.ReferenceKDE(g, kg.bandwidth), ref.ReferenceKDE(lo, kl.bandwidth)],
+            [list(range(KG)), list(range(KL))])
+
+        def numpy_step(cap):
+            def step(i):
+                p = rpoe.predict([yg[i], yl[i]], [IDENTITY, frames[i]], seed=i,
+                                 **{**settings, "max_samples": cap})
+                return (p.motion, p.time_conditional, p.time_optimise, p.nit,
+                        int(sum(p.n_selected)))
+            return step
+
+        out["reference"] = _time_steps(numpy_step(max_samples), truth, queries)
+        if uncapped and max_samples is not None:
+            out["reference_uncapped"] = _time_steps(numpy_step(None), truth, few)
+    return out
+
+
+def bench_mujoco(repeats: int = 30) -> dict:
+    """``mj_step`` for 0.1 s of the full arm scene, from rest with the arm at home."""
+    import mujoco
+
+    from pushrs import shapes
+    from pushrs.sim.world import World
+
+    world = World(shapes.preset("polyflap"))
+    m, d = world.model, world.data
+    steps = round(0.1 / m.opt.timestep)
+    ts = []
+    for _ in range(repeats):
+        mujoco.mj_resetData(m, d)
+        world.set_arm(d.qpos[world.arm_qpos].copy())
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        ts.append(time.perf_counter() - t0)
+    return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep)}
+
+
+def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0) -> dict:
+    """A ``steps``-step rollout with the real predictor, trained on ``n_trials`` simulated pushes."""
+    try:
+        import pushrs
+        from pushrs import sim
+        from pushrs.data import Dataset
+
+        t0 = time.perf_counter()
+        data = sim.collect("polyflap", n_trials + 1, seed=seed, workers=1, progress=False)
+        t_collect = time.perf_counter() - t0
+        trials = list(data)
+        test, train = trials[0], trials[1:]
+        train_set = Dataset(train)
+        model = pushrs.PushPredictor(method="poe").fit(train_set)
+        finger = test.finger_pose[: steps + 1]
+        t0 = time.perf_counter()
+        poses = model.predict_trajectory(test.shape, test.object_pose[0], finger, seed=0)
+        t = time.perf_counter() - t0
+        return {"ok": True, "total_s": t, "per_step_s": t / (len(finger) - 1),
+                "steps": len(finger) - 1, "train_trials": len(train), "collect_s": t_collect,
+                "n_samples": int(sum(len(tr.object_pose) - 1 for tr in train)),
+                "final_position_error_mm": float(
+                    1e3 * np.linalg.norm(poses[-1, :3] - test.object_pose[len(finger) - 1, :3]))}
+    except Exception as e:  # noqa: BLE001  (the rollout is optional: report why, go on)
+        return {"ok": False, "note": f"{type(e).__name__}: {e}"}
+
+
+def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max: int,
+        max_samples: int | None, rollout: bool, log=print) -> dict:
+    """Run every benchmark; returns the JSON-able result."""
+    res: dict = {
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                    "cpus": os.cpu_count(), "processor": _cpu_name(),
+                    "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")},
+        "sizes": [],
+    }
+    res["mujoco"] = bench_mujoco()
+    log(f"mujoco 0.1 s: {res['mujoco']['median_s'] * 1e3:.3f} ms")
+    for n in sizes:
+        r = bench_size(n, queries=queries, reference=n <= reference_max,
+                       uncapped=n <= uncapped_max, max_samples=max_samples)
+        res["sizes"].append(r)
+        log(f"N={n}: rust {r['rust_2t']['median_s'] * 1e3:.2f} ms"
+            + (f", reference {r['reference']['median_s'] * 1e3:.1f} ms" if "reference" in r
+               else ""))
+    if rollout:
+        res["rollout"] = bench_rollout()
+        log(f"rollout: {res['rollout']}")
+    return res
+
+
+def format_table(res: dict) -> str:
+    """The aligned text table of a result."""
+    mj = res["mujoco"]["median_s"]
+    head = ["N", "impl", "median ms", "p90 ms", "cond ms", "DE ms", "t err mm", "r err deg",
+            "x numpy", "x mujoco"]
+    rows = []
+    for r in res["sizes"]:
+        refm = r.get("reference", {}).get("median_s")
+        refu = r.get("reference_uncapped", {}).get("median_s")
+        for key, name in (("rust_1t", "rust 1 thread"), ("rust_2t", "rust 2 threads"),
+                          ("reference", "numpy/scipy"), ("rust_uncapped", "rust, no cap"),
+                          ("reference_uncapped", "numpy/scipy, no cap")):
+            if key not in r:
+                continue
+            s = r[key]
+            base = {"rust_uncapped": refu, "reference": None, "reference_uncapped": None}.get(
+                key, refm)
+            speed = f"{base / s['median_s']:.1f}" if base else ""
+            rows.append([f"{r['n']:,}", name, f"{s['median_s'] * 1e3:.2f}",
+                         f"{s['p90_s'] * 1e3:.2f}", f"{s['conditional_s'] * 1e3:.2f}",
+                         f"{s['optimise_s'] * 1e3:.2f}", f"{s['t_err_mm']:.3f}",
+                         f"{s['r_err_deg']:.3f}", speed, f"{s['median_s'] / mj:.0f}"])
+    widths = [max(len(h), *(len(row[i]) for row in rows)) if rows else len(h)
+              for i, h in enumerate(head)]
+    fmt = lambda row: "  ".join(c.rjust(w) for c, w in zip(row, widths))
+    lines = [fmt(head), fmt(["-" * w for w in widths])] + [fmt(row) for row in rows]
+    lines.append("")
+    lines.append(f"mujoco: 0.1 s of the arm scene ({res['mujoco']['mj_steps']} mj_step): "
+                 f"median {mj * 1e3:.3f} ms, p90 {res['mujoco']['p90_s'] * 1e3:.3f} ms")
+    for r in res["sizes"]:
+        if "reference_uncapped" in r:
+            u = r["reference_uncapped"]["median_s"] / r["rust_2t"]["median_s"]
+            lines.append(f"N={r['n']:,}: numpy/scipy without cap / rust default (capped) = "
+                         f"{u:.1f}x")
+    sizes = {r["n"]: r for r in res["sizes"]}
+    if 10_000 in sizes and 1_000_000 in sizes:
+        g = sizes[1_000_000]["rust_2t"]["median_s"] / sizes[10_000]["rust_2t"]["median_s"]
+        lines.append(f"rust step growth N=10,000 -> 1,000,000: {g:.2f}x")
+    for r in res["sizes"]:
+        s1, s2 = r["rust_1t"]["median_s"], r["rust_2t"]["median_s"]
+        lines.append(f"N={r['n']:,}: 1 thread / 2 threads = {s1 / s2:.2f}x; memory "
+                     f"{r['bytes_per_sample_layout']} B per joint sample (both experts, layout)"
+                     + (f", {r['bytes_per_sample_rss']:.0f} B measured (RSS)"
+                        if r.get("bytes_per_sample_rss") is not None and r["n"] >= 100_000
+                        else ""))
+    ro = res.get("rollout")
+    if ro is not None:
+        if ro.get("ok"):
+            lines.append(f"rollout: {ro['steps']} steps with PushPredictor(method='poe') trained "
+                         f"on {ro['train_trials']} trials ({ro['n_samples']} samples): "
+                         f"{ro['total_s']:.2f} s ({ro['per_step_s'] * 1e3:.1f} ms per step)")
+        else:
+            lines.append(f"rollout: skipped ({ro['note']})")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m pushrs.bench [--quick] [--sizes 1000,10000] [--json PATH]``."""
+    ap = argparse.ArgumentParser(prog="pushrs bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default=None,
+                    help="comma-separated N (joint samples per expert); default 1e3,1e4,1e5,1e6")
+    ap.add_argument("--quick", action="store_true",
+                    help="N = 1,000 and 10,000, 4 queries, no rollout")
+    ap.add_argument("--queries", type=int, default=None, help="steps timed per size (default 12)")
+    ap.add_argument("--reference-max", type=int, default=1_000_000,
+                    help="largest N for the NumPy/SciPy reference")
+    ap.add_argument("--max-samples", default=str(_core.DEFAULT_MAX_SAMPLES),
+                    help="cap on each conditional ('none' for the uncapped paper algorithm)")
+    ap.add_argument("--uncapped-max", type=int, default=100_000,
+                    help="largest N for the extra rows without the max_samples cap")
+    ap.add_argument("--blas-threads", default="1",
+                    help="OPENBLAS_NUM_THREADS for the reference (default 1: on a busy 2-core "
+                         "machine threaded BLAS made the reference up to 30x slower)")
+    ap.add_argument("--no-rollout", action="store_true", help="skip the predictor rollout")
+    ap.add_argument("--json", default="bench.json", help="where to write the JSON result")
+    a = ap.parse_args(argv)
+    if a.blas_threads and os.environ.get("OPENBLAS_NUM_THREADS") != a.blas_threads:
+        # BLAS reads its thread count at import, long done: rerun in a fresh interpreter.
+        import subprocess
+
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": a.blas_threads,
+               "OMP_NUM_THREADS": a.blas_threads, "MKL_NUM_THREADS": a.blas_threads}
+        args = list(argv) if argv is not None else sys.argv[1:]
+        return subprocess.run([sys.executable, "-m", "pushrs.bench", *args], env=env,
+                              check=False).returncode
+    try:
+        sizes = ([int(float(s)) for s in a.sizes.split(",")] if a.sizes
+                 else list(SIZES[:2] if a.quick else SIZES))
+    except ValueError:
+        ap.error(f"--sizes: expected comma-separated integers, got {a.sizes!r}")
+    if any(n < 100 for n in sizes):
+        ap.error("--sizes: every N must be >= 100")
+    queries = a.queries if a.queries is not None else (4 if a.quick else 12)
+    if queries < 1:
+        ap.error("--queries: expected >= 1")
+    max_samples = None if a.max_samples.lower() == "none" else int(a.max_samples)
+    res = run(sizes, queries=queries, reference_max=a.reference_max,
+              uncapped_max=a.uncapped_max, max_samples=max_samples,
+              rollout=not (a.no_rollout or a.quick), log=lambda s: print(s, file=sys.stderr))
+    res["command"] = "python -m pushrs.bench " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    table = format_table(res)
+    print(table)
+    res["table"] = table
+    atomic_write_text(a.json, json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
