@@ -72,6 +72,8 @@ class PredictorConfig:
         d_max: largest squared Mahalanobis distance of a sample in a conditional (eq. 11), as a
             multiple of the number of conditioning dimensions (so one value suits both experts).
         k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
+        max_samples: at most this many samples (the nearest) in each expert's conditional, or
+            None for all within ``d_max`` (the paper); see docs/core.md.
         popsize: differential evolution population.
         max_generations: differential evolution generations.
         tol: absolute tolerance on the spread of the population's scores that stops DE early.
@@ -92,6 +94,7 @@ class PredictorConfig:
     bandwidth: str | list = "silverman-moving"
     d_max: float = 4.0
     k_nearest: int = 32
+    max_samples: int | None = 1024
     popsize: int = 90
     max_generations: int = 100
     tol: float = 1e-4
@@ -120,6 +123,12 @@ class PredictorConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        if self.max_samples is not None and (
+            isinstance(self.max_samples, bool) or not isinstance(self.max_samples, (int, np.integer))
+            or self.max_samples < 1
+        ):
+            raise ValueError(f"max_samples: expected a positive integer or None, "
+                             f"got {self.max_samples!r}")
         if not (np.isfinite(self.tol) and self.tol >= 0):
             raise ValueError(f"tol: expected a non-negative number, got {self.tol!r}")
 
@@ -382,7 +391,7 @@ class PushPredictor:
         res = self._product(cfg.method).predict(
             ys, offsets, seed=seed, popsize=cfg.popsize, max_generations=cfg.max_generations,
             tol=cfg.tol, n_modes=n_modes, d_max=list(d_max), fallback="nearest",
-            k_nearest=cfg.k_nearest,
+            k_nearest=cfg.k_nearest, max_samples=cfg.max_samples,
         )
         modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
         best = 0
