@@ -12,6 +12,9 @@ import time
 
 import numpy as np
 
+#: Failed simulations tolerated before the trial that 'pushrs render' looks for.
+MAX_SKIPPED_TRIALS = 10
+
 
 class UserError(Exception):
     """An error the user can fix; printed as one line."""
@@ -24,6 +27,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
     return value
 
 
@@ -96,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shape", type=_shape_name, required=True, help="object preset to predict")
     p.add_argument("--trials", type=_positive_int, default=10, help="test trials (default: 10)")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=["poe", "static"])
+    p.add_argument("--per-trial", action="store_true",
+                   help="also print each test trial's error (pick one to 'pushrs render')")
     _add_common(p)
 
     p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper")
@@ -110,13 +125,41 @@ def build_parser() -> argparse.ArgumentParser:
     _add_de(p)
     _add_common(p)
 
+    p = sub.add_parser(
+        "render", help="simulate a test trial, predict it, render both (PNG still, GIF/MP4 video)",
+        description="Simulate test trial TRIAL of 'pushrs predict --seed SEED' (the same trial and "
+                    "prediction), predict it with MODEL and render the simulated object solid and "
+                    "the prediction as a blue ghost. Needs MUJOCO_GL=osmesa (or egl) without a "
+                    "display.")
+    p.add_argument("--shape", type=_shape_name, required=True, help="object preset")
+    p.add_argument("--model", default=None,
+                   help="model file written by 'pushrs fit' (default: render the simulation only)")
+    p.add_argument("--method", choices=METHODS, default="poe", help="prediction method")
+    p.add_argument("--trial", type=_non_negative_int, default=0,
+                   help="index of the test trial, as in 'pushrs predict --per-trial' (default: 0)")
+    p.add_argument("--out", nargs="+", required=True, metavar="PATH",
+                   help="files to write: .png/.jpg (one step), .gif/.mp4 (video); several allowed")
+    p.add_argument("--step", type=int, default=None,
+                   help="sample shown in an image (default: the last; negative counts back)")
+    p.add_argument("--stride", type=_positive_int, default=1,
+                   help="video: draw every N-th sample (default: 1)")
+    p.add_argument("--fps", type=_positive_int, default=10, help="video frame rate (default: 10)")
+    p.add_argument("--width", type=_positive_int, default=480, help="pixels (default: 480)")
+    p.add_argument("--height", type=_positive_int, default=360, help="pixels (default: 360)")
+    p.add_argument("--title", default=None, help="caption line above the time and error")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
     sub.add_parser("shapes", help="list the object presets with their dimensions")
+    sub.add_parser("bench", add_help=False,
+                   help="benchmark the prediction step (see 'pushrs bench --help')")
     return parser
 
 
 def _cmd_collect(args) -> int:
     from pushrs import outcomes, sim
 
+    _out_folder(args.out)
     start = time.perf_counter()
     data = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
                        progress=not args.no_progress)
@@ -133,6 +176,7 @@ def _cmd_fit(args) -> int:
     from pushrs import Dataset, PushPredictor
 
     data = _load(Dataset.load, args.dataset, "dataset")
+    _out_folder(args.out)
     model = PushPredictor(method=args.method, representation=args.representation,
                           bandwidth=args.bandwidth, **_de_config(args)).fit(data)
     model.save(args.out)
@@ -152,7 +196,109 @@ def _cmd_predict(args) -> int:
     row = Row("/".join(s.get("name", "?") for s in model.training_shapes), args.shape,
               model.n_samples, len(test), None, results, outcomes.outcome_counts(test))
     print(format_table([row], args.methods))
+    if args.per_trial:
+        print()
+        print(_per_trial_table(test, results, args.methods))
     return 0
+
+
+def _per_trial_table(test, results, methods) -> str:
+    from pushrs import outcomes
+
+    rows = [["trial", "outcome", *(f"{m} E [cm]" for m in methods)]]
+    for k, trial in enumerate(test):
+        rows.append([str(k), outcomes.classify(trial.object_pose),
+                     *(f"{results[m].per_trial_cm[k]:.2f}" for m in methods)])
+    return _align(rows)
+
+
+def _align(rows: list[list[str]]) -> str:
+    """Aligned text table: the first column left, the others right, a rule under the header."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+
+    def line(r):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(r, widths)))
+
+    return "\n".join([line(rows[0]), "  ".join("-" * w for w in widths),
+                      *(line(r) for r in rows[1:])])
+
+
+def _cmd_render(args) -> int:
+    import os
+
+    from pushrs import PushPredictor, metrics
+    from pushrs.experiments import _seed_for
+    from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
+
+    for path in args.out:
+        ext = os.path.splitext(path)[1].lower()
+        if ext not in IMAGE_EXTS + VIDEO_EXTS:
+            raise UserError(f"--out: expected a .png, .jpg, .gif or .mp4 file, got {path!r}")
+        _out_folder(path)
+    model = None
+    if args.model is not None:
+        model = _load(PushPredictor.load, args.model, "model").with_config(method=args.method)
+    trial = _test_trial(args.shape, args.seed, args.trial)
+    pred = None
+    if model is not None:
+        pred = model.predict_trajectory(trial.shape, trial.object_pose[0], trial.finger_pose,
+                                        seed=_seed_for(args.seed, "predict", str(args.trial)))
+        err = metrics.trajectory_error(trial.shape, trial.object_pose, pred,
+                                       seed=_seed_for(args.seed, "points", str(args.trial)))
+        print(f"trial {args.trial} (seed {args.seed}) of {args.shape}: {args.method} "
+              f"E = {err * 100:.2f} cm")
+    try:
+        _render_outputs(args, trial, pred)
+    except RuntimeError as exc:  # no OpenGL backend
+        raise UserError(str(exc)) from None
+    return 0
+
+
+def _test_trial(shape, seed: int, index: int):
+    """Trial `index` of ``sim.collect(shape, n, seed=seed)`` for any n > index (what 'pushrs
+    predict --seed' predicts): collections draw prefix-stable seeds and leave failed trials out."""
+    from pushrs import SimulationError, sim
+    from pushrs.sim.collect import trial_seeds
+
+    found = -1
+    for trial_seed in trial_seeds(seed, index + 1 + MAX_SKIPPED_TRIALS):
+        try:
+            trial = sim.run_trial(shape, trial_seed)
+        except (SimulationError, ValueError):
+            continue
+        found += 1
+        if found == index:
+            return trial
+    raise UserError(f"no test trial {index} for seed {seed}: too many failed simulations")
+
+
+def _render_outputs(args, trial, pred) -> None:
+    import os
+    import warnings
+
+    from pushrs import render
+
+    common = {"width": args.width, "height": args.height,
+              "caption": args.title if args.title is not None else True}
+    frames = None  # the video's frames, drawn once for every video file asked for
+    for path in args.out:
+        if os.path.splitext(path)[1].lower() in render.IMAGE_EXTS:
+            step = -1 if args.step is None else args.step
+            if not -trial.n_steps <= step < trial.n_steps:
+                raise UserError(f"--step: {step} out of range for a trial of {trial.n_steps} "
+                                "samples")
+            written = render.save(render.trial(trial, pred, step=step, **common), path)
+        else:
+            if frames is None:
+                frames = render.trial(trial, pred, stride=args.stride,
+                                      progress=not args.no_progress, **common)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                written = render.save(frames, path, fps=args.fps)
+            for w in caught:
+                print(f"pushrs: note: {w.message}", file=sys.stderr)
+        print(f"wrote {written}")
 
 
 def _cmd_experiment(args) -> int:
@@ -181,7 +327,22 @@ def _cmd_shapes(args) -> int:
     return 0
 
 
+def _out_folder(path) -> None:
+    """Create the folder of an output file (like ``mkdir -p``)."""
+    import os
+
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out: cannot create folder {folder}: {exc.strerror}") from None
+
+
 def _load(loader, path, what):
+    import os
+
+    if not os.path.exists(path):  # loaders may report a missing file as a foreign one
+        raise UserError(f"{what} file not found: {path}")
     try:
         return loader(path)
     except FileNotFoundError:
@@ -196,17 +357,28 @@ COMMANDS = {
     "predict": _cmd_predict,
     "experiment": _cmd_experiment,
     "shapes": _cmd_shapes,
+    "render": _cmd_render,
 }
 
 
 def main(argv=None) -> int:
     """Entry point of the ``pushrs`` command."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"]:
+        # The benchmark has its own parser (pushrs.bench); hand it every argument unparsed.
+        from pushrs import bench
+
+        return bench.main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return COMMANDS[args.command](args)
     except (UserError, ValueError) as exc:
         print(f"pushrs: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file that cannot be written: permissions, a full disk
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"pushrs: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pushrs: interrupted", file=sys.stderr)

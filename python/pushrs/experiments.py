@@ -347,4 +347,9 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     files = save_rows(rows, out_dir, name, meta=meta)
     if name == "fig6":
         files["png"] = plot_fig6(rows, os.path.join(out_dir, "fig6.png"))
+    from pushrs import plots  # per-trial distribution and error over time (PNG)
+
+    files.update(plots.experiment_plots(name, rows, out_dir, scale=scale, seed=seed,
+                                        methods=methods, config=config, workers=workers,
+                                        progress=progress))
     return {"rows": rows, "files": files, "seconds": seconds, "table": format_table(rows, methods)}

@@ -65,6 +65,10 @@ IK_AXIS_DAMPING = 0.1
 IK_DAMPING = 1e-3
 #: Object further than this from the origin means the simulation blew up.
 RUNAWAY_DISTANCE = 5.0
+#: Colour of the optional ghost object (`world_xml(..., ghost=True)`): translucent blue.
+GHOST_RGBA = "0.15 0.45 1.0 0.35"
+#: Geom group of the ghost's geoms (MuJoCo renders groups 0-2 by default).
+GHOST_GROUP = 2
 #: MuJoCo warnings that mean the simulation has diverged or lost contacts.
 _FATAL_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
@@ -79,12 +83,15 @@ def _f(*v: float) -> str:
     return " ".join(repr(float(x)) for x in v)
 
 
-def world_xml(shape: Shape, physics: PhysicsParams | None = None) -> str:
+def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool = False) -> str:
     """MJCF of the push world holding `shape` as the free body "object".
 
     Args:
         shape: the object.
         physics: parameters (default `PhysicsParams()`).
+        ghost: also add a mocap body "ghost": a transparent copy of the object's geoms that
+            collides with nothing and has no degrees of freedom (for pictures of a prediction
+            beside the simulation; `GHOST_RGBA`, geom group `GHOST_GROUP`).
 
     Returns:
         An MJCF string for `mujoco.MjModel.from_xml_string`.
@@ -105,6 +112,12 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None) -> str:
         **mass_attr,
     )
     r = p.finger_radius
+    ghost_assets = shape.mjcf_assets("ghost") if ghost else ""
+    ghost_body = ""
+    if ghost:
+        ghost_geoms = shape.mjcf_geoms("ghost", contype=0, conaffinity=0, group=GHOST_GROUP,
+                                       rgba=GHOST_RGBA, mass=1e-3)
+        ghost_body = f'<body name="ghost" mocap="true" pos="0.35 0 -1">{ghost_geoms}</body>'
     return f"""
 <mujoco model="pushrs-world">
   <compiler angle="radian" autolimits="true"/>
@@ -125,6 +138,7 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None) -> str:
     <material name="joint" rgba="0.15 0.15 0.18 1"/>
     <material name="finger" rgba="0.8 0.1 0.1 1"/>
     {shape.mjcf_assets("object")}
+    {ghost_assets}
   </asset>
   <default>
     <joint armature="{p.joint_armature!r}" damping="0"/>
@@ -176,6 +190,7 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None) -> str:
       <freejoint name="object"/>
       {obj_geoms}
     </body>
+    {ghost_body}
   </worldbody>
   <actuator>
     {"".join(
@@ -195,6 +210,8 @@ class World:
     Args:
         shape: the object.
         physics: parameters (default `PhysicsParams()`).
+        ghost: add the non-colliding mocap "ghost" copy of the object (see `world_xml`), placed
+            with `set_ghost_pose`.
 
     Attributes:
         model, data: the MuJoCo model and its simulation data.
@@ -202,10 +219,11 @@ class World:
         servo_lead: (5,) seconds; the servos' steady-state lag kv/kp, fed forward by the controller.
     """
 
-    def __init__(self, shape: Shape, physics: PhysicsParams | None = None) -> None:
+    def __init__(self, shape: Shape, physics: PhysicsParams | None = None, *,
+                 ghost: bool = False) -> None:
         self.shape = shape
         self.physics = physics or PhysicsParams()
-        self.model = mujoco.MjModel.from_xml_string(world_xml(shape, self.physics))
+        self.model = mujoco.MjModel.from_xml_string(world_xml(shape, self.physics, ghost=ghost))
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._ik_data = mujoco.MjData(m)
@@ -223,6 +241,8 @@ class World:
         kp = m.actuator_gainprm[:, 0]
         kv = -m.actuator_biasprm[:, 2]
         self.servo_lead = kv / kp
+        ghost_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "ghost")
+        self.ghost_mocap = int(m.body_mocapid[ghost_body]) if ghost_body >= 0 else None
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self.set_arm(HOME_QPOS)
@@ -244,6 +264,24 @@ class World:
         q[3:] /= np.linalg.norm(q[3:])
         d.qpos[self.obj_qpos:self.obj_qpos + 7] = q
         d.qvel[self.obj_dof:self.obj_dof + 6] = 0.0
+        mujoco.mj_forward(self.model, d)
+
+    def set_ghost_pose(self, pose: np.ndarray | None) -> None:
+        """Put the ghost at pose (7,), or hide it under the table for None; recomputes positions.
+
+        Raises:
+            ValueError: if the world was built without `ghost=True`.
+        """
+        if self.ghost_mocap is None:
+            raise ValueError("set_ghost_pose: this World has no ghost; build it with ghost=True")
+        d = self.data
+        if pose is None:
+            d.mocap_pos[self.ghost_mocap] = (0.0, 0.0, -1.0)
+            d.mocap_quat[self.ghost_mocap] = (1.0, 0.0, 0.0, 0.0)
+        else:
+            q = np.asarray(pose, dtype=np.float64)
+            d.mocap_pos[self.ghost_mocap] = q[:3]
+            d.mocap_quat[self.ghost_mocap] = q[3:] / np.linalg.norm(q[3:])
         mujoco.mj_forward(self.model, d)
 
     def object_pose(self) -> np.ndarray:
