@@ -32,12 +32,13 @@ from pushrs.geometry import ProximityQuery, local_frames
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
-BANDWIDTH_RULES = ("silverman-moving", "silverman", "scott")
-"""Bandwidth rules: ``"silverman"`` / ``"scott"`` apply the rule of thumb to every dimension (the
-paper); ``"silverman-moving"`` (default) takes the spread of the motion dimensions from the samples
-in which the object moves (see :func:`moving_bandwidth`)."""
+BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving")
+"""Bandwidth rules: ``"silverman"`` (default, the paper) / ``"scott"`` apply the rule of thumb to
+every dimension; ``"silverman-moving"`` takes the spread of the motion dimensions from the samples
+in which the object moves (see :func:`moving_bandwidth`; measured worse than ``"silverman"`` once
+``non_penetration`` is on, docs/predictor.md)."""
 
-PAPER_CONFIG = {"representation": "paper", "bandwidth": "silverman", "non_penetration": False}
+PAPER_CONFIG = {"representation": "paper", "non_penetration": False}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md)."""
 
@@ -91,7 +92,7 @@ class PredictorConfig:
 
     method: str = "poe"
     representation: str = "gravity"
-    bandwidth: str | list = "silverman-moving"
+    bandwidth: str | list = "silverman"
     d_max: float = 4.0
     k_nearest: int = 32
     max_samples: int | None = 1024
