@@ -10,6 +10,7 @@ a PNG for Fig. 6).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import time
@@ -20,6 +21,7 @@ import numpy as np
 
 import pushrs
 from pushrs import metrics, outcomes, sim
+from pushrs._io import atomic_write_text
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
 
 METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static")
@@ -281,21 +283,19 @@ def save_rows(rows: list[Row], out_dir, name: str, *, meta: dict) -> dict[str, s
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, f"{name}.csv")
     json_path = os.path.join(out_dir, f"{name}.json")
-    with open(csv_path + ".tmp", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["learned", "predicted", "samples", "test_trials", "paper_cm", "method",
-                    "error_cm", "error_sem_cm", "final_error_cm", "outcome_agreement", "seconds"])
-        for r in rows:
-            for m, res in r.results.items():
-                w.writerow([r.learned, r.predicted, r.n_learning_samples, r.n_test_trials,
-                            r.paper_cm, m, f"{res.error_cm:.4f}", f"{res.error_sem_cm:.4f}",
-                            f"{res.final_error_cm:.4f}", f"{res.outcome_agreement:.4f}",
-                            f"{res.seconds:.2f}"])
-    os.replace(csv_path + ".tmp", csv_path)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(["learned", "predicted", "samples", "test_trials", "paper_cm", "method",
+                "error_cm", "error_sem_cm", "final_error_cm", "outcome_agreement", "seconds"])
+    for r in rows:
+        for m, res in r.results.items():
+            w.writerow([r.learned, r.predicted, r.n_learning_samples, r.n_test_trials,
+                        r.paper_cm, m, f"{res.error_cm:.4f}", f"{res.error_sem_cm:.4f}",
+                        f"{res.final_error_cm:.4f}", f"{res.outcome_agreement:.4f}",
+                        f"{res.seconds:.2f}"])
+    atomic_write_text(csv_path, buf.getvalue())
     payload = {"meta": meta, "rows": [asdict(r) for r in rows]}
-    with open(json_path + ".tmp", "w") as f:
-        json.dump(payload, f, indent=1)
-    os.replace(json_path + ".tmp", json_path)
+    atomic_write_text(json_path, json.dumps(payload, indent=1))
     return {"csv": csv_path, "json": json_path}
 
 
@@ -353,3 +353,22 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
                                         methods=methods, config=config, workers=workers,
                                         progress=progress))
     return {"rows": rows, "files": files, "seconds": seconds, "table": format_table(rows, methods)}
+
+
+def markdown_table(path) -> str:
+    """A Markdown table of a results JSON written by :func:`run` (as shown in the README)."""
+    with open(path) as f:
+        payload = json.load(f)
+    rows = payload["rows"]
+    methods = list(rows[0]["results"]) if rows else []
+    head = ["learned", "predicted", "samples", "paper", *methods, "poe outcome agreement"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        paper = "-" if r["paper_cm"] is None else f"{r['paper_cm']:.2f}"
+        cells = [r["learned"], r["predicted"], str(r["n_learning_samples"]), paper]
+        cells += [f"{r['results'][m]['error_cm']:.2f} ± {r['results'][m]['error_sem_cm']:.2f}"
+                  for m in methods]
+        best = r["results"].get("poe") or next(iter(r["results"].values()))
+        cells.append(f"{best['outcome_agreement']:.0%}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
