@@ -136,6 +136,23 @@ def test_per_expert_d_max_cap_and_threads(step):
     assert not np.array_equal(other.motion, one.motion)
 
 
+@pytest.mark.parametrize("max_samples", [None, 200])
+def test_f32_objective_matches_f64(step, max_samples):
+    """The f32 DE objective (default) finds the f64 answer; reported scores are f64 either way."""
+    poe, _, _, ys, offsets = step
+    kw = {"seed": 3, "n_modes": 2, "max_samples": max_samples}
+    p32 = poe.predict(ys, offsets, **kw)
+    p64 = poe.predict(ys, offsets, precision="f64", **kw)
+    assert scaled(p32.motion) < 2.0 and scaled(p64.motion) < 2.0
+    np.testing.assert_allclose(p32.motion, p64.motion, atol=0.1 * NOISE.min())
+    for p in (p32, p64):
+        s = poe.log_score(ys, offsets, p.modes, max_samples=max_samples)
+        np.testing.assert_allclose(s, p.mode_scores, rtol=1e-12)
+    np.testing.assert_array_equal(
+        poe.predict(ys, offsets, threads=1, **kw).motion,
+        poe.predict(ys, offsets, threads=2, **kw).motion)
+
+
 def test_empty_policies(step):
     poe, _, _, _, offsets = step
     far = [np.array([40.0, 40.0]), np.array([40.0])]
@@ -168,6 +185,7 @@ def test_empty_policies(step):
         ({"strategy": "rand9"}, "strategy"),
         ({"recombination": 2.0}, "recombination"),
         ({"seed": -1}, "seed"),
+        ({"precision": "f16"}, "precision"),
     ],
 )
 def test_predict_bad_options(step, kwargs, match):

@@ -159,10 +159,13 @@ class ProductOfExperts:
         mutation: float | tuple[float, float] | None = (0.5, 1.0),
         recombination: float = 0.7,
         threads: int | None = None,
+        precision: str = "f32",
     ) -> Prediction:
         """d_max: one float for every expert or one per expert; max_samples: cap on each
         conditional (its closest samples), None for no cap; threads: a rayon pool of that size
-        (None: the global pool). Results are identical whatever ``threads``."""
+        (None: the global pool). Results are identical whatever ``threads``. precision: the
+        arithmetic of the DE objective, "f32" (default, faster; log-score error ~1e-5 nats) or
+        "f64"; log_score and mode_scores are always recomputed in f64."""
     def log_score(
         self,
         ys: Sequence[ArrayLike],

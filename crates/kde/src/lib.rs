@@ -484,29 +484,13 @@ impl KernelDensity {
             .map(|(&j, &yj)| (self.cols[j].as_slice(), yj, 1.0 / self.h[j]))
             .collect();
         let n_blocks = self.n.div_ceil(BLOCK);
+        let n = self.n;
         let scan = |b: usize, out: &mut Vec<(usize, f64)>| {
-            let start = b * BLOCK;
-            let len = BLOCK.min(self.n - start);
-            let mut acc = [0.0f64; BLOCK];
-            let acc = &mut acc[..len];
-            for (k, &(col, yj, ih)) in scaled.iter().enumerate() {
-                for (a, &v) in acc.iter_mut().zip(&col[start..start + len]) {
-                    let u = (yj - v) * ih;
-                    *a += u * u;
-                }
-                if (k + 1) % EXIT_STRIDE == 0
-                    && k + 1 < scaled.len()
-                    && acc.iter().all(|&a| a > d_max)
-                {
-                    return;
-                }
+            #[cfg(target_arch = "x86_64")]
+            if simd::has_avx2() {
+                return simd::scan_block(&scaled, b, n, d_max, out);
             }
-            out.extend(
-                acc.iter()
-                    .enumerate()
-                    .filter(|(_, a)| **a <= d_max)
-                    .map(|(i, a)| (start + i, *a)),
-            );
+            scan_block(&scaled, b, n, d_max, out);
         };
         if n_blocks <= BLOCKS_PER_TASK {
             let mut out = Vec::new();
@@ -523,6 +507,80 @@ impl KernelDensity {
             })
             .collect();
         parts.concat()
+    }
+}
+
+/// One block of the conditional's scan: the squared distances of samples `b * BLOCK ..` (at most
+/// [`BLOCK`]) over the conditioning columns `(column, y_j, 1 / h_j)`, appending those within
+/// `d_max` to `out`; the block stops early once every partial distance exceeds `d_max`.
+#[inline(always)]
+fn scan_block(
+    scaled: &[(&[f64], f64, f64)],
+    b: usize,
+    n: usize,
+    d_max: f64,
+    out: &mut Vec<(usize, f64)>,
+) {
+    let start = b * BLOCK;
+    let len = BLOCK.min(n - start);
+    let mut acc = [0.0f64; BLOCK];
+    let acc = &mut acc[..len];
+    for (k, &(col, yj, ih)) in scaled.iter().enumerate() {
+        for (a, &v) in acc.iter_mut().zip(&col[start..start + len]) {
+            let u = (yj - v) * ih;
+            *a += u * u;
+        }
+        if (k + 1) % EXIT_STRIDE == 0 && k + 1 < scaled.len() && acc.iter().all(|&a| a > d_max) {
+            return;
+        }
+    }
+    out.extend(
+        acc.iter()
+            .enumerate()
+            .filter(|(_, a)| **a <= d_max)
+            .map(|(i, a)| (start + i, *a)),
+    );
+}
+
+/// The scan compiled for AVX2 / AVX-512F and chosen at run time: the same IEEE operations in the
+/// same order (no contraction), so the distances are bit-identical to the portable path.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod simd {
+    type Scaled<'a> = [(&'a [f64], f64, f64)];
+
+    /// True when the CPU has AVX2 (cached by the standard library).
+    #[inline]
+    pub(super) fn has_avx2() -> bool {
+        std::is_x86_feature_detected!("avx2")
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn scan_avx2(s: &Scaled<'_>, b: usize, n: usize, d_max: f64, out: &mut Vec<(usize, f64)>) {
+        super::scan_block(s, b, n, d_max, out);
+    }
+
+    #[target_feature(enable = "avx512f,avx2")]
+    fn scan_avx512(s: &Scaled<'_>, b: usize, n: usize, d_max: f64, out: &mut Vec<(usize, f64)>) {
+        super::scan_block(s, b, n, d_max, out);
+    }
+
+    /// [`super::scan_block`] with AVX-512F or AVX2; call only when [`has_avx2`] is true.
+    pub(super) fn scan_block(
+        s: &Scaled<'_>,
+        b: usize,
+        n: usize,
+        d_max: f64,
+        out: &mut Vec<(usize, f64)>,
+    ) {
+        debug_assert!(has_avx2());
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: a `target_feature` function only requires that the CPU has the features:
+            // AVX-512F checked on the line above, AVX2 by every caller (`has_avx2`).
+            return unsafe { scan_avx512(s, b, n, d_max, out) };
+        }
+        // SAFETY: as above; every caller checks `has_avx2()` first.
+        unsafe { scan_avx2(s, b, n, d_max, out) }
     }
 }
 

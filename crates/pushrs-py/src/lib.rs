@@ -967,7 +967,7 @@ impl PyPoe {
                         tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
-                        recombination=0.7, threads=None))]
+                        recombination=0.7, threads=None, precision="f32"))]
     #[allow(clippy::too_many_arguments)]
     fn predict(
         &self,
@@ -987,7 +987,9 @@ impl PyPoe {
         mutation: Option<Bound<'_, PyAny>>,
         recombination: f64,
         threads: Option<usize>,
+        precision: &str,
     ) -> PyResult<PyPrediction> {
+        let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
         let (ys, offsets) = self.read_step(ys, offsets, py)?;
         let d_max = match &d_max {
             Some(d) => read_d_max(d, self.experts.len())?,
@@ -1023,6 +1025,7 @@ impl PyPoe {
                 None => Mutation::Dither(0.5, 1.0),
             },
             recombination,
+            precision,
             ..PredictOptions::default()
         };
         let poe = self.build(py)?;
