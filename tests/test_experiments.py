@@ -31,6 +31,7 @@ def test_saved_rows_round_trip_to_tables(tmp_path):
     assert md[0].startswith("| learned | predicted | samples | paper | poe | static |")
     assert md[2] == ("| polyflap | polyflap-skewed-15 | 10000 | 1.16 | 1.23 ± 0.10 | 4.50 ± 0.20 "
                      "| 75% |")
+    assert experiments.load_rows(files["json"]) == _rows()
     text = experiments.format_table(_rows(), ["poe", "static"])
     assert "1.23±0.10" in text and "4.50±0.20" in text
 

@@ -56,11 +56,11 @@ PAPER_TABLES: dict[str, list[tuple[str, str, float]]] = {
 """(learned shape, predicted shape, the paper's E in cm) for each row of Tables I-III."""
 
 PAPER_FIG6_NOTE = (
-    "Fig. 6 of the paper is a curve without a table; it falls from about 2 cm at a few hundred "
-    "samples to about 0.8 cm at 10,000-20,000 samples (read off the figure)."
+    "The paper's Fig. 6 gives no numbers in its text; the one figure it prints for the learned "
+    "polyflap is Table I's 0.76 cm, drawn as a reference line."
 )
-PAPER_FIG6_POINTS = [(500, 2.0), (2000, 1.2), (5000, 0.95), (10000, 0.8), (20000, 0.76)]
-"""Approximate points read off the paper's Fig. 6 (samples, E in cm), for the plot only."""
+PAPER_POLYFLAP_CM = 0.76
+"""The paper's E for the learned polyflap (Table I), the reference line of the Fig. 6 plot."""
 
 
 @dataclass(frozen=True)
@@ -300,7 +300,7 @@ def save_rows(rows: list[Row], out_dir, name: str, *, meta: dict) -> dict[str, s
 
 
 def plot_fig6(rows: list[Row], path) -> str:
-    """Plot E against learning samples for each method with the paper's curve; returns path."""
+    """Plot E against learning samples for each method with the paper's reference; returns path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -312,8 +312,8 @@ def plot_fig6(rows: list[Row], path) -> str:
         e = [r.results[m].error_cm for r in rows]
         s = [r.results[m].error_sem_cm for r in rows]
         ax.errorbar(n, e, yerr=s, marker="o", capsize=3, label=m)
-    px, py = zip(*PAPER_FIG6_POINTS)
-    ax.plot(px, py, "k--", marker="x", label="paper (read off Fig. 6)")
+    ax.axhline(PAPER_POLYFLAP_CM, color="k", linestyle="--",
+               label=f"paper, Table I: learned polyflap {PAPER_POLYFLAP_CM} cm")
     ax.set_xscale("log")
     ax.set_xlabel("learning samples")
     ax.set_ylabel("prediction error E [cm]")
@@ -353,6 +353,16 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
                                         methods=methods, config=config, workers=workers,
                                         progress=progress))
     return {"rows": rows, "files": files, "seconds": seconds, "table": format_table(rows, methods)}
+
+
+def load_rows(path) -> list[Row]:
+    """The rows of a results JSON written by :func:`run`, as :class:`Row` objects."""
+    with open(path) as f:
+        payload = json.load(f)
+    return [
+        Row(**{**r, "results": {m: MethodResult(**v) for m, v in r["results"].items()}})
+        for r in payload["rows"]
+    ]
 
 
 def markdown_table(path) -> str:

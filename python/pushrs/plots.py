@@ -1,6 +1,7 @@
 """Plots of prediction errors (matplotlib, Agg backend, written as PNG).
 
-- :func:`fig6`: E against the number of learning samples with the paper's points (Fig. 6);
+- :func:`fig6`: E against the number of learning samples (Fig. 6), with the paper's Table I
+  figure for the learned polyflap as a reference line;
 - :func:`error_over_time`: the mean distance between points on the simulated and the predicted
   object at each step of a trial, for several methods;
 - :func:`per_trial_errors`: the distribution of E over the test trials, one box per method.
@@ -48,7 +49,7 @@ def _save(fig, path) -> str:
 
 
 def fig6(rows, path) -> str:
-    """Fig. 6: E against learning samples for each method, with the paper's points; returns path.
+    """Fig. 6: E against learning samples per method, with the paper's reference; returns path.
 
     Args:
         rows: :class:`pushrs.experiments.Row` list from :func:`pushrs.experiments.run_fig6`.
