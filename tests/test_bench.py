@@ -1,0 +1,27 @@
+"""The benchmark command runs and its Rust and NumPy/SciPy steps agree (no timing assertions)."""
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_small_run_writes_consistent_json(tmp_path):
+    out = tmp_path / "bench.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "pushrs.bench", "--sizes", "400", "--queries", "2",
+         "--no-rollout", "--uncapped-max", "0", "--json", str(out)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "numpy/scipy" in run.stdout and "mujoco" in run.stdout
+    result = json.loads(out.read_text())
+    (size,) = result["sizes"]
+    assert size["n"] == 400
+    rust, ref = size["rust_2t"], size["reference"]
+    # Same seeds, same DE budget: the two implementations land on equally good motions.
+    assert rust["n_selected"] == ref["n_selected"]
+    assert abs(rust["t_err_mm"] - ref["t_err_mm"]) < 0.5 * max(rust["t_err_mm"], ref["t_err_mm"])
+    assert rust["t_err_mm"] < 5.0
+    # 1 and 2 threads give the same predictions.
+    assert size["rust_1t"]["t_err_mm"] == rust["t_err_mm"]
+    assert result["mujoco"]["mj_steps"] > 0
