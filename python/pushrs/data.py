@@ -23,7 +23,7 @@ import pushrs
 from pushrs import shapes as _shapes
 from pushrs._io import atomic_savez
 from pushrs.errors import DatasetFormatError
-from pushrs.geometry import Proximity, ProximityQuery, local_frames
+from pushrs.geometry import Proximity, local_frames, proximity_query
 
 __all__ = [
     "DEFAULT_FINGER_RADIUS",
@@ -47,19 +47,6 @@ DEFAULT_FINGER_RADIUS = 0.015
 FORMAT_NAME = "pushrs-dataset"
 #: Version of the file format written; files with a larger version are refused.
 FORMAT_VERSION = 1
-
-_query_cache: dict[tuple[str, float], ProximityQuery] = {}
-
-
-def _proximity_query(shape: _shapes.Shape, radius: float) -> ProximityQuery:
-    key = (json.dumps(shape.to_dict(), sort_keys=True), float(radius))
-    q = _query_cache.get(key)
-    if q is None:
-        if len(_query_cache) > 32:
-            _query_cache.clear()
-        q = _query_cache[key] = ProximityQuery(shape, radius)
-    return q
-
 
 def validate_poses(name: str, a: Any, *, min_rows: int = 2) -> np.ndarray:
     """Check and copy a (T, 7) pose array: finite, unit quaternions (normalised within tolerance).
@@ -166,7 +153,7 @@ class Trial:
     def proximity(self) -> Proximity:
         """Closest points and normals between finger sphere and object at every sample (lazy)."""
         if self._proximity is None:
-            q = _proximity_query(self.shape, self.finger_radius)
+            q = proximity_query(self.shape, self.finger_radius)
             self._proximity = q.query(self.finger_pose, self.object_pose)
         return self._proximity
 

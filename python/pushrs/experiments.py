@@ -85,6 +85,10 @@ SCALES = {
 }
 
 
+OVER_TIME_TRIALS = 3
+"""Test trials whose per-step errors :func:`evaluate` keeps (the first ones of the test set)."""
+
+
 @dataclass
 class MethodResult:
     """Scores of one method on one predicted object (E and final error in cm)."""
@@ -96,6 +100,9 @@ class MethodResult:
     outcome_agreement: float
     seconds: float
     per_trial_cm: list[float] = field(default_factory=list)
+    over_time_cm: list[list[float]] = field(default_factory=list)
+    """Mean point distance (cm) at every step of the first :data:`OVER_TIME_TRIALS` test trials
+    (what the error-over-time plot draws)."""
 
 
 @dataclass
@@ -109,6 +116,8 @@ class Row:
     paper_cm: float | None
     results: dict[str, MethodResult]
     true_outcomes: dict[str, int]
+    dt: float | None = None
+    """Seconds between the test trials' samples."""
 
 
 def _seed_for(seed: int, *words: str) -> int:
@@ -166,7 +175,7 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
                unit="trial", disable=not progress, leave=False)
     results = {}
     for method, predictor in models.items():
-        errors, finals, preds = [], [], []
+        errors, finals, preds, over_time = [], [], [], []
         start = time.perf_counter()
         for k, trial in enumerate(trials):
             pred = predictor.predict_trajectory(shape, trial.object_pose[0], trial.finger_pose,
@@ -175,6 +184,9 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
             errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
                                                    seed=point_seed))
             finals.append(metrics.final_error(shape, trial.object_pose, pred, seed=point_seed))
+            if k < OVER_TIME_TRIALS:
+                d = metrics.point_distances(shape, trial.object_pose, pred, seed=point_seed)
+                over_time.append((d * 100).tolist())
             preds.append(pred)
             bar.update()
         seconds = time.perf_counter() - start
@@ -187,6 +199,7 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
             outcome_agreement=metrics.outcome_agreement([t.object_pose for t in trials], preds),
             seconds=seconds,
             per_trial_cm=e.tolist(),
+            over_time_cm=over_time,
         )
     bar.close()
     return results
@@ -223,7 +236,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
         results = evaluate(models[learned], test, seed=seed, progress=progress, label=predicted)
         n = next(iter(models[learned].values())).n_samples
         rows.append(Row(learned, predicted, n, len(test), paper, results,
-                        outcomes.outcome_counts(test)))
+                        outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
 
 
@@ -249,7 +262,7 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=No
         results = evaluate(models, test, seed=seed, progress=progress,
                            label=f"{n_samples} samples")
         rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
-                        outcomes.outcome_counts(test)))
+                        outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
 
 
@@ -349,9 +362,7 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
         files["png"] = plot_fig6(rows, os.path.join(out_dir, "fig6.png"))
     from pushrs import plots  # per-trial distribution and error over time (PNG)
 
-    files.update(plots.experiment_plots(name, rows, out_dir, scale=scale, seed=seed,
-                                        methods=methods, config=config, workers=workers,
-                                        progress=progress))
+    files.update(plots.experiment_plots(name, rows, out_dir, methods=methods))
     return {"rows": rows, "files": files, "seconds": seconds, "table": format_table(rows, methods)}
 
 

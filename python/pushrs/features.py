@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pushrs import se3
+from pushrs.geometry import quat_to_mat
 
 MOTION_DIM = 6
 """Length of a motion 6-vector: the part of each joint vector the experts predict."""
@@ -93,12 +94,6 @@ def _rows(pose: np.ndarray) -> np.ndarray:
     return np.atleast_2d(np.asarray(pose, dtype=np.float64))
 
 
-def _world_up_in_body(pose: np.ndarray) -> np.ndarray:
-    """World up (0, 0, 1) seen from the body frame, i.e. the third row of R: (T, 3)."""
-    w, x, y, z = pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
-    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)
-
-
 def global_condition(
     finger_pose: np.ndarray,
     next_finger_pose: np.ndarray,
@@ -123,7 +118,7 @@ def global_condition(
     if representation == "paper":
         return np.hstack([finger_in_object, se3.log(b), finger_motion])
     # World up (0, 0, 1) in the object frame is the third row of R_B.
-    up_in_object = _world_up_in_body(b)
+    up_in_object = quat_to_mat(b[:, 3:])[:, 2, :]
     return np.hstack([finger_in_object[:, :3], b[:, 2:3], up_in_object, finger_motion[:, :3]])
 
 

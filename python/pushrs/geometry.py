@@ -234,6 +234,25 @@ class ProximityQuery:
         return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
 
 
+_QUERY_CACHE_SIZE = 32
+_query_cache: dict[tuple[Shape, float], ProximityQuery] = {}
+
+
+def proximity_query(shape: Shape, finger_radius: float) -> ProximityQuery:
+    """A `ProximityQuery` for `shape` and `finger_radius`, built once and reused.
+
+    Building one compiles a MuJoCo model (milliseconds); datasets and the predictor query the same
+    few shapes at every step, so they share these. At most 32 are kept.
+    """
+    key = (shape, float(finger_radius))
+    query = _query_cache.get(key)
+    if query is None:
+        if len(_query_cache) >= _QUERY_CACHE_SIZE:
+            _query_cache.clear()
+        query = _query_cache[key] = ProximityQuery(shape, finger_radius)
+    return query
+
+
 def local_frames(
     proximity: Proximity, finger_motion_dir: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

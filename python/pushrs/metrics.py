@@ -6,6 +6,7 @@ import numpy as np
 
 from pushrs import outcomes
 from pushrs.data import validate_poses
+from pushrs.geometry import quat_to_mat
 
 DEFAULT_N_POINTS = 100
 """Points attached to the object per trial in E; the mean over 100 points is stable to ~1%."""
@@ -20,16 +21,7 @@ def _object_points(shape, n_points: int, seed) -> np.ndarray:
 
 def _world_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (M, 3) in the body frame moved by poses (T, 7): (T, M, 3)."""
-    w, x, y, z = (pose[:, i] for i in range(3, 7))
-    rot = np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
-    return np.einsum("tij,mj->tmi", rot, points) + pose[:, None, :3]
+    return np.einsum("tij,mj->tmi", quat_to_mat(pose[:, 3:]), points) + pose[:, None, :3]
 
 
 def point_distances(shape, true_pose, pred_pose, *, n_points=DEFAULT_N_POINTS, seed=0):

@@ -18,14 +18,10 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from pushrs import metrics
 from pushrs._io import atomic_write
 
-__all__ = ["error_over_time", "experiment_plots", "fig6", "per_trial_errors", "step_errors"]
+__all__ = ["error_over_time", "experiment_plots", "fig6", "per_trial_errors"]
 
-#: Test trials re-predicted for the error-over-time plot of an experiment (the first ones of its
-#: test set, with the same seeds, so the curves are those of trials the table scored).
-OVER_TIME_TRIALS = 3
 #: One colour per method, the same in every plot.
 COLOURS = {"poe": "C0", "poe-paper": "C1", "global": "C2", "local": "C3", "regression": "C4",
            "static": "C7"}
@@ -60,47 +56,6 @@ def fig6(rows, path) -> str:
     return plot_fig6(rows, path)
 
 
-def step_errors(models: Mapping, test, *, seed: int = 0, n_trials: int | None = None,
-                progress: bool = False) -> dict[str, np.ndarray]:
-    """Per-step errors of each method on the first test trials, as the experiments score them.
-
-    Predictions and attached points use the seeds of :func:`pushrs.experiments.evaluate`, so the
-    curves belong to the same predictions as its table.
-
-    Args:
-        models: method name -> fitted predictor (:func:`pushrs.experiments.predictors`).
-        test: a :class:`pushrs.Dataset` (or list of trials of one shape).
-        seed: the experiment's seed.
-        n_trials: how many of the first test trials (default all).
-        progress: show a progress bar.
-
-    Returns:
-        method -> (n_trials, T) mean point distances in metres (trials of unequal length are
-        cut to the shortest).
-    """
-    from tqdm.auto import tqdm
-
-    from pushrs.experiments import _seed_for
-
-    trials = list(test)[:n_trials]
-    shape = trials[0].shape
-    out = {}
-    bar = tqdm(total=len(models) * len(trials), desc="errors over time", unit="trial",
-               disable=not progress, leave=False)
-    for method, model in models.items():
-        rows = []
-        for k, tr in enumerate(trials):
-            pred = model.predict_trajectory(shape, tr.object_pose[0], tr.finger_pose,
-                                            seed=_seed_for(seed, "predict", str(k)))
-            rows.append(metrics.point_distances(shape, tr.object_pose, pred,
-                                                seed=_seed_for(seed, "points", str(k))))
-            bar.update()
-        n = min(len(r) for r in rows)
-        out[method] = np.stack([r[:n] for r in rows])
-    bar.close()
-    return out
-
-
 def error_over_time(distances: Mapping[str, np.ndarray], dt: float, path, *,
                     title: str = "Error over time within a trial") -> str:
     """Plot the mean point distance against time for each method; returns path.
@@ -108,7 +63,7 @@ def error_over_time(distances: Mapping[str, np.ndarray], dt: float, path, *,
     Args:
         distances: method -> (T,) distances of one trial, or (n_trials, T): the line is the
             mean over trials and the band the range between the lowest and highest trial. In
-            metres (e.g. :func:`pushrs.metrics.point_distances`, or :func:`step_errors`).
+            metres (e.g. :func:`pushrs.metrics.point_distances`).
         dt: seconds between samples.
         path: PNG file to write.
         title: the plot's title.
@@ -176,36 +131,28 @@ def per_trial_errors(rows: Sequence, path, *, methods: Sequence[str] | None = No
     return _save(fig, path)
 
 
-def experiment_plots(name: str, rows: Sequence, out_dir, *, scale: str = "small", seed: int = 0,
-                     methods: Sequence[str] | None = None, config: dict | None = None,
-                     workers=None, progress: bool = True) -> dict[str, str]:
+def experiment_plots(name: str, rows: Sequence, out_dir, *,
+                     methods: Sequence[str] | None = None) -> dict[str, str]:
     """Write an experiment's plots to `out_dir`; returns {"per_trial": path, "over_time": path}.
 
-    The per-trial distribution comes from the rows; the error over time re-predicts the first
-    `OVER_TIME_TRIALS` test trials of the first row (of the largest learning set for Fig. 6),
-    rebuilding its learning set from the experiment's seeds, as :mod:`pushrs.experiments` does.
+    The per-trial distribution comes from every row; the error over time from the per-step errors
+    that :func:`pushrs.experiments.evaluate` kept for the first test trials of the first row (of
+    the largest learning set for Fig. 6). Rows without them (results written by older versions)
+    get no error-over-time plot.
     """
-    from pushrs import sim
-    from pushrs.experiments import SCALES, _seed_for, predictors
-
     os.makedirs(out_dir, exist_ok=True)
     files = {"per_trial": per_trial_errors(
         rows, os.path.join(out_dir, f"{name}-per-trial.png"), methods=methods,
         title=f"{name}: E per test trial")}
-    sizes = SCALES[scale]
     row = max(rows, key=lambda r: r.n_learning_samples) if name == "fig6" else rows[0]
-    n_learn = max(sizes.fig6_trials) if name == "fig6" else sizes.learn_trials
-    learn = sim.collect(row.learned, n_learn, seed=_seed_for(seed, "learn", row.learned),
-                        workers=workers, progress=progress)
-    n_test = min(OVER_TIME_TRIALS, sizes.test_trials)
-    # Collections are prefix-stable: the first n_test trials of the experiment's test set.
-    test = sim.collect(row.predicted, n_test, seed=_seed_for(seed, "test", row.predicted),
-                       workers=workers, progress=progress)
-    models = predictors(learn, list(methods or row.results), config)
-    dist = step_errors(models, test, seed=seed, progress=progress)
-    label = (row.predicted if row.learned == row.predicted
-             else f"{row.learned} -> {row.predicted}")
-    files["over_time"] = error_over_time(
-        dist, test[0].dt, os.path.join(out_dir, f"{name}-error-over-time.png"),
-        title=f"{label}: error over time ({len(test)} test trials)")
+    dist = {m: np.asarray(row.results[m].over_time_cm) / 100
+            for m in (methods or row.results)
+            if m in row.results and row.results[m].over_time_cm}
+    if dist and row.dt is not None:
+        n_trials = len(next(iter(dist.values())))
+        label = (row.predicted if row.learned == row.predicted
+                 else f"{row.learned} -> {row.predicted}")
+        files["over_time"] = error_over_time(
+            dist, row.dt, os.path.join(out_dir, f"{name}-error-over-time.png"),
+            title=f"{label}: error over time ({n_trials} test trials)")
     return files

@@ -28,7 +28,7 @@ import pushrs
 from pushrs import features, se3, shapes
 from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs._io import atomic_savez
-from pushrs.geometry import ProximityQuery, local_frames
+from pushrs.geometry import local_frames, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
@@ -175,10 +175,7 @@ def _as_pose(value, name: str) -> np.ndarray:
 
 
 def _motion_at_rest(motion: np.ndarray) -> bool:
-    return (
-        float(np.linalg.norm(motion[:3])) < REST_TRANSLATION
-        and float(np.linalg.norm(motion[3:])) < REST_ROTATION
-    )
+    return bool(_rest_rows(np.asarray(motion)[None])[0])
 
 
 class PushPredictor:
@@ -206,7 +203,6 @@ class PushPredictor:
         self.rest_distance: float = 0.0
         self.contact_depth: float = 0.0
         self.training_shapes: list[dict] = []
-        self._queries: dict[str, ProximityQuery] = {}
 
     # ------------------------------------------------------------------ learning
     @property
@@ -305,12 +301,6 @@ class PushPredictor:
         return self._poe[method]
 
     # ------------------------------------------------------------------ prediction
-    def _query(self, shape) -> ProximityQuery:
-        key = json.dumps(shape.to_dict(), sort_keys=True)
-        if key not in self._queries:
-            self._queries[key] = ProximityQuery(shape, self.finger_radius)
-        return self._queries[key]
-
     def predict_step(
         self,
         shape,
@@ -340,7 +330,7 @@ class PushPredictor:
             ValueError: on malformed poses.
         """
         self._require_fitted()
-        shape = shapes.preset(shape) if isinstance(shape, str) else shape
+        shape = shapes.as_shape(shape)
         b = _as_pose(object_pose, "object_pose")
         a = _as_pose(finger_pose, "finger_pose")
         a1 = _as_pose(next_finger_pose, "next_finger_pose")
@@ -349,7 +339,7 @@ class PushPredictor:
 
     def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
         cfg = self.config
-        prox = self._query(shape).query(a[None], b[None])
+        prox = proximity_query(shape, self.finger_radius).query(a[None], b[None])
         distance = float(prox.distance[0])
         identity = np.zeros(6)
 
@@ -408,7 +398,8 @@ class PushPredictor:
         """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
         object within the learned contact depth, else of the one that penetrates least."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        dist = self._query(shape).query(np.repeat(a1[None], len(modes), axis=0), poses).distance
+        fingers = np.repeat(a1[None], len(modes), axis=0)
+        dist = proximity_query(shape, self.finger_radius).query(fingers, poses).distance
         ok = np.flatnonzero(dist >= -(self.contact_depth + PENETRATION_MARGIN))
         return int(ok[0]) if len(ok) else int(np.argmax(dist))
 
@@ -432,7 +423,7 @@ class PushPredictor:
             ValueError: on malformed poses.
         """
         self._require_fitted()
-        shape = shapes.preset(shape) if isinstance(shape, str) else shape
+        shape = shapes.as_shape(shape)
         b = _as_pose(initial_object_pose, "initial_object_pose")
         fingers = pushrs.data.validate_poses("finger_pose", finger_pose, min_rows=1)
         seed = self.config.seed if seed is None else seed
@@ -512,7 +503,6 @@ class PushPredictor:
         other.finger_radius, other.rest_distance = self.finger_radius, self.rest_distance
         other.contact_depth = self.contact_depth
         other.training_shapes = self.training_shapes
-        other._queries = self._queries
         return other
 
     def __repr__(self) -> str:
@@ -574,7 +564,7 @@ def _rest_distance(trials) -> float:
     worst = 0.0
     for trial in trials:
         motion = features.object_motion(trial.object_pose[:-1], trial.object_pose[1:])
-        rest = np.array([_motion_at_rest(m) for m in motion])
+        rest = _rest_rows(motion)
         starts = ~rest & np.concatenate([[True], rest[:-1]])
         if np.any(starts):
             worst = max(worst, float(np.max(trial.proximity.distance[:-1][starts])))

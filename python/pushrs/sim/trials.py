@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from pushrs.data import Trial
-from pushrs.geometry import ProximityQuery, transform_points
+from pushrs.geometry import ProximityQuery, proximity_query, transform_points
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.world import World
@@ -431,7 +431,7 @@ def run_trial(
     az = math.radians(_uniform(rng, config.object_azimuth_deg))
     pose, info = settle_object(world, (dist * math.cos(az), dist * math.sin(az)),
                                _random_quat(rng), config, seed=seed_val)
-    prox = ProximityQuery(shape, world.physics.finger_radius)
+    prox = proximity_query(shape, world.physics.finger_radius)
     last_error: ValueError | None = None
     for attempt in range(1, config.max_attempts + 1):
         path = _sample_path(world, pose, config, rng, prox)
