@@ -319,7 +319,7 @@ def _cmd_shapes(args) -> int:
     for name in shapes.PRESET_NAMES:
         s = shapes.preset(name)
         ext = np.asarray(s.extent) * 100
-        rows.append((name, type(s).__name__, " x ".join(f"{v:.1f}" for v in ext)))
+        rows.append((name, s.kind, " x ".join(f"{v:.1f}" for v in ext)))
     widths = [max(len(r[i]) for r in rows) for i in range(3)]
     for r in rows:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
