@@ -375,6 +375,11 @@ def main(argv=None) -> int:
     except (UserError, ValueError) as exc:
         print(f"pushrs: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into a command that stopped reading (e.g. head)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 141
     except OSError as exc:  # a file that cannot be written: permissions, a full disk
         where = f": {exc.filename}" if exc.filename else ""
         print(f"pushrs: error: {exc.strerror or exc}{where}", file=sys.stderr)
