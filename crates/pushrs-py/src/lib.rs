@@ -512,11 +512,7 @@ impl PyConditional {
     /// Selected samples of the free dimensions (M, D-K).
     #[getter]
     fn samples(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {
-        let l = self.inner.dim();
-        let data = self.inner.samples().to_vec();
-        let arr = Array2::from_shape_vec((data.len() / l, l), data)
-            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
-        Ok(arr.into_pyarray(py).into_any().unbind())
+        Ok(out_rows(py, self.inner.samples().to_vec(), self.inner.dim(), false)?.unbind())
     }
 
     /// Bandwidth of the free dimensions (D-K,).
@@ -599,10 +595,7 @@ impl PyConditional {
         };
         let inner = &self.inner;
         let out = py.detach(|| inner.sample(n, seed)).map_err(kde_err)?;
-        let l = self.inner.dim();
-        let arr = Array2::from_shape_vec((n, l), out)
-            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
-        Ok(arr.into_pyarray(py).into_any().unbind())
+        Ok(out_rows(py, out, self.inner.dim(), false)?.unbind())
     }
 
     /// Weighted mean of the samples (D-K,): the kernel-regression answer.
@@ -893,7 +886,7 @@ impl PyPoe {
         ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)
     }
 
-    fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray, py: Python<'_>) -> PyResult<Step> {
+    fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray) -> PyResult<Step> {
         let e = self.experts.len();
         if ys.len() != e {
             return Err(value_err(format!(
@@ -913,7 +906,6 @@ impl PyPoe {
                 r.rows
             )));
         }
-        let _ = py;
         Ok((ys, to_poses(&r, "offsets")?))
     }
 }
@@ -990,7 +982,7 @@ impl PyPoe {
         precision: &str,
     ) -> PyResult<PyPrediction> {
         let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
-        let (ys, offsets) = self.read_step(ys, offsets, py)?;
+        let (ys, offsets) = self.read_step(ys, offsets)?;
         let d_max = match &d_max {
             Some(d) => read_d_max(d, self.experts.len())?,
             None => DMax::All(kde::DEFAULT_D_MAX),
@@ -1032,28 +1024,25 @@ impl PyPoe {
         let (p, timings) = py
             .detach(|| with_threads(threads, || poe.predict_timed(&ys, &offsets, &opts)))?
             .map_err(poe_err)?;
-        let k = p.modes.len();
         let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
         let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
         let n_sel: Vec<i64> = p.n_selected.iter().map(|&n| n as i64).collect();
         let n_within: Vec<i64> = p.n_within.iter().map(|&n| n as i64).collect();
-        let modes = Array2::from_shape_vec((k, 6), modes)
-            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
-        let bounds = Array2::from_shape_vec((6, 2), bounds)
-            .map_err(|e| PushrsError::new_err(format!("internal shape error: {e}")))?;
+        let modes = out_rows(py, modes, 6, false)?;
+        let bounds = out_rows(py, bounds, 2, false)?;
         Ok(PyPrediction {
             motion: p.motion.to_vec().into_pyarray(py).into_any().unbind(),
             log_score: p.log_score,
             nfev: p.nfev,
             nit: p.nit,
             converged: p.converged,
-            modes: modes.into_pyarray(py).into_any().unbind(),
+            modes: modes.unbind(),
             mode_scores: p.mode_scores.into_pyarray(py).into_any().unbind(),
             empty: p.empty.into_pyarray(py).into_any().unbind(),
             n_selected: n_sel.into_pyarray(py).into_any().unbind(),
             n_within: n_within.into_pyarray(py).into_any().unbind(),
             dropped_mass: p.dropped_mass.into_pyarray(py).into_any().unbind(),
-            bounds: bounds.into_pyarray(py).into_any().unbind(),
+            bounds: bounds.unbind(),
             time_conditional: timings.conditional_s,
             time_optimise: timings.optimise_s,
         })
@@ -1076,7 +1065,7 @@ impl PyPoe {
         max_samples: Option<usize>,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (ys, offsets) = self.read_step(ys, offsets, py)?;
+        let (ys, offsets) = self.read_step(ys, offsets)?;
         let xr = read_rows(&x, "x", Some(6), true)?;
         let d_max = match &d_max {
             Some(d) => read_d_max(d, self.experts.len())?,
