@@ -313,30 +313,13 @@ def save_rows(rows: list[Row], out_dir, name: str, *, meta: dict) -> dict[str, s
 
 
 def plot_fig6(rows: list[Row], path) -> str:
-    """Plot E against learning samples for each method with the paper's reference; returns path."""
-    import matplotlib
+    """Plot E against learning samples for each method with the paper's reference; returns path.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    The same as :func:`pushrs.plots.fig6`.
+    """
+    from pushrs import plots
 
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
-    n = [r.n_learning_samples for r in rows]
-    for m in rows[0].results:
-        e = [r.results[m].error_cm for r in rows]
-        s = [r.results[m].error_sem_cm for r in rows]
-        ax.errorbar(n, e, yerr=s, marker="o", capsize=3, label=m)
-    ax.axhline(PAPER_POLYFLAP_CM, color="k", linestyle="--",
-               label=f"paper, Table I: learned polyflap {PAPER_POLYFLAP_CM} cm")
-    ax.set_xscale("log")
-    ax.set_xlabel("learning samples")
-    ax.set_ylabel("prediction error E [cm]")
-    ax.set_title("Polyflap: error vs learning samples")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return str(path)
+    return plots.fig6(rows, path)
 
 
 def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", workers=None,

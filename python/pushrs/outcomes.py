@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from pushrs.geometry import quat_angle, quat_conj, quat_mul, quat_to_mat
+from pushrs.geometry import quat_angle, quat_to_mat
 
 __all__ = [
     "OUTCOMES",
@@ -94,12 +94,6 @@ def classify(
     if moved < still_distance and turned < still_angle_deg:
         return "none"
     return "slide"
-
-
-def relative_rotation(object_pose: np.ndarray) -> np.ndarray:
-    """(T, 4) rotation of the object relative to its initial orientation, q_0^-1 q_t."""
-    p = _check(object_pose)
-    return quat_mul(quat_conj(p[0, 3:]), p[:, 3:])
 
 
 def outcome_counts(trials: Iterable[Any], **thresholds: float) -> dict[str, int]:

@@ -51,9 +51,25 @@ def fig6(rows, path) -> str:
         rows: :class:`pushrs.experiments.Row` list from :func:`pushrs.experiments.run_fig6`.
         path: PNG file to write.
     """
-    from pushrs.experiments import plot_fig6
+    from pushrs.experiments import PAPER_POLYFLAP_CM
 
-    return plot_fig6(rows, path)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    n = [r.n_learning_samples for r in rows]
+    for m in rows[0].results:
+        e = [r.results[m].error_cm for r in rows]
+        s = [r.results[m].error_sem_cm for r in rows]
+        ax.errorbar(n, e, yerr=s, marker="o", capsize=3, label=m)
+    ax.axhline(PAPER_POLYFLAP_CM, color="k", linestyle="--",
+               label=f"paper, Table I: learned polyflap {PAPER_POLYFLAP_CM} cm")
+    ax.set_xscale("log")
+    ax.set_xlabel("learning samples")
+    ax.set_ylabel("prediction error E [cm]")
+    ax.set_title("Polyflap: error vs learning samples")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def error_over_time(distances: Mapping[str, np.ndarray], dt: float, path, *,

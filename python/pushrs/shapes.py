@@ -251,7 +251,7 @@ class Shape:
         return f"Shape({self.name!r}, kind={self.kind!r})"
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Shape) and self.to_dict() == other.to_dict()
+        return self is other or (isinstance(other, Shape) and self.to_dict() == other.to_dict())
 
     def __hash__(self) -> int:
         return hash((self.kind, self.name))
@@ -499,23 +499,22 @@ def _read_mesh_vertices(path: str) -> np.ndarray:
             if len(parts) >= 4 and parts[0] == "v":
                 verts.append([float(p) for p in parts[1:4]])
         return np.array(verts, dtype=np.float64).reshape(-1, 3)
-    if ext == ".stl":
-        if raw[:5].lower() == b"solid" and b"facet" in raw[:1000]:
-            verts = []
-            for line in raw.decode("utf-8", errors="replace").splitlines():
-                parts = line.split()
-                if len(parts) == 4 and parts[0] == "vertex":
-                    verts.append([float(p) for p in parts[1:4]])
-            return np.array(verts, dtype=np.float64).reshape(-1, 3)
-        if len(raw) < 84:
-            raise ValueError(f"path: {path!r} is too short to be a binary STL")
-        (count,) = struct.unpack("<I", raw[80:84])
-        if len(raw) < 84 + 50 * count:
-            raise ValueError(f"path: {path!r} is a truncated binary STL")
-        rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
-                                                  ("a", "<u2")]), count=count, offset=84)
-        return rec["v"].reshape(-1, 3).astype(np.float64)
-    raise ValueError(f"path: expected an .obj or .stl file, got {path!r}")
+    # .stl, ASCII or binary
+    if raw[:5].lower() == b"solid" and b"facet" in raw[:1000]:
+        verts = []
+        for line in raw.decode("utf-8", errors="replace").splitlines():
+            parts = line.split()
+            if len(parts) == 4 and parts[0] == "vertex":
+                verts.append([float(p) for p in parts[1:4]])
+        return np.array(verts, dtype=np.float64).reshape(-1, 3)
+    if len(raw) < 84:
+        raise ValueError(f"path: {path!r} is too short to be a binary STL")
+    (count,) = struct.unpack("<I", raw[80:84])
+    if len(raw) < 84 + 50 * count:
+        raise ValueError(f"path: {path!r} is a truncated binary STL")
+    rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
+                                              ("a", "<u2")]), count=count, offset=84)
+    return rec["v"].reshape(-1, 3).astype(np.float64)
 
 
 def mesh(path: str | os.PathLike[str], *, scale: float = 1.0, name: str | None = None) -> Shape:

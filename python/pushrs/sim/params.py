@@ -5,9 +5,37 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from typing_extensions import Self
 
 __all__ = ["PhysicsParams"]
+
+
+class DictFields:
+    """`replace`, `to_dict` and `from_dict` for the frozen settings dataclasses of the world.
+
+    Tuples become JSON lists in `to_dict` and lists become tuples again in `from_dict`.
+    """
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict of all fields."""
+        return {k: (list(v) if isinstance(v, tuple) else v)
+                for k, v in dataclasses.asdict(self).items()}  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Self:
+        """Rebuild from `to_dict()`; unknown keys raise ValueError naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"d: unknown {cls.__name__} fields {sorted(unknown)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 _SOLVERS = ("Newton", "CG", "PGS")
 _CONES = ("elliptic", "pyramidal")
@@ -15,7 +43,7 @@ _INTEGRATORS = ("implicitfast", "implicit", "Euler", "RK4")
 
 
 @dataclass(frozen=True)
-class PhysicsParams:
+class PhysicsParams(DictFields):
     """MuJoCo and arm parameters of the push world (SI units). See docs/world.md for the tuning.
 
     Attributes:
@@ -101,27 +129,3 @@ class PhysicsParams:
             raise ValueError(f"contact_solimp: expected 5 numbers, got {self.contact_solimp!r}")
         object.__setattr__(self, "contact_solref", tuple(float(x) for x in self.contact_solref))
         object.__setattr__(self, "contact_solimp", tuple(float(x) for x in self.contact_solimp))
-
-    def replace(self, **changes: Any) -> PhysicsParams:
-        """A copy with some fields changed (validated)."""
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict of all fields."""
-        d = dataclasses.asdict(self)
-        d["contact_solref"] = list(self.contact_solref)
-        d["contact_solimp"] = list(self.contact_solimp)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PhysicsParams:
-        """Rebuild from `to_dict()`; unknown keys raise ValueError naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"d: unknown PhysicsParams fields {sorted(unknown)}")
-        d = dict(d)
-        for k in ("contact_solref", "contact_solimp"):
-            if k in d:
-                d[k] = tuple(d[k])
-        return cls(**d)

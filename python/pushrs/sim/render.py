@@ -90,7 +90,9 @@ def save_png(image: np.ndarray, path: str | os.PathLike[str]) -> None:
     """Write an (H, W, 3) uint8 image as PNG (via imageio)."""
     import imageio.v3 as iio
 
-    iio.imwrite(os.fspath(path), image)
+    from pushrs._io import atomic_write
+
+    atomic_write(path, lambda f: f.write(iio.imwrite("<bytes>", image, extension=".png")))
 
 
 def render_trial(trial: Trial, step: int, *, physics: PhysicsParams | None = None,

@@ -21,7 +21,7 @@ import numpy as np
 from pushrs.data import Trial
 from pushrs.geometry import ProximityQuery, proximity_query, transform_points
 from pushrs.shapes import Shape, as_shape
-from pushrs.sim.params import PhysicsParams
+from pushrs.sim.params import DictFields, PhysicsParams
 from pushrs.sim.world import World
 
 __all__ = ["CONTROL_DT", "FingerPath", "TrialConfig", "run_trial", "settle_object",
@@ -101,7 +101,7 @@ class FingerPath:
 
 
 @dataclass(frozen=True)
-class TrialConfig:
+class TrialConfig(DictFields):
     """Variability of the random push trials (defaults: the paper's protocol, docs/world.md).
 
     Ranges `(lo, hi)` are sampled uniformly. Learning and test trials use the same config unless a
@@ -169,24 +169,6 @@ class TrialConfig:
             raise ValueError(f"profile: expected one of {_PROFILES}, got {self.profile!r}")
         if self.max_attempts < 1:
             raise ValueError(f"max_attempts: must be >= 1, got {self.max_attempts!r}")
-
-    def replace(self, **changes: Any) -> TrialConfig:
-        """A copy with some fields changed (validated)."""
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict of all fields."""
-        return {k: (list(v) if isinstance(v, tuple) else v)
-                for k, v in dataclasses.asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrialConfig:
-        """Rebuild from `to_dict()`; unknown keys raise ValueError naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"d: unknown TrialConfig fields {sorted(unknown)}")
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 def _uniform(rng: np.random.Generator, r: tuple[float, float]) -> float:
