@@ -253,7 +253,8 @@ def simulate_push(
         config: recording settings (duration, sample_dt; default `TrialConfig()`).
         physics: physics parameters (default `PhysicsParams()`).
         seed: recorded in the trial's meta and in a SimulationError.
-        world: a `World` of the same shape and physics to reuse (saves building the model).
+        world: a `World` of the same shape and physics to reuse (saves building the model); its
+            physics are the trial's.
 
     Returns:
         A `Trial` with T = duration / sample_dt + 1 samples and meta holding the path, the
@@ -262,13 +263,16 @@ def simulate_push(
         step), "contact" (any fingertip touch), "contact_time" (s) and "max_contact_force" (N).
 
     Raises:
-        ValueError: if the path leaves the arm's reach, or durations do not fit the timestep.
+        ValueError: if the path leaves the arm's reach, durations do not fit the timestep, or
+            both `physics` and a `world` with other physics are given.
         SimulationError: if the simulation diverges.
     """
     shape = as_shape(shape)
     config = config or TrialConfig()
     if world is None:
         world = World(shape, physics)
+    elif physics is not None and physics != world.physics:
+        raise ValueError("physics: differs from the physics of the given world; pass one of them")
     physics = world.physics
     m, d = world.model, world.data
     h = m.opt.timestep
