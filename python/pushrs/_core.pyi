@@ -59,6 +59,10 @@ class Conditional:
     def dropped_mass(self) -> float:
         """Fraction of the uncapped weight that a max_samples cap left out (0 if none)."""
     @property
+    def stats_exact(self) -> bool:
+        """False when the index skipped samples within d_max that could not make the cap:
+        then n_within and dropped_mass are lower bounds (samples and weights are exact)."""
+    @property
     def n_samples(self) -> int: ...
     def log_density(self, z: ArrayLike) -> NDArray[np.float64]:
         """(M', D-K) -> (M',) normalised log density; -inf when there are no samples."""
@@ -92,7 +96,13 @@ class KernelDensity:
         fallback: str = "empty",
         k_nearest: int = 32,
         max_samples: int | None = None,
-    ) -> Conditional: ...
+        use_index: bool = False,
+    ) -> Conditional:
+        """use_index: choose the samples through a k-d index of ``dims`` (built on first use,
+        kept until ``add``): the same samples and weights, without scanning all N when
+        ``max_samples`` is set."""
+    def build_index(self, dims: Sequence[int]) -> int:
+        """Builds the k-d index of ``dims`` now; returns its size in bytes."""
 
 class DEResult:
     x: NDArray[np.float64]
@@ -127,6 +137,8 @@ class Prediction:
     n_selected: NDArray[np.int64]
     n_within: NDArray[np.int64]
     dropped_mass: NDArray[np.float64]
+    stats_exact: NDArray[np.bool_]
+    """Per expert: False when n_within and dropped_mass are lower bounds (index pruning)."""
     bounds: NDArray[np.float64]
     time_conditional: float
     """Seconds spent building the conditionals, seeds and bounds."""
@@ -160,12 +172,15 @@ class ProductOfExperts:
         recombination: float = 0.7,
         threads: int | None = None,
         precision: str = "f32",
+        use_index: bool = True,
     ) -> Prediction:
         """d_max: one float for every expert or one per expert; max_samples: cap on each
         conditional (its closest samples), None for no cap; threads: a rayon pool of that size
         (None: the global pool). Results are identical whatever ``threads``. precision: the
         arithmetic of the DE objective, "f32" (default, faster; log-score error ~1e-5 nats) or
-        "f64"; log_score and mode_scores are always recomputed in f64."""
+        "f64"; log_score and mode_scores are always recomputed in f64. use_index: select each
+        conditional through the expert's k-d index (same samples and weights as the scan,
+        built on first use) instead of scanning all N."""
     def log_score(
         self,
         ys: Sequence[ArrayLike],
@@ -177,4 +192,5 @@ class ProductOfExperts:
         k_nearest: int = 32,
         max_samples: int | None = 1024,
         threads: int | None = None,
+        use_index: bool = True,
     ) -> NDArray[np.float64]: ...

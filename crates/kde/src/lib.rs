@@ -13,6 +13,11 @@
 //! is not normalised. We use the real Gaussian `exp(-x^2 / (2 h^2)) / (sqrt(2 pi) h)`, consistent
 //! with eqs. 8, 13 and 14.
 
+mod index;
+
+use std::sync::{Arc, Mutex};
+
+pub use index::{CondIndex, LEAF as INDEX_LEAF, MIN_INDEXED};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -146,6 +151,58 @@ pub struct KernelDensity {
     cols: Vec<Vec<f64>>,
     rule: BandwidthRule,
     h: Vec<f64>,
+    indexes: IndexCache,
+}
+
+/// The [`CondIndex`]es built so far, one per set of conditioning dims; emptied by
+/// [`KernelDensity::add`]. A cache, so it takes no part in equality, and clones share its
+/// indexes.
+#[derive(Default)]
+struct IndexCache(Mutex<Vec<Arc<CondIndex>>>);
+
+impl IndexCache {
+    fn get(&self, kde: &KernelDensity, dims: &[usize]) -> Arc<CondIndex> {
+        let mut v = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(ix) = v.iter().find(|ix| ix.dims() == dims) {
+            return ix.clone();
+        }
+        let ix = Arc::new(CondIndex::build(kde, dims));
+        v.push(ix.clone());
+        ix
+    }
+
+    fn clear(&mut self) {
+        self.0
+            .get_mut()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clear();
+    }
+}
+
+impl Clone for IndexCache {
+    fn clone(&self) -> Self {
+        let v = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Self(Mutex::new(v.clone()))
+    }
+}
+
+impl PartialEq for IndexCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for IndexCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0.lock().map_or(0, |v| v.len());
+        write!(f, "IndexCache({n} indexes)")
+    }
 }
 
 impl KernelDensity {
@@ -179,6 +236,7 @@ impl KernelDensity {
             cols: vec![Vec::new(); dim],
             rule,
             h: vec![1.0; dim],
+            indexes: IndexCache::default(),
         };
         if rows.is_empty() {
             return Err(KdeError::EmptySamples);
@@ -211,6 +269,7 @@ impl KernelDensity {
         }
         self.n += rows.len() / self.dim;
         self.update_bandwidth();
+        self.indexes.clear();
         Ok(())
     }
 
@@ -334,6 +393,11 @@ impl KernelDensity {
             });
         }
         check_finite("y", y)?;
+        self.check_dim_set(dims)
+    }
+
+    /// `dims` are distinct, in range, and leave at least one free dimension.
+    fn check_dim_set(&self, dims: &[usize]) -> Result<(), KdeError> {
         let mut seen = vec![false; self.dim];
         for &d in dims {
             if d >= self.dim {
@@ -395,47 +459,128 @@ impl KernelDensity {
         fallback: Fallback,
         max_samples: Option<usize>,
     ) -> Result<Conditional, KdeError> {
-        if !(d_max.is_finite() && d_max > 0.0) {
-            return Err(KdeError::BadDMax(d_max));
-        }
-        if fallback == Fallback::Nearest(0) {
-            return Err(KdeError::BadKNearest);
-        }
-        if max_samples == Some(0) {
-            return Err(KdeError::BadMaxSamples);
-        }
+        check_cond_args(d_max, fallback, max_samples)?;
         self.check_dims(y, dims)?;
+        let sel = self.select_scan(y, dims, d_max, fallback, max_samples)?;
+        Ok(self.finish(dims, sel))
+    }
+
+    /// As [`KernelDensity::conditional_capped`], through a [`CondIndex`] of `dims` (built on the
+    /// first call and kept until [`KernelDensity::add`]): the same samples, distances and
+    /// weights, bit for bit, without scanning every sample when a cap is set. Below
+    /// [`MIN_INDEXED`] samples it is the scan. [`Conditional::stats_exact`] says whether
+    /// `n_within` and `dropped_mass` counted every sample within `d_max`.
+    ///
+    /// # Errors
+    /// As [`KernelDensity::conditional_capped`].
+    pub fn conditional_indexed(
+        &self,
+        y: &[f64],
+        dims: &[usize],
+        d_max: f64,
+        fallback: Fallback,
+        max_samples: Option<usize>,
+    ) -> Result<Conditional, KdeError> {
+        if self.n < MIN_INDEXED {
+            return self.conditional_capped(y, dims, d_max, fallback, max_samples);
+        }
+        check_cond_args(d_max, fallback, max_samples)?;
+        self.check_dims(y, dims)?;
+        let ix = self.indexes.get(self, dims);
+        let sel = match ix.select(self, y, d_max, max_samples).0 {
+            Some(sel) => sel,
+            None => self.select_fallback(y, dims, fallback)?,
+        };
+        Ok(self.finish(dims, sel))
+    }
+
+    /// The [`CondIndex`] of `dims` that [`KernelDensity::conditional_indexed`] uses, built now
+    /// if it is not cached (to keep the build out of the first query).
+    ///
+    /// # Errors
+    /// [`KdeError::DimOutOfRange`], [`KdeError::DuplicateDim`], [`KdeError::NoFreeDims`].
+    pub fn index(&self, dims: &[usize]) -> Result<Arc<CondIndex>, KdeError> {
+        self.check_dim_set(dims)?;
+        Ok(self.indexes.get(self, dims))
+    }
+
+    /// The scan's selection: every sample within `d_max`, then the fallback or the cap.
+    fn select_scan(
+        &self,
+        y: &[f64],
+        dims: &[usize],
+        d_max: f64,
+        fallback: Fallback,
+        max_samples: Option<usize>,
+    ) -> Result<Selection, KdeError> {
         // (index, d) of the samples within d_max, in increasing index order.
-        let mut sel = self.within(y, dims, d_max);
+        let sel = self.within(y, dims, d_max);
         let n_within = sel.len();
-        let empty = sel.is_empty();
-        let mut fallback_used = false;
-        let mut dropped_mass = 0.0;
-        let key = |a: &(usize, f64), b: &(usize, f64)| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0));
-        if empty {
-            if let Fallback::Nearest(k) = fallback {
-                let d = self.sq_mahalanobis(y, dims)?;
-                let mut all: Vec<(usize, f64)> = d.into_iter().enumerate().collect();
-                let k = k.min(self.n);
-                if k < self.n {
-                    all.select_nth_unstable_by(k - 1, key);
-                    all.truncate(k);
-                }
-                all.sort_unstable_by(key);
-                sel = all;
-                fallback_used = true;
-            }
-        } else if let Some(cap) = max_samples {
-            if sel.len() > cap {
-                let full: Vec<f64> = sel.iter().map(|p| -0.5 * p.1).collect();
+        if sel.is_empty() {
+            return self.select_fallback(y, dims, fallback);
+        }
+        let mut out = Selection {
+            sel,
+            n_within,
+            empty: false,
+            fallback_used: false,
+            dropped_mass: 0.0,
+            stats_exact: true,
+        };
+        if let Some(cap) = max_samples {
+            if out.sel.len() > cap {
+                let full: Vec<f64> = out.sel.iter().map(|p| -0.5 * p.1).collect();
                 let lse_full = logsumexp(&full);
-                sel.select_nth_unstable_by(cap - 1, key);
-                sel.truncate(cap);
-                sel.sort_unstable_by_key(|p| p.0);
-                let kept: Vec<f64> = sel.iter().map(|p| -0.5 * p.1).collect();
-                dropped_mass = (-(logsumexp(&kept) - lse_full).exp_m1()).max(0.0);
+                out.sel.select_nth_unstable_by(cap - 1, by_distance);
+                out.sel.truncate(cap);
+                out.sel.sort_unstable_by_key(|p| p.0);
+                let kept: Vec<f64> = out.sel.iter().map(|p| -0.5 * p.1).collect();
+                out.dropped_mass = (-(logsumexp(&kept) - lse_full).exp_m1()).max(0.0);
             }
         }
+        Ok(out)
+    }
+
+    /// The selection when no sample is within `d_max`: none, or the `k` nearest.
+    fn select_fallback(
+        &self,
+        y: &[f64],
+        dims: &[usize],
+        fallback: Fallback,
+    ) -> Result<Selection, KdeError> {
+        let mut out = Selection {
+            sel: Vec::new(),
+            n_within: 0,
+            empty: true,
+            fallback_used: false,
+            dropped_mass: 0.0,
+            stats_exact: true,
+        };
+        if let Fallback::Nearest(k) = fallback {
+            let d = self.sq_mahalanobis(y, dims)?;
+            let mut all: Vec<(usize, f64)> = d.into_iter().enumerate().collect();
+            let k = k.min(self.n);
+            if k < self.n {
+                all.select_nth_unstable_by(k - 1, by_distance);
+                all.truncate(k);
+            }
+            all.sort_unstable_by(by_distance);
+            out.sel = all;
+            out.fallback_used = true;
+        }
+        Ok(out)
+    }
+
+    /// The conditional of a selection.
+    fn finish(&self, dims: &[usize], s: Selection) -> Conditional {
+        let Selection {
+            sel,
+            n_within,
+            empty,
+            fallback_used,
+            dropped_mass,
+            stats_exact,
+        } = s;
         let mut is_cond = vec![false; self.dim];
         for &j in dims {
             is_cond[j] = true;
@@ -456,7 +601,7 @@ impl KernelDensity {
         if lse.is_finite() {
             log_w.iter_mut().for_each(|v| *v -= lse);
         }
-        Ok(Conditional {
+        Conditional {
             free_dims: free.clone(),
             h: free.iter().map(|&j| self.h[j]).collect(),
             z,
@@ -467,7 +612,8 @@ impl KernelDensity {
             fallback_used,
             n_within,
             dropped_mass,
-        })
+            stats_exact,
+        }
     }
 
     /// `(index, d_i)` of every sample with `d_i <= d_max`, in increasing index order.
@@ -486,11 +632,8 @@ impl KernelDensity {
         let n_blocks = self.n.div_ceil(BLOCK);
         let n = self.n;
         let scan = |b: usize, out: &mut Vec<(usize, f64)>| {
-            #[cfg(target_arch = "x86_64")]
-            if simd::has_avx2() {
-                return simd::scan_block(&scaled, b, n, d_max, out);
-            }
-            scan_block(&scaled, b, n, d_max, out);
+            let start = b * BLOCK;
+            scan_block_dispatch(&scaled, start, BLOCK.min(n - start), d_max, out);
         };
         if n_blocks <= BLOCKS_PER_TASK {
             let mut out = Vec::new();
@@ -510,19 +653,17 @@ impl KernelDensity {
     }
 }
 
-/// One block of the conditional's scan: the squared distances of samples `b * BLOCK ..` (at most
-/// [`BLOCK`]) over the conditioning columns `(column, y_j, 1 / h_j)`, appending those within
+/// One block of the conditional's scan: the squared distances of samples `start .. start + len`
+/// (`len <= BLOCK`) over the conditioning columns `(column, y_j, 1 / h_j)`, appending those within
 /// `d_max` to `out`; the block stops early once every partial distance exceeds `d_max`.
 #[inline(always)]
 fn scan_block(
     scaled: &[(&[f64], f64, f64)],
-    b: usize,
-    n: usize,
+    start: usize,
+    len: usize,
     d_max: f64,
     out: &mut Vec<(usize, f64)>,
 ) {
-    let start = b * BLOCK;
-    let len = BLOCK.min(n - start);
     let mut acc = [0.0f64; BLOCK];
     let acc = &mut acc[..len];
     for (k, &(col, yj, ih)) in scaled.iter().enumerate() {
@@ -542,6 +683,22 @@ fn scan_block(
     );
 }
 
+/// [`scan_block`] on the fastest path this CPU has (AVX-512 / AVX2 / portable; same bits).
+#[inline]
+fn scan_block_dispatch(
+    scaled: &[(&[f64], f64, f64)],
+    start: usize,
+    len: usize,
+    d_max: f64,
+    out: &mut Vec<(usize, f64)>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if simd::has_avx2() {
+        return simd::scan_block(scaled, start, len, d_max, out);
+    }
+    scan_block(scaled, start, len, d_max, out);
+}
+
 /// The scan compiled for AVX2 / AVX-512F and chosen at run time: the same IEEE operations in the
 /// same order (no contraction), so the distances are bit-identical to the portable path.
 #[cfg(target_arch = "x86_64")]
@@ -556,20 +713,20 @@ mod simd {
     }
 
     #[target_feature(enable = "avx2")]
-    fn scan_avx2(s: &Scaled<'_>, b: usize, n: usize, d_max: f64, out: &mut Vec<(usize, f64)>) {
-        super::scan_block(s, b, n, d_max, out);
+    fn scan_avx2(s: &Scaled<'_>, start: usize, len: usize, d: f64, out: &mut Vec<(usize, f64)>) {
+        super::scan_block(s, start, len, d, out);
     }
 
     #[target_feature(enable = "avx512f,avx2")]
-    fn scan_avx512(s: &Scaled<'_>, b: usize, n: usize, d_max: f64, out: &mut Vec<(usize, f64)>) {
-        super::scan_block(s, b, n, d_max, out);
+    fn scan_avx512(s: &Scaled<'_>, start: usize, len: usize, d: f64, out: &mut Vec<(usize, f64)>) {
+        super::scan_block(s, start, len, d, out);
     }
 
     /// [`super::scan_block`] with AVX-512F or AVX2; call only when [`has_avx2`] is true.
     pub(super) fn scan_block(
         s: &Scaled<'_>,
-        b: usize,
-        n: usize,
+        start: usize,
+        len: usize,
         d_max: f64,
         out: &mut Vec<(usize, f64)>,
     ) {
@@ -577,10 +734,10 @@ mod simd {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: a `target_feature` function only requires that the CPU has the features:
             // AVX-512F checked on the line above, AVX2 by every caller (`has_avx2`).
-            return unsafe { scan_avx512(s, b, n, d_max, out) };
+            return unsafe { scan_avx512(s, start, len, d_max, out) };
         }
         // SAFETY: as above; every caller checks `has_avx2()` first.
-        unsafe { scan_avx2(s, b, n, d_max, out) }
+        unsafe { scan_avx2(s, start, len, d_max, out) }
     }
 }
 
@@ -609,6 +766,40 @@ pub struct Conditional {
     fallback_used: bool,
     n_within: usize,
     dropped_mass: f64,
+    stats_exact: bool,
+}
+
+/// Samples chosen for a conditional, `(index, d_i)`, with what the choice saw.
+struct Selection {
+    sel: Vec<(usize, f64)>,
+    n_within: usize,
+    empty: bool,
+    fallback_used: bool,
+    dropped_mass: f64,
+    stats_exact: bool,
+}
+
+/// The checks of a conditional's settings.
+fn check_cond_args(
+    d_max: f64,
+    fallback: Fallback,
+    max_samples: Option<usize>,
+) -> Result<(), KdeError> {
+    if !(d_max.is_finite() && d_max > 0.0) {
+        return Err(KdeError::BadDMax(d_max));
+    }
+    if fallback == Fallback::Nearest(0) {
+        return Err(KdeError::BadKNearest);
+    }
+    if max_samples == Some(0) {
+        return Err(KdeError::BadMaxSamples);
+    }
+    Ok(())
+}
+
+/// Order of the cap and the fallback: smaller distance first, ties by index.
+fn by_distance(a: &(usize, f64), b: &(usize, f64)) -> std::cmp::Ordering {
+    a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))
 }
 
 impl Conditional {
@@ -637,15 +828,24 @@ impl Conditional {
         self.fallback_used
     }
 
-    /// Number of samples that lay within `d_max` (before any `max_samples` cap).
+    /// Number of samples that lay within `d_max` (before any `max_samples` cap). A lower bound
+    /// when [`Conditional::stats_exact`] is false.
     pub fn n_within(&self) -> usize {
         self.n_within
     }
 
     /// Fraction of the uncapped conditional's weight left out by a `max_samples` cap (0 when
-    /// nothing was dropped).
+    /// nothing was dropped). A lower bound when [`Conditional::stats_exact`] is false.
     pub fn dropped_mass(&self) -> f64 {
         self.dropped_mass
+    }
+
+    /// False when an index ([`KernelDensity::conditional_indexed`]) skipped samples within
+    /// `d_max` that could not make the cap: the selected samples and weights are exact either
+    /// way, but then [`Conditional::n_within`] and [`Conditional::dropped_mass`] only count the
+    /// samples it looked at (lower bounds).
+    pub fn stats_exact(&self) -> bool {
+        self.stats_exact
     }
 
     /// The free (output) dimensions of the joint, increasing.
@@ -1034,6 +1234,118 @@ mod tests {
         assert_eq!(
             k.conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(0)),
             Err(KdeError::BadMaxSamples)
+        );
+    }
+
+    /// Samples on a 3-D curved manifold in 9-D plus noise (like push data: few latent causes),
+    /// and an unstructured set, with a 2-D motion part.
+    fn index_data(n: usize, seed: u64, structured: bool) -> KernelDensity {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut rows = Vec::with_capacity(n * 11);
+        for _ in 0..n {
+            let u: [f64; 3] = std::array::from_fn(|_| 2.0 * uniform01(&mut rng) - 1.0);
+            for j in 0..9 {
+                let v = if structured {
+                    (u[j % 3] * (1.0 + j as f64 * 0.3) + u[(j + 1) % 3] * 0.5).tanh()
+                        + 0.02 * standard_normal(&mut rng)
+                } else {
+                    standard_normal(&mut rng)
+                };
+                rows.push(v);
+            }
+            rows.push(u[0] + 0.1 * standard_normal(&mut rng));
+            rows.push(u[1] * u[2]);
+        }
+        KernelDensity::new(&rows, 11, BandwidthRule::Silverman).expect("kde")
+    }
+
+    #[test]
+    fn index_selects_exactly_what_the_scan_does() {
+        let dims = [3, 0, 8, 1, 2, 4, 5, 6, 7];
+        for (structured, seed) in [(true, 21), (false, 22)] {
+            let k = index_data(3 * MIN_INDEXED + 5, seed, structured);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
+            let mut pruned = 0;
+            for q in 0..12 {
+                // Queries near a sample (most) and far from all of them.
+                let base = (q * 97) % k.n_samples();
+                let far = if q % 6 == 5 { 3.0 } else { 0.0 };
+                let y: Vec<f64> = dims
+                    .iter()
+                    .map(|&j| k.column(j)[base] + 0.05 * standard_normal(&mut rng) + far)
+                    .collect();
+                for (d_max, cap) in [
+                    (36.0, Some(500)),
+                    (36.0, None),
+                    (9.0, Some(64)),
+                    (200.0, Some(1)),
+                ] {
+                    for fb in [Fallback::Empty, Fallback::Nearest(7)] {
+                        let a = k
+                            .conditional_capped(&y, &dims, d_max, fb, cap)
+                            .expect("scan");
+                        let b = k
+                            .conditional_indexed(&y, &dims, d_max, fb, cap)
+                            .expect("index");
+                        assert_eq!(a.indices(), b.indices());
+                        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(a.sq_distances()), bits(b.sq_distances()));
+                        assert_eq!(bits(a.log_weights()), bits(b.log_weights()));
+                        assert_eq!(bits(a.samples()), bits(b.samples()));
+                        assert_eq!(a.is_empty_match(), b.is_empty_match());
+                        assert_eq!(a.fallback_used(), b.fallback_used());
+                        assert!(a.stats_exact());
+                        if b.stats_exact() {
+                            assert_eq!(a.n_within(), b.n_within());
+                            assert!((a.dropped_mass() - b.dropped_mass()).abs() < 1e-12);
+                        } else {
+                            pruned += 1;
+                            assert!(b.n_within() <= a.n_within() && b.n_within() >= b.len());
+                            assert!(b.dropped_mass() <= a.dropped_mass() + 1e-12);
+                        }
+                    }
+                }
+            }
+            if structured {
+                assert!(pruned > 0, "the index never pruned a leaf");
+            }
+        }
+    }
+
+    #[test]
+    fn index_follows_add_and_checks_dims() {
+        let mut k = index_data(MIN_INDEXED + 1, 23, true);
+        let dims = [0, 1, 2];
+        let ix = k.index(&dims).expect("index");
+        assert_eq!(ix.dims(), &dims);
+        assert!(ix.n_leaves() >= (MIN_INDEXED + 1) / INDEX_LEAF);
+        assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("cached")));
+        let more = index_data(700, 24, true).to_rows();
+        k.add(&more).expect("add");
+        // A query on an added sample finds it (the index was rebuilt with the new samples).
+        let added = MIN_INDEXED + 1;
+        let y: Vec<f64> = dims.iter().map(|&j| k.column(j)[added]).collect();
+        let a = k
+            .conditional_capped(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("scan");
+        let b = k
+            .conditional_indexed(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("index");
+        assert_eq!(a.indices(), b.indices());
+        assert!(b.indices().contains(&added));
+        assert!(!Arc::ptr_eq(&ix, &k.index(&dims).expect("rebuilt")));
+        assert_eq!(
+            k.index(&[0, 0]).err(),
+            Some(KdeError::DuplicateDim { got: 0 })
+        );
+        assert!(matches!(
+            k.index(&[11]),
+            Err(KdeError::DimOutOfRange { .. })
+        ));
+        assert_eq!(
+            k.conditional_indexed(&y, &dims, 0.0, Fallback::Empty, None)
+                .err(),
+            Some(KdeError::BadDMax(0.0))
         );
     }
 

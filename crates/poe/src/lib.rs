@@ -191,6 +191,9 @@ pub struct CondOptions {
     /// Keep at most this many samples per conditional, the closest ones
     /// (see [`kde::KernelDensity::conditional_capped`]); `None` keeps all within `d_max`.
     pub max_samples: Option<usize>,
+    /// Select through each expert's [`kde::CondIndex`] ([`kde::KernelDensity::conditional_indexed`]:
+    /// the same samples and weights without scanning all N) instead of the full scan.
+    pub use_index: bool,
 }
 
 impl Default for CondOptions {
@@ -199,6 +202,7 @@ impl Default for CondOptions {
             d_max: DMax::All(kde::DEFAULT_D_MAX),
             fallback: EmptyPolicy::Nearest(kde::DEFAULT_K_NEAREST),
             max_samples: Some(DEFAULT_MAX_SAMPLES),
+            use_index: true,
         }
     }
 }
@@ -216,6 +220,8 @@ pub struct PredictOptions {
     pub fallback: EmptyPolicy,
     /// See [`CondOptions::max_samples`].
     pub max_samples: Option<usize>,
+    /// See [`CondOptions::use_index`].
+    pub use_index: bool,
     pub strategy: Strategy,
     pub mutation: Mutation,
     pub recombination: f64,
@@ -234,6 +240,7 @@ impl PredictOptions {
             d_max: self.d_max.clone(),
             fallback: self.fallback,
             max_samples: self.max_samples,
+            use_index: self.use_index,
         }
     }
 }
@@ -249,6 +256,7 @@ impl Default for PredictOptions {
             d_max: DMax::All(kde::DEFAULT_D_MAX),
             fallback: EmptyPolicy::Nearest(kde::DEFAULT_K_NEAREST),
             max_samples: Some(DEFAULT_MAX_SAMPLES),
+            use_index: true,
             strategy: Strategy::Rand1Bin,
             mutation: Mutation::Dither(0.5, 1.0),
             recombination: 0.7,
@@ -470,6 +478,35 @@ fn lanes_exp_sum_f32(t: &[f32], m: f32) -> f64 {
     acc.iter().map(|v| f64::from(*v)).sum::<f64>() + tail
 }
 
+/// Below this (relative to the largest weight, in nats) the one-pass f32 sum hands a query to
+/// the two-pass one: its terms would come near the floor of [`exp_f32_one_pass`].
+const ONE_PASS_FLOOR: f64 = -50.0;
+
+/// `exp(x)` in f32 for the one-pass kernel sum, `x <= 0` up to rounding (a slightly positive
+/// `x` is fine), clamped below at -80 (every term there is negligible; the clamp keeps `2^n`
+/// normal): `x = n ln 2 + r`, `|r| <= ln2 / 2` (one fused multiply-add: the error of `ln 2` in
+/// f32 costs at most 2e-7 relative at the clamp), a degree-5 minimax polynomial (relative error
+/// 7.5e-8, fitted with Lawson's algorithm) and `2^n` added to the exponent bits: with
+/// `t = x log2(e) + 1.5 * 2^23`, the low bits of `t` are `n`, so `bits(t) << 23` is `n << 23`.
+/// Relative error below 5e-7 over `[-80, 0]` (tested).
+#[inline(always)]
+pub fn exp_f32_one_pass(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2: f32 = std::f32::consts::LN_2;
+    let x = if x < -80.0 { -80.0 } else { x };
+    let t = x.mul_add(LOG2E, MAGIC);
+    let k = t - MAGIC;
+    let r = (-k).mul_add(LN2, x);
+    let p = 0.008_297_655_f32
+        .mul_add(r, 0.041_915_383)
+        .mul_add(r, 0.166_675_75)
+        .mul_add(r, 0.499_988_94)
+        .mul_add(r, 0.999_999_7)
+        .mul_add(r, 1.000_000_1);
+    f32::from_bits(p.to_bits().wrapping_add(t.to_bits() << 23))
+}
+
 /// Precomputed per-expert data for the score's inner loop.
 ///
 /// With `Z_i` a selected motion divided by the bandwidth, `c` the mean of the `Z_i`, `u = zs - c`
@@ -492,6 +529,8 @@ struct ExpertScorer {
     /// `cols` and `a` rounded to f32 (the [`Precision::F32`] path).
     cols32: [Vec<f32>; MOTION_DIM],
     a32: Vec<f32>,
+    /// `a_i - log w_0` in f32 (the one-pass f32 path).
+    a32s: Vec<f32>,
     inv_h: [f64; MOTION_DIM],
     /// Mean of the scaled samples.
     center: [f64; MOTION_DIM],
@@ -502,7 +541,8 @@ impl ExpertScorer {
     fn new(cond: &Conditional, l: &Isometry3<f64>) -> Self {
         let mut order: Vec<usize> = (0..cond.len()).collect();
         let lw = cond.log_weights();
-        order.sort_by(|a, b| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b)));
+        // A total order (ties by index), so the unstable sort gives the stable sort's result.
+        order.sort_unstable_by(|a, b| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b)));
         let s = cond.samples();
         let h = cond.bandwidth();
         let mut inv_h = [0.0; MOTION_DIM];
@@ -534,6 +574,7 @@ impl ExpertScorer {
             offset: FrameOffset::new(l),
             cols32: std::array::from_fn(|j| cols[j].iter().map(|&v| v as f32).collect()),
             a32: a.iter().map(|&v| v as f32).collect(),
+            a32s: a.iter().map(|&v| (v - log_w[0]) as f32).collect(),
             cols,
             a,
             log_w,
@@ -586,13 +627,96 @@ impl ExpertScorer {
         self.score_group::<1>(&[*x], Precision::F64)[0]
     }
 
-    /// As [`ExpertScorer::log_kernel_sums`] with the terms, their maximum and the block sums in
-    /// f32 (16 lanes per AVX-512 register instead of 8, a cheaper `exp`); the running sum and
-    /// the result are f64. The centred query is rounded to f32 once. Absolute error of the log
-    /// score below 1e-4 nats on the benchmark's data (tested against the f64 path: 1e-4 plus
-    /// 1e-6 relative).
+    /// As [`ExpertScorer::log_kernel_sums`] in f32 (16 lanes per AVX-512 register instead of 8,
+    /// a cheaper `exp`), in one pass: no buffer of terms and no search for their maximum.
+    ///
+    /// Every log kernel is at most `W0 = max_i log w_i` (the first weight), so with
+    /// `x_i = log w_i - |u - Y_i|^2 / 2 - W0 = (a_i - W0) + u . Y_i - |u|^2 / 2 <= 0` the sum is
+    /// `W0 + ln sum_i exp(x_i)` and each `exp(x_i)` is computed straight from the fused
+    /// multiply-adds ([`exp_f32_one_pass`]). Block sums are accumulated in f64. A query whose
+    /// kernels all lie more than [`ONE_PASS_FLOOR`] nats below `W0` (far from every sample,
+    /// where `exp` would lose its precision) is recomputed with the two-pass algorithm
+    /// ([`ExpertScorer::log_kernel_sums_f32_two_pass`]). The weight cutoff is that of the f64
+    /// path, against the running sum. A query's arithmetic does not depend on its group.
+    /// Absolute error of the log score below 1e-4 nats on the benchmark's data (tested against
+    /// the f64 path: 1e-4 plus 1e-6 relative).
     #[inline(always)]
     fn log_kernel_sums_f32<const G: usize>(
+        &self,
+        us: &[[f64; MOTION_DIM]; G],
+        half: &[f64; G],
+        out: &mut [f64; G],
+    ) {
+        let us32: [[f32; MOTION_DIM]; G] = std::array::from_fn(|g| us[g].map(|v| v as f32));
+        let h32: [f32; G] = half.map(|v| v as f32);
+        let n = self.a32s.len();
+        let w0 = self.log_w.first().copied().unwrap_or(f64::NEG_INFINITY);
+        let mut s = [0.0f64; G];
+        let mut done = [false; G];
+        let mut start = 0;
+        while start < n {
+            let end = (start + SCORE_BLOCK).min(n);
+            let wb = self.log_w[start] - w0;
+            for g in 0..G {
+                // `ln s` is at least the largest term so far (relative to W0).
+                if !done[g] && s[g] > 0.0 && wb < s[g].ln() - KERNEL_CUTOFF {
+                    done[g] = true; // weights only decrease from here
+                }
+            }
+            if done.iter().all(|d| *d) {
+                break;
+            }
+            let len = end - start;
+            let a = &self.a32s[start..end];
+            let c: [&[f32]; MOTION_DIM] = std::array::from_fn(|j| &self.cols32[j][start..end]);
+            let whole = len - len % LANES32;
+            // One query at a time over the block (its six coordinates stay in registers; the
+            // block's columns, 14 KiB, stay in L1 for the group).
+            for g in 0..G {
+                if done[g] {
+                    continue;
+                }
+                let u = &us32[g];
+                let mut acc = [0.0f32; LANES32];
+                for b in (0..whole).step_by(LANES32) {
+                    let a16 = &a[b..b + LANES32];
+                    let y16: [&[f32]; MOTION_DIM] = c.map(|col| &col[b..b + LANES32]);
+                    for l in 0..LANES32 {
+                        let mut t = a16[l] - h32[g];
+                        for j in 0..MOTION_DIM {
+                            t = u[j].mul_add(y16[j][l], t);
+                        }
+                        acc[l] += exp_f32_one_pass(t);
+                    }
+                }
+                let mut tail = 0.0f64;
+                for k in whole..len {
+                    let mut t = a[k] - h32[g];
+                    for j in 0..MOTION_DIM {
+                        t = u[j].mul_add(c[j][k], t);
+                    }
+                    tail += f64::from(exp_f32_one_pass(t));
+                }
+                s[g] += acc.iter().map(|v| f64::from(*v)).sum::<f64>() + tail;
+            }
+            start = end;
+        }
+        for g in 0..G {
+            if s[g] > ONE_PASS_FLOOR.exp() {
+                out[g] = w0 + s[g].ln();
+            } else {
+                let mut o = [0.0f64; 1];
+                self.log_kernel_sums_f32_two_pass(&[us[g]], &[half[g]], &mut o);
+                out[g] = o[0];
+            }
+        }
+    }
+
+    /// The two-pass f32 kernel sum: as [`ExpertScorer::log_kernel_sums`] with the terms, their
+    /// maximum and the block sums in f32; the running sum and the result are f64. The centred
+    /// query is rounded to f32 once. The fallback of [`ExpertScorer::log_kernel_sums_f32`].
+    #[inline(always)]
+    fn log_kernel_sums_f32_two_pass<const G: usize>(
         &self,
         us: &[[f64; MOTION_DIM]; G],
         half: &[f64; G],
@@ -829,6 +953,7 @@ pub struct Prepared {
     n_selected: Vec<usize>,
     n_within: Vec<usize>,
     dropped_mass: Vec<f64>,
+    stats_exact: Vec<bool>,
 }
 
 impl Prepared {
@@ -904,6 +1029,10 @@ pub struct Prediction {
     pub n_within: Vec<usize>,
     /// Per expert: fraction of the uncapped conditional weight a `max_samples` cap left out.
     pub dropped_mass: Vec<f64>,
+    /// Per expert: whether `n_within` and `dropped_mass` counted every sample within `d_max`
+    /// (false when the index skipped samples that could not make the cap; then they are lower
+    /// bounds). See [`kde::Conditional::stats_exact`].
+    pub stats_exact: Vec<bool>,
     /// The search box, (low, high) per motion dimension.
     pub bounds: Vec<(f64, f64)>,
 }
@@ -915,6 +1044,88 @@ pub struct Timings {
     pub conditional_s: f64,
     /// Differential evolution.
     pub optimise_s: f64,
+}
+
+/// Largest difference between an f32 and the f64 log score that [`modes_rescored`] allows for:
+/// far above the f32 objective's measured error (below 1e-4 nats, tested), so the modes it
+/// picks are those that rescoring every candidate would pick.
+const F32_SCORE_SLACK: f64 = 0.05;
+
+/// Up to `n_modes` distinct modes among the candidates `idx` (rows of `all`, scores `score`):
+/// by decreasing score (ties by row), each at least `mode_separation` bandwidths from those
+/// already taken.
+fn pick_modes(
+    all: &[f64],
+    score: &[f64],
+    idx: &[usize],
+    scale: &[f64; MOTION_DIM],
+    opts: &PredictOptions,
+) -> (Vec<Motion>, Vec<f64>) {
+    let mut order = idx.to_vec();
+    order.sort_by(|&a, &b| score[b].total_cmp(&score[a]).then(a.cmp(&b)));
+    let sep2 = opts.mode_separation * opts.mode_separation;
+    let mut modes: Vec<Motion> = Vec::new();
+    let mut mode_scores = Vec::new();
+    for i in order {
+        if modes.len() == opts.n_modes {
+            break;
+        }
+        let m: Motion = std::array::from_fn(|j| all[i * MOTION_DIM + j]);
+        let distinct = modes.iter().all(|o| {
+            let d2: f64 = (0..MOTION_DIM)
+                .map(|j| ((m[j] - o[j]) / scale[j]).powi(2))
+                .sum();
+            d2 > sep2
+        });
+        if distinct {
+            modes.push(m);
+            mode_scores.push(score[i]);
+        }
+    }
+    (modes, mode_scores)
+}
+
+/// [`pick_modes`] with f64 scores, rescoring only the candidates that can matter: the best by
+/// their f32 score, doubling the number until every candidate left out scores (f32, plus
+/// [`F32_SCORE_SLACK`]) below the last mode taken. The result is that of rescoring all of them;
+/// a step rescores ~16 of its 180 candidates instead of all (0.2 ms at 2 x 1024 kernels).
+fn modes_rescored(
+    prep: &Prepared,
+    all: &[f64],
+    fun32: &[f64],
+    scale: &[f64; MOTION_DIM],
+    opts: &PredictOptions,
+) -> (Vec<Motion>, Vec<f64>) {
+    let n = fun32.len();
+    let mut by32: Vec<usize> = (0..n).collect();
+    by32.sort_by(|&a, &b| fun32[b].total_cmp(&fun32[a]).then(a.cmp(&b)));
+    let mut exact = vec![f64::NEG_INFINITY; n];
+    let mut done = 0;
+    let mut k = (2 * opts.n_modes).max(16).min(n);
+    loop {
+        let todo: Vec<usize> = by32[done..k]
+            .iter()
+            .copied()
+            .filter(|&i| fun32[i] > f64::NEG_INFINITY)
+            .collect();
+        let xs: Vec<f64> = todo
+            .iter()
+            .flat_map(|&i| all[i * MOTION_DIM..(i + 1) * MOTION_DIM].iter().copied())
+            .collect();
+        let mut out = vec![0.0; todo.len()];
+        prep.score_batch(&xs, &mut out);
+        for (&i, v) in todo.iter().zip(out) {
+            exact[i] = v; // DE's NaNs (+inf) stay -inf
+        }
+        done = k;
+        let picked = pick_modes(all, &exact, &by32[..k], scale, opts);
+        let last = picked.1.last().copied().unwrap_or(f64::NEG_INFINITY);
+        let rest_best = by32.get(k).map_or(f64::NEG_INFINITY, |&i| fun32[i]);
+        if k == n || (picked.0.len() == opts.n_modes && rest_best + F32_SCORE_SLACK < last) {
+            return picked;
+        }
+        k = (2 * k).min(n);
+    }
 }
 
 /// A product of experts.
@@ -1003,15 +1214,21 @@ impl ProductOfExperts {
         let mut n_selected = Vec::with_capacity(e);
         let mut n_within = Vec::with_capacity(e);
         let mut dropped_mass = Vec::with_capacity(e);
+        let mut stats_exact = Vec::with_capacity(e);
         let mut scorers = Vec::new();
         for (i, ((ex, y), l)) in self.experts.iter().zip(ys).zip(offsets).enumerate() {
-            let c = ex
-                .kde
-                .conditional_capped(y, &ex.cond_dims, cond.d_max.get(i), kfb, cond.max_samples)
-                .map_err(|source| PoeError::Kde { expert: i, source })?;
+            let (d_max, cap) = (cond.d_max.get(i), cond.max_samples);
+            let c = if cond.use_index {
+                ex.kde
+                    .conditional_indexed(y, &ex.cond_dims, d_max, kfb, cap)
+            } else {
+                ex.kde.conditional_capped(y, &ex.cond_dims, d_max, kfb, cap)
+            }
+            .map_err(|source| PoeError::Kde { expert: i, source })?;
             empty.push(c.is_empty_match());
             n_within.push(c.n_within());
             dropped_mass.push(c.dropped_mass());
+            stats_exact.push(c.stats_exact());
             if c.is_empty() {
                 if fallback == EmptyPolicy::Error {
                     return Err(PoeError::EmptyConditional { expert: i });
@@ -1035,6 +1252,7 @@ impl ProductOfExperts {
             n_selected,
             n_within,
             dropped_mass,
+            stats_exact,
         })
     }
 
@@ -1195,50 +1413,23 @@ impl ProductOfExperts {
             .chain(&res.init_population)
             .copied()
             .collect();
-        let mut fun: Vec<f64> = res
+        let fun: Vec<f64> = res
             .population_fun
             .iter()
             .chain(&res.init_fun)
             .map(|f| -f)
             .collect();
-        if opts.precision != Precision::F64 {
-            // Reported scores are f64; DE's NaNs (+inf) stay -inf.
-            let mut exact = vec![0.0; fun.len()];
-            prep.score_batch(&all, &mut exact);
-            for (f, e) in fun.iter_mut().zip(exact) {
-                if *f > f64::NEG_INFINITY {
-                    *f = e;
-                }
-            }
-        }
-        let mut cands: Vec<(f64, Motion)> = all
-            .chunks_exact(MOTION_DIM)
-            .zip(fun)
-            .map(|(x, f)| {
-                let mut m = [0.0; MOTION_DIM];
-                m.copy_from_slice(x);
-                (f, m)
-            })
-            .collect();
-        cands.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let sep2 = opts.mode_separation * opts.mode_separation;
-        let mut modes: Vec<Motion> = Vec::new();
-        let mut mode_scores = Vec::new();
-        for (s, m) in cands {
-            if modes.len() == opts.n_modes {
-                break;
-            }
-            let distinct = modes.iter().all(|o| {
-                let d2: f64 = (0..MOTION_DIM)
-                    .map(|j| ((m[j] - o[j]) / scale[j]).powi(2))
-                    .sum();
-                d2 > sep2
-            });
-            if distinct {
-                modes.push(m);
-                mode_scores.push(s);
-            }
-        }
+        let (modes, mode_scores) = if opts.precision == Precision::F64 {
+            pick_modes(
+                &all,
+                &fun,
+                &(0..fun.len()).collect::<Vec<_>>(),
+                &scale,
+                opts,
+            )
+        } else {
+            modes_rescored(&prep, &all, &fun, &scale, opts)
+        };
         let prediction = Prediction {
             motion: modes[0],
             log_score: mode_scores[0],
@@ -1251,6 +1442,7 @@ impl ProductOfExperts {
             n_selected: prep.n_selected.clone(),
             n_within: prep.n_within.clone(),
             dropped_mass: prep.dropped_mass.clone(),
+            stats_exact: prep.stats_exact.clone(),
             bounds,
         };
         let timings = Timings {
@@ -1285,6 +1477,71 @@ mod tests {
             ProductOfExperts::from_parts(vec![], vec![]),
             Err(PoeError::NoExperts)
         ));
+    }
+
+    #[test]
+    fn lazy_rescoring_picks_what_full_rescoring_picks() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let rows: Vec<f64> = (0..8 * 4000)
+            .map(|_| 0.3 * kde::standard_normal(&mut rng))
+            .collect();
+        let k = kde_from(&rows, 8);
+        let poe = ProductOfExperts::from_parts(vec![k.clone(), k], vec![vec![0, 1], vec![1, 0]])
+            .expect("poe");
+        let offsets = [
+            Isometry3::identity(),
+            se3::exp(&[0.1, 0.0, 0.2, 0.3, -0.2, 0.4]),
+        ];
+        let prep = poe
+            .prepare(
+                &[vec![0.1, 0.0], vec![0.0, 0.1]],
+                &offsets,
+                &CondOptions::default(),
+            )
+            .expect("prepare");
+        for trial in 0..20u64 {
+            // Clustered candidates (many near-ties), some of them invalid (-inf).
+            let n = 180;
+            let all: Vec<f64> = (0..n * MOTION_DIM)
+                .map(|i| {
+                    0.05 * ((i as u64 * 7 + trial) % 11) as f64
+                        + 0.01 * kde::standard_normal(&mut rng)
+                })
+                .collect();
+            let mut f32s = vec![0.0; n];
+            prep.score_batch_with(&all, &mut f32s, Precision::F32);
+            let mut f64s = vec![0.0; n];
+            prep.score_batch(&all, &mut f64s);
+            for i in (0..n).step_by(17) {
+                f32s[i] = f64::NEG_INFINITY;
+                f64s[i] = f64::NEG_INFINITY;
+            }
+            let scale = [0.05, 0.05, 0.05, 0.1, 0.1, 0.1];
+            for n_modes in [1, 3, 8, 200] {
+                let opts = PredictOptions {
+                    n_modes,
+                    mode_separation: (trial % 3) as f64,
+                    ..PredictOptions::default()
+                };
+                let idx: Vec<usize> = (0..n).collect();
+                let want = pick_modes(&all, &f64s, &idx, &scale, &opts);
+                let got = modes_rescored(&prep, &all, &f32s, &scale, &opts);
+                assert_eq!(want, got, "trial {trial}, {n_modes} modes");
+            }
+        }
+    }
+
+    #[test]
+    fn one_pass_exp_is_accurate() {
+        for i in 0..=400_000 {
+            let x = -80.0 * (i as f32 / 400_000.0);
+            let want = f64::from(x).exp();
+            let got = f64::from(exp_f32_one_pass(x));
+            assert!((got - want).abs() <= 5e-7 * want, "{x}: {got} vs {want}");
+        }
+        assert!((exp_f32_one_pass(1e-4) - 1.0001).abs() < 1e-6);
+        assert_eq!(exp_f32_one_pass(-1e3), exp_f32_one_pass(-80.0));
+        assert_eq!(exp_f32_one_pass(f32::NEG_INFINITY), exp_f32_one_pass(-80.0));
     }
 
     #[test]

@@ -438,8 +438,12 @@ impl PyKde {
     }
 
     /// Conditional p(z | y) on the columns `dims` (y[k] pairs with dims[k]).
+    /// With `use_index=True` the samples are chosen through a k-d index of `dims` (built on
+    /// the first such call, kept until `add`): the same samples and weights without scanning all
+    /// N when `max_samples` is set; `n_within` and `dropped_mass` are then lower bounds where
+    /// `stats_exact` is False.
     #[pyo3(signature = (y, dims, d_max=kde::DEFAULT_D_MAX, fallback="empty",
-                        k_nearest=kde::DEFAULT_K_NEAREST, max_samples=None))]
+                        k_nearest=kde::DEFAULT_K_NEAREST, max_samples=None, use_index=false))]
     #[allow(clippy::too_many_arguments)]
     fn conditional(
         &self,
@@ -450,6 +454,7 @@ impl PyKde {
         fallback: &str,
         k_nearest: usize,
         max_samples: Option<usize>,
+        use_index: bool,
     ) -> PyResult<PyConditional> {
         check_max_samples(max_samples)?;
         let y = read_vec(&y, "y", Some(dims.len()))?;
@@ -475,9 +480,24 @@ impl PyKde {
         };
         let inner = &self.inner;
         let c = py
-            .detach(|| inner.conditional_capped(&y, &dims, d_max, fb, max_samples))
+            .detach(|| {
+                if use_index {
+                    inner.conditional_indexed(&y, &dims, d_max, fb, max_samples)
+                } else {
+                    inner.conditional_capped(&y, &dims, d_max, fb, max_samples)
+                }
+            })
             .map_err(kde_err)?;
         Ok(PyConditional { inner: c })
+    }
+
+    /// Builds the k-d index of the conditioning columns `dims` now (otherwise the first
+    /// indexed conditional or prediction builds it); returns its size in bytes.
+    fn build_index(&self, py: Python<'_>, dims: Vec<i64>) -> PyResult<usize> {
+        let dims = read_dims(&dims, "dims")?;
+        let inner = &self.inner;
+        let ix = py.detach(|| inner.index(&dims)).map_err(kde_err)?;
+        Ok(ix.bytes())
     }
 
     fn __repr__(&self) -> String {
@@ -562,6 +582,13 @@ impl PyConditional {
     #[getter]
     fn dropped_mass(&self) -> f64 {
         self.inner.dropped_mass()
+    }
+
+    /// False when the index skipped samples within d_max that could not make the cap: then
+    /// n_within and dropped_mass are lower bounds (the samples and weights are exact).
+    #[getter]
+    fn stats_exact(&self) -> bool {
+        self.inner.stats_exact()
     }
 
     #[getter]
@@ -776,6 +803,7 @@ struct PyPrediction {
     n_selected: Py<PyAny>,
     n_within: Py<PyAny>,
     dropped_mass: Py<PyAny>,
+    stats_exact: Py<PyAny>,
     bounds: Py<PyAny>,
     time_conditional: f64,
     time_optimise: f64,
@@ -959,7 +987,7 @@ impl PyPoe {
                         tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
-                        recombination=0.7, threads=None, precision="f32"))]
+                        recombination=0.7, threads=None, precision="f32", use_index=true))]
     #[allow(clippy::too_many_arguments)]
     fn predict(
         &self,
@@ -980,6 +1008,7 @@ impl PyPoe {
         recombination: f64,
         threads: Option<usize>,
         precision: &str,
+        use_index: bool,
     ) -> PyResult<PyPrediction> {
         let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
         let (ys, offsets) = self.read_step(ys, offsets)?;
@@ -1011,6 +1040,7 @@ impl PyPoe {
             d_max,
             fallback: read_policy(fallback, k_nearest)?,
             max_samples,
+            use_index,
             strategy,
             mutation: match &mutation {
                 Some(m) => read_mutation(m)?,
@@ -1042,6 +1072,7 @@ impl PyPoe {
             n_selected: n_sel.into_pyarray(py).into_any().unbind(),
             n_within: n_within.into_pyarray(py).into_any().unbind(),
             dropped_mass: p.dropped_mass.into_pyarray(py).into_any().unbind(),
+            stats_exact: p.stats_exact.into_pyarray(py).into_any().unbind(),
             bounds: bounds.unbind(),
             time_conditional: timings.conditional_s,
             time_optimise: timings.optimise_s,
@@ -1051,7 +1082,7 @@ impl PyPoe {
     /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).
     #[pyo3(signature = (ys, offsets, x, *, d_max=None, fallback="nearest",
                         k_nearest=kde::DEFAULT_K_NEAREST, max_samples=Some(poe::DEFAULT_MAX_SAMPLES),
-                        threads=None))]
+                        threads=None, use_index=true))]
     #[allow(clippy::too_many_arguments)]
     fn log_score<'py>(
         &self,
@@ -1064,6 +1095,7 @@ impl PyPoe {
         k_nearest: usize,
         max_samples: Option<usize>,
         threads: Option<usize>,
+        use_index: bool,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (ys, offsets) = self.read_step(ys, offsets)?;
         let xr = read_rows(&x, "x", Some(6), true)?;
@@ -1076,6 +1108,7 @@ impl PyPoe {
             d_max,
             fallback: read_policy(fallback, k_nearest)?,
             max_samples,
+            use_index,
         };
         let xs: Vec<se3::Motion> = xr
             .data

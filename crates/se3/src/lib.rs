@@ -172,20 +172,31 @@ pub fn transform_point(t: &Isometry3<f64>, p: &[f64; 3]) -> [f64; 3] {
 pub struct FrameOffset {
     rt: Matrix3<f64>,
     tl: Vector3<f64>,
+    /// `l` is exactly the identity: the map only wraps the rotation vector.
+    identity: bool,
 }
 
 impl FrameOffset {
     /// Precomputes the offset `l`.
     pub fn new(l: &Isometry3<f64>) -> Self {
+        let rt = l.rotation.to_rotation_matrix().into_inner().transpose();
+        let tl = l.translation.vector;
         Self {
-            rt: l.rotation.to_rotation_matrix().into_inner().transpose(),
-            tl: l.translation.vector,
+            identity: rt == Matrix3::identity() && tl == Vector3::zeros(),
+            rt,
+            tl,
         }
     }
 
     /// `log(l^-1 exp(x) l)`, with `x`'s rotation vector wrapped to `|r| <= pi` first.
     pub fn express_motion(&self, x: &Motion) -> Motion {
         let r = wrap_rotvec(&Vector3::new(x[3], x[4], x[5]));
+        if self.identity {
+            // What the general formula gives when `rt = I` and `tl = 0` (for finite x:
+            // `rm * 0 = 0`, `t + 0 - 0 = t`, `I v = v`, exact up to the sign of a zero), without
+            // Rodrigues' formula.
+            return [x[0], x[1], x[2], r.x, r.y, r.z];
+        }
         let t = Vector3::new(x[0], x[1], x[2]);
         let rm = rotvec_to_matrix(&r);
         let tp = self.rt * (t + rm * self.tl - self.tl);
@@ -272,6 +283,17 @@ mod tests {
         let r = Vector3::new(5e-5, 0.0, 0.0);
         let back = quat_to_rotvec(&rotvec_to_quat(&r));
         assert!((back - r).norm() < 1e-18);
+    }
+
+    proptest! {
+        #[test]
+        fn identity_offset_shortcut_equals_the_formula(x in motion_strategy(6.0)) {
+            let fast = FrameOffset::new(&Isometry3::identity());
+            prop_assert!(fast.identity);
+            let slow = FrameOffset { identity: false, ..fast };
+            // `==` on floats: equal values (a zero's sign may differ).
+            prop_assert_eq!(fast.express_motion(&x), slow.express_motion(&x));
+        }
     }
 
     proptest! {
