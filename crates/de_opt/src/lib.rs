@@ -1,9 +1,11 @@
 //! Differential evolution (Storn & Price) minimisation over box bounds.
 //!
-//! Each generation builds every trial vector serially from one seeded ChaCha stream, then evaluates
-//! the whole batch (in parallel with rayon in [`minimize`], or through a caller's batch function
-//! in [`minimize_batch`]), then selects. Because the random stream never depends on evaluation
-//! order, results are bit-identical for a seed whatever the number of threads.
+//! Each generation builds every trial vector from its own seeded random stream (Xoshiro256++,
+//! keyed by the seed, the generation and the individual), evaluates them (in parallel with rayon
+//! in [`minimize`] and [`minimize_par`], which also builds the trials in parallel, or through a
+//! caller's batch function in [`minimize_batch`]), then selects. Because no stream depends on
+//! evaluation order, results are bit-identical for a seed whatever the number of threads, and
+//! the three drivers agree.
 //!
 //! Stopping is on `max_generations` or on an *absolute* tolerance: the standard deviation of the
 //! population's objective values `<= tol`. (scipy's rule `std <= atol + tol * |mean|` makes the
@@ -11,7 +13,8 @@
 //!
 //! `popsize` is the total number of individuals (scipy's `popsize` is a multiplier of D).
 
-use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -168,12 +171,11 @@ pub struct DeResult {
     pub init_fun: Vec<f64>,
 }
 
-fn uniform01(rng: &mut ChaCha8Rng) -> f64 {
-    use rand::Rng;
+fn uniform01<R: Rng>(rng: &mut R) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
-fn below(rng: &mut ChaCha8Rng, n: usize) -> usize {
+fn below<R: Rng>(rng: &mut R, n: usize) -> usize {
     ((uniform01(rng) * n as f64) as usize).min(n - 1)
 }
 
@@ -269,15 +271,16 @@ where
     F: Fn(&[f64]) -> f64 + Sync,
 {
     let d = bounds.len().max(1);
-    minimize_batch(
+    minimize_par(
         |xs: &[f64], out: &mut [f64]| {
-            xs.par_chunks_exact(d)
-                .zip(out.par_iter_mut())
-                .for_each(|(x, o)| *o = f(x));
+            for (x, o) in xs.chunks_exact(d).zip(out.iter_mut()) {
+                *o = f(x);
+            }
             Ok(())
         },
         bounds,
         opts,
+        1,
     )
 }
 
@@ -294,6 +297,130 @@ pub fn minimize_batch<E>(
 ) -> Result<DeResult, DeError>
 where
     E: FnMut(&[f64], &mut [f64]) -> Result<(), DeError>,
+{
+    run(
+        |gen: Option<&Generation<'_>>, xs: &mut [f64], out: &mut [f64]| {
+            if let Some(g) = gen {
+                let d = g.bounds.len();
+                for (i, row) in xs.chunks_exact_mut(d).enumerate() {
+                    g.trial(i, row);
+                }
+            }
+            eval(xs, out)
+        },
+        bounds,
+        opts,
+    )
+}
+
+/// Minimises with an objective over chunks of candidates, building and evaluating every
+/// generation's trial vectors in parallel: `eval(xs, out)` gets `chunk` candidates (fewer in the
+/// last chunk) row-major and writes their values; chunks run on rayon's threads. Results are
+/// those of [`minimize_batch`] with the same objective, bit for bit, whatever the number of
+/// threads: each trial vector comes from its own random stream. With nothing serial between
+/// two generations but the selection, both cores stay busy (a serial step between parallel
+/// evaluations lets rayon's idle worker fall asleep, and waking it costs more than the step).
+///
+/// # Errors
+/// The argument errors of [`DeError`], or the evaluator's error.
+pub fn minimize_par<E>(
+    eval: E,
+    bounds: &[(f64, f64)],
+    opts: &DeOptions,
+    chunk: usize,
+) -> Result<DeResult, DeError>
+where
+    E: Fn(&[f64], &mut [f64]) -> Result<(), DeError> + Sync,
+{
+    let chunk = chunk.max(1);
+    run(
+        |gen: Option<&Generation<'_>>, xs: &mut [f64], out: &mut [f64]| {
+            let d = bounds.len();
+            xs.par_chunks_mut(chunk * d)
+                .zip(out.par_chunks_mut(chunk))
+                .enumerate()
+                .try_for_each(|(c, (x, o))| {
+                    if let Some(g) = gen {
+                        for (k, row) in x.chunks_exact_mut(d).enumerate() {
+                            g.trial(c * chunk + k, row);
+                        }
+                    }
+                    eval(x, o)
+                })
+        },
+        bounds,
+        opts,
+    )
+}
+
+/// What building the trial vectors of one generation reads.
+struct Generation<'a> {
+    pop: &'a [f64],
+    bounds: &'a [(f64, f64)],
+    opts: &'a DeOptions,
+    best: usize,
+    f: f64,
+    nit: usize,
+}
+
+impl Generation<'_> {
+    /// Trial vector `i` of this generation into `out` (D,), from its own random stream (seeded
+    /// by the run's seed, the generation and `i`), so that trials can be built in any order.
+    fn trial(&self, i: usize, out: &mut [f64]) {
+        let d = self.bounds.len();
+        let p = self.pop.len() / d;
+        let opts = self.opts;
+        // Distinct keys for every (generation, i) of a seed; SplitMix64 expands them.
+        let key = (((self.nit as u64) << 20) | i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(opts.seed ^ key);
+        let mut picks = [0usize; MAX_PICKS];
+        let picks = &mut picks[..opts.strategy.n_random()];
+        for k in 0..picks.len() {
+            let mut c = below(&mut rng, p);
+            while c == i || picks[..k].contains(&c) {
+                c = below(&mut rng, p);
+            }
+            picks[k] = c;
+        }
+        let row = |r: usize| &self.pop[r * d..(r + 1) * d];
+        let (f, best) = (self.f, self.best);
+        let j_rand = below(&mut rng, d);
+        for (j, o) in out.iter_mut().enumerate().take(d) {
+            let cross = uniform01(&mut rng) < opts.recombination || j == j_rand;
+            let v = if cross {
+                let r = |k: usize| row(picks[k])[j];
+                match opts.strategy {
+                    Strategy::Rand1Bin => r(0) + f * (r(1) - r(2)),
+                    Strategy::Best1Bin => row(best)[j] + f * (r(0) - r(1)),
+                    Strategy::CurrentToBest1Bin => {
+                        row(i)[j] + f * (row(best)[j] - row(i)[j]) + f * (r(0) - r(1))
+                    }
+                    Strategy::Rand2Bin => r(0) + f * (r(1) - r(2) + r(3) - r(4)),
+                    Strategy::Best2Bin => row(best)[j] + f * (r(0) - r(1) + r(2) - r(3)),
+                }
+            } else {
+                row(i)[j]
+            };
+            let (lo, hi) = self.bounds[j];
+            // Out-of-bounds parameters are redrawn uniformly (as scipy does), which keeps the
+            // population from piling up on the box faces.
+            *o = if (lo..=hi).contains(&v) {
+                v
+            } else {
+                lo + uniform01(&mut rng) * (hi - lo)
+            };
+        }
+    }
+}
+
+/// Most random individuals a strategy draws.
+const MAX_PICKS: usize = 5;
+
+/// The generations: `step(None, xs, out)` evaluates the initial population `xs`;
+/// `step(Some(gen), xs, out)` builds the trial vectors of `gen` into `xs` and evaluates them.
+fn run<S>(mut step: S, bounds: &[(f64, f64)], opts: &DeOptions) -> Result<DeResult, DeError>
+where
+    S: FnMut(Option<&Generation<'_>>, &mut [f64], &mut [f64]) -> Result<(), DeError>,
 {
     validate(bounds, opts)?;
     let d = bounds.len();
@@ -327,7 +454,7 @@ where
         pop.extend(fill);
     }
     let mut fpop = vec![0.0; p];
-    eval(&pop, &mut fpop)?;
+    step(None, &mut pop, &mut fpop)?;
     fpop.iter_mut().for_each(|v| *v = sanitize(*v));
     let init_population = pop.clone();
     let init_fun = fpop.clone();
@@ -337,50 +464,20 @@ where
 
     let mut trials = vec![0.0; p * d];
     let mut ftrial = vec![0.0; p];
-    let mut picks = vec![0usize; opts.strategy.n_random()];
     while !converged && nit < opts.max_generations {
         let f = match opts.mutation {
             Mutation::Constant(f) => f,
             Mutation::Dither(a, b) => a + (b - a) * uniform01(&mut rng),
         };
-        let best = argmin(&fpop);
-        for i in 0..p {
-            for k in 0..picks.len() {
-                let mut c = below(&mut rng, p);
-                while c == i || picks[..k].contains(&c) {
-                    c = below(&mut rng, p);
-                }
-                picks[k] = c;
-            }
-            let row = |r: usize| &pop[r * d..(r + 1) * d];
-            let j_rand = below(&mut rng, d);
-            for j in 0..d {
-                let cross = uniform01(&mut rng) < opts.recombination || j == j_rand;
-                let v = if cross {
-                    let r = |k: usize| row(picks[k])[j];
-                    match opts.strategy {
-                        Strategy::Rand1Bin => r(0) + f * (r(1) - r(2)),
-                        Strategy::Best1Bin => row(best)[j] + f * (r(0) - r(1)),
-                        Strategy::CurrentToBest1Bin => {
-                            row(i)[j] + f * (row(best)[j] - row(i)[j]) + f * (r(0) - r(1))
-                        }
-                        Strategy::Rand2Bin => r(0) + f * (r(1) - r(2) + r(3) - r(4)),
-                        Strategy::Best2Bin => row(best)[j] + f * (r(0) - r(1) + r(2) - r(3)),
-                    }
-                } else {
-                    row(i)[j]
-                };
-                let (lo, hi) = bounds[j];
-                // Out-of-bounds parameters are redrawn uniformly (as scipy does), which keeps
-                // the population from piling up on the box faces.
-                trials[i * d + j] = if (lo..=hi).contains(&v) {
-                    v
-                } else {
-                    lo + uniform01(&mut rng) * (hi - lo)
-                };
-            }
-        }
-        eval(&trials, &mut ftrial)?;
+        let gen = Generation {
+            pop: &pop,
+            bounds,
+            opts,
+            best: argmin(&fpop),
+            f,
+            nit,
+        };
+        step(Some(&gen), &mut trials, &mut ftrial)?;
         nfev += p;
         for i in 0..p {
             let ft = sanitize(ftrial[i]);
@@ -489,5 +586,66 @@ mod tests {
         )
         .expect("de");
         assert!(r.x[0] <= 0.0 && r.fun.is_finite());
+    }
+
+    #[test]
+    fn drivers_agree_whatever_the_threads() {
+        let rastrigin = |x: &[f64]| -> f64 {
+            x.iter()
+                .map(|v| v * v - 10.0 * (2.0 * std::f64::consts::PI * v).cos() + 10.0)
+                .sum()
+        };
+        let bounds = [(-5.12, 5.12); 4];
+        for strategy in [Strategy::Rand1Bin, Strategy::Best2Bin] {
+            let o = DeOptions {
+                popsize: 37,
+                max_generations: 60,
+                seed: 11,
+                strategy,
+                ..DeOptions::default()
+            };
+            let batch = minimize_batch(
+                |xs: &[f64], out: &mut [f64]| {
+                    for (x, v) in xs.chunks_exact(4).zip(out.iter_mut()) {
+                        *v = rastrigin(x);
+                    }
+                    Ok(())
+                },
+                &bounds,
+                &o,
+            )
+            .expect("batch");
+            for threads in [1, 2, 3] {
+                for chunk in [1, 4, 100] {
+                    let par = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .expect("pool")
+                        .install(|| {
+                            minimize_par(
+                                |xs: &[f64], out: &mut [f64]| {
+                                    for (x, v) in xs.chunks_exact(4).zip(out.iter_mut()) {
+                                        *v = rastrigin(x);
+                                    }
+                                    Ok(())
+                                },
+                                &bounds,
+                                &o,
+                                chunk,
+                            )
+                        })
+                        .expect("par");
+                    assert_eq!(batch, par, "{threads} threads, chunks of {chunk}");
+                }
+            }
+            assert_eq!(batch, minimize(rastrigin, &bounds, &o).expect("minimize"));
+        }
+        let failing = minimize_par(
+            |_: &[f64], _: &mut [f64]| Err(DeError::Aborted),
+            &bounds,
+            &DeOptions::default(),
+            4,
+        );
+        assert_eq!(failing, Err(DeError::Aborted));
     }
 }

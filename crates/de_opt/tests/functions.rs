@@ -22,7 +22,9 @@ fn rosenbrock_5d() {
         max_generations: 3000,
         tol: 1e-12,
         seed: 1,
-        strategy: Strategy::Best1Bin,
+        // rand/1/bin (the default) solved 40 of 40 seeds; best/1/bin with 50 individuals falls
+        // into the local minimum near (-1, 1, 1, 1, 1) for some (4 of 40 with 80).
+        strategy: Strategy::Rand1Bin,
         mutation: Mutation::Dither(0.5, 1.0),
         recombination: 0.9,
         init: None,

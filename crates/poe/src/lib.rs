@@ -981,22 +981,38 @@ impl Prepared {
         assert_eq!(xs.len(), MOTION_DIM * out.len(), "score_batch: xs is n x 6");
         xs.par_chunks(MOTION_DIM * SCORE_GROUP)
             .zip(out.par_chunks_mut(SCORE_GROUP))
-            .for_each(|(x, o)| {
-                // A short last group is padded with its last row (the padding is discarded).
-                let k = o.len();
-                let group: [Motion; SCORE_GROUP] = std::array::from_fn(|g| {
-                    let r = g.min(k - 1) * MOTION_DIM;
-                    std::array::from_fn(|j| x[r + j])
-                });
-                let mut acc = [0.0f64; SCORE_GROUP];
-                for s in &self.scorers {
-                    let v = s.score_group(&group, precision);
-                    for g in 0..SCORE_GROUP {
-                        acc[g] += v[g];
-                    }
-                }
-                o.copy_from_slice(&acc[..k]);
+            .for_each(|(x, o)| self.score_serial(x, o, precision));
+    }
+
+    /// As [`Prepared::score_batch_with`] on the calling thread (groups of [`SCORE_GROUP`]).
+    ///
+    /// # Panics
+    /// If `xs.len() != 6 * out.len()`.
+    pub fn score_serial(&self, xs: &[f64], out: &mut [f64], precision: Precision) {
+        assert_eq!(
+            xs.len(),
+            MOTION_DIM * out.len(),
+            "score_serial: xs is n x 6"
+        );
+        for (x, o) in xs
+            .chunks(MOTION_DIM * SCORE_GROUP)
+            .zip(out.chunks_mut(SCORE_GROUP))
+        {
+            // A short last group is padded with its last row (the padding is discarded).
+            let k = o.len();
+            let group: [Motion; SCORE_GROUP] = std::array::from_fn(|g| {
+                let r = g.min(k - 1) * MOTION_DIM;
+                std::array::from_fn(|j| x[r + j])
             });
+            let mut acc = [0.0f64; SCORE_GROUP];
+            for s in &self.scorers {
+                let v = s.score_group(&group, precision);
+                for g in 0..SCORE_GROUP {
+                    acc[g] += v[g];
+                }
+            }
+            o.copy_from_slice(&acc[..k]);
+        }
     }
 
     /// Which experts had no sample within `d_max`.
@@ -1047,9 +1063,10 @@ pub struct Timings {
 }
 
 /// Largest difference between an f32 and the f64 log score that [`modes_rescored`] allows for:
-/// far above the f32 objective's measured error (below 1e-4 nats, tested), so the modes it
-/// picks are those that rescoring every candidate would pick.
-const F32_SCORE_SLACK: f64 = 0.05;
+/// ten times the f32 objective's tested error bound (`1e-4 + 1e-6 |score|` nats, for scores up
+/// to 100 nats in size), so the modes it picks are those that rescoring every candidate would
+/// pick. It must stay small: a converged population lies within a few hundredths of a nat.
+const F32_SCORE_SLACK: f64 = 2e-3;
 
 /// Up to `n_modes` distinct modes among the candidates `idx` (rows of `all`, scores `score`):
 /// by decreasing score (ties by row), each at least `mode_separation` bandwidths from those
@@ -1209,6 +1226,26 @@ impl ProductOfExperts {
             EmptyPolicy::Nearest(k) => Fallback::Nearest(k),
             EmptyPolicy::Skip | EmptyPolicy::Error => Fallback::Empty,
         };
+        // The experts' conditionals and scorers, in parallel (one task each).
+        let built: Vec<Result<(Conditional, Option<ExpertScorer>), PoeError>> = self
+            .experts
+            .par_iter()
+            .zip(ys)
+            .zip(offsets)
+            .enumerate()
+            .map(|(i, ((ex, y), l))| {
+                let (d_max, cap) = (cond.d_max.get(i), cond.max_samples);
+                let c = if cond.use_index {
+                    ex.kde
+                        .conditional_indexed(y, &ex.cond_dims, d_max, kfb, cap)
+                } else {
+                    ex.kde.conditional_capped(y, &ex.cond_dims, d_max, kfb, cap)
+                }
+                .map_err(|source| PoeError::Kde { expert: i, source })?;
+                let scorer = (!c.is_empty()).then(|| ExpertScorer::new(&c, l));
+                Ok((c, scorer))
+            })
+            .collect();
         let mut conds = Vec::with_capacity(e);
         let mut empty = Vec::with_capacity(e);
         let mut n_selected = Vec::with_capacity(e);
@@ -1216,30 +1253,26 @@ impl ProductOfExperts {
         let mut dropped_mass = Vec::with_capacity(e);
         let mut stats_exact = Vec::with_capacity(e);
         let mut scorers = Vec::new();
-        for (i, ((ex, y), l)) in self.experts.iter().zip(ys).zip(offsets).enumerate() {
-            let (d_max, cap) = (cond.d_max.get(i), cond.max_samples);
-            let c = if cond.use_index {
-                ex.kde
-                    .conditional_indexed(y, &ex.cond_dims, d_max, kfb, cap)
-            } else {
-                ex.kde.conditional_capped(y, &ex.cond_dims, d_max, kfb, cap)
-            }
-            .map_err(|source| PoeError::Kde { expert: i, source })?;
+        for (i, b) in built.into_iter().enumerate() {
+            let (c, scorer) = b?;
             empty.push(c.is_empty_match());
             n_within.push(c.n_within());
             dropped_mass.push(c.dropped_mass());
             stats_exact.push(c.stats_exact());
-            if c.is_empty() {
-                if fallback == EmptyPolicy::Error {
-                    return Err(PoeError::EmptyConditional { expert: i });
+            match scorer {
+                None => {
+                    if fallback == EmptyPolicy::Error {
+                        return Err(PoeError::EmptyConditional { expert: i });
+                    }
+                    n_selected.push(0);
+                    conds.push(None);
                 }
-                n_selected.push(0);
-                conds.push(None);
-                continue;
+                Some(sc) => {
+                    n_selected.push(c.len());
+                    scorers.push(sc);
+                    conds.push(Some(c));
+                }
             }
-            n_selected.push(c.len());
-            scorers.push(ExpertScorer::new(&c, l));
-            conds.push(Some(c));
         }
         if scorers.is_empty() {
             return Err(PoeError::AllExpertsEmpty);
@@ -1338,6 +1371,31 @@ impl ProductOfExperts {
         let mut seeds: Vec<f64> = Vec::with_capacity(opts.popsize * MOTION_DIM);
         let per = opts.popsize / active.len();
         let extra = opts.popsize % active.len();
+        // The box of every expert's selected samples in the common frame (in parallel).
+        let boxes: Vec<([f64; MOTION_DIM], [f64; MOTION_DIM])> = active
+            .par_iter()
+            .map(|&i| {
+                let mut lo = [f64::INFINITY; MOTION_DIM];
+                let mut hi = [f64::NEG_INFINITY; MOTION_DIM];
+                if let Some(c) = &prep.conds[i] {
+                    let back = FrameOffset::new(&prep.offsets[i].inverse());
+                    for z in c.samples().chunks_exact(MOTION_DIM) {
+                        let x = back.express_motion(&std::array::from_fn(|j| z[j]));
+                        for j in 0..MOTION_DIM {
+                            lo[j] = lo[j].min(x[j]);
+                            hi[j] = hi[j].max(x[j]);
+                        }
+                    }
+                }
+                (lo, hi)
+            })
+            .collect();
+        for (l, h) in &boxes {
+            for j in 0..MOTION_DIM {
+                lo[j] = lo[j].min(l[j]);
+                hi[j] = hi[j].max(h[j]);
+            }
+        }
         for (k, &i) in active.iter().enumerate() {
             let Some(c) = &prep.conds[i] else { continue };
             let back = FrameOffset::new(&prep.offsets[i].inverse());
@@ -1346,13 +1404,6 @@ impl ProductOfExperts {
                 m.copy_from_slice(z);
                 back.express_motion(&m)
             };
-            for z in c.samples().chunks_exact(MOTION_DIM) {
-                let x = to_common(z);
-                for j in 0..MOTION_DIM {
-                    lo[j] = lo[j].min(x[j]);
-                    hi[j] = hi[j].max(x[j]);
-                }
-            }
             let n = per + usize::from(k < extra);
             if n == 0 {
                 continue;
@@ -1393,9 +1444,10 @@ impl ProductOfExperts {
             recombination: opts.recombination,
             init: Some(seeds),
         };
-        let res = de_opt::minimize_batch(
+        // Trials are built and scored in parallel, a group of candidates per task.
+        let res = de_opt::minimize_par(
             |xs: &[f64], out: &mut [f64]| {
-                prep.score_batch_with(xs, out, opts.precision);
+                prep.score_serial(xs, out, opts.precision);
                 for v in out.iter_mut() {
                     *v = -*v;
                 }
@@ -1403,6 +1455,7 @@ impl ProductOfExperts {
             },
             &bounds,
             &de_opts,
+            SCORE_GROUP,
         )?;
 
         let t2 = Instant::now();

@@ -117,6 +117,22 @@ pub fn wrap_rotvec(r: &Vector3<f64>) -> Vector3<f64> {
     r * (wrapped / a)
 }
 
+/// `exp(r) v`, the vector `v` rotated by the rotation vector `r` of norm `a` (Rodrigues'
+/// formula): `v + s (r x v) + c (r x (r x v))` with `s = sin(a) / a` and `c = (1 - cos a) / a^2`,
+/// both from the half angle (no cancellation for small `a`); one `sin_cos`, no matrix.
+#[inline]
+pub fn rotate_by_rotvec(r: &Vector3<f64>, a: f64, v: &Vector3<f64>) -> Vector3<f64> {
+    let (s, c) = if a < SMALL_ANGLE {
+        (1.0 - a * a / 6.0, 0.5 - a * a / 24.0)
+    } else {
+        let (sh, ch) = (0.5 * a).sin_cos();
+        let k = sh / a;
+        (2.0 * k * ch, 2.0 * k * k)
+    };
+    let rv = r.cross(v);
+    v + rv * s + r.cross(&rv) * c
+}
+
 /// Rotation matrix of a rotation vector (Rodrigues' formula).
 pub fn rotvec_to_matrix(r: &Vector3<f64>) -> Matrix3<f64> {
     rotvec_to_quat(r).to_rotation_matrix().into_inner()
@@ -190,7 +206,15 @@ impl FrameOffset {
 
     /// `log(l^-1 exp(x) l)`, with `x`'s rotation vector wrapped to `|r| <= pi` first.
     pub fn express_motion(&self, x: &Motion) -> Motion {
-        let r = wrap_rotvec(&Vector3::new(x[3], x[4], x[5]));
+        let r0 = Vector3::new(x[3], x[4], x[5]);
+        let a0 = r0.norm();
+        // `wrap_rotvec`, keeping the norm for Rodrigues' formula.
+        let (r, a) = if a0 <= PI {
+            (r0, a0)
+        } else {
+            let wrapped = a0 - 2.0 * PI * (a0 / (2.0 * PI)).round();
+            (r0 * (wrapped / a0), wrapped.abs())
+        };
         if self.identity {
             // What the general formula gives when `rt = I` and `tl = 0` (for finite x:
             // `rm * 0 = 0`, `t + 0 - 0 = t`, `I v = v`, exact up to the sign of a zero), without
@@ -198,8 +222,7 @@ impl FrameOffset {
             return [x[0], x[1], x[2], r.x, r.y, r.z];
         }
         let t = Vector3::new(x[0], x[1], x[2]);
-        let rm = rotvec_to_matrix(&r);
-        let tp = self.rt * (t + rm * self.tl - self.tl);
+        let tp = self.rt * (t + rotate_by_rotvec(&r, a, &self.tl) - self.tl);
         let rp = self.rt * r;
         [tp.x, tp.y, tp.z, rp.x, rp.y, rp.z]
     }
@@ -286,6 +309,18 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn rodrigues_rotation_matches_the_matrix(
+            x in motion_strategy(3.2),
+            v in prop::array::uniform3(-2.0f64..2.0),
+        ) {
+            let r = Vector3::new(x[3], x[4], x[5]);
+            let v = Vector3::from(v);
+            let want = rotvec_to_matrix(&r) * v;
+            let got = rotate_by_rotvec(&r, r.norm(), &v);
+            prop_assert!((got - want).norm() <= 1e-13 * (1.0 + v.norm()), "{got} vs {want}");
+        }
+
         #[test]
         fn identity_offset_shortcut_equals_the_formula(x in motion_strategy(6.0)) {
             let fast = FrameOffset::new(&Isometry3::identity());
