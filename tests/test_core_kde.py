@@ -175,9 +175,39 @@ def test_empty_and_nearest(data):
         (lambda k: k.conditional([np.nan], [0]), "y: expected finite"),
         (lambda k: k.conditional([0.0], [0]).log_density(np.zeros((1, 2))), "z: expected shape"),
         (lambda k: k.conditional([0.0], [0]).sample(2, seed=-1), "seed"),
+        (lambda k: k.build_index([1, 1]), "dims: expected distinct"),
+        (lambda k: k.build_index([9]), "dims: expected indices in 0..4"),
+        (lambda k: k.conditional([0.0], [0], d_max=0.0, use_index=True), "d_max"),
     ],
 )
 def test_bad_inputs(data, call, match):
     k = KernelDensity(data)
     with pytest.raises(ValueError, match=match):
         call(k)
+
+
+def test_index_selects_what_the_scan_selects():
+    """Above the size where the k-d index is used, it picks the same samples and weights."""
+    rng = np.random.default_rng(5)
+    u = rng.uniform(-1, 1, (20_000, 3))
+    data = np.column_stack([np.tanh(u @ rng.normal(size=(3, 8))), u[:, :2] + 0.01 * rng.normal(size=(20_000, 2))])
+    k = KernelDensity(data)
+    dims = list(range(8))
+    assert k.build_index(dims) > 8 * 8 * len(data)  # a copy of the columns, at least
+    pruned = 0
+    for i in range(10):
+        y = data[i * 997, :8] + 0.02 * rng.normal(size=8)
+        for cap in (None, 200):
+            a = k.conditional(y, dims, d_max=20.0, max_samples=cap)
+            b = k.conditional(y, dims, d_max=20.0, max_samples=cap, use_index=True)
+            np.testing.assert_array_equal(a.indices, b.indices)
+            np.testing.assert_array_equal(a.weights, b.weights)
+            assert a.stats_exact
+            if b.stats_exact:
+                assert a.n_within == b.n_within
+            else:
+                pruned += 1
+                assert len(b) <= b.n_within <= a.n_within
+                assert b.dropped_mass <= a.dropped_mass + 1e-12
+    assert pruned > 0
+

@@ -228,3 +228,25 @@ def test_constructor_and_log_score_errors(step):
         poe.log_score(ys, offsets, np.full((1, 6), np.inf))
     with pytest.raises(ValueError, match="d_max: expected 2 values"):
         poe.log_score(ys, offsets, np.zeros((1, 6)), d_max=[1.0])
+
+
+def test_index_gives_the_scan_prediction():
+    """With enough samples for the k-d index, predictions are those of the full scan."""
+    rng = np.random.default_rng(3)
+    a = draw(9000, 2, [(0.6, SLIDE), (0.4, TOPPLE)], IDENTITY, rng)
+    b = draw(9000, 1, [(0.5, TOPPLE), (0.5, SPIN)], OFFSET_B, rng)
+    poe = ProductOfExperts([KernelDensity(a), KernelDensity(b)], [[0, 1], [0]])
+    ys = [np.array([0.1, -0.2]), np.array([0.3])]
+    offsets = np.array([IDENTITY, OFFSET_B])
+    for cap in (None, 256):
+        fast = poe.predict(ys, offsets, seed=2, n_modes=3, d_max=[3.0, 1.5], max_samples=cap)
+        scan = poe.predict(ys, offsets, seed=2, n_modes=3, d_max=[3.0, 1.5], max_samples=cap,
+                           use_index=False)
+        np.testing.assert_array_equal(fast.modes, scan.modes)
+        np.testing.assert_array_equal(fast.mode_scores, scan.mode_scores)
+        np.testing.assert_array_equal(fast.n_selected, scan.n_selected)
+        assert fast.stats_exact.shape == (2,) and scan.stats_exact.all()
+        x = fast.modes
+        np.testing.assert_array_equal(
+            poe.log_score(ys, offsets, x, d_max=[3.0, 1.5], max_samples=cap),
+            poe.log_score(ys, offsets, x, d_max=[3.0, 1.5], max_samples=cap, use_index=False))

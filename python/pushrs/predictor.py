@@ -276,6 +276,11 @@ class PushPredictor:
         else:
             self._global.add(g)
             self._local.add(lo)
+        if self.config.max_samples is not None:
+            # The k-d indexes of the conditioning columns, now rather than in the first
+            # prediction (an index grown by add is rebuilt once a quarter of it is new).
+            self._global.build_index(list(range(self._global.dim - 6)))
+            self._local.build_index(list(range(features.LOCAL_COND_DIM)))
         self._poe = {}
         self.finger_radius = radius
         self.rest_distance = max(self.rest_distance, _rest_distance(trials))

@@ -23,6 +23,9 @@ use super::{by_distance, scan_block_dispatch, KernelDensity, Selection, BLOCK};
 /// compute and sort; 128 measured best on the benchmark's data at N = 1e4 - 1e6.
 pub const LEAF: usize = 128;
 
+/// Members of a node looked at to choose its split dimension.
+const SPREAD_SAMPLE: usize = 512;
+
 /// Below this many samples the full scan is about as fast and [`KernelDensity::conditional_indexed`]
 /// uses it.
 pub const MIN_INDEXED: usize = 4 * LEAF * 8;
@@ -31,13 +34,17 @@ pub const MIN_INDEXED: usize = 4 * LEAF * 8;
 #[derive(Debug, Clone)]
 pub struct CondIndex {
     dims: Vec<usize>,
+    /// Samples `0..n_indexed` are in the leaves; later ones (added since) form a tail that every
+    /// query scans.
+    n_indexed: usize,
     /// Sample index of each position in leaf order.
     perm: Vec<usize>,
     /// Leaf `l` holds positions `starts[l] .. starts[l + 1]`.
     starts: Vec<usize>,
     /// `cols[k][p]`: conditioning dimension `dims[k]` of the sample at position `p`.
     cols: Vec<Vec<f64>>,
-    /// Bounding boxes, `lo[l * K + k] ..= hi[l * K + k]`.
+    /// Bounding boxes, `lo[k * n_leaves + l] ..= hi[k * n_leaves + l]` (one column per
+    /// dimension, so the bounds of all leaves are computed in one vectorised pass).
     lo: Vec<f64>,
     hi: Vec<f64>,
 }
@@ -66,12 +73,13 @@ impl CondIndex {
         for l in 0..n_leaves {
             for (kk, c) in pcols.iter().enumerate() {
                 let part = &c[starts[l]..starts[l + 1]];
-                lo[l * k + kk] = part.iter().copied().fold(f64::INFINITY, f64::min);
-                hi[l * k + kk] = part.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                lo[kk * n_leaves + l] = part.iter().copied().fold(f64::INFINITY, f64::min);
+                hi[kk * n_leaves + l] = part.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             }
         }
         Self {
             dims: dims.to_vec(),
+            n_indexed: kde.n,
             perm,
             starts,
             cols: pcols,
@@ -83,6 +91,17 @@ impl CondIndex {
     /// The conditioning dimensions the index covers.
     pub fn dims(&self) -> &[usize] {
         &self.dims
+    }
+
+    /// Number of samples in the leaves (the density's count when the index was built).
+    pub fn n_indexed(&self) -> usize {
+        self.n_indexed
+    }
+
+    /// True when the samples added since the build are too many to scan at every query
+    /// (more than a quarter of the indexed ones): the cache then rebuilds the index.
+    pub(crate) fn is_stale(&self, n: usize) -> bool {
+        n - self.n_indexed > (self.n_indexed / 4).max(2 * BLOCK)
     }
 
     /// Number of leaves.
@@ -106,7 +125,6 @@ impl CondIndex {
         d_max: f64,
         cap: Option<usize>,
     ) -> (Option<Selection>, usize) {
-        let k = self.dims.len();
         let scaled: Vec<(&[f64], f64, f64)> = self
             .cols
             .iter()
@@ -114,29 +132,71 @@ impl CondIndex {
             .zip(y)
             .map(|((c, &j), &yj)| (c.as_slice(), yj, 1.0 / kde.h[j]))
             .collect();
-        // Lower bound of each leaf: the scan's arithmetic on the box's nearest point.
-        let mut order: Vec<(f64, usize)> = (0..self.n_leaves())
-            .filter_map(|l| {
-                let mut acc = 0.0f64;
-                for (kk, &(_, yj, ih)) in scaled.iter().enumerate() {
-                    let v = yj.clamp(self.lo[l * k + kk], self.hi[l * k + kk]);
-                    let u = (yj - v) * ih;
-                    acc += u * u;
-                }
-                (acc <= d_max).then_some((acc, l))
-            })
+        let nl = self.n_leaves();
+        let mut lbs = vec![0.0f64; nl];
+        super::leaf_bounds_dispatch(&scaled, &self.lo, &self.hi, &mut lbs);
+        // Leaves that may hold a sample within d_max, sorted lazily by bound (ties by leaf):
+        // a step needs the first few dozen, so sorting all of them would cost more.
+        let mut order: Vec<(f64, usize)> = lbs
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| **b <= d_max)
+            .map(|(l, b)| (*b, l))
             .collect();
-        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let by_bound = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let mut sorted = 0usize;
         let cap = cap.unwrap_or(usize::MAX);
         let mut tau = d_max;
         let mut kept: Vec<(usize, f64)> = Vec::new();
         let mut within = 0usize;
-        // Log-sum-exp of -d/2 over every visited sample within d_max, kept as (max, sum).
-        let (mut lse_m, mut lse_s) = (f64::NEG_INFINITY, 0.0f64);
+        // -d/2 of every visited sample within d_max (for the dropped mass).
+        let mut neg: Vec<f64> = Vec::new();
         let mut buf: Vec<(usize, f64)> = Vec::with_capacity(BLOCK);
         let mut scanned = 0usize;
         let mut pruned = false;
-        for &(lb, l) in &order {
+        // A visited block's samples, `(sample index, d)`.
+        let mut take = |buf: &[(usize, f64)], tau: &mut f64| {
+            within += buf.len();
+            for &(i, d) in buf {
+                neg.push(-0.5 * d);
+                if d <= *tau {
+                    kept.push((i, d));
+                }
+            }
+            if cap != usize::MAX && kept.len() >= 2 * cap {
+                kept.select_nth_unstable_by(cap - 1, by_distance);
+                kept.truncate(cap);
+                *tau = kept[cap - 1].1;
+            }
+        };
+        // The tail (samples added since the build), in blocks over the density's own columns.
+        if kde.n > self.n_indexed {
+            let tail: Vec<(&[f64], f64, f64)> = self
+                .dims
+                .iter()
+                .zip(y)
+                .map(|(&j, &yj)| (kde.cols[j].as_slice(), yj, 1.0 / kde.h[j]))
+                .collect();
+            for a in (self.n_indexed..kde.n).step_by(BLOCK) {
+                let len = BLOCK.min(kde.n - a);
+                buf.clear();
+                scan_block_dispatch(&tail, a, len, d_max, &mut buf);
+                scanned += len;
+                take(&buf, &mut tau);
+            }
+        }
+        for i in 0..order.len() {
+            if i == sorted {
+                // Sort the next (at least 32, doubling) leaves: the smallest bounds not yet taken.
+                let want = (2 * sorted).max(32).min(order.len());
+                let rest = &mut order[sorted..];
+                if want - sorted < rest.len() {
+                    rest.select_nth_unstable_by(want - sorted - 1, by_bound);
+                }
+                rest[..want - sorted].sort_unstable_by(by_bound);
+                sorted = want;
+            }
+            let (lb, l) = order[i];
             if lb > tau {
                 // This leaf and every later one might hold samples within d_max; none can
                 // enter the cap.
@@ -147,24 +207,8 @@ impl CondIndex {
             buf.clear();
             scan_block_dispatch(&scaled, a, b - a, d_max, &mut buf);
             scanned += b - a;
-            within += buf.len();
-            for &(p, d) in &buf {
-                let t = -0.5 * d;
-                if t > lse_m {
-                    lse_s = lse_s * (lse_m - t).exp() + 1.0;
-                    lse_m = t;
-                } else {
-                    lse_s += (t - lse_m).exp();
-                }
-                if d <= tau {
-                    kept.push((self.perm[p], d));
-                }
-            }
-            if cap != usize::MAX && kept.len() >= 2 * cap {
-                kept.select_nth_unstable_by(cap - 1, by_distance);
-                kept.truncate(cap);
-                tau = kept[cap - 1].1;
-            }
+            buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
+            take(&buf, &mut tau);
         }
         if kept.is_empty() {
             return (None, scanned);
@@ -176,7 +220,7 @@ impl CondIndex {
         }
         kept.sort_unstable_by_key(|p| p.0);
         if within > kept.len() {
-            let lse_full = lse_m + lse_s.ln();
+            let lse_full = super::logsumexp(&neg);
             let t: Vec<f64> = kept.iter().map(|p| -0.5 * p.1).collect();
             dropped_mass = (-(super::logsumexp(&t) - lse_full).exp_m1()).max(0.0);
         }
@@ -201,10 +245,13 @@ fn split(perm: &mut [usize], cols: &[&[f64]], ih: &[f64], lens: &mut Vec<usize>)
         lens.push(n);
         return;
     }
+    // The spread from at most SPREAD_SAMPLE evenly spaced members (the split only needs a good
+    // dimension, not the exact extent; the boxes are computed exactly afterwards).
+    let step = n.div_ceil(SPREAD_SAMPLE);
     let mut best = (f64::NEG_INFINITY, 0usize);
     for (kk, (c, &s)) in cols.iter().zip(ih).enumerate() {
         let (mut a, mut b) = (f64::INFINITY, f64::NEG_INFINITY);
-        for &i in perm.iter() {
+        for &i in perm.iter().step_by(step) {
             a = a.min(c[i]);
             b = b.max(c[i]);
         }

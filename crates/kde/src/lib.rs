@@ -121,13 +121,84 @@ fn check_finite(what: &'static str, v: &[f64]) -> Result<(), KdeError> {
     }
 }
 
-/// `log(sum(exp(v)))`, `-inf` for an empty slice.
+/// `log(sum(exp(v)))`, `-inf` for an empty slice; the sum through [`exp_nonpositive`]
+/// (relative error below 1e-14), vectorised where the CPU allows (same bits everywhere).
 pub fn logsumexp(v: &[f64]) -> f64 {
     let m = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if !m.is_finite() {
         return m;
     }
-    m + v.iter().map(|x| (x - m).exp()).sum::<f64>().ln()
+    m + sum_exp_below(v, m).ln()
+}
+
+/// `sum_k exp(v_k - m)` for `v_k <= m` ([`lanes_exp_sum`] on the fastest path of this CPU).
+pub fn sum_exp_below(v: &[f64], m: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if simd::has_fma() {
+        return simd::sum_exp_below(v, m);
+    }
+    lanes_exp_sum(v, m)
+}
+
+/// Independent accumulators of the blocked reductions: a float sum in one accumulator is a
+/// serial dependency chain the compiler must not reorder (and so cannot vectorise); fixed lanes
+/// summed in a fixed order keep the result identical on every run and path.
+pub const LANES: usize = 8;
+
+/// `exp(x)` for `x <= 0` (clamped below at -708, where `exp` leaves the normal range), without a
+/// libm call so that the kernel loop vectorises. Range reduction `x = k ln 2 + r`, `|r| <= ln2 / 2`,
+/// then a degree-11 Taylor polynomial (truncation error `|r|^12 / 12! < 7e-15`) in fused
+/// multiply-adds; the relative error is below 1e-14 (tested), far below the 1e-9 the tests hold
+/// the densities to. `mul_add` is exactly rounded everywhere (hardware FMA on the SIMD paths,
+/// a correctly rounded software `fma` otherwise), so every path gives the same bits.
+#[inline(always)]
+pub fn exp_nonpositive(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding it rounds to an integer
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split in two (fdlibm): LN2_HI has 11 trailing zero bits, so k * LN2_HI is exact.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    let x = x.clamp(-708.0, 0.0);
+    let t = x.mul_add(LOG2E, MAGIC);
+    let k = t - MAGIC;
+    let n = t.to_bits().wrapping_sub(MAGIC.to_bits()) as i64;
+    let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, x));
+    let mut p: f64 = 1.0 / 39_916_800.0;
+    for c in [
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p.mul_add(r, c);
+    }
+    p * f64::from_bits(((n + 1023) as u64) << 52)
+}
+
+/// `sum_k exp(t_k - m)` for `t_k <= m`, in [`LANES`] fixed accumulators with
+/// [`exp_nonpositive`]: vectorises when inlined into code compiled for AVX2 / AVX-512, and
+/// gives the same bits on every path.
+#[inline(always)]
+pub fn lanes_exp_sum(t: &[f64], m: f64) -> f64 {
+    let mut acc = [0.0f64; LANES];
+    let mut chunks = t.chunks_exact(LANES);
+    for c in &mut chunks {
+        for k in 0..LANES {
+            acc[k] += exp_nonpositive(c[k] - m);
+        }
+    }
+    let mut tail = 0.0;
+    for &v in chunks.remainder() {
+        tail += exp_nonpositive(v - m);
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Uniform draw in `[0, 1)` with 53 random bits.
@@ -154,9 +225,10 @@ pub struct KernelDensity {
     indexes: IndexCache,
 }
 
-/// The [`CondIndex`]es built so far, one per set of conditioning dims; emptied by
-/// [`KernelDensity::add`]. A cache, so it takes no part in equality, and clones share its
-/// indexes.
+/// The [`CondIndex`]es built so far, one per set of conditioning dims. [`KernelDensity::add`]
+/// only appends, so an index stays valid: the samples added since its build are scanned as a
+/// tail, until there are more than a quarter as many as it holds and it is rebuilt. A cache, so
+/// it takes no part in equality, and clones share its indexes.
 #[derive(Default)]
 struct IndexCache(Mutex<Vec<Arc<CondIndex>>>);
 
@@ -166,19 +238,16 @@ impl IndexCache {
             .0
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Some(ix) = v.iter().find(|ix| ix.dims() == dims) {
-            return ix.clone();
+        let found = v.iter().position(|ix| ix.dims() == dims);
+        if let Some(k) = found {
+            if !v[k].is_stale(kde.n) {
+                return v[k].clone();
+            }
+            v.swap_remove(k);
         }
         let ix = Arc::new(CondIndex::build(kde, dims));
         v.push(ix.clone());
         ix
-    }
-
-    fn clear(&mut self) {
-        self.0
-            .get_mut()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .clear();
     }
 }
 
@@ -269,7 +338,6 @@ impl KernelDensity {
         }
         self.n += rows.len() / self.dim;
         self.update_bandwidth();
-        self.indexes.clear();
         Ok(())
     }
 
@@ -466,7 +534,7 @@ impl KernelDensity {
     }
 
     /// As [`KernelDensity::conditional_capped`], through a [`CondIndex`] of `dims` (built on the
-    /// first call and kept until [`KernelDensity::add`]): the same samples, distances and
+    /// first call; samples added later are scanned until it is rebuilt): the same samples, distances and
     /// weights, bit for bit, without scanning every sample when a cap is set. Below
     /// [`MIN_INDEXED`] samples it is the scan. [`Conditional::stats_exact`] says whether
     /// `n_within` and `dropped_mass` counted every sample within `d_max`.
@@ -699,6 +767,38 @@ fn scan_block_dispatch(
     scan_block(scaled, start, len, d_max, out);
 }
 
+/// Lower bounds of the leaves' squared distances: per leaf, the scan's arithmetic
+/// (`u = (y_j - v) * (1 / h_j)`, `acc += u * u`, dims in order) on the box's nearest point
+/// `v = clamp(y_j, lo, hi)`; `lo` / `hi` hold one column of `out.len()` leaves per dimension.
+#[inline(always)]
+fn leaf_bounds(scaled: &[(&[f64], f64, f64)], lo: &[f64], hi: &[f64], out: &mut [f64]) {
+    let nl = out.len();
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for (kk, &(_, yj, ih)) in scaled.iter().enumerate() {
+        let (l, h) = (&lo[kk * nl..(kk + 1) * nl], &hi[kk * nl..(kk + 1) * nl]);
+        for ((a, &lv), &hv) in out.iter_mut().zip(l).zip(h) {
+            let v = if yj < lv {
+                lv
+            } else if yj > hv {
+                hv
+            } else {
+                yj
+            };
+            let u = (yj - v) * ih;
+            *a += u * u;
+        }
+    }
+}
+
+/// [`leaf_bounds`] on the fastest path this CPU has (same bits).
+fn leaf_bounds_dispatch(scaled: &[(&[f64], f64, f64)], lo: &[f64], hi: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if simd::has_avx2() {
+        return simd::leaf_bounds(scaled, lo, hi, out);
+    }
+    leaf_bounds(scaled, lo, hi, out);
+}
+
 /// The scan compiled for AVX2 / AVX-512F and chosen at run time: the same IEEE operations in the
 /// same order (no contraction), so the distances are bit-identical to the portable path.
 #[cfg(target_arch = "x86_64")]
@@ -710,6 +810,56 @@ mod simd {
     #[inline]
     pub(super) fn has_avx2() -> bool {
         std::is_x86_feature_detected!("avx2")
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn bounds_avx2(s: &Scaled<'_>, lo: &[f64], hi: &[f64], out: &mut [f64]) {
+        super::leaf_bounds(s, lo, hi, out);
+    }
+
+    #[target_feature(enable = "avx512f,avx2")]
+    fn bounds_avx512(s: &Scaled<'_>, lo: &[f64], hi: &[f64], out: &mut [f64]) {
+        super::leaf_bounds(s, lo, hi, out);
+    }
+
+    /// [`super::leaf_bounds`] with AVX-512F or AVX2; call only when [`has_avx2`] is true.
+    pub(super) fn leaf_bounds(s: &Scaled<'_>, lo: &[f64], hi: &[f64], out: &mut [f64]) {
+        debug_assert!(has_avx2());
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: a `target_feature` function only requires that the CPU has the features:
+            // AVX-512F checked on the line above, AVX2 by every caller (`has_avx2`).
+            return unsafe { bounds_avx512(s, lo, hi, out) };
+        }
+        // SAFETY: as above; every caller checks `has_avx2()` first.
+        unsafe { bounds_avx2(s, lo, hi, out) }
+    }
+
+    /// True when the CPU has AVX2 and FMA.
+    #[inline]
+    pub(super) fn has_fma() -> bool {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    fn sum_exp_avx2(v: &[f64], m: f64) -> f64 {
+        super::lanes_exp_sum(v, m)
+    }
+
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    fn sum_exp_avx512(v: &[f64], m: f64) -> f64 {
+        super::lanes_exp_sum(v, m)
+    }
+
+    /// [`super::lanes_exp_sum`] with AVX-512F or AVX2+FMA; call only when [`has_fma`] is true.
+    pub(super) fn sum_exp_below(v: &[f64], m: f64) -> f64 {
+        debug_assert!(has_fma());
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: a `target_feature` function only requires that the CPU has the features:
+            // AVX-512F checked on the line above, AVX2 and FMA by every caller (`has_fma`).
+            return unsafe { sum_exp_avx512(v, m) };
+        }
+        // SAFETY: as above; every caller checks `has_fma()` first.
+        unsafe { sum_exp_avx2(v, m) }
     }
 
     #[target_feature(enable = "avx2")]
@@ -1322,7 +1472,7 @@ mod tests {
         assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("cached")));
         let more = index_data(700, 24, true).to_rows();
         k.add(&more).expect("add");
-        // A query on an added sample finds it (the index was rebuilt with the new samples).
+        // 700 added samples are a tail the index scans (no rebuild); a query on one finds it.
         let added = MIN_INDEXED + 1;
         let y: Vec<f64> = dims.iter().map(|&j| k.column(j)[added]).collect();
         let a = k
@@ -1333,7 +1483,26 @@ mod tests {
             .expect("index");
         assert_eq!(a.indices(), b.indices());
         assert!(b.indices().contains(&added));
-        assert!(!Arc::ptr_eq(&ix, &k.index(&dims).expect("rebuilt")));
+        assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("kept")));
+        for (d_max, cap) in [(20.0, None), (3.0, Some(5)), (50.0, Some(3000))] {
+            let a = k.conditional_capped(&y, &dims, d_max, Fallback::Nearest(4), cap);
+            let b = k.conditional_indexed(&y, &dims, d_max, Fallback::Nearest(4), cap);
+            let (a, b) = (a.expect("scan"), b.expect("index"));
+            assert_eq!(a.indices(), b.indices());
+            assert_eq!(a.sq_distances(), b.sq_distances());
+        }
+        // Many more: rebuilt, covering every sample.
+        k.add(&index_data(2000, 25, true).to_rows()).expect("add");
+        let ix2 = k.index(&dims).expect("rebuilt");
+        assert!(!Arc::ptr_eq(&ix, &ix2));
+        assert_eq!(ix2.n_indexed(), k.n_samples());
+        let b = k
+            .conditional_indexed(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("index");
+        let a = k
+            .conditional_capped(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("scan");
+        assert_eq!(a.indices(), b.indices());
         assert_eq!(
             k.index(&[0, 0]).err(),
             Some(KdeError::DuplicateDim { got: 0 })
