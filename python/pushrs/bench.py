@@ -144,8 +144,19 @@ def _step_settings(max_samples: int | None) -> dict:
             "fallback": "nearest", "k_nearest": _core.DEFAULT_K_NEAREST}
 
 
-def _time_steps(step, truth: np.ndarray, queries: int) -> dict:
+#: Untimed steps before each timed row, and the least time they take: a fresh thread pool runs
+#: its first ~10 steps up to 1.5x slower (until the scheduler spreads its workers over the
+#: cores), and a planner calling thousands of steps sees the steady state.
+WARMUP_STEPS, WARMUP_S = 8, 0.05
+
+
+def _time_steps(step, truth: np.ndarray, queries: int, warmup: bool = True) -> dict:
     """Times ``step(i) -> (motion, time_conditional, time_optimise, nit, n_selected)``."""
+    if warmup:
+        t0, k = time.perf_counter(), 0
+        while k < WARMUP_STEPS or time.perf_counter() - t0 < WARMUP_S:
+            step(k % queries)
+            k += 1
     ts, tc, to, te, re, nit, nsel = [], [], [], [], [], [], []
     for i in range(queries):
         t0 = time.perf_counter()
@@ -184,16 +195,25 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     if rss0 is not None and rss1 is not None:
         out["bytes_per_sample_rss"] = (rss1 - rss0) / n
 
-    def rust(threads, cap):
+    # The k-d indexes of the conditioning columns (built once per memory; PushPredictor.fit
+    # builds them too), timed apart from the steps.
+    t0 = time.perf_counter()
+    index_bytes = kg.build_index(list(range(KG))) + kl.build_index(list(range(KL)))
+    out["index_build_s"] = time.perf_counter() - t0
+    out["index_bytes_per_sample"] = index_bytes / n
+
+    def rust(threads, cap, use_index=True):
         def step(i):
             p = poe.predict([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), seed=i,
-                            threads=threads, **{**settings, "max_samples": cap})
+                            threads=threads, use_index=use_index,
+                            **{**settings, "max_samples": cap})
             return p.motion, p.time_conditional, p.time_optimise, p.nit, int(sum(p.n_selected))
         return step
 
-    rust(None, max_samples)(0)  # warm up (pages, thread pools)
     out["rust_1t"] = _time_steps(rust(1, max_samples), truth, queries)
     out["rust_2t"] = _time_steps(rust(2, max_samples), truth, queries)
+    if max_samples is not None:
+        out["rust_scan"] = _time_steps(rust(2, max_samples, use_index=False), truth, queries)
     few = min(queries, 4)
     if uncapped and max_samples is not None:
         out["rust_uncapped"] = _time_steps(rust(2, None), truth, few)
@@ -210,9 +230,11 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
                         int(sum(p.n_selected)))
             return step
 
-        out["reference"] = _time_steps(numpy_step(max_samples), truth, queries)
+        # One untimed step is warm-up enough for NumPy (no pool; 50-800 ms a step).
+        numpy_step(max_samples)(0)
+        out["reference"] = _time_steps(numpy_step(max_samples), truth, queries, warmup=False)
         if uncapped and max_samples is not None:
-            out["reference_uncapped"] = _time_steps(numpy_step(None), truth, few)
+            out["reference_uncapped"] = _time_steps(numpy_step(None), truth, few, warmup=False)
     return out
 
 
@@ -299,7 +321,8 @@ def format_table(res: dict) -> str:
         refm = r.get("reference", {}).get("median_s")
         refu = r.get("reference_uncapped", {}).get("median_s")
         for key, name in (("rust_1t", "rust 1 thread"), ("rust_2t", "rust 2 threads"),
-                          ("reference", "numpy/scipy"), ("rust_uncapped", "rust, no cap"),
+                          ("rust_scan", "rust 2 thr., no index"), ("reference", "numpy/scipy"),
+                          ("rust_uncapped", "rust, no cap"),
                           ("reference_uncapped", "numpy/scipy, no cap")):
             if key not in r:
                 continue
@@ -333,7 +356,10 @@ def format_table(res: dict) -> str:
                      f"{r['bytes_per_sample_layout']} B per joint sample (both experts, layout)"
                      + (f", {r['bytes_per_sample_rss']:.0f} B measured (RSS)"
                         if r.get("bytes_per_sample_rss") is not None and r["n"] >= 100_000
-                        else ""))
+                        else "")
+                     + (f", + {r['index_bytes_per_sample']:.0f} B of k-d index (built in "
+                        f"{r['index_build_s'] * 1e3:.1f} ms)" if "index_build_s" in r else ""))
+    lines.extend(target_lines(res))
     ro = res.get("rollout")
     if ro is not None:
         if ro.get("ok"):
@@ -343,6 +369,40 @@ def format_table(res: dict) -> str:
         else:
             lines.append(f"rollout: skipped ({ro['note']})")
     return "\n".join(lines)
+
+
+#: The speed targets of issue 5: N -> least NumPy/SciPy-to-Rust ratio at equal or better error.
+RATIO_TARGETS = {10_000: 30.0, 100_000: 50.0}
+
+
+def target_lines(res: dict) -> list[str]:
+    """The issue's targets against this run: met or not, with the figures."""
+    out = ["", "targets (rust = 2 threads, default settings):"]
+    mj = res["mujoco"]["median_s"]
+    sizes = {r["n"]: r for r in res["sizes"]}
+    for n, want in RATIO_TARGETS.items():
+        r = sizes.get(n)
+        if r is None or "reference" not in r:
+            continue
+        rust, ref_ = r["rust_2t"], r["reference"]
+        ratio = ref_["median_s"] / rust["median_s"]
+        equal = rust["t_err_mm"] <= ref_["t_err_mm"] and rust["r_err_deg"] <= ref_["r_err_deg"]
+        err = (f"error {rust['t_err_mm']:.3f} vs {ref_['t_err_mm']:.3f} mm, "
+               f"{rust['r_err_deg']:.3f} vs {ref_['r_err_deg']:.3f} deg")
+        met = "met" if ratio >= want and equal else "NOT met"
+        out.append(f"  N={n:,}: {ratio:.1f}x faster than NumPy/SciPy (target {want:.0f}x at equal "
+                   f"or better error; {err}): {met}")
+    if 10_000 in sizes and 1_000_000 in sizes:
+        g = sizes[1_000_000]["rust_2t"]["median_s"] / sizes[10_000]["rust_2t"]["median_s"]
+        out.append(f"  growth N=10,000 -> 1,000,000: {g:.2f}x (target < 10x): "
+                   + ("met" if g < 10 else "NOT met"))
+    fastest = min(r["rust_2t"]["median_s"] for r in res["sizes"])
+    out.append(f"  fastest step {fastest * 1e3:.2f} ms vs MuJoCo 0.1 s {mj * 1e3:.3f} ms "
+               f"(target: faster): " + ("met" if fastest < mj else "NOT met"))
+    gains = [r["rust_1t"]["median_s"] / r["rust_2t"]["median_s"] for r in res["sizes"]]
+    out.append("  2 threads over 1: " + ", ".join(f"{g:.2f}x" for g in gains)
+               + " (target > 1): " + ("met" if all(g > 1 for g in gains) else "NOT met"))
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -433,10 +433,11 @@ const ONE_PASS_FLOOR: f64 = -50.0;
 /// `exp(x)` in f32 for the one-pass kernel sum, `x <= 0` up to rounding (a slightly positive
 /// `x` is fine), clamped below at -80 (every term there is negligible; the clamp keeps `2^n`
 /// normal): `x = n ln 2 + r`, `|r| <= ln2 / 2` (one fused multiply-add: the error of `ln 2` in
-/// f32 costs at most 2e-7 relative at the clamp), a degree-5 minimax polynomial (relative error
-/// 7.5e-8, fitted with Lawson's algorithm) and `2^n` added to the exponent bits: with
-/// `t = x log2(e) + 1.5 * 2^23`, the low bits of `t` are `n`, so `bits(t) << 23` is `n << 23`.
-/// Relative error below 5e-7 over `[-80, 0]` (tested).
+/// f32 costs at most 2e-7 relative at the clamp), a degree-4 minimax polynomial (relative error
+/// 2.6e-6, fitted with Lawson's algorithm; a log score then errs by at most ~3e-6 nats, far
+/// below any DE tolerance used here, and degree 5 cost 5% more time) and `2^n` added to the
+/// exponent bits: with `t = x log2(e) + 1.5 * 2^23`, the low bits of `t` are `n`, so
+/// `bits(t) << 23` is `n << 23`. Relative error below 3e-6 over `[-80, 0]` (tested).
 #[inline(always)]
 pub fn exp_f32_one_pass(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
@@ -446,12 +447,11 @@ pub fn exp_f32_one_pass(x: f32) -> f32 {
     let t = x.mul_add(LOG2E, MAGIC);
     let k = t - MAGIC;
     let r = (-k).mul_add(LN2, x);
-    let p = 0.008_297_655_f32
-        .mul_add(r, 0.041_915_383)
-        .mul_add(r, 0.166_675_75)
-        .mul_add(r, 0.499_988_94)
-        .mul_add(r, 0.999_999_7)
-        .mul_add(r, 1.000_000_1);
+    let p = 0.041_458_607_f32
+        .mul_add(r, 0.167_909_07)
+        .mul_add(r, 0.500_043_6)
+        .mul_add(r, 0.999_963_4)
+        .mul_add(r, 0.999_999_3);
     f32::from_bits(p.to_bits().wrapping_add(t.to_bits() << 23))
 }
 
@@ -1319,15 +1319,25 @@ impl ProductOfExperts {
         let mut seeds: Vec<f64> = Vec::with_capacity(opts.popsize * MOTION_DIM);
         let per = opts.popsize / active.len();
         let extra = opts.popsize % active.len();
-        // The box of every expert's selected samples in the common frame (in parallel).
-        let boxes: Vec<([f64; MOTION_DIM], [f64; MOTION_DIM])> = active
+        // The box of every expert's selected samples in the common frame: in parallel over
+        // blocks of samples (the min / max merge in any order gives the same box).
+        const BOX_BLOCK: usize = 256;
+        let tasks: Vec<(usize, usize)> = active
+            .iter()
+            .flat_map(|&i| {
+                let n = prep.conds[i].as_ref().map_or(0, |c| c.len());
+                (0..n).step_by(BOX_BLOCK).map(move |a| (i, a))
+            })
+            .collect();
+        let boxes: Vec<([f64; MOTION_DIM], [f64; MOTION_DIM])> = tasks
             .par_iter()
-            .map(|&i| {
+            .map(|&(i, a)| {
                 let mut lo = [f64::INFINITY; MOTION_DIM];
                 let mut hi = [f64::NEG_INFINITY; MOTION_DIM];
                 if let Some(c) = &prep.conds[i] {
                     let back = FrameOffset::new(&prep.offsets[i].inverse());
-                    for z in c.samples().chunks_exact(MOTION_DIM) {
+                    let rows = &c.samples()[a * MOTION_DIM..];
+                    for z in rows.chunks_exact(MOTION_DIM).take(BOX_BLOCK) {
                         let x = back.express_motion(&std::array::from_fn(|j| z[j]));
                         for j in 0..MOTION_DIM {
                             lo[j] = lo[j].min(x[j]);
@@ -1538,7 +1548,7 @@ mod tests {
             let x = -80.0 * (i as f32 / 400_000.0);
             let want = f64::from(x).exp();
             let got = f64::from(exp_f32_one_pass(x));
-            assert!((got - want).abs() <= 5e-7 * want, "{x}: {got} vs {want}");
+            assert!((got - want).abs() <= 3e-6 * want, "{x}: {got} vs {want}");
         }
         assert!((exp_f32_one_pass(1e-4) - 1.0001).abs() < 1e-6);
         assert_eq!(exp_f32_one_pass(-1e3), exp_f32_one_pass(-80.0));
