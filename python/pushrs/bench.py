@@ -172,7 +172,8 @@ def _time_steps(step, truth: np.ndarray, queries: int, warmup: bool = True) -> d
     return {**_stats(ts), "conditional_s": float(np.median(tc)),
             "optimise_s": float(np.median(to)), "t_err_mm": float(np.mean(te)),
             "r_err_deg": float(np.mean(re)), "nit": float(np.mean(nit)),
-            "n_selected": float(np.mean(nsel))}
+            "n_selected": float(np.mean(nsel)),
+            "t_err_mm_each": [float(v) for v in te], "r_err_deg_each": [float(v) for v in re]}
 
 
 def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
@@ -375,6 +376,26 @@ def format_table(res: dict) -> str:
 RATIO_TARGETS = {10_000: 30.0, 100_000: 50.0}
 
 
+def error_comparison(rust: dict, ref_: dict) -> tuple[bool, str]:
+    """Is the Rust step's error equal to or better than the reference's, and the figures.
+
+    The two implementations draw different random numbers, so their errors on the same queries
+    differ by chance. The comparison is paired: per query, Rust's error minus NumPy's, for the
+    translation and the rotation; "equal or better" unless a mean difference is positive by
+    more than two standard errors (Rust significantly worse).
+    """
+    verdict, parts = True, []
+    for key, unit in (("t_err_mm_each", "mm"), ("r_err_deg_each", "deg")):
+        a, b = np.asarray(rust[key]), np.asarray(ref_[key])
+        d = a - b
+        se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else float("inf")
+        worse = float(d.mean()) > 2 * se
+        verdict &= not worse
+        parts.append(f"{a.mean():.3f} vs {b.mean():.3f} {unit}, paired difference "
+                     f"{d.mean():+.3f} +- {se:.3f}")
+    return verdict, "; ".join(parts)
+
+
 def target_lines(res: dict) -> list[str]:
     """The issue's targets against this run: met or not, with the figures."""
     out = ["", "targets (rust = 2 threads, default settings):"]
@@ -386,9 +407,7 @@ def target_lines(res: dict) -> list[str]:
             continue
         rust, ref_ = r["rust_2t"], r["reference"]
         ratio = ref_["median_s"] / rust["median_s"]
-        equal = rust["t_err_mm"] <= ref_["t_err_mm"] and rust["r_err_deg"] <= ref_["r_err_deg"]
-        err = (f"error {rust['t_err_mm']:.3f} vs {ref_['t_err_mm']:.3f} mm, "
-               f"{rust['r_err_deg']:.3f} vs {ref_['r_err_deg']:.3f} deg")
+        equal, err = error_comparison(rust, ref_)
         met = "met" if ratio >= want and equal else "NOT met"
         out.append(f"  N={n:,}: {ratio:.1f}x faster than NumPy/SciPy (target {want:.0f}x at equal "
                    f"or better error; {err}): {met}")
@@ -412,7 +431,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="comma-separated N (joint samples per expert); default 1e3,1e4,1e5,1e6")
     ap.add_argument("--quick", action="store_true",
                     help="N = 1,000 and 10,000, 4 queries, no rollout")
-    ap.add_argument("--queries", type=int, default=None, help="steps timed per size (default 12)")
+    ap.add_argument("--queries", type=int, default=None, help="steps timed per size (default 24)")
     ap.add_argument("--reference-max", type=int, default=1_000_000,
                     help="largest N for the NumPy/SciPy reference")
     ap.add_argument("--max-samples", default=str(_core.DEFAULT_MAX_SAMPLES),
@@ -441,7 +460,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"--sizes: expected comma-separated integers, got {a.sizes!r}")
     if any(n < 100 for n in sizes):
         ap.error("--sizes: every N must be >= 100")
-    queries = a.queries if a.queries is not None else (4 if a.quick else 12)
+    queries = a.queries if a.queries is not None else (4 if a.quick else 24)
     if queries < 1:
         ap.error("--queries: expected >= 1")
     max_samples = None if a.max_samples.lower() == "none" else int(a.max_samples)

@@ -1340,72 +1340,76 @@ impl ProductOfExperts {
         let active: Vec<usize> = (0..prep.conds.len())
             .filter(|&i| prep.conds[i].is_some())
             .collect();
-        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-        let mut lo = [f64::INFINITY; MOTION_DIM];
-        let mut hi = [f64::NEG_INFINITY; MOTION_DIM];
-        let mut seeds: Vec<f64> = Vec::with_capacity(opts.popsize * MOTION_DIM);
         let per = opts.popsize / active.len();
         let extra = opts.popsize % active.len();
-        // The box of every expert's selected samples in the common frame: in parallel over
-        // blocks of samples (the min / max merge in any order gives the same box).
+        // Per expert, in parallel: the box of its selected samples in the common frame (itself
+        // in parallel over blocks; min / max merge in any order) and its seeds (the heaviest
+        // sample, then draws from its own ChaCha stream, so the seeds do not depend on the
+        // thread count).
         const BOX_BLOCK: usize = 256;
-        let tasks: Vec<(usize, usize)> = active
-            .iter()
-            .flat_map(|&i| {
-                let n = prep.conds[i].as_ref().map_or(0, |c| c.len());
-                (0..n).step_by(BOX_BLOCK).map(move |a| (i, a))
-            })
-            .collect();
-        let boxes: Vec<([f64; MOTION_DIM], [f64; MOTION_DIM])> = tasks
+        type Box6 = ([f64; MOTION_DIM], [f64; MOTION_DIM]);
+        let merge = |a: Box6, b: Box6| -> Box6 {
+            (
+                std::array::from_fn(|j| a.0[j].min(b.0[j])),
+                std::array::from_fn(|j| a.1[j].max(b.1[j])),
+            )
+        };
+        let empty_box: Box6 = ([f64::INFINITY; MOTION_DIM], [f64::NEG_INFINITY; MOTION_DIM]);
+        let parts: Vec<Result<(Box6, Vec<f64>), PoeError>> = active
             .par_iter()
-            .map(|&(i, a)| {
-                let mut lo = [f64::INFINITY; MOTION_DIM];
-                let mut hi = [f64::NEG_INFINITY; MOTION_DIM];
-                if let Some(c) = &prep.conds[i] {
-                    let back = FrameOffset::new(&prep.offsets[i].inverse());
-                    let rows = &c.samples()[a * MOTION_DIM..];
-                    for z in rows.chunks_exact(MOTION_DIM).take(BOX_BLOCK) {
-                        let x = back.express_motion(&std::array::from_fn(|j| z[j]));
-                        for j in 0..MOTION_DIM {
-                            lo[j] = lo[j].min(x[j]);
-                            hi[j] = hi[j].max(x[j]);
+            .enumerate()
+            .map(|(k, &i)| {
+                let Some(c) = &prep.conds[i] else {
+                    return Ok((empty_box, Vec::new()));
+                };
+                let back = FrameOffset::new(&prep.offsets[i].inverse());
+                let to_common = |z: &[f64]| back.express_motion(&std::array::from_fn(|j| z[j]));
+                let n = per + usize::from(k < extra);
+                let (bx, seeds) = rayon::join(
+                    || {
+                        c.samples()
+                            .par_chunks(BOX_BLOCK * MOTION_DIM)
+                            .map(|rows| {
+                                rows.chunks_exact(MOTION_DIM)
+                                    .fold(empty_box, |(lo, hi), z| {
+                                        let x = to_common(z);
+                                        merge((lo, hi), (x, x))
+                                    })
+                            })
+                            .reduce(|| empty_box, merge)
+                    },
+                    || -> Result<Vec<f64>, PoeError> {
+                        let mut seeds = Vec::with_capacity(n * MOTION_DIM);
+                        if n == 0 {
+                            return Ok(seeds);
                         }
-                    }
-                }
-                (lo, hi)
+                        let lw = c.log_weights();
+                        let best = (0..c.len()).fold(0, |b, t| if lw[t] > lw[b] { t } else { b });
+                        seeds.extend(to_common(
+                            &c.samples()[best * MOTION_DIM..(best + 1) * MOTION_DIM],
+                        ));
+                        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+                        rng.set_stream(k as u64);
+                        let draws = c
+                            .sample_with(n - 1, &mut rng)
+                            .map_err(|source| PoeError::Kde { expert: i, source })?;
+                        for z in draws.chunks_exact(MOTION_DIM) {
+                            seeds.extend(to_common(z));
+                        }
+                        Ok(seeds)
+                    },
+                );
+                Ok((bx, seeds?))
             })
             .collect();
-        for (l, h) in &boxes {
-            for j in 0..MOTION_DIM {
-                lo[j] = lo[j].min(l[j]);
-                hi[j] = hi[j].max(h[j]);
-            }
+        let mut bx = empty_box;
+        let mut seeds: Vec<f64> = Vec::with_capacity(opts.popsize * MOTION_DIM);
+        for part in parts {
+            let (b, s) = part?;
+            bx = merge(bx, b);
+            seeds.extend(s);
         }
-        for (k, &i) in active.iter().enumerate() {
-            let Some(c) = &prep.conds[i] else { continue };
-            let back = FrameOffset::new(&prep.offsets[i].inverse());
-            let to_common = |z: &[f64]| {
-                let mut m = [0.0; MOTION_DIM];
-                m.copy_from_slice(z);
-                back.express_motion(&m)
-            };
-            let n = per + usize::from(k < extra);
-            if n == 0 {
-                continue;
-            }
-            // The heaviest sample itself, then draws from the conditional.
-            let lw = c.log_weights();
-            let best = (0..c.len()).fold(0, |b, t| if lw[t] > lw[b] { t } else { b });
-            seeds.extend(to_common(
-                &c.samples()[best * MOTION_DIM..(best + 1) * MOTION_DIM],
-            ));
-            let draws = c
-                .sample_with(n - 1, &mut rng)
-                .map_err(|source| PoeError::Kde { expert: i, source })?;
-            for z in draws.chunks_exact(MOTION_DIM) {
-                seeds.extend(to_common(z));
-            }
-        }
+        let (lo, hi) = bx;
         let bounds: Vec<(f64, f64)> = (0..MOTION_DIM)
             .map(|j| {
                 let m = opts.bounds_margin * scale[j];
