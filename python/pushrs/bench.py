@@ -20,10 +20,15 @@ Rows:
 
 - ``rust`` / ``reference``: median and p90 wall time of one step, its split into conditional build
   and DE, and the translation (mm) and rotation (deg) error against ``m(u)``;
-- ``rust 1 thread`` vs ``rust 2 threads`` (a rayon pool per call; the answers are identical);
+- ``rust 1 thread`` vs ``rust 2 threads`` (a cached rayon pool of that size; the answers are
+  identical), each after untimed warm-up steps (a fresh pool runs its first steps slower);
+- ``rust 2 thr., no index``: the same step with the conditionals scanned instead of selected
+  through the k-d index (same answers); the index's build time and size are reported apart;
 - ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``);
 - ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor;
-- memory per stored joint sample (both experts).
+- memory per stored joint sample (both experts);
+- the issue's targets against the run, the error comparison paired per query
+  (:func:`error_comparison`).
 """
 
 from __future__ import annotations
