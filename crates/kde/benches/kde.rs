@@ -32,6 +32,24 @@ fn conditional(c: &mut Criterion) {
                 )
             })
         });
+        // Through the k-d index (built beforehand). These samples are unstructured 24-D
+        // Gaussians, the index's worst case: push data lie near a low-dimensional set.
+        k.index(&dims).expect("index");
+        g.bench_with_input(
+            BenchmarkId::new("d_max_72_cap_1024_indexed", n),
+            &n,
+            |b, _| {
+                b.iter(|| {
+                    k.conditional_indexed(
+                        black_box(&y),
+                        &dims,
+                        72.0,
+                        Fallback::Nearest(32),
+                        Some(1024),
+                    )
+                })
+            },
+        );
     }
     g.finish();
 }

@@ -3,7 +3,7 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use kde::{standard_normal, BandwidthRule, KernelDensity};
 use nalgebra::Isometry3;
-use poe::{CondOptions, DMax, PredictOptions, ProductOfExperts};
+use poe::{CondOptions, DMax, Precision, PredictOptions, ProductOfExperts};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
@@ -55,9 +55,24 @@ fn score(c: &mut Criterion) {
             .map(|i| std::array::from_fn(|j| 0.001 * ((i * 7 + j) % 13) as f64))
             .collect();
         let name = cap.map_or("no_cap".to_string(), |c| format!("cap_{c}"));
-        g.bench_function(BenchmarkId::new(name, 10_000), |b| {
+        g.bench_function(BenchmarkId::new(name.clone(), 10_000), |b| {
             b.iter(|| xs.iter().map(|x| prep.score(black_box(x))).sum::<f64>())
         });
+        // The DE objective: a batch in f32 on pools of 1 and 2 threads.
+        let flat: Vec<f64> = xs.iter().flatten().copied().collect();
+        for threads in [1usize, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let id = BenchmarkId::new(format!("{name}_batch_f32_{threads}_threads"), 10_000);
+            g.bench_function(id, |b| {
+                let mut out = vec![0.0; xs.len()];
+                pool.install(|| {
+                    b.iter(|| prep.score_batch_with(black_box(&flat), &mut out, Precision::F32))
+                })
+            });
+        }
     }
     g.finish();
 }
