@@ -26,8 +26,8 @@ pub const LEAF: usize = 128;
 /// Members of a node looked at to choose its split dimension.
 const SPREAD_SAMPLE: usize = 512;
 
-/// Below this many samples the full scan is about as fast and [`KernelDensity::conditional_indexed`]
-/// uses it.
+/// Below this many samples the full scan is about as fast, and
+/// [`KernelDensity::conditional_indexed`] uses it.
 pub const MIN_INDEXED: usize = 4 * LEAF * 8;
 
 /// The index of one set of conditioning dimensions of one [`KernelDensity`].

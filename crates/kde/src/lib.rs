@@ -534,8 +534,8 @@ impl KernelDensity {
     }
 
     /// As [`KernelDensity::conditional_capped`], through a [`CondIndex`] of `dims` (built on the
-    /// first call; samples added later are scanned until it is rebuilt): the same samples, distances and
-    /// weights, bit for bit, without scanning every sample when a cap is set. Below
+    /// first call; samples added later are scanned until it is rebuilt): the same samples,
+    /// distances and weights, bit for bit, without scanning every sample when a cap is set. Below
     /// [`MIN_INDEXED`] samples it is the scan. [`Conditional::stats_exact`] says whether
     /// `n_within` and `dropped_mass` counted every sample within `d_max`.
     ///

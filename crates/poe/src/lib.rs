@@ -193,8 +193,9 @@ pub struct CondOptions {
     /// Keep at most this many samples per conditional, the closest ones
     /// (see [`kde::KernelDensity::conditional_capped`]); `None` keeps all within `d_max`.
     pub max_samples: Option<usize>,
-    /// Select through each expert's [`kde::CondIndex`] ([`kde::KernelDensity::conditional_indexed`]:
-    /// the same samples and weights without scanning all N) instead of the full scan.
+    /// Select through each expert's [`kde::CondIndex`]
+    /// ([`kde::KernelDensity::conditional_indexed`]: the same samples and weights without
+    /// scanning all N) instead of the full scan.
     pub use_index: bool,
 }
 
