@@ -385,22 +385,50 @@ impl Generation<'_> {
         let row = |r: usize| &self.pop[r * d..(r + 1) * d];
         let (f, best) = (self.f, self.best);
         let j_rand = below(&mut rng, d);
-        for (j, o) in out.iter_mut().enumerate().take(d) {
-            let cross = uniform01(&mut rng) < opts.recombination || j == j_rand;
-            let v = if cross {
-                let r = |k: usize| row(picks[k])[j];
-                match opts.strategy {
-                    Strategy::Rand1Bin => r(0) + f * (r(1) - r(2)),
-                    Strategy::Best1Bin => row(best)[j] + f * (r(0) - r(1)),
-                    Strategy::CurrentToBest1Bin => {
-                        row(i)[j] + f * (row(best)[j] - row(i)[j]) + f * (r(0) - r(1))
-                    }
-                    Strategy::Rand2Bin => r(0) + f * (r(1) - r(2) + r(3) - r(4)),
-                    Strategy::Best2Bin => row(best)[j] + f * (r(0) - r(1) + r(2) - r(3)),
+        let r = |k: usize| row(picks[k]);
+        let cur = row(i);
+        let out = &mut out[..d];
+        // The mutant vector first, one loop per strategy (a `match` per dimension compiled to
+        // a jump table whose target the CPU mispredicted after every coin flip), then crossover
+        // as a branch-free select, then the bounds. The random stream is the same as drawing
+        // dimension by dimension: the mutant draws nothing.
+        match opts.strategy {
+            Strategy::Rand1Bin => {
+                let (a, b, c) = (r(0), r(1), r(2));
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = a[j] + f * (b[j] - c[j]);
                 }
-            } else {
-                row(i)[j]
-            };
+            }
+            Strategy::Best1Bin => {
+                let (x, a, b) = (row(best), r(0), r(1));
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = x[j] + f * (a[j] - b[j]);
+                }
+            }
+            Strategy::CurrentToBest1Bin => {
+                let (x, a, b) = (row(best), r(0), r(1));
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = cur[j] + f * (x[j] - cur[j]) + f * (a[j] - b[j]);
+                }
+            }
+            Strategy::Rand2Bin => {
+                let (a, b, c, e, g) = (r(0), r(1), r(2), r(3), r(4));
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = a[j] + f * (b[j] - c[j] + e[j] - g[j]);
+                }
+            }
+            Strategy::Best2Bin => {
+                let (x, a, b, c, e) = (row(best), r(0), r(1), r(2), r(3));
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = x[j] + f * (a[j] - b[j] + c[j] - e[j]);
+                }
+            }
+        }
+        for (j, o) in out.iter_mut().enumerate() {
+            let cross = (uniform01(&mut rng) < opts.recombination) | (j == j_rand);
+            // All ones when `cross`: the mutant's bits, else the parent's.
+            let mask = u64::from(cross).wrapping_neg();
+            let v = f64::from_bits((o.to_bits() & mask) | (cur[j].to_bits() & !mask));
             let (lo, hi) = self.bounds[j];
             // Out-of-bounds parameters are redrawn uniformly (as scipy does), which keeps the
             // population from piling up on the box faces.

@@ -616,10 +616,12 @@ impl ExpertScorer {
         let mut start = 0;
         while start < n {
             let end = (start + SCORE_BLOCK).min(n);
-            let wb = self.log_w[start] - w0;
+            // `ln s` is at least the largest term so far (relative to W0): stop once the block's
+            // largest weight is KERNEL_CUTOFF below it, i.e. `s > exp(wb + cutoff)` (one `exp`
+            // per block for the group instead of a `ln` per candidate).
+            let thr = (self.log_w[start] - w0 + KERNEL_CUTOFF).exp();
             for g in 0..G {
-                // `ln s` is at least the largest term so far (relative to W0).
-                if !done[g] && s[g] > 0.0 && wb < s[g].ln() - KERNEL_CUTOFF {
+                if !done[g] && s[g] > thr {
                     done[g] = true; // weights only decrease from here
                 }
             }
