@@ -17,7 +17,7 @@
 //! to the scan's, bit for bit (tested); only the statistics of the samples the query never
 //! looked at ([`super::Conditional::stats_exact`]) are lost.
 
-use super::{by_distance, scan_block_dispatch, KernelDensity, Selection, BLOCK};
+use super::{dropped_fraction, keep_closest, scan_block_dispatch, KernelDensity, Selection, BLOCK};
 
 /// Samples per leaf. Small leaves have tight boxes (more leaves pruned) but more bounds to
 /// compute and sort; 128 measured best on the benchmark's data at N = 1e4 - 1e6.
@@ -117,14 +117,13 @@ impl CondIndex {
 
     /// The samples within `d_max` of `y` (the `cap` closest of them with a cap), as the full
     /// scan would choose them; `None` when none is within `d_max` (the caller falls back).
-    /// Also returns the number of samples whose distance it computed.
     pub(crate) fn select(
         &self,
         kde: &KernelDensity,
         y: &[f64],
         d_max: f64,
         cap: Option<usize>,
-    ) -> (Option<Selection>, usize) {
+    ) -> Option<Selection> {
         let scaled: Vec<(&[f64], f64, f64)> = self
             .cols
             .iter()
@@ -152,7 +151,6 @@ impl CondIndex {
         // -d/2 of every visited sample within d_max (for the dropped mass).
         let mut neg: Vec<f64> = Vec::new();
         let mut buf: Vec<(usize, f64)> = Vec::with_capacity(BLOCK);
-        let mut scanned = 0usize;
         let mut pruned = false;
         // A visited block's samples, `(sample index, d)`.
         let mut take = |buf: &[(usize, f64)], tau: &mut f64| {
@@ -164,8 +162,8 @@ impl CondIndex {
                 }
             }
             if cap != usize::MAX && kept.len() >= 2 * cap {
-                kept.select_nth_unstable_by(cap - 1, by_distance);
-                kept.truncate(cap);
+                keep_closest(&mut kept, cap);
+                // The cap-th distance: `keep_closest` leaves it last.
                 *tau = kept[cap - 1].1;
             }
         };
@@ -181,7 +179,6 @@ impl CondIndex {
                 let len = BLOCK.min(kde.n - a);
                 buf.clear();
                 scan_block_dispatch(&tail, a, len, d_max, &mut buf);
-                scanned += len;
                 take(&buf, &mut tau);
             }
         }
@@ -206,24 +203,19 @@ impl CondIndex {
             let (a, b) = (self.starts[l], self.starts[l + 1]);
             buf.clear();
             scan_block_dispatch(&scaled, a, b - a, d_max, &mut buf);
-            scanned += b - a;
             buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
             take(&buf, &mut tau);
         }
         if kept.is_empty() {
-            return (None, scanned);
+            return None;
         }
-        let mut dropped_mass = 0.0;
-        if kept.len() > cap {
-            kept.select_nth_unstable_by(cap - 1, by_distance);
-            kept.truncate(cap);
-        }
+        keep_closest(&mut kept, cap);
         kept.sort_unstable_by_key(|p| p.0);
-        if within > kept.len() {
-            let lse_full = super::logsumexp(&neg);
-            let t: Vec<f64> = kept.iter().map(|p| -0.5 * p.1).collect();
-            dropped_mass = (-(super::logsumexp(&t) - lse_full).exp_m1()).max(0.0);
-        }
+        let dropped_mass = if within > kept.len() {
+            dropped_fraction(&kept, super::logsumexp(&neg))
+        } else {
+            0.0
+        };
         let sel = Selection {
             sel: kept,
             n_within: within,
@@ -232,7 +224,7 @@ impl CondIndex {
             dropped_mass,
             stats_exact: !pruned,
         };
-        (Some(sel), scanned)
+        Some(sel)
     }
 }
 

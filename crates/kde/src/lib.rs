@@ -323,14 +323,7 @@ impl KernelDensity {
     /// # Errors
     /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`]; the density is unchanged on error.
     pub fn add(&mut self, rows: &[f64]) -> Result<(), KdeError> {
-        if !rows.len().is_multiple_of(self.dim) {
-            return Err(KdeError::LenMismatch {
-                what: "samples",
-                expected: self.dim * (rows.len() / self.dim + 1),
-                got: rows.len(),
-            });
-        }
-        check_finite("samples", rows)?;
+        self.check_rows("samples", rows)?;
         for row in rows.chunks_exact(self.dim) {
             for (col, &v) in self.cols.iter_mut().zip(row) {
                 col.push(v);
@@ -339,6 +332,18 @@ impl KernelDensity {
         self.n += rows.len() / self.dim;
         self.update_bandwidth();
         Ok(())
+    }
+
+    /// `v` is row-major with `dim` columns and finite.
+    fn check_rows(&self, what: &'static str, v: &[f64]) -> Result<(), KdeError> {
+        if !v.len().is_multiple_of(self.dim) {
+            return Err(KdeError::LenMismatch {
+                what,
+                expected: self.dim * (v.len() / self.dim + 1),
+                got: v.len(),
+            });
+        }
+        check_finite(what, v)
     }
 
     fn update_bandwidth(&mut self) {
@@ -395,14 +400,7 @@ impl KernelDensity {
     /// # Errors
     /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`].
     pub fn log_density(&self, x: &[f64]) -> Result<Vec<f64>, KdeError> {
-        if !x.len().is_multiple_of(self.dim) {
-            return Err(KdeError::LenMismatch {
-                what: "x",
-                expected: self.dim * (x.len() / self.dim + 1),
-                got: x.len(),
-            });
-        }
-        check_finite("x", x)?;
+        self.check_rows("x", x)?;
         let dims: Vec<usize> = (0..self.dim).collect();
         let norm = -(self.n as f64).ln()
             - self.h.iter().map(|h| h.ln()).sum::<f64>()
@@ -555,7 +553,7 @@ impl KernelDensity {
         check_cond_args(d_max, fallback, max_samples)?;
         self.check_dims(y, dims)?;
         let ix = self.indexes.get(self, dims);
-        let sel = match ix.select(self, y, d_max, max_samples).0 {
+        let sel = match ix.select(self, y, d_max, max_samples) {
             Some(sel) => sel,
             None => self.select_fallback(y, dims, fallback)?,
         };
@@ -599,11 +597,9 @@ impl KernelDensity {
             if out.sel.len() > cap {
                 let full: Vec<f64> = out.sel.iter().map(|p| -0.5 * p.1).collect();
                 let lse_full = logsumexp(&full);
-                out.sel.select_nth_unstable_by(cap - 1, by_distance);
-                out.sel.truncate(cap);
+                keep_closest(&mut out.sel, cap);
                 out.sel.sort_unstable_by_key(|p| p.0);
-                let kept: Vec<f64> = out.sel.iter().map(|p| -0.5 * p.1).collect();
-                out.dropped_mass = (-(logsumexp(&kept) - lse_full).exp_m1()).max(0.0);
+                out.dropped_mass = dropped_fraction(&out.sel, lse_full);
             }
         }
         Ok(out)
@@ -927,6 +923,21 @@ struct Selection {
     fallback_used: bool,
     dropped_mass: f64,
     stats_exact: bool,
+}
+
+/// Keeps the `cap` samples of `sel` with the smallest distances (ties by index), in no order.
+fn keep_closest(sel: &mut Vec<(usize, f64)>, cap: usize) {
+    if sel.len() > cap {
+        sel.select_nth_unstable_by(cap - 1, by_distance);
+        sel.truncate(cap);
+    }
+}
+
+/// The fraction of the weight `exp(lse_full)` of every sample within `d_max` that the kept
+/// samples `kept` (`(index, d)`, weights `exp(-d / 2)`) leave out.
+fn dropped_fraction(kept: &[(usize, f64)], lse_full: f64) -> f64 {
+    let t: Vec<f64> = kept.iter().map(|p| -0.5 * p.1).collect();
+    (-(logsumexp(&t) - lse_full).exp_m1()).max(0.0)
 }
 
 /// The checks of a conditional's settings.

@@ -20,7 +20,7 @@
 
 use de_opt::{DeError, DeOptions, Mutation, Strategy};
 pub use kde::exp_nonpositive;
-use kde::lanes_exp_sum;
+use kde::{lanes_exp_sum, LANES};
 use kde::{Conditional, Fallback, KdeError, KernelDensity};
 use nalgebra::Isometry3;
 use rand::SeedableRng;
@@ -323,23 +323,18 @@ const SCORE_BLOCK: usize = 512;
 /// its own maximum, sum and cutoff), so a batch gives the same bits as [`Prepared::score`].
 pub const SCORE_GROUP: usize = 4;
 
-/// Independent accumulators of the blocked reductions. A float sum in one accumulator is a
-/// serial dependency chain that the compiler must not reorder (and so cannot vectorise); fixed
-/// lanes are summed in a fixed order, so the result stays identical on every run.
-const LANES: usize = 8;
-
-/// Largest value of `t` (`-inf` for an empty slice).
+/// Largest value of `t` (`lowest` for an empty slice), in `L` fixed lanes (a power of two)
+/// with a tree reduction: no loop-carried branch, and the loop vectorises for f64 and f32.
 #[inline(always)]
-fn lanes_max(t: &[f64]) -> f64 {
-    let mut mx = [f64::NEG_INFINITY; LANES];
-    let mut chunks = t.chunks_exact(LANES);
+fn lanes_max<T: Copy + PartialOrd, const L: usize>(t: &[T], lowest: T) -> T {
+    let mut mx = [lowest; L];
+    let mut chunks = t.chunks_exact(L);
     for c in &mut chunks {
-        for k in 0..LANES {
+        for k in 0..L {
             mx[k] = if c[k] > mx[k] { c[k] } else { mx[k] };
         }
     }
-    // Tree reduction of the lanes (no loop-carried branch), then the remainder.
-    let mut w = LANES / 2;
+    let mut w = L / 2;
     while w > 0 {
         for k in 0..w {
             mx[k] = if mx[k + w] > mx[k] { mx[k + w] } else { mx[k] };
@@ -385,30 +380,6 @@ pub fn exp_nonpositive_f32(x: f32) -> f32 {
 
 /// Lanes of the f32 reductions.
 const LANES32: usize = 16;
-
-#[inline(always)]
-fn lanes_max_f32(t: &[f32]) -> f32 {
-    let mut mx = [f32::NEG_INFINITY; LANES32];
-    let mut chunks = t.chunks_exact(LANES32);
-    for c in &mut chunks {
-        for k in 0..LANES32 {
-            mx[k] = if c[k] > mx[k] { c[k] } else { mx[k] };
-        }
-    }
-    // Tree reduction of the lanes (no loop-carried branch), then the remainder.
-    let mut w = LANES32 / 2;
-    while w > 0 {
-        for k in 0..w {
-            mx[k] = if mx[k + w] > mx[k] { mx[k + w] } else { mx[k] };
-        }
-        w /= 2;
-    }
-    let mut out = mx[0];
-    for &v in chunks.remainder() {
-        out = if v > out { v } else { out };
-    }
-    out
-}
 
 /// `sum_k exp(t_k - m)` for `t_k <= m`, in f32 lanes (a block is at most [`SCORE_BLOCK`] terms).
 #[inline(always)]
@@ -731,7 +702,7 @@ impl ExpertScorer {
                     continue;
                 }
                 let t = &buf[g][..len];
-                let bm = lanes_max_f32(t);
+                let bm = lanes_max::<f32, LANES32>(t, f32::NEG_INFINITY);
                 if bm > m[g] {
                     if m[g] > f32::NEG_INFINITY {
                         s[g] *= exp_nonpositive(f64::from(m[g]) - f64::from(bm));
@@ -804,7 +775,7 @@ impl ExpertScorer {
                     continue;
                 }
                 let t = &buf[g][..len];
-                let bm = lanes_max(t);
+                let bm = lanes_max::<f64, LANES>(t, f64::NEG_INFINITY);
                 if bm > m[g] {
                     if m[g] > f64::NEG_INFINITY {
                         s[g] *= exp_nonpositive(m[g] - bm);
@@ -915,14 +886,11 @@ mod simd {
 /// The experts' conditionals for one prediction step, ready to score hypotheses.
 #[derive(Debug, Clone)]
 pub struct Prepared {
-    conds: Vec<Option<Conditional>>,
+    /// Every expert's conditional (without samples for an expert that abstains).
+    conds: Vec<Conditional>,
     offsets: Vec<Isometry3<f64>>,
+    /// The scorers of the experts whose conditional has samples, in expert order.
     scorers: Vec<ExpertScorer>,
-    empty: Vec<bool>,
-    n_selected: Vec<usize>,
-    n_within: Vec<usize>,
-    dropped_mass: Vec<f64>,
-    stats_exact: Vec<bool>,
 }
 
 impl Prepared {
@@ -985,13 +953,13 @@ impl Prepared {
     }
 
     /// Which experts had no sample within `d_max`.
-    pub fn empty(&self) -> &[bool] {
-        &self.empty
+    pub fn empty(&self) -> Vec<bool> {
+        self.conds.iter().map(Conditional::is_empty_match).collect()
     }
 
     /// How many samples each expert's conditional holds (0 for a skipped expert).
-    pub fn n_selected(&self) -> &[usize] {
-        &self.n_selected
+    pub fn n_selected(&self) -> Vec<usize> {
+        self.conds.iter().map(Conditional::len).collect()
     }
 }
 
@@ -1225,32 +1193,17 @@ impl ProductOfExperts {
             })
             .collect();
         let mut conds = Vec::with_capacity(e);
-        let mut empty = Vec::with_capacity(e);
-        let mut n_selected = Vec::with_capacity(e);
-        let mut n_within = Vec::with_capacity(e);
-        let mut dropped_mass = Vec::with_capacity(e);
-        let mut stats_exact = Vec::with_capacity(e);
         let mut scorers = Vec::new();
         for (i, b) in built.into_iter().enumerate() {
             let (c, scorer) = b?;
-            empty.push(c.is_empty_match());
-            n_within.push(c.n_within());
-            dropped_mass.push(c.dropped_mass());
-            stats_exact.push(c.stats_exact());
             match scorer {
-                None => {
-                    if fallback == EmptyPolicy::Error {
-                        return Err(PoeError::EmptyConditional { expert: i });
-                    }
-                    n_selected.push(0);
-                    conds.push(None);
+                None if fallback == EmptyPolicy::Error => {
+                    return Err(PoeError::EmptyConditional { expert: i });
                 }
-                Some(sc) => {
-                    n_selected.push(c.len());
-                    scorers.push(sc);
-                    conds.push(Some(c));
-                }
+                None => {}
+                Some(sc) => scorers.push(sc),
             }
+            conds.push(c);
         }
         if scorers.is_empty() {
             return Err(PoeError::AllExpertsEmpty);
@@ -1259,11 +1212,6 @@ impl ProductOfExperts {
             conds,
             offsets: offsets.to_vec(),
             scorers,
-            empty,
-            n_selected,
-            n_within,
-            dropped_mass,
-            stats_exact,
         })
     }
 
@@ -1329,7 +1277,7 @@ impl ProductOfExperts {
         // Per-group scale: the largest bandwidth over contributing experts, translation and
         // rotation separately (frames rotate the axes within a group, never across).
         let mut scale = [0.0f64; MOTION_DIM];
-        for c in prep.conds.iter().flatten() {
+        for c in prep.conds.iter().filter(|c| !c.is_empty()) {
             let h = c.bandwidth();
             let ht = h[..3].iter().copied().fold(0.0, f64::max);
             let hr = h[3..].iter().copied().fold(0.0, f64::max);
@@ -1341,7 +1289,7 @@ impl ProductOfExperts {
 
         // Seeds and bounds from the selected samples, mapped to the common frame.
         let active: Vec<usize> = (0..prep.conds.len())
-            .filter(|&i| prep.conds[i].is_some())
+            .filter(|&i| !prep.conds[i].is_empty())
             .collect();
         let per = opts.popsize / active.len();
         let extra = opts.popsize % active.len();
@@ -1362,9 +1310,7 @@ impl ProductOfExperts {
             .par_iter()
             .enumerate()
             .map(|(k, &i)| {
-                let Some(c) = &prep.conds[i] else {
-                    return Ok((empty_box, Vec::new()));
-                };
+                let c = &prep.conds[i];
                 let back = FrameOffset::new(&prep.offsets[i].inverse());
                 let to_common = |z: &[f64]| back.express_motion(&std::array::from_fn(|j| z[j]));
                 let n = per + usize::from(k < extra);
@@ -1483,11 +1429,11 @@ impl ProductOfExperts {
             converged: res.converged,
             modes,
             mode_scores,
-            empty: prep.empty.clone(),
-            n_selected: prep.n_selected.clone(),
-            n_within: prep.n_within.clone(),
-            dropped_mass: prep.dropped_mass.clone(),
-            stats_exact: prep.stats_exact.clone(),
+            empty: prep.empty(),
+            n_selected: prep.n_selected(),
+            n_within: prep.conds.iter().map(Conditional::n_within).collect(),
+            dropped_mass: prep.conds.iter().map(Conditional::dropped_mass).collect(),
+            stats_exact: prep.conds.iter().map(Conditional::stats_exact).collect(),
             bounds,
         };
         let timings = Timings {
