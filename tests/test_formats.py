@@ -1,0 +1,35 @@
+"""Files saved by earlier pushrs versions keep loading, with identical content.
+
+tests/fixtures/*-v1.npz were written by pushrs before the loader of issue 15 (format version 1),
+by tests/fixtures/make_fixtures.py; expected.json holds what that version's loader read from them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import pytest
+
+import pushrs
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FIXTURES = os.path.join(HERE, "fixtures")
+sys.path.insert(0, FIXTURES)
+from make_fixtures import dataset_digest, model_digest
+
+with open(os.path.join(FIXTURES, "expected.json")) as _f:
+    EXPECTED = json.load(_f)
+
+
+@pytest.mark.parametrize("name", ["dataset-v1.npz"])
+def test_old_dataset_loads_identically(name):
+    data = pushrs.Dataset.load(os.path.join(FIXTURES, name))
+    assert dataset_digest(data) == EXPECTED[name]
+
+
+@pytest.mark.parametrize("name", ["model-v1.npz"])
+def test_old_model_loads_identically(name):
+    model = pushrs.PushPredictor.load(os.path.join(FIXTURES, name))
+    assert model_digest(model) == EXPECTED[name]
