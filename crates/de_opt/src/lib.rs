@@ -25,6 +25,10 @@ pub enum DeError {
     EmptyBounds,
     #[error("bounds: expected finite low <= high, got [{low}, {high}] for dimension {index}")]
     BadBounds { index: usize, low: f64, high: f64 },
+    #[error(
+        "bounds: the width high - low of dimension {index} overflows to infinity ([{low}, {high}])"
+    )]
+    BoundsTooWide { index: usize, low: f64, high: f64 },
     #[error("popsize: strategy {strategy} needs at least {min} individuals, got {got}")]
     PopulationTooSmall {
         strategy: &'static str,
@@ -195,6 +199,11 @@ fn validate(bounds: &[(f64, f64)], opts: &DeOptions) -> Result<(), DeError> {
     for (index, &(low, high)) in bounds.iter().enumerate() {
         if !(low.is_finite() && high.is_finite() && low <= high) {
             return Err(DeError::BadBounds { index, low, high });
+        }
+        // Mutation and initialisation scale by the width: an infinite one makes every
+        // candidate infinite (or NaN) although both bounds are finite.
+        if !(high - low).is_finite() {
+            return Err(DeError::BoundsTooWide { index, low, high });
         }
     }
     let min = opts.strategy.min_popsize();
@@ -555,6 +564,10 @@ mod tests {
             Err(DeError::BadBounds { index: 0, .. })
         ));
         assert_eq!(minimize(sphere, &[], &o), Err(DeError::EmptyBounds));
+        assert!(matches!(
+            minimize(sphere, &[(0.0, 1.0), (-1e308, 1e308)], &o),
+            Err(DeError::BoundsTooWide { index: 1, .. })
+        ));
         let o = DeOptions {
             init: Some(vec![0.0; 3]),
             ..DeOptions::default()

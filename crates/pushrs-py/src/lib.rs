@@ -28,6 +28,44 @@ fn value_err(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
 }
 
+// Ceilings on the size arguments that reach an allocation or a loop. Each is far above any use
+// (the paper's predictor: popsize 90, 100 generations, 1 mode, 32 nearest) and far below what
+// overflows a size computation or exhausts memory, so an absurd value is a ValueError naming it
+// rather than an aborted process (a failed allocation) or a panic (`capacity overflow`).
+
+/// Largest differential-evolution population: 10^6 individuals of D values (48 MB at D = 6).
+const MAX_POPSIZE: usize = 1_000_000;
+/// Largest number of differential-evolution generations.
+const MAX_GENERATIONS: usize = 10_000_000;
+/// Largest number of modes asked of a prediction (each is a (6,) row; at most popsize exist).
+const MAX_MODES: usize = MAX_POPSIZE;
+/// Largest `k_nearest` of the "nearest" fallback (the selection holds k indices and distances).
+const MAX_K_NEAREST: usize = 1 << 24;
+/// Largest worker-thread count of a prediction's thread pool.
+const MAX_THREADS: usize = 1024;
+/// Largest array one call returns, in bytes (draws of `Conditional.sample`).
+const MAX_OUTPUT_BYTES: usize = 1 << 32;
+
+/// `value` if `1 <= value <= max`, else a ValueError naming `name`.
+fn check_count(name: &str, value: usize, max: usize) -> PyResult<usize> {
+    if value == 0 || value > max {
+        return Err(value_err(format!(
+            "{name}: expected an int in [1, {max}], got {value}"
+        )));
+    }
+    Ok(value)
+}
+
+/// `value` if `value <= max`, else a ValueError naming `name`.
+fn check_at_most(name: &str, value: usize, max: usize) -> PyResult<usize> {
+    if value > max {
+        return Err(value_err(format!(
+            "{name}: expected an int in [0, {max}], got {value}"
+        )));
+    }
+    Ok(value)
+}
+
 /// A checked row-major matrix read from an array argument.
 struct Rows {
     data: Vec<f64>,
@@ -240,7 +278,8 @@ fn se3_exp(py: Python<'_>, v: AnyArray) -> PyResult<Py<PyAny>> {
     map_motions(py, v, "v", 6, 7, |m| {
         let mut a = [0.0; 6];
         a.copy_from_slice(m);
-        Ok(se3::iso_to_pose(&se3::exp(&a)).to_vec())
+        let t = se3::try_exp(&a).map_err(|e| value_err(format!("v: {e}")))?;
+        Ok(se3::iso_to_pose(&t).to_vec())
     })
 }
 
@@ -466,12 +505,7 @@ impl PyKde {
         }
         let fb = match fallback {
             "empty" => Fallback::Empty,
-            "nearest" => {
-                if k_nearest == 0 {
-                    return Err(value_err("k_nearest: expected at least 1, got 0"));
-                }
-                Fallback::Nearest(k_nearest)
-            }
+            "nearest" => Fallback::Nearest(check_count("k_nearest", k_nearest, MAX_K_NEAREST)?),
             other => {
                 return Err(value_err(format!(
                     "fallback: expected \"empty\" or \"nearest\", got {other:?}"
@@ -494,6 +528,11 @@ impl PyKde {
     /// Builds the k-d index of the conditioning columns `dims` now (otherwise the first
     /// indexed conditional or prediction builds it); returns its size in bytes.
     fn build_index(&self, py: Python<'_>, dims: Vec<i64>) -> PyResult<usize> {
+        if dims.is_empty() {
+            return Err(value_err(
+                "dims: expected at least one conditioning column, got none",
+            ));
+        }
         let dims = read_dims(&dims, "dims")?;
         let inner = &self.inner;
         let ix = py.detach(|| inner.index(&dims)).map_err(kde_err)?;
@@ -616,6 +655,13 @@ impl PyConditional {
         n: usize,
         seed: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Py<PyAny>> {
+        let max = MAX_OUTPUT_BYTES / (8 * self.inner.dim().max(1));
+        if n > max {
+            return Err(value_err(format!(
+                "n: expected at most {max} draws of {} values ({MAX_OUTPUT_BYTES} bytes), got {n}",
+                self.inner.dim()
+            )));
+        }
         let seed = match &seed {
             Some(s) => read_seed(s)?,
             None => 0,
@@ -709,7 +755,9 @@ fn differential_evolution(
     let b = read_bounds(&bounds)?;
     let d = b.len();
     let strategy = read_strategy(strategy)?;
-    let popsize = popsize.unwrap_or_else(|| (15 * d).max(strategy.min_popsize()));
+    let popsize = popsize.unwrap_or_else(|| d.saturating_mul(15).max(strategy.min_popsize()));
+    check_count("popsize", popsize, MAX_POPSIZE)?;
+    check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
     if popsize < strategy.min_popsize() {
         return Err(value_err(format!(
             "popsize: strategy {} needs at least {} individuals, got {popsize}",
@@ -865,8 +913,10 @@ fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -
     let Some(n) = threads else {
         return Ok(f());
     };
-    if n == 0 {
-        return Err(value_err("threads: expected None or an int >= 1, got 0"));
+    if n == 0 || n > MAX_THREADS {
+        return Err(value_err(format!(
+            "threads: expected None or an int in [1, {MAX_THREADS}], got {n}"
+        )));
     }
     let pool = {
         let mut pools = POOLS
@@ -891,8 +941,11 @@ fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -
 
 fn read_policy(fallback: &str, k_nearest: usize) -> PyResult<EmptyPolicy> {
     match fallback {
-        "nearest" if k_nearest == 0 => Err(value_err("k_nearest: expected at least 1, got 0")),
-        "nearest" => Ok(EmptyPolicy::Nearest(k_nearest)),
+        "nearest" => Ok(EmptyPolicy::Nearest(check_count(
+            "k_nearest",
+            k_nearest,
+            MAX_K_NEAREST,
+        )?)),
         "skip" => Ok(EmptyPolicy::Skip),
         "error" => Ok(EmptyPolicy::Error),
         other => Err(value_err(format!(
@@ -1025,9 +1078,9 @@ impl PyPoe {
                 strategy.min_popsize()
             )));
         }
-        if n_modes == 0 {
-            return Err(value_err("n_modes: expected at least 1, got 0"));
-        }
+        check_count("popsize", popsize, MAX_POPSIZE)?;
+        check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
+        check_count("n_modes", n_modes, MAX_MODES)?;
         let opts = PredictOptions {
             seed: match &seed {
                 Some(s) => read_seed(s)?,
@@ -1137,6 +1190,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_TOL", poe::DEFAULT_TOL)?;
     m.add("DEFAULT_MAX_SAMPLES", poe::DEFAULT_MAX_SAMPLES)?;
     m.add("QUAT_NORM_TOL", se3::QUAT_NORM_TOL)?;
+    m.add("MAX_ROTATION_NORM", se3::MAX_ROTATION_NORM)?;
+    m.add("MAX_POPSIZE", MAX_POPSIZE)?;
+    m.add("MAX_GENERATIONS", MAX_GENERATIONS)?;
+    m.add("MAX_MODES", MAX_MODES)?;
+    m.add("MAX_K_NEAREST", MAX_K_NEAREST)?;
+    m.add("MAX_THREADS", MAX_THREADS)?;
+    m.add("MAX_OUTPUT_BYTES", MAX_OUTPUT_BYTES)?;
     m.add_class::<PyKde>()?;
     m.add_class::<PyConditional>()?;
     m.add_class::<PyDeResult>()?;
@@ -1156,3 +1216,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod panic_tests;

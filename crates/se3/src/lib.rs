@@ -28,6 +28,12 @@ pub const QUAT_NORM_TOL: f64 = 1e-3;
 /// two-term series is ~a^4/1920, far below f64 resolution at 1e-4.
 const SMALL_ANGLE: f64 = 1e-4;
 
+/// Largest rotation-vector norm (radians) that [`try_exp`] accepts. Rotation vectors of real
+/// motions are at most pi (or a few turns in a search box); beyond 1e6 rad the angle modulo 2 pi
+/// is known to worse than 1e-10 rad in f64, and near 1e154 the norm itself overflows to infinity
+/// and the quaternion becomes NaN, so such a motion is refused rather than turned into garbage.
+pub const MAX_ROTATION_NORM: f64 = 1e6;
+
 /// Errors for invalid poses or motions.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Se3Error {
@@ -37,6 +43,9 @@ pub enum Se3Error {
     /// A quaternion's norm was not within [`QUAT_NORM_TOL`] of 1.
     #[error("expected a unit quaternion [qw, qx, qy, qz] (|norm - 1| <= {tol}), got norm {norm}")]
     NotUnit { norm: f64, tol: f64 },
+    /// A rotation vector's norm exceeded [`MAX_ROTATION_NORM`].
+    #[error("expected a rotation vector of norm <= {max} rad, got {norm}")]
+    RotationTooLarge { norm: f64, max: f64 },
 }
 
 fn check_finite(v: &[f64]) -> Result<(), Se3Error> {
@@ -146,6 +155,30 @@ pub fn exp(m: &Motion) -> Isometry3<f64> {
     )
 }
 
+/// [`exp`] of a checked motion: finite, with a rotation vector of norm at most
+/// [`MAX_ROTATION_NORM`], so the result is always finite.
+///
+/// # Errors
+/// [`Se3Error::NonFinite`] for NaN/inf, [`Se3Error::RotationTooLarge`] beyond the bound.
+pub fn try_exp(m: &Motion) -> Result<Isometry3<f64>, Se3Error> {
+    check_finite(m)?;
+    // The largest component bounds the norm from below, and below the bound the norm cannot
+    // overflow: no overflowing squares are ever formed.
+    let largest = m[3..].iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    let norm = if largest > MAX_ROTATION_NORM {
+        largest
+    } else {
+        Vector3::new(m[3], m[4], m[5]).norm()
+    };
+    if norm > MAX_ROTATION_NORM {
+        return Err(Se3Error::RotationTooLarge {
+            norm,
+            max: MAX_ROTATION_NORM,
+        });
+    }
+    Ok(exp(m))
+}
+
 /// Isometry to the motion `[t, r]` with `|r| <= pi`.
 pub fn log(t: &Isometry3<f64>) -> Motion {
     let v = t.translation.vector;
@@ -231,6 +264,27 @@ impl FrameOffset {
 /// `log(l^-1 exp(x) l)`: a motion given in the common frame re-expressed in frame `l`.
 pub fn express_motion(x: &Motion, l: &Isometry3<f64>) -> Motion {
     FrameOffset::new(l).express_motion(x)
+}
+
+#[cfg(test)]
+mod try_exp_tests {
+    use super::*;
+
+    #[test]
+    fn huge_rotation_vectors_are_refused_not_nan() {
+        for r in [1e154, 1e7, f64::MAX] {
+            let err = try_exp(&[0.0, 0.0, 0.0, r, r, 0.0]).expect_err("refused");
+            assert!(matches!(err, Se3Error::RotationTooLarge { .. }), "{err}");
+        }
+        assert!(matches!(
+            try_exp(&[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            Err(Se3Error::NonFinite { index: 0, .. })
+        ));
+        let ok = try_exp(&[1e300, 0.0, 0.0, 1e5, -1e5, 3.0]).expect("finite");
+        let p = iso_to_pose(&ok);
+        assert!(p.iter().all(|v| v.is_finite()));
+        assert_eq!(p, iso_to_pose(&exp(&[1e300, 0.0, 0.0, 1e5, -1e5, 3.0])));
+    }
 }
 
 #[cfg(test)]

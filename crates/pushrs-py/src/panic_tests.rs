@@ -1,0 +1,302 @@
+//! No panic crosses the FFI: every `#[pyfunction]` and `#[pymethods]` entry point of `_core` runs
+//! on degenerate input (empty, zero, the largest values) in an embedded interpreter, under
+//! `catch_unwind`; each call must return or raise an ordinary exception, never
+//! `PanicException` (which escapes `except Exception`) nor a `MemoryError`.
+//!
+//! `CASES` names each entry point (`function`, `Class.method`, `Class.property`) with the Python
+//! statements that exercise it. A new entry point needs a row here: the test lists the module's
+//! functions and the classes' methods and properties, and fails naming any without one.
+
+use pyo3::ffi::c_str;
+use pyo3::panic::PanicException;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::ffi::CString;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+/// Fixtures and helpers every case can use: `m` (the module), `np`, degenerate `ARRAYS`,
+/// `COUNTS` (0, 1, 2^31, 2^63 - 1, 2^64 - 1), `FLOATS`, and fitted objects `kde`, `cond`,
+/// `empty_cond`, `poe`, `pred`, `de`. `call(f, ...)` swallows ordinary exceptions only.
+const PRELUDE: &std::ffi::CStr = c_str!(
+    r#"
+import warnings
+warnings.simplefilter("ignore")
+import numpy as np
+BIG = float(np.finfo(np.float64).max)
+COUNTS = [0, 1, 2**31, 2**63 - 1, 2**64 - 1]
+FLOATS = [0.0, -0.0, 1e-300, BIG, -BIG, float("inf"), float("nan")]
+ARRAYS = [np.zeros(0), np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((0, 6)), np.zeros((0, 7)),
+          np.zeros((3, 0)), np.zeros(2), np.zeros(6), np.zeros(7), np.zeros((2, 6)),
+          np.zeros((2, 7)), np.zeros((2, 8)), np.full((2, 6), BIG), np.full((2, 7), -BIG),
+          np.full(7, BIG), np.full(6, 1e154), np.full((2, 8), BIG), np.full((2, 2), BIG),
+          np.array([[np.nan] * 7]), np.zeros((1, 1)), np.zeros((2, 2, 2)), []]
+POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+def call(f, *args, **kwargs):
+    try:
+        f(*args, **kwargs)
+    except MemoryError:
+        raise
+    except Exception:
+        pass
+
+rng = np.random.default_rng(0)
+kde = m.KernelDensity(rng.normal(size=(40, 8)))
+cond = kde.conditional(np.zeros(2), [0, 1], fallback="nearest")
+empty_cond = kde.conditional(np.full(2, 50.0), [0, 1])
+poe = m.ProductOfExperts([kde], [[0, 1]])
+Y = [np.zeros(2)]
+pred = poe.predict(Y, POSE, popsize=8, max_generations=2)
+de = m.differential_evolution(lambda x: float(x @ x), [[-1.0, 1.0]], popsize=8,
+                              max_generations=2)
+"#
+);
+
+/// (entry point, Python statements exercising it on degenerate input).
+const CASES: &[(&str, &str)] = &[
+    ("se3_exp", "for a in ARRAYS: call(m.se3_exp, a)"),
+    ("se3_log", "for a in ARRAYS: call(m.se3_log, a)"),
+    ("se3_compose", "for a in ARRAYS:\n for b in ARRAYS: call(m.se3_compose, a, b)"),
+    ("se3_inverse", "for a in ARRAYS: call(m.se3_inverse, a)"),
+    ("se3_relative", "for a in ARRAYS:\n for b in ARRAYS: call(m.se3_relative, a, b)"),
+    ("se3_express", "for a in ARRAYS:\n for b in ARRAYS: call(m.se3_express, a, b)"),
+    (
+        "se3_transform_points",
+        "for a in ARRAYS:\n for b in ARRAYS: call(m.se3_transform_points, a, b)",
+    ),
+    (
+        "differential_evolution",
+        r#"
+f = lambda x: float(np.sum(x))
+for b in ARRAYS + [[[-BIG, BIG]], [[0.0, 0.0]], [[1.0, 0.0]]]:
+    call(m.differential_evolution, f, b, max_generations=1)
+for c in COUNTS:
+    call(m.differential_evolution, f, [[0.0, 1.0]], popsize=c, max_generations=1)
+    call(m.differential_evolution, f, [[0.0, 1.0]], popsize=8, max_generations=c, tol=1.0)
+for v in FLOATS:
+    call(m.differential_evolution, f, [[0.0, 1.0]], popsize=8, max_generations=1, tol=v)
+    call(m.differential_evolution, f, [[0.0, 1.0]], popsize=8, max_generations=1,
+         recombination=v)
+    call(m.differential_evolution, f, [[0.0, 1.0]], popsize=8, max_generations=1, mutation=v)
+    call(m.differential_evolution, lambda x: v, [[0.0, 1.0]], popsize=8, max_generations=1)
+for a in ARRAYS:
+    call(m.differential_evolution, f, [[0.0, 1.0]], popsize=8, max_generations=1, init=a)
+call(m.differential_evolution, f, [[0.0, 1.0]], seed=-1)
+call(m.differential_evolution, f, [[0.0, 1.0]], seed=2**64)
+call(m.differential_evolution, f, [[0.0, 1.0]], strategy="")
+call(m.differential_evolution, 0, [[0.0, 1.0]])
+"#,
+    ),
+    (
+        "KernelDensity.__new__",
+        r#"
+for a in ARRAYS:
+    call(m.KernelDensity, a)
+    for bw in ARRAYS + ["", None, 0.0]:
+        call(m.KernelDensity, a, bandwidth=bw)
+"#,
+    ),
+    (
+        "KernelDensity.add",
+        "k = m.KernelDensity(np.zeros((2, 2)))\nfor a in ARRAYS: call(k.add, a)",
+    ),
+    (
+        "KernelDensity.log_density",
+        "for a in ARRAYS: call(kde.log_density, a)",
+    ),
+    (
+        "KernelDensity.conditional",
+        r#"
+for dims in [[], [0], [0, 1], [7, 7], [8], [-1], [2**62], list(range(8))]:
+    for y in ARRAYS:
+        call(kde.conditional, y, dims)
+for c in COUNTS:
+    call(kde.conditional, np.zeros(2), [0, 1], fallback="nearest", k_nearest=c)
+    call(kde.conditional, np.zeros(2), [0, 1], max_samples=c, use_index=True)
+    call(kde.conditional, np.zeros(2), [0, 1], max_samples=c, use_index=False)
+for v in FLOATS:
+    call(kde.conditional, np.zeros(2), [0, 1], d_max=v)
+call(kde.conditional, np.zeros(2), [0, 1], fallback="")
+"#,
+    ),
+    (
+        "KernelDensity.build_index",
+        "for dims in [[], [0], [0, 0], [8], [-1], [2**62], list(range(8)), list(range(9))]:\n call(kde.build_index, dims)",
+    ),
+    ("KernelDensity.bandwidth", "kde.bandwidth"),
+    ("KernelDensity.n_samples", "kde.n_samples"),
+    ("KernelDensity.dim", "kde.dim"),
+    ("KernelDensity.samples", "kde.samples"),
+    ("KernelDensity.__repr__", "repr(kde)"),
+    (
+        "Conditional.sample",
+        r#"
+for c in [cond, empty_cond]:
+    for n in COUNTS:
+        call(c.sample, n)
+        call(c.sample, n, seed=n)
+    call(c.sample, 1, seed=-1)
+    call(c.sample, 1, seed=1.5)
+"#,
+    ),
+    (
+        "Conditional.log_density",
+        "for c in [cond, empty_cond]:\n for a in ARRAYS: call(c.log_density, a)",
+    ),
+    ("Conditional.mean", "call(cond.mean)\ncall(empty_cond.mean)"),
+    ("Conditional.weights", "cond.weights, empty_cond.weights"),
+    ("Conditional.log_weights", "cond.log_weights, empty_cond.log_weights"),
+    ("Conditional.samples", "cond.samples, empty_cond.samples"),
+    ("Conditional.bandwidth", "cond.bandwidth, empty_cond.bandwidth"),
+    ("Conditional.dims", "cond.dims, empty_cond.dims"),
+    ("Conditional.indices", "cond.indices, empty_cond.indices"),
+    ("Conditional.sq_distances", "cond.sq_distances, empty_cond.sq_distances"),
+    ("Conditional.empty", "cond.empty, empty_cond.empty"),
+    ("Conditional.fallback_used", "cond.fallback_used, empty_cond.fallback_used"),
+    ("Conditional.n_within", "cond.n_within, empty_cond.n_within"),
+    ("Conditional.dropped_mass", "cond.dropped_mass, empty_cond.dropped_mass"),
+    ("Conditional.stats_exact", "cond.stats_exact, empty_cond.stats_exact"),
+    ("Conditional.n_samples", "cond.n_samples, empty_cond.n_samples"),
+    ("Conditional.__len__", "len(cond), len(empty_cond)"),
+    ("Conditional.__repr__", "repr(cond), repr(empty_cond)"),
+    ("DEResult.x", "de.x"),
+    ("DEResult.fun", "de.fun"),
+    ("DEResult.nfev", "de.nfev"),
+    ("DEResult.nit", "de.nit"),
+    ("DEResult.converged", "de.converged"),
+    ("DEResult.__repr__", "repr(de)"),
+    (
+        "ProductOfExperts.__new__",
+        r#"
+for experts in [[], [kde], [kde, kde], [0]]:
+    for dims in [[], [[]], [[0, 1]], [[0, 1], [0, 1]], [[8]], [[-1]], [[2**62]], [list(range(8))]]:
+        call(m.ProductOfExperts, experts, dims)
+"#,
+    ),
+    (
+        "ProductOfExperts.predict",
+        r#"
+p = lambda **kw: call(poe.predict, Y, POSE, **{"popsize": 8, "max_generations": 1, **kw})
+for ys in [[], Y, Y * 2] + [[a] for a in ARRAYS]:
+    for off in ARRAYS + [POSE]:
+        call(poe.predict, ys, off, popsize=8, max_generations=1)
+for c in COUNTS:
+    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
+                 "threads"]:
+        p(**{name: c})
+    p(seed=c)
+for v in FLOATS:
+    for name in ["tol", "d_max", "recombination", "mutation"]:
+        p(**{name: v})
+for kw in [{"d_max": []}, {"d_max": [1.0, 2.0]}, {"fallback": ""}, {"strategy": ""},
+           {"precision": ""}, {"seed": -1}, {"seed": 1.5}, {"mutation": (2.0, 0.0)},
+           {"use_index": False, "max_samples": None}, {"fallback": "error"},
+           {"fallback": "skip"}]:
+    p(**kw)
+call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="error")
+call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="skip")
+"#,
+    ),
+    (
+        "ProductOfExperts.log_score",
+        r#"
+for x in ARRAYS:
+    call(poe.log_score, Y, POSE, x)
+for ys in [[], Y * 2] + [[a] for a in ARRAYS]:
+    call(poe.log_score, ys, POSE, np.zeros(6))
+for c in COUNTS:
+    for name in ["k_nearest", "max_samples", "threads"]:
+        call(poe.log_score, Y, POSE, np.zeros(6), **{name: c})
+for v in FLOATS:
+    call(poe.log_score, Y, POSE, np.zeros(6), d_max=v)
+call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="error")
+"#,
+    ),
+    ("ProductOfExperts.n_experts", "poe.n_experts"),
+    ("ProductOfExperts.cond_dims", "poe.cond_dims"),
+    ("ProductOfExperts.__repr__", "repr(poe)"),
+    ("Prediction.motion", "pred.motion"),
+    ("Prediction.log_score", "pred.log_score"),
+    ("Prediction.nfev", "pred.nfev"),
+    ("Prediction.nit", "pred.nit"),
+    ("Prediction.converged", "pred.converged"),
+    ("Prediction.modes", "pred.modes"),
+    ("Prediction.mode_scores", "pred.mode_scores"),
+    ("Prediction.empty", "pred.empty"),
+    ("Prediction.n_selected", "pred.n_selected"),
+    ("Prediction.n_within", "pred.n_within"),
+    ("Prediction.dropped_mass", "pred.dropped_mass"),
+    ("Prediction.stats_exact", "pred.stats_exact"),
+    ("Prediction.bounds", "pred.bounds"),
+    ("Prediction.time_conditional", "pred.time_conditional"),
+    ("Prediction.time_optimise", "pred.time_optimise"),
+    ("Prediction.__repr__", "repr(pred)"),
+];
+
+/// Every entry point of the module: its public functions, and each class's methods and
+/// properties (everything in the class's own namespace but `__doc__` and `__module__`).
+const ENTRY_POINTS: &std::ffi::CStr = c_str!(
+    r#"
+import inspect
+ENTRIES = []
+for name, obj in vars(m).items():
+    if name.startswith("_"):
+        continue
+    if inspect.isclass(obj):
+        if issubclass(obj, BaseException):
+            continue
+        ENTRIES += [f"{name}.{a}" for a in vars(obj) if a not in ("__doc__", "__module__")]
+    elif callable(obj):
+        ENTRIES.append(name)
+"#
+);
+
+fn run_case(py: Python<'_>, globals: &Bound<'_, PyDict>, code: &str) -> Result<(), String> {
+    let code = CString::new(code).map_err(|e| e.to_string())?;
+    let outcome = catch_unwind(AssertUnwindSafe(|| py.run(&code, Some(globals), None)));
+    match outcome {
+        Err(_) => Err("a Rust panic unwound out of the call".to_string()),
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) if e.is_instance_of::<PanicException>(py) => Err(format!("PanicException: {e}")),
+        Ok(Err(e)) => Err(format!("{e}")),
+    }
+}
+
+#[test]
+fn no_entry_point_panics_on_degenerate_input() {
+    Python::initialize();
+    Python::attach(|py| {
+        let module = pyo3::wrap_pymodule!(super::_core)(py);
+        let globals = PyDict::new(py);
+        globals.set_item("m", module.bind(py)).expect("set m");
+        py.run(PRELUDE, Some(&globals), None)
+            .unwrap_or_else(|e| panic!("prelude failed: {e}"));
+
+        let mut failures = Vec::new();
+        for (entry, code) in CASES {
+            if let Err(why) = run_case(py, &globals, code) {
+                failures.push(format!("{entry}: {why}"));
+            }
+        }
+
+        py.run(ENTRY_POINTS, Some(&globals), None)
+            .unwrap_or_else(|e| panic!("listing entry points failed: {e}"));
+        let entries: Vec<String> = globals
+            .get_item("ENTRIES")
+            .expect("ENTRIES")
+            .expect("ENTRIES set")
+            .extract()
+            .expect("a list of str");
+        assert!(
+            entries.len() > 40,
+            "found only {} entry points",
+            entries.len()
+        );
+        for entry in &entries {
+            if !CASES.iter().any(|(name, _)| name == entry) {
+                failures.push(format!("{entry}: no case in CASES"));
+            }
+        }
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
+    });
+}
