@@ -7,14 +7,29 @@ old file or no file under the final name, never a half-written one.
 
 from __future__ import annotations
 
+import glob
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["atomic_savez", "atomic_write", "atomic_write_text"]
+__all__ = [
+    "STALE_TEMPORARY_AGE",
+    "TEMPORARY_PATTERN",
+    "atomic_savez",
+    "atomic_write",
+    "atomic_write_text",
+    "remove_stale_temporaries",
+]
+
+#: Name pattern of the temporary files `atomic_write` creates next to its destination.
+TEMPORARY_PATTERN = ".pushrs-*.tmp"
+#: A temporary file older than this (seconds) belongs to no running write: a killed process left
+#: it, and `remove_stale_temporaries` deletes it.
+STALE_TEMPORARY_AGE = 24 * 3600.0
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> None:
@@ -56,3 +71,23 @@ def atomic_savez(path: str | os.PathLike[str], **arrays: np.ndarray) -> None:
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write UTF-8 `text` to `path` atomically."""
     atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def remove_stale_temporaries(
+    directory: str | os.PathLike[str], max_age: float = STALE_TEMPORARY_AGE
+) -> list[str]:
+    """Delete the `.pushrs-*.tmp` files in `directory` older than `max_age` seconds.
+
+    Returns:
+        The paths removed (files that vanish meanwhile or cannot be removed are skipped).
+    """
+    removed = []
+    now = time.time()
+    for path in glob.glob(os.path.join(glob.escape(os.fspath(directory)), TEMPORARY_PATTERN)):
+        try:
+            if now - os.lstat(path).st_mtime > max_age:
+                os.unlink(path)
+                removed.append(path)
+        except OSError:
+            continue
+    return removed

@@ -14,29 +14,45 @@ import numpy as np
 
 #: Failed simulations tolerated before the trial that 'pushrs render' looks for.
 MAX_SKIPPED_TRIALS = 10
+#: Largest trial index of 'pushrs render' (it simulates the trials before it one by one).
+MAX_TRIAL_INDEX = 9_999
+#: Largest trial count of 'collect' and 'predict'.
+MAX_TRIALS = 1_000_000
+#: Largest worker-process count.
+MAX_WORKERS = 1024
+#: Largest image side in pixels, frame rate and video stride of 'pushrs render'.
+MAX_PIXELS = 8192
+MAX_FPS = 1000
+MAX_STRIDE = 100_000
 
 
 class UserError(Exception):
     """An error the user can fix; printed as one line."""
 
 
-def _int_at_least(minimum: int, expected: str):
-    """An argparse type: an integer >= `minimum`, else an error saying `expected`."""
+def _int_at_least(minimum: int, expected: str, maximum: int | None = None):
+    """An argparse type: an integer in [`minimum`, `maximum`], else an error saying `expected`."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-        if value < minimum:
+        if value < minimum or (maximum is not None and value > maximum):
             raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
         return value
 
     return parse
 
 
+def _int_in(minimum: int, maximum: int):
+    what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+    return _int_at_least(minimum, f"{what} <= {maximum}", maximum)
+
+
 _positive_int = _int_at_least(1, "a positive integer")
 _non_negative_int = _int_at_least(0, "an integer >= 0")
+_seed = _int_at_least(0, "an integer seed in [0, 2**64)", 2**64 - 1)
 
 
 def _shape_name(text: str) -> str:
@@ -50,17 +66,19 @@ def _shape_name(text: str) -> str:
 
 
 def _add_common(p: argparse.ArgumentParser, *, workers=True) -> None:
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
     if workers:
-        p.add_argument("--workers", type=_positive_int, default=None,
+        p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=None,
                        help="simulation worker processes (default: all cores)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
 def _add_de(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--popsize", type=_positive_int, default=None,
+    from pushrs import _core
+
+    p.add_argument("--popsize", type=_int_in(1, _core.MAX_POPSIZE), default=None,
                    help="differential evolution population (default: the predictor's, 90)")
-    p.add_argument("--generations", type=_positive_int, default=None,
+    p.add_argument("--generations", type=_int_in(1, _core.MAX_GENERATIONS), default=None,
                    help="differential evolution generations (default: the predictor's, 100)")
 
 
@@ -88,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("collect", help="simulate random push trials and save a dataset")
     p.add_argument("--shape", type=_shape_name, required=True, help="object preset")
-    p.add_argument("--trials", type=_positive_int, required=True, help="number of trials")
+    p.add_argument("--trials", type=_int_in(1, MAX_TRIALS), required=True,
+                   help="number of trials")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
     _add_common(p)
 
@@ -106,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("predict", help="simulate fresh test trials, predict them, print errors")
     p.add_argument("model", help="model file written by 'pushrs fit'")
     p.add_argument("--shape", type=_shape_name, required=True, help="object preset to predict")
-    p.add_argument("--trials", type=_positive_int, default=10, help="test trials (default: 10)")
+    p.add_argument("--trials", type=_int_in(1, MAX_TRIALS), default=10,
+                   help="test trials (default: 10)")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=["poe", "static"])
     p.add_argument("--per-trial", action="store_true",
                    help="also print each test trial's error (pick one to 'pushrs render')")
@@ -134,19 +154,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None,
                    help="model file written by 'pushrs fit' (default: render the simulation only)")
     p.add_argument("--method", choices=METHODS, default="poe", help="prediction method")
-    p.add_argument("--trial", type=_non_negative_int, default=0,
+    p.add_argument("--trial", type=_int_in(0, MAX_TRIAL_INDEX), default=0,
                    help="index of the test trial, as in 'pushrs predict --per-trial' (default: 0)")
     p.add_argument("--out", nargs="+", required=True, metavar="PATH",
                    help="files to write: .png/.jpg (one step), .gif/.mp4 (video); several allowed")
     p.add_argument("--step", type=int, default=None,
                    help="sample shown in an image (default: the last; negative counts back)")
-    p.add_argument("--stride", type=_positive_int, default=1,
+    p.add_argument("--stride", type=_int_in(1, MAX_STRIDE), default=1,
                    help="video: draw every N-th sample (default: 1)")
-    p.add_argument("--fps", type=_positive_int, default=10, help="video frame rate (default: 10)")
-    p.add_argument("--width", type=_positive_int, default=480, help="pixels (default: 480)")
-    p.add_argument("--height", type=_positive_int, default=360, help="pixels (default: 360)")
+    p.add_argument("--fps", type=_int_in(1, MAX_FPS), default=10,
+                   help="video frame rate (default: 10)")
+    p.add_argument("--width", type=_int_in(1, MAX_PIXELS), default=480,
+                   help="pixels (default: 480)")
+    p.add_argument("--height", type=_int_in(1, MAX_PIXELS), default=360,
+                   help="pixels (default: 360)")
     p.add_argument("--title", default=None, help="caption line above the time and error")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
     sub.add_parser("shapes", help="list the object presets with their dimensions")
@@ -303,6 +326,7 @@ def _render_outputs(args, trial, pred) -> None:
 def _cmd_experiment(args) -> int:
     from pushrs import experiments
 
+    _out_folder(args.out, is_folder=True)
     out = experiments.run(args.name, scale=args.scale, seed=args.seed, out_dir=args.out,
                           workers=args.workers, progress=not args.no_progress,
                           methods=args.methods, config=_de_config(args))
@@ -326,15 +350,31 @@ def _cmd_shapes(args) -> int:
     return 0
 
 
-def _out_folder(path) -> None:
-    """Create the folder of an output file (like ``mkdir -p``)."""
+def _out_folder(path, *, is_folder: bool = False) -> None:
+    """Check an output path before any work: create its folder (like ``mkdir -p``), make sure a
+    file can be written there (a temporary file is created and removed) and that the path is not
+    a folder; remove the stale temporary files of killed writes found there."""
     import os
+    import tempfile
 
-    folder = os.path.dirname(os.path.abspath(path))
+    from pushrs._io import TEMPORARY_PATTERN, remove_stale_temporaries
+
+    folder = os.path.abspath(path) if is_folder else os.path.dirname(os.path.abspath(path))
     try:
         os.makedirs(folder, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out: cannot create folder {folder}: {exc.strerror}") from None
+    if not is_folder and os.path.isdir(path):
+        raise UserError(f"--out: {path} is a folder, expected a file name")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".pushrs-", suffix=".tmp", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UserError(f"--out: cannot write in folder {folder}: {exc.strerror or exc}") from None
+    for stale in remove_stale_temporaries(folder):
+        print(f"pushrs: note: removed {os.path.basename(stale)}, a stale {TEMPORARY_PATTERN} file "
+              f"of an interrupted write in {folder}", file=sys.stderr)
 
 
 def _load(loader, path, what):
@@ -348,6 +388,33 @@ def _load(loader, path, what):
         raise UserError(f"{what} file not found: {path}") from None
     except ValueError as exc:
         raise UserError(str(exc)) from None
+
+
+def _terminate_as_interrupt():
+    """Turn SIGTERM and SIGHUP into KeyboardInterrupt, so that a killed command unwinds like an
+    interrupted one: atomic writes remove their temporary files (pushrs._io) on the way out.
+
+    Returns a function that puts the previous handlers back."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    previous = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            sig = getattr(signal, name)
+            previous[sig] = signal.signal(sig, handler)
+
+    def restore():
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore
 
 
 COMMANDS = {
@@ -370,6 +437,7 @@ def main(argv=None) -> int:
         return bench.main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
+    restore = _terminate_as_interrupt()
     try:
         return COMMANDS[args.command](args)
     except (UserError, ValueError) as exc:
@@ -387,6 +455,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("pushrs: interrupted", file=sys.stderr)
         return 130
+    finally:
+        restore()
 
 
 if __name__ == "__main__":

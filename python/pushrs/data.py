@@ -11,7 +11,6 @@ the collection; `Dataset.save` / `Dataset.load` use the format of docs/data-form
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from collections.abc import Iterator, Sequence
@@ -22,6 +21,7 @@ import numpy as np
 import pushrs
 from pushrs import shapes as _shapes
 from pushrs._io import atomic_savez
+from pushrs._load import Archive, check_format
 from pushrs.errors import DatasetFormatError
 from pushrs.geometry import Proximity, local_frames, proximity_query
 
@@ -300,54 +300,50 @@ class Dataset(Sequence[Trial]):
     def load(cls, path: str | os.PathLike[str]) -> Dataset:
         """Read a dataset written by `save` (any format version up to FORMAT_VERSION).
 
+        The file is read under the checks of `pushrs._load.Archive`: a regular file only, every
+        array's size and shape checked against the metadata before it is read.
+
         Raises:
             FileNotFoundError: if `path` does not exist.
-            DatasetFormatError: (a `PushrsError` and a `ValueError`) if the file is not a pushrs
-                dataset, is damaged, or has a newer format version than this library reads.
+            DatasetFormatError: (a `PushrsError` and a `ValueError`) naming the file, if it is not
+                a regular file or not a pushrs dataset, is damaged (entries that disagree with the
+                metadata or each other, offsets that skip or overlap rows, invalid trials), or has
+                a newer format version than this library reads.
         """
-        path = os.fspath(path)
-        with open(path, "rb") as f:
-            raw = f.read()
+        with Archive(path, DatasetFormatError, "pushrs dataset") as ar:
+            meta = ar.json("metadata")
+            check_format(ar, meta, FORMAT_NAME, FORMAT_VERSION, pushrs.__version__)
+            tmeta = meta.get("trials")
+            if not isinstance(tmeta, list) or not all(isinstance(t, dict) for t in tmeta):
+                ar.fail("is a damaged pushrs dataset: metadata 'trials' is not a list of objects")
+            n_trials = meta.get("n_trials", len(tmeta))
+            if n_trials != len(tmeta) or isinstance(n_trials, bool):
+                ar.fail(f"is a damaged pushrs dataset: metadata 'n_trials' {n_trials!r} differs from the "
+                        f"{len(tmeta)} trials listed")
+            offsets = ar.array("offsets", "<i8", (len(tmeta) + 1,))
+            if offsets[0] != 0 or np.any(np.diff(offsets) < 2):
+                ar.fail("is a damaged pushrs dataset: offsets must start at 0 and grow by at least 2 rows per "
+                        f"trial, got {offsets[:8].tolist()}{'...' if len(offsets) > 8 else ''}")
+            n_rows = int(offsets[-1])
+            fp_all = ar.array("finger_pose", "<f8", (n_rows, 7))
+            op_all = ar.array("object_pose", "<f8", (n_rows, 7))
         try:
-            npz = np.load(io.BytesIO(raw), allow_pickle=False)
-            if not hasattr(npz, "files"):
-                raise DatasetFormatError(f"{path!r} is not a pushrs dataset (not an .npz archive)")
-            files = set(npz.files)
-            if "metadata" not in files:
-                raise DatasetFormatError(f"{path!r} is not a pushrs dataset (no metadata entry)")
-            meta = json.loads(npz["metadata"].tobytes().decode("utf-8"))
-        except DatasetFormatError:
-            raise
-        except Exception as exc:
-            raise DatasetFormatError(
-                f"{path!r} is not a pushrs dataset ({exc.__class__.__name__}: {exc})"
-            ) from exc
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-            raise DatasetFormatError(f"{path!r} is not a pushrs dataset (format field "
-                                     f"{meta.get('format') if isinstance(meta, dict) else None!r})")
-        version = meta.get("format_version")
-        if not isinstance(version, int) or version < 1:
-            raise DatasetFormatError(f"{path!r}: bad format_version {version!r}")
-        if version > FORMAT_VERSION:
-            raise DatasetFormatError(
-                f"{path!r} has format version {version}, newer than the {FORMAT_VERSION} this "
-                f"pushrs {pushrs.__version__} reads; upgrade pushrs"
-            )
-        try:
-            offsets = npz["offsets"]
-            fp_all = npz["finger_pose"]
-            op_all = npz["object_pose"]
             shape = _shapes.from_dict(meta["shape"])
-            tmeta = meta["trials"]
-            if len(offsets) != len(tmeta) + 1 or offsets[-1] != len(fp_all):
-                raise ValueError("offsets do not match the trials")
             trials = [
                 Trial(shape, fp_all[offsets[i]:offsets[i + 1]], op_all[offsets[i]:offsets[i + 1]],
                       tm["dt"], meta=tm.get("meta") or {},
                       finger_radius=tm.get("finger_radius", DEFAULT_FINGER_RADIUS))
                 for i, tm in enumerate(tmeta)
             ]
+            for key, kind in (("physics", dict), ("config", dict), ("failures", list)):
+                if meta.get(key) is not None and not isinstance(meta[key], kind):
+                    raise ValueError(f"metadata {key!r} is not a JSON {kind.__name__}")
+            seed = meta.get("seed")
+            if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+                raise ValueError(f"metadata 'seed' is not an int or null: {seed!r}")
+            return cls(trials, shape=shape, physics=meta.get("physics"),
+                       config=meta.get("config"), seed=seed, failures=meta.get("failures") or [])
         except Exception as exc:
-            raise DatasetFormatError(f"{path!r}: damaged pushrs dataset ({exc})") from exc
-        return cls(trials, shape=shape, physics=meta.get("physics"), config=meta.get("config"),
-                   seed=meta.get("seed"), failures=meta.get("failures") or [])
+            raise DatasetFormatError(
+                f"{os.fspath(path)!r} is a damaged pushrs dataset ({exc.__class__.__name__}: {exc})"
+            ) from exc

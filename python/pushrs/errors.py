@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pushrs._core import PushrsError
 
-__all__ = ["DatasetFormatError", "PushrsError", "SimulationError"]
+__all__ = ["DatasetFormatError", "ModelFormatError", "PushrsError", "SimulationError"]
 
 
 class SimulationError(PushrsError):
@@ -23,6 +23,13 @@ class SimulationError(PushrsError):
 
 class DatasetFormatError(PushrsError, ValueError):
     """A file is not a pushrs dataset, is damaged, or was written by a newer format version.
+
+    It is both a `PushrsError` and a `ValueError`, so either `except` catches it.
+    """
+
+
+class ModelFormatError(PushrsError, ValueError):
+    """A file is not a pushrs model, is damaged, or was written by a newer format version.
 
     It is both a `PushrsError` and a `ValueError`, so either `except` catches it.
     """

@@ -19,15 +19,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 import pushrs
-from pushrs import features, se3, shapes
+from pushrs import _core, features, se3, shapes
+from pushrs._check import check_count, check_seed
 from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs._io import atomic_savez
+from pushrs._load import Archive, check_format
+from pushrs.errors import ModelFormatError
 from pushrs.geometry import local_frames, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
@@ -58,6 +60,16 @@ PENETRATION_MARGIN = 0.002
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
 in the learning data, before the rest shortcut trusts that the finger is out of reach."""
+
+
+CONFIG_CEILINGS = {
+    "popsize": _core.MAX_POPSIZE,
+    "max_generations": _core.MAX_GENERATIONS,
+    "n_modes": _core.MAX_MODES,
+    "candidate_modes": _core.MAX_MODES,
+    "k_nearest": _core.MAX_K_NEAREST,
+}
+"""Largest value of each size setting of :class:`PredictorConfig` (the core's own ceilings)."""
 
 
 @dataclass
@@ -124,12 +136,14 @@ class PredictorConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+            check_count(name, value, CONFIG_CEILINGS[name])
         if self.max_samples is not None and (
             isinstance(self.max_samples, bool) or not isinstance(self.max_samples, (int, np.integer))
             or self.max_samples < 1
         ):
             raise ValueError(f"max_samples: expected a positive integer or None, "
                              f"got {self.max_samples!r}")
+        check_seed(self.seed)
         if not (np.isfinite(self.tol) and self.tol >= 0):
             raise ValueError(f"tol: expected a non-negative number, got {self.tol!r}")
 
@@ -248,11 +262,21 @@ class PushPredictor:
             self.
 
         Raises:
-            ValueError: if the trials are empty or their finger radius differs from the model's.
+            ValueError: if ``dataset`` is not trials, the trials are empty or their finger radius
+                differs from the model's.
         """
-        trials = list(dataset)
+        try:
+            trials = list(dataset)
+        except TypeError:
+            raise ValueError(f"dataset: expected a pushrs.Dataset or a sequence of Trials, got "
+                             f"{type(dataset).__name__}") from None
         if not trials:
             raise ValueError("dataset: expected at least one trial, got none")
+        bad = [i for i, t in enumerate(trials) if not isinstance(t, pushrs.data.Trial)]
+        if bad:
+            i, t = bad[0], trials[bad[0]]
+            raise ValueError(f"dataset: item {i} is a {type(t).__name__}, expected a Trial "
+                             "(or pass a pushrs.Dataset)")
         radius = float(trials[0].finger_radius)
         if any(float(t.finger_radius) != radius for t in trials):
             raise ValueError("dataset: expected one finger radius for all trials")
@@ -339,7 +363,7 @@ class PushPredictor:
         b = _as_pose(object_pose, "object_pose")
         a = _as_pose(finger_pose, "finger_pose")
         a1 = _as_pose(next_finger_pose, "next_finger_pose")
-        seed = self.config.seed if seed is None else seed
+        seed = self.config.seed if seed is None else check_seed(seed)
         return self._step(shape, b, a, a1, int(seed), at_rest)
 
     def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
@@ -431,7 +455,7 @@ class PushPredictor:
         shape = shapes.as_shape(shape)
         b = _as_pose(initial_object_pose, "initial_object_pose")
         fingers = pushrs.data.validate_poses("finger_pose", finger_pose, min_rows=1)
-        seed = self.config.seed if seed is None else seed
+        seed = self.config.seed if seed is None else check_seed(seed)
         step_seeds = np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
         poses = np.empty((len(fingers), 7))
         poses[0] = b
@@ -472,30 +496,68 @@ class PushPredictor:
     def load(cls, path) -> PushPredictor:
         """Read a model written by :meth:`save`.
 
+        The file is read under the checks of :class:`pushrs._load.Archive` (a regular file only,
+        every array's size and shape checked before it is read); the config is validated as the
+        constructor does, and both experts must hold the same number of samples of the widths
+        their bandwidths and the representation give.
+
         Raises:
-            ValueError: if the file is not a pushrs model or comes from a newer format.
+            FileNotFoundError: if ``path`` does not exist.
+            ModelFormatError: (a ``PushrsError`` and a ``ValueError``) naming the file, if it is
+                not a regular file or not a pushrs model, is damaged or inconsistent, holds an
+                invalid config, or comes from a newer format.
         """
-        path = os.fspath(path)
+        with Archive(path, ModelFormatError, "pushrs model file") as ar:
+            meta = ar.json("meta")
+            check_format(ar, meta, MODEL_FORMAT, MODEL_FORMAT_VERSION, pushrs.__version__)
+            config = meta.get("config")
+            if not isinstance(config, dict):
+                ar.fail("is a damaged pushrs model file: metadata 'config' is not an object")
+            try:
+                model = cls(**config)
+            except (TypeError, ValueError) as exc:
+                raise ModelFormatError(f"{ar.path!r} holds an invalid config: {exc}") from exc
+            bws = []
+            for name in ("global_bandwidth", "local_bandwidth"):
+                bw = meta.get(name)
+                if not (isinstance(bw, list) and bw and all(
+                        isinstance(v, (int, float)) and not isinstance(v, bool) for v in bw)):
+                    ar.fail(f"is a damaged pushrs model file: metadata {name!r} is not a list of "
+                            "numbers")
+                bws.append(np.asarray(bw, dtype=np.float64))
+            dims = (features.global_cond_dim(model.config.representation) + features.MOTION_DIM,
+                    features.LOCAL_COND_DIM + features.MOTION_DIM)
+            for name, bw, dim in zip(("global_bandwidth", "local_bandwidth"), bws, dims):
+                if len(bw) != dim:
+                    ar.fail(f"is a damaged pushrs model file: {name} has {len(bw)} values, expected "
+                            f"{dim} for representation {model.config.representation!r}")
+            g = ar.array("global_samples", "<f8", (None, dims[0]))
+            lo = ar.array("local_samples", "<f8", (len(g), dims[1]))
+            scalars = {}
+            for name, default in (("finger_radius", None), ("rest_distance", None),
+                                  ("contact_depth", 0.0)):
+                v = meta.get(name, default)
+                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+                if not ok or v < 0 or (name == "finger_radius" and v <= 0):
+                    ar.fail(f"is a damaged pushrs model file: metadata {name!r} is {v!r}, expected a "
+                            f"{'positive' if name == 'finger_radius' else 'non-negative'} number")
+                scalars[name] = float(v)
+            shapes_seen = meta.get("training_shapes")
+            if not isinstance(shapes_seen, list) or not all(
+                    isinstance(d, dict) for d in shapes_seen):
+                ar.fail("is a damaged pushrs model file: metadata 'training_shapes' is not a list of "
+                        "objects")
+        if len(g) == 0:
+            raise ModelFormatError(f"{ar.path!r} is a damaged pushrs model file: no samples")
         try:
-            with np.load(path, allow_pickle=False) as f:
-                meta = json.loads(bytes(f["meta"]).decode())
-                g, lo = f["global_samples"], f["local_samples"]
-        except (OSError, KeyError, ValueError, UnicodeDecodeError) as exc:
-            raise ValueError(f"path: {path!r} is not a pushrs model file ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
-            raise ValueError(f"path: {path!r} is not a pushrs model file")
-        if int(meta.get("format_version", 0)) > MODEL_FORMAT_VERSION:
-            raise ValueError(
-                f"path: {path!r} has model format version {meta['format_version']}, newer than "
-                f"this pushrs reads ({MODEL_FORMAT_VERSION}); upgrade pushrs"
-            )
-        model = cls(**meta["config"])
-        model._global = KernelDensity(g, bandwidth=np.asarray(meta["global_bandwidth"]))
-        model._local = KernelDensity(lo, bandwidth=np.asarray(meta["local_bandwidth"]))
-        model.finger_radius = meta["finger_radius"]
-        model.rest_distance = meta["rest_distance"]
-        model.contact_depth = meta.get("contact_depth", 0.0)
-        model.training_shapes = meta["training_shapes"]
+            model._global = KernelDensity(g, bandwidth=bws[0])
+            model._local = KernelDensity(lo, bandwidth=bws[1])
+        except ValueError as exc:
+            raise ModelFormatError(f"{ar.path!r} is a damaged pushrs model file: {exc}") from exc
+        model.finger_radius = scalars["finger_radius"]
+        model.rest_distance = scalars["rest_distance"]
+        model.contact_depth = scalars["contact_depth"]
+        model.training_shapes = shapes_seen
         return model
 
     def with_config(self, **changes) -> PushPredictor:

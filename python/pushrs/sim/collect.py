@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from pushrs._check import check_seed
 from pushrs.data import Dataset, Trial
 from pushrs.errors import SimulationError
 from pushrs.shapes import Shape, as_shape
@@ -29,7 +30,7 @@ def trial_seeds(seed: int, n_trials: int) -> list[int]:
     first k seeds do not depend on n.
     """
     out = []
-    for child in np.random.SeedSequence(seed).spawn(n_trials):
+    for child in np.random.SeedSequence(check_seed(seed)).spawn(n_trials):
         a, b = child.generate_state(2, dtype=np.uint32)
         out.append(int(a) << 32 | int(b))
     return out

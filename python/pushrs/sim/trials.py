@@ -18,14 +18,15 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from pushrs._check import check_seed
 from pushrs.data import Trial
 from pushrs.geometry import ProximityQuery, proximity_query, transform_points
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import DictFields, PhysicsParams
 from pushrs.sim.world import World
 
-__all__ = ["CONTROL_DT", "FingerPath", "TrialConfig", "run_trial", "settle_object",
-           "simulate_push"]
+__all__ = ["CONTROL_DT", "MAX_DURATION", "MAX_SAMPLES", "FingerPath", "TrialConfig", "run_trial",
+           "settle_object", "simulate_push"]
 
 #: Spacing of the IK knots of a finger path in seconds; joint references are interpolated
 #: linearly between them (chord error well under 0.1 mm at the push speeds used).
@@ -40,6 +41,11 @@ START_STEP = 0.0025
 #: The start point is searched at most this far (m) back from the aim point (larger than any
 #: object's size plus the largest start distance).
 MAX_START_BACK = 0.6
+#: Longest trial (s) a `TrialConfig` accepts: the simulation steps and the control knots grow
+#: with it (an hour is 1.8 million physics steps; the paper's trials last 10 s).
+MAX_DURATION = 3600.0
+#: Most samples a trial records (duration / sample_dt).
+MAX_SAMPLES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -154,8 +160,16 @@ class TrialConfig(DictFields):
 
     def __post_init__(self) -> None:
         for name in ("duration", "sample_dt"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be positive, got {getattr(self, name)!r}")
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+        if self.duration > MAX_DURATION:
+            raise ValueError(f"duration: expected at most MAX_DURATION = {MAX_DURATION} s, got "
+                             f"{self.duration!r}")
+        if self.duration / self.sample_dt > MAX_SAMPLES:
+            raise ValueError(f"sample_dt: {self.sample_dt!r} s gives more than MAX_SAMPLES = "
+                             f"{MAX_SAMPLES} samples in {self.duration} s")
         for name in ("object_distance", "object_azimuth_deg", "settle_time", "start_distance",
                      "push_length", "push_duration", "push_start"):
             lo, hi = getattr(self, name)
@@ -167,7 +181,8 @@ class TrialConfig(DictFields):
             raise ValueError(f"push_duration: must be positive, got {self.push_duration!r}")
         if self.profile not in _PROFILES:
             raise ValueError(f"profile: expected one of {_PROFILES}, got {self.profile!r}")
-        if self.max_attempts < 1:
+        if (isinstance(self.max_attempts, bool) or not isinstance(self.max_attempts, int)
+                or self.max_attempts < 1):
             raise ValueError(f"max_attempts: must be >= 1, got {self.max_attempts!r}")
 
 
@@ -410,6 +425,8 @@ def run_trial(
     """
     shape = as_shape(shape)
     config = config or TrialConfig()
+    if not isinstance(seed, np.random.SeedSequence):
+        seed = check_seed(seed)
     rng = np.random.default_rng(seed)
     seed_val = int(seed) if isinstance(seed, (int, np.integer)) else None
     world = World(shape, physics)
