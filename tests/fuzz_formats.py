@@ -7,7 +7,7 @@ mutates the checked-in fixture N times (random truncations, bit flips, edits of 
 mutated file and prints one JSON line of counts: tried, loaded (identical content), refused (the
 format's one error type) and other (anything else: a different content, another exception);
 `other` must be 0. Run by tests/test_format_fuzz.py in a child process under a 1 GB address-space
-limit and a 60 s timeout.
+limit and 60 s of CPU time (RLIMIT_CPU).
 """
 
 from __future__ import annotations
@@ -98,29 +98,29 @@ def main(kind: str, n: int) -> dict:
                                      "shape", "metadata"]))
         data = bytearray(original)
         if what == "truncate":
-            return what, bytes(data[: draw(st.integers(0, len(data) - 1))])
+            return what, bytes(data[: draw(st.integers(0, len(data) - 1))]), ''
         if what == "bitflip":
             for _ in range(draw(st.integers(1, 4))):
                 pos = draw(st.integers(0, len(data) - 1))
                 data[pos] ^= 1 << draw(st.integers(0, 7))
-            return what, bytes(data)
+            return what, bytes(data), ''
         if what == "zip_header":
             pos = draw(st.sampled_from(anchors)) + draw(st.integers(4, 45))
             new = draw(st.binary(min_size=1, max_size=4))
             data[pos: pos + len(new)] = new
-            return what, bytes(data[: len(original)])
+            return what, bytes(data[: len(original)]), ''
         if what == "npy_header":
             lo, hi = draw(st.sampled_from(npy_headers))
             pos = draw(st.integers(lo, hi - 1))
             new = draw(st.binary(min_size=1, max_size=4))
             data[pos: pos + len(new)] = new
-            return what, bytes(data[: len(original)])
+            return what, bytes(data[: len(original)]), ''
         if what == "shape":  # a lying shape with a consistent CRC
             entry = draw(st.sampled_from(sorted(entries)))
             header, body = split_npy(entries[entry])
             numbers = list(re.finditer(rb"\d+", header[header.index(b"(") :]))
             if not numbers:
-                return what, original
+                return what, original, ''
             m = draw(st.sampled_from(numbers))
             start = header.index(b"(") + m.start()
             value = str(draw(st.one_of(st.integers(0, 100), st.integers(0, 2**64)))).encode()
@@ -131,7 +131,7 @@ def main(kind: str, n: int) -> dict:
             length = len(new_header) - (10 if new_header[6] == 1 else 12)
             if new_header[6] == 1:
                 new_header = new_header[:8] + length.to_bytes(2, "little") + new_header[10:]
-            return what, rezip({entry: npy_bytes(new_header, body)})
+            return what, rezip({entry: npy_bytes(new_header, body)}), ''
         # metadata: a structural field set to an invalid value, CRC consistent
         path = draw(st.sampled_from(structural))
         value = draw(st.sampled_from(_invalid_values(path)))
@@ -141,9 +141,11 @@ def main(kind: str, n: int) -> dict:
             node = node[k]
         if draw(st.booleans()) and isinstance(node, dict) and _required(path):
             node.pop(path[-1])
+            detail = f"removed {path}"
         else:
             node[path[-1]] = value
-        return what, rezip({f"{meta_key}.npy": meta_entry(doc)})
+            detail = f"{path} = {value!r}"
+        return what, rezip({f"{meta_key}.npy": meta_entry(doc)}), detail
 
     counts = {"tried": 0, "loaded": 0, "refused": 0, "other": 0}
     by_kind: dict[str, dict[str, int]] = {}
@@ -155,7 +157,7 @@ def main(kind: str, n: int) -> dict:
               phases=[Phase.generate], suppress_health_check=list(HealthCheck))
     @given(mutation())
     def run(m):
-        what, blob = m
+        what, blob, detail = m
         with open(path, "wb") as f:
             f.write(blob)
         counts["tried"] += 1
@@ -167,22 +169,24 @@ def main(kind: str, n: int) -> dict:
             outcome = "refused"
         except Exception as exc:  # noqa: BLE001  (counted: must be zero)
             outcome = "other"
-            others.append(f"{what}: {type(exc).__name__}: {exc}"[:300])
+            others.append(f"{what} {detail}: {type(exc).__name__}: {exc}"[:300])
         else:
             if digest(obj) == expected:
                 outcome = "loaded"
             else:
                 outcome = "other"
-                others.append(f"{what}: loaded different content")
+                others.append(f"{what} {detail}: loaded different content")
         counts[outcome] += 1
         k[outcome] += 1
 
     run()
-    os.unlink(path) if os.path.exists(path) else None
+    if os.path.exists(path):
+        os.unlink(path)
     os.rmdir(tmp)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    usage = resource.getrusage(resource.RUSAGE_SELF)
     return {"format": kind, **counts, "by_kind": by_kind, "others": others[:10],
-            "peak_rss_mb": round(peak, 1)}
+            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
+            "cpu_s": round(usage.ru_utime + usage.ru_stime, 1)}
 
 
 #: Metadata fields that hold ints: for them 1.5, True and 2**70 are invalid too.
@@ -192,7 +196,7 @@ _INT_FIELDS = {"format_version", "n_trials", "popsize", "max_generations", "k_ne
 
 def _invalid_values(path: tuple) -> list:
     """Values that make the metadata field at `path` invalid (never a valid different file)."""
-    values = [-1, "x", None, []]
+    values = [-1, "x", None] + ([] if path == ("training_shapes",) else [[]])  # [] is valid there
     if path[-1] in _INT_FIELDS:
         values += [1.5, True, 2**70]
     return values
