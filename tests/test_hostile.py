@@ -372,6 +372,13 @@ def test_render_bounds_the_trial_index(monkeypatch, capsys, tmp_path):
     assert "--trial" in capsys.readouterr().err
 
 
+def test_render_checks_the_step_before_simulating(monkeypatch, capsys, tmp_path):
+    _no_simulation(monkeypatch)
+    assert cli.main(["render", "--shape", "box", "--step", "5000", "--out",
+                     str(tmp_path / "a.png")]) == 2
+    assert "--step" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("args", [
     ["collect", "--shape", "box", "--trials", str(10**9), "--out", "x.npz"],
     ["collect", "--shape", "box", "--trials", "1", "--out", "x.npz", "--seed", "-1"],

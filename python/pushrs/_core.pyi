@@ -13,6 +13,20 @@ DEFAULT_K_NEAREST: int
 DEFAULT_TOL: float
 DEFAULT_MAX_SAMPLES: int
 QUAT_NORM_TOL: float
+MAX_ROTATION_NORM: float
+"""Largest rotation-vector norm (rad) ``se3_exp`` accepts (beyond it: ValueError)."""
+MAX_POPSIZE: int
+"""Largest differential-evolution population (``popsize``)."""
+MAX_GENERATIONS: int
+"""Largest ``max_generations``."""
+MAX_MODES: int
+"""Largest ``n_modes`` of ``ProductOfExperts.predict``."""
+MAX_K_NEAREST: int
+"""Largest ``k_nearest`` of the "nearest" fallback."""
+MAX_THREADS: int
+"""Largest ``threads`` of a prediction's thread pool."""
+MAX_OUTPUT_BYTES: int
+"""Largest array one call returns (``Conditional.sample``: n * dim * 8 bytes)."""
 
 Seed: TypeAlias = int | np.random.Generator | None
 

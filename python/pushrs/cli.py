@@ -258,6 +258,13 @@ def _cmd_render(args) -> int:
         if ext not in IMAGE_EXTS + VIDEO_EXTS:
             raise UserError(f"--out: expected a .png, .jpg, .gif or .mp4 file, got {path!r}")
         _out_folder(path)
+    if args.step is not None:  # the trial's length is the protocol's: check before simulating
+        from pushrs.sim import TrialConfig
+
+        cfg = TrialConfig()
+        n_steps = round(cfg.duration / cfg.sample_dt) + 1
+        if not -n_steps <= args.step < n_steps:
+            raise UserError(f"--step: {args.step} out of range for a trial of {n_steps} samples")
     model = None
     if args.model is not None:
         model = _load(PushPredictor.load, args.model, "model").with_config(method=args.method)
