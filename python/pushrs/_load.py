@@ -121,6 +121,10 @@ class Archive:
         """Raise the archive's error type: "'<path>' <message>"."""
         raise self.error(f"{self.path!r} {message}")
 
+    def damaged(self, message: str) -> NoReturn:
+        """Raise the archive's error type: "'<path>' is a damaged <what>: <message>"."""
+        self.fail(f"is a damaged {self.what}: {message}")
+
     def has(self, name: str) -> bool:
         """Whether the archive holds the array `name` (entry `name.npy`)."""
         return f"{name}.npy" in self._infos
@@ -131,18 +135,17 @@ class Archive:
             self.fail(f"is not a {self.what} (no {name} entry)")
         if info.compress_type == zipfile.ZIP_STORED:
             if info.file_size != info.compress_size:
-                self.fail(f"is a damaged {self.what}: entry {name!r} is stored with {info.compress_size} bytes "
-                          f"but declares {info.file_size}")
+                self.damaged(f"entry {name!r} is stored with {info.compress_size} bytes "
+                             f"but declares {info.file_size}")
         elif info.compress_type == zipfile.ZIP_DEFLATED:
             if info.file_size > MAX_DEFLATE_RATIO * max(info.compress_size, 1):
-                self.fail(f"is a damaged {self.what}: entry {name!r} would expand {info.compress_size} bytes "
-                          f"to {info.file_size} (more than {MAX_DEFLATE_RATIO}x)")
+                self.damaged(f"entry {name!r} would expand {info.compress_size} bytes "
+                             f"to {info.file_size} (more than {MAX_DEFLATE_RATIO}x)")
         else:
-            self.fail(f"is a damaged {self.what}: entry {name!r} uses unsupported compression "
-                      f"{info.compress_type}")
+            self.damaged(f"entry {name!r} uses unsupported compression {info.compress_type}")
         if info.compress_size > self.size:
-            self.fail(f"is a damaged {self.what}: entry {name!r} declares {info.compress_size} bytes, more "
-                      f"than the file's {self.size}")
+            self.damaged(f"entry {name!r} declares {info.compress_size} bytes, more "
+                         f"than the file's {self.size}")
         if info.file_size > max_bytes:
             self.fail(f"is refused: entry {name!r} declares {info.file_size} bytes, more than "
                       f"the limit of {max_bytes}")
@@ -181,28 +184,28 @@ class Archive:
                 got_shape, fortran, got_dtype = header
                 offset = f.tell()
                 if got_dtype not in (want, want.newbyteorder()) or got_dtype.hasobject:
-                    self.fail(f"is a damaged {self.what}: entry {name!r} has dtype {got_dtype}, expected {want}")
+                    self.damaged(f"entry {name!r} has dtype {got_dtype}, expected {want}")
                 if fortran and len(got_shape) > 1:
-                    self.fail(f"is a damaged {self.what}: entry {name!r} is Fortran-ordered")
+                    self.damaged(f"entry {name!r} is Fortran-ordered")
                 if len(got_shape) != len(shape) or any(
-                    w is not None and g != w for g, w in zip(got_shape, shape)
+                    g < 0 or (w is not None and g != w) for g, w in zip(got_shape, shape)
                 ):
                     expected = "(" + ", ".join("N" if w is None else str(w) for w in shape) + (
                         ",)" if len(shape) == 1 else ")")
-                    self.fail(f"is a damaged {self.what}: entry {name!r} has shape {tuple(got_shape)}, "
-                              f"expected {expected}")
+                    self.damaged(f"entry {name!r} has shape {tuple(got_shape)}, "
+                                 f"expected {expected}")
                 nbytes = math.prod(got_shape) * got_dtype.itemsize
                 if offset + nbytes != info.file_size:
-                    self.fail(f"is a damaged {self.what}: entry {name!r} declares shape {tuple(got_shape)} "
-                              f"({nbytes} bytes) but holds {info.file_size - offset}")
+                    self.damaged(f"entry {name!r} declares shape {tuple(got_shape)} "
+                                 f"({nbytes} bytes) but holds {info.file_size - offset}")
                 data = f.read(nbytes)
                 if len(data) != nbytes or f.read(1):
-                    self.fail(f"is a damaged {self.what}: entry {name!r} is truncated")
+                    self.damaged(f"entry {name!r} is truncated")
         except self.error:
             raise
         except Exception as exc:
-            raise self.error(f"{self.path!r} is a damaged {self.what}: entry {name!r} cannot be read "
-                             f"({_describe(exc)})") from exc
+            raise self.error(f"{self.path!r} is a damaged {self.what}: entry {name!r} cannot be "
+                             f"read ({_describe(exc)})") from exc
         arr = np.frombuffer(data, dtype=got_dtype).reshape(got_shape)
         return arr if got_dtype == want else arr.astype(want)
 
@@ -213,11 +216,10 @@ class Archive:
             text = raw.decode("utf-8")
             doc = json.loads(text, parse_constant=_refuse_constant)
         except Exception as exc:
-            raise self.error(f"{self.path!r} is a damaged {self.what}: entry {name!r} is not valid JSON "
-                             f"({_describe(exc)})") from exc
+            raise self.error(f"{self.path!r} is a damaged {self.what}: entry {name!r} is not "
+                             f"valid JSON ({_describe(exc)})") from exc
         if not isinstance(doc, dict):
-            self.fail(f"is a damaged {self.what}: entry {name!r} is a JSON {type(doc).__name__}, "
-                      "expected an object")
+            self.damaged(f"entry {name!r} is a JSON {type(doc).__name__}, expected an object")
         return doc
 
 

@@ -315,15 +315,15 @@ class Dataset(Sequence[Trial]):
             check_format(ar, meta, FORMAT_NAME, FORMAT_VERSION, pushrs.__version__)
             tmeta = meta.get("trials")
             if not isinstance(tmeta, list) or not all(isinstance(t, dict) for t in tmeta):
-                ar.fail("is a damaged pushrs dataset: metadata 'trials' is not a list of objects")
+                ar.damaged("metadata 'trials' is not a list of objects")
             n_trials = meta.get("n_trials", len(tmeta))
             if n_trials != len(tmeta) or isinstance(n_trials, bool):
-                ar.fail(f"is a damaged pushrs dataset: metadata 'n_trials' {n_trials!r} differs from the "
-                        f"{len(tmeta)} trials listed")
+                ar.damaged(f"metadata 'n_trials' {n_trials!r} differs from the "
+                           f"{len(tmeta)} trials listed")
             offsets = ar.array("offsets", "<i8", (len(tmeta) + 1,))
             if offsets[0] != 0 or np.any(np.diff(offsets) < 2):
-                ar.fail("is a damaged pushrs dataset: offsets must start at 0 and grow by at least 2 rows per "
-                        f"trial, got {offsets[:8].tolist()}{'...' if len(offsets) > 8 else ''}")
+                ar.damaged("offsets must start at 0 and grow by at least 2 rows per "
+                           f"trial, got {offsets[:8].tolist()}{'...' if len(offsets) > 8 else ''}")
             n_rows = int(offsets[-1])
             fp_all = ar.array("finger_pose", "<f8", (n_rows, 7))
             op_all = ar.array("object_pose", "<f8", (n_rows, 7))

@@ -512,7 +512,7 @@ class PushPredictor:
             check_format(ar, meta, MODEL_FORMAT, MODEL_FORMAT_VERSION, pushrs.__version__)
             config = meta.get("config")
             if not isinstance(config, dict):
-                ar.fail("is a damaged pushrs model file: metadata 'config' is not an object")
+                ar.damaged("metadata 'config' is not an object")
             try:
                 model = cls(**config)
             except (TypeError, ValueError) as exc:
@@ -522,15 +522,14 @@ class PushPredictor:
                 bw = meta.get(name)
                 if not (isinstance(bw, list) and bw and all(
                         isinstance(v, (int, float)) and not isinstance(v, bool) for v in bw)):
-                    ar.fail(f"is a damaged pushrs model file: metadata {name!r} is not a list of "
-                            "numbers")
+                    ar.damaged(f"metadata {name!r} is not a list of numbers")
                 bws.append(np.asarray(bw, dtype=np.float64))
             dims = (features.global_cond_dim(model.config.representation) + features.MOTION_DIM,
                     features.LOCAL_COND_DIM + features.MOTION_DIM)
             for name, bw, dim in zip(("global_bandwidth", "local_bandwidth"), bws, dims):
                 if len(bw) != dim:
-                    ar.fail(f"is a damaged pushrs model file: {name} has {len(bw)} values, expected "
-                            f"{dim} for representation {model.config.representation!r}")
+                    ar.damaged(f"{name} has {len(bw)} values, expected "
+                               f"{dim} for representation {model.config.representation!r}")
             g = ar.array("global_samples", "<f8", (None, dims[0]))
             lo = ar.array("local_samples", "<f8", (len(g), dims[1]))
             scalars = {}
@@ -539,14 +538,13 @@ class PushPredictor:
                 v = meta.get(name, default)
                 ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
                 if not ok or v < 0 or (name == "finger_radius" and v <= 0):
-                    ar.fail(f"is a damaged pushrs model file: metadata {name!r} is {v!r}, expected a "
-                            f"{'positive' if name == 'finger_radius' else 'non-negative'} number")
+                    sign = "positive" if name == "finger_radius" else "non-negative"
+                    ar.damaged(f"metadata {name!r} is {v!r}, expected a {sign} number")
                 scalars[name] = float(v)
             shapes_seen = meta.get("training_shapes")
             if not isinstance(shapes_seen, list) or not all(
                     isinstance(d, dict) for d in shapes_seen):
-                ar.fail("is a damaged pushrs model file: metadata 'training_shapes' is not a list of "
-                        "objects")
+                ar.damaged("metadata 'training_shapes' is not a list of objects")
         if len(g) == 0:
             raise ModelFormatError(f"{ar.path!r} is a damaged pushrs model file: no samples")
         try:
