@@ -20,10 +20,11 @@ from typing import Any, overload
 import numpy as np
 
 import pushrs
+from pushrs import pushers as _pushers
 from pushrs import shapes as _shapes
 from pushrs._io import atomic_savez
 from pushrs.errors import DatasetFormatError
-from pushrs.geometry import Proximity, local_frames, proximity_query
+from pushrs.geometry import Proximity, as_pusher, local_frames, proximity_query
 
 __all__ = [
     "DEFAULT_FINGER_RADIUS",
@@ -45,8 +46,10 @@ _RENORMALISE_ABOVE = 1e-12
 DEFAULT_FINGER_RADIUS = 0.015
 #: The `format` field of a pushrs dataset file's metadata.
 FORMAT_NAME = "pushrs-dataset"
-#: Version of the file format written; files with a larger version are refused.
-FORMAT_VERSION = 1
+#: Version of the file format written; files with a larger version are refused. Version 2 records
+#: each trial's pusher (version 1 files hold sphere fingers: they load as spheres of their
+#: `finger_radius`).
+FORMAT_VERSION = 2
 
 def validate_poses(name: str, a: Any, *, min_rows: int = 2) -> np.ndarray:
     """Check and copy a (T, 7) pose array: finite, unit quaternions (normalised within tolerance).
@@ -92,13 +95,21 @@ class Trial:
         object_pose: (T, 7) object poses B_t (the shape's object frame), same T.
         dt: sampling interval in seconds (> 0).
         meta: optional JSON-able dict (seed, push parameters, tracking errors...).
-        finger_radius: radius of the finger's sphere tip in metres.
+        finger_radius: radius of the finger's sphere tip in metres (default 1.5 cm); give either
+            this or `pusher`.
+        pusher: what pushed (`pushrs.pushers.Pusher`: sphere, rod or plate); `finger_pose` is then
+            its pusher frame (pushrs.pushers). Default: a sphere of `finger_radius`.
+
+    Attributes:
+        pusher: the pusher.
+        finger_radius: the sphere's radius for a sphere pusher, else None.
 
     Raises:
         ValueError: naming the argument, for arrays that are not (T, 7) with T >= 2, contain NaN or
             infinities, or hold quaternions whose norm is off by more than QUAT_NORM_TOLERANCE
             (smaller deviations are normalised); for T differing between the two; a non-positive
-            `dt` or `finger_radius`.
+            `dt` or `finger_radius`; a `pusher` that is not a Pusher, or both `pusher` and a
+            `finger_radius`.
     """
 
     def __init__(
@@ -109,7 +120,8 @@ class Trial:
         dt: float,
         *,
         meta: dict[str, Any] | None = None,
-        finger_radius: float = DEFAULT_FINGER_RADIUS,
+        finger_radius: float | None = None,
+        pusher: _pushers.Pusher | None = None,
     ) -> None:
         self.shape = _shapes.as_shape(shape)
         fp = validate_poses("finger_pose", finger_pose)
@@ -121,9 +133,15 @@ class Trial:
         dt = float(dt)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be a positive number, got {dt}")
-        fr = float(finger_radius)
-        if not (np.isfinite(fr) and fr > 0):
-            raise ValueError(f"finger_radius: must be a positive number, got {fr}")
+        if pusher is None:
+            fr = DEFAULT_FINGER_RADIUS if finger_radius is None else float(finger_radius)
+            if not (np.isfinite(fr) and fr > 0):
+                raise ValueError(f"finger_radius: must be a positive number, got {fr}")
+            pusher = _pushers.sphere(fr)
+        elif not isinstance(pusher, _pushers.Pusher):
+            raise ValueError(f"pusher: expected a pushrs.pushers.Pusher, got {pusher!r}")
+        elif finger_radius is not None:
+            raise ValueError("finger_radius: give either finger_radius or pusher, not both")
         if meta is not None and not isinstance(meta, dict):
             raise ValueError(f"meta: expected a dict or None, got {type(meta).__name__}")
         fp.flags.writeable = False
@@ -131,7 +149,8 @@ class Trial:
         self.finger_pose = fp
         self.object_pose = op
         self.dt = dt
-        self.finger_radius = fr
+        self.pusher = pusher
+        self.finger_radius = pusher.radius if pusher.kind == "sphere" else None
         self.meta: dict[str, Any] = dict(meta or {})
         self._proximity: Proximity | None = None
         self._frames: tuple[np.ndarray, np.ndarray] | None = None
@@ -151,9 +170,9 @@ class Trial:
 
     @property
     def proximity(self) -> Proximity:
-        """Closest points and normals between finger sphere and object at every sample (lazy)."""
+        """Closest points and normals between the pusher and the object at every sample (lazy)."""
         if self._proximity is None:
-            q = proximity_query(self.shape, self.finger_radius)
+            q = proximity_query(self.shape, self.pusher)
             self._proximity = q.query(self.finger_pose, self.object_pose)
         return self._proximity
 
@@ -179,11 +198,11 @@ class Trial:
         return self._local_frames()[1]
 
     def equal(self, other: Trial) -> bool:
-        """True when both trials hold the same shape, dt, radius and bit-identical arrays."""
+        """True when both trials hold the same shape, dt, pusher and bit-identical arrays."""
         return (
             self.shape == other.shape
             and self.dt == other.dt
-            and self.finger_radius == other.finger_radius
+            and self.pusher == other.pusher
             and np.array_equal(self.finger_pose, other.finger_pose)
             and np.array_equal(self.object_pose, other.object_pose)
         )
@@ -254,6 +273,12 @@ class Dataset(Sequence[Trial]):
         """Number of motions (learning samples): the sum over trials of T - 1."""
         return sum(t.n_steps - 1 for t in self._trials)
 
+    @property
+    def pusher(self) -> _pushers.Pusher | None:
+        """The pusher of every trial, or None for an empty dataset or one of several pushers."""
+        found = {t.pusher for t in self._trials}
+        return found.pop() if len(found) == 1 else None
+
     # ------------------------------------------------------------------ file format
 
     def _metadata(self) -> dict[str, Any]:
@@ -268,7 +293,7 @@ class Dataset(Sequence[Trial]):
             "failures": self.failures,
             "n_trials": len(self),
             "trials": [
-                {"dt": t.dt, "finger_radius": t.finger_radius, "meta": t.meta} for t in self
+                {"dt": t.dt, "pusher": t.pusher.to_dict(), "meta": t.meta} for t in self
             ],
         }
 
@@ -343,11 +368,17 @@ class Dataset(Sequence[Trial]):
                 raise ValueError("offsets do not match the trials")
             trials = [
                 Trial(shape, fp_all[offsets[i]:offsets[i + 1]], op_all[offsets[i]:offsets[i + 1]],
-                      tm["dt"], meta=tm.get("meta") or {},
-                      finger_radius=tm.get("finger_radius", DEFAULT_FINGER_RADIUS))
+                      tm["dt"], meta=tm.get("meta") or {}, pusher=_trial_pusher(tm))
                 for i, tm in enumerate(tmeta)
             ]
         except Exception as exc:
             raise DatasetFormatError(f"{path!r}: damaged pushrs dataset ({exc})") from exc
         return cls(trials, shape=shape, physics=meta.get("physics"), config=meta.get("config"),
                    seed=meta.get("seed"), failures=meta.get("failures") or [])
+
+
+def _trial_pusher(tm: dict[str, Any]) -> _pushers.Pusher:
+    """A stored trial's pusher: version 2's "pusher", or version 1's sphere of "finger_radius"."""
+    if "pusher" in tm:
+        return _pushers.from_dict(tm["pusher"])
+    return as_pusher(tm.get("finger_radius", DEFAULT_FINGER_RADIUS))

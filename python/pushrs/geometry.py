@@ -1,8 +1,9 @@
 """Closest points, contact normals and local contact frames between the finger and an object.
 
-The finger is a sphere of radius `finger_radius` centred at the finger pose's origin; the object is
-a `pushrs.shapes.Shape` at a pose. `ProximityQuery` builds a small MuJoCo model holding the finger
-sphere and the shape's geoms on mocap bodies and calls `mujoco.mj_geomDistance` for every
+The finger is a `pushrs.pushers.Pusher` (by default a sphere of radius `finger_radius` centred at
+the finger pose's origin; a rod or a plate placed by the finger pose as the pusher frame of
+pushrs.pushers); the object is a `pushrs.shapes.Shape` at a pose. `ProximityQuery` builds a small
+MuJoCo model holding the pusher and the shape's geoms on mocap bodies and calls `mujoco.mj_geomDistance` for every
 finger/object geom pair, keeping the nearest. `local_frames` turns the result into the frames A^p
 (at the finger's closest point) and B^p (at the object's closest point) of docs/frames.md.
 
@@ -17,10 +18,20 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
+from pushrs import pushers as _pushers
+from pushrs.rotations import (  # noqa: F401  (re-exported: the public names of this module)
+    mat_to_quat,
+    quat_angle,
+    quat_conj,
+    quat_mul,
+    quat_to_mat,
+    transform_points,
+)
+
 if TYPE_CHECKING:
     from pushrs.shapes import Shape
 
-__all__ = ["DISTMAX", "Proximity", "ProximityQuery", "local_frames"]
+__all__ = ["DISTMAX", "Proximity", "ProximityQuery", "as_pusher", "local_frames"]
 
 #: Distances are exact up to this many metres (mj_geomDistance's `distmax`); farther pairs report
 #: DISTMAX. 1 m is larger than any finger/object separation in the push world.
@@ -34,85 +45,16 @@ _UP = np.array([0.0, 0.0, 1.0])
 _WORLD_X = np.array([1.0, 0.0, 0.0])
 
 
-# ---------------------------------------------------------------------------- quaternion helpers
-# Small vectorised NumPy helpers for [w, x, y, z] quaternions, used by the push-world modules
-# (which must not depend on the Rust core). Tested against mujoco.mju_* in tests/test_geometry.py.
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices of unit quaternions: (..., 4) [w, x, y, z] -> (..., 3, 3)."""
-    q = np.asarray(q, dtype=np.float64)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    m = np.empty(q.shape[:-1] + (3, 3))
-    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    m[..., 0, 1] = 2 * (x * y - w * z)
-    m[..., 0, 2] = 2 * (x * z + w * y)
-    m[..., 1, 0] = 2 * (x * y + w * z)
-    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    m[..., 1, 2] = 2 * (y * z - w * x)
-    m[..., 2, 0] = 2 * (x * z - w * y)
-    m[..., 2, 1] = 2 * (y * z + w * x)
-    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return m
-
-
-def mat_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions [w, x, y, z] with w >= 0 of rotation matrices: (..., 3, 3) -> (..., 4)."""
-    m = np.asarray(m, dtype=np.float64)
-    flat = m.reshape(-1, 3, 3)
-    out = np.empty((flat.shape[0], 4))
-    for i, r in enumerate(flat):
-        mujoco.mju_mat2Quat(out[i], r.reshape(9))
-    out[out[:, 0] < 0] *= -1.0
-    return out.reshape(m.shape[:-2] + (4,))
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of [w, x, y, z] quaternions, broadcasting: (..., 4)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    """Conjugate (inverse of a unit quaternion): (..., 4)."""
-    q = np.array(q, dtype=np.float64)
-    q[..., 1:] *= -1.0
-    return q
-
-
-def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle in radians, in [0, pi], between unit quaternions a and b: (..., 4) -> (...)."""
-    d = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
-
-
-def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Map points from a frame into the world: pose (7,), points (M, 3) -> (M, 3)."""
-    pose = np.asarray(pose, dtype=np.float64)
-    return np.asarray(points, dtype=np.float64) @ quat_to_mat(pose[3:]).T + pose[:3]
-
-
 # ---------------------------------------------------------------------------- proximity
 
 
 @dataclass(frozen=True)
 class Proximity:
-    """Closest points between the finger sphere and the object over T steps (world coordinates).
+    """Closest points between the pusher and the object over T steps (world coordinates).
 
     Attributes:
         distance: (T,) signed surface distance in metres; negative when they interpenetrate.
-        finger_point: (T, 3) the finger's closest point (on the sphere's surface).
+        finger_point: (T, 3) the pusher's closest point (on its surface).
         object_point: (T, 3) the object's closest point (on its surface).
         normal: (T, 3) unit contact normal pointing from the object towards the finger.
     """
@@ -137,31 +79,54 @@ def _check_poses(name: str, pose: np.ndarray) -> np.ndarray:
     return pose
 
 
+def as_pusher(finger: _pushers.Pusher | float) -> _pushers.Pusher:
+    """A `Pusher` from a pusher or a sphere's radius in metres (what `finger_radius` used to be).
+
+    Raises:
+        ValueError: naming `finger_radius` for a radius that is not a positive finite number.
+    """
+    if isinstance(finger, _pushers.Pusher):
+        return finger
+    try:
+        r = float(finger)
+    except (TypeError, ValueError):
+        raise ValueError(f"finger_radius: expected a pushrs.pushers.Pusher or a sphere radius, "
+                         f"got {finger!r}") from None
+    if not (np.isfinite(r) and r > 0):
+        raise ValueError(f"finger_radius: must be positive, got {r}")
+    return _pushers.sphere(r)
+
+
 class ProximityQuery:
-    """Finger-sphere/object closest-point queries through `mujoco.mj_geomDistance`.
+    """Pusher/object closest-point queries through `mujoco.mj_geomDistance`.
 
     One MjModel/MjData is built per query object and reused for every step, so a 101-step trial
     takes a few milliseconds.
 
     Args:
         shape: the object (a `pushrs.shapes.Shape`).
-        finger_radius: radius of the finger's sphere tip in metres (> 0).
+        finger_radius: the pusher (a `pushrs.pushers.Pusher`), or the radius in metres (> 0) of a
+            sphere tip.
+
+    Attributes:
+        pusher: the pusher.
+        finger_radius: the sphere's radius for a sphere pusher, else None.
 
     Raises:
         ValueError: if `finger_radius` is not positive.
     """
 
-    def __init__(self, shape: Shape, finger_radius: float) -> None:
-        if not (np.isfinite(finger_radius) and finger_radius > 0):
-            raise ValueError(f"finger_radius: must be positive, got {finger_radius}")
+    def __init__(self, shape: Shape, finger_radius: _pushers.Pusher | float) -> None:
+        self.pusher = as_pusher(finger_radius)
         self.shape = shape
-        self.finger_radius = float(finger_radius)
+        self.finger_radius = self.pusher.radius if self.pusher.kind == "sphere" else None
+        finger_geom = self.pusher.mjcf_geom("finger", 'contype="0" conaffinity="0"')
         xml = f"""
 <mujoco model="pushrs-proximity">
   <asset>{shape.mjcf_assets("obj")}</asset>
   <worldbody>
     <body name="finger" mocap="true">
-      <geom name="finger" type="sphere" size="{self.finger_radius!r}" contype="0" conaffinity="0"/>
+      {finger_geom}
     </body>
     <body name="object" mocap="true">
       {shape.mjcf_geoms("obj", contype=0, conaffinity=0)}
@@ -216,10 +181,17 @@ class ProximityQuery:
                     fpt[t] = fromto[:3]
                     opt[t] = fromto[3:]
             dist[t] = best
-        # The normal: from the object's closest point to the sphere's centre. Valid whether the two
-        # are apart or interpenetrate (as long as the centre stays outside the object, i.e. the depth
-        # is below the radius); the finger point is then re-derived on the sphere along -normal.
+        if self.pusher.kind == "plate":
+            return self._box_normals(fp, dist, fpt, opt)
+        # The normal: from the object's closest point to the nearest point of the sphere's centre
+        # (the rod's axis). Valid whether the two are apart or interpenetrate (as long as the centre
+        # stays outside the object, i.e. the depth is below the radius); the finger point is then
+        # re-derived on the surface along -normal.
         centre = fp[:, :3]
+        if self.pusher.kind == "rod":  # the axis runs core_length along the frame's -z
+            axis = -quat_to_mat(fp[:, 3:])[:, :, 2]
+            s = np.clip(np.sum((opt - centre) * axis, axis=1), 0.0, self.pusher.core_length)
+            centre = centre + s[:, None] * axis
         v = centre - opt
         norm = np.linalg.norm(v, axis=1)
         normal = np.zeros((n, 3))
@@ -230,21 +202,39 @@ class ProximityQuery:
             w = fpt[bad] - opt[bad]
             wn = np.linalg.norm(w, axis=1)
             normal[bad] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
-        fpt = centre - self.finger_radius * normal
+        fpt = centre - self.pusher.radius * normal
         return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
+
+    @staticmethod
+    def _box_normals(fp: np.ndarray, dist: np.ndarray, fpt: np.ndarray,
+                     opt: np.ndarray) -> Proximity:
+        # A box has no centre to aim at: the normal is mj_geomDistance's own direction, from the
+        # object's point to the pusher's, divided by the signed distance (which flips it when they
+        # interpenetrate); where they just touch, the direction from the object's point to the
+        # plate's centre.
+        n = len(dist)
+        normal = np.empty((n, 3))
+        far = np.abs(dist) > 1e-9
+        normal[far] = (fpt[far] - opt[far]) / dist[far, None]
+        if np.any(~far):
+            w = fp[~far, :3] - opt[~far]
+            wn = np.linalg.norm(w, axis=1)
+            normal[~far] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        return Proximity(distance=dist, finger_point=fpt.copy(), object_point=opt, normal=normal)
 
 
 _QUERY_CACHE_SIZE = 32
-_query_cache: dict[tuple[Shape, float], ProximityQuery] = {}
+_query_cache: dict[tuple[Shape, _pushers.Pusher], ProximityQuery] = {}
 
 
-def proximity_query(shape: Shape, finger_radius: float) -> ProximityQuery:
-    """A `ProximityQuery` for `shape` and `finger_radius`, built once and reused.
+def proximity_query(shape: Shape, finger_radius: _pushers.Pusher | float) -> ProximityQuery:
+    """A `ProximityQuery` for `shape` and a pusher (or a sphere's radius), built once and reused.
 
     Building one compiles a MuJoCo model (milliseconds); datasets and the predictor query the same
     few shapes at every step, so they share these. At most 32 are kept.
     """
-    key = (shape, float(finger_radius))
+    key = (shape, as_pusher(finger_radius))
     query = _query_cache.get(key)
     if query is None:
         if len(_query_cache) >= _QUERY_CACHE_SIZE:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from pushrs.geometry import mat_to_quat
+from pushrs.rotations import mat_to_quat
 
 __all__ = [
     "PRESET_NAMES",

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from pushrs import pushers as _pushers
 from pushrs.data import Dataset, Trial
 from pushrs.errors import SimulationError
 from pushrs.shapes import Shape, as_shape
@@ -35,13 +36,14 @@ def trial_seeds(seed: int, n_trials: int) -> list[int]:
     return out
 
 
-def _run_one(shape_d: dict, seed: int, config_d: dict, physics_d: dict) -> tuple[str, Any]:
+def _run_one(shape_d: dict, seed: int, config_d: dict, physics_d: dict,
+             pusher_d: dict) -> tuple[str, Any]:
     try:
         trial = run_trial(shape_from_dict(shape_d), seed, TrialConfig.from_dict(config_d),
-                          PhysicsParams.from_dict(physics_d))
+                          PhysicsParams.from_dict(physics_d), _pushers.from_dict(pusher_d))
     except (SimulationError, ValueError) as exc:
         return "error", f"{exc.__class__.__name__}: {exc}"
-    return "ok", (trial.finger_pose, trial.object_pose, trial.dt, trial.finger_radius, trial.meta)
+    return "ok", (trial.finger_pose, trial.object_pose, trial.dt, trial.meta)
 
 
 def _context() -> multiprocessing.context.BaseContext:
@@ -58,6 +60,7 @@ def collect(
     progress: bool = True,
     config: TrialConfig | None = None,
     physics: PhysicsParams | None = None,
+    pusher: _pushers.Pusher | None = None,
 ) -> Dataset:
     """Run `n_trials` random push trials (`run_trial`) and gather them into a `Dataset`.
 
@@ -75,6 +78,9 @@ def collect(
         progress: show a tqdm progress bar.
         config: trial variability (default `TrialConfig()`).
         physics: physics parameters (default `PhysicsParams()`).
+        pusher: what the arm pushes with (`pushrs.pushers`; default: a sphere of
+            `physics.finger_radius`). A sphere pusher also sets the recorded
+            `physics.finger_radius` to its radius.
 
     Returns:
         A `Dataset` of the successful trials in seed order.
@@ -90,20 +96,26 @@ def collect(
         raise ValueError(f"workers: must be >= 1, got {workers}")
     config = config or TrialConfig()
     physics = physics or PhysicsParams()
+    if pusher is None:
+        pusher = _pushers.sphere(physics.finger_radius)
+    elif not isinstance(pusher, _pushers.Pusher):
+        raise ValueError(f"pusher: expected a pushrs.pushers.Pusher, got {pusher!r}")
+    elif pusher.kind == "sphere" and pusher.radius != physics.finger_radius:
+        physics = physics.replace(finger_radius=pusher.radius)
     seeds = trial_seeds(seed, n_trials)
     workers = min(workers or os.cpu_count() or 1, max(n_trials, 1))
-    args = (shape.to_dict(), config.to_dict(), physics.to_dict())
+    args = (shape.to_dict(), config.to_dict(), physics.to_dict(), pusher.to_dict())
     results: list[tuple[str, Any] | None] = [None] * n_trials
     bar = tqdm(total=n_trials, disable=not progress, desc=f"collect {shape.name}", unit="trial")
     try:
         if workers == 1:
             for i, s in enumerate(seeds):
-                results[i] = _run_one(args[0], s, args[1], args[2])
+                results[i] = _run_one(args[0], s, *args[1:])
                 bar.update()
         else:
             try:
                 with ProcessPoolExecutor(max_workers=workers, mp_context=_context()) as pool:
-                    futures = {pool.submit(_run_one, args[0], s, args[1], args[2]): i
+                    futures = {pool.submit(_run_one, args[0], s, *args[1:]): i
                                for i, s in enumerate(seeds)}
                     for fut in as_completed(futures):
                         results[futures[fut]] = fut.result()
@@ -122,8 +134,8 @@ def collect(
         assert res is not None
         status, payload = res
         if status == "ok":
-            fp, op, dt, fr, meta = payload
-            trials.append(Trial(shape, fp, op, dt, meta=meta, finger_radius=fr))
+            fp, op, dt, meta = payload
+            trials.append(Trial(shape, fp, op, dt, meta=meta, pusher=pusher))
         else:
             failures.append({"seed": s, "error": payload})
     if failures:

@@ -18,6 +18,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from pushrs import pushers as _pushers
 from pushrs.data import Trial
 from pushrs.geometry import ProximityQuery, proximity_query, transform_points
 from pushrs.shapes import Shape, as_shape
@@ -238,6 +239,7 @@ def simulate_push(
     physics: PhysicsParams | None = None,
     seed: int | None = None,
     world: World | None = None,
+    pusher: _pushers.Pusher | None = None,
 ) -> Trial:
     """Simulate one trial: the object starts at rest at `object_pose`, the finger follows `path`.
 
@@ -254,7 +256,9 @@ def simulate_push(
         physics: physics parameters (default `PhysicsParams()`).
         seed: recorded in the trial's meta and in a SimulationError.
         world: a `World` of the same shape and physics to reuse (saves building the model); its
-            physics are the trial's.
+            physics and pusher are the trial's.
+        pusher: what the arm pushes with (default: a sphere of `physics.finger_radius`); the
+            path is that of its working point (pushrs.pushers).
 
     Returns:
         A `Trial` with T = duration / sample_dt + 1 samples and meta holding the path, the
@@ -264,15 +268,17 @@ def simulate_push(
 
     Raises:
         ValueError: if the path leaves the arm's reach, durations do not fit the timestep, or
-            both `physics` and a `world` with other physics are given.
+            both `physics` (or `pusher`) and a `world` with other physics (or pusher) are given.
         SimulationError: if the simulation diverges.
     """
     shape = as_shape(shape)
     config = config or TrialConfig()
     if world is None:
-        world = World(shape, physics)
+        world = World(shape, physics, pusher=pusher)
     elif physics is not None and physics != world.physics:
         raise ValueError("physics: differs from the physics of the given world; pass one of them")
+    elif pusher is not None and pusher != world.pusher:
+        raise ValueError("pusher: differs from the pusher of the given world; pass one of them")
     physics = world.physics
     m, d = world.model, world.data
     h = m.opt.timestep
@@ -339,8 +345,7 @@ def simulate_push(
         "contact_time": float(in_contact.sum() * h),
         "max_contact_force": float(touch.max()),
     }
-    return Trial(shape, finger, obj, config.sample_dt, meta=meta,
-                 finger_radius=physics.finger_radius)
+    return Trial(shape, finger, obj, config.sample_dt, meta=meta, pusher=world.pusher)
 
 
 def _sample_path(
@@ -348,15 +353,16 @@ def _sample_path(
     prox: ProximityQuery,
 ) -> FingerPath:
     shape = world.shape
-    r = world.physics.finger_radius
+    below, above = world.pusher.below, world.pusher.above
     top = transform_points(pose, shape.hull_points)[:, 2].max()
-    z_lo = r + config.height_margin
+    z_lo = below + config.height_margin
     z_hi = max(z_lo, top - config.height_margin)
     z = float(rng.uniform(z_lo, z_hi))
-    # The aim point: a point of the object's volume near the finger's height (so the finger heads
-    # for material it can touch), then offset horizontally by the aim noise.
+    # The aim point: a point of the object's volume within the pusher's height band (so the
+    # pusher heads for material it can touch), then offset horizontally by the aim noise.
     pts = transform_points(pose, shape.sample_points(AIM_CANDIDATES, rng))
-    near = np.nonzero(np.abs(pts[:, 2] - z) <= r)[0]
+    dz = pts[:, 2] - z
+    near = np.nonzero((dz >= -below) & (dz <= above))[0]
     pick = near[rng.integers(len(near))] if len(near) else int(np.argmin(np.abs(pts[:, 2] - z)))
     aim = pts[pick, :2]
     aim = aim + rng.normal(scale=config.aim_noise, size=2)
@@ -369,8 +375,10 @@ def _sample_path(
     # START_STEP) whose gap to the object is at least the drawn start distance.
     cand = np.arange(0.0, MAX_START_BACK, START_STEP)
     pts = np.c_[aim[None, :] - cand[:, None] * u[None, :], np.full(len(cand), z)]
-    gap = prox.query(np.c_[pts, np.tile(ident, (len(cand), 1))],
-                     np.tile(pose, (len(cand), 1))).distance
+    # (A sphere has no orientation; a rod's or plate's is the one the arm will hold there.)
+    quats = (np.tile(ident, (len(cand), 1)) if world.pusher.kind == "sphere"
+             else world.pusher_quat_for(pts))
+    gap = prox.query(np.c_[pts, quats], np.tile(pose, (len(cand), 1))).distance
     ok = np.nonzero(gap >= gap_wanted)[0]
     start = pts[ok[0]] if len(ok) else pts[-1]
     yaw = az + math.radians(rng.normal(scale=config.direction_noise_deg))
@@ -385,6 +393,7 @@ def run_trial(
     seed: int | np.random.SeedSequence,
     config: TrialConfig | None = None,
     physics: PhysicsParams | None = None,
+    pusher: _pushers.Pusher | None = None,
 ) -> Trial:
     """One random push trial, fully determined by `seed`.
 
@@ -399,6 +408,9 @@ def run_trial(
         seed: an int (or SeedSequence) seeding `numpy.random.default_rng`.
         config: the variability (default `TrialConfig()`).
         physics: physics parameters (default `PhysicsParams()`).
+        pusher: what the arm pushes with (default: a sphere of `physics.finger_radius`). The
+            push height is drawn for the pusher's working point, `pusher.below` + margin above
+            the table at least, and the aim point within its height band.
 
     Returns:
         A `Trial` (see `simulate_push`), meta also holding "seed", "settle_time", "settled",
@@ -412,12 +424,12 @@ def run_trial(
     config = config or TrialConfig()
     rng = np.random.default_rng(seed)
     seed_val = int(seed) if isinstance(seed, (int, np.integer)) else None
-    world = World(shape, physics)
+    world = World(shape, physics, pusher=pusher)
     dist = _uniform(rng, config.object_distance)
     az = math.radians(_uniform(rng, config.object_azimuth_deg))
     pose, info = settle_object(world, (dist * math.cos(az), dist * math.sin(az)),
                                _random_quat(rng), config, seed=seed_val)
-    prox = proximity_query(shape, world.physics.finger_radius)
+    prox = proximity_query(shape, world.pusher)
     last_error: ValueError | None = None
     for attempt in range(1, config.max_attempts + 1):
         path = _sample_path(world, pose, config, rng, prox)

@@ -8,14 +8,18 @@ Katana-like chain
     -> wrist pitch (y) -> wrist link 0.05 -> wrist roll (about the finger) -> finger 0.08
 
 with joint position servos (`PhysicsParams.actuator_kp`, critically damped) and gravity
-compensation. The finger is a thin rod ending in a sphere of `PhysicsParams.finger_radius`; only
-that sphere collides, and only with the object (contype/conaffinity bits: table 1, fingertip 2,
-object 1|2); arm links and rod collide with nothing.
+compensation. The finger is a thin rod ending in the pusher (`pushrs.pushers`; by default a sphere
+of `PhysicsParams.finger_radius`); only the pusher collides, and only with the object
+(contype/conaffinity bits: table 1, pusher 2, object 1|2); arm links and the finger's rod collide
+with nothing. A rod pusher hangs vertically and a plate stands upright, facing away from the base,
+their working point where the sphere's centre would be (`PUSHER_MOUNT`).
 
 The fingertip frame (the finger pose A_t) has its origin at the sphere's centre and the axes of the
 last link: z along the finger from the wrist towards the tip, x and y turning with the wrist roll
 (which the IK leaves near 0, so x lies within ~0.5 degrees of the vertical plane through the finger,
-pointing down and back towards the base, and y is nearly horizontal).
+pointing down and back towards the base, and y is nearly horizontal). For a rod or a plate the
+finger pose is the pusher frame of pushrs.pushers instead: z world down, x horizontal and away
+from the base.
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ import math
 import mujoco
 import numpy as np
 
+from pushrs import pushers as _pushers
 from pushrs.errors import SimulationError
+from pushrs.rotations import mat_to_quat, quat_mul
 from pushrs.shapes import Shape
 from pushrs.sim.params import PhysicsParams
 
@@ -34,6 +40,7 @@ __all__ = [
     "FINGER_PITCH_DEG",
     "HOME_QPOS",
     "IK_TOLERANCE",
+    "PUSHER_MOUNT",
     "World",
     "world_xml",
 ]
@@ -83,12 +90,61 @@ def _f(*v: float) -> str:
     return " ".join(repr(float(x)) for x in v)
 
 
-def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool = False) -> str:
+def _pusher_mount() -> np.ndarray:
+    # The hand's orientation while pushing straight ahead (base yaw 0, wrist roll 0) is a turn
+    # about y by 90 deg + FINGER_PITCH_DEG (its z axis FINGER_PITCH_DEG below horizontal); the
+    # rod's and plate's frame is then a half turn about world x (z down, x ahead). The mount is
+    # that frame in the hand's: R_y(-(90 + pitch)) R_x(pi).
+    th = math.radians(90.0 + FINGER_PITCH_DEG)
+    ry = np.array([[math.cos(th), 0, -math.sin(th)], [0, 1, 0], [math.sin(th), 0, math.cos(th)]])
+    rx = np.diag([1.0, -1.0, -1.0])
+    return mat_to_quat(ry @ rx)
+
+
+#: (4,) [qw, qx, qy, qz] the frame of a rod or plate pusher in the hand's frame: with the finger
+#: FINGER_PITCH_DEG below horizontal (what the IK holds) the rod is vertical and the plate upright,
+#: facing along the arm's azimuth. A sphere's frame is the hand's own (identity).
+PUSHER_MOUNT = _pusher_mount()
+
+
+def _world_pusher(physics: PhysicsParams, pusher: _pushers.Pusher | None) -> _pushers.Pusher:
+    if pusher is None:
+        return _pushers.sphere(physics.finger_radius)
+    if not isinstance(pusher, _pushers.Pusher):
+        raise TypeError(f"pusher: expected a pushrs.pushers.Pusher, got {pusher!r}")
+    return pusher
+
+
+def _hand_parts(pusher: _pushers.Pusher, attrs: str, touch_margin: float) -> str:
+    """The finger's rod, the pusher geom and the fingertip and touch sites, in the hand's frame."""
+    if pusher.kind == "sphere":  # exactly the world of the sphere finger
+        r = pusher.radius
+        return f"""<geom class="link" type="cylinder" size="0.006"
+                      fromto="0 0 0 0 0 {FINGER_LENGTH - r!r}" material="finger"/>
+                <geom name="fingertip" type="sphere" size="{r!r}" pos="0 0 {FINGER_LENGTH!r}"
+                      {attrs}/>
+                <site name="fingertip" pos="0 0 {FINGER_LENGTH!r}" size="0.002"/>
+                <site name="finger_touch" type="sphere" pos="0 0 {FINGER_LENGTH!r}"
+                      size="{r + touch_margin!r}" rgba="0 0 0 0"/>"""
+    mount = np.r_[0.0, 0.0, FINGER_LENGTH, PUSHER_MOUNT]
+    return f"""<geom class="link" type="cylinder" size="0.006"
+                      fromto="0 0 0 0 0 {FINGER_LENGTH!r}" material="finger"/>
+                {pusher.mjcf_geom("fingertip", attrs, mount)}
+                <site name="fingertip" pos="0 0 {FINGER_LENGTH!r}" quat="{_f(*PUSHER_MOUNT)}"
+                      size="0.002"/>
+                {pusher.mjcf_site("finger_touch", touch_margin, mount, 'rgba="0 0 0 0"')}"""
+
+
+def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool = False,
+              pusher: _pushers.Pusher | None = None) -> str:
     """MJCF of the push world holding `shape` as the free body "object".
 
     Args:
         shape: the object.
         physics: parameters (default `PhysicsParams()`).
+        pusher: what the arm carries (default: a sphere of `physics.finger_radius`); the geom
+            "fingertip", the site "fingertip" at its working point (the pusher frame) and a touch
+            sensor over it 3 mm larger.
         ghost: also add a mocap body "ghost": a transparent copy of the object's geoms that
             collides with nothing and has no degrees of freedom (for pictures of a prediction
             beside the simulation; `GHOST_RGBA`, geom group `GHOST_GROUP`).
@@ -111,7 +167,11 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool
         friction=_f(p.table_friction, p.torsional_friction, 1e-4), rgba="0.85 0.55 0.2 1",
         **mass_attr,
     )
-    r = p.finger_radius
+    hand = _hand_parts(
+        _world_pusher(p, pusher),
+        f'contype="2" conaffinity="2" priority="2" condim="3" density="300" '
+        f'friction="{_f(p.finger_friction, 0.005, 1e-4)}" solref="{solref}" solimp="{solimp}" '
+        f'material="finger"', 0.003)
     ghost_assets = shape.mjcf_assets("ghost") if ghost else ""
     ghost_body = ""
     if ghost:
@@ -171,15 +231,7 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool
                     material="joint"/>
               <body name="hand" pos="0 0 {WRIST_LINK!r}" gravcomp="{gc}">
                 <joint name="wrist_roll" type="hinge" axis="0 0 1" range="{ranges[4]}"/>
-                <geom class="link" type="cylinder" size="0.006"
-                      fromto="0 0 0 0 0 {FINGER_LENGTH - r!r}" material="finger"/>
-                <geom name="fingertip" type="sphere" size="{r!r}" pos="0 0 {FINGER_LENGTH!r}"
-                      contype="2" conaffinity="2" priority="2" condim="3" density="300"
-                      friction="{_f(p.finger_friction, 0.005, 1e-4)}" solref="{solref}"
-                      solimp="{solimp}" material="finger"/>
-                <site name="fingertip" pos="0 0 {FINGER_LENGTH!r}" size="0.002"/>
-                <site name="finger_touch" type="sphere" pos="0 0 {FINGER_LENGTH!r}"
-                      size="{r + 0.003!r}" rgba="0 0 0 0"/>
+                {hand}
               </body>
             </body>
           </body>
@@ -212,18 +264,21 @@ class World:
         physics: parameters (default `PhysicsParams()`).
         ghost: add the non-colliding mocap "ghost" copy of the object (see `world_xml`), placed
             with `set_ghost_pose`.
+        pusher: what the arm carries (default: a sphere of `physics.finger_radius`).
 
     Attributes:
         model, data: the MuJoCo model and its simulation data.
-        shape, physics: as given.
+        shape, physics, pusher: as given.
         servo_lead: (5,) seconds; the servos' steady-state lag kv/kp, fed forward by the controller.
     """
 
     def __init__(self, shape: Shape, physics: PhysicsParams | None = None, *,
-                 ghost: bool = False) -> None:
+                 ghost: bool = False, pusher: _pushers.Pusher | None = None) -> None:
         self.shape = shape
         self.physics = physics or PhysicsParams()
-        self.model = mujoco.MjModel.from_xml_string(world_xml(shape, self.physics, ghost=ghost))
+        self.pusher = _world_pusher(self.physics, pusher)
+        self.model = mujoco.MjModel.from_xml_string(
+            world_xml(shape, self.physics, ghost=ghost, pusher=self.pusher))
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._ik_data = mujoco.MjData(m)
@@ -331,6 +386,21 @@ class World:
         az = math.atan2(point[1], point[0])
         ph = math.radians(FINGER_PITCH_DEG)
         return np.array([math.cos(ph) * math.cos(az), math.cos(ph) * math.sin(az), -math.sin(ph)])
+
+    def pusher_quat_for(self, points: np.ndarray) -> np.ndarray:
+        """(K, 4) the pusher frame's orientation in the world that the IK gives at fingertip
+        targets (K, 3): the hand along `finger_axis_for`, wrist roll 0, then `PUSHER_MOUNT`
+        (a sphere's frame is the hand's)."""
+        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        az = np.arctan2(points[:, 1], points[:, 0])
+        yaw = np.stack([np.cos(az / 2), np.zeros_like(az), np.zeros_like(az), np.sin(az / 2)],
+                       axis=1)
+        th = math.radians(90.0 + FINGER_PITCH_DEG)
+        hand = quat_mul(yaw, np.array([math.cos(th / 2), 0.0, math.sin(th / 2), 0.0]))
+        if self.pusher.kind == "sphere":
+            return hand
+        q = quat_mul(hand, PUSHER_MOUNT)
+        return q * np.where(q[:, :1] < 0, -1.0, 1.0)
 
     def _ik_step(self, q: np.ndarray, target: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray,
                                                                                     float]:
