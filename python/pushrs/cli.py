@@ -49,6 +49,16 @@ def _shape_name(text: str) -> str:
     return text
 
 
+def _pusher_spec(text: str):
+    """An argparse type: a pusher spec such as sphere:0.015, rod:0.005,0.1 or plate:0.06,0.01."""
+    from pushrs import pushers
+
+    try:
+        return pushers.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _add_common(p: argparse.ArgumentParser, *, workers=True) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     if workers:
@@ -90,6 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shape", type=_shape_name, required=True, help="object preset")
     p.add_argument("--trials", type=_positive_int, required=True, help="number of trials")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--pusher", type=_pusher_spec, default=None, metavar="KIND:SIZES",
+                   help="what the arm pushes with, sizes in metres: sphere:RADIUS, "
+                        "rod:RADIUS,LENGTH (vertical) or plate:WIDTH,THICKNESS (upright) "
+                        "(default: sphere:0.015)")
     _add_common(p)
 
     p = sub.add_parser("fit", help="learn a predictor from a dataset and save it")
@@ -113,7 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper")
-    p.add_argument("name", choices=("fig6", "table1", "table2", "table3"))
+    p.add_argument("name", choices=("fig6", "table1", "table2", "table3", "rod"),
+                   help="rod: learn the box pushed by a vertical rod, predict box and "
+                        "box-narrowed-40 (docs/world.md)")
     p.add_argument("--scale", choices=sorted(SCALES), default="small",
                    help="small: minutes; paper: the paper's sample counts (default: small)")
     p.add_argument("--out", default="out", help="folder for CSV, JSON and PNG (default: out)")
@@ -161,12 +177,14 @@ def _cmd_collect(args) -> int:
     _out_folder(args.out)
     start = time.perf_counter()
     data = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, pusher=args.pusher)
     data.save(args.out)
     took = time.perf_counter() - start
     counts = outcomes.outcome_counts(data)
     print(f"wrote {args.out}: {len(data)} trials, {data.n_samples} samples, "
           f"{len(data.failures)} failed, {took:.1f} s ({len(data) / took:.2f} trials/s)")
+    if args.pusher is not None:
+        print(f"pusher: {args.pusher}")
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     return 0
 
@@ -188,8 +206,9 @@ def _cmd_predict(args) -> int:
     from pushrs.experiments import Row, evaluate, format_table
 
     model = _load(PushPredictor.load, args.model, "model")
+    # The test pushes use the pusher the model was learnt with.
     test = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, pusher=model.pusher)
     results = evaluate(model, test, methods=args.methods, seed=args.seed,
                        progress=not args.no_progress, label=args.shape)
     row = Row("/".join(s.get("name", "?") for s in model.training_shapes), args.shape,

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 import pushrs
-from pushrs import metrics, outcomes, sim
+from pushrs import metrics, outcomes, pushers, sim
 from pushrs._io import atomic_write_text
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
 
@@ -266,6 +266,53 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=No
     return rows
 
 
+ROD_PUSHER = pushers.rod(0.005, 0.1)
+"""The pusher of the rod experiment: a vertical rod of 5 mm radius and 10 cm length."""
+
+ROD_TABLE: list[tuple[str, str]] = [("box", "box"), ("box", "box-narrowed-40")]
+"""(learned shape, predicted shape) of each row of the rod experiment (the paper has none)."""
+
+ROD_METHODS: tuple[str, ...] = tuple(m for m in METHODS if not m.startswith("physics"))
+"""Methods of the rod experiment: every method of :data:`METHODS` but the physics-engine
+replays, whose replay world carries a sphere finger."""
+
+
+def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers=None,
+            progress: bool = True, config: dict | None = None,
+            pusher: pushers.Pusher = ROD_PUSHER) -> list[Row]:
+    """The rod experiment: learn the box pushed by a vertical rod, predict the box and
+    box-narrowed-40 pushed by the same rod (rows of :data:`ROD_TABLE`).
+
+    Learning and test trials are collected with ``pusher`` (default :data:`ROD_PUSHER`), with
+    seeds of their own (independent of Table II's sphere pushes); the arguments are those of
+    :func:`run_table`.
+
+    Returns:
+        One :class:`Row` per predicted object (``paper_cm`` None).
+    """
+    sizes = _scale(scale)
+    models: dict[str, dict[str, PushPredictor]] = {}
+    rows = []
+    for learned, predicted in ROD_TABLE:
+        if learned not in models:
+            learn = sim.collect(learned, sizes.learn_trials,
+                                seed=_seed_for(seed, "learn", learned, "rod"), workers=workers,
+                                progress=progress, pusher=pusher)
+            models[learned] = predictors(learn, methods, config)
+        test = sim.collect(predicted, sizes.test_trials,
+                           seed=_seed_for(seed, "test", predicted, "rod"), workers=workers,
+                           progress=progress, pusher=pusher)
+        for model in models[learned].values():  # the same pusher in learning and test trials
+            if getattr(model, "pusher", pusher) != test.pusher:
+                raise ValueError(f"pusher: test trials pushed with {test.pusher}, the model "
+                                 f"learnt with {model.pusher}")
+        results = evaluate(models[learned], test, seed=seed, progress=progress, label=predicted)
+        n = next(iter(models[learned].values())).n_samples
+        rows.append(Row(learned, predicted, n, len(test), None, results,
+                        outcomes.outcome_counts(test), dt=test[0].dt))
+    return rows
+
+
 def _scale(scale: str) -> Scale:
     if scale not in SCALES:
         raise ValueError(f"scale: expected one of {sorted(SCALES)}, got {scale!r}")
@@ -333,12 +380,17 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     if name == "fig6":
         rows = run_fig6(scale=scale, seed=seed, methods=methods, workers=workers,
                         progress=progress, config=config)
+    elif name == "rod":
+        methods = tuple(m for m in methods if m in ROD_METHODS)
+        rows = run_rod(scale=scale, seed=seed, methods=methods, workers=workers,
+                       progress=progress, config=config)
     else:
         rows = run_table(name, scale=scale, seed=seed, methods=methods, workers=workers,
                          progress=progress, config=config)
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
             "pushrs_version": pushrs.__version__, "config": config or {},
+            "pusher": (ROD_PUSHER if name == "rod" else pushers.DEFAULT).to_dict(),
             "date": time.strftime("%Y-%m-%d")}
     files = save_rows(rows, out_dir, name, meta=meta)
     if name == "fig6":

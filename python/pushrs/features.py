@@ -36,6 +36,14 @@ information on a uniform table and whose rotation vector wraps at pi, by the obj
 the world's up direction in the object frame (4 numbers), and drops the finger's orientation from
 ``T^{A_t,B_t}`` and the rotation from its motion (a sphere tip has no orientation that matters; the
 arm's wrist turns it in ways unrelated to the push): 3 + 4 + 3 = 10 conditioning numbers.
+
+Pushers other than a sphere (:mod:`pushrs.pushers`): the ``"gravity"`` representation appends,
+for each axis in ``Pusher.feature_axes``, that axis of the pusher frame ``A_t`` expressed in the
+object frame (3 numbers each): for a plate its face normal (13 numbers), which carries the
+plate's yaw relative to the object. A vertical rod adds nothing (its axis is world down, already
+there as world up, and its spin about that axis changes nothing it touches), and neither does a
+sphere, whose vectors stay bit-identical to those before pushers existed. The ``"paper"``
+representation already holds the finger's full orientation in ``T^{A_t,B_t}``.
 """
 
 from __future__ import annotations
@@ -73,10 +81,13 @@ class ExpertInputs:
     local_offset: np.ndarray
 
 
-def global_cond_dim(representation: str = "paper") -> int:
-    """Number of conditioning numbers of the global expert for a representation."""
+def global_cond_dim(representation: str = "paper", pusher=None) -> int:
+    """Number of conditioning numbers of the global expert for a representation and pusher
+    (default: a sphere)."""
     _check_representation(representation)
-    return 18 if representation == "paper" else 10
+    if representation == "paper":
+        return 18
+    return 10 + 3 * len(pusher.feature_axes if pusher is not None else ())
 
 
 LOCAL_COND_DIM = 12
@@ -99,6 +110,7 @@ def global_condition(
     next_finger_pose: np.ndarray,
     object_pose: np.ndarray,
     representation: str = "paper",
+    pusher=None,
 ) -> np.ndarray:
     """Conditioning vectors of the global expert.
 
@@ -106,10 +118,12 @@ def global_condition(
         finger_pose: (T, 7) finger poses ``A_t``.
         next_finger_pose: (T, 7) finger poses ``A_{t+1}``.
         object_pose: (T, 7) object poses ``B_t``.
-        representation: ``"paper"`` (18 numbers) or ``"gravity"`` (13 numbers).
+        representation: ``"paper"`` (18 numbers) or ``"gravity"`` (10 numbers, plus 3 per axis
+            of ``pusher.feature_axes``).
+        pusher: the :class:`pushrs.pushers.Pusher` (default: a sphere).
 
     Returns:
-        (T, K_g) conditioning vectors.
+        (T, K_g) conditioning vectors, K_g = :func:`global_cond_dim`.
     """
     _check_representation(representation)
     a, a1, b = _rows(finger_pose), _rows(next_finger_pose), _rows(object_pose)
@@ -119,7 +133,12 @@ def global_condition(
         return np.hstack([finger_in_object, se3.log(b), finger_motion])
     # World up (0, 0, 1) in the object frame is the third row of R_B.
     up_in_object = quat_to_mat(b[:, 3:])[:, 2, :]
-    return np.hstack([finger_in_object[:, :3], b[:, 2:3], up_in_object, finger_motion[:, :3]])
+    cols = [finger_in_object[:, :3], b[:, 2:3], up_in_object, finger_motion[:, :3]]
+    axes = pusher.feature_axes if pusher is not None else ()
+    if axes:  # the pusher's axes in the object frame: columns of R_B^T R_A
+        rot = quat_to_mat(se3.relative(b, a)[:, 3:])
+        cols += [rot[:, :, k] for k in axes]
+    return np.hstack(cols)
 
 
 def local_condition(
@@ -169,7 +188,7 @@ def trial_features(trial, representation: str = "paper") -> tuple[np.ndarray, np
     a, b = trial.finger_pose, trial.object_pose
     ap, bp = trial.finger_contact_frame, trial.object_contact_frame
     x = object_motion(b[:-1], b[1:])
-    gy = global_condition(a[:-1], a[1:], b[:-1], representation)
+    gy = global_condition(a[:-1], a[1:], b[:-1], representation, getattr(trial, "pusher", None))
     ly = local_condition(a[:-1], a[1:], ap[:-1], bp[:-1])
     lz = se3.log(se3.express(se3.exp(x), local_offset(b[:-1], bp[:-1])))
     return np.hstack([gy, x]), np.hstack([ly, lz])
@@ -190,9 +209,11 @@ def step_inputs(
     finger_contact: np.ndarray,
     object_contact: np.ndarray,
     representation: str = "paper",
+    pusher=None,
 ) -> ExpertInputs:
-    """Conditioning vectors and offsets of both experts for a single step (all poses (7,))."""
-    gy = global_condition(finger_pose, next_finger_pose, object_pose, representation)[0]
+    """Conditioning vectors and offsets of both experts for a single step (all poses (7,));
+    ``pusher`` as in :func:`global_condition`."""
+    gy = global_condition(finger_pose, next_finger_pose, object_pose, representation, pusher)[0]
     ly = local_condition(finger_pose, next_finger_pose, finger_contact, object_contact)[0]
     return ExpertInputs(
         global_y=gy,

@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import pushrs
-from pushrs import features, se3, shapes
+from pushrs import features, pushers, se3, shapes
 from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs._io import atomic_savez
-from pushrs.geometry import local_frames, proximity_query
+from pushrs.geometry import as_pusher, local_frames, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
@@ -43,7 +43,9 @@ PAPER_CONFIG = {"representation": "paper", "non_penetration": False}
 improvements (see docs/predictor.md)."""
 
 MODEL_FORMAT = "pushrs-model"
-MODEL_FORMAT_VERSION = 1
+MODEL_FORMAT_VERSION = 2
+"""Version 2 records the pusher; version 1 files (sphere fingers) load as a sphere of their
+``finger_radius``."""
 
 REST_TRANSLATION = 5e-4
 """An object whose step moves it less than 0.5 mm ...""" 
@@ -199,12 +201,23 @@ class PushPredictor:
         self._global: KernelDensity | None = None
         self._local: KernelDensity | None = None
         self._poe: dict[str, ProductOfExperts] = {}
-        self.finger_radius: float | None = None
+        self.pusher: pushers.Pusher | None = None
         self.rest_distance: float = 0.0
         self.contact_depth: float = 0.0
         self.training_shapes: list[dict] = []
 
     # ------------------------------------------------------------------ learning
+    @property
+    def finger_radius(self) -> float | None:
+        """The radius of the model's sphere pusher; None before fitting or for another pusher
+        (see ``pusher``). Setting it makes the pusher a sphere of that radius."""
+        p = self.pusher
+        return p.radius if p is not None and p.kind == "sphere" else None
+
+    @finger_radius.setter
+    def finger_radius(self, radius: float | None) -> None:
+        self.pusher = None if radius is None else as_pusher(radius)
+
     @property
     def fitted(self) -> bool:
         """Whether the predictor holds learning samples."""
@@ -248,18 +261,20 @@ class PushPredictor:
             self.
 
         Raises:
-            ValueError: if the trials are empty or their finger radius differs from the model's.
+            ValueError: if the trials are empty, pushed with several pushers, or with a pusher
+                (kind or size; a sphere's is its finger radius) other than the model's.
         """
         trials = list(dataset)
         if not trials:
             raise ValueError("dataset: expected at least one trial, got none")
-        radius = float(trials[0].finger_radius)
-        if any(float(t.finger_radius) != radius for t in trials):
-            raise ValueError("dataset: expected one finger radius for all trials")
-        if self.finger_radius is not None and radius != self.finger_radius:
-            raise ValueError(
-                f"dataset: finger radius {radius} differs from the model's {self.finger_radius}"
-            )
+        pusher = trials[0].pusher
+        other = next((t.pusher for t in trials if t.pusher != pusher), None)
+        if other is not None:
+            raise ValueError(f"dataset: expected one pusher for all trials, got {pusher} and "
+                             f"{other}")
+        if self.pusher is not None and pusher != self.pusher:
+            raise ValueError(f"dataset: pushed with {pusher}, but the model was learnt with "
+                             f"{self.pusher}")
         rep = self.config.representation
         g, lo = features.dataset_features(trials, rep)
         if self._global is None:
@@ -282,7 +297,7 @@ class PushPredictor:
             self._global.build_index(list(range(self._global.dim - 6)))
             self._local.build_index(list(range(features.LOCAL_COND_DIM)))
         self._poe = {}
-        self.finger_radius = radius
+        self.pusher = pusher
         self.rest_distance = max(self.rest_distance, _rest_distance(trials))
         self.contact_depth = max(self.contact_depth, _contact_depth(trials))
         for t in trials:
@@ -344,7 +359,7 @@ class PushPredictor:
 
     def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
         cfg = self.config
-        prox = proximity_query(shape, self.finger_radius).query(a[None], b[None])
+        prox = proximity_query(shape, self.pusher).query(a[None], b[None])
         distance = float(prox.distance[0])
         identity = np.zeros(6)
 
@@ -368,7 +383,7 @@ class PushPredictor:
         if cfg.rest_shortcut and at_rest and distance > self.rest_distance + REST_DISTANCE_MARGIN:
             return done(identity, skipped=True)
         ap, bp = local_frames(prox, (a1[:3] - a[:3])[None])
-        inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation)
+        inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation, self.pusher)
         kg = self._global.dim - 6
         if cfg.method == "regression":
             cond = self._global.conditional(
@@ -404,12 +419,12 @@ class PushPredictor:
         object within the learned contact depth, else of the one that penetrates least."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
         fingers = np.repeat(a1[None], len(modes), axis=0)
-        dist = proximity_query(shape, self.finger_radius).query(fingers, poses).distance
+        dist = proximity_query(shape, self.pusher).query(fingers, poses).distance
         ok = np.flatnonzero(dist >= -(self.contact_depth + PENETRATION_MARGIN))
         return int(ok[0]) if len(ok) else int(np.argmax(dist))
 
     def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
-                           return_steps: bool = False):
+                           return_steps: bool = False, pusher=None):
         """Predict the object's poses along a finger trajectory by chaining steps.
 
         Args:
@@ -418,6 +433,9 @@ class PushPredictor:
             finger_pose: (T, 7) the finger's poses ``A_0 .. A_{T-1}``.
             seed: seed of the whole rollout (step t uses a seed derived from it and t).
             return_steps: also return the list of :class:`StepPrediction`.
+            pusher: the :class:`pushrs.pushers.Pusher` that moves along ``finger_pose`` (e.g. a
+                test trial's ``trial.pusher``), checked against the model's; default: the
+                model's.
 
         Returns:
             (T, 7) predicted object poses, the first equal to ``initial_object_pose``; with
@@ -425,9 +443,12 @@ class PushPredictor:
 
         Raises:
             PushrsError: if the predictor is not fitted.
-            ValueError: on malformed poses.
+            ValueError: on malformed poses, or a ``pusher`` other than the model's.
         """
         self._require_fitted()
+        if pusher is not None and pusher != self.pusher:
+            raise ValueError(f"pusher: {pusher} differs from the model's {self.pusher}; a model "
+                             f"predicts pushes of the pusher it was learnt with")
         shape = shapes.as_shape(shape)
         b = _as_pose(initial_object_pose, "initial_object_pose")
         fingers = pushrs.data.validate_poses("finger_pose", finger_pose, min_rows=1)
@@ -455,6 +476,7 @@ class PushPredictor:
             "pushrs_version": pushrs.__version__,
             "config": dataclasses.asdict(self.config),
             "finger_radius": self.finger_radius,
+            "pusher": self.pusher.to_dict(),
             "rest_distance": self.rest_distance,
             "contact_depth": self.contact_depth,
             "training_shapes": self.training_shapes,
@@ -492,7 +514,8 @@ class PushPredictor:
         model = cls(**meta["config"])
         model._global = KernelDensity(g, bandwidth=np.asarray(meta["global_bandwidth"]))
         model._local = KernelDensity(lo, bandwidth=np.asarray(meta["local_bandwidth"]))
-        model.finger_radius = meta["finger_radius"]
+        model.pusher = (pushers.from_dict(meta["pusher"]) if "pusher" in meta
+                        else as_pusher(meta["finger_radius"]))
         model.rest_distance = meta["rest_distance"]
         model.contact_depth = meta.get("contact_depth", 0.0)
         model.training_shapes = meta["training_shapes"]
@@ -505,7 +528,7 @@ class PushPredictor:
         """
         other = PushPredictor(**{**dataclasses.asdict(self.config), **changes})
         other._global, other._local = self._global, self._local
-        other.finger_radius, other.rest_distance = self.finger_radius, self.rest_distance
+        other.pusher, other.rest_distance = self.pusher, self.rest_distance
         other.contact_depth = self.contact_depth
         other.training_shapes = self.training_shapes
         return other
