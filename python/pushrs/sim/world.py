@@ -31,7 +31,7 @@ import numpy as np
 
 from pushrs import pushers as _pushers
 from pushrs.errors import SimulationError
-from pushrs.rotations import mat_to_quat, quat_mul
+from pushrs.rotations import mat_to_quat, quat_mul, quat_to_mat
 from pushrs.shapes import Shape
 from pushrs.sim.params import PhysicsParams
 
@@ -64,6 +64,10 @@ HOME_QPOS = np.zeros(5)
 FINGER_PITCH_DEG = 30.0
 #: IK succeeds when the fingertip is within this distance of its target (metres).
 IK_TOLERANCE = 1e-4
+#: For a rod or a plate the IK also runs until the finger's direction is within this angle
+#: (radians) of `finger_axis_for`, so the rod hangs vertical and the plate stands upright. A sphere
+#: has no orientation that matters: its IK stops once the position is reached.
+IK_AXIS_TOLERANCE = math.radians(0.1)
 #: Fraction of the finger-direction error corrected per IK iteration (secondary task).
 IK_AXIS_GAIN = 0.5
 #: Damping of the finger-direction task (radians): keeps it gentle near its singularities.
@@ -105,6 +109,17 @@ def _pusher_mount() -> np.ndarray:
 #: FINGER_PITCH_DEG below horizontal (what the IK holds) the rod is vertical and the plate upright,
 #: facing along the arm's azimuth. A sphere's frame is the hand's own (identity).
 PUSHER_MOUNT = _pusher_mount()
+
+
+def _hand_quat_for(points: np.ndarray) -> np.ndarray:
+    """(K, 4) the hand's orientation while pushing at targets (K, 3): base yaw along the target's
+    azimuth, the finger FINGER_PITCH_DEG below horizontal, wrist roll 0."""
+    points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    az = np.arctan2(points[:, 1], points[:, 0])
+    zero = np.zeros_like(az)
+    yaw = np.stack([np.cos(az / 2), zero, zero, np.sin(az / 2)], axis=1)
+    th = math.radians(90.0 + FINGER_PITCH_DEG)
+    return quat_mul(yaw, np.array([math.cos(th / 2), 0.0, math.sin(th / 2), 0.0]))
 
 
 def _world_pusher(physics: PhysicsParams, pusher: _pushers.Pusher | None) -> _pushers.Pusher:
@@ -391,27 +406,25 @@ class World:
         """(K, 4) the pusher frame's orientation in the world that the IK gives at fingertip
         targets (K, 3): the hand along `finger_axis_for`, wrist roll 0, then `PUSHER_MOUNT`
         (a sphere's frame is the hand's)."""
-        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        az = np.arctan2(points[:, 1], points[:, 0])
-        yaw = np.stack([np.cos(az / 2), np.zeros_like(az), np.zeros_like(az), np.sin(az / 2)],
-                       axis=1)
-        th = math.radians(90.0 + FINGER_PITCH_DEG)
-        hand = quat_mul(yaw, np.array([math.cos(th / 2), 0.0, math.sin(th / 2), 0.0]))
+        hand = _hand_quat_for(points)
         if self.pusher.kind == "sphere":
             return hand
         q = quat_mul(hand, PUSHER_MOUNT)
         return q * np.where(q[:, :1] < 0, -1.0, 1.0)
 
-    def _ik_step(self, q: np.ndarray, target: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray,
-                                                                                    float]:
+    def _ik_step(self, q: np.ndarray, target: np.ndarray, axis: np.ndarray,
+                 hand_rot: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         m, d = self.model, self._ik_data
         d.qpos[self.arm_qpos] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         tip = d.site_xpos[self.tip_site]
         e_p = target - tip
-        cur_axis = d.xmat[self.hand_body].reshape(3, 3)[:, 2]
-        e_a = np.cross(cur_axis, axis)
+        cur = d.xmat[self.hand_body].reshape(3, 3)
+        if hand_rot is None:  # the finger's direction only (a sphere)
+            e_a = np.cross(cur[:, 2], axis)
+        else:  # the hand's whole orientation: no wrist roll creeping in as the base turns
+            e_a = 0.5 * np.cross(cur, hand_rot, axis=0).sum(axis=1)
         mujoco.mj_jac(m, d, self._jacp, self._jacr, tip, self.hand_body)
         jp = self._jacp[:, self.arm_dof]
         jr = self._jacr[:, self.arm_dof]
@@ -424,7 +437,7 @@ class World:
         dq += null @ (jr_n.T @ np.linalg.solve(jr_n @ jr_n.T + IK_AXIS_DAMPING**2 * np.eye(3),
                                                 IK_AXIS_GAIN * e_a - jr @ dq))
         q_new = np.clip(q + dq, self.joint_range[:, 0], self.joint_range[:, 1])
-        return q_new, float(np.linalg.norm(e_p))
+        return q_new, float(np.linalg.norm(e_p)), float(np.linalg.norm(e_a))
 
     def solve_ik(self, target: np.ndarray, q0: np.ndarray | None = None,
                  max_iter: int = 200) -> tuple[np.ndarray, float]:
@@ -445,9 +458,13 @@ class World:
         axis = self.finger_axis_for(target)
         q = np.asarray(q0, dtype=np.float64).copy()
         res = np.inf
+        # A rod or plate must hold its orientation, not only the finger's direction: the
+        # direction task alone leaves the wrist roll free, which then follows the base's turns.
+        oriented = self.pusher.kind != "sphere"
+        hand_rot = quat_to_mat(_hand_quat_for(target)[0]) if oriented else None
         for _ in range(max_iter):
-            q, res = self._ik_step(q, target, axis)
-            if res < IK_TOLERANCE * 0.1:
+            q, res, axis_err = self._ik_step(q, target, axis, hand_rot)
+            if res < IK_TOLERANCE * 0.1 and (not oriented or axis_err < IK_AXIS_TOLERANCE):
                 break
         # residual at the final q
         d = self._ik_data
