@@ -1,6 +1,6 @@
 """pushrs: learn from pushes to predict how a rigid object moves (Kopicki et al.), with a Rust core."""
 
-from pushrs import features, geometry, metrics, outcomes, se3, shapes, sim
+from pushrs import features, geometry, metrics, outcomes, pushers, se3, shapes, sim
 from pushrs._core import (
     Conditional,
     KernelDensity,
@@ -30,6 +30,7 @@ __all__ = [
     "geometry",
     "metrics",
     "outcomes",
+    "pushers",
     "se3",
     "shapes",
     "sim",

@@ -22,10 +22,13 @@ __all__ = ["main", "measure"]
 MEASURE_SEED = 2024
 
 
-def measure(name: str, n_trials: int, workers: int) -> dict[str, float | int | str]:
-    """Collect `n_trials` of preset `name` and summarise them (see the module docstring)."""
+def measure(name: str, n_trials: int, workers: int,
+            pusher=None) -> dict[str, float | int | str]:
+    """Collect `n_trials` of preset `name` (pushed with `pusher`, default the sphere) and
+    summarise them (see the module docstring)."""
     t0 = time.perf_counter()
-    data = collect(name, n_trials, seed=MEASURE_SEED, workers=workers, progress=False)
+    data = collect(name, n_trials, seed=MEASURE_SEED, workers=workers, progress=False,
+                   pusher=pusher)
     wall = time.perf_counter() - t0
     counts = outcome_counts(data)
     track = np.array([t.meta["tracking_error_max"] for t in data])
