@@ -73,9 +73,10 @@ def test_collect_records_failed_trials_and_goes_on(monkeypatch):
     seeds = trial_seeds(7, 4)
     real = collect_module.run_trial
 
-    def flaky(shape, seed, config=None, physics=None):
+    def flaky(shape, seed, config=None, physics=None, pusher=None):
         # Trial 1 of the collection runs with a timestep that makes MuJoCo diverge.
-        return real(shape, seed, config, DIVERGING if seed == seeds[1] else physics)
+        return real(shape, seed, config, DIVERGING if seed == seeds[1] else physics,
+                    pusher=pusher)
 
     monkeypatch.setattr(collect_module, "run_trial", flaky)
     with pytest.warns(RuntimeWarning, match="1 of 4 trials failed"):

@@ -40,7 +40,7 @@ def _run_one(shape_d: dict, seed: int, config_d: dict, physics_d: dict,
              pusher_d: dict) -> tuple[str, Any]:
     try:
         trial = run_trial(shape_from_dict(shape_d), seed, TrialConfig.from_dict(config_d),
-                          PhysicsParams.from_dict(physics_d), _pushers.from_dict(pusher_d))
+                          PhysicsParams.from_dict(physics_d), pusher=_pushers.from_dict(pusher_d))
     except (SimulationError, ValueError) as exc:
         return "error", f"{exc.__class__.__name__}: {exc}"
     return "ok", (trial.finger_pose, trial.object_pose, trial.dt, trial.meta)
