@@ -386,3 +386,30 @@ def test_cli_collects_with_a_rod(tmp_path):
     data = pushrs.Dataset.load(tmp_path / "d.npz")
     assert data.pusher == ROD
     assert data[0].equal(sim.run_trial("box", sim.trial_seeds(2, 1)[0], pusher=ROD))
+
+
+# ---------------------------------------------------------------------------- the rod experiment
+
+
+@pytest.mark.slow
+def test_rod_experiment_runs_end_to_end_with_the_rod(tmp_path):
+    from pushrs import experiments
+
+    out = experiments.run("rod", scale="tiny", seed=0, out_dir=tmp_path, workers=1,
+                          progress=False, methods=("poe", "static"),
+                          config={"popsize": 20, "max_generations": 20})
+    rows = out["rows"]
+    assert [(r.learned, r.predicted) for r in rows] == experiments.ROD_TABLE
+    assert all(r.n_learning_samples == 600 and r.n_test_trials == 2 for r in rows)
+    for r in rows:
+        assert set(r.results) == {"poe", "static"}
+        assert r.results["static"].error_cm > 0 and np.isfinite(r.results["poe"].error_cm)
+    with open(out["files"]["json"]) as f:
+        assert json.load(f)["meta"]["pusher"] == ROD.to_dict()
+    # The test trials are those of a rod collection with the experiment's seed.
+    test = sim.collect("box", 1, seed=experiments._seed_for(0, "test", "box", "rod"), workers=1,
+                       progress=False, pusher=ROD)
+    static = pushrs.metrics.trajectory_error(
+        test.shape, test[0].object_pose, np.tile(test[0].object_pose[0], (test[0].n_steps, 1)),
+        seed=experiments._seed_for(0, "points", "0"))
+    assert rows[0].results["static"].per_trial_cm[0] == pytest.approx(100 * static)
