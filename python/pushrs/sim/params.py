@@ -65,6 +65,8 @@ class PhysicsParams(DictFields):
             on a point contact).
         object_density: object density in kg/m^3 (card-like ~400); used when `object_mass` is None.
         object_mass: total object mass in kg, or None to use `object_density`.
+        object_com_offset: (3,) shift in metres, in the object frame, of the object's centre of
+            mass from where its uniform density puts it (inertia about the centre unchanged).
         contact_solref: MuJoCo solref (time constant in s, damping ratio) of the object's contacts.
         contact_solimp: MuJoCo solimp of the object's contacts.
         finger_radius: radius of the fingertip sphere in metres.
@@ -89,6 +91,7 @@ class PhysicsParams(DictFields):
     torsional_friction: float = 0.005
     object_density: float = 400.0
     object_mass: float | None = None
+    object_com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     contact_solref: tuple[float, float] = (0.02, 1.0)
     contact_solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)
     finger_radius: float = 0.015
@@ -127,5 +130,10 @@ class PhysicsParams(DictFields):
             raise ValueError(f"contact_solref: expected 2 numbers, got {self.contact_solref!r}")
         if len(self.contact_solimp) != 5:
             raise ValueError(f"contact_solimp: expected 5 numbers, got {self.contact_solimp!r}")
+        com = tuple(float(x) for x in self.object_com_offset)
+        if len(com) != 3 or not all(math.isfinite(x) for x in com):
+            raise ValueError(f"object_com_offset: expected 3 finite numbers, got "
+                             f"{self.object_com_offset!r}")
+        object.__setattr__(self, "object_com_offset", com)
         object.__setattr__(self, "contact_solref", tuple(float(x) for x in self.contact_solref))
         object.__setattr__(self, "contact_solimp", tuple(float(x) for x in self.contact_solimp))

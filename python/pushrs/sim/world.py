@@ -230,6 +230,8 @@ class World:
         self.tip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "fingertip")
         self.hand_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self.object_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+        if any(self.physics.object_com_offset):  # PhysicsParams.object_com_offset
+            m.body_ipos[self.object_body] += self.physics.object_com_offset
         self.fingertip_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "fingertip")
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in ARM_JOINTS]
         self.arm_qpos = np.array([m.jnt_qposadr[j] for j in jid])

@@ -1,0 +1,384 @@
+"""Baselines that need no learning: "follow the finger" and MuJoCo with mis-specified parameters.
+
+- `FollowPredictor`: the geometric guess. When the finger's next pose would penetrate the object
+  at its current pose, the object takes the smallest horizontal translation that removes the
+  penetration (pushed along, no rotation); otherwise it stays (docs/predictor.md, Baselines).
+- `PhysicsPredictor`: the physics engine as the predictor. The recorded finger path is replayed
+  kinematically (`pushrs.sim.replay`) against the object with given `PhysicsParams`.
+- `identify_friction`: fits the sliding frictions of the engine by minimising E on learning
+  trials (`scipy.optimize`).
+- `PHYSICS_BASELINES` and `physics_baseline`: the named mis-specifications the experiments use.
+
+Both predictors have the `fit(dataset) -> self` and
+`predict_trajectory(shape, initial_object_pose (7,), finger_pose (T, 7), *, seed=None) -> (T, 7)`
+of `pushrs.PushPredictor`, so the experiments score them the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy import optimize
+
+from pushrs import metrics, shapes
+from pushrs.data import validate_poses
+from pushrs.geometry import proximity_query
+from pushrs.sim.params import PhysicsParams
+from pushrs.sim.replay import ReplayWorld, replay
+
+__all__ = [
+    "FOLLOW_MAX_ITERATIONS",
+    "FOLLOW_TOLERANCE",
+    "PHYSICS_BASELINES",
+    "FollowPredictor",
+    "PhysicsPredictor",
+    "identify_friction",
+    "longest_axis",
+    "physics_baseline",
+]
+
+#: Penetration (m) that `FollowPredictor` leaves: below a micron, far below any error reported.
+FOLLOW_TOLERANCE = 1e-6
+#: Translations per step at most; a convex piece needs one, a corner between two pieces (the
+#: polyflap's hinge) a few more, since each translation is the first-order one along the normal.
+FOLLOW_MAX_ITERATIONS = 8
+#: Below this horizontal length of the contact normal the finger presses (nearly) straight down
+#: on the object: the table holds the object up and no horizontal translation removes it.
+FOLLOW_MIN_HORIZONTAL = 1e-3
+
+
+def _trials(dataset) -> list:
+    trials = list(dataset)
+    if not trials:
+        raise ValueError("dataset: expected at least one trial, got none")
+    return trials
+
+
+def _finger_radius(trials) -> float:
+    radius = float(trials[0].finger_radius)
+    if any(float(t.finger_radius) != radius for t in trials):
+        raise ValueError("dataset: expected one finger radius for all trials")
+    return radius
+
+
+def _dt(trials) -> float:
+    dt = float(trials[0].dt)
+    if any(not math.isclose(float(t.dt), dt) for t in trials):
+        raise ValueError("dataset: expected one sampling interval dt for all trials")
+    return dt
+
+
+def _check_inputs(initial_object_pose, finger_pose) -> tuple[np.ndarray, np.ndarray]:
+    b = np.asarray(initial_object_pose, dtype=np.float64)
+    if b.shape != (7,) or not np.all(np.isfinite(b)):
+        raise ValueError(f"initial_object_pose: expected 7 finite numbers, got shape {b.shape}")
+    fingers = validate_poses("finger_pose", finger_pose, min_rows=1)
+    return b, fingers
+
+
+class FollowPredictor:
+    """"Follow the finger": the object is pushed along by the finger, translating, never turning.
+
+    At each step t -> t+1, with the object at its pose P_t and the finger at its next pose
+    A_{t+1}: if the finger would penetrate the object (signed distance d < 0, from the proximity
+    query the predictor uses), the object is translated horizontally by the smallest amount that
+    removes the penetration, -d / |n_h|^2 * n_h, where n_h is the horizontal part of the contact
+    normal n (object -> finger); this is repeated (at most `FOLLOW_MAX_ITERATIONS` times) until
+    d >= -`FOLLOW_TOLERANCE`. Otherwise P_{t+1} = P_t. The orientation and height never change:
+    the table holds the object, and the guess has no notion of torque.
+
+    Attributes:
+        finger_radius: the finger sphere's radius, from `fit` (None before).
+        n_samples: learning samples seen by `fit` (it learns nothing from them).
+    """
+
+    def __init__(self) -> None:
+        self.finger_radius: float | None = None
+        self.n_samples = 0
+
+    def fit(self, dataset) -> FollowPredictor:
+        """Record the finger geometry of ``dataset`` (a `pushrs.Dataset` or trials); returns self.
+
+        Raises:
+            ValueError: if ``dataset`` is empty or mixes finger radii.
+        """
+        trials = _trials(dataset)
+        self.finger_radius = _finger_radius(trials)
+        self.n_samples = sum(t.n_steps - 1 for t in trials)
+        return self
+
+    def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
+                           ) -> np.ndarray:
+        """Object poses (T, 7) along ``finger_pose`` (T, 7); row 0 is ``initial_object_pose``.
+
+        ``seed`` is accepted for the common interface; the prediction is deterministic.
+
+        Raises:
+            RuntimeError: if not fitted.
+            ValueError: on malformed poses.
+        """
+        if self.finger_radius is None:
+            raise RuntimeError("FollowPredictor is not fitted: call fit(dataset) first")
+        shape = shapes.as_shape(shape)
+        b, fingers = _check_inputs(initial_object_pose, finger_pose)
+        query = proximity_query(shape, self.finger_radius)
+        poses = np.empty((len(fingers), 7))
+        poses[0] = b
+        pose = b.copy()
+        for t in range(len(fingers) - 1):
+            a1 = fingers[t + 1]
+            for _ in range(FOLLOW_MAX_ITERATIONS):
+                prox = query.query(a1, pose)
+                depth = -float(prox.distance[0])
+                if depth <= FOLLOW_TOLERANCE:
+                    break
+                n_h = np.array([prox.normal[0, 0], prox.normal[0, 1], 0.0])
+                h2 = float(n_h @ n_h)
+                if h2 < FOLLOW_MIN_HORIZONTAL**2:
+                    break
+                pose[:3] -= depth / h2 * n_h
+            poses[t + 1] = pose
+        return poses
+
+
+def longest_axis(shape) -> np.ndarray:
+    """(3,) unit vector, object frame: the axis along which the shape's extent is largest."""
+    axis = np.zeros(3)
+    axis[int(np.argmax(shapes.as_shape(shape).extent))] = 1.0
+    return axis
+
+
+class PhysicsPredictor:
+    """MuJoCo as the predictor: the recorded finger path replayed against the object.
+
+    The finger path is replayed kinematically (`pushrs.sim.replay.replay`) in the push world
+    built with ``physics``; the finger geometry is the learning data's (``fit``). With the world's
+    true parameters this reproduces the recorded trials (E < 1 mm on average, tested); the
+    baselines give it wrong ones.
+
+    Args:
+        physics: the engine's parameters (default `PhysicsParams()`, the world's true ones).
+        com_shift: metres by which the centre of mass is moved along the predicted shape's
+            `longest_axis` (set per shape, since the predicted shape may differ from the learned
+            one); added to ``physics.object_com_offset``.
+        name: a label for tables.
+
+    Attributes:
+        physics: as given (its finger radius replaced by the data's in `fit`).
+        dt: the learning trials' sampling interval, from `fit`.
+        n_samples: learning samples seen by `fit`.
+    """
+
+    def __init__(self, physics: PhysicsParams | None = None, *, com_shift: float = 0.0,
+                 name: str = "physics") -> None:
+        if physics is not None and not isinstance(physics, PhysicsParams):
+            raise ValueError(f"physics: expected a PhysicsParams or None, got {type(physics)}")
+        if not math.isfinite(com_shift):
+            raise ValueError(f"com_shift: expected a finite number, got {com_shift!r}")
+        self.physics = physics or PhysicsParams()
+        self.com_shift = float(com_shift)
+        self.name = name
+        self.dt: float | None = None
+        self.n_samples = 0
+        self._worlds: dict[Any, ReplayWorld] = {}
+        self.identification: dict[str, Any] = {}
+        """How the parameters were fitted (`identify_friction`'s record), empty when given."""
+
+    def fit(self, dataset) -> PhysicsPredictor:
+        """Take the finger geometry and sampling interval of ``dataset``; returns self.
+
+        Raises:
+            ValueError: if ``dataset`` is empty or mixes finger radii or intervals.
+        """
+        trials = _trials(dataset)
+        self.physics = self.physics.replace(finger_radius=_finger_radius(trials))
+        self.dt = _dt(trials)
+        self.n_samples = sum(t.n_steps - 1 for t in trials)
+        self._worlds = {}
+        return self
+
+    def physics_for(self, shape) -> PhysicsParams:
+        """The parameters the engine uses for ``shape`` (with ``com_shift`` applied)."""
+        shape = shapes.as_shape(shape)
+        if self.com_shift == 0.0:
+            return self.physics
+        com = np.asarray(self.physics.object_com_offset) + self.com_shift * longest_axis(shape)
+        return self.physics.replace(object_com_offset=tuple(com.tolist()))
+
+    def world(self, shape) -> ReplayWorld:
+        """The replay world of ``shape`` (built once per shape)."""
+        shape = shapes.as_shape(shape)
+        key = repr(shape.to_dict())
+        if key not in self._worlds:
+            self._worlds[key] = ReplayWorld(shape, self.physics_for(shape))
+        return self._worlds[key]
+
+    def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
+                           ) -> np.ndarray:
+        """Object poses (T, 7) along ``finger_pose`` (T, 7), sampled every ``dt``.
+
+        ``seed`` is accepted for the common interface; the simulation is deterministic.
+
+        Raises:
+            RuntimeError: if not fitted.
+            ValueError: on malformed poses.
+            pushrs.SimulationError: if the simulation diverges.
+        """
+        if self.dt is None:
+            raise RuntimeError("PhysicsPredictor is not fitted: call fit(dataset) first")
+        shape = shapes.as_shape(shape)
+        b, fingers = _check_inputs(initial_object_pose, finger_pose)
+        if len(fingers) == 1:
+            return b[None].copy()
+        return replay(shape, b, fingers, self.dt, world=self.world(shape))
+
+    def __repr__(self) -> str:
+        return f"PhysicsPredictor({self.name!r})"
+
+
+def _scale_friction(physics: PhysicsParams, factor: float) -> PhysicsParams:
+    return physics.replace(table_friction=physics.table_friction * factor,
+                           finger_friction=physics.finger_friction * factor)
+
+
+def _scale_mass(physics: PhysicsParams, factor: float) -> PhysicsParams:
+    if physics.object_mass is not None:
+        return physics.replace(object_mass=physics.object_mass * factor)
+    return physics.replace(object_density=physics.object_density * factor)
+
+
+#: The experiments' physics baselines: method name -> what is wrong with the engine. Sliding
+#: friction scales both sliding coefficients of the object's contacts (table and finger); mass
+#: scales the density; the centre of mass moves 1 cm along the predicted shape's longest axis;
+#: "identified" fits the frictions on the learning trials (`identify_friction`).
+PHYSICS_BASELINES: dict[str, str] = {
+    "physics-friction-x0.5": "sliding friction x 0.5",
+    "physics-friction-x2": "sliding friction x 2",
+    "physics-mass-x2": "mass x 2",
+    "physics-com-1cm": "centre of mass 1 cm along the longest axis",
+    "physics-identified": "friction identified on the learning trials",
+}
+
+#: Centre-of-mass shift of "physics-com-1cm" (m).
+COM_SHIFT = 0.01
+
+
+def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None,
+                     **identify: Any) -> PhysicsPredictor:
+    """The fitted `PhysicsPredictor` of one of `PHYSICS_BASELINES`.
+
+    Args:
+        method: a key of `PHYSICS_BASELINES`.
+        learn: the learning trials (finger geometry; the identification data).
+        physics: the true parameters that the mis-specifications start from (default
+            `PhysicsParams()`, the experiments' world).
+        **identify: passed to `identify_friction` for "physics-identified".
+
+    Raises:
+        ValueError: for an unknown method.
+    """
+    base = physics or PhysicsParams()
+    if method == "physics-friction-x0.5":
+        model = PhysicsPredictor(_scale_friction(base, 0.5), name=method)
+    elif method == "physics-friction-x2":
+        model = PhysicsPredictor(_scale_friction(base, 2.0), name=method)
+    elif method == "physics-mass-x2":
+        model = PhysicsPredictor(_scale_mass(base, 2.0), name=method)
+    elif method == "physics-com-1cm":
+        model = PhysicsPredictor(base, com_shift=COM_SHIFT, name=method)
+    elif method == "physics-identified":
+        fitted, record = identify_friction(learn, physics=base, return_record=True, **identify)
+        model = PhysicsPredictor(fitted, name=method)
+        model.identification = record
+    else:
+        raise ValueError(f"method: unknown physics baseline {method!r}; expected one of "
+                         f"{sorted(PHYSICS_BASELINES)}")
+    return model.fit(learn)
+
+
+#: Grid (per coefficient) of `identify_friction`'s coarse search, a factor ~2 apart and not
+#: containing the world's true values (0.5 table, 0.3 finger), so the fit has to find them.
+FRICTION_GRID = (0.1, 0.2, 0.4, 0.8, 1.6)
+
+
+def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
+                      grid=FRICTION_GRID, bounds=(0.02, 3.0), maxfev: int = 40,
+                      return_record: bool = False):
+    """Fit the engine's sliding frictions to learning trials by minimising E (eq. 15).
+
+    Two coefficients are fitted: ``table_friction`` (the object's own geoms: object on table)
+    and ``finger_friction``. MuJoCo takes the larger of two geoms' coefficients for a contact, so
+    the finger/object contact has friction max(both): that pair, not one overall factor, is what
+    an engine user sets. Mass and centre of mass stay at ``physics``'s. The mean E of the kinematic
+    replays over the first ``max_trials`` learning trials is minimised: a coarse grid search over
+    ``grid`` x ``grid`` (log scale), then Nelder-Mead in log coordinates from the best cell
+    (`scipy.optimize.minimize`, at most ``maxfev`` evaluations), within ``bounds``.
+
+    Args:
+        dataset: the learning trials (`pushrs.Dataset` or a sequence of `pushrs.Trial`).
+        physics: the other parameters (default `PhysicsParams()`).
+        max_trials: learning trials used (the first ones); bounds the cost.
+        grid: candidate values of each coefficient for the coarse search.
+        bounds: (lo, hi) range of both coefficients.
+        maxfev: Nelder-Mead's evaluation limit.
+
+        return_record: also return the fit's record.
+
+    Returns:
+        ``physics`` with the fitted ``table_friction`` and ``finger_friction``; with
+        ``return_record``, ``(params, record)``, the record a JSON-able dict of the fitted values,
+        the fitted E ("error_m"), E at ``physics``'s own values ("error_at_given_m"), the best
+        grid cell and the number of distinct evaluations.
+
+    Raises:
+        ValueError: on an empty dataset or bad settings.
+    """
+    trials = _trials(dataset)
+    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
+        raise ValueError(f"max_trials: expected a positive integer, got {max_trials!r}")
+    lo, hi = (float(b) for b in bounds)
+    if not (0 < lo < hi):
+        raise ValueError(f"bounds: expected 0 < lo < hi, got {bounds!r}")
+    grid = [float(g) for g in grid]
+    if not grid or any(not (lo <= g <= hi) for g in grid):
+        raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
+    base = (physics or PhysicsParams()).replace(finger_radius=_finger_radius(trials))
+    dt = _dt(trials)
+    used = trials[:max_trials]
+    cache: dict[tuple[float, float], float] = {}
+
+    def mean_error(table: float, finger: float) -> float:
+        key = (round(table, 6), round(finger, 6))
+        if key not in cache:
+            p = base.replace(table_friction=key[0], finger_friction=key[1])
+            errors = []
+            for k, t in enumerate(used):
+                pred = replay(t.shape, t.object_pose[0], t.finger_pose, dt,
+                              world=ReplayWorld(t.shape, p))
+                errors.append(metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k))
+            cache[key] = float(np.mean(errors))
+        return cache[key]
+
+    def objective(x: np.ndarray) -> float:
+        table, finger = np.clip(np.exp(x), lo, hi)
+        return mean_error(float(table), float(finger))
+
+    start_error = mean_error(base.table_friction, base.finger_friction)
+    cells = [(mean_error(a, b), a, b) for a in grid for b in grid]
+    _, a0, b0 = min(cells)
+    res = optimize.minimize(objective, np.log([a0, b0]), method="Nelder-Mead",
+                            options={"maxfev": maxfev, "xatol": 0.02, "fatol": 1e-5})
+    table, finger = (float(v) for v in np.clip(np.exp(res.x), lo, hi))
+    fitted = base.replace(table_friction=table, finger_friction=finger)
+    record = {
+        "table_friction": table,
+        "finger_friction": finger,
+        "error_m": mean_error(table, finger),
+        "error_at_given_m": start_error,
+        "grid_best": [a0, b0],
+        "evaluations": len(cache),
+        "trials": len(used),
+    }
+    return (fitted, record) if return_record else fitted
