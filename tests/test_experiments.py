@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from pushrs import experiments
@@ -43,3 +44,57 @@ def test_unknown_experiment_names_are_errors():
         experiments.run_table("table1", scale="huge")
     with pytest.raises(ValueError, match="methods"):
         experiments.predictors([], methods=["oracle"])
+
+
+def test_baselines_are_methods_of_every_table_with_per_class_errors_and_fitted_values(
+        tmp_path, monkeypatch):
+    # Tiny: 2 learning and 2 test trials of the box, the follow and physics rows only (the
+    # predictor's rows are tested elsewhere); identification on 2 trials with a 2 x 2 grid.
+    from pushrs import baselines, metrics, sim
+
+    assert {"follow", *baselines.PHYSICS_BASELINES} <= set(experiments.METHODS)
+    learn = sim.collect("box", 2, seed=5, workers=1, progress=False)
+    test = sim.collect("box", 2, seed=6, workers=1, progress=False)
+    methods = ["follow", "physics-friction-x2", "physics-identified"]
+    orig = baselines.identify_friction
+
+    def quick(dataset, **kw):
+        return orig(dataset, **{**kw, "grid": (0.2, 0.8), "maxfev": 4})
+
+    monkeypatch.setattr(baselines, "identify_friction", quick)
+    models = experiments.predictors(learn, methods)
+    results = experiments.evaluate(models, test, seed=0, progress=False)
+    assert list(results) == methods
+    follow = results["follow"]
+    by_hand = [metrics.trajectory_error(test.shape, t.object_pose, models["follow"]
+                                        .predict_trajectory(test.shape, t.object_pose[0],
+                                                            t.finger_pose),
+                                        seed=experiments._seed_for(0, "points", str(k))) * 100
+               for k, t in enumerate(test)]
+    assert follow.per_trial_cm == pytest.approx(by_hand)
+    classes = [experiments.outcomes.classify(t.object_pose) for t in test]
+    for c in set(classes):
+        want = np.mean([e for e, k in zip(by_hand, classes) if k == c])
+        assert follow.error_by_outcome_cm[c] == pytest.approx(want)
+    assert all(follow.error_by_outcome_cm[c] is None
+               for c in experiments.outcomes.OUTCOMES if c not in classes)
+    ident = results["physics-identified"].params
+    assert set(ident) >= {"table_friction", "finger_friction", "error_m"}
+    assert results["follow"].params == {}
+    row = Row("box", "box", models["follow"].n_samples, len(test), 1.68, results,
+              experiments.outcomes.outcome_counts(test), dt=test[0].dt)
+    files = experiments.save_rows([row], tmp_path, "table2", meta={})
+    with open(files["csv"]) as f:
+        lines = list(csv.DictReader(f))
+    assert [r["method"] for r in lines] == methods
+    assert json.loads(lines[2]["params"])["table_friction"] == pytest.approx(
+        ident["table_friction"])
+    assert experiments.load_rows(files["json"]) == [row]
+    md = experiments.markdown_outcome_table(files["json"]).splitlines()
+    assert md[0].startswith("| learned | predicted | test trials none/slide/tilt/topple | "
+                            "follow none/slide/tilt/topple |")
+    assert len(md) == 3
+    fitted = experiments.fitted_params(files["json"])
+    assert fitted == {"box -> box": {"physics-identified": ident}}
+    text = experiments.format_table([row], methods)
+    assert "per true outcome class" in text

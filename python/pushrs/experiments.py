@@ -20,17 +20,24 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 import pushrs
-from pushrs import metrics, outcomes, sim
+from pushrs import baselines, metrics, outcomes, sim
 from pushrs._io import atomic_write_text
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
 
-METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static")
+METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static",
+                            "follow", *baselines.PHYSICS_BASELINES)
 """What the experiments compare, all on the same learning and test trials:
 
 - ``poe``: this library's predictor (default :class:`PushPredictor` settings);
 - ``poe-paper``: the paper's predictor (:data:`pushrs.predictor.PAPER_CONFIG`);
 - ``global`` / ``local``: one expert alone; ``regression``: the kernel-weighted mean of the
-  neighbours' motions; ``static``: the object never moves (all with the default settings).
+  neighbours' motions; ``static``: the object never moves (all with the default settings);
+- ``follow``: the object is pushed along by the finger without turning
+  (:class:`pushrs.baselines.FollowPredictor`);
+- ``physics-*``: MuJoCo replaying the finger path with wrong parameters, or with frictions
+  identified on the learning trials (:data:`pushrs.baselines.PHYSICS_BASELINES`).
+
+docs/predictor.md (Baselines) defines ``follow`` and the physics rows.
 """
 
 PAPER_TABLES: dict[str, list[tuple[str, str, float]]] = {
@@ -103,6 +110,12 @@ class MethodResult:
     over_time_cm: list[list[float]] = field(default_factory=list)
     """Mean point distance (cm) at every step of the first :data:`OVER_TIME_TRIALS` test trials
     (what the error-over-time plot draws)."""
+    error_by_outcome_cm: dict[str, float | None] = field(default_factory=dict)
+    """E (cm) over the test trials of each true outcome class (none/slide/tilt/topple; None
+    where the test set has no trial of that class)."""
+    params: dict = field(default_factory=dict)
+    """Fitted parameters of the method where it fits some (``physics-identified``: the
+    identified frictions and the fit's record)."""
 
 
 @dataclass
@@ -139,6 +152,12 @@ def predictors(learn, methods=METHODS, config: dict | None = None) -> dict[str, 
     out: dict[str, PushPredictor] = {}
     base = None
     for m in methods:
+        if m == "follow":
+            out[m] = baselines.FollowPredictor().fit(learn)
+            continue
+        if m in baselines.PHYSICS_BASELINES:
+            out[m] = baselines.physics_baseline(m, learn)
+            continue
         if m == "poe-paper":
             out[m] = PushPredictor(**{**(config or {}), **PAPER_CONFIG}).fit(learn)
             continue
@@ -200,6 +219,8 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
             seconds=seconds,
             per_trial_cm=e.tolist(),
             over_time_cm=over_time,
+            error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
+            params=dict(getattr(predictor, "identification", {}) or {}),
         )
     bar.close()
     return results
@@ -285,10 +306,39 @@ def format_table(rows: list[Row], methods=METHODS) -> str:
         best = r.results.get("poe") or next(iter(r.results.values()))
         cells.append(f"{best.outcome_agreement:.0%}")
         lines.append(cells)
-    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
+    text = _aligned(lines)
+    by_class = _outcome_lines(rows, methods)
+    if by_class:
+        text += "\n\nE (cm) per true outcome class, none/slide/tilt/topple ('-': no such trial)\n"
+        text += _aligned(by_class)
+    return text
+
+
+def _aligned(lines: list[list[str]]) -> str:
+    widths = [max(len(line[i]) for line in lines) for i in range(len(lines[0]))]
     text = ["  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in lines]
     text.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(text)
+
+
+def _outcome_cell(by: dict) -> str:
+    return "/".join("-" if by.get(k) is None else f"{by[k]:.2f}" for k in outcomes.OUTCOMES)
+
+
+def _outcome_lines(rows, methods) -> list[list[str]]:
+    """Rows of the per-outcome-class table ([] when no result carries per-class errors)."""
+    if not any(res.error_by_outcome_cm for r in rows for res in r.results.values()):
+        return []
+    lines = [["learned", "predicted", "trials n/s/t/T", *methods]]
+    for r in rows:
+        counts = "/".join(str(r.true_outcomes.get(k, 0)) for k in outcomes.OUTCOMES)
+        cells = [r.learned, r.predicted, counts]
+        for m in methods:
+            res = r.results.get(m)
+            cells.append("-" if res is None or not res.error_by_outcome_cm
+                         else _outcome_cell(res.error_by_outcome_cm))
+        lines.append(cells)
+    return lines
 
 
 def save_rows(rows: list[Row], out_dir, name: str, *, meta: dict) -> dict[str, str]:
@@ -299,13 +349,17 @@ def save_rows(rows: list[Row], out_dir, name: str, *, meta: dict) -> dict[str, s
     buf = io.StringIO(newline="")
     w = csv.writer(buf)
     w.writerow(["learned", "predicted", "samples", "test_trials", "paper_cm", "method",
-                "error_cm", "error_sem_cm", "final_error_cm", "outcome_agreement", "seconds"])
+                "error_cm", "error_sem_cm", "final_error_cm", "outcome_agreement", "seconds",
+                *(f"error_{k}_cm" for k in outcomes.OUTCOMES), "params"])
     for r in rows:
         for m, res in r.results.items():
+            by = res.error_by_outcome_cm
             w.writerow([r.learned, r.predicted, r.n_learning_samples, r.n_test_trials,
                         r.paper_cm, m, f"{res.error_cm:.4f}", f"{res.error_sem_cm:.4f}",
                         f"{res.final_error_cm:.4f}", f"{res.outcome_agreement:.4f}",
-                        f"{res.seconds:.2f}"])
+                        f"{res.seconds:.2f}",
+                        *("" if by.get(k) is None else f"{by[k]:.4f}" for k in outcomes.OUTCOMES),
+                        json.dumps(res.params, sort_keys=True) if res.params else ""])
     atomic_write_text(csv_path, buf.getvalue())
     payload = {"meta": meta, "rows": [asdict(r) for r in rows]}
     atomic_write_text(json_path, json.dumps(payload, indent=1))
@@ -376,3 +430,30 @@ def markdown_table(path) -> str:
         cells.append(f"{best['outcome_agreement']:.0%}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def markdown_outcome_table(path) -> str:
+    """A Markdown table of E (cm) per true outcome class (none/slide/tilt/topple) of a results
+    JSON written by :func:`run`, with the test trials' class counts; "" for a file without them.
+    """
+    rows = load_rows(path)
+    methods = list(rows[0].results) if rows else []
+    lines = _outcome_lines(rows, methods)
+    if not lines:
+        return ""
+    head = [*lines[0][:2], "test trials none/slide/tilt/topple",
+            *(f"{m} none/slide/tilt/topple" for m in methods)]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(cells) + " |" for cells in lines[1:]]
+    return "\n".join(out)
+
+
+def fitted_params(path) -> dict[str, dict]:
+    """``{"learned -> predicted": {method: params}}`` of the methods that fitted parameters
+    (``physics-identified``) in a results JSON written by :func:`run`."""
+    out: dict[str, dict] = {}
+    for r in load_rows(path):
+        fitted = {m: res.params for m, res in r.results.items() if res.params}
+        if fitted:
+            out[f"{r.learned} -> {r.predicted}"] = fitted
+    return out

@@ -99,8 +99,29 @@ def outcome_agreement(true_poses, pred_poses) -> float:
     return float(np.mean(hits))
 
 
+def errors_by_outcome(true_poses, errors) -> dict[str, float | None]:
+    """Mean error per outcome class of the *simulated* trajectories (none/slide/tilt/topple).
+
+    Args:
+        true_poses: sequence of (T, 7) simulated trajectories (classified by
+            :func:`pushrs.outcomes.classify`).
+        errors: one error per trajectory (any unit).
+
+    Returns:
+        {class: mean error of the trials of that class, or None where there are none}, in the
+        order of :data:`pushrs.outcomes.OUTCOMES`.
+    """
+    errors = np.asarray(errors, dtype=np.float64)
+    if len(true_poses) != errors.shape[0]:
+        raise ValueError(f"errors: expected {len(true_poses)} values, got {errors.shape[0]}")
+    labels = np.array([outcomes.classify(t) for t in true_poses])
+    return {k: (float(errors[labels == k].mean()) if np.any(labels == k) else None)
+            for k in outcomes.OUTCOMES}
+
+
 __all__ = [
     "DEFAULT_N_POINTS",
+    "errors_by_outcome",
     "final_error",
     "outcome_agreement",
     "point_distances",
