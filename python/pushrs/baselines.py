@@ -298,9 +298,11 @@ def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None
     return model.fit(learn)
 
 
-#: Grid (per coefficient) of `identify_friction`'s coarse search, a factor ~2 apart and not
-#: containing the world's true values (0.5 table, 0.3 finger), so the fit has to find them.
-FRICTION_GRID = (0.1, 0.2, 0.4, 0.8, 1.6)
+#: Grid (per coefficient) of `identify_friction`'s coarse search: 0.1 to 1.6 in factors of sqrt(2),
+#: not containing the world's true values (0.5 table, 0.3 finger), so the fit has to find them.
+#: E is sharp in the frictions (on 10 box trials: 0.75 mm at the truth, 5.5 mm at a table friction
+#: of 0.6), so a coarser grid (factors of 2) let Nelder-Mead settle in a wrong basin.
+FRICTION_GRID = tuple(round(0.1 * 2 ** (k / 2), 4) for k in range(9))
 
 
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
@@ -308,12 +310,12 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
                       return_record: bool = False):
     """Fit the engine's sliding frictions to learning trials by minimising E (eq. 15).
 
-    Two coefficients are fitted: ``table_friction`` (the object's own geoms: object on table)
-    and ``finger_friction``. MuJoCo takes the larger of two geoms' coefficients for a contact, so
-    the finger/object contact has friction max(both): that pair, not one overall factor, is what
-    an engine user sets. Mass and centre of mass stay at ``physics``'s. The mean E of the kinematic
-    replays over the first ``max_trials`` learning trials is minimised: a coarse grid search over
-    ``grid`` x ``grid`` (log scale), then Nelder-Mead in log coordinates from the best cell
+    Two coefficients are fitted: ``table_friction`` (object on table) and ``finger_friction``
+    (finger on object); the fingertip and the table geoms have MuJoCo priority over the object's,
+    so each contact takes its coefficient from them, and both shape a push (whether the finger
+    slides along the object or turns it). Mass and centre of mass stay at ``physics``'s. The
+    mean E of the kinematic replays of the first ``max_trials`` learning trials is minimised: a
+    grid search over ``grid`` x ``grid``, then Nelder-Mead in log coordinates from the best cell
     (`scipy.optimize.minimize`, at most ``maxfev`` evaluations), within ``bounds``.
 
     Args:
