@@ -125,7 +125,10 @@ def test_sphere_trials_features_frames_and_predictions_are_bit_identical_to_form
     old = np.load(os.path.join(DATA, "features-v1.npz"))
     # The same collection re-simulated: the sphere world did not change.
     again = sim.collect("box", 2, seed=11, workers=1, progress=False)
-    assert all(a.equal(b) for a, b in zip(again, v1)) and again.physics == v1.physics
+    assert all(a.equal(b) for a, b in zip(again, v1))
+    # Fields added to PhysicsParams since format 1 take their defaults: the same world.
+    assert (sim.PhysicsParams.from_dict(again.physics)
+            == sim.PhysicsParams.from_dict(v1.physics))
     g, lo = features.dataset_features(v1, "gravity")
     gp, _ = features.dataset_features(v1, "paper")
     assert np.array_equal(g, old["gravity_global"]) and np.array_equal(lo, old["local"])
