@@ -57,6 +57,27 @@ def _add_common(p: argparse.ArgumentParser, *, workers=True) -> None:
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
+def _add_collect_scale(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sharded collection in the folder --out (after a kill or "
+                        "a Ctrl-C); the result equals an uninterrupted run")
+    p.add_argument("--shard-size", type=_positive_int, default=None,
+                   help="finished trials per shard of a folder --out (default: 100)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: worker processes on this machine; ray: Ray tasks "
+                        "(pip install pushrs[ray]) (default: local)")
+    p.add_argument("--address", default=None, metavar="HOST:PORT",
+                   help="with --backend ray: join this Ray cluster (default: start a local Ray "
+                        "with --workers CPUs)")
+
+
+def _is_folder_out(path: str) -> bool:
+    """A --out that names a folder: an existing one, or a path without a file extension."""
+    import os
+
+    return os.path.isdir(path) or not os.path.splitext(path)[1]
+
+
 def _add_de(p: argparse.ArgumentParser) -> None:
     p.add_argument("--popsize", type=_positive_int, default=None,
                    help="differential evolution population (default: the predictor's, 90)")
@@ -89,7 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("collect", help="simulate random push trials and save a dataset")
     p.add_argument("--shape", type=_shape_name, required=True, help="object preset")
     p.add_argument("--trials", type=_positive_int, required=True, help="number of trials")
-    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--out", required=True,
+                   help="dataset file to write (.npz), or a folder: a sharded dataset written "
+                        "as trials finish")
+    _add_collect_scale(p)
     _add_common(p)
 
     p = sub.add_parser("fit", help="learn a predictor from a dataset and save it")
@@ -157,12 +181,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_collect(args) -> int:
     from pushrs import outcomes, sim
+    from pushrs.sim.collect import DEFAULT_SHARD_SIZE
 
+    if args.address is not None and args.backend != "ray":
+        raise UserError("--address: only with --backend ray")
+    sharded = _is_folder_out(args.out)
+    if (args.resume or args.shard_size) and not sharded:
+        raise UserError("--resume/--shard-size: need a folder --out (a sharded dataset), got "
+                        f"the file {args.out!r}")
     _out_folder(args.out)
     start = time.perf_counter()
+    extra = {"out": args.out, "resume": args.resume,
+             "shard_size": args.shard_size or DEFAULT_SHARD_SIZE} \
+        if sharded else {}
     data = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
-                       progress=not args.no_progress)
-    data.save(args.out)
+                       progress=not args.no_progress, backend=args.backend,
+                       address=args.address, **extra)
+    if not sharded:
+        data.save(args.out)
     took = time.perf_counter() - start
     counts = outcomes.outcome_counts(data)
     print(f"wrote {args.out}: {len(data)} trials, {data.n_samples} samples, "

@@ -283,7 +283,10 @@ class Dataset(Sequence[Trial]):
             OSError: if the directory is not writable.
             TypeError: if a trial's meta is not JSON-serialisable.
         """
-        path = os.fspath(path)
+        atomic_savez(os.fspath(path), **self._archive())
+
+    def _archive(self) -> dict[str, np.ndarray]:
+        """The entries of the file `save` writes (docs/data-format.md)."""
         meta = json.dumps(self._metadata(), allow_nan=False).encode("utf-8")
         counts = np.array([t.n_steps for t in self], dtype=np.int64)
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
@@ -294,7 +297,28 @@ class Dataset(Sequence[Trial]):
             "finger_pose": np.concatenate([t.finger_pose for t in self]) if len(self) else empty,
             "object_pose": np.concatenate([t.object_pose for t in self]) if len(self) else empty,
         }
-        atomic_savez(path, **arrays)
+        return arrays
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> Dataset:
+        """Read a dataset file (as `load`) or a sharded dataset folder, lazily.
+
+        A folder written by `pushrs.sim.collect(..., out=DIR)` gives a `pushrs.shards.
+        ShardedDataset`: its trials in collection order, each shard's poses loaded only when
+        asked for (docs/data-format.md, "Sharded datasets").
+
+        Raises:
+            FileNotFoundError: if `path` does not exist.
+            DatasetFormatError: for a file or folder that is not a pushrs dataset, or is damaged.
+        """
+        from pushrs.shards import MANIFEST, open_sharded
+
+        if os.path.isdir(path):
+            if not os.path.isfile(os.path.join(path, MANIFEST)):
+                raise DatasetFormatError(f"{os.fspath(path)!r} is a folder without {MANIFEST}, "
+                                         "not a sharded pushrs dataset")
+            return open_sharded(path)
+        return cls.load(path)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Dataset:

@@ -1,12 +1,17 @@
-"""Collect many random push trials in parallel worker processes, reproducibly."""
+"""Collect many random push trials in parallel, reproducibly, without losing finished work.
+
+Trial i of a collection always uses seed `trial_seeds(seed, n)[i]`, so the result does not depend
+on the backend (this process, a pool of worker processes, or Ray), the number of workers, or how
+often the collection was interrupted and resumed. The engines (`_engines`) yield finished trials
+in any order; `collect` gathers them, writes shards as it goes (`out=DIR`), and sorts them into
+collection order.
+"""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
+import signal
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
@@ -16,10 +21,18 @@ from pushrs.data import Dataset, Trial
 from pushrs.errors import SimulationError
 from pushrs.shapes import Shape, as_shape
 from pushrs.shapes import from_dict as shape_from_dict
+from pushrs.shards import ShardStore
+from pushrs.sim.engines import BACKENDS, Engine, make_engine
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.trials import TrialConfig, run_trial
 
-__all__ = ["collect", "trial_seeds"]
+__all__ = ["DEFAULT_SHARD_SIZE", "WORKER_RETRIES", "collect", "trial_seeds"]
+
+#: Finished trials per shard of `collect(..., out=DIR)`: about 1 MB for the paper's trials, and
+#: at most this many finished trials lost to a SIGKILL.
+DEFAULT_SHARD_SIZE = 100
+#: A trial whose worker process died is run this many more times before it is left out.
+WORKER_RETRIES = 1
 
 
 def trial_seeds(seed: int, n_trials: int) -> list[int]:
@@ -44,11 +57,6 @@ def _run_one(shape_d: dict, seed: int, config_d: dict, physics_d: dict) -> tuple
     return "ok", (trial.finger_pose, trial.object_pose, trial.dt, trial.finger_radius, trial.meta)
 
 
-def _context() -> multiprocessing.context.BaseContext:
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-
-
 def collect(
     shape: Shape | str,
     n_trials: int,
@@ -58,80 +66,196 @@ def collect(
     progress: bool = True,
     config: TrialConfig | None = None,
     physics: PhysicsParams | None = None,
+    out: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    backend: str = "local",
+    address: str | None = None,
+    shard_size: int = DEFAULT_SHARD_SIZE,
 ) -> Dataset:
     """Run `n_trials` random push trials (`run_trial`) and gather them into a `Dataset`.
 
     Trial i uses seed `trial_seeds(seed, n_trials)[i]`, so the dataset is identical whatever the
-    number of workers. Workers are "forkserver" processes, which import the main module: a script
-    calling `collect` with workers > 1 needs the `if __name__ == "__main__":` guard. Trials that fail (a diverging simulation, no reachable push) are left out,
-    listed in `Dataset.failures` as {"seed", "error"} and reported with a warning; the rest go on.
+    backend, the number of workers and the interruptions. Local workers are "forkserver"
+    processes, which import the main module: a script calling `collect` with workers > 1 needs
+    the `if __name__ == "__main__":` guard. Trials that fail (a diverging simulation, no
+    reachable push) are left out, listed in `Dataset.failures` as {"seed", "error", "index"} and
+    reported with a warning; the rest go on. A worker process that dies (a segfault, the OOM
+    killer) is recorded there too, as {"seed", "error": "WorkerDied: ...", "index", "attempt",
+    "retried"}, and its trial is run once more (`WORKER_RETRIES`); only when that fails as well is
+    the trial left out.
+
+    With `out`, finished trials are written as they go to shards in the folder `out`
+    (docs/data-format.md, "Sharded datasets"): every `shard_size` finished trials become one
+    atomically renamed file, so a kill loses at most the last unwritten batch; `resume=True`
+    runs only the trials that no shard holds yet. One Ctrl-C (KeyboardInterrupt) stops the
+    workers at once, writes the finished trials and re-raises; a second Ctrl-C while that
+    happens, or a SIGTERM during the collection, kills every worker and ends the process at
+    once.
 
     Args:
         shape: the object or a preset name.
         n_trials: number of trials (>= 0).
         seed: the collection's seed.
-        workers: worker processes (default: the CPU count, at most n_trials); 1 runs in this
-            process.
+        workers: worker processes, or Ray CPUs of a local Ray (default: the CPU count, at most
+            n_trials); with the local backend, 1 runs in this process.
         progress: show a tqdm progress bar.
         config: trial variability (default `TrialConfig()`).
         physics: physics parameters (default `PhysicsParams()`).
+        out: folder of a sharded dataset to write (default: keep everything in memory).
+        resume: continue the collection in `out` (the same shape, n_trials, seed, config and
+            physics) instead of refusing a folder that holds one.
+        backend: "local" (this process or a process pool) or "ray" (`pip install pushrs[ray]`).
+        address: with backend "ray", the cluster to join ("HOST:PORT" or "auto"); default: the
+            Ray already initialised in this process, else a new local Ray with `workers` CPUs.
+        shard_size: finished trials per shard (>= 1).
 
     Returns:
-        A `Dataset` of the successful trials in seed order.
+        A `Dataset` of the successful trials in seed order; with `out`, the lazily read
+        `Dataset.open(out)`.
 
     Raises:
-        ValueError: for a negative `n_trials`, `workers` < 1 or an unknown preset name.
-        RuntimeError: if a worker process dies (e.g. a script without the main guard).
+        ValueError: for a negative `n_trials`, `workers` or `shard_size` < 1, an unknown preset
+            name or backend, `resume` or `address` without what they need, or an `out` that holds
+            another collection.
+        KeyboardInterrupt: after a Ctrl-C, once the finished trials are written.
     """
     shape = as_shape(shape)
     if n_trials < 0:
         raise ValueError(f"n_trials: must be >= 0, got {n_trials}")
     if workers is not None and workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("address: only for backend='ray'")
+    if resume and out is None:
+        raise ValueError("resume: needs out (the folder of the collection to continue)")
+    if shard_size < 1:
+        raise ValueError(f"shard_size: must be >= 1, got {shard_size}")
     config = config or TrialConfig()
     physics = physics or PhysicsParams()
     seeds = trial_seeds(seed, n_trials)
     workers = min(workers or os.cpu_count() or 1, max(n_trials, 1))
-    args = (shape.to_dict(), config.to_dict(), physics.to_dict())
-    results: list[tuple[str, Any] | None] = [None] * n_trials
-    bar = tqdm(total=n_trials, disable=not progress, desc=f"collect {shape.name}", unit="trial")
+    kwargs = {"shape_d": shape.to_dict(), "config_d": config.to_dict(),
+              "physics_d": physics.to_dict()}
+    store = None
+    if out is not None:
+        store = ShardStore(out, {"shape": shape.to_dict(), "n_trials": n_trials, "seed": seed,
+                                 "config": config.to_dict(), "physics": physics.to_dict()},
+                           resume=resume)
+    todo = [i for i in range(n_trials) if store is None or i not in store.done]
+    batch = _Batch(shape, physics, config, seed, store, shard_size)
+    bar = tqdm(total=n_trials, initial=n_trials - len(todo), disable=not progress,
+               desc=f"collect {shape.name}", unit="trial")
+    engine = make_engine(backend, _run_one, kwargs, workers=min(workers, max(len(todo), 1)),
+                         address=address) if todo else None
+    restore = _hard_stop_on_sigterm(engine)
     try:
-        if workers == 1:
-            for i, s in enumerate(seeds):
-                results[i] = _run_one(args[0], s, args[1], args[2])
-                bar.update()
-        else:
-            try:
-                with ProcessPoolExecutor(max_workers=workers, mp_context=_context()) as pool:
-                    futures = {pool.submit(_run_one, args[0], s, args[1], args[2]): i
-                               for i, s in enumerate(seeds)}
-                    for fut in as_completed(futures):
-                        results[futures[fut]] = fut.result()
-                        bar.update()
-            except BrokenProcessPool as exc:
-                raise RuntimeError(
-                    "collect: a worker process died. Worker processes re-import the main script, "
-                    "so a script that calls collect(..., workers > 1) at top level must guard it "
-                    "with `if __name__ == \"__main__\":` (or use workers=1)"
-                ) from exc
+        for i in todo:
+            engine.submit(i, seeds[i])
+        attempts: dict[int, int] = {}
+        for kind, i, payload in engine.events() if engine else ():
+            if kind == "died":
+                attempts[i] = attempts.get(i, 0) + 1
+                retry = attempts[i] <= WORKER_RETRIES
+                batch.failures.append({"seed": seeds[i], "error": f"WorkerDied: {payload}",
+                                       "index": i, "attempt": attempts[i], "retried": retry})
+                if retry:
+                    engine.submit(i, seeds[i])
+                    continue
+                batch.finish(i)
+            else:
+                status, result = payload
+                if status == "ok":
+                    fp, op, dt, fr, meta = result
+                    batch.finish(i, Trial(shape, fp, op, dt, meta=meta, finger_radius=fr))
+                else:
+                    batch.failures.append({"seed": seeds[i], "error": result, "index": i})
+                    batch.finish(i)
+            bar.update()
+    except KeyboardInterrupt:
+        _hard_stop_on_sigint(engine)  # a second Ctrl-C from here on ends everything at once
+        if engine is not None:
+            engine.close(fast=True)
+        batch.flush()
+        raise
     finally:
+        if engine is not None:
+            engine.close()
         bar.close()
-    trials: list[Trial] = []
-    failures: list[dict[str, Any]] = []
-    for s, res in zip(seeds, results):
-        assert res is not None
-        status, payload = res
-        if status == "ok":
-            fp, op, dt, fr, meta = payload
-            trials.append(Trial(shape, fp, op, dt, meta=meta, finger_radius=fr))
-        else:
-            failures.append({"seed": s, "error": payload})
-    if failures:
+        restore()
+    batch.flush()
+    data = batch.dataset() if store is None else Dataset.open(store.folder)
+    final = [f for f in data.failures if not f.get("retried")]
+    if final:
         warnings.warn(
-            f"{len(failures)} of {n_trials} trials failed (see Dataset.failures); first: "
-            f"seed {failures[0]['seed']}: {failures[0]['error']}",
+            f"{len(final)} of {n_trials} trials failed (see Dataset.failures); first: "
+            f"seed {final[0]['seed']}: {final[0]['error']}",
             RuntimeWarning,
             stacklevel=2,
         )
-    return Dataset(trials, shape=shape, physics=physics.to_dict(), config=config.to_dict(),
-                   seed=seed, failures=failures)
+    return data
+
+
+class _Batch:
+    """Finished trials not yet written: all of them in memory, or the next shard with `out`."""
+
+    def __init__(self, shape: Shape, physics: PhysicsParams, config: TrialConfig, seed: int,
+                 store: ShardStore | None, shard_size: int) -> None:
+        self.shape, self.physics, self.config, self.seed = shape, physics, config, seed
+        self.store, self.shard_size = store, shard_size
+        self.trials: dict[int, Trial] = {}
+        self.done: list[int] = []
+        self.failures: list[dict[str, Any]] = []
+
+    def finish(self, i: int, trial: Trial | None = None) -> None:
+        if trial is not None:
+            self.trials[i] = trial
+        self.done.append(i)
+        if self.store is not None and len(self.done) >= self.shard_size:
+            self.flush()
+
+    def dataset(self) -> Dataset:
+        order = sorted(self.trials)
+        return Dataset([self.trials[i] for i in order], shape=self.shape,
+                       physics=self.physics.to_dict(), config=self.config.to_dict(),
+                       seed=self.seed, failures=sorted(self.failures, key=_failure_order))
+
+    def flush(self) -> None:
+        if self.store is None or not self.done:
+            return
+        self.store.write(self.dataset(), sorted(self.trials), self.done)
+        self.trials, self.done, self.failures = {}, [], []
+
+
+def _failure_order(f: dict[str, Any]) -> tuple[int, int]:
+    return f.get("index", -1), f.get("attempt", 0)
+
+
+def _in_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _hard_stop(engine: Engine | None, code: int) -> Any:
+    def handler(signum: int, frame: Any) -> None:
+        if engine is not None:
+            engine.kill_now()
+        os._exit(code)
+
+    return handler
+
+
+def _hard_stop_on_sigterm(engine: Engine | None) -> Any:
+    """Make SIGTERM kill the workers and end the process at once, if nobody else handles it;
+    returns the function that puts the old handler back."""
+    if not _in_main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return lambda: None
+    signal.signal(signal.SIGTERM, _hard_stop(engine, 128 + signal.SIGTERM))
+    return lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _hard_stop_on_sigint(engine: Engine | None) -> None:
+    if _in_main_thread():
+        signal.signal(signal.SIGINT, _hard_stop(engine, 128 + signal.SIGINT))
