@@ -32,6 +32,7 @@ __all__ = [
     "QUAT_NORM_TOLERANCE",
     "Dataset",
     "Trial",
+    "from_log",
     "validate_poses",
 ]
 
@@ -375,3 +376,10 @@ class Dataset(Sequence[Trial]):
             raise DatasetFormatError(f"{path!r}: damaged pushrs dataset ({exc})") from exc
         return cls(trials, shape=shape, physics=meta.get("physics"), config=meta.get("config"),
                    seed=meta.get("seed"), failures=meta.get("failures") or [])
+
+
+def from_log(*args: Any, **kwargs: Any) -> Dataset:
+    """Import a tracking log (CSV/TSV or HDF5) as trials: `pushrs.logs.from_log`."""
+    from pushrs.logs import from_log as _from_log
+
+    return _from_log(*args, **kwargs)
