@@ -39,14 +39,33 @@ _positive_int = _int_at_least(1, "a positive integer")
 _non_negative_int = _int_at_least(0, "an integer >= 0")
 
 
-def _shape_name(text: str) -> str:
+#: File extensions --shape reads as a mesh (pushrs.shapes.mesh) instead of a preset name.
+MESH_EXTS = (".obj", ".stl")
+
+
+def _shape_name(text: str):
+    """An argparse type: a preset name (returned as is), or an .obj/.stl path (its Shape)."""
+    import os
+
     from pushrs import shapes
 
+    if os.path.splitext(text)[1].lower() in MESH_EXTS:
+        if not os.path.isfile(text):
+            raise argparse.ArgumentTypeError(f"mesh file not found: {text}")
+        try:
+            return shapes.mesh(text)
+        except (OSError, ValueError) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     if text not in shapes.PRESET_NAMES:
         raise argparse.ArgumentTypeError(
-            f"unknown shape {text!r}; choose from {', '.join(shapes.PRESET_NAMES)}"
+            f"unknown shape {text!r}; choose from {', '.join(shapes.PRESET_NAMES)} or give an "
+            ".obj/.stl mesh path"
         )
     return text
+
+
+def _shape_label(shape) -> str:
+    return shape if isinstance(shape, str) else shape.name
 
 
 def _add_common(p: argparse.ArgumentParser, *, workers=True) -> None:
@@ -108,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("collect", help="simulate random push trials and save a dataset")
-    p.add_argument("--shape", type=_shape_name, required=True, help="object preset")
+    p.add_argument("--shape", type=_shape_name, required=True,
+                   help="object preset, or an .obj/.stl mesh path")
     p.add_argument("--trials", type=_positive_int, required=True, help="number of trials")
     p.add_argument("--out", required=True,
                    help="dataset file to write (.npz), or a folder: a sharded dataset written "
@@ -127,13 +147,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_de(p)
     p.add_argument("--no-progress", action="store_true", help=argparse.SUPPRESS)
 
-    p = sub.add_parser("predict", help="simulate fresh test trials, predict them, print errors")
+    p = sub.add_parser("predict", help="predict test trials (simulated, or --data), print errors")
     p.add_argument("model", help="model file written by 'pushrs fit'")
-    p.add_argument("--shape", type=_shape_name, required=True, help="object preset to predict")
+    p.add_argument("--shape", type=_shape_name, default=None,
+                   help="object preset or .obj/.stl mesh to simulate test trials of (needed "
+                        "without --data)")
+    p.add_argument("--data", default=None, metavar="DATASET",
+                   help="predict these trials instead of simulating: a dataset file (.npz, from "
+                        "'pushrs collect' or 'pushrs import') or a sharded dataset folder")
     p.add_argument("--trials", type=_positive_int, default=10, help="test trials (default: 10)")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=["poe", "static"])
     p.add_argument("--per-trial", action="store_true",
                    help="also print each test trial's error (pick one to 'pushrs render')")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where predictions run: this process, or Ray tasks (default: local)")
+    p.add_argument("--address", default=None, metavar="HOST:PORT",
+                   help="with --backend ray: join this Ray cluster (default: a local Ray)")
     _add_common(p)
 
     p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper")
@@ -173,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
+    _add_import(sub)
     sub.add_parser("shapes", help="list the object presets with their dimensions")
     sub.add_parser("bench", add_help=False,
                    help="benchmark the prediction step (see 'pushrs bench --help')")
@@ -221,14 +251,30 @@ def _cmd_fit(args) -> int:
 
 def _cmd_predict(args) -> int:
     from pushrs import PushPredictor, outcomes, sim
-    from pushrs.experiments import Row, evaluate, format_table
+    from pushrs.experiments import Row, evaluate_on, format_table
 
     model = _load(PushPredictor.load, args.model, "model")
-    test = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
-                       progress=not args.no_progress)
-    results = evaluate(model, test, methods=args.methods, seed=args.seed,
-                       progress=not args.no_progress, label=args.shape)
-    row = Row("/".join(s.get("name", "?") for s in model.training_shapes), args.shape,
+    if args.data is not None:
+        from pushrs import Dataset
+
+        test = _load(Dataset.open, args.data, "dataset")
+        if args.shape is not None and _shape_label(args.shape) != test.shape.name:
+            raise UserError(f"--shape: {_shape_label(args.shape)!r} differs from the dataset's "
+                            f"shape {test.shape.name!r}; leave --shape out with --data")
+        if len(test) == 0:
+            raise UserError(f"--data: {args.data} holds no trials")
+    elif args.shape is None:
+        raise UserError("--shape: needed to simulate test trials (or give --data)")
+    else:
+        test = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
+                           progress=not args.no_progress)
+    label = test.shape.name
+    if args.address is not None and args.backend != "ray":
+        raise UserError("--address: only with --backend ray")
+    results = evaluate_on(args.backend, model, test, address=args.address,
+                          workers=args.workers, methods=args.methods, seed=args.seed,
+                          progress=not args.no_progress, label=label)
+    row = Row("/".join(s.get("name", "?") for s in model.training_shapes), label,
               model.n_samples, len(test), None, results, outcomes.outcome_counts(test))
     print(format_table([row], args.methods))
     if args.per_trial:
@@ -281,7 +327,8 @@ def _cmd_render(args) -> int:
                                         seed=_seed_for(args.seed, "predict", str(args.trial)))
         err = metrics.trajectory_error(trial.shape, trial.object_pose, pred,
                                        seed=_seed_for(args.seed, "points", str(args.trial)))
-        print(f"trial {args.trial} (seed {args.seed}) of {args.shape}: {args.method} "
+        print(f"trial {args.trial} (seed {args.seed}) of {_shape_label(args.shape)}: "
+              f"{args.method} "
               f"E = {err * 100:.2f} cm")
     try:
         _render_outputs(args, trial, pred)
@@ -348,6 +395,87 @@ def _cmd_experiment(args) -> int:
     return 0
 
 
+def _add_import(sub) -> None:
+    p = sub.add_parser(
+        "import", help="convert a tracking log (CSV/TSV, or HDF5 in the MIT layout) to trials",
+        description="Read a log of object poses and pusher positions with their own clocks, "
+                    "fix the offset, fill dropouts, smooth, split into pushes, resample to --dt "
+                    "and write a dataset (docs/data-format.md, 'Importing logs').")
+    p.add_argument("log", help="the log: .csv/.tsv/.txt with a header row, or .h5/.hdf5")
+    p.add_argument("--shape", type=_shape_name, required=True,
+                   help="the pushed object: preset name or .obj/.stl mesh path")
+    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--column", action="append", default=[], metavar="KEY=NAME",
+                   help="column map entry, e.g. object_x=obj_x_mm (repeat; keys: "
+                        "object_time, object_x, object_y, object_yaw, pusher_time, pusher_x, "
+                        "pusher_y, object_z, object_qw..object_qz, pusher_z, action)")
+    p.add_argument("--dt", type=float, default=0.1, help="sampling interval in s (default: 0.1)")
+    p.add_argument("--offset", default="estimate",
+                   help="seconds added to the pusher's clock, or 'estimate' (default)")
+    p.add_argument("--max-offset", type=float, default=1.0,
+                   help="largest offset searched by the estimate, in s (default: 1)")
+    p.add_argument("--max-gap", type=float, default=0.25,
+                   help="longer dropouts (s) split a trial; shorter are interpolated "
+                        "(default: 0.25)")
+    p.add_argument("--sentinel", type=float, default=None,
+                   help="a value marking a dropout row when all its values equal it, e.g. 0")
+    p.add_argument("--smooth", type=int, default=None,
+                   help="running-median window in samples (odd, >= 3)")
+    p.add_argument("--units", choices=("m", "cm", "mm"), default="m",
+                   help="length unit of the log (default: m)")
+    p.add_argument("--angles", choices=("rad", "deg"), default="rad",
+                   help="angle unit of the log (default: rad)")
+    p.add_argument("--time-unit", choices=("s", "ms", "us", "ns"), default="s",
+                   help="time unit of the log (default: s)")
+    p.add_argument("--split", choices=("pauses",), default=None,
+                   help="also split at pauses of the pusher (action ids always split)")
+    p.add_argument("--height", type=float, default=None,
+                   help="z (m) of planar object poses (default: resting upright on the table)")
+    p.add_argument("--table-z", type=float, default=0.0, help="table height in m (default: 0)")
+    p.add_argument("--finger-radius", type=float, default=None,
+                   help="fingertip radius in m (default: the push world's)")
+    p.add_argument("--min-duration", type=float, default=0.5,
+                   help="shorter trials (s) are dropped (default: 0.5)")
+
+
+def _cmd_import(args) -> int:
+    from pushrs import logs
+    from pushrs.data import DEFAULT_FINGER_RADIUS
+
+    columns = {}
+    for item in args.column:
+        key, sep, name = item.partition("=")
+        if not sep or not key or not name:
+            raise UserError(f"--column: expected KEY=NAME, got {item!r}")
+        columns[key.strip()] = int(name) if name.strip().isdigit() else name.strip()
+    offset = args.offset
+    if offset != "estimate":
+        try:
+            offset = float(offset)
+        except ValueError:
+            raise UserError(f"--offset: expected seconds or 'estimate', got {offset!r}") from None
+    import os
+
+    if not os.path.exists(args.log):
+        raise UserError(f"log file not found: {args.log}")
+    _out_folder(args.out)
+    is_h5 = os.path.splitext(args.log)[1].lower() in (".h5", ".hdf5", ".hdf")
+    options = {"dt": args.dt, "max_offset": args.max_offset, "max_gap": args.max_gap,
+               "sentinel": args.sentinel, "smooth": args.smooth, "length_unit": args.units,
+               "angle_unit": args.angles, "time_unit": args.time_unit, "height": args.height,
+               "table_z": args.table_z, "min_duration": args.min_duration,
+               "finger_radius": args.finger_radius or DEFAULT_FINGER_RADIUS}
+    if not (is_h5 and args.offset == "estimate"):
+        options["offset"] = offset
+    data = logs.from_log(args.log, args.shape, columns=columns or None, split=args.split,
+                         **options)
+    data.save(args.out)
+    offsets = sorted({t.meta["offset"] for t in data})
+    print(f"wrote {args.out}: {len(data)} trials, {data.n_samples} samples at dt {args.dt} s; "
+          "pusher clock offset " + ", ".join(f"{o:+.3f}" for o in offsets) + " s")
+    return 0
+
+
 def _cmd_shapes(args) -> int:
     from pushrs import shapes
 
@@ -393,6 +521,7 @@ COMMANDS = {
     "experiment": _cmd_experiment,
     "shapes": _cmd_shapes,
     "render": _cmd_render,
+    "import": _cmd_import,
 }
 
 

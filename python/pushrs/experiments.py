@@ -376,3 +376,20 @@ def markdown_table(path) -> str:
         cells.append(f"{best['outcome_agreement']:.0%}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def evaluate_on(backend: str, models, test, *, address: str | None = None,
+                workers: int | None = None, **kwargs) -> dict[str, MethodResult]:
+    """:func:`evaluate` on a backend: "local" (this process) or "ray" (each method's prediction
+    of each test trial a Ray task; :func:`pushrs.distributed.evaluate_ray`; the same results).
+
+    ``address`` joins a Ray cluster (default: the Ray of this process, else a local Ray with
+    ``workers`` CPUs); ``kwargs`` are :func:`evaluate`'s.
+    """
+    if backend == "local":
+        return evaluate(models, test, **kwargs)
+    if backend != "ray":
+        raise ValueError(f"backend: expected 'local' or 'ray', got {backend!r}")
+    from pushrs.distributed import evaluate_ray
+
+    return evaluate_ray(models, test, address=address, workers=workers, **kwargs)
