@@ -7,6 +7,12 @@ export MUJOCO_GL="${MUJOCO_GL:-osmesa}"
 export PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-osmesa}"
 
 bash scripts/setup.sh
+# The optional extras have tests too (Ray backend, HDF5 logs): install their packages, as
+# pyproject.toml lists them, without reinstalling pushrs.
+echo "== extras: ray, hdf5"
+python3 -c 'import tomllib; d = tomllib.load(open("pyproject.toml", "rb"))["project"]
+print("\n".join(d["optional-dependencies"]["ray"] + d["optional-dependencies"]["hdf5"]))' \
+  | xargs python3 -m pip install --quiet --disable-pip-version-check
 echo "== cargo fmt";    cargo fmt --all --check
 echo "== cargo clippy"; cargo clippy --workspace --all-targets --quiet -- -D warnings
 echo "== cargo test";   cargo test --workspace --quiet

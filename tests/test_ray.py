@@ -1,0 +1,61 @@
+"""The Ray backend: the same datasets and scores as the local one, on a local Ray of 2 CPUs."""
+
+from __future__ import annotations
+
+import pytest
+
+import pushrs
+from pushrs import experiments
+from pushrs.sim import TrialConfig, collect
+
+ray = pytest.importorskip("ray")
+
+SHORT = TrialConfig(duration=0.5, settle_time=(0.1, 0.2))
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
+def _same(a, b) -> bool:
+    return len(a) == len(b) and all(x.equal(y) and x.meta == y.meta for x, y in zip(a, b))
+
+
+@pytest.mark.slow
+def test_ray_collect_and_evaluate_equal_the_local_backend(local_ray, tmp_path):
+    local = collect("box", 8, seed=3, workers=2, progress=False, config=SHORT)
+    remote = collect("box", 8, seed=3, progress=False, config=SHORT, backend="ray")
+    assert _same(remote, local)
+    assert remote.failures == local.failures
+    out = tmp_path / "ray-shards"
+    sharded = collect("box", 8, seed=3, progress=False, config=SHORT, backend="ray", out=out,
+                      shard_size=3)
+    assert _same(sharded, local)
+    resumed = collect("box", 8, seed=3, progress=False, config=SHORT, backend="ray", out=out,
+                      resume=True, shard_size=3)
+    assert _same(resumed, local)
+
+    model = pushrs.PushPredictor(popsize=8, max_generations=3).fit(local)
+    test = collect("box", 3, seed=4, workers=1, progress=False, config=SHORT)
+    want = experiments.evaluate_on("local", model, test, methods=["poe", "static"], seed=2,
+                                   progress=False)
+    got = experiments.evaluate_on("ray", model, test, methods=["poe", "static"], seed=2,
+                                  progress=False)
+    for m in ("poe", "static"):
+        assert got[m].per_trial_cm == want[m].per_trial_cm
+        assert got[m].error_cm == want[m].error_cm
+        assert got[m].final_error_cm == want[m].final_error_cm
+        assert got[m].outcome_agreement == want[m].outcome_agreement
+        assert got[m].over_time_cm == want[m].over_time_cm
+
+
+def test_ray_backend_arguments_are_checked():
+    with pytest.raises(ValueError, match="backend"):
+        collect("box", 1, seed=0, backend="dask")
+    with pytest.raises(ValueError, match="address"):
+        collect("box", 1, seed=0, address="127.0.0.1:6379")
+    with pytest.raises(ValueError, match="backend"):
+        experiments.evaluate_on("dask", None, None)
