@@ -234,3 +234,14 @@ def test_ctrl_c_stops_within_two_seconds_and_sigterm_kills_everything(tmp_path):
     data = pushrs.Dataset.open(out)  # every shard whole, nothing twice
     assert len(set(data.indices)) == len(data) and np.all(np.diff(data.indices) > 0)
     assert all(t.meta["seed"] == trial_seeds(0, 400)[i] for t, i in zip(data, data.indices))
+
+
+def test_a_script_without_the_main_guard_gets_a_clear_error(tmp_path):
+    script = tmp_path / "noguard.py"
+    script.write_text("from pushrs.sim import TrialConfig, collect\n"
+                      "collect('box', 4, seed=0, workers=2, progress=False, "
+                      "config=TrialConfig(duration=0.5))\n")
+    run = subprocess.run([sys.executable, str(script)], check=False, capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode != 0
+    assert "if __name__ ==" in run.stderr and "RuntimeError" in run.stderr

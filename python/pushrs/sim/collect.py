@@ -117,6 +117,8 @@ def collect(
         ValueError: for a negative `n_trials`, `workers` or `shard_size` < 1, an unknown preset
             name or backend, `resume` or `address` without what they need, or an `out` that holds
             another collection.
+        RuntimeError: if the worker processes die before any trial finishes (a script without
+            the main guard, or a broken installation).
         KeyboardInterrupt: after a Ctrl-C, once the finished trials are written.
     """
     shape = as_shape(shape)
@@ -154,9 +156,16 @@ def collect(
         for i in todo:
             engine.submit(i, seeds[i])
         attempts: dict[int, int] = {}
+        finished = 0
         for kind, i, payload in engine.events() if engine else ():
             if kind == "died":
                 attempts[i] = attempts.get(i, 0) + 1
+                if not finished and sum(attempts.values()) >= 2 * workers:
+                    raise RuntimeError(
+                        "collect: worker processes die before finishing any trial "
+                        f"({payload}). Worker processes re-import the main script, so a script "
+                        "that calls collect(..., workers > 1) at top level must guard it with "
+                        "`if __name__ == \"__main__\":` (or use workers=1)")
                 retry = attempts[i] <= WORKER_RETRIES
                 batch.failures.append({"seed": seeds[i], "error": f"WorkerDied: {payload}",
                                        "index": i, "attempt": attempts[i], "retried": retry})
@@ -165,6 +174,7 @@ def collect(
                     continue
                 batch.finish(i)
             else:
+                finished += 1
                 status, result = payload
                 if status == "ok":
                     fp, op, dt, fr, meta = result
