@@ -123,8 +123,9 @@ def test_collect_killed_twice_and_resumed_equals_the_uninterrupted_collection(tm
     assert data.n_samples == reference.n_samples
 
 
-def test_a_worker_killed_mid_trial_is_recorded_and_retried(reference):
+def test_a_worker_killed_mid_trial_is_recorded_and_retried():
     n = 30
+    reference = collect("box", n, seed=SEED, workers=1, progress=False, config=SHORT)
     stop = threading.Event()
     killed = []
 
@@ -154,19 +155,17 @@ def test_a_worker_killed_mid_trial_is_recorded_and_retried(reference):
     assert "SIGKILL" in f["error"] and f["retried"] and f["attempt"] == 1
     assert f["seed"] == trial_seeds(SEED, n)[f["index"]]
     # the retried trial and every other one are kept: the same as without the kill
-    assert _same(data, reference[:n] if len(reference) >= n else reference)
-    assert [t.meta["seed"] for t in data] == [t.meta["seed"] for t in reference
-                                              if t.meta["seed"] in trial_seeds(SEED, n)]
+    assert _same(data, reference)
 
 
-def test_sharded_collect_in_process_equals_memory_and_refuses_a_foreign_folder(tmp_path,
-                                                                               reference):
+def test_sharded_collect_in_process_equals_memory_and_refuses_a_foreign_folder(tmp_path):
+    reference = collect("box", 12, seed=SEED, workers=1, progress=False, config=SHORT)
     out = tmp_path / "s"
     data = collect("box", 12, seed=SEED, workers=1, progress=False, config=SHORT, out=out,
                    shard_size=5)
     assert isinstance(data, pushrs.shards.ShardedDataset)
     assert len(_shards(out)) == 3
-    assert _same(data, [t for t in reference if t.meta["seed"] in trial_seeds(SEED, 12)])
+    assert _same(data, reference)
     assert data[-1].equal(data[len(data) - 1]) and len(data[2:5]) == 3
     again = collect("box", 12, seed=SEED, workers=1, progress=False, config=SHORT, out=out,
                     resume=True, shard_size=5)
