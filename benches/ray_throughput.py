@@ -8,6 +8,10 @@ on the same seeds, --repeats times each, and prints the median trials/s of each 
 (the issue asks for Ray >= 80% of the pool). Each timed call includes everything a user waits
 for: the pool's process start, Ray's task submission, result transfer. The datasets are checked
 to be identical. Medians, because the machine may be shared.
+
+Ray renices its workers by 15 by default (`RAY_worker_niceness`), which on a busy machine gives
+them a fraction of the CPU the pool's workers get; the benchmark sets it to 0 (unless already set)
+so that both backends compete on equal terms.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--shape", default="polyflap")
     args = p.parse_args(argv)
+    import os
+
+    os.environ.setdefault("RAY_worker_niceness", "0")
     import ray
 
     ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False,

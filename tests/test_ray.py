@@ -59,3 +59,52 @@ def test_ray_backend_arguments_are_checked():
         collect("box", 1, seed=0, address="127.0.0.1:6379")
     with pytest.raises(ValueError, match="backend"):
         experiments.evaluate_on("dask", None, None)
+
+
+def _ray_task_pids() -> list[int]:
+    """Ray workers below this process that are running a collection task right now."""
+    import os
+
+    from test_collect_shards import _descendants
+
+    out = []
+    for pid in _descendants(os.getpid()):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if f.read().startswith(b"ray::_run_one"):
+                    out.append(pid)
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.slow
+def test_a_ray_worker_killed_mid_trial_is_recorded_and_retried(local_ray):
+    import os
+    import signal
+    import threading
+    import time
+
+    n = 16
+    local = collect("box", n, seed=8, workers=1, progress=False, config=SHORT)
+    killed = []
+
+    def killer():
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not killed:
+            pids = _ray_task_pids()
+            if pids:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+            time.sleep(0.01)
+
+    thread = threading.Thread(target=killer)
+    thread.start()
+    try:
+        data = collect("box", n, seed=8, progress=False, config=SHORT, backend="ray")
+    finally:
+        thread.join()
+    assert killed
+    died = [f for f in data.failures if f["error"].startswith("WorkerDied")]
+    assert len(died) == 1 and died[0]["retried"] and "Ray worker died" in died[0]["error"]
+    assert _same(data, local)

@@ -184,10 +184,15 @@ def collect(
                     batch.finish(i)
             bar.update()
     except KeyboardInterrupt:
-        _hard_stop_on_sigint(engine)  # a second Ctrl-C from here on ends everything at once
-        if engine is not None:
-            engine.close(fast=True)
-        batch.flush()
+        # A second Ctrl-C while the workers stop and the shard is written ends everything.
+        previous = _hard_stop_on_sigint(engine)
+        try:
+            if engine is not None:
+                engine.close(fast=True)
+            batch.flush()
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
         raise
     finally:
         if engine is not None:
@@ -266,6 +271,8 @@ def _hard_stop_on_sigterm(engine: Engine | None) -> Any:
     return lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _hard_stop_on_sigint(engine: Engine | None) -> None:
-    if _in_main_thread():
-        signal.signal(signal.SIGINT, _hard_stop(engine, 128 + signal.SIGINT))
+def _hard_stop_on_sigint(engine: Engine | None) -> Any:
+    """Make SIGINT kill the workers and end the process at once; returns the old handler."""
+    if not _in_main_thread():
+        return None
+    return signal.signal(signal.SIGINT, _hard_stop(engine, 128 + signal.SIGINT))
