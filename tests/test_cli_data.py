@@ -75,6 +75,10 @@ def test_collect_out_folder_and_resume_flags(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
     assert main(["collect", "--shape", "box", "--trials", "3", "--out", str(out), "--resume",
                  "--no-progress"]) == 0
+    model = tmp_path / "m.npz"
+    assert main(["fit", str(out), "--out", str(model), "--popsize", "5", "--generations",
+                 "2"]) == 0  # fit reads a sharded folder
+    assert pushrs.PushPredictor.load(model).n_samples == 300
     assert main(["collect", "--shape", "box", "--trials", "3", "--out",
                  str(tmp_path / "f.npz"), "--resume"]) == 2
     assert main(["collect", "--shape", "box", "--trials", "3", "--out", str(out),

@@ -137,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser("fit", help="learn a predictor from a dataset and save it")
-    p.add_argument("dataset", help="dataset file written by 'pushrs collect'")
+    p.add_argument("dataset", help="dataset file or sharded folder written by 'pushrs collect'")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--method", choices=METHODS, default="poe", help="prediction method")
     p.add_argument("--representation", choices=("gravity", "paper"), default="gravity",
@@ -240,7 +240,7 @@ def _cmd_collect(args) -> int:
 def _cmd_fit(args) -> int:
     from pushrs import Dataset, PushPredictor
 
-    data = _load(Dataset.load, args.dataset, "dataset")
+    data = _load(Dataset.open, args.dataset, "dataset")
     _out_folder(args.out)
     model = PushPredictor(method=args.method, representation=args.representation,
                           bandwidth=args.bandwidth, **_de_config(args)).fit(data)
