@@ -509,3 +509,20 @@ def fitted_params(path) -> dict[str, dict]:
         if fitted:
             out[f"{r.learned} -> {r.predicted}"] = fitted
     return out
+
+
+def evaluate_on(backend: str, models, test, *, address: str | None = None,
+                workers: int | None = None, **kwargs) -> dict[str, MethodResult]:
+    """:func:`evaluate` on a backend: "local" (this process) or "ray" (each method's prediction
+    of each test trial a Ray task; :func:`pushrs.distributed.evaluate_ray`; the same results).
+
+    ``address`` joins a Ray cluster (default: the Ray of this process, else a local Ray with
+    ``workers`` CPUs); ``kwargs`` are :func:`evaluate`'s.
+    """
+    if backend == "local":
+        return evaluate(models, test, **kwargs)
+    if backend != "ray":
+        raise ValueError(f"backend: expected 'local' or 'ray', got {backend!r}")
+    from pushrs.distributed import evaluate_ray
+
+    return evaluate_ray(models, test, address=address, workers=workers, **kwargs)
