@@ -173,14 +173,43 @@ class ProductOfExperts:
         threads: int | None = None,
         precision: str = "f32",
         use_index: bool = True,
+        search: str = "newton",
     ) -> Prediction:
-        """d_max: one float for every expert or one per expert; max_samples: cap on each
+        """search: "newton" (coarse-to-fine multi-start Newton, default) or "de" (differential
+        evolution, the paper's; popsize, max_generations, tol, strategy, mutation,
+        recombination and precision apply to it only).
+        d_max: one float for every expert or one per expert; max_samples: cap on each
         conditional (its closest samples), None for no cap; threads: a rayon pool of that size
         (None: the global pool). Results are identical whatever ``threads``. precision: the
         arithmetic of the DE objective, "f32" (default, faster; log-score error ~1e-5 nats) or
         "f64"; log_score and mode_scores are always recomputed in f64. use_index: select each
         conditional through the expert's k-d index (same samples and weights as the scan,
         built on first use) instead of scanning all N."""
+    def predict_batch(
+        self,
+        ys: Sequence[ArrayLike],
+        offsets: ArrayLike,
+        *,
+        seeds: Sequence[Seed] | None = None,
+        popsize: int = 90,
+        max_generations: int = 100,
+        tol: float = 0.01,
+        n_modes: int = 1,
+        d_max: float | Sequence[float] | None = 50.0,
+        fallback: str = "nearest",
+        k_nearest: int = 32,
+        max_samples: int | None = 1024,
+        strategy: str = "rand1bin",
+        mutation: float | tuple[float, float] | None = (0.5, 1.0),
+        recombination: float = 0.7,
+        threads: int | None = None,
+        precision: str = "f32",
+        use_index: bool = True,
+        search: str = "newton",
+    ) -> list[Prediction]:
+        """K independent steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7), seeds
+        (K,) (default 0..K-1). Step k equals ``predict([y[k] for y in ys], offsets[k],
+        seed=seeds[k], ...)`` whatever ``threads``."""
     def log_score(
         self,
         ys: Sequence[ArrayLike],

@@ -32,13 +32,18 @@ from pushrs.geometry import local_frames, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
+SEARCHES = ("newton", "de")
+"""How the product of experts is maximised: ``"newton"`` (default), coarse-to-fine multi-start
+Newton ascent, or ``"de"``, differential evolution (the paper's). On the benchmark's data Newton
+reached DE's log score or better on every query at a fraction of the cost (docs/benchmarks.md)."""
+
 BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving")
 """Bandwidth rules: ``"silverman"`` (default, the paper) / ``"scott"`` apply the rule of thumb to
 every dimension; ``"silverman-moving"`` takes the spread of the motion dimensions from the samples
 in which the object moves (see :func:`moving_bandwidth`; measured worse than ``"silverman"`` once
 ``non_penetration`` is on, docs/predictor.md)."""
 
-PAPER_CONFIG = {"representation": "paper", "non_penetration": False}
+PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de"}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md)."""
 
@@ -88,6 +93,8 @@ class PredictorConfig:
             do, the one that penetrates least. Off, the best mode is taken (the paper).
         candidate_modes: distinct modes examined by ``non_penetration``.
         seed: default seed of predictions.
+        search: one of :data:`SEARCHES`; ``popsize``, ``max_generations`` and ``tol`` apply to
+            ``"de"`` only.
     """
 
     method: str = "poe"
@@ -104,11 +111,14 @@ class PredictorConfig:
     non_penetration: bool = True
     candidate_modes: int = 8
     seed: int = 0
+    search: str = "newton"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
+        if self.search not in SEARCHES:
+            raise ValueError(f"search: expected one of {SEARCHES}, got {self.search!r}")
         if self.representation not in features.REPRESENTATIONS:
             raise ValueError(
                 f"representation: expected one of {features.REPRESENTATIONS}, "
@@ -343,31 +353,32 @@ class PushPredictor:
         return self._step(shape, b, a, a1, int(seed), at_rest)
 
     def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
-        cfg = self.config
         prox = proximity_query(shape, self.finger_radius).query(a[None], b[None])
-        distance = float(prox.distance[0])
+        plan = self._step_plan(b, a, a1, at_rest, prox, 0)
+        if not isinstance(plan, _Pending):
+            return plan
+        res = self._product(self.config.method).predict(
+            plan.ys, plan.offsets, seed=seed, **self._predict_kwargs(plan))
+        return self._step_finish(shape, plan, res)
+
+    def _predict_kwargs(self, plan) -> dict:
+        cfg = self.config
+        return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
+                "n_modes": plan.n_modes, "d_max": list(plan.d_max), "fallback": "nearest",
+                "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
+                "search": cfg.search}
+
+    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int):
+        """Row ``row`` of the proximity ``prox`` (finger ``a``, object ``b``): the step decided
+        without the product (a :class:`StepPrediction`), or what to ask of it (``_Pending``)."""
+        cfg = self.config
+        distance = float(prox.distance[row])
         identity = np.zeros(6)
-
-        def done(motion, score=np.nan, modes=None, scores=None, nfev=0, skipped=False, empty=None):
-            modes = motion[None] if modes is None else modes
-            scores = np.array([score]) if scores is None else scores
-            return StepPrediction(
-                object_pose=se3.compose(b, se3.exp(motion)),
-                motion=motion,
-                log_score=float(score),
-                modes=modes,
-                mode_scores=scores,
-                nfev=nfev,
-                skipped=skipped,
-                distance=distance,
-                empty=np.zeros(0, dtype=bool) if empty is None else empty,
-            )
-
         if cfg.method == "static":
-            return done(identity)
+            return _done(b, distance, identity)
         if cfg.rest_shortcut and at_rest and distance > self.rest_distance + REST_DISTANCE_MARGIN:
-            return done(identity, skipped=True)
-        ap, bp = local_frames(prox, (a1[:3] - a[:3])[None])
+            return _done(b, distance, identity, skipped=True)
+        ap, bp = local_frames(_row(prox, row), (a1[:3] - a[:3])[None])
         inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation)
         kg = self._global.dim - 6
         if cfg.method == "regression":
@@ -375,7 +386,7 @@ class PushPredictor:
                 inputs.global_y, list(range(kg)), d_max=cfg.d_max * kg,
                 fallback="nearest", k_nearest=cfg.k_nearest,
             )
-            return done(_wrap_motion(cond.mean()), empty=np.array([cond.empty]))
+            return _done(b, distance, _wrap_motion(cond.mean()), empty=np.array([cond.empty]))
         ys = {"poe": [inputs.global_y, inputs.local_y], "global": [inputs.global_y],
               "local": [inputs.local_y]}[cfg.method]
         offsets = {"poe": [inputs.global_offset, inputs.local_offset],
@@ -384,20 +395,20 @@ class PushPredictor:
         # squared Mahalanobis distance grows linearly with it.
         d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
         n_modes = max(cfg.n_modes, cfg.candidate_modes) if cfg.non_penetration else cfg.n_modes
-        res = self._product(cfg.method).predict(
-            ys, offsets, seed=seed, popsize=cfg.popsize, max_generations=cfg.max_generations,
-            tol=cfg.tol, n_modes=n_modes, d_max=list(d_max), fallback="nearest",
-            k_nearest=cfg.k_nearest, max_samples=cfg.max_samples,
-        )
+        return _Pending(b=b, a1=a1, distance=distance, ys=ys, offsets=np.asarray(offsets),
+                        d_max=d_max, n_modes=n_modes)
+
+    def _step_finish(self, shape, plan, res) -> StepPrediction:
+        cfg = self.config
         modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
         best = 0
         if cfg.non_penetration and len(modes) > 1:
-            best = self._least_penetrating(shape, b, a1, modes)
+            best = self._least_penetrating(shape, plan.b, plan.a1, modes)
             order = np.r_[best, np.delete(np.arange(len(modes)), best)]
             modes, scores = modes[order], scores[order]
         modes, scores = modes[: cfg.n_modes], scores[: cfg.n_modes]
-        return done(modes[0].copy(), float(scores[0]), modes, scores, int(res.nfev),
-                    empty=np.asarray(res.empty))
+        return _done(plan.b, plan.distance, modes[0].copy(), float(scores[0]), modes, scores,
+                     int(res.nfev), empty=np.asarray(res.empty))
 
     def _least_penetrating(self, shape, b, a1, modes: np.ndarray) -> int:
         """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
@@ -444,6 +455,76 @@ class PushPredictor:
             at_rest = _motion_at_rest(step.motion)
             steps.append(step)
         return (poses, steps) if return_steps else poses
+
+    def predict_trajectories(self, shape, initial_poses, finger_poses, *, seed=None,
+                             seeds=None, threads=None):
+        """Roll out K trials side by side: the steps of all trials at one time are predicted in
+        one parallel batch (``ProductOfExperts.predict_batch``), and their proximity queries in
+        one call.
+
+        Trial ``k`` gives exactly ``predict_trajectory(shape, initial_poses[k], finger_poses[k],
+        seed=s_k)``, with ``s_k = trial_seeds(seed, K)[k]`` (see :func:`trial_seeds`) or
+        ``seeds[k]`` when given, whatever the thread count.
+
+        Args:
+            shape: the object's shape (or a preset name), the same for every trial.
+            initial_poses: (K, 7) object poses at ``t = 0``.
+            finger_poses: (K, T, 7) the fingers' poses.
+            seed: seed of the whole batch (default: the config's).
+            seeds: (K,) per-trial seeds instead of ``seed``.
+            threads: rayon threads of the batch (default: all).
+
+        Returns:
+            (K, T, 7) predicted object poses.
+
+        Raises:
+            PushrsError: if the predictor is not fitted.
+            ValueError: on malformed poses or mismatched counts.
+        """
+        self._require_fitted()
+        shape = shapes.as_shape(shape)
+        init = np.asarray(initial_poses, dtype=np.float64)
+        fing = np.asarray(finger_poses, dtype=np.float64)
+        if init.ndim != 2 or init.shape[1] != 7:
+            raise ValueError(f"initial_poses: expected shape (K, 7), got {init.shape}")
+        k = len(init)
+        if fing.ndim != 3 or fing.shape[0] != k or fing.shape[2] != 7 or fing.shape[1] < 1:
+            raise ValueError(f"finger_poses: expected shape ({k}, T, 7) with T >= 1, "
+                             f"got {fing.shape}")
+        init = np.array([_as_pose(p, f"initial_poses[{i}]") for i, p in enumerate(init)])
+        fing = np.array([pushrs.data.validate_poses(f"finger_poses[{i}]", f, min_rows=1)
+                         for i, f in enumerate(fing)]).reshape(fing.shape)
+        if seeds is None:
+            seeds = trial_seeds(self.config.seed if seed is None else seed, k)
+        seeds = [int(s) for s in seeds]
+        if len(seeds) != k:
+            raise ValueError(f"seeds: expected {k} seeds (one per trial), got {len(seeds)}")
+        t_len = fing.shape[1]
+        step_seeds = np.array([np.random.SeedSequence(s).generate_state(t_len, np.uint64)
+                               for s in seeds]).reshape(k, t_len) >> np.uint64(1)
+        poses = np.empty((k, t_len, 7))
+        poses[:, 0] = init
+        at_rest = np.ones(k, dtype=bool)
+        query = proximity_query(shape, self.finger_radius)
+        for t in range(t_len - 1):
+            prox = query.query(fing[:, t], poses[:, t])
+            plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
+                                     prox, i) for i in range(k)]
+            pending = [i for i in range(k) if isinstance(plans[i], _Pending)]
+            if pending:
+                first = plans[pending[0]]
+                n_exp = len(first.ys)
+                ys = [np.array([plans[i].ys[e] for i in pending]) for e in range(n_exp)]
+                offsets = np.array([plans[i].offsets for i in pending])
+                results = self._product(self.config.method).predict_batch(
+                    ys, offsets, seeds=[int(step_seeds[i, t]) for i in pending],
+                    threads=threads, **self._predict_kwargs(first))
+                for i, res in zip(pending, results):
+                    plans[i] = self._step_finish(shape, plans[i], res)
+            for i in range(k):
+                poses[i, t + 1] = plans[i].object_pose
+                at_rest[i] = _motion_at_rest(plans[i].motion)
+        return poses
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> None:
@@ -574,3 +655,47 @@ def _rest_distance(trials) -> float:
         if np.any(starts):
             worst = max(worst, float(np.max(trial.proximity.distance[:-1][starts])))
     return worst
+
+
+def trial_seeds(seed: int, n: int) -> list[int]:
+    """The per-trial seeds of :meth:`PushPredictor.predict_trajectories` for a batch seed:
+    ``SeedSequence(seed).generate_state(n, uint64) >> 1`` (63-bit ints)."""
+    state = np.random.SeedSequence(int(seed)).generate_state(n, np.uint64) >> np.uint64(1)
+    return [int(v) for v in state]
+
+
+@dataclass
+class _Pending:
+    """A step that needs the product of experts: its inputs and what finishing it needs."""
+
+    b: np.ndarray
+    a1: np.ndarray
+    distance: float
+    ys: list
+    offsets: np.ndarray
+    d_max: np.ndarray
+    n_modes: int
+
+
+def _row(prox, row: int):
+    """Row ``row`` of a proximity result, as a result of one row."""
+    return type(prox)(**{f.name: getattr(prox, f.name)[row:row + 1]
+                         for f in dataclasses.fields(prox)})
+
+
+def _done(b, distance, motion, score=np.nan, modes=None, scores=None, nfev=0, skipped=False,
+          empty=None) -> StepPrediction:
+    """The step of motion ``motion`` from the object pose ``b``."""
+    modes = motion[None] if modes is None else modes
+    scores = np.array([score]) if scores is None else scores
+    return StepPrediction(
+        object_pose=se3.compose(b, se3.exp(motion)),
+        motion=motion,
+        log_score=float(score),
+        modes=modes,
+        mode_scores=scores,
+        nfev=nfev,
+        skipped=skipped,
+        distance=distance,
+        empty=np.zeros(0, dtype=bool) if empty is None else empty,
+    )

@@ -3,7 +3,7 @@
 //! the first expert's weighted mean (kernel regression) lands between slide and topple.
 
 use kde::{standard_normal, BandwidthRule, Fallback, KernelDensity};
-use poe::{DMax, EmptyPolicy, PoeError, PredictOptions, ProductOfExperts};
+use poe::{DMax, EmptyPolicy, PoeError, Precision, PredictOptions, ProductOfExperts, Search};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use se3::Motion;
@@ -186,4 +186,140 @@ fn identical_across_thread_counts() {
     let b = run(2);
     assert_eq!(a, b);
     assert_eq!(a.log_score.to_bits(), b.log_score.to_bits());
+}
+
+/// A product with two feasible modes: both experts see slide and topple, with weights that
+/// depend on the query, so either mode can be the better one.
+fn setup_both() -> (ProductOfExperts, Vec<nalgebra::Isometry3<f64>>) {
+    let la = nalgebra::Isometry3::identity();
+    let lb = se3::exp(&[0.05, 0.0, 0.02, 0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+    let a = expert(3000, 2, &[(0.5, SLIDE), (0.5, TOPPLE)], &la, 11);
+    let b = expert(3000, 1, &[(0.5, SLIDE), (0.5, TOPPLE)], &lb, 12);
+    let poe = ProductOfExperts::from_parts(vec![a, b], vec![vec![0, 1], vec![0]]).expect("poe");
+    (poe, vec![la, lb])
+}
+
+/// The conditionals' cap in the search comparison (keeps the debug-build test short).
+const SMALL_CAP: usize = 300;
+
+/// A thorough DE (f64 scores, large population, tight tolerance) as the reference maximum.
+fn thorough_de(seed: u64) -> PredictOptions {
+    PredictOptions {
+        seed,
+        search: Search::De,
+        precision: Precision::F64,
+        popsize: 120,
+        max_generations: 200,
+        tol: 1e-8,
+        max_samples: Some(SMALL_CAP),
+        ..PredictOptions::default()
+    }
+}
+
+#[test]
+fn newton_reaches_the_maximum_of_two_mode_products() {
+    let mut worst: f64 = f64::INFINITY;
+    let mut both_modes = [false, false];
+    for (poe, offsets) in [setup(), setup_both()] {
+        for q in 0..6u64 {
+            let t = q as f64 / 5.0 - 0.5;
+            let ys = vec![vec![1.5 * t, -0.7 * t], vec![1.2 * t + 0.1]];
+            let newton = PredictOptions {
+                seed: q,
+                search: Search::Newton,
+                max_samples: Some(SMALL_CAP),
+                ..PredictOptions::default()
+            };
+            let n = poe.predict(&ys, &offsets, &newton).expect("newton");
+            let d = poe.predict(&ys, &offsets, &thorough_de(q)).expect("de");
+            // The reported score is the product's log score at the reported motion.
+            let s = poe
+                .log_score(&ys, &offsets, &[n.motion], &newton.cond())
+                .expect("score")[0];
+            assert!((s - n.log_score).abs() < 1e-9, "{s} vs {}", n.log_score);
+            worst = worst.min(n.log_score - d.log_score);
+            assert!(
+                n.log_score >= d.log_score - 1e-6,
+                "query {q}: newton {} at {:?} vs de {} at {:?}",
+                n.log_score,
+                n.motion,
+                d.log_score,
+                d.motion
+            );
+            both_modes[usize::from(dist(&n.motion, &SLIDE) < dist(&n.motion, &TOPPLE))] = true;
+        }
+    }
+    // The queries exercise both modes as the winner.
+    assert_eq!(both_modes, [true, true], "worst margin {worst}");
+}
+
+#[test]
+fn identical_across_thread_counts_for_both_searches() {
+    let (poe, offsets) = setup_both();
+    let ys = vec![vec![0.1, -0.2], vec![0.3]];
+    for search in [Search::Newton, Search::De] {
+        let opts = PredictOptions {
+            seed: 5,
+            n_modes: 3,
+            search,
+            ..PredictOptions::default()
+        };
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| poe.predict(&ys, &offsets, &opts))
+                .expect("predict")
+        };
+        let a = run(1);
+        for threads in [2, 3] {
+            assert_eq!(a, run(threads), "{search:?}, {threads} threads");
+        }
+    }
+}
+
+#[test]
+fn predict_batch_equals_one_at_a_time() {
+    let (poe, offsets) = setup_both();
+    let k = 5;
+    let ys: Vec<Vec<Vec<f64>>> = (0..k)
+        .map(|i| {
+            let t = i as f64 / 4.0 - 0.5;
+            vec![vec![t, 0.3 * t], vec![-t]]
+        })
+        .collect();
+    let offs = vec![offsets.clone(); k];
+    let opts: Vec<PredictOptions> = (0..k as u64)
+        .map(|seed| PredictOptions {
+            seed,
+            n_modes: 2,
+            search: if seed % 2 == 0 {
+                Search::Newton
+            } else {
+                Search::De
+            },
+            ..PredictOptions::default()
+        })
+        .collect();
+    let single: Vec<_> = (0..k)
+        .map(|i| poe.predict(&ys[i], &offs[i], &opts[i]).expect("predict"))
+        .collect();
+    for threads in [1, 3] {
+        let batch = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+            .install(|| poe.predict_batch(&ys, &offs, &opts))
+            .expect("batch");
+        let got: Vec<_> = batch.into_iter().map(|r| r.expect("step").0).collect();
+        assert_eq!(got, single, "{threads} threads");
+    }
+    assert!(matches!(
+        poe.predict_batch(&ys, &offs[..3], &opts),
+        Err(PoeError::CountMismatch {
+            what: "offsets",
+            ..
+        })
+    ));
 }

@@ -10,6 +10,7 @@ use nalgebra::Isometry3;
 use numpy::ndarray::Array2;
 use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArrayLikeDyn, PyUntypedArrayMethods};
 use poe::{CondOptions, DMax, EmptyPolicy, PoeError, PredictOptions, ProductOfExperts};
+use poe::{Prediction, Search, Timings};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyString;
@@ -901,6 +902,31 @@ fn read_policy(fallback: &str, k_nearest: usize) -> PyResult<EmptyPolicy> {
     }
 }
 
+/// A Prediction for Python.
+fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<PyPrediction> {
+    let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
+    let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
+    let n_sel: Vec<i64> = p.n_selected.iter().map(|&n| n as i64).collect();
+    let n_within: Vec<i64> = p.n_within.iter().map(|&n| n as i64).collect();
+    Ok(PyPrediction {
+        motion: p.motion.to_vec().into_pyarray(py).into_any().unbind(),
+        log_score: p.log_score,
+        nfev: p.nfev,
+        nit: p.nit,
+        converged: p.converged,
+        modes: out_rows(py, modes, 6, false)?.unbind(),
+        mode_scores: p.mode_scores.into_pyarray(py).into_any().unbind(),
+        empty: p.empty.into_pyarray(py).into_any().unbind(),
+        n_selected: n_sel.into_pyarray(py).into_any().unbind(),
+        n_within: n_within.into_pyarray(py).into_any().unbind(),
+        dropped_mass: p.dropped_mass.into_pyarray(py).into_any().unbind(),
+        stats_exact: p.stats_exact.into_pyarray(py).into_any().unbind(),
+        bounds: out_rows(py, bounds, 2, false)?.unbind(),
+        time_conditional: timings.conditional_s,
+        time_optimise: timings.optimise_s,
+    })
+}
+
 /// One step's checked inputs: the experts' conditioning vectors and frame offsets.
 type Step = (Vec<Vec<f64>>, Vec<Isometry3<f64>>);
 
@@ -987,7 +1013,8 @@ impl PyPoe {
                         tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
-                        recombination=0.7, threads=None, precision="f32", use_index=true))]
+                        recombination=0.7, threads=None, precision="f32", use_index=true,
+                        search="newton"))]
     #[allow(clippy::too_many_arguments)]
     fn predict(
         &self,
@@ -1009,8 +1036,10 @@ impl PyPoe {
         threads: Option<usize>,
         precision: &str,
         use_index: bool,
+        search: &str,
     ) -> PyResult<PyPrediction> {
         let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
+        let search = Search::parse(search).map_err(|e| value_err(e.to_string()))?;
         let (ys, offsets) = self.read_step(ys, offsets)?;
         let d_max = match &d_max {
             Some(d) => read_d_max(d, self.experts.len())?,
@@ -1048,6 +1077,7 @@ impl PyPoe {
             },
             recombination,
             precision,
+            search,
             ..PredictOptions::default()
         };
         let poe = self.build(py)?;
@@ -1077,6 +1107,161 @@ impl PyPoe {
             time_conditional: timings.conditional_s,
             time_optimise: timings.optimise_s,
         })
+    }
+
+    /// Many independent steps in parallel (rayon over the steps, the GIL released): step k
+    /// has the conditioning vectors `ys[e][k]` (each `ys[e]` is (K, k_e)), the frame offsets
+    /// `offsets[k]` (K, n_experts, 7) and the seed `seeds[k]` (default k). Each returned
+    /// Prediction equals `predict` called alone with those inputs and seed, whatever the thread
+    /// count. The other keywords are `predict`'s, shared by every step.
+    #[pyo3(signature = (ys, offsets, *, seeds=None, popsize=90, max_generations=100,
+                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
+                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
+                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
+                        mutation=None, recombination=0.7, threads=None, precision="f32",
+                        use_index=true, search="newton"))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict_batch(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+        precision: &str,
+        use_index: bool,
+        search: &str,
+    ) -> PyResult<Vec<PyPrediction>> {
+        let e = self.experts.len();
+        if ys.len() != e {
+            return Err(value_err(format!(
+                "ys: expected {e} arrays (K, k_e) (one per expert), got {}",
+                ys.len()
+            )));
+        }
+        let cols: Vec<Rows> = ys
+            .iter()
+            .enumerate()
+            .map(|(i, y)| read_rows(y, &format!("ys[{i}]"), Some(self.cond_dims[i].len()), false))
+            .collect::<PyResult<_>>()?;
+        let k = cols[0].rows;
+        if let Some(i) = cols.iter().position(|c| c.rows != k) {
+            return Err(value_err(format!(
+                "ys[{i}]: expected {k} rows (one per step, as ys[0]), got {}",
+                cols[i].rows
+            )));
+        }
+        let shape = offsets.shape().to_vec();
+        if shape.as_slice() != [k, e, 7] {
+            return Err(value_err(format!(
+                "offsets: expected shape ({k}, {e}, 7) (steps, experts, pose), got {}",
+                shape_str(&shape)
+            )));
+        }
+        let flat: Vec<f64> = offsets.as_array().iter().copied().collect();
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(value_err("offsets: expected finite values, got NaN or inf"));
+        }
+        let all = to_poses(
+            &Rows {
+                data: flat,
+                rows: k * e,
+                cols: 7,
+                one_d: false,
+            },
+            "offsets",
+        )?;
+        let step_ys: Vec<Vec<Vec<f64>>> = (0..k)
+            .map(|s| {
+                cols.iter()
+                    .map(|c| c.data[s * c.cols..(s + 1) * c.cols].to_vec())
+                    .collect()
+            })
+            .collect();
+        let step_offsets: Vec<Vec<Isometry3<f64>>> = all
+            .chunks(e.max(1))
+            .map(<[Isometry3<f64>]>::to_vec)
+            .collect();
+        let seeds: Vec<u64> = match &seeds {
+            Some(v) if v.len() != k => {
+                return Err(value_err(format!(
+                    "seeds: expected {k} seeds (one per step), got {}",
+                    v.len()
+                )))
+            }
+            Some(v) => v.iter().map(read_seed).collect::<PyResult<_>>()?,
+            None => (0..k as u64).collect(),
+        };
+        let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
+        let search = Search::parse(search).map_err(|e| value_err(e.to_string()))?;
+        let d_max = match &d_max {
+            Some(d) => read_d_max(d, e)?,
+            None => DMax::All(kde::DEFAULT_D_MAX),
+        };
+        check_max_samples(max_samples)?;
+        let strategy = read_strategy(strategy)?;
+        if popsize < strategy.min_popsize() {
+            return Err(value_err(format!(
+                "popsize: strategy {} needs at least {} individuals, got {popsize}",
+                strategy.name(),
+                strategy.min_popsize()
+            )));
+        }
+        if n_modes == 0 {
+            return Err(value_err("n_modes: expected at least 1, got 0"));
+        }
+        let base = PredictOptions {
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max,
+            fallback: read_policy(fallback, k_nearest)?,
+            max_samples,
+            use_index,
+            strategy,
+            mutation: match &mutation {
+                Some(m) => read_mutation(m)?,
+                None => Mutation::Dither(0.5, 1.0),
+            },
+            recombination,
+            precision,
+            search,
+            ..PredictOptions::default()
+        };
+        let opts: Vec<PredictOptions> = seeds
+            .iter()
+            .map(|&seed| PredictOptions {
+                seed,
+                ..base.clone()
+            })
+            .collect();
+        let poe = self.build(py)?;
+        let results = py
+            .detach(|| {
+                with_threads(threads, || {
+                    poe.predict_batch(&step_ys, &step_offsets, &opts)
+                })
+            })?
+            .map_err(poe_err)?;
+        results
+            .into_iter()
+            .map(|r| {
+                let (p, t) = r.map_err(poe_err)?;
+                py_prediction(py, p, t)
+            })
+            .collect()
     }
 
     /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).

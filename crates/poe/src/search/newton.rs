@@ -1,0 +1,668 @@
+//! Coarse-to-fine multi-start Newton ascent on the product of experts.
+//!
+//! The objective `sum_e log p_e(f_e(x))` is a smooth sum of logs of Gaussian mixtures, so one
+//! sweep over an expert's kernels gives its value, gradient and a Hessian, and a few Newton steps
+//! reach a mode. The search:
+//!
+//! 1. **Coarse experts.** Each conditional is resampled systematically to [`COARSE_KERNELS`]
+//!    kernels (equal weights, repeated kernels merged into one of summed weight, the same
+//!    bandwidth).
+//! 2. **Seeds.** Per expert, [`SEED_DRAWS`] weighted kernel centres (a systematic draw), its
+//!    weighted mean and its [`SEED_HEAVIEST`] heaviest kernels, mapped to the common frame
+//!    through `f_e^-1`. One seed alone (the mean, or the heaviest kernel) lands on a lower mode
+//!    on a few percent of steps; many seeds do not.
+//! 3. **One Newton pass at `x`** per expert ([`expert_pass`]): the responsibilities `g_i` of the
+//!    kernels at `z = f_e(x)` give `log p_e`, the mean `m` and covariance `C` of the kernel
+//!    centres; the gradient is `J^T D (m - z)` and the Hessian `J^T (-D + D C D) J` (`D` the
+//!    inverse squared bandwidth, `J` the Jacobian of `f_e`, [`frame_jacobian`]).
+//! 4. **The step.** Newton's `-H^-1 g` where `-H` is positive definite (a Cholesky test), the
+//!    EM / mean-shift step `(sum J^T D J)^-1 g` otherwise; capped at one bandwidth per
+//!    coordinate and halved back while the log score falls.
+//! 5. **Lock-step.** Every seed climbs until its step is below [`COARSE_TOL`] bandwidths (the
+//!    coarse experts) or [`FULL_TOL`] (the full ones), or for [`MAX_ITER`] iterations; a seed
+//!    that comes within [`MERGE_DIST`] bandwidths of a better one stops.
+//! 6. **Refine.** The coarse end points are grouped into distinct modes [`GROUP_DIST`] apart;
+//!    the best [`REFINE`] (or `n_modes`, if more) climb on the full conditionals, the rest are
+//!    rescored on them. The modes are returned best first by their full score.
+//!
+//! The only randomness is the systematic resampling's offset, one ChaCha stream per expert from
+//! the step's seed; the seeds climb independently, so the result does not depend on the thread
+//! count.
+
+use super::{Found, ModeSearch};
+use crate::conditioning::Prepared;
+use crate::kernels::{ExpertScorer, KERNEL_CUTOFF};
+use crate::modes::pick_modes;
+use crate::{PoeError, PredictOptions, MOTION_DIM};
+use kde::{exp_nonpositive, Conditional};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3, Vector6};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use se3::{FrameOffset, Motion};
+
+/// Kernels of each coarse expert: enough that the coarse product has the full one's modes (the
+/// kernels are a weighted draw from it) at an eighth of the work of the default 1,024.
+pub const COARSE_KERNELS: usize = 128;
+
+/// Weighted kernel centres drawn per expert as seeds.
+pub const SEED_DRAWS: usize = 8;
+
+/// Heaviest kernels per expert taken as seeds.
+pub const SEED_HEAVIEST: usize = 2;
+
+/// Most Newton iterations of one seed.
+pub const MAX_ITER: usize = 30;
+
+/// A coarse seed stops when its step is below this many bandwidths.
+pub const COARSE_TOL: f64 = 1e-2;
+
+/// A refined mode stops when its step is below this many bandwidths.
+pub const FULL_TOL: f64 = 1e-4;
+
+/// A seed within this many bandwidths of a better one stops (it would climb to the same mode).
+pub const MERGE_DIST: f64 = 0.05;
+
+/// Coarse end points closer than this many bandwidths are one mode.
+pub const GROUP_DIST: f64 = 1.0;
+
+/// Distinct coarse modes refined on the full conditionals (at least; `n_modes` if larger).
+pub const REFINE: usize = 3;
+
+/// Kernels per block of a pass: the block's terms and weights (2 KiB each) stay in L1.
+const PASS_BLOCK: usize = 256;
+
+/// Lanes of the pass's sums (vectorise for f64 on AVX2 and AVX-512).
+const PASS_LANES: usize = 8;
+
+/// Multi-start Newton search ([`crate::Search::Newton`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MultiStartNewton;
+
+/// One expert's contribution at `x`: log density, gradient, Hessian and EM matrix in the common
+/// frame.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Pass {
+    pub logp: f64,
+    pub grad: Vector6<f64>,
+    pub hess: Matrix6<f64>,
+    pub em: Matrix6<f64>,
+}
+
+impl Pass {
+    fn zero() -> Self {
+        Self {
+            logp: 0.0,
+            grad: Vector6::zeros(),
+            hess: Matrix6::zeros(),
+            em: Matrix6::zeros(),
+        }
+    }
+
+    fn add(&mut self, o: &Pass) {
+        self.logp += o.logp;
+        self.grad += o.grad;
+        self.hess += o.hess;
+        self.em += o.em;
+    }
+}
+
+/// `[v]_x`, the cross-product matrix.
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// The Jacobian of `f(x) = log(L^-1 exp(x) L)` at `x` (its rotation vector wrapped, `|r| <= pi`):
+/// `[[R_L^T, -R_L^T [R(r) t_L]_x J_l(r)], [0, R_L^T]]` with the left Jacobian of SO(3)
+/// `J_l = I + (1 - cos a) / a^2 [r]_x + (a - sin a) / a^3 [r]_x^2`.
+pub(crate) fn frame_jacobian(rot_t: &Matrix3<f64>, t_l: &Vector3<f64>, x: &Motion) -> Matrix6<f64> {
+    let r = se3::wrap_rotvec(&Vector3::new(x[3], x[4], x[5]));
+    let a = r.norm();
+    let k = skew(&r);
+    let (c1, c2) = if a < 1e-4 {
+        (0.5 - a * a / 24.0, 1.0 / 6.0 - a * a / 120.0)
+    } else {
+        ((1.0 - a.cos()) / (a * a), (a - a.sin()) / (a * a * a))
+    };
+    let jl = Matrix3::identity() + k * c1 + k * k * c2;
+    let rt_l = se3::rotvec_to_matrix(&r) * t_l;
+    let top_right = -(rot_t * skew(&rt_l) * jl);
+    let mut j = Matrix6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0).copy_from(rot_t);
+    j.fixed_view_mut::<3, 3>(0, 3).copy_from(&top_right);
+    j.fixed_view_mut::<3, 3>(3, 3).copy_from(rot_t);
+    j
+}
+
+/// `sum_k a_k b_k` in fixed lanes (vectorises; the order of the sums is fixed).
+#[inline(always)]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; PASS_LANES];
+    let mut ca = a.chunks_exact(PASS_LANES);
+    let mut cb = b.chunks_exact(PASS_LANES);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for l in 0..PASS_LANES {
+            acc[l] = x[l].mul_add(y[l], acc[l]);
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail = x.mul_add(*y, tail);
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// `sum_k a_k` in fixed lanes.
+#[inline(always)]
+fn sum(a: &[f64]) -> f64 {
+    let mut acc = [0.0f64; PASS_LANES];
+    let mut c = a.chunks_exact(PASS_LANES);
+    for x in &mut c {
+        for l in 0..PASS_LANES {
+            acc[l] += x[l];
+        }
+    }
+    acc.iter().sum::<f64>() + c.remainder().iter().sum::<f64>()
+}
+
+/// The scaled moments of one expert's kernels at the centred scaled query `u`: `log sum_i
+/// exp(log w_i - |u - Y_i|^2 / 2)`, the responsibilities' mean of `Y` (6) and their second
+/// moments (upper triangle, 21), all relative to the responsibilities' sum.
+#[inline(always)]
+fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+    let n = s.a.len();
+    let mut m = f64::NEG_INFINITY;
+    let mut s0 = 0.0f64;
+    let mut s1 = [0.0f64; MOTION_DIM];
+    let mut s2 = [0.0f64; 21];
+    let mut t = [0.0f64; PASS_BLOCK];
+    let mut wc = [0.0f64; PASS_BLOCK];
+    let mut start = 0;
+    while start < n {
+        // Weights decrease along the kernels: once a block's largest weight is KERNEL_CUTOFF
+        // below the largest term so far, no later kernel matters.
+        if s.log_w[start] < (m - half) - KERNEL_CUTOFF {
+            break;
+        }
+        let end = (start + PASS_BLOCK).min(n);
+        let len = end - start;
+        let a = &s.a[start..end];
+        let c: [&[f64]; MOTION_DIM] = std::array::from_fn(|j| &s.cols[j][start..end]);
+        let t = &mut t[..len];
+        for k in 0..len {
+            let mut v = a[k];
+            for j in 0..MOTION_DIM {
+                v = u[j].mul_add(c[j][k], v);
+            }
+            t[k] = v;
+        }
+        let bm = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if bm > m {
+            if m > f64::NEG_INFINITY {
+                let f = exp_nonpositive(m - bm);
+                s0 *= f;
+                s1.iter_mut().for_each(|v| *v *= f);
+                s2.iter_mut().for_each(|v| *v *= f);
+            }
+            m = bm;
+        }
+        for v in t.iter_mut() {
+            *v = exp_nonpositive(*v - m);
+        }
+        s0 += sum(t);
+        let wc = &mut wc[..len];
+        let mut p = 0;
+        for j in 0..MOTION_DIM {
+            for k in 0..len {
+                wc[k] = t[k] * c[j][k];
+            }
+            s1[j] += sum(wc);
+            for l in j..MOTION_DIM {
+                s2[p] += dot(wc, c[l]);
+                p += 1;
+            }
+        }
+        start = end;
+    }
+    let inv = 1.0 / s0;
+    (
+        (m + s0.ln()) - half,
+        s1.map(|v| v * inv),
+        s2.map(|v| v * inv),
+    )
+}
+
+/// The scaled moments with AVX-512F or AVX2+FMA where the CPU has them (the same operations in
+/// the same order, every multiply-add exactly rounded, so the same bits on every path).
+fn moments_dispatch(
+    s: &ExpertScorer,
+    u: &[f64; MOTION_DIM],
+    half: f64,
+) -> (f64, [f64; 6], [f64; 21]) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    {
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        fn avx512(s: &ExpertScorer, u: &[f64; MOTION_DIM], h: f64) -> (f64, [f64; 6], [f64; 21]) {
+            moments(s, u, h)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2(s: &ExpertScorer, u: &[f64; MOTION_DIM], h: f64) -> (f64, [f64; 6], [f64; 21]) {
+            moments(s, u, h)
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked above).
+                return unsafe { avx512(s, u, half) };
+            }
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { avx2(s, u, half) };
+        }
+    }
+    moments(s, u, half)
+}
+
+/// One expert's log density, gradient, Hessian and EM matrix at `x` (common frame).
+pub(crate) fn expert_pass(s: &ExpertScorer, x: &Motion) -> Pass {
+    let (u, half) = s.query(x);
+    let (lse, mean, second) = moments_dispatch(s, &u, half);
+    // In the scaled coordinates u: gradient mean - u, Hessian -I + C.
+    let g_u = Vector6::from_fn(|j, _| mean[j] - u[j]);
+    let mut h_u = Matrix6::zeros();
+    let mut p = 0;
+    for j in 0..MOTION_DIM {
+        for l in j..MOTION_DIM {
+            let c = second[p] - mean[j] * mean[l];
+            h_u[(j, l)] = c;
+            h_u[(l, j)] = c;
+            p += 1;
+        }
+        h_u[(j, j)] -= 1.0;
+    }
+    // u = diag(1 / h) f(x) - centre: A = du/dx.
+    let jac = if s.offset_is_identity() {
+        Matrix6::identity()
+    } else {
+        frame_jacobian(&s.rot_t, &s.t_l, x)
+    };
+    let a = Matrix6::from_diagonal(&Vector6::from_column_slice(&s.inv_h)) * jac;
+    let at = a.transpose();
+    Pass {
+        logp: lse + s.norm,
+        grad: at * g_u,
+        hess: at * h_u * a,
+        em: at * a,
+    }
+}
+
+/// The product's pass at `x`: the experts' passes summed.
+fn pass(scorers: &[&ExpertScorer], x: &Motion) -> Pass {
+    let mut p = Pass::zero();
+    for s in scorers {
+        p.add(&expert_pass(s, x));
+    }
+    p
+}
+
+/// The ascent step at a pass: Newton's where `-H` is positive definite, else EM's.
+fn ascent_step(p: &Pass) -> Vector6<f64> {
+    if let Some(ch) = (-p.hess).cholesky() {
+        return ch.solve(&p.grad);
+    }
+    match p.em.cholesky() {
+        Some(ch) => ch.solve(&p.grad),
+        None => p.grad,
+    }
+}
+
+/// Largest step coordinate in bandwidths.
+fn step_size(d: &[f64; MOTION_DIM], scale: &[f64; MOTION_DIM]) -> f64 {
+    d.iter()
+        .zip(scale)
+        .map(|(v, s)| (v / s).abs())
+        .fold(0.0, f64::max)
+}
+
+/// `x + d` with the rotation vector wrapped into the ball of radius pi (the same rotation).
+fn advance(x: &Motion, d: &[f64; MOTION_DIM]) -> Motion {
+    let mut y: Motion = std::array::from_fn(|j| x[j] + d[j]);
+    let r = se3::wrap_rotvec(&Vector3::new(y[3], y[4], y[5]));
+    y[3] = r.x;
+    y[4] = r.y;
+    y[5] = r.z;
+    y
+}
+
+fn scaled_dist2(a: &Motion, b: &Motion, scale: &[f64; MOTION_DIM]) -> f64 {
+    (0..MOTION_DIM)
+        .map(|j| ((a[j] - b[j]) / scale[j]).powi(2))
+        .sum()
+}
+
+/// One climbing seed.
+#[derive(Debug, Clone)]
+struct Climber {
+    x: Motion,
+    logp: f64,
+    trial: Motion,
+    step: [f64; MOTION_DIM],
+    started: bool,
+    active: bool,
+    converged: bool,
+    iters: usize,
+    passes: usize,
+}
+
+impl Climber {
+    fn new(x: Motion) -> Self {
+        Self {
+            x,
+            logp: f64::NEG_INFINITY,
+            trial: x,
+            step: [0.0; MOTION_DIM],
+            started: false,
+            active: true,
+            converged: false,
+            iters: 0,
+            passes: 0,
+        }
+    }
+
+    /// One iteration: a pass at the trial point, then accept it and take the next step, or
+    /// halve the step back.
+    fn iterate(&mut self, scorers: &[&ExpertScorer], scale: &[f64; MOTION_DIM], tol: f64) {
+        let p = pass(scorers, &self.trial);
+        self.passes += 1;
+        self.iters += 1;
+        let ok = p.logp.is_finite();
+        if !self.started || (ok && p.logp >= self.logp) {
+            self.started = true;
+            self.x = self.trial;
+            self.logp = p.logp;
+            let d = ascent_step(&p);
+            let mut d: [f64; MOTION_DIM] = std::array::from_fn(|j| d[j]);
+            if !d.iter().all(|v| v.is_finite()) {
+                self.active = false;
+                return;
+            }
+            // At most one bandwidth per coordinate.
+            let size = step_size(&d, scale);
+            if size > 1.0 {
+                d.iter_mut().for_each(|v| *v /= size);
+            }
+            if size.min(1.0) < tol {
+                self.converged = true;
+                self.active = false;
+                return;
+            }
+            self.step = d;
+        } else {
+            // The log score fell: halve the step back.
+            self.step.iter_mut().for_each(|v| *v *= 0.5);
+            if step_size(&self.step, scale) < tol {
+                self.converged = true;
+                self.active = false;
+                return;
+            }
+        }
+        self.trial = advance(&self.x, &self.step);
+        if self.iters >= MAX_ITER {
+            self.active = false;
+        }
+    }
+}
+
+/// Climbs every start in lock-step (seeds in parallel; each seed's arithmetic is its own, so
+/// the result does not depend on the thread count). With `merge`, after each iteration a seed
+/// within [`MERGE_DIST`] bandwidths of a better one (ties: the earlier) stops.
+fn climb(
+    scorers: &[&ExpertScorer],
+    starts: &[Motion],
+    scale: &[f64; MOTION_DIM],
+    tol: f64,
+    merge: bool,
+) -> Vec<Climber> {
+    let mut cs: Vec<Climber> = starts.iter().map(|x| Climber::new(*x)).collect();
+    let merge2 = MERGE_DIST * MERGE_DIST;
+    while cs.iter().any(|c| c.active) {
+        cs.par_iter_mut()
+            .filter(|c| c.active)
+            .for_each(|c| c.iterate(scorers, scale, tol));
+        if merge {
+            for i in 0..cs.len() {
+                if !cs[i].active {
+                    continue;
+                }
+                let worse = (0..cs.len()).any(|j| {
+                    j != i
+                        && cs[j].started
+                        && (cs[j].logp > cs[i].logp || (cs[j].logp == cs[i].logp && j < i))
+                        && scaled_dist2(&cs[i].x, &cs[j].x, scale) < merge2
+                });
+                if worse {
+                    cs[i].active = false;
+                    cs[i].converged = true;
+                }
+            }
+        }
+    }
+    cs
+}
+
+/// An expert's coarse scorer and seeds (common frame).
+fn coarse_expert(
+    c: &Conditional,
+    full: &ExpertScorer,
+    l: &Isometry3<f64>,
+    rng: &mut ChaCha8Rng,
+) -> (Option<ExpertScorer>, Vec<Motion>) {
+    let back = FrameOffset::new(&l.inverse());
+    let to_common = |z: &[f64]| back.express_motion(&std::array::from_fn(|j| z[j]));
+    let lw = c.log_weights();
+    let zs = c.samples();
+    let n = c.len();
+    let mut cdf = Vec::with_capacity(n);
+    let mut acc = 0.0;
+    for v in lw {
+        acc += v.exp();
+        cdf.push(acc);
+    }
+    let u0 = kde::uniform01(rng);
+    // Systematic draw of k kernels: positions (i + u0) / k of the cumulative weight.
+    let draw = |k: usize| -> Vec<usize> {
+        (0..k)
+            .map(|i| {
+                let pos = (i as f64 + u0) / k as f64 * acc;
+                cdf.partition_point(|v| *v <= pos).min(n - 1)
+            })
+            .collect()
+    };
+    let mut seeds: Vec<Motion> = Vec::with_capacity(SEED_DRAWS + 1 + SEED_HEAVIEST);
+    let mut drawn = draw(SEED_DRAWS);
+    drawn.dedup();
+    for i in drawn {
+        seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
+    }
+    if let Ok(mean) = c.mean() {
+        seeds.push(to_common(&mean));
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_unstable_by(|a, b| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b)));
+    for &i in order.iter().take(SEED_HEAVIEST) {
+        seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
+    }
+    if n <= COARSE_KERNELS {
+        return (None, seeds); // the full conditional is coarse enough
+    }
+    // The coarse mixture: the drawn kernels, repeats merged (the draw is in cdf order).
+    let idx = draw(COARSE_KERNELS);
+    let mut rows = Vec::with_capacity(idx.len() * MOTION_DIM);
+    let mut w = Vec::with_capacity(idx.len());
+    let mut k = 0;
+    while k < idx.len() {
+        let mut r = k + 1;
+        while r < idx.len() && idx[r] == idx[k] {
+            r += 1;
+        }
+        rows.extend_from_slice(&zs[idx[k] * MOTION_DIM..(idx[k] + 1) * MOTION_DIM]);
+        w.push(((r - k) as f64 / COARSE_KERNELS as f64).ln());
+        k = r;
+    }
+    let _ = full;
+    (
+        Some(ExpertScorer::from_rows(&rows, &w, c.bandwidth(), l)),
+        seeds,
+    )
+}
+
+impl ModeSearch for MultiStartNewton {
+    fn find(&self, prep: &Prepared, opts: &PredictOptions) -> Result<Found, PoeError> {
+        let scale = prep.scale();
+        let active = prep.active();
+        // Coarse experts and seeds, per expert in parallel (one ChaCha stream each).
+        let parts: Vec<(Option<ExpertScorer>, Vec<Motion>)> = active
+            .par_iter()
+            .zip(prep.scorers.par_iter())
+            .enumerate()
+            .map(|(k, (&i, full))| {
+                let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+                rng.set_stream(k as u64);
+                coarse_expert(&prep.conds[i], full, &prep.offsets[i], &mut rng)
+            })
+            .collect();
+        let coarse: Vec<&ExpertScorer> = parts
+            .iter()
+            .zip(&prep.scorers)
+            .map(|((c, _), full)| c.as_ref().unwrap_or(full))
+            .collect();
+        let starts: Vec<Motion> = parts.iter().flat_map(|(_, s)| s.iter().copied()).collect();
+        let climbed = climb(&coarse, &starts, &scale, COARSE_TOL, true);
+        let mut nfev: usize = climbed.iter().map(|c| c.passes).sum();
+        let nit_coarse = climbed.iter().map(|c| c.iters).max().unwrap_or(0);
+
+        // Distinct coarse modes, best first.
+        let ends: Vec<f64> = climbed.iter().flat_map(|c| c.x).collect();
+        let scores: Vec<f64> = climbed.iter().map(|c| c.logp).collect();
+        let idx: Vec<usize> = (0..climbed.len())
+            .filter(|&i| climbed[i].started && scores[i].is_finite())
+            .collect();
+        let want = REFINE.max(opts.n_modes);
+        let (groups, _) = pick_modes(&ends, &scores, &idx, &scale, GROUP_DIST, idx.len());
+        let full: Vec<&ExpertScorer> = prep.scorers.iter().collect();
+        let n_refine = REFINE.min(groups.len());
+        let refined = climb(&full, &groups[..n_refine], &scale, FULL_TOL, false);
+        nfev += refined.iter().map(|c| c.passes).sum::<usize>();
+        let nit_full = refined.iter().map(|c| c.iters).max().unwrap_or(0);
+        let mut cand: Vec<f64> = refined.iter().flat_map(|c| c.x).collect();
+        let mut cand_scores: Vec<f64> = refined.iter().map(|c| c.logp).collect();
+        // Further modes (only when more are asked for than refined): rescored on the full
+        // conditionals.
+        let rest = &groups[n_refine..groups.len().min(want)];
+        if !rest.is_empty() {
+            let xs: Vec<f64> = rest.iter().flatten().copied().collect();
+            let mut out = vec![0.0; rest.len()];
+            prep.score_batch(&xs, &mut out);
+            nfev += rest.len();
+            cand.extend(xs);
+            cand_scores.extend(out);
+        }
+        let all: Vec<usize> = (0..cand_scores.len())
+            .filter(|&i| cand_scores[i].is_finite())
+            .collect();
+        let (modes, mode_scores) = pick_modes(
+            &cand,
+            &cand_scores,
+            &all,
+            &scale,
+            opts.mode_separation,
+            opts.n_modes,
+        );
+        if modes.is_empty() {
+            return Err(PoeError::Option(
+                "search \"newton\": no seed reached a finite log score".into(),
+            ));
+        }
+        Ok(Found {
+            modes,
+            mode_scores,
+            nfev,
+            nit: nit_coarse + nit_full,
+            converged: refined.iter().all(|c| c.converged),
+            bounds: Vec::new(),
+            setup_s: 0.0,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let l = se3::exp(&[0.1, -0.2, 0.05, 0.4, -0.3, 0.9]);
+        let off = FrameOffset::new(&l);
+        let rot_t = l.rotation.to_rotation_matrix().into_inner().transpose();
+        let t_l = l.translation.vector;
+        for x in [
+            [0.01, 0.02, -0.01, 0.1, 0.2, -0.3],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.03, -0.02, 0.0, 1.5, -0.8, 0.6],
+        ] {
+            let j = frame_jacobian(&rot_t, &t_l, &x);
+            let eps = 1e-6;
+            for c in 0..MOTION_DIM {
+                let mut xp = x;
+                let mut xm = x;
+                xp[c] += eps;
+                xm[c] -= eps;
+                let (fp, fm) = (off.express_motion(&xp), off.express_motion(&xm));
+                for r in 0..MOTION_DIM {
+                    let fd = (fp[r] - fm[r]) / (2.0 * eps);
+                    assert!(
+                        (fd - j[(r, c)]).abs() < 1e-7,
+                        "x {x:?} ({r},{c}): {fd} vs {}",
+                        j[(r, c)]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pass_matches_finite_differences_of_the_score() {
+        use kde::{Fallback, KernelDensity};
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let rows: Vec<f64> = (0..7 * 400)
+            .map(|i| kde::standard_normal(&mut rng) * (0.05 + 0.05 * (i % 7) as f64))
+            .collect();
+        let k = KernelDensity::new(&rows, 7, kde::BandwidthRule::Silverman).expect("kde");
+        let c = k
+            .conditional(&[0.0], &[0], 50.0, Fallback::Empty)
+            .expect("cond");
+        let l = se3::exp(&[0.1, -0.2, 0.3, 0.4, -0.5, 0.6]);
+        let s = ExpertScorer::new(&c, &l);
+        let x: Motion = [0.02, -0.03, 0.01, 0.05, 0.1, -0.08];
+        let p = expert_pass(&s, &x);
+        assert!((p.logp - s.score(&x)).abs() < 1e-9);
+        let eps = 1e-5;
+        let mut hess_fd = Matrix6::zeros();
+        for c in 0..MOTION_DIM {
+            let (mut xp, mut xm) = (x, x);
+            xp[c] += eps;
+            xm[c] -= eps;
+            let fd = (s.score(&xp) - s.score(&xm)) / (2.0 * eps);
+            assert!(
+                (fd - p.grad[c]).abs() < 1e-5 * fd.abs().max(1.0),
+                "{c}: {fd} vs {}",
+                p.grad[c]
+            );
+            let g = (expert_pass(&s, &xp).grad - expert_pass(&s, &xm).grad) / (2.0 * eps);
+            hess_fd.set_column(c, &g);
+        }
+        // The pass's Hessian leaves out the second derivative of the frame map, which is
+        // small next to the kernels' curvature: agree to a few percent.
+        let err = (hess_fd - p.hess).norm() / hess_fd.norm();
+        assert!(err < 0.05, "relative Hessian error {err}");
+    }
+}
