@@ -76,9 +76,10 @@ def scaled(m):
     return np.linalg.norm((m - TOPPLE) / NOISE)
 
 
-def test_product_picks_the_feasible_mode_and_beats_the_mean(step):
+@pytest.mark.parametrize("search", ["de", "newton"])
+def test_product_picks_the_feasible_mode_and_beats_the_mean(step, search):
     poe, _, (ka, _), ys, offsets = step
-    p = poe.predict(ys, offsets, seed=7, n_modes=3)
+    p = poe.predict(ys, offsets, seed=7, n_modes=3, search=search)
     assert scaled(p.motion) < 2.0, p.motion
     np.testing.assert_array_equal(p.modes[0], p.motion)
     assert p.mode_scores[0] == p.log_score and np.all(np.diff(p.mode_scores) <= 0)
@@ -89,7 +90,46 @@ def test_product_picks_the_feasible_mode_and_beats_the_mean(step):
     assert s[0] == pytest.approx(p.log_score, rel=1e-12)
     assert s[0] > s[1] + 10
     np.testing.assert_array_equal(p.empty, [False, False])
-    assert p.nfev == 90 * (p.nit + 1) and p.time_conditional >= 0 and p.time_optimise > 0
+    assert p.time_conditional >= 0 and p.time_optimise > 0
+    if search == "de":
+        assert p.nfev == 90 * (p.nit + 1)
+    else:  # passes over the kernels, far fewer than DE's evaluations
+        assert 0 < p.nfev < 1000 and p.bounds.shape == (0, 2)
+
+
+def test_newton_scores_at_least_de(step):
+    poe, _, _, ys, offsets = step
+    for seed in range(4):
+        y = [ys[0] + 0.1 * seed, ys[1] - 0.1 * seed]
+        n = poe.predict(y, offsets, seed=seed, search="newton")
+        d = poe.predict(y, offsets, seed=seed, search="de")
+        assert n.log_score >= d.log_score - 1e-6, (n.log_score, d.log_score)
+
+
+@pytest.mark.parametrize("search", ["de", "newton"])
+def test_predict_batch_equals_one_at_a_time(step, search):
+    poe, _, _, ys, offsets = step
+    k = 5
+    ysb = [np.array([ys[0] + 0.05 * i for i in range(k)]),
+           np.array([ys[1] - 0.05 * i for i in range(k)])]
+    offb = np.repeat(offsets[None], k, axis=0)
+    seeds = [3, 1, 4, 1, 5]
+    for threads in (1, 2):
+        batch = poe.predict_batch(ysb, offb, seeds=seeds, threads=threads, n_modes=2,
+                                  search=search)
+        assert len(batch) == k
+        for i, p in enumerate(batch):
+            q = poe.predict([ysb[0][i], ysb[1][i]], offsets, seed=seeds[i], n_modes=2,
+                            search=search)
+            np.testing.assert_array_equal(p.motion, q.motion)
+            np.testing.assert_array_equal(p.modes, q.modes)
+            assert p.log_score == q.log_score and p.nfev == q.nfev
+    with pytest.raises(ValueError, match="offsets: expected shape"):
+        poe.predict_batch(ysb, offb[:3])
+    with pytest.raises(ValueError, match="seeds: expected 5"):
+        poe.predict_batch(ysb, offb, seeds=[1, 2])
+    with pytest.raises(ValueError, match="ys\\[1\\]: expected 5 rows"):
+        poe.predict_batch([ysb[0], ysb[1][:2]], offb)
 
 
 @pytest.mark.parametrize("max_samples", [None, 200])
@@ -186,6 +226,7 @@ def test_empty_policies(step):
         ({"recombination": 2.0}, "recombination"),
         ({"seed": -1}, "seed"),
         ({"precision": "f16"}, "precision"),
+        ({"search": "annealing"}, "search"),
     ],
 )
 def test_predict_bad_options(step, kwargs, match):

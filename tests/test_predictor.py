@@ -5,7 +5,7 @@ import pytest
 
 import pushrs
 from pushrs import metrics
-from pushrs.predictor import PAPER_CONFIG, PushPredictor, moving_bandwidth
+from pushrs.predictor import PAPER_CONFIG, PushPredictor, moving_bandwidth, trial_seeds
 
 LEARN_TRIALS = 30
 TEST_TRIALS = 6
@@ -137,6 +137,7 @@ def test_predict_before_fit_is_an_error():
         ({"popsize": 0}, "popsize"),
         ({"bandwidth": "wide"}, "bandwidth"),
         ({"colour": 1}, "colour"),
+        ({"search": "grid"}, "search"),
     ],
 )
 def test_bad_config_is_named(kwargs, match):
@@ -166,3 +167,33 @@ def test_loading_a_foreign_file_is_an_error(tmp_path):
     text.write_text("hello")
     with pytest.raises(ValueError, match="not a pushrs model"):
         PushPredictor.load(text)
+
+
+@pytest.mark.parametrize("search", ["newton", "de"])
+def test_predict_trajectories_equals_one_trial_at_a_time(model, learn, search):
+    predictor = model.with_config(search=search)
+    trials = list(learn)[:3]
+    t = min(len(tr.finger_pose) for tr in trials)
+    init = np.array([tr.object_pose[0] for tr in trials])
+    fingers = np.array([tr.finger_pose[:t] for tr in trials])
+    batch = predictor.predict_trajectories(learn.shape, init, fingers, seed=9)
+    assert batch.shape == (3, t, 7)
+    for k, s in enumerate(trial_seeds(9, 3)):
+        one = predictor.predict_trajectory(learn.shape, init[k], fingers[k], seed=s)
+        np.testing.assert_array_equal(batch[k], one)
+    # Explicit per-trial seeds and a thread count give the same poses.
+    again = predictor.predict_trajectories(learn.shape, init, fingers,
+                                           seeds=trial_seeds(9, 3), threads=1)
+    np.testing.assert_array_equal(again, batch)
+    assert any(not np.allclose(batch[k, -1], init[k]) for k in range(3))  # pushed
+    with pytest.raises(ValueError, match="finger_poses"):
+        predictor.predict_trajectories(learn.shape, init, fingers[:2])
+    with pytest.raises(ValueError, match="initial_poses"):
+        predictor.predict_trajectories(learn.shape, init[:, :6], fingers)
+    with pytest.raises(ValueError, match="seeds"):
+        predictor.predict_trajectories(learn.shape, init, fingers, seeds=[1])
+
+
+def test_paper_config_keeps_de():
+    assert PAPER_CONFIG["search"] == "de"
+    assert PushPredictor().config.search == "newton"

@@ -18,14 +18,20 @@ conditioning dimension (72 and 48, as ``PushPredictor`` uses), and the same ``ma
 
 Rows:
 
-- ``rust`` / ``reference``: median and p90 wall time of one step, its split into conditional build
-  and DE, and the translation (mm) and rotation (deg) error against ``m(u)``;
+- ``rust`` (DE) / ``newton`` / ``reference``: median and p90 wall time of one step, its split
+  into conditional build and search, and the translation (mm) and rotation (deg) error against
+  ``m(u)``; ``newton`` is the multi-start Newton search (``search="newton"``) on the same
+  queries and seeds as DE, compared with it per query on log score
+  (:func:`score_comparison`) and error (:func:`error_comparison`);
+- the same on a second generator, :class:`SwitchSynthetic`, whose queries lie near a
+  push/topple switch where the product has two modes (``--switch-sizes``);
 - ``rust 1 thread`` vs ``rust 2 threads`` (a cached rayon pool of that size; the answers are
   identical), each after untimed warm-up steps (a fresh pool runs its first steps slower);
 - ``rust 2 thr., no index``: the same step with the conditionals scanned instead of selected
   through the k-d index (same answers); the index's build time and size are reported apart;
 - ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``);
-- ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor;
+- ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor, with
+  each search, and ``predict_trajectories`` over 64 trials on 1 and 2 threads;
 - memory per stored joint sample (both experts);
 - the issue's targets against the run, the error comparison paired per query
   (:func:`error_comparison`).
@@ -48,7 +54,7 @@ from pushrs import _core, se3
 from pushrs import reference as ref
 from pushrs._io import atomic_write_text
 
-__all__ = ["Synthetic", "main", "run"]
+__all__ = ["Synthetic", "SwitchSynthetic", "main", "run"]
 
 LATENT = 4
 KG, KL = 18, 12
@@ -109,6 +115,34 @@ class Synthetic:
         return yg, yl, self.frame(u), self.motion(u)
 
 
+class SwitchSynthetic(Synthetic):
+    """A second generator with two modes near a switch: the object slides (``u0 > 0``, the
+    motion of :class:`Synthetic`) or topples (``u0 <= 0``: it tips up about its y axis by
+    0.6 rad). Queries lie near the switch (``|u0| < 0.05``), where the conditioning vectors of
+    both branches overlap within their noise, so every conditional, and the product, has a mode
+    for each branch; the truth is the query's own branch."""
+
+    @staticmethod
+    def motion(u: np.ndarray) -> np.ndarray:
+        u0, u1, u2, u3 = u.T
+        topple = np.column_stack([
+            0.01 * (1 + 0.3 * u1), 0.005 * u2, np.full(len(u), 0.01),
+            0.05 * u3, 0.6 + 0.1 * u1, 0.05 * u2,
+        ])
+        return np.where((u0 > 0)[:, None], Synthetic.motion(u), topple)
+
+    def queries(self, q: int, seed: int):
+        rng = np.random.default_rng(seed)
+        u = rng.uniform(-0.8, 0.8, (q, LATENT))
+        u[:, 0] = rng.uniform(-0.05, 0.05, q)
+        yg, yl = self.conditions(u, rng)
+        return yg, yl, self.frame(u), self.motion(u)
+
+
+GENERATORS = {"synthetic": Synthetic, "switch": SwitchSynthetic}
+"""The benchmark's data generators: the default one and the two-mode switch."""
+
+
 def motion_errors(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """Translation error (mm) and rotation error (deg, angle of the relative rotation)."""
     t = 1e3 * float(np.linalg.norm(pred[:3] - truth[:3]))
@@ -156,17 +190,19 @@ WARMUP_STEPS, WARMUP_S = 8, 0.05
 
 
 def _time_steps(step, truth: np.ndarray, queries: int, warmup: bool = True) -> dict:
-    """Times ``step(i) -> (motion, time_conditional, time_optimise, nit, n_selected)``."""
+    """Times ``step(i) -> (motion, time_conditional, time_optimise, nit, n_selected[,
+    log_score])``."""
     if warmup:
         t0, k = time.perf_counter(), 0
         while k < WARMUP_STEPS or time.perf_counter() - t0 < WARMUP_S:
             step(k % queries)
             k += 1
-    ts, tc, to, te, re, nit, nsel = [], [], [], [], [], [], []
+    ts, tc, to, te, re, nit, nsel, ls = [], [], [], [], [], [], [], []
     for i in range(queries):
         t0 = time.perf_counter()
-        motion, c, o, it, ns = step(i)
+        motion, c, o, it, ns, *score = step(i)
         ts.append(time.perf_counter() - t0)
+        ls.append(float(score[0]) if score else float("nan"))
         tc.append(c)
         to.append(o)
         e = motion_errors(np.asarray(motion), truth[i])
@@ -178,17 +214,21 @@ def _time_steps(step, truth: np.ndarray, queries: int, warmup: bool = True) -> d
             "optimise_s": float(np.median(to)), "t_err_mm": float(np.mean(te)),
             "r_err_deg": float(np.mean(re)), "nit": float(np.mean(nit)),
             "n_selected": float(np.mean(nsel)),
-            "t_err_mm_each": [float(v) for v in te], "r_err_deg_each": [float(v) for v in re]}
+            "t_err_mm_each": [float(v) for v in te], "r_err_deg_each": [float(v) for v in re],
+            "log_score_each": ls}
 
 
 def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
-               max_samples: int | None, seed: int = 0) -> dict:
+               max_samples: int | None, seed: int = 0, generator: str = "synthetic",
+               de_rows: bool = True) -> dict:
     """One row group: the Rust and reference steps at N = n joint samples per expert.
 
-    With ``uncapped``, also both implementations without the ``max_samples`` cap (the paper's
-    algorithm as written), on at most 4 queries.
+    The Rust step runs with both searches: ``rust_*`` rows are DE, ``newton_*`` rows the
+    multi-start Newton search, on the same queries and seeds (with ``de_rows`` False, only DE's
+    1-thread row, the comparison's baseline). With ``uncapped``, also both implementations
+    without the ``max_samples`` cap (the paper's algorithm as written), on at most 4 queries.
     """
-    synth = Synthetic()
+    synth = GENERATORS[generator]()
     g, lo = synth.samples(n, seed + 1)
     rss0 = _rss_bytes()
     kg, kl = _core.KernelDensity(g), _core.KernelDensity(lo)
@@ -196,7 +236,7 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     poe = _core.ProductOfExperts([kg, kl], [list(range(KG)), list(range(KL))])
     yg, yl, frames, truth = synth.queries(queries, seed + 2)
     settings = _step_settings(max_samples)
-    out: dict = {"n": n, "settings": settings,
+    out: dict = {"n": n, "generator": generator, "settings": settings,
                  "bytes_per_sample_layout": 8 * (kg.dim + kl.dim)}
     if rss0 is not None and rss1 is not None:
         out["bytes_per_sample_rss"] = (rss1 - rss0) / n
@@ -208,20 +248,24 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     out["index_build_s"] = time.perf_counter() - t0
     out["index_bytes_per_sample"] = index_bytes / n
 
-    def rust(threads, cap, use_index=True):
+    def rust(threads, cap, use_index=True, search="de"):
         def step(i):
             p = poe.predict([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), seed=i,
-                            threads=threads, use_index=use_index,
+                            threads=threads, use_index=use_index, search=search,
                             **{**settings, "max_samples": cap})
-            return p.motion, p.time_conditional, p.time_optimise, p.nit, int(sum(p.n_selected))
+            return (p.motion, p.time_conditional, p.time_optimise, p.nit,
+                    int(sum(p.n_selected)), p.log_score)
         return step
 
     out["rust_1t"] = _time_steps(rust(1, max_samples), truth, queries)
-    out["rust_2t"] = _time_steps(rust(2, max_samples), truth, queries)
-    if max_samples is not None:
+    out["newton_1t"] = _time_steps(rust(1, max_samples, search="newton"), truth, queries)
+    out["newton_2t"] = _time_steps(rust(2, max_samples, search="newton"), truth, queries)
+    if de_rows:
+        out["rust_2t"] = _time_steps(rust(2, max_samples), truth, queries)
+    if max_samples is not None and de_rows:
         out["rust_scan"] = _time_steps(rust(2, max_samples, use_index=False), truth, queries)
     few = min(queries, 4)
-    if uncapped and max_samples is not None:
+    if uncapped and max_samples is not None and de_rows:
         out["rust_uncapped"] = _time_steps(rust(2, None), truth, few)
     if reference:
         rpoe = ref.ReferenceProductOfExperts(
@@ -265,8 +309,12 @@ def bench_mujoco(repeats: int = 30) -> dict:
     return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep)}
 
 
-def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0) -> dict:
-    """A ``steps``-step rollout with the real predictor, trained on ``n_trials`` simulated pushes."""
+def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: int = 3,
+                  batch: int = 64) -> dict:
+    """Rollouts with the real predictor, trained on ``n_trials`` simulated pushes: a
+    ``steps``-step ``predict_trajectory`` with each search (median of ``repeats``), and
+    ``predict_trajectories`` over ``batch`` trials (the learning trials' finger paths, cycled)
+    on 1 and 2 threads."""
     try:
         import pushrs
         from pushrs import sim
@@ -280,20 +328,42 @@ def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0) -> dict:
         train_set = Dataset(train)
         model = pushrs.PushPredictor(method="poe").fit(train_set)
         finger = test.finger_pose[: steps + 1]
-        t0 = time.perf_counter()
-        poses = model.predict_trajectory(test.shape, test.object_pose[0], finger, seed=0)
-        t = time.perf_counter() - t0
-        return {"ok": True, "total_s": t, "per_step_s": t / (len(finger) - 1),
-                "steps": len(finger) - 1, "train_trials": len(train), "collect_s": t_collect,
-                "n_samples": int(sum(len(tr.object_pose) - 1 for tr in train)),
-                "final_position_error_mm": float(
-                    1e3 * np.linalg.norm(poses[-1, :3] - test.object_pose[len(finger) - 1, :3]))}
+        out = {"ok": True, "steps": len(finger) - 1, "train_trials": len(train),
+               "collect_s": t_collect, "default_search": model.config.search,
+               "n_samples": int(sum(len(tr.object_pose) - 1 for tr in train))}
+        for search in ("newton", "de"):
+            m = model.with_config(search=search)
+            ts = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                poses = m.predict_trajectory(test.shape, test.object_pose[0], finger, seed=0)
+                ts.append(time.perf_counter() - t0)
+            t = float(np.median(ts))
+            out[search] = {"total_s": t, "per_step_s": t / (len(finger) - 1), "runs_s": ts,
+                           "final_position_error_mm": float(1e3 * np.linalg.norm(
+                               poses[-1, :3] - test.object_pose[len(finger) - 1, :3]))}
+        # The default search's figures where older readers look for them.
+        out.update({k: out[model.config.search][k] for k in ("total_s", "per_step_s",
+                                                              "final_position_error_mm")})
+        src = [tr for tr in train if len(tr.finger_pose) > steps] or [test]
+        init = np.array([src[k % len(src)].object_pose[0] for k in range(batch)])
+        fing = np.array([src[k % len(src)].finger_pose[: steps + 1] for k in range(batch)])
+        by_threads = {}
+        for threads in (1, 2, 1, 2):
+            t0 = time.perf_counter()
+            model.predict_trajectories(test.shape, init, fing, seed=0, threads=threads)
+            by_threads.setdefault(threads, []).append(time.perf_counter() - t0)
+        out["batch"] = {"trials": batch, "steps": steps,
+                        "t1_s": float(min(by_threads[1])), "t2_s": float(min(by_threads[2])),
+                        "runs_s": by_threads}
+        return out
     except Exception as e:  # noqa: BLE001  (the rollout is optional: report why, go on)
         return {"ok": False, "note": f"{type(e).__name__}: {e}"}
 
 
 def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max: int,
-        max_samples: int | None, rollout: bool, log=print) -> dict:
+        max_samples: int | None, rollout: bool, log=print,
+        switch_sizes: Sequence[int] = (10_000, 100_000)) -> dict:
     """Run every benchmark; returns the JSON-able result."""
     res: dict = {
         "date": time.strftime("%Y-%m-%d"),
@@ -308,9 +378,16 @@ def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max:
         r = bench_size(n, queries=queries, reference=n <= reference_max,
                        uncapped=n <= uncapped_max, max_samples=max_samples)
         res["sizes"].append(r)
-        log(f"N={n}: rust {r['rust_2t']['median_s'] * 1e3:.2f} ms"
+        log(f"N={n}: rust DE {r['rust_2t']['median_s'] * 1e3:.2f} ms, newton 1 thread "
+            f"{r['newton_1t']['median_s'] * 1e3:.3f} ms"
             + (f", reference {r['reference']['median_s'] * 1e3:.1f} ms" if "reference" in r
                else ""))
+    res["switch"] = []
+    for n in [n for n in sizes if n in switch_sizes]:
+        r = bench_size(n, queries=queries, reference=n <= reference_max, uncapped=False,
+                       max_samples=max_samples, generator="switch", de_rows=False)
+        res["switch"].append(r)
+        log(f"switch N={n}: newton 1 thread {r['newton_1t']['median_s'] * 1e3:.3f} ms")
     if rollout:
         res["rollout"] = bench_rollout()
         log(f"rollout: {res['rollout']}")
@@ -320,15 +397,17 @@ def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max:
 def format_table(res: dict) -> str:
     """The aligned text table of a result."""
     mj = res["mujoco"]["median_s"]
-    head = ["N", "impl", "median ms", "p90 ms", "cond ms", "DE ms", "t err mm", "r err deg",
-            "x numpy", "x mujoco"]
+    head = ["N", "impl", "median ms", "p90 ms", "cond ms", "search ms", "t err mm",
+            "r err deg", "x numpy", "/ mujoco"]
     rows = []
-    for r in res["sizes"]:
+    for r in [*res["sizes"], *res.get("switch", [])]:
         refm = r.get("reference", {}).get("median_s")
         refu = r.get("reference_uncapped", {}).get("median_s")
-        for key, name in (("rust_1t", "rust 1 thread"), ("rust_2t", "rust 2 threads"),
-                          ("rust_scan", "rust 2 thr., no index"), ("reference", "numpy/scipy"),
-                          ("rust_uncapped", "rust, no cap"),
+        tag = "switch " if r.get("generator") == "switch" else ""
+        for key, name in (("rust_1t", "DE 1 thread"), ("rust_2t", "DE 2 threads"),
+                          ("newton_1t", "newton 1 thread"), ("newton_2t", "newton 2 threads"),
+                          ("rust_scan", "DE 2 thr., no index"), ("reference", "numpy/scipy"),
+                          ("rust_uncapped", "DE, no cap"),
                           ("reference_uncapped", "numpy/scipy, no cap")):
             if key not in r:
                 continue
@@ -336,10 +415,10 @@ def format_table(res: dict) -> str:
             base = {"rust_uncapped": refu, "reference": None, "reference_uncapped": None}.get(
                 key, refm)
             speed = f"{base / s['median_s']:.1f}" if base else ""
-            rows.append([f"{r['n']:,}", name, f"{s['median_s'] * 1e3:.2f}",
-                         f"{s['p90_s'] * 1e3:.2f}", f"{s['conditional_s'] * 1e3:.2f}",
-                         f"{s['optimise_s'] * 1e3:.2f}", f"{s['t_err_mm']:.3f}",
-                         f"{s['r_err_deg']:.3f}", speed, f"{s['median_s'] / mj:.0f}"])
+            rows.append([f"{tag}{r['n']:,}", name, f"{s['median_s'] * 1e3:.3f}",
+                         f"{s['p90_s'] * 1e3:.3f}", f"{s['conditional_s'] * 1e3:.3f}",
+                         f"{s['optimise_s'] * 1e3:.3f}", f"{s['t_err_mm']:.3f}",
+                         f"{s['r_err_deg']:.3f}", speed, f"{s['median_s'] / mj:.2f}"])
     widths = [max(len(h), *(len(row[i]) for row in rows)) if rows else len(h)
               for i, h in enumerate(head)]
     fmt = lambda row: "  ".join(c.rjust(w) for c, w in zip(row, widths))
@@ -369,9 +448,20 @@ def format_table(res: dict) -> str:
     ro = res.get("rollout")
     if ro is not None:
         if ro.get("ok"):
-            lines.append(f"rollout: {ro['steps']} steps with PushPredictor(method='poe') trained "
-                         f"on {ro['train_trials']} trials ({ro['n_samples']} samples): "
-                         f"{ro['total_s']:.2f} s ({ro['per_step_s'] * 1e3:.1f} ms per step)")
+            for search in ("newton", "de"):
+                if search not in ro:
+                    continue
+                x = ro[search]
+                lines.append(f"rollout, search={search}: {ro['steps']} steps with "
+                             f"PushPredictor(method='poe') trained on {ro['train_trials']} "
+                             f"trials ({ro['n_samples']} samples): {x['total_s'] * 1e3:.1f} ms "
+                             f"({x['per_step_s'] * 1e3:.2f} ms per step, median of "
+                             f"{len(x['runs_s'])})")
+            if "batch" in ro:
+                b = ro["batch"]
+                lines.append(f"predict_trajectories, {b['trials']} trials x {b['steps']} steps: "
+                             f"1 thread {b['t1_s']:.2f} s, 2 threads {b['t2_s']:.2f} s "
+                             f"({b['t1_s'] / b['t2_s']:.2f}x; best of 2 each)")
         else:
             lines.append(f"rollout: skipped ({ro['note']})")
     return "\n".join(lines)
@@ -420,12 +510,62 @@ def target_lines(res: dict) -> list[str]:
         g = sizes[1_000_000]["rust_2t"]["median_s"] / sizes[10_000]["rust_2t"]["median_s"]
         out.append(f"  growth N=10,000 -> 1,000,000: {g:.2f}x (target < 10x): "
                    + ("met" if g < 10 else "NOT met"))
+    out.extend(newton_target_lines(res))
     fastest = min(r["rust_2t"]["median_s"] for r in res["sizes"])
     out.append(f"  fastest step {fastest * 1e3:.2f} ms vs MuJoCo 0.1 s {mj * 1e3:.3f} ms "
                f"(target: faster): " + ("met" if fastest < mj else "NOT met"))
     gains = [r["rust_1t"]["median_s"] / r["rust_2t"]["median_s"] for r in res["sizes"]]
     out.append("  2 threads over 1: " + ", ".join(f"{g:.2f}x" for g in gains)
                + " (target > 1): " + ("met" if all(g > 1 for g in gains) else "NOT met"))
+    return out
+
+
+#: Issue 10's targets for the Newton search: N -> least NumPy/SciPy-to-Newton (1 thread) ratio.
+NEWTON_RATIO_TARGETS = {10_000: 100.0, 100_000: 200.0}
+
+
+def score_comparison(newton: dict, de: dict) -> tuple[bool, str]:
+    """Newton's log score against DE's, per query: at least DE's on at least 99% of the
+    queries (within 1e-9 nats) and never more than 0.1 nats below it."""
+    d = np.asarray(newton["log_score_each"]) - np.asarray(de["log_score_each"])
+    frac = float(np.mean(d >= -1e-9))
+    ok = frac >= 0.99 and float(d.min()) >= -0.1
+    return ok, (f">= DE on {100 * frac:.1f}% of {len(d)} queries, worst {d.min():+.4f} nats, "
+                f"median {np.median(d):+.4f}")
+
+
+def newton_target_lines(res: dict) -> list[str]:
+    """Issue 10's targets: below the physics, as good a maximiser, against NumPy, rollouts."""
+    out = []
+    mj = res["mujoco"]["median_s"]
+    for r in [*res["sizes"], *res.get("switch", [])]:
+        if "newton_1t" not in r:
+            continue
+        tag = f"{r.get('generator', 'synthetic')} N={r['n']:,}"
+        nw, de = r["newton_1t"], r["rust_1t"]
+        if r["n"] == 100_000:
+            out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs MuJoCo "
+                       f"0.1 s {mj * 1e3:.3f} ms (target: at most): "
+                       + ("met" if nw["median_s"] <= mj else "NOT met"))
+        ok, text = score_comparison(nw, de)
+        out.append(f"  {tag}: newton log score {text}: " + ("met" if ok else "NOT met"))
+        equal, err = error_comparison(nw, de)
+        out.append(f"  {tag}: newton error vs DE ({err}): " + ("met" if equal else "NOT met"))
+        want = NEWTON_RATIO_TARGETS.get(r["n"])
+        if want is not None and "reference" in r:
+            ratio = r["reference"]["median_s"] / nw["median_s"]
+            out.append(f"  {tag}: newton (1 thread) {ratio:.0f}x faster than NumPy/SciPy "
+                       f"(target {want:.0f}x): " + ("met" if ratio >= want else "NOT met"))
+        out.append(f"  {tag}: newton over DE, 1 thread: {de['median_s'] / nw['median_s']:.1f}x")
+    ro = res.get("rollout") or {}
+    if ro.get("ok") and "newton" in ro:
+        t = ro["newton"]["total_s"]
+        out.append(f"  rollout {ro['steps']} steps (newton): {t * 1e3:.1f} ms (target <= 30 ms): "
+                   + ("met" if t <= 0.03 else "NOT met"))
+    if ro.get("ok") and "batch" in ro:
+        g = ro["batch"]["t1_s"] / ro["batch"]["t2_s"]
+        out.append(f"  predict_trajectories {ro['batch']['trials']} trials, 2 threads over 1: "
+                   f"{g:.2f}x (target >= 1.7x): " + ("met" if g >= 1.7 else "NOT met"))
     return out
 
 
@@ -447,6 +587,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="OPENBLAS_NUM_THREADS for the reference (default 1: on a busy 2-core "
                          "machine threaded BLAS made the reference up to 30x slower)")
     ap.add_argument("--no-rollout", action="store_true", help="skip the predictor rollout")
+    ap.add_argument("--switch-sizes", default="10000,100000",
+                    help="N of the second generator (two modes near a switch); '' for none")
     ap.add_argument("--json", default="bench.json", help="where to write the JSON result")
     a = ap.parse_args(argv)
     if a.blas_threads and os.environ.get("OPENBLAS_NUM_THREADS") != a.blas_threads:
@@ -469,9 +611,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if queries < 1:
         ap.error("--queries: expected >= 1")
     max_samples = None if a.max_samples.lower() == "none" else int(a.max_samples)
+    switch = [int(float(v)) for v in a.switch_sizes.split(",") if v.strip()]
     res = run(sizes, queries=queries, reference_max=a.reference_max,
               uncapped_max=a.uncapped_max, max_samples=max_samples,
-              rollout=not (a.no_rollout or a.quick), log=lambda s: print(s, file=sys.stderr))
+              rollout=not (a.no_rollout or a.quick), log=lambda s: print(s, file=sys.stderr),
+              switch_sizes=switch)
     res["command"] = "python -m pushrs.bench " + " ".join(
         argv if argv is not None else sys.argv[1:])
     table = format_table(res)

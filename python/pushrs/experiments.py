@@ -22,6 +22,7 @@ import numpy as np
 import pushrs
 from pushrs import metrics, outcomes, sim
 from pushrs._io import atomic_write_text
+from pushrs.paper import PAPER_POLYFLAP_CM  # noqa: F401  (re-exported)
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
 
 METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static")
@@ -59,8 +60,7 @@ PAPER_FIG6_NOTE = (
     "The paper's Fig. 6 gives no numbers in its text; the one figure it prints for the learned "
     "polyflap is Table I's 0.76 cm, drawn as a reference line."
 )
-PAPER_POLYFLAP_CM = 0.76
-"""The paper's E for the learned polyflap (Table I), the reference line of the Fig. 6 plot."""
+# PAPER_POLYFLAP_CM lives in pushrs.paper (plots draws it too) and is re-exported here.
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,27 @@ def predictors(learn, methods=METHODS, config: dict | None = None) -> dict[str, 
     return out
 
 
+def _rollouts(predictor, shape, trials, seed: int) -> list[np.ndarray]:
+    """Every trial's predicted poses, the trials of one length rolled out side by side
+    (:meth:`PushPredictor.predict_trajectories`, the same poses as one trial at a time)."""
+    if not hasattr(predictor, "predict_trajectories"):  # a model without batched rollouts
+        return [predictor.predict_trajectory(shape, t.object_pose[0], t.finger_pose,
+                                             seed=_seed_for(seed, "predict", str(k)))
+                for k, t in enumerate(trials)]
+    out: list = [None] * len(trials)
+    by_len: dict[int, list[int]] = {}
+    for k, trial in enumerate(trials):
+        by_len.setdefault(len(trial.finger_pose), []).append(k)
+    for ks in by_len.values():
+        poses = predictor.predict_trajectories(
+            shape, np.array([trials[k].object_pose[0] for k in ks]),
+            np.array([trials[k].finger_pose for k in ks]),
+            seeds=[_seed_for(seed, "predict", str(k)) for k in ks])
+        for k, p in zip(ks, poses):
+            out[k] = p
+    return out
+
+
 def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
              label: str = "") -> dict[str, MethodResult]:
     """Predict every test trial with every method and score them on the same attached points.
@@ -177,9 +198,9 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
     for method, predictor in models.items():
         errors, finals, preds, over_time = [], [], [], []
         start = time.perf_counter()
+        rollouts = _rollouts(predictor, shape, trials, seed)
         for k, trial in enumerate(trials):
-            pred = predictor.predict_trajectory(shape, trial.object_pose[0], trial.finger_pose,
-                                                seed=_seed_for(seed, "predict", str(k)))
+            pred = rollouts[k]
             point_seed = _seed_for(seed, "points", str(k))
             errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
                                                    seed=point_seed))

@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from pushrs._io import atomic_write
+from pushrs.paper import PAPER_POLYFLAP_CM
 
 __all__ = ["error_over_time", "experiment_plots", "fig6", "per_trial_errors"]
 
@@ -51,8 +52,6 @@ def fig6(rows, path) -> str:
         rows: :class:`pushrs.experiments.Row` list from :func:`pushrs.experiments.run_fig6`.
         path: PNG file to write.
     """
-    from pushrs.experiments import PAPER_POLYFLAP_CM
-
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     n = [r.n_learning_samples for r in rows]

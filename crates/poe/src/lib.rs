@@ -219,6 +219,7 @@ impl ProductOfExperts {
                 )));
             }
         }
+        search::de::check_options(opts)?;
         let prep = self.prepare(ys, offsets, &opts.cond())?;
         let t1 = Instant::now();
         let found = match opts.search {

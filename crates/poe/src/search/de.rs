@@ -11,7 +11,7 @@ use crate::conditioning::Prepared;
 use crate::kernels::SCORE_GROUP;
 use crate::modes::{modes_rescored, pick_modes};
 use crate::{PoeError, Precision, PredictOptions, MOTION_DIM};
-use de_opt::DeOptions;
+use de_opt::{DeError, DeOptions, Mutation};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -30,6 +30,41 @@ pub struct DifferentialEvolution;
 fn de_chunk(popsize: usize) -> usize {
     let tasks = 2 * rayon::current_num_threads().max(1);
     popsize.div_ceil(tasks).div_ceil(SCORE_GROUP).max(1) * SCORE_GROUP
+}
+
+/// Checks DE's own settings (population for the strategy, mutation, recombination, tolerance)
+/// with DE's messages, whichever search runs, so that a bad setting is named the same way
+/// under either.
+///
+/// # Errors
+/// [`PoeError::De`].
+pub fn check_options(opts: &PredictOptions) -> Result<(), PoeError> {
+    let min = opts.strategy.min_popsize();
+    if opts.popsize < min {
+        return Err(DeError::PopulationTooSmall {
+            strategy: opts.strategy.name(),
+            min,
+            got: opts.popsize,
+        }
+        .into());
+    }
+    let f_ok = |f: f64| f.is_finite() && (0.0..=2.0).contains(&f);
+    match opts.mutation {
+        Mutation::Constant(f) if !f_ok(f) => {
+            return Err(DeError::BadMutation(format!("{f}")).into())
+        }
+        Mutation::Dither(a, b) if !(f_ok(a) && f_ok(b) && a <= b) => {
+            return Err(DeError::BadMutation(format!("({a}, {b})")).into())
+        }
+        _ => {}
+    }
+    if !(opts.recombination.is_finite() && (0.0..=1.0).contains(&opts.recombination)) {
+        return Err(DeError::BadRecombination(opts.recombination).into());
+    }
+    if !(opts.tol.is_finite() && opts.tol >= 0.0) {
+        return Err(DeError::BadTol(opts.tol).into());
+    }
+    Ok(())
 }
 
 impl ModeSearch for DifferentialEvolution {
