@@ -217,8 +217,8 @@ fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6]
                 wc[k] = t[k] * c[j][k];
             }
             s1[j] += sum(wc);
-            for l in j..MOTION_DIM {
-                s2[p] += dot(wc, c[l]);
+            for cl in &c[j..] {
+                s2[p] += dot(wc, cl);
                 p += 1;
             }
         }
