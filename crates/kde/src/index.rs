@@ -17,7 +17,9 @@
 //! to the scan's, bit for bit (tested); only the statistics of the samples the query never
 //! looked at ([`super::Conditional::stats_exact`]) are lost.
 
-use super::{dropped_fraction, keep_closest, scan_block_dispatch, KernelDensity, Selection, BLOCK};
+use crate::conditional::{dropped_fraction, keep_closest, Selection};
+use crate::scan::{scan_block_dispatch, BLOCK};
+use crate::KernelDensity;
 
 /// Samples per leaf. Small leaves have tight boxes (more leaves pruned) but more bounds to
 /// compute and sort; 128 measured best on the benchmark's data at N = 1e4 - 1e6.
@@ -133,7 +135,7 @@ impl CondIndex {
             .collect();
         let nl = self.n_leaves();
         let mut lbs = vec![0.0f64; nl];
-        super::leaf_bounds_dispatch(&scaled, &self.lo, &self.hi, &mut lbs);
+        crate::scan::leaf_bounds_dispatch(&scaled, &self.lo, &self.hi, &mut lbs);
         // Leaves that may hold a sample within d_max, sorted lazily by bound (ties by leaf):
         // a step needs the first few dozen, so sorting all of them would cost more.
         let mut order: Vec<(f64, usize)> = lbs

@@ -1,0 +1,294 @@
+//! [`KernelDensity`]: the joint sample set, column by column, its bandwidth rule and its
+//! densities.
+
+use crate::error::{check_finite, BandwidthRule, KdeError};
+use crate::math::logsumexp;
+use crate::scan::SCAN_CHUNK;
+use crate::LN_2PI;
+use crate::{CondIndex, MIN_BANDWIDTH};
+use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
+
+/// A joint sample set with diagonal Gaussian kernels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KernelDensity {
+    pub(crate) dim: usize,
+    pub(crate) n: usize,
+    /// `cols[j][i]` is dimension j of sample i.
+    pub(crate) cols: Vec<Vec<f64>>,
+    pub(crate) rule: BandwidthRule,
+    pub(crate) h: Vec<f64>,
+    pub(crate) indexes: IndexCache,
+}
+
+/// The [`CondIndex`]es built so far, one per set of conditioning dims. [`KernelDensity::add`]
+/// only appends, so an index stays valid: the samples added since its build are scanned as a
+/// tail, until there are more than a quarter as many as it holds and it is rebuilt. A cache, so
+/// it takes no part in equality, and clones share its indexes.
+#[derive(Default)]
+pub(crate) struct IndexCache(Mutex<Vec<Arc<CondIndex>>>);
+
+impl IndexCache {
+    pub(crate) fn get(&self, kde: &KernelDensity, dims: &[usize]) -> Arc<CondIndex> {
+        let mut v = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let found = v.iter().position(|ix| ix.dims() == dims);
+        if let Some(k) = found {
+            if !v[k].is_stale(kde.n) {
+                return v[k].clone();
+            }
+            v.swap_remove(k);
+        }
+        let ix = Arc::new(CondIndex::build(kde, dims));
+        v.push(ix.clone());
+        ix
+    }
+}
+
+impl Clone for IndexCache {
+    fn clone(&self) -> Self {
+        let v = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Self(Mutex::new(v.clone()))
+    }
+}
+
+impl PartialEq for IndexCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for IndexCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0.lock().map_or(0, |v| v.len());
+        write!(f, "IndexCache({n} indexes)")
+    }
+}
+
+impl KernelDensity {
+    /// Builds a density from `rows` (row-major N x `dim`).
+    ///
+    /// # Errors
+    /// [`KdeError::EmptySamples`], [`KdeError::LenMismatch`] if `rows.len()` is not a multiple of
+    /// `dim`, [`KdeError::NonFinite`], [`KdeError::BadBandwidth`] for a bad fixed bandwidth.
+    pub fn new(rows: &[f64], dim: usize, rule: BandwidthRule) -> Result<Self, KdeError> {
+        if dim == 0 {
+            return Err(KdeError::ZeroDim);
+        }
+        if let BandwidthRule::Fixed(h) = &rule {
+            if h.len() != dim {
+                return Err(KdeError::LenMismatch {
+                    what: "bandwidth",
+                    expected: dim,
+                    got: h.len(),
+                });
+            }
+            if let Some(index) = h.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+                return Err(KdeError::BadBandwidth {
+                    index,
+                    value: h[index],
+                });
+            }
+        }
+        let mut kde = Self {
+            dim,
+            n: 0,
+            cols: vec![Vec::new(); dim],
+            rule,
+            h: vec![1.0; dim],
+            indexes: IndexCache::default(),
+        };
+        if rows.is_empty() {
+            return Err(KdeError::EmptySamples);
+        }
+        kde.add(rows)?;
+        Ok(kde)
+    }
+
+    /// Appends samples (row-major, `dim` columns) and recomputes a rule-of-thumb bandwidth.
+    ///
+    /// The bandwidth of a rule (Silverman/Scott) always describes the current sample set: it is
+    /// recomputed from all samples in O(N D), which is cheap next to any query. Fixed bandwidths
+    /// stay as given.
+    ///
+    /// # Errors
+    /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`]; the density is unchanged on error.
+    pub fn add(&mut self, rows: &[f64]) -> Result<(), KdeError> {
+        self.check_rows("samples", rows)?;
+        for row in rows.chunks_exact(self.dim) {
+            for (col, &v) in self.cols.iter_mut().zip(row) {
+                col.push(v);
+            }
+        }
+        self.n += rows.len() / self.dim;
+        self.update_bandwidth();
+        Ok(())
+    }
+
+    /// `v` is row-major with `dim` columns and finite.
+    pub(crate) fn check_rows(&self, what: &'static str, v: &[f64]) -> Result<(), KdeError> {
+        if !v.len().is_multiple_of(self.dim) {
+            return Err(KdeError::LenMismatch {
+                what,
+                expected: self.dim * (v.len() / self.dim + 1),
+                got: v.len(),
+            });
+        }
+        check_finite(what, v)
+    }
+
+    pub(crate) fn update_bandwidth(&mut self) {
+        let factor = match &self.rule {
+            BandwidthRule::Fixed(h) => {
+                self.h.clone_from(h);
+                return;
+            }
+            BandwidthRule::Silverman => (4.0 / ((self.dim as f64 + 2.0) * self.n as f64))
+                .powf(1.0 / (self.dim as f64 + 4.0)),
+            BandwidthRule::Scott => (self.n as f64).powf(-1.0 / (self.dim as f64 + 4.0)),
+        };
+        for (h, col) in self.h.iter_mut().zip(&self.cols) {
+            *h = (std_dev(col) * factor).max(MIN_BANDWIDTH);
+        }
+    }
+
+    /// Number of dimensions D.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of samples N.
+    pub fn n_samples(&self) -> usize {
+        self.n
+    }
+
+    /// Kernel standard deviations h (D,).
+    pub fn bandwidth(&self) -> &[f64] {
+        &self.h
+    }
+
+    /// The bandwidth rule.
+    pub fn rule(&self) -> &BandwidthRule {
+        &self.rule
+    }
+
+    /// Column `j` (N,).
+    pub fn column(&self, j: usize) -> &[f64] {
+        &self.cols[j]
+    }
+
+    /// All samples, row-major N x D.
+    pub fn to_rows(&self) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.n * self.dim);
+        for i in 0..self.n {
+            out.extend(self.cols.iter().map(|c| c[i]));
+        }
+        out
+    }
+
+    /// Joint log density (eq. 9, normalised) at each row of `x` (row-major M x D).
+    ///
+    /// # Errors
+    /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`].
+    pub fn log_density(&self, x: &[f64]) -> Result<Vec<f64>, KdeError> {
+        self.check_rows("x", x)?;
+        let dims: Vec<usize> = (0..self.dim).collect();
+        let norm = -(self.n as f64).ln()
+            - self.h.iter().map(|h| h.ln()).sum::<f64>()
+            - 0.5 * self.dim as f64 * LN_2PI;
+        Ok(x.par_chunks_exact(self.dim)
+            .map(|row| {
+                let d = self.sq_distances_serial(row, &dims);
+                let neg: Vec<f64> = d.iter().map(|v| -0.5 * v).collect();
+                logsumexp(&neg) + norm
+            })
+            .collect())
+    }
+
+    pub(crate) fn sq_distances_serial(&self, y: &[f64], dims: &[usize]) -> Vec<f64> {
+        let mut acc = vec![0.0; self.n];
+        for (&j, &yj) in dims.iter().zip(y) {
+            let ih = 1.0 / self.h[j];
+            for (a, &c) in acc.iter_mut().zip(&self.cols[j]) {
+                let u = (yj - c) * ih;
+                *a += u * u;
+            }
+        }
+        acc
+    }
+
+    /// Squared Mahalanobis distances (eq. 11) of every sample to `y` over the dimensions `dims`
+    /// (`y[k]` pairs with `dims[k]`), using the conditioning part of the bandwidth.
+    ///
+    /// # Errors
+    /// See [`KernelDensity::conditional`].
+    pub fn sq_mahalanobis(&self, y: &[f64], dims: &[usize]) -> Result<Vec<f64>, KdeError> {
+        self.check_dims(y, dims)?;
+        let mut acc = vec![0.0; self.n];
+        acc.par_chunks_mut(SCAN_CHUNK)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                let start = c * SCAN_CHUNK;
+                for (&j, &yj) in dims.iter().zip(y) {
+                    let ih = 1.0 / self.h[j];
+                    let col = &self.cols[j][start..start + chunk.len()];
+                    for (a, &v) in chunk.iter_mut().zip(col) {
+                        let u = (yj - v) * ih;
+                        *a += u * u;
+                    }
+                }
+            });
+        Ok(acc)
+    }
+
+    pub(crate) fn check_dims(&self, y: &[f64], dims: &[usize]) -> Result<(), KdeError> {
+        if y.len() != dims.len() {
+            return Err(KdeError::LenMismatch {
+                what: "y",
+                expected: dims.len(),
+                got: y.len(),
+            });
+        }
+        check_finite("y", y)?;
+        self.check_dim_set(dims)
+    }
+
+    /// `dims` are distinct, in range, and leave at least one free dimension.
+    pub(crate) fn check_dim_set(&self, dims: &[usize]) -> Result<(), KdeError> {
+        let mut seen = vec![false; self.dim];
+        for &d in dims {
+            if d >= self.dim {
+                return Err(KdeError::DimOutOfRange {
+                    dim: self.dim,
+                    got: d,
+                });
+            }
+            if seen[d] {
+                return Err(KdeError::DuplicateDim { got: d });
+            }
+            seen[d] = true;
+        }
+        if dims.len() >= self.dim {
+            return Err(KdeError::NoFreeDims {
+                dim: self.dim,
+                got: dims.len(),
+            });
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn std_dev(col: &[f64]) -> f64 {
+    let n = col.len();
+    if n < 2 {
+        return 0.0;
+    }
+    let mean = col.iter().sum::<f64>() / n as f64;
+    let ss: f64 = col.iter().map(|v| (v - mean) * (v - mean)).sum();
+    (ss / (n - 1) as f64).sqrt()
+}

@@ -1,0 +1,437 @@
+//! Tests of the crate.
+
+#[allow(unused_imports)]
+use crate::{conditional::*, density::*, error::*, math::*, scan::*, *};
+#[allow(unused_imports)]
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+#[allow(unused_imports)]
+use std::sync::Arc;
+
+mod inner {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn gaussian_rows(n: usize, seed: u64, f: impl Fn(f64, f64) -> [f64; 2]) -> Vec<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::with_capacity(2 * n);
+        for _ in 0..n {
+            let a = standard_normal(&mut rng);
+            let b = standard_normal(&mut rng);
+            out.extend(f(a, b));
+        }
+        out
+    }
+
+    #[test]
+    fn silverman_and_scott_bandwidths() {
+        let rows = [0.0, 1.0, 2.0, 3.0];
+        let k = KernelDensity::new(&rows, 1, BandwidthRule::Silverman).expect("kde");
+        let sigma = (5.0f64 / 3.0).sqrt();
+        let f = (4.0f64 / (3.0 * 4.0)).powf(1.0 / 5.0);
+        assert!((k.bandwidth()[0] - sigma * f).abs() < 1e-14);
+        let k = KernelDensity::new(&rows, 1, BandwidthRule::Scott).expect("kde");
+        assert!((k.bandwidth()[0] - sigma * 4.0f64.powf(-0.2)).abs() < 1e-14);
+    }
+
+    #[test]
+    fn constant_column_gets_floor() {
+        let rows = [0.0, 1.0, 1.0, 1.0, 2.0, 1.0];
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Silverman).expect("kde");
+        assert_eq!(k.bandwidth()[1], MIN_BANDWIDTH);
+        assert!(k.log_density(&[1.0, 1.0]).expect("ld")[0].is_finite());
+    }
+
+    #[test]
+    fn add_appends_and_updates_bandwidth() {
+        let mut k = KernelDensity::new(&[0.0, 1.0], 1, BandwidthRule::Silverman).expect("kde");
+        let h0 = k.bandwidth()[0];
+        k.add(&[2.0, 3.0]).expect("add");
+        assert_eq!(k.n_samples(), 4);
+        assert_ne!(k.bandwidth()[0], h0);
+        let fresh =
+            KernelDensity::new(&[0.0, 1.0, 2.0, 3.0], 1, BandwidthRule::Silverman).expect("kde");
+        assert_eq!(k, fresh);
+        assert!(k.add(&[f64::NAN]).is_err());
+        assert_eq!(k.n_samples(), 4);
+    }
+
+    #[test]
+    fn integrates_to_one_1d() {
+        let rows = gaussian_rows(50, 1, |a, _| [a, 0.0]);
+        let x: Vec<f64> = rows.chunks(2).map(|r| r[0]).collect();
+        let k = KernelDensity::new(&x, 1, BandwidthRule::Silverman).expect("kde");
+        let grid: Vec<f64> = (0..4001)
+            .map(|i| -10.0 + 20.0 * i as f64 / 4000.0)
+            .collect();
+        let ld = k.log_density(&grid).expect("ld");
+        let integral: f64 = ld.iter().map(|v| v.exp()).sum::<f64>() * (20.0 / 4000.0);
+        assert!((integral - 1.0).abs() < 1e-6, "{integral}");
+    }
+
+    #[test]
+    fn integrates_to_one_2d() {
+        let rows = gaussian_rows(30, 2, |a, b| [a, 0.5 * a + 0.3 * b]);
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Scott).expect("kde");
+        let m = 301;
+        let step = 16.0 / (m - 1) as f64;
+        let mut grid = Vec::with_capacity(2 * m * m);
+        for i in 0..m {
+            for j in 0..m {
+                grid.extend([-8.0 + step * i as f64, -8.0 + step * j as f64]);
+            }
+        }
+        let ld = k.log_density(&grid).expect("ld");
+        let integral: f64 = ld.iter().map(|v| v.exp()).sum::<f64>() * step * step;
+        assert!((integral - 1.0).abs() < 1e-4, "{integral}");
+        // The conditional density integrates to one as well.
+        let c = k
+            .conditional(&[0.3], &[0], 9.0, Fallback::Empty)
+            .expect("cond");
+        let g: Vec<f64> = (0..4001)
+            .map(|i| -10.0 + 20.0 * i as f64 / 4000.0)
+            .collect();
+        let ci: f64 = c
+            .log_density(&g)
+            .expect("ld")
+            .iter()
+            .map(|v| v.exp())
+            .sum::<f64>()
+            * 0.005;
+        assert!((ci - 1.0).abs() < 1e-6, "{ci}");
+    }
+
+    #[test]
+    fn conditional_approaches_gaussian_conditional() {
+        // (y, z) with z = 0.8 y + 0.6 e: z | y ~ N(0.8 y, 0.36).
+        let rows = gaussian_rows(200_000, 3, |a, b| [a, 0.8 * a + 0.6 * b]);
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Silverman).expect("kde");
+        let y = 0.5;
+        let c = k
+            .conditional(&[y], &[0], 1.0, Fallback::Empty)
+            .expect("cond");
+        assert!(c.len() > 1000);
+        let mean = c.mean().expect("mean")[0];
+        assert!((mean - 0.8 * y).abs() < 0.02, "{mean}");
+        // Compare densities: the kernel smoothing inflates the variance by ~h_z^2 + 0.64 h_y^2.
+        let hy = k.bandwidth()[0];
+        let hz = k.bandwidth()[1];
+        let var = 0.36 + hz * hz + 0.64 * hy * hy;
+        for z in [0.0, 0.4, 0.8] {
+            let got = c.log_density(&[z]).expect("ld")[0];
+            let want = -0.5 * (z - 0.8 * y) * (z - 0.8 * y) / var - 0.5 * (LN_2PI + var.ln());
+            assert!((got - want).abs() < 0.03, "z={z}: {got} vs {want}");
+        }
+        let s = c.sample(20_000, 7).expect("sample");
+        let sm = s.iter().sum::<f64>() / s.len() as f64;
+        let sv = s.iter().map(|v| (v - sm) * (v - sm)).sum::<f64>() / s.len() as f64;
+        assert!((sm - 0.8 * y).abs() < 0.02, "{sm}");
+        assert!((sv - (0.36 + hz * hz)).abs() < 0.04, "{sv}");
+    }
+
+    #[test]
+    fn empty_conditional_and_nearest_fallback() {
+        let rows = [0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0];
+        let k = KernelDensity::new(&rows, 2, BandwidthRule::Fixed(vec![0.1, 0.1])).expect("kde");
+        let c = k
+            .conditional(&[100.0], &[0], 4.0, Fallback::Empty)
+            .expect("cond");
+        assert!(c.is_empty() && c.is_empty_match());
+        assert_eq!(c.log_density(&[0.0]).expect("ld")[0], f64::NEG_INFINITY);
+        assert_eq!(c.sample(3, 0), Err(KdeError::EmptyConditional));
+        assert_eq!(c.mean(), Err(KdeError::EmptyConditional));
+        let c = k
+            .conditional(&[100.0], &[0], 4.0, Fallback::Nearest(2))
+            .expect("cond");
+        assert!(!c.is_empty() && c.is_empty_match() && c.fallback_used());
+        assert_eq!(c.indices(), &[3, 2]);
+        let w = c.weights();
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        // d differ by (970^2 - 980^2) / 1 ... the closer sample dominates completely.
+        assert!(w[0] > 0.999_999);
+        assert!(c.log_density(&[3.0]).expect("ld")[0].is_finite());
+    }
+
+    #[test]
+    fn argument_errors() {
+        assert_eq!(
+            KernelDensity::new(&[], 2, BandwidthRule::Silverman),
+            Err(KdeError::EmptySamples)
+        );
+        assert!(matches!(
+            KernelDensity::new(&[1.0, 2.0, 3.0], 2, BandwidthRule::Silverman),
+            Err(KdeError::LenMismatch { .. })
+        ));
+        let k =
+            KernelDensity::new(&[0.0, 1.0, 2.0, 3.0], 2, BandwidthRule::Silverman).expect("kde");
+        assert_eq!(
+            k.conditional(&[0.0], &[0], 0.0, Fallback::Empty),
+            Err(KdeError::BadDMax(0.0))
+        );
+        assert!(matches!(
+            k.conditional(&[0.0], &[2], 1.0, Fallback::Empty),
+            Err(KdeError::DimOutOfRange { .. })
+        ));
+        assert!(matches!(
+            k.conditional(&[0.0, 0.0], &[0, 1], 1.0, Fallback::Empty),
+            Err(KdeError::NoFreeDims { .. })
+        ));
+        assert!(matches!(
+            KernelDensity::new(&[0.0], 1, BandwidthRule::Fixed(vec![0.0])),
+            Err(KdeError::BadBandwidth { .. })
+        ));
+    }
+
+    #[test]
+    fn blocked_scan_matches_brute_force_and_threads() {
+        // Large enough for the parallel path (> BLOCKS_PER_TASK blocks) and a ragged last block.
+        let n = 3 * BLOCK * BLOCKS_PER_TASK + 77;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let rows: Vec<f64> = (0..n * 7).map(|_| standard_normal(&mut rng)).collect();
+        let k = KernelDensity::new(&rows, 7, BandwidthRule::Silverman).expect("kde");
+        let dims = [4, 0, 2, 5, 1];
+        let y = [0.3, -0.2, 0.1, 0.0, 0.5];
+        let d = k.sq_mahalanobis(&y, &dims).expect("d");
+        for d_max in [0.5, 5.0, 30.0] {
+            let want: Vec<usize> = (0..n).filter(|&i| d[i] <= d_max).collect();
+            let run = |threads: usize| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("pool")
+                    .install(|| k.conditional(&y, &dims, d_max, Fallback::Empty))
+                    .expect("cond")
+            };
+            let c1 = run(1);
+            assert_eq!(c1.indices(), want.as_slice());
+            assert_eq!(c1, run(2));
+            for (&i, &di) in c1.indices().iter().zip(c1.sq_distances()) {
+                assert_eq!(di.to_bits(), d[i].to_bits());
+            }
+        }
+    }
+
+    #[test]
+    fn cap_keeps_the_closest_samples() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let rows: Vec<f64> = (0..3 * 2000).map(|_| standard_normal(&mut rng)).collect();
+        let k = KernelDensity::new(&rows, 3, BandwidthRule::Silverman).expect("kde");
+        let full = k
+            .conditional(&[0.1], &[0], 4.0, Fallback::Empty)
+            .expect("cond");
+        let c = k
+            .conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(100))
+            .expect("cond");
+        assert!(full.len() > 100 && c.len() == 100 && c.n_within() == full.len());
+        assert!(c.indices().windows(2).all(|w| w[0] < w[1]));
+        let kept_max = c.sq_distances().iter().copied().fold(0.0, f64::max);
+        let dropped_min = full
+            .indices()
+            .iter()
+            .zip(full.sq_distances())
+            .filter(|(i, _)| !c.indices().contains(i))
+            .map(|(_, d)| *d)
+            .fold(f64::INFINITY, f64::min);
+        assert!(kept_max <= dropped_min);
+        // dropped mass = the weight the full conditional gives the samples that were left out.
+        let w_kept: f64 = full
+            .indices()
+            .iter()
+            .zip(full.weights())
+            .filter(|(i, _)| c.indices().contains(i))
+            .map(|(_, w)| w)
+            .sum();
+        assert!((c.dropped_mass() - (1.0 - w_kept)).abs() < 1e-12);
+        assert!((c.weights().iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        let same = k
+            .conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(10 * full.len()))
+            .expect("cond");
+        assert_eq!(same, full);
+        assert_eq!(
+            k.conditional_capped(&[0.1], &[0], 4.0, Fallback::Empty, Some(0)),
+            Err(KdeError::BadMaxSamples)
+        );
+    }
+
+    /// Samples on a 3-D curved manifold in 9-D plus noise (like push data: few latent causes),
+    /// and an unstructured set, with a 2-D motion part.
+    fn index_data(n: usize, seed: u64, structured: bool) -> KernelDensity {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut rows = Vec::with_capacity(n * 11);
+        for _ in 0..n {
+            let u: [f64; 3] = std::array::from_fn(|_| 2.0 * uniform01(&mut rng) - 1.0);
+            for j in 0..9 {
+                let v = if structured {
+                    (u[j % 3] * (1.0 + j as f64 * 0.3) + u[(j + 1) % 3] * 0.5).tanh()
+                        + 0.02 * standard_normal(&mut rng)
+                } else {
+                    standard_normal(&mut rng)
+                };
+                rows.push(v);
+            }
+            rows.push(u[0] + 0.1 * standard_normal(&mut rng));
+            rows.push(u[1] * u[2]);
+        }
+        KernelDensity::new(&rows, 11, BandwidthRule::Silverman).expect("kde")
+    }
+
+    #[test]
+    fn index_selects_exactly_what_the_scan_does() {
+        let dims = [3, 0, 8, 1, 2, 4, 5, 6, 7];
+        for (structured, seed) in [(true, 21), (false, 22)] {
+            let k = index_data(3 * MIN_INDEXED + 5, seed, structured);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
+            let mut pruned = 0;
+            for q in 0..12 {
+                // Queries near a sample (most) and far from all of them.
+                let base = (q * 97) % k.n_samples();
+                let far = if q % 6 == 5 { 3.0 } else { 0.0 };
+                let y: Vec<f64> = dims
+                    .iter()
+                    .map(|&j| k.column(j)[base] + 0.05 * standard_normal(&mut rng) + far)
+                    .collect();
+                for (d_max, cap) in [
+                    (36.0, Some(500)),
+                    (36.0, None),
+                    (9.0, Some(64)),
+                    (200.0, Some(1)),
+                ] {
+                    for fb in [Fallback::Empty, Fallback::Nearest(7)] {
+                        let a = k
+                            .conditional_capped(&y, &dims, d_max, fb, cap)
+                            .expect("scan");
+                        let b = k
+                            .conditional_indexed(&y, &dims, d_max, fb, cap)
+                            .expect("index");
+                        assert_eq!(a.indices(), b.indices());
+                        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(a.sq_distances()), bits(b.sq_distances()));
+                        assert_eq!(bits(a.log_weights()), bits(b.log_weights()));
+                        assert_eq!(bits(a.samples()), bits(b.samples()));
+                        assert_eq!(a.is_empty_match(), b.is_empty_match());
+                        assert_eq!(a.fallback_used(), b.fallback_used());
+                        assert!(a.stats_exact());
+                        if b.stats_exact() {
+                            assert_eq!(a.n_within(), b.n_within());
+                            assert!((a.dropped_mass() - b.dropped_mass()).abs() < 1e-12);
+                        } else {
+                            pruned += 1;
+                            assert!(b.n_within() <= a.n_within() && b.n_within() >= b.len());
+                            assert!(b.dropped_mass() <= a.dropped_mass() + 1e-12);
+                        }
+                    }
+                }
+            }
+            if structured {
+                assert!(pruned > 0, "the index never pruned a leaf");
+            }
+        }
+    }
+
+    #[test]
+    fn index_follows_add_and_checks_dims() {
+        let mut k = index_data(MIN_INDEXED + 1, 23, true);
+        let dims = [0, 1, 2];
+        let ix = k.index(&dims).expect("index");
+        assert_eq!(ix.dims(), &dims);
+        assert!(ix.n_leaves() >= (MIN_INDEXED + 1) / INDEX_LEAF);
+        assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("cached")));
+        let more = index_data(700, 24, true).to_rows();
+        k.add(&more).expect("add");
+        // 700 added samples are a tail the index scans (no rebuild); a query on one finds it.
+        let added = MIN_INDEXED + 1;
+        let y: Vec<f64> = dims.iter().map(|&j| k.column(j)[added]).collect();
+        let a = k
+            .conditional_capped(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("scan");
+        let b = k
+            .conditional_indexed(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("index");
+        assert_eq!(a.indices(), b.indices());
+        assert!(b.indices().contains(&added));
+        assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("kept")));
+        for (d_max, cap) in [(20.0, None), (3.0, Some(5)), (50.0, Some(3000))] {
+            let a = k.conditional_capped(&y, &dims, d_max, Fallback::Nearest(4), cap);
+            let b = k.conditional_indexed(&y, &dims, d_max, Fallback::Nearest(4), cap);
+            let (a, b) = (a.expect("scan"), b.expect("index"));
+            assert_eq!(a.indices(), b.indices());
+            assert_eq!(a.sq_distances(), b.sq_distances());
+        }
+        // Many more: rebuilt, covering every sample.
+        k.add(&index_data(2000, 25, true).to_rows()).expect("add");
+        let ix2 = k.index(&dims).expect("rebuilt");
+        assert!(!Arc::ptr_eq(&ix, &ix2));
+        assert_eq!(ix2.n_indexed(), k.n_samples());
+        let b = k
+            .conditional_indexed(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("index");
+        let a = k
+            .conditional_capped(&y, &dims, 20.0, Fallback::Empty, Some(50))
+            .expect("scan");
+        assert_eq!(a.indices(), b.indices());
+        assert_eq!(
+            k.index(&[0, 0]).err(),
+            Some(KdeError::DuplicateDim { got: 0 })
+        );
+        assert!(matches!(
+            k.index(&[11]),
+            Err(KdeError::DimOutOfRange { .. })
+        ));
+        assert_eq!(
+            k.conditional_indexed(&y, &dims, 0.0, Fallback::Empty, None)
+                .err(),
+            Some(KdeError::BadDMax(0.0))
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn capped_weights_sum_to_one(
+            rows in prop::collection::vec(-5.0f64..5.0, 6..300),
+            y in -5.0f64..5.0,
+            cap in 1usize..20,
+        ) {
+            let n = rows.len() / 2 * 2;
+            let k = KernelDensity::new(&rows[..n], 2, BandwidthRule::Silverman).expect("kde");
+            let c = k
+                .conditional_capped(&[y], &[0], 50.0, Fallback::Nearest(3), Some(cap))
+                .expect("cond");
+            prop_assert!(!c.is_empty() && c.len() <= cap.max(3));
+            prop_assert!((c.weights().iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            prop_assert!((0.0..=1.0).contains(&c.dropped_mass()));
+        }
+
+        #[test]
+        fn kde_integrates_to_one_1d(
+            pts in prop::collection::vec(-3.0f64..3.0, 2..40),
+        ) {
+            let k = KernelDensity::new(&pts, 1, BandwidthRule::Scott).expect("kde");
+            let h = k.bandwidth()[0];
+            // The grid below resolves kernels down to h = 0.01 (30 points per h).
+            prop_assume!(h > 0.01);
+            let (lo, hi) = (-3.0 - 10.0 * h, 3.0 + 10.0 * h);
+            let m = 20_000;
+            let step = (hi - lo) / m as f64;
+            let grid: Vec<f64> = (0..=m).map(|i| lo + step * i as f64).collect();
+            let ld = k.log_density(&grid).expect("ld");
+            let integral: f64 = ld.iter().map(|v| v.exp()).sum::<f64>() * step;
+            prop_assert!((integral - 1.0).abs() < 1e-6, "{}", integral);
+        }
+
+        #[test]
+        fn conditional_weights_sum_to_one(
+            rows in prop::collection::vec(-5.0f64..5.0, 3..60),
+            y in -5.0f64..5.0,
+            d_max in 0.5f64..100.0,
+        ) {
+            let n = rows.len() / 3 * 3;
+            let k = KernelDensity::new(&rows[..n], 3, BandwidthRule::Silverman).expect("kde");
+            let c = k.conditional(&[y], &[1], d_max, Fallback::Nearest(3)).expect("cond");
+            prop_assert!(!c.is_empty());
+            let s: f64 = c.weights().iter().sum();
+            prop_assert!((s - 1.0).abs() < 1e-12);
+            prop_assert!(c.sq_distances().iter().all(|d| c.fallback_used() || *d <= d_max));
+            prop_assert!(c.log_density(&[0.0, 0.0]).expect("ld")[0].is_finite());
+        }
+    }
+}
