@@ -368,9 +368,10 @@ class PushPredictor:
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
                 "search": cfg.search}
 
-    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int):
+    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int, inputs=None):
         """Row ``row`` of the proximity ``prox`` (finger ``a``, object ``b``): the step decided
-        without the product (a :class:`StepPrediction`), or what to ask of it (``_Pending``)."""
+        without the product (a :class:`StepPrediction`), or what to ask of it (``_Pending``).
+        ``inputs``: the step's features when the caller computed them (in a batch)."""
         cfg = self.config
         distance = float(prox.distance[row])
         identity = np.zeros(6)
@@ -378,8 +379,9 @@ class PushPredictor:
             return _done(b, distance, identity)
         if cfg.rest_shortcut and at_rest and distance > self.rest_distance + REST_DISTANCE_MARGIN:
             return _done(b, distance, identity, skipped=True)
-        ap, bp = local_frames(_row(prox, row), (a1[:3] - a[:3])[None])
-        inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation)
+        if inputs is None:
+            ap, bp = local_frames(_row(prox, row), (a1[:3] - a[:3])[None])
+            inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation)
         kg = self._global.dim - 6
         if cfg.method == "regression":
             cond = self._global.conditional(
@@ -508,8 +510,10 @@ class PushPredictor:
         query = proximity_query(shape, self.finger_radius)
         for t in range(t_len - 1):
             prox = query.query(fing[:, t], poses[:, t])
+            batch = _batch_inputs(fing[:, t], fing[:, t + 1], poses[:, t], prox,
+                                  self.config.representation)
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
-                                     prox, i) for i in range(k)]
+                                     prox, i, batch[i]) for i in range(k)]
             pending = [i for i in range(k) if isinstance(plans[i], _Pending)]
             if pending:
                 first = plans[pending[0]]
@@ -675,6 +679,18 @@ class _Pending:
     offsets: np.ndarray
     d_max: np.ndarray
     n_modes: int
+
+
+def _batch_inputs(a, a1, b, prox, representation: str) -> list:
+    """The features of K steps at once (finger ``a`` -> ``a1``, object ``b``, all (K, 7)), row
+    for row what :func:`pushrs.features.step_inputs` gives for each step alone."""
+    ap, bp = local_frames(prox, a1[:, :3] - a[:, :3])
+    gy = features.global_condition(a, a1, b, representation)
+    ly = features.local_condition(a, a1, ap, bp)
+    lo = features.local_offset(b, bp)
+    ident = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    return [features.ExpertInputs(global_y=gy[i], local_y=ly[i], global_offset=ident.copy(),
+                                  local_offset=lo[i]) for i in range(len(a))]
 
 
 def _row(prox, row: int):
