@@ -3,7 +3,7 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use kde::{standard_normal, BandwidthRule, KernelDensity};
 use nalgebra::Isometry3;
-use poe::{CondOptions, DMax, Precision, PredictOptions, ProductOfExperts};
+use poe::{CondOptions, DMax, Precision, PredictOptions, ProductOfExperts, Search};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
@@ -85,6 +85,7 @@ fn predict(c: &mut Criterion) {
         let (ys, offsets) = inputs();
         let opts = PredictOptions {
             d_max: DMax::PerExpert(vec![72.0, 48.0]),
+            search: Search::De,
             ..PredictOptions::default()
         };
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
@@ -94,5 +95,24 @@ fn predict(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, score, predict);
+/// The multi-start Newton search (the default) on the same steps.
+fn predict_newton(c: &mut Criterion) {
+    let mut g = c.benchmark_group("predict_newton");
+    g.sample_size(20);
+    for n in [10_000usize, 100_000] {
+        let poe = experts(n);
+        let (ys, offsets) = inputs();
+        let opts = PredictOptions {
+            d_max: DMax::PerExpert(vec![72.0, 48.0]),
+            search: Search::Newton,
+            ..PredictOptions::default()
+        };
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| poe.predict(black_box(&ys), &offsets, &opts))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, score, predict, predict_newton);
 criterion_main!(benches);

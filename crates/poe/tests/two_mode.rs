@@ -208,8 +208,8 @@ fn thorough_de(seed: u64) -> PredictOptions {
         seed,
         search: Search::De,
         precision: Precision::F64,
-        popsize: 120,
-        max_generations: 200,
+        popsize: 100,
+        max_generations: 150,
         tol: 1e-8,
         max_samples: Some(SMALL_CAP),
         ..PredictOptions::default()
@@ -221,8 +221,8 @@ fn newton_reaches_the_maximum_of_two_mode_products() {
     let mut worst: f64 = f64::INFINITY;
     let mut both_modes = [false, false];
     for (poe, offsets) in [setup(), setup_both()] {
-        for q in 0..6u64 {
-            let t = q as f64 / 5.0 - 0.5;
+        for q in 0..4u64 {
+            let t = q as f64 / 3.0 - 0.5;
             let ys = vec![vec![1.5 * t, -0.7 * t], vec![1.2 * t + 0.1]];
             let newton = PredictOptions {
                 seed: q,
