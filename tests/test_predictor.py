@@ -196,4 +196,4 @@ def test_predict_trajectories_equals_one_trial_at_a_time(model, learn, search):
 
 def test_paper_config_keeps_de():
     assert PAPER_CONFIG["search"] == "de"
-    assert PushPredictor().config.search == "newton"
+    assert PushPredictor().config.search == "de"

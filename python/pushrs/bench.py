@@ -54,7 +54,7 @@ from pushrs import _core, se3
 from pushrs import reference as ref
 from pushrs._io import atomic_write_text
 
-__all__ = ["Synthetic", "SwitchSynthetic", "main", "run"]
+__all__ = ["SwitchSynthetic", "Synthetic", "main", "run"]
 
 LATENT = 4
 KG, KL = 18, 12

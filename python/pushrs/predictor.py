@@ -32,10 +32,13 @@ from pushrs.geometry import local_frames, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
-SEARCHES = ("newton", "de")
-"""How the product of experts is maximised: ``"newton"`` (default), coarse-to-fine multi-start
-Newton ascent, or ``"de"``, differential evolution (the paper's). On the benchmark's data Newton
-reached DE's log score or better on every query at a fraction of the cost (docs/benchmarks.md)."""
+SEARCHES = ("de", "newton")
+"""How the product of experts is maximised: ``"de"`` (default), differential evolution (the
+paper's), or ``"newton"``, coarse-to-fine multi-start Newton ascent. On the benchmark's synthetic
+data Newton reached DE's log score or better on every query at a fraction of the cost, but in
+the paper-scale Table III its predictor's E was far worse than DE's (box -> polyflap 3.67 against
+2.56 cm, polyflap -> box 4.18 against 2.10 cm; docs/benchmarks.md), so DE stays the default
+until that is understood."""
 
 BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving")
 """Bandwidth rules: ``"silverman"`` (default, the paper) / ``"scott"`` apply the rule of thumb to
@@ -111,7 +114,7 @@ class PredictorConfig:
     non_penetration: bool = True
     candidate_modes: int = 8
     seed: int = 0
-    search: str = "newton"
+    search: str = "de"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
