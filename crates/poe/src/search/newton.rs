@@ -549,7 +549,7 @@ impl ModeSearch for MultiStartNewton {
         let want = REFINE.max(opts.n_modes);
         let (groups, _) = pick_modes(&ends, &scores, &idx, &scale, GROUP_DIST, idx.len());
         let full: Vec<&ExpertScorer> = prep.scorers.iter().collect();
-        let n_refine = REFINE.min(groups.len());
+        let n_refine = want.min(groups.len());
         let refined = climb(&full, &groups[..n_refine], &scale, FULL_TOL, false);
         nfev += refined.iter().map(|c| c.passes).sum::<usize>();
         let nit_full = refined.iter().map(|c| c.iters).max().unwrap_or(0);
