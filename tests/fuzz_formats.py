@@ -40,8 +40,6 @@ def main(kind: str, n: int) -> dict:
     from pushrs.errors import DatasetFormatError, ModelFormatError
 
     name = f"{kind}-v1.npz"
-    with open(os.path.join(FIXTURES, "expected.json")) as f:
-        expected = json.load(f)[name]
     with open(os.path.join(FIXTURES, name), "rb") as f:
         original = f.read()
     if kind == "dataset":
@@ -50,6 +48,9 @@ def main(kind: str, n: int) -> dict:
     else:
         load, error, digest, meta_key = (pushrs.PushPredictor.load, ModelFormatError,
                                          model_digest, "meta")
+    # What the unmutated file loads as today (tests/test_formats.py checks it against what the
+    # version-1 code read, expected.json).
+    expected = digest(load(os.path.join(FIXTURES, name)))
 
     with zipfile.ZipFile(io.BytesIO(original)) as z:
         entries = {i.filename: z.read(i) for i in z.infolist()}

@@ -6,6 +6,7 @@ by tests/fixtures/make_fixtures.py; expected.json holds what that version's load
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -13,6 +14,7 @@ import sys
 import pytest
 
 import pushrs
+from pushrs.predictor import PredictorConfig
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FIXTURES = os.path.join(HERE, "fixtures")
@@ -32,4 +34,10 @@ def test_old_dataset_loads_identically(name):
 @pytest.mark.parametrize("name", ["model-v1.npz"])
 def test_old_model_loads_identically(name):
     model = pushrs.PushPredictor.load(os.path.join(FIXTURES, name))
-    assert model_digest(model) == EXPECTED[name]
+    got, want = model_digest(model), EXPECTED[name]
+    # Settings added to PredictorConfig since (e.g. search) load at their defaults.
+    defaults = dataclasses.asdict(PredictorConfig())
+    added = set(got["config"]) - set(want["config"])
+    assert {k: got["config"][k] for k in added} == {k: defaults[k] for k in added}
+    got["config"] = {k: v for k, v in got["config"].items() if k not in added}
+    assert got == want

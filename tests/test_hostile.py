@@ -359,8 +359,13 @@ def test_collect_checks_its_output_before_simulating(monkeypatch, capsys, tmp_pa
     _no_simulation(monkeypatch)
     assert cli.main(["collect", "--shape", "box", "--trials", "1", "--out", "/proc/ds.npz"]) == 2
     assert "--out" in capsys.readouterr().err
-    assert cli.main(["collect", "--shape", "box", "--trials", "1", "--out", str(tmp_path)]) == 2
-    assert "is a folder" in capsys.readouterr().err
+    # (An existing folder is a sharded collection's --out, docs/scale.md; a folder that cannot
+    # be made is refused.)
+    blocker = tmp_path / "a-file"
+    blocker.write_bytes(b"")
+    assert cli.main(["collect", "--shape", "box", "--trials", "1", "--out",
+                     str(blocker / "shards")]) == 2
+    assert "cannot create folder" in capsys.readouterr().err
 
 
 def test_render_bounds_the_trial_index(monkeypatch, capsys, tmp_path):

@@ -258,7 +258,7 @@ def _cmd_collect(args) -> int:
     if (args.resume or args.shard_size) and not sharded:
         raise UserError("--resume/--shard-size: need a folder --out (a sharded dataset), got "
                         f"the file {args.out!r}")
-    _out_folder(args.out)
+    _out_folder(args.out, is_folder=sharded)
     start = time.perf_counter()
     extra = {"out": args.out, "resume": args.resume,
              "shard_size": args.shard_size or DEFAULT_SHARD_SIZE} \
@@ -593,6 +593,10 @@ def _terminate_as_interrupt():
 
     def handler(signum, frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    # A parallel collect replaces it while its workers run: SIGTERM then ends everything at once
+    # (pushrs.sim.collect), as a second Ctrl-C does.
+    handler.pushrs_unwind = True
 
     previous = {}
     for name in ("SIGTERM", "SIGHUP"):

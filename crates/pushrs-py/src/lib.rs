@@ -1271,9 +1271,9 @@ impl PyPoe {
                 strategy.min_popsize()
             )));
         }
-        if n_modes == 0 {
-            return Err(value_err("n_modes: expected at least 1, got 0"));
-        }
+        check_count("popsize", popsize, MAX_POPSIZE)?;
+        check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
+        check_count("n_modes", n_modes, MAX_MODES)?;
         let base = PredictOptions {
             popsize,
             max_generations,

@@ -198,6 +198,29 @@ call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallbac
 "#,
     ),
     (
+        "ProductOfExperts.predict_batch",
+        r#"
+YB = [np.zeros((2, 2))]
+OB = np.tile(POSE, (2, 1, 1))
+b = lambda **kw: call(poe.predict_batch, YB, OB, **{"popsize": 8, "max_generations": 1, **kw})
+for ys in [[], YB, YB * 2, [np.zeros((3, 2))]] + [[a] for a in ARRAYS]:
+    for off in ARRAYS + [OB, POSE, np.tile(POSE, (3, 1, 1))]:
+        call(poe.predict_batch, ys, off, popsize=8, max_generations=1)
+for c in COUNTS:
+    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
+                 "threads"]:
+        b(**{name: c})
+    b(seeds=[c, c])
+for v in FLOATS:
+    for name in ["tol", "d_max", "recombination", "mutation"]:
+        b(**{name: v})
+for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"seeds": [1.5, 1]}, {"search": ""},
+           {"search": "newton"}, {"precision": ""}, {"fallback": "error"}, {"fallback": "skip"},
+           {"use_index": False, "max_samples": None}]:
+    b(**kw)
+"#,
+    ),
+    (
         "ProductOfExperts.log_score",
         r#"
 for x in ARRAYS:

@@ -277,12 +277,16 @@ def _hard_stop(engine: Engine | None, code: int) -> Any:
 
 
 def _hard_stop_on_sigterm(engine: Engine | None) -> Any:
-    """Make SIGTERM kill the workers and end the process at once, if nobody else handles it;
+    """Make SIGTERM kill the workers and end the process at once, if nobody else handles it
+    (the default handler, or the CLI's, which would only unwind: marked ``pushrs_unwind``);
     returns the function that puts the old handler back."""
-    if not _in_main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+    if not _in_main_thread():
+        return lambda: None
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is not signal.SIG_DFL and not getattr(previous, "pushrs_unwind", False):
         return lambda: None
     signal.signal(signal.SIGTERM, _hard_stop(engine, 128 + signal.SIGTERM))
-    return lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def _hard_stop_on_sigint(engine: Engine | None) -> Any:
