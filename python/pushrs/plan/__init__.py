@@ -1,0 +1,35 @@
+"""Plan pushes with a forward model: move an object to a goal, closed loop in MuJoCo.
+
+- `Push`: a push as a user thinks of one (contact angle round the outline at the finger's height,
+  direction from the normal, length, speed); `Push.to_finger_path` gives the (T, 7) finger poses.
+- Goals: `PlanarGoal` (x, y, yaw), `PoseGoal` (a full pose), `FaceGoal` (resting on a face),
+  `RegionGoal` (a rectangle of the table); `as_goal`.
+- `Planner(model, shape, horizon=, samples=, iterations=, seed=).plan(object_pose, goal)`: the
+  cross-entropy method over push parameters, scored with the model's rollouts; `RandomPlanner`.
+- `run(shape, model, start_pose, goal, max_pushes=, seed=)`: plan, execute in MuJoCo, replan.
+- `suite(name, n, seed)`: seeded task suites (`SUITES`); `run_suite` runs one for a model,
+  resuming from and appending to a results file.
+
+See docs/plan.md.
+"""
+
+from pushrs.plan.goals import FaceGoal, PlanarGoal, PoseGoal, RegionGoal, as_goal, goal_from_dict
+from pushrs.plan.loop import RunResult, run
+from pushrs.plan.planner import Plan, Planner, RandomPlanner
+from pushrs.plan.push import Push, yaw_of
+
+__all__ = [
+    "FaceGoal",
+    "PlanarGoal",
+    "Plan",
+    "Planner",
+    "PoseGoal",
+    "Push",
+    "RandomPlanner",
+    "RegionGoal",
+    "RunResult",
+    "as_goal",
+    "goal_from_dict",
+    "run",
+    "yaw_of",
+]
