@@ -149,6 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
+    from pushrs.plan import cli as plan_cli
+
+    plan_cli.add_parsers(sub, shape_type=_shape_name, positive_int=_positive_int)
+
     sub.add_parser("shapes", help="list the object presets with their dimensions")
     sub.add_parser("bench", add_help=False,
                    help="benchmark the prediction step (see 'pushrs bench --help')")
@@ -350,6 +354,18 @@ def _load(loader, path, what):
         raise UserError(str(exc)) from None
 
 
+def _cmd_plan(args) -> int:
+    from pushrs.plan import cli as plan_cli
+
+    return plan_cli.cmd_plan(args, load=_load, user_error=UserError, out_folder=_out_folder)
+
+
+def _cmd_plan_suite(args) -> int:
+    from pushrs.plan import cli as plan_cli
+
+    return plan_cli.cmd_plan_suite(args, user_error=UserError, out_folder=_out_folder)
+
+
 COMMANDS = {
     "collect": _cmd_collect,
     "fit": _cmd_fit,
@@ -357,6 +373,8 @@ COMMANDS = {
     "experiment": _cmd_experiment,
     "shapes": _cmd_shapes,
     "render": _cmd_render,
+    "plan": _cmd_plan,
+    "plan-suite": _cmd_plan_suite,
 }
 
 

@@ -20,8 +20,8 @@ from pushrs.plan.push import Push, yaw_of
 
 __all__ = [
     "FaceGoal",
-    "PlanarGoal",
     "Plan",
+    "PlanarGoal",
     "Planner",
     "PoseGoal",
     "Push",

@@ -15,8 +15,17 @@ import numpy as np
 
 from pushrs.data import Trial
 from pushrs.plan.goals import Goal, as_goal
-from pushrs.plan.planner import (DEFAULT_DT, DEFAULT_ITERATIONS, DEFAULT_SAMPLES, INVALID_COST,
-                                 Plan, Planner, RandomPlanner, _check_pose, _positive_int)
+from pushrs.plan.planner import (
+    DEFAULT_DT,
+    DEFAULT_ITERATIONS,
+    DEFAULT_SAMPLES,
+    INVALID_COST,
+    Plan,
+    Planner,
+    RandomPlanner,
+    _check_pose,
+    _positive_int,
+)
 from pushrs.plan.push import APPROACH, REACH, Push
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams

@@ -218,7 +218,7 @@ class Push:
     def n_steps(self, dt: float) -> int:
         """Samples T of `to_finger_path` at interval `dt` (t = 0 and the settling rest included)."""
         duration = (APPROACH + self.length) / self.speed + SETTLE_TIME
-        return int(math.ceil(duration / dt - 1e-9)) + 1
+        return math.ceil(duration / dt - 1e-9) + 1
 
     def to_finger_path(self, shape: Shape | str, object_pose: np.ndarray, dt: float = 0.1,
                        finger_radius: float = FINGER_RADIUS) -> np.ndarray:
