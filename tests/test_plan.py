@@ -9,7 +9,7 @@ import pytest
 import pushrs
 from pushrs import plan, shapes
 from pushrs.geometry import proximity_query, quat_angle
-from pushrs.plan import push, suite
+from pushrs.plan import push, suites
 from pushrs.sim import TrialConfig, World, settle_object
 
 
@@ -276,10 +276,10 @@ def test_random_pushes_never_reaching_return_the_best_pose(box_pose):
 
 
 def test_suites_are_seeded_prefix_stable_and_valid():
-    for name, (learned, names, kind, max_pushes) in suite.SUITES.items():
-        tasks = plan.suite.suite(name, 3, seed=0)
+    for name, (learned, names, kind, max_pushes) in suites.SUITES.items():
+        tasks = plan.suite(name, 3, seed=0)
         assert [t.index for t in tasks] == [0, 1, 2]
-        assert plan.suite.suite(name, 2, seed=0) == tasks[:2]
+        assert plan.suite(name, 2, seed=0) == tasks[:2]
         assert all(t.shape in names and t.max_pushes == max_pushes for t in tasks)
         for t in tasks:
             start = np.asarray(t.start_pose)
@@ -290,27 +290,27 @@ def test_suites_are_seeded_prefix_stable_and_valid():
                 assert 0.10 <= d <= 0.20
                 assert t.goal.tolerance == 0.02
                 assert math.degrees(t.goal.yaw_tolerance) == pytest.approx(15)
-            assert plan.suite.Task.from_dict(json.loads(json.dumps(t.to_dict()))) == t
-    assert plan.suite.suite("box-planar", 2, seed=1) != plan.suite.suite("box-planar", 2, seed=0)
+            assert suites.Task.from_dict(json.loads(json.dumps(t.to_dict()))) == t
+    assert plan.suite("box-planar", 2, seed=1) != plan.suite("box-planar", 2, seed=0)
     with pytest.raises(ValueError, match="name"):
-        plan.suite.suite("box-3d", 2)
+        plan.suite("box-3d", 2)
     with pytest.raises(ValueError, match="n"):
-        plan.suite.suite("box-planar", 0)
-    assert {t.shape for t in plan.suite.suite("novel-planar", 2)} == {"box-widened-30",
+        plan.suite("box-planar", 0)
+    assert {t.shape for t in plan.suite("novel-planar", 2)} == {"box-widened-30",
                                                                      "box-narrowed-40"}
 
 
 @pytest.mark.slow
 def test_run_suite_resumes_from_its_file(tmp_path):
     path = tmp_path / "rows.json"
-    first = plan.suite.run_suite("box-planar", "random", model_name="random", n=1, seed=0,
+    first = suites.run_suite("box-planar", "random", model_name="random", n=1, seed=0,
                                  results=path)
     assert len(first) == 1 and 1 <= first[0]["pushes"] <= 8
-    again = plan.suite.run_suite("box-planar", "random", model_name="random", n=2, seed=0,
+    again = suites.run_suite("box-planar", "random", model_name="random", n=2, seed=0,
                                  results=path)
     assert len(again) == 2
     assert again[0] == first[0]  # kept, not rerun (its wall time is the first run's)
     assert len(json.loads(path.read_text())["rows"]) == 2
-    (row,) = [r for r in plan.suite.summarise(again) if r["model"] == "random"]
+    (row,) = [r for r in suites.summarise(again) if r["model"] == "random"]
     assert row["tasks"] == 2
     assert row["success_rate"] == np.mean([r["success"] for r in again])

@@ -7,8 +7,8 @@
 - `Planner(model, shape, horizon=, samples=, iterations=, seed=).plan(object_pose, goal)`: the
   cross-entropy method over push parameters, scored with the model's rollouts; `RandomPlanner`.
 - `run(shape, model, start_pose, goal, max_pushes=, seed=)`: plan, execute in MuJoCo, replan.
-- `suite(name, n, seed)`: seeded task suites (`SUITES`); `run_suite` runs one for a model,
-  resuming from and appending to a results file.
+- `suite(name, n, seed)`: seeded task suites (`SUITES`, module `pushrs.plan.suites`);
+  `run_suite` runs one for a model, resuming from and rewriting a results file.
 
 See docs/plan.md.
 """
@@ -17,8 +17,10 @@ from pushrs.plan.goals import FaceGoal, PlanarGoal, PoseGoal, RegionGoal, as_goa
 from pushrs.plan.loop import RunResult, run
 from pushrs.plan.planner import Plan, Planner, RandomPlanner
 from pushrs.plan.push import Push, yaw_of
+from pushrs.plan.suites import SUITES, Task, run_suite, suite, summarise
 
 __all__ = [
+    "SUITES",
     "FaceGoal",
     "Plan",
     "PlanarGoal",
@@ -28,8 +30,12 @@ __all__ = [
     "RandomPlanner",
     "RegionGoal",
     "RunResult",
+    "Task",
     "as_goal",
     "goal_from_dict",
     "run",
+    "run_suite",
+    "suite",
+    "summarise",
     "yaw_of",
 ]

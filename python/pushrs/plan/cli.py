@@ -16,7 +16,7 @@ __all__ = ["add_parsers", "cmd_plan", "cmd_plan_suite"]
 def add_parsers(sub, *, shape_type, positive_int) -> None:
     """Add the two subcommands to `pushrs`'s subparsers."""
     from pushrs.plan.planner import DEFAULT_ITERATIONS, DEFAULT_SAMPLES
-    from pushrs.plan.suite import MODELS, SUITES
+    from pushrs.plan.suites import MODELS, SUITES
 
     def planner_options(p):
         p.add_argument("--samples", type=positive_int, default=DEFAULT_SAMPLES,
@@ -139,7 +139,7 @@ def _csv(rows) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     cols = ["suite", "model", "tasks", "success_rate", "mean_pushes", "final_translation",
-            "final_rotation", "plan_seconds_per_push"]
+            "final_rotation", "plan_seconds_per_push", "plan_cpu_seconds_per_push"]
     w.writerow(cols)
     for r in rows:
         w.writerow([r[c] if isinstance(r[c], str) else f"{r[c]:.6g}" for c in cols])
@@ -149,13 +149,15 @@ def _csv(rows) -> str:
 def markdown(rows) -> str:
     """The suite table in Markdown: success %, mean pushes, final error (cm, deg), s per push."""
     lines = [("| suite | model | tasks | success | mean pushes | final error [cm] | "
-             "final error [deg] | planning [s/push] |"), "|---|---|---|---|---|---|---|---|"]
+             "final error [deg] | planning [s/push] | planning CPU [s/push] |"),
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['suite']} | {r['model']} | {r['tasks']} | "
                      f"{100 * r['success_rate']:.0f}% | {r['mean_pushes']:.1f} | "
                      f"{100 * r['final_translation']:.1f} | "
                      f"{math.degrees(r['final_rotation']):.0f} | "
-                     f"{r['plan_seconds_per_push']:.1f} |")
+                     f"{r['plan_seconds_per_push']:.1f} | "
+                     f"{r['plan_cpu_seconds_per_push']:.1f} |")
     return "\n".join(lines)
 
 
@@ -179,7 +181,7 @@ def bar_plot(rows, path) -> str:
 
 def cmd_plan_suite(args, *, user_error, out_folder) -> int:
     from pushrs._io import atomic_write_text
-    from pushrs.plan.suite import SUITES, build_model, run_suite, summarise
+    from pushrs.plan.suites import SUITES, build_model, run_suite, summarise
 
     os.makedirs(args.out, exist_ok=True)
     learned = SUITES[args.suite][0]

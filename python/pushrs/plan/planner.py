@@ -58,6 +58,8 @@ class Plan:
         finger_paths: per push, the (T, 7) finger poses rolled out.
         rollouts: candidate rollouts run (pushes rolled out, invalid ones not counted).
         seconds: wall time of planning.
+        cpu_seconds: CPU time of the process while planning (all threads; on a shared machine
+            a steadier measure of the work than the wall time).
     """
 
     pushes: list[Push]
@@ -66,10 +68,12 @@ class Plan:
     finger_paths: list[np.ndarray] = field(default_factory=list)
     rollouts: int = 0
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"pushes": [p.to_dict() for p in self.pushes], "cost": self.cost,
-                "rollouts": self.rollouts, "seconds": self.seconds}
+                "rollouts": self.rollouts, "seconds": self.seconds,
+                "cpu_seconds": self.cpu_seconds}
 
 
 def _check_pose(name: str, pose: Any) -> np.ndarray:
@@ -213,7 +217,7 @@ class Planner:
         Raises:
             ValueError: for a malformed pose or goal, or a goal out of reach.
         """
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pose = _check_pose("object_pose", object_pose)
         goal = as_goal(goal)
         goal.check(self.shape)
@@ -250,7 +254,7 @@ class Planner:
         assert best_x is not None and best_c is not None
         preds, fingers = keep[best_x.tobytes()]
         return Plan([Push.from_vector(v) for v in best_x], best_c, list(preds), list(fingers),
-                    rollouts, time.perf_counter() - t0)
+                    rollouts, time.perf_counter() - t0, time.process_time() - c0)
 
 
 class RandomPlanner:
@@ -276,7 +280,7 @@ class RandomPlanner:
 
     def plan(self, object_pose: Any, goal: Any) -> Plan:
         """One random push valid at `object_pose` (see the class); `goal` is only checked."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pose = _check_pose("object_pose", object_pose)
         goal = as_goal(goal)
         goal.check(self.shape)
@@ -285,5 +289,7 @@ class RandomPlanner:
             line = push.finger_line(self.shape, pose, self.finger_radius)
             if line is not None and reachable(line):
                 path = push.to_finger_path(self.shape, pose, self.dt, self.finger_radius)
-                return Plan([push], float("nan"), [], [path], 0, time.perf_counter() - t0)
-        return Plan([], INVALID_COST, [], [], 0, time.perf_counter() - t0)
+                return Plan([push], float("nan"), [], [path], 0, time.perf_counter() - t0,
+                            time.process_time() - c0)
+        return Plan([], INVALID_COST, [], [], 0, time.perf_counter() - t0,
+                    time.process_time() - c0)

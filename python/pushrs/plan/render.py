@@ -14,7 +14,7 @@ from pushrs import render
 from pushrs.data import Trial
 from pushrs.geometry import transform_points
 from pushrs.plan.loop import RunResult
-from pushrs.plan.suite import goal_pose
+from pushrs.plan.suites import goal_pose
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.world import World
 

@@ -220,6 +220,8 @@ def run_suite(
             "best_translation": res.best_error["translation"],
             "best_rotation": res.best_error["rotation"],
             "plan_seconds_per_push": float(np.mean(plan_s)) if plan_s else 0.0,
+            "plan_cpu_seconds_per_push": float(np.mean([p.cpu_seconds for p in res.plans]))
+            if res.plans else 0.0,
             "wall_seconds": time.perf_counter() - t0,
             "task": task.to_dict(), "result": res.to_dict(),
         }
@@ -237,7 +239,7 @@ def run_suite(
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (suite, model): tasks, success rate, mean pushes, mean final translation (m) and
-    rotation (rad) errors, mean planning seconds per push."""
+    rotation (rad) errors, mean planning seconds (wall and CPU) per push."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["suite"], r["model"]), []).append(r)
@@ -250,6 +252,8 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "final_translation": float(np.mean([r["final_translation"] for r in g])),
             "final_rotation": float(np.mean([r["final_rotation"] for r in g])),
             "plan_seconds_per_push": float(np.mean([r["plan_seconds_per_push"] for r in g])),
+            "plan_cpu_seconds_per_push": float(np.mean([r.get("plan_cpu_seconds_per_push",
+                                                              np.nan) for r in g])),
         })
     return out
 
