@@ -314,3 +314,29 @@ def test_run_suite_resumes_from_its_file(tmp_path):
     (row,) = [r for r in suites.summarise(again) if r["model"] == "random"]
     assert row["tasks"] == 2
     assert row["success_rate"] == np.mean([r["success"] for r in again])
+
+
+# ---------------------------------------------------------------------------- other models
+
+
+def test_the_oracle_predicts_the_executed_push(data, box_pose):
+    """MuJoCo with the true physics behind the planner: its prediction of the push it chose is
+    what the closed loop then executes (the path, its timing and the finger's orientation agree
+    between planning and execution)."""
+    from pushrs.baselines import FollowPredictor, PhysicsPredictor
+
+    goal = plan.PlanarGoal(box_pose[0] + 0.06, 0.0, float(plan.yaw_of(box_pose)))
+    oracle = PhysicsPredictor().fit(data)
+    r = plan.run("box", oracle, box_pose, goal, max_pushes=1, seed=0, samples=6, iterations=1)
+    predicted = r.plans[0].predicted[0][-1]
+    assert np.linalg.norm(predicted[:2] - r.final_pose[:2]) < 0.005
+    assert np.linalg.norm(r.final_pose[:2] - box_pose[:2]) > 0.01
+    follow = plan.Planner(FollowPredictor().fit(data), "box", samples=6, iterations=2, seed=0)
+    p = follow.plan(box_pose, goal)
+    assert p.cost < plan.planner.INVALID_COST and len(p.predicted[0]) == len(p.finger_paths[0])
+
+
+def test_build_model_names():
+    assert suites.build_model("random", "box") == "random"
+    with pytest.raises(ValueError, match="name"):
+        suites.build_model("oracle-x3", "box")

@@ -258,27 +258,14 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _physics(name: str):
-    from pushrs.sim.params import PhysicsParams
-
-    p = PhysicsParams()
-    if name == "friction-x0.5":
-        return p.replace(table_friction=p.table_friction * 0.5,
-                         finger_friction=p.finger_friction * 0.5)
-    if name == "friction-x2":
-        return p.replace(table_friction=p.table_friction * 2, finger_friction=p.finger_friction * 2)
-    if name == "mass-x2":
-        return p.replace(object_density=p.object_density * 2)
-    return p
-
-
 def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
                 cache_dir: str | os.PathLike[str] | None = None, progress: bool = False) -> Any:
     """The model `name` (`MODELS`) for a suite whose learnt model is learnt on `learned_shape`.
 
     "learnt" is a `pushrs.PushPredictor` fitted on `learn_trials` random trials (seed
     `LEARN_SEED`), saved to / loaded from `cache_dir` when given; "oracle" and the mis-specified
-    ones are `pushrs.baselines.PhysicsPredictor`s (friction: the table's and the finger's);
+    ones are `pushrs.baselines.PhysicsPredictor`s (`pushrs.baselines.physics_baseline`:
+    friction x 0.5 and x 2 scale the table's and the finger's, mass x 2 the density);
     "follow" is `pushrs.baselines.FollowPredictor` fitted on the same trials; "random" is the
     string "random" (`pushrs.plan.run` draws random pushes).
 
@@ -289,41 +276,40 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
         raise ValueError(f"name: unknown model {name!r}; expected one of {MODELS}")
     if name == "random":
         return "random"
-    if name in ("learnt", "follow"):
-        from pushrs import PushPredictor, sim
+    from pushrs import PushPredictor, sim
 
-        cache = None
-        if cache_dir is not None:
-            os.makedirs(cache_dir, exist_ok=True)
-            cache = os.path.join(os.fspath(cache_dir),
-                                 f"{learned_shape}-{learn_trials}-{LEARN_SEED}")
-        data = None
+    cache = None
+    if cache_dir is not None:
+        os.makedirs(cache_dir, exist_ok=True)
+        cache = os.path.join(os.fspath(cache_dir),
+                             f"{learned_shape}-{learn_trials}-{LEARN_SEED}")
+    data = None
 
-        def dataset():
-            nonlocal data
-            if data is None:
-                if cache and os.path.exists(cache + ".data.npz"):
-                    from pushrs import Dataset
+    def dataset():
+        nonlocal data
+        if data is None:
+            if cache and os.path.exists(cache + ".data.npz"):
+                from pushrs import Dataset
 
-                    data = Dataset.load(cache + ".data.npz")
-                else:
-                    data = sim.collect(learned_shape, learn_trials, seed=LEARN_SEED,
-                                       progress=progress)
-                    if cache:
-                        data.save(cache + ".data.npz")
-            return data
+                data = Dataset.load(cache + ".data.npz")
+            else:
+                data = sim.collect(learned_shape, learn_trials, seed=LEARN_SEED,
+                                   progress=progress)
+                if cache:
+                    data.save(cache + ".data.npz")
+        return data
 
-        if name == "learnt":
-            if cache and os.path.exists(cache + ".model.npz"):
-                return PushPredictor.load(cache + ".model.npz")
-            model = PushPredictor().fit(dataset())
-            if cache:
-                model.save(cache + ".model.npz")
-            return model
-        from pushrs import baselines
-
-        return baselines.FollowPredictor().fit(dataset())
+    if name == "learnt":
+        if cache and os.path.exists(cache + ".model.npz"):
+            return PushPredictor.load(cache + ".model.npz")
+        model = PushPredictor().fit(dataset())
+        if cache:
+            model.save(cache + ".model.npz")
+        return model
     from pushrs import baselines
 
-    model = baselines.PhysicsPredictor(physics=_physics(name))
-    return model
+    if name == "follow":
+        return baselines.FollowPredictor().fit(dataset())
+    if name == "oracle":
+        return baselines.PhysicsPredictor(name="oracle").fit(dataset())
+    return baselines.physics_baseline(f"physics-{name}", dataset())
