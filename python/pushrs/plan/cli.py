@@ -175,7 +175,8 @@ def bar_plot(rows, path) -> str:
     ax.set_ylim(0, 110)
     ax.set_ylabel("success [%]")
     ax.set_title(f"{rows[0]['suite']}: {rows[0]['tasks']} tasks" if rows else "")
-    ax.tick_params(axis="x", rotation=30)
+    plt.setp(ax.get_xticklabels(), rotation=30, ha="right")
+    fig.tight_layout()
     return _save(fig, path)
 
 

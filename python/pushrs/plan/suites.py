@@ -252,7 +252,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "final_translation": float(np.mean([r["final_translation"] for r in g])),
             "final_rotation": float(np.mean([r["final_rotation"] for r in g])),
             "plan_seconds_per_push": float(np.mean([r["plan_seconds_per_push"] for r in g])),
-            "plan_cpu_seconds_per_push": float(np.mean([r.get("plan_cpu_seconds_per_push",
+            "plan_cpu_seconds_per_push": float(np.nanmean([r.get("plan_cpu_seconds_per_push",
                                                               np.nan) for r in g])),
         })
     return out
