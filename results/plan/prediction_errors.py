@@ -1,14 +1,17 @@
 """Prediction error of planner-style pushes (final pose) for the suites' models, on the start
 poses of box-planar tasks 0-9 (seed 0), 2 random pushes each (seed 7)."""
 import math
+
 import numpy as np
-from pushrs import plan, sim
-from pushrs.plan import suites, push as P
+
+from pushrs import plan, shapes, sim
+from pushrs.plan import push as P
+from pushrs.plan import suites
 from pushrs.plan.loop import EXECUTE_SETTLE
 
 rng = np.random.default_rng(7)
 models = {n: suites.build_model(n, "box", cache_dir="out/plan/models") for n in ["learnt", "oracle", "follow"]}
-w = sim.World(__import__("pushrs").shapes.preset("box"))
+w = sim.World(shapes.preset("box"))
 errs = {n: [] for n in models}
 moved = []
 for task in plan.suite("box-planar", 10, 0):
