@@ -198,16 +198,27 @@ def test_planner_horizon_two(model, box_pose):
     np.testing.assert_allclose(p.predicted[1][0], p.predicted[0][-1])
 
 
+class LoopOnly:
+    """A model with predict_trajectory only (the planner's loop path)."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None):
+        return self.model.predict_trajectory(shape, initial_object_pose, finger_pose, seed=seed)
+
+
 def test_planner_uses_batched_rollouts_with_the_same_result(data, model, box_pose):
     batched = BatchedPredictor(popsize=12, max_generations=8).fit(data)
     goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.0, float(plan.yaw_of(box_pose)))
-    loop = plan.Planner(model, "box", samples=6, iterations=2, seed=2)
+    loop = plan.Planner(LoopOnly(model), "box", samples=6, iterations=2, seed=2)
     bat = plan.Planner(batched, "box", samples=6, iterations=2, seed=2)
-    assert not loop.batched and bat.batched
+    real = plan.Planner(model, "box", samples=6, iterations=2, seed=2)  # predict_trajectories
+    assert not loop.batched and bat.batched and real.batched
     BatchedPredictor.calls = 0
-    a, b = loop.plan(box_pose, goal), bat.plan(box_pose, goal)
+    a, b, c = loop.plan(box_pose, goal), bat.plan(box_pose, goal), real.plan(box_pose, goal)
     assert BatchedPredictor.calls == 2  # one call per CEM round
-    assert a.pushes == b.pushes and a.cost == b.cost
+    assert a.pushes == b.pushes == c.pushes and a.cost == b.cost == c.cost
 
 
 def test_planner_bad_input(model, box_pose):

@@ -66,10 +66,11 @@ def score_trial(predictor: PushPredictor, trial: Trial, k: int, seed: int,
 
 def _remote_score(raw: bytes, method: str, trial_arrays: tuple, k: int, seed: int,
                   keep_over_time: bool) -> dict[str, Any]:
-    shape_d, fp, op, dt, fr = trial_arrays
+    shape_d, fp, op, dt, pusher_d = trial_arrays
+    from pushrs import pushers
     from pushrs.shapes import from_dict
 
-    trial = Trial(from_dict(shape_d), fp, op, dt, finger_radius=fr)
+    trial = Trial(from_dict(shape_d), fp, op, dt, pusher=pushers.from_dict(pusher_d))
     return score_trial(model_from_bytes(raw, method), trial, k, seed, keep_over_time)
 
 
@@ -103,7 +104,7 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
         trials = list(test)
         remote = ray.remote(num_cpus=1, max_retries=1)(_remote_score)
         trial_refs = [ray.put((t.shape.to_dict(), t.finger_pose, t.object_pose, t.dt,
-                               t.finger_radius)) for t in trials]
+                               t.pusher.to_dict())) for t in trials]
         refs = {}
         for method, predictor in models.items():
             raw = ray.put(model_bytes(predictor))
@@ -135,5 +136,6 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
             seconds=float(sum(p["seconds"] for p in per)),
             per_trial_cm=e.tolist(),
             over_time_cm=[p["over_time"] for p in per if p["over_time"] is not None],
+            error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
         )
     return results

@@ -16,6 +16,7 @@ the longest, each candidate's final pose read at the end of its own path).
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -134,6 +135,9 @@ class Planner:
         self.dt = float(dt)
         self.finger_radius = float(finger_radius)
         self.batched = callable(getattr(model, "predict_trajectories", None))
+        # Every candidate of a plan is rolled out on the same seed; a batched call that takes
+        # per-trial seeds (PushPredictor's) is given that seed for each.
+        self._per_trial_seeds = self.batched and "seeds" in _parameters(model.predict_trajectories)
         self.rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ rollouts
@@ -154,8 +158,8 @@ class Planner:
             t_max = max(len(p) for p in paths)
             fingers = np.stack([np.concatenate([p, np.repeat(p[-1:], t_max - len(p), axis=0)])
                                 for p in paths])
-            out = np.asarray(self.model.predict_trajectories(self.shape, poses, fingers,
-                                                             seed=seed))
+            kw = {"seeds": [seed] * len(paths)} if self._per_trial_seeds else {"seed": seed}
+            out = np.asarray(self.model.predict_trajectories(self.shape, poses, fingers, **kw))
             return [out[k, :len(p)] for k, p in enumerate(paths)]
         return [np.asarray(self.model.predict_trajectory(self.shape, pose, path, seed=seed))
                 for pose, path in zip(poses, paths)]
@@ -293,3 +297,11 @@ class RandomPlanner:
                             time.process_time() - c0)
         return Plan([], INVALID_COST, [], [], 0, time.perf_counter() - t0,
                     time.process_time() - c0)
+
+
+def _parameters(fn) -> set[str]:
+    """Names of the parameters of ``fn`` (empty when it has no signature)."""
+    try:
+        return set(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):
+        return set()
