@@ -50,6 +50,15 @@ def test_ray_collect_and_evaluate_equal_the_local_backend(local_ray, tmp_path):
         assert got[m].final_error_cm == want[m].final_error_cm
         assert got[m].outcome_agreement == want[m].outcome_agreement
         assert got[m].over_time_cm == want[m].over_time_cm
+        assert got[m].error_by_outcome_cm == want[m].error_by_outcome_cm
+
+    # The baselines (pure Python, shipped to the tasks as themselves) and a whole experiment.
+    models = experiments.predictors(local, ["poe", "follow", "physics-friction-x2"],
+                                    {"popsize": 8, "max_generations": 3})
+    want = experiments.evaluate_on("local", models, test, seed=2, progress=False)
+    got = experiments.evaluate_on("ray", models, test, seed=2, progress=False)
+    for m in models:
+        assert got[m].per_trial_cm == want[m].per_trial_cm, m
 
 
 def test_ray_backend_arguments_are_checked():
@@ -59,6 +68,9 @@ def test_ray_backend_arguments_are_checked():
         collect("box", 1, seed=0, address="127.0.0.1:6379")
     with pytest.raises(ValueError, match="backend"):
         experiments.evaluate_on("dask", None, None)
+    from pushrs import cli
+
+    assert cli.main(["experiment", "table1", "--scale", "tiny", "--address", "127.0.0.1:1"]) == 2
 
 
 def _ray_task_pids() -> list[int]:

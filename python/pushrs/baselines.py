@@ -213,6 +213,10 @@ class PhysicsPredictor:
         self._worlds = {}
         return self
 
+    def __getstate__(self) -> dict[str, Any]:
+        # The cached MuJoCo worlds are rebuilt where the predictor is unpickled (a Ray task).
+        return {**self.__dict__, "_worlds": {}}
+
     def physics_for(self, shape) -> PhysicsParams:
         """The parameters the engine uses for ``shape`` (with ``com_shift`` applied)."""
         shape = shapes.as_shape(shape)

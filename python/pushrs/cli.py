@@ -116,6 +116,15 @@ def _add_collect_scale(p: argparse.ArgumentParser) -> None:
                         "with --workers CPUs)")
 
 
+def _add_backend(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where predictions run: this process, or Ray tasks, one per method and "
+                        "test trial (pip install pushrs[ray]) (default: local)")
+    p.add_argument("--address", default=None, metavar="HOST:PORT",
+                   help="with --backend ray: join this Ray cluster (default: a local Ray with "
+                        "--workers CPUs)")
+
+
 def _is_folder_out(path: str) -> bool:
     """A --out that names a folder: an existing one, or a path without a file extension."""
     import os
@@ -193,10 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", choices=METHODS, default=["poe", "static"])
     p.add_argument("--per-trial", action="store_true",
                    help="also print each test trial's error (pick one to 'pushrs render')")
-    p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="where predictions run: this process, or Ray tasks (default: local)")
-    p.add_argument("--address", default=None, metavar="HOST:PORT",
-                   help="with --backend ray: join this Ray cluster (default: a local Ray)")
+    _add_backend(p)
     _add_common(p)
 
     p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper")
@@ -211,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="poe: this library's predictor; poe-paper: the paper's; the rest: "
                         "baselines (default: all)")
     _add_de(p)
+    _add_backend(p)
     _add_common(p)
 
     p = sub.add_parser(
@@ -440,10 +447,13 @@ def _render_outputs(args, trial, pred) -> None:
 def _cmd_experiment(args) -> int:
     from pushrs import experiments
 
+    if args.address is not None and args.backend != "ray":
+        raise UserError("--address: only with --backend ray")
     _out_folder(args.out, is_folder=True)
     out = experiments.run(args.name, scale=args.scale, seed=args.seed, out_dir=args.out,
                           workers=args.workers, progress=not args.no_progress,
-                          methods=args.methods, config=_de_config(args))
+                          methods=args.methods, config=_de_config(args),
+                          backend=args.backend, address=args.address)
     print(f"{args.name} (scale {args.scale}, seed {args.seed}), E in cm, mean ± s.e.m.:")
     print(out["table"])
     print(f"wall time {out['seconds']:.0f} s; wrote " + ", ".join(out["files"].values()))

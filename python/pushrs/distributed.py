@@ -64,14 +64,16 @@ def score_trial(predictor: PushPredictor, trial: Trial, k: int, seed: int,
     return out
 
 
-def _remote_score(raw: bytes, method: str, trial_arrays: tuple, k: int, seed: int,
+def _remote_score(raw: Any, method: str, trial_arrays: tuple, k: int, seed: int,
                   keep_over_time: bool) -> dict[str, Any]:
     shape_d, fp, op, dt, pusher_d = trial_arrays
     from pushrs import pushers
     from pushrs.shapes import from_dict
 
     trial = Trial(from_dict(shape_d), fp, op, dt, pusher=pushers.from_dict(pusher_d))
-    return score_trial(model_from_bytes(raw, method), trial, k, seed, keep_over_time)
+    # A PushPredictor travels as the bytes of its file; a baseline (pure Python) as itself.
+    model = model_from_bytes(raw, method) if isinstance(raw, bytes) else raw
+    return score_trial(model, trial, k, seed, keep_over_time)
 
 
 def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
@@ -107,7 +109,8 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
                                t.pusher.to_dict())) for t in trials]
         refs = {}
         for method, predictor in models.items():
-            raw = ray.put(model_bytes(predictor))
+            raw = ray.put(model_bytes(predictor) if isinstance(predictor, PushPredictor)
+                          else predictor)
             for k, tref in enumerate(trial_refs):
                 refs[remote.remote(raw, method, tref, k, seed, k < OVER_TIME_TRIALS)] = (method, k)
         scores: dict[tuple[str, int], dict[str, Any]] = {}

@@ -248,7 +248,8 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
 
 
 def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
-              progress: bool = True, config: dict | None = None) -> list[Row]:
+              progress: bool = True, config: dict | None = None, backend: str = "local",
+              address: str | None = None) -> list[Row]:
     """Run Table I, II or III.
 
     Args:
@@ -275,7 +276,8 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
             models[learned] = predictors(learn, methods, config)
         test = sim.collect(predicted, sizes.test_trials, seed=_seed_for(seed, "test", predicted),
                            workers=workers, progress=progress)
-        results = evaluate(models[learned], test, seed=seed, progress=progress, label=predicted)
+        results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
+                              seed=seed, progress=progress, label=predicted)
         n = next(iter(models[learned].values())).n_samples
         rows.append(Row(learned, predicted, n, len(test), paper, results,
                         outcomes.outcome_counts(test), dt=test[0].dt))
@@ -283,7 +285,8 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
 
 
 def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
-             progress: bool = True, config: dict | None = None) -> list[Row]:
+             progress: bool = True, config: dict | None = None, backend: str = "local",
+             address: str | None = None) -> list[Row]:
     """Fig. 6: polyflap prediction error against the number of learning samples.
 
     The learning sets are nested prefixes of one collection, predicted on the same test trials.
@@ -301,8 +304,8 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=No
         # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
         models = predictors(trials[: min(n, len(trials))], methods, config)
         n_samples = next(iter(models.values())).n_samples
-        results = evaluate(models, test, seed=seed, progress=progress,
-                           label=f"{n_samples} samples")
+        results = evaluate_on(backend, models, test, address=address, workers=workers,
+                              seed=seed, progress=progress, label=f"{n_samples} samples")
         rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
                         outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
@@ -321,7 +324,8 @@ replays, whose replay world carries a sphere finger."""
 
 def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers=None,
             progress: bool = True, config: dict | None = None,
-            pusher: pushers.Pusher = ROD_PUSHER) -> list[Row]:
+            pusher: pushers.Pusher = ROD_PUSHER, backend: str = "local",
+            address: str | None = None) -> list[Row]:
     """The rod experiment: learn the box pushed by a vertical rod, predict the box and
     box-narrowed-40 pushed by the same rod (rows of :data:`ROD_TABLE`).
 
@@ -348,7 +352,8 @@ def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers
             if getattr(model, "pusher", pusher) != test.pusher:
                 raise ValueError(f"pusher: test trials pushed with {test.pusher}, the model "
                                  f"learnt with {model.pusher}")
-        results = evaluate(models[learned], test, seed=seed, progress=progress, label=predicted)
+        results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
+                              seed=seed, progress=progress, label=predicted)
         n = next(iter(models[learned].values())).n_samples
         rows.append(Row(learned, predicted, n, len(test), None, results,
                         outcomes.outcome_counts(test), dt=test[0].dt))
@@ -445,23 +450,28 @@ def plot_fig6(rows: list[Row], path) -> str:
 
 
 def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", workers=None,
-        progress: bool = True, methods=METHODS, config: dict | None = None) -> dict:
+        progress: bool = True, methods=METHODS, config: dict | None = None,
+        backend: str = "local", address: str | None = None) -> dict:
     """Run one experiment end to end, print its table and write its files.
+
+    ``backend`` "ray" predicts the test trials as Ray tasks (:func:`evaluate_on`; ``address``
+    joins a cluster), with the same results as "local".
 
     Returns:
         ``{"rows": [...], "files": {...}, "seconds": wall time, "table": text}``.
     """
     start = time.perf_counter()
+    where = {"backend": backend, "address": address}
     if name == "fig6":
         rows = run_fig6(scale=scale, seed=seed, methods=methods, workers=workers,
-                        progress=progress, config=config)
+                        progress=progress, config=config, **where)
     elif name == "rod":
         methods = tuple(m for m in methods if m in ROD_METHODS)
         rows = run_rod(scale=scale, seed=seed, methods=methods, workers=workers,
-                       progress=progress, config=config)
+                       progress=progress, config=config, **where)
     else:
         rows = run_table(name, scale=scale, seed=seed, methods=methods, workers=workers,
-                         progress=progress, config=config)
+                         progress=progress, config=config, **where)
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
             "pushrs_version": pushrs.__version__, "config": config or {},
