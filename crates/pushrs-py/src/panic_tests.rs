@@ -289,6 +289,7 @@ fn run_case(py: Python<'_>, globals: &Bound<'_, PyDict>, code: &str) -> Result<(
 fn no_entry_point_panics_on_degenerate_input() {
     Python::initialize();
     Python::attach(|py| {
+        add_site_packages(py);
         let module = pyo3::wrap_pymodule!(super::_core)(py);
         let globals = PyDict::new(py);
         globals.set_item("m", module.bind(py)).expect("set m");
@@ -322,4 +323,33 @@ fn no_entry_point_panics_on_degenerate_input() {
         }
         assert!(failures.is_empty(), "{}", failures.join("\n"));
     });
+}
+
+/// Puts the site-packages of the Python on `PATH` (or `PYO3_PYTHON`) on the embedded
+/// interpreter's `sys.path`, so that it finds NumPy there: the embedded interpreter is the
+/// libpython the loader finds, whose own prefix need not hold NumPy (a pyenv or venv Python
+/// builds the extension, the system's libpython runs the test).
+fn add_site_packages(py: Python<'_>) {
+    let python = std::env::var("PYO3_PYTHON").unwrap_or_else(|_| "python3".to_owned());
+    let Ok(out) = std::process::Command::new(python)
+        .args([
+            "-c",
+            "import site, sys; print('\\n'.join(site.getsitepackages() + sys.path))",
+        ])
+        .output()
+    else {
+        return;
+    };
+    let paths: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter(|p| p.contains("site-packages") || p.contains("dist-packages"))
+        .map(str::to_owned)
+        .collect();
+    let sys = py.import("sys").expect("import sys");
+    let path = sys.getattr("path").expect("sys.path");
+    for p in paths {
+        if !path.contains(&p).unwrap_or(true) {
+            path.call_method1("append", (p,)).expect("sys.path.append");
+        }
+    }
 }
