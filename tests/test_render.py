@@ -162,3 +162,18 @@ def test_mp4_without_ffmpeg_falls_back_to_gif(box_trial, tmp_path, monkeypatch):
     with pytest.warns(UserWarning, match="MP4 needs the imageio-ffmpeg package"):
         path = render.save(frames, tmp_path / "v.mp4")
     assert path == str(tmp_path / "v.gif") and os.path.exists(path)
+
+
+def test_a_rod_trial_renders_with_its_rod(box_trial):
+    rod = pushrs.pushers.rod(0.005, 0.1)
+    trial = pushrs.Trial(box_trial.shape, box_trial.finger_pose, box_trial.object_pose,
+                         box_trial.dt, pusher=rod)
+    cam = _camera(box_trial)
+    images = {}
+    for name, t in (("sphere", box_trial), ("rod", trial)):
+        img = render.trial(t, step=-1, width=W, height=H, camera=cam, caption=False)
+        images[name] = (img[..., 0] > 150) & (img[..., 1] < 60) & (img[..., 2] < 60)
+    # The 10 cm rod is drawn where the sphere was: more red pixels, and the worlds differ.
+    assert images["rod"].sum() > images["sphere"].sum()
+    still = pushrs.sim.render.render_trial(trial, -1, width=W, height=H)
+    assert still.shape == (H, W, 3) and still.std() > 20

@@ -381,7 +381,9 @@ def _cmd_render(args) -> int:
     model = None
     if args.model is not None:
         model = _load(PushPredictor.load, args.model, "model").with_config(method=args.method)
-    trial = _test_trial(args.shape, args.seed, args.trial)
+    # A model's test trials are pushed with its pusher, as 'pushrs predict' pushes them.
+    trial = _test_trial(args.shape, args.seed, args.trial,
+                        pusher=None if model is None else model.pusher)
     pred = None
     if model is not None:
         pred = model.predict_trajectory(trial.shape, trial.object_pose[0], trial.finger_pose,
@@ -398,7 +400,7 @@ def _cmd_render(args) -> int:
     return 0
 
 
-def _test_trial(shape, seed: int, index: int):
+def _test_trial(shape, seed: int, index: int, pusher=None):
     """Trial `index` of ``sim.collect(shape, n, seed=seed)`` for any n > index (what 'pushrs
     predict --seed' predicts): collections draw prefix-stable seeds and leave failed trials out."""
     from pushrs import SimulationError, sim
@@ -407,7 +409,7 @@ def _test_trial(shape, seed: int, index: int):
     found = -1
     for trial_seed in trial_seeds(seed, index + 1 + MAX_SKIPPED_TRIALS):
         try:
-            trial = sim.run_trial(shape, trial_seed)
+            trial = sim.run_trial(shape, trial_seed, pusher=pusher)
         except (SimulationError, ValueError):
             continue
         found += 1

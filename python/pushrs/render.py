@@ -129,8 +129,9 @@ class _Scene:
         _check_gl()
         self.trial = trial
         self.predicted = predicted
-        physics = physics or PhysicsParams(finger_radius=trial.finger_radius)
-        self.world = World(trial.shape, physics, ghost=predicted is not None)
+        physics = physics or PhysicsParams()
+        self.world = World(trial.shape, physics, ghost=predicted is not None,
+                           pusher=trial.pusher)
         self.camera = frame_camera(trial, predicted) if camera is None else camera
         self.renderer = mujoco.Renderer(self.world.model, height=height, width=width)
         m = self.world.model

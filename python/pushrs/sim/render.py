@@ -30,6 +30,7 @@ def render_scene(
     height: int = 720,
     camera: str | mujoco.MjvCamera | None = None,
     physics: PhysicsParams | None = None,
+    pusher=None,
 ) -> np.ndarray:
     """Render the world with the object at `object_pose` and the arm at `arm_qpos`.
 
@@ -41,6 +42,8 @@ def render_scene(
         camera: a named camera of the world ("overview") or a `mujoco.MjvCamera`; default
             `default_camera()`, a three-quarter view of arm, finger and object.
         physics: parameters when building a new world.
+        pusher: what the arm carries in a new world (`pushrs.pushers`; default: a sphere of
+            `physics.finger_radius`).
 
     Returns:
         (height, width, 3) uint8 RGB image.
@@ -51,7 +54,7 @@ def render_scene(
     if isinstance(shape, World):
         world = shape
     else:
-        world = World(as_shape(shape), physics)
+        world = World(as_shape(shape), physics, pusher=pusher)
         if object_pose is None:
             low = world.shape.hull_points[:, 2].min()
             object_pose = np.array([0.35, 0.0, -low, 1.0, 0.0, 0.0, 0.0])
@@ -112,9 +115,9 @@ def render_trial(trial: Trial, step: int, *, physics: PhysicsParams | None = Non
     """
     if not -trial.n_steps <= step < trial.n_steps:
         raise IndexError(f"step: {step} out of range for a trial of {trial.n_steps} samples")
-    physics = physics or PhysicsParams(finger_radius=trial.finger_radius)
     return render_scene(trial.shape, trial.object_pose[step], physics=physics,
-                        fingertip=trial.finger_pose[step, :3], **kwargs)  # type: ignore[arg-type]
+                        pusher=trial.pusher, fingertip=trial.finger_pose[step, :3],
+                        **kwargs)  # type: ignore[arg-type]
 
 
 def render_presets(names: tuple[str, ...] = PRESET_NAMES, *, columns: int = 5, width: int = 320,
