@@ -956,6 +956,65 @@ fn read_policy(fallback: &str, k_nearest: usize) -> PyResult<EmptyPolicy> {
 }
 
 /// A Prediction for Python.
+/// The checked options of a prediction, shared by `predict` and `predict_batch` (the seed
+/// is the caller's).
+#[allow(clippy::too_many_arguments)]
+fn read_options(
+    n_experts: usize,
+    popsize: usize,
+    max_generations: usize,
+    tol: f64,
+    n_modes: usize,
+    d_max: Option<&Bound<'_, PyAny>>,
+    fallback: &str,
+    k_nearest: usize,
+    max_samples: Option<usize>,
+    strategy: &str,
+    mutation: Option<&Bound<'_, PyAny>>,
+    recombination: f64,
+    precision: &str,
+    use_index: bool,
+    search: &str,
+) -> PyResult<PredictOptions> {
+    let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
+    let search = Search::parse(search).map_err(|e| value_err(e.to_string()))?;
+    let d_max = match d_max {
+        Some(d) => read_d_max(d, n_experts)?,
+        None => DMax::All(kde::DEFAULT_D_MAX),
+    };
+    check_max_samples(max_samples)?;
+    let strategy = read_strategy(strategy)?;
+    if popsize < strategy.min_popsize() {
+        return Err(value_err(format!(
+            "popsize: strategy {} needs at least {} individuals, got {popsize}",
+            strategy.name(),
+            strategy.min_popsize()
+        )));
+    }
+    check_count("popsize", popsize, MAX_POPSIZE)?;
+    check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
+    check_count("n_modes", n_modes, MAX_MODES)?;
+    Ok(PredictOptions {
+        popsize,
+        max_generations,
+        tol,
+        n_modes,
+        d_max,
+        fallback: read_policy(fallback, k_nearest)?,
+        max_samples,
+        use_index,
+        strategy,
+        mutation: match mutation {
+            Some(m) => read_mutation(m)?,
+            None => Mutation::Dither(0.5, 1.0),
+        },
+        recombination,
+        precision,
+        search,
+        ..PredictOptions::default()
+    })
+}
+
 fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<PyPrediction> {
     let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
     let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
@@ -1091,75 +1150,35 @@ impl PyPoe {
         use_index: bool,
         search: &str,
     ) -> PyResult<PyPrediction> {
-        let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
-        let search = Search::parse(search).map_err(|e| value_err(e.to_string()))?;
         let (ys, offsets) = self.read_step(ys, offsets)?;
-        let d_max = match &d_max {
-            Some(d) => read_d_max(d, self.experts.len())?,
-            None => DMax::All(kde::DEFAULT_D_MAX),
-        };
-        check_max_samples(max_samples)?;
-        let strategy = read_strategy(strategy)?;
-        if popsize < strategy.min_popsize() {
-            return Err(value_err(format!(
-                "popsize: strategy {} needs at least {} individuals, got {popsize}",
-                strategy.name(),
-                strategy.min_popsize()
-            )));
-        }
-        check_count("popsize", popsize, MAX_POPSIZE)?;
-        check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
-        check_count("n_modes", n_modes, MAX_MODES)?;
         let opts = PredictOptions {
             seed: match &seed {
                 Some(s) => read_seed(s)?,
                 None => 0,
             },
-            popsize,
-            max_generations,
-            tol,
-            n_modes,
-            d_max,
-            fallback: read_policy(fallback, k_nearest)?,
-            max_samples,
-            use_index,
-            strategy,
-            mutation: match &mutation {
-                Some(m) => read_mutation(m)?,
-                None => Mutation::Dither(0.5, 1.0),
-            },
-            recombination,
-            precision,
-            search,
-            ..PredictOptions::default()
+            ..read_options(
+                self.experts.len(),
+                popsize,
+                max_generations,
+                tol,
+                n_modes,
+                d_max.as_ref(),
+                fallback,
+                k_nearest,
+                max_samples,
+                strategy,
+                mutation.as_ref(),
+                recombination,
+                precision,
+                use_index,
+                search,
+            )?
         };
         let poe = self.build(py)?;
         let (p, timings) = py
             .detach(|| with_threads(threads, || poe.predict_timed(&ys, &offsets, &opts)))?
             .map_err(poe_err)?;
-        let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
-        let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
-        let n_sel: Vec<i64> = p.n_selected.iter().map(|&n| n as i64).collect();
-        let n_within: Vec<i64> = p.n_within.iter().map(|&n| n as i64).collect();
-        let modes = out_rows(py, modes, 6, false)?;
-        let bounds = out_rows(py, bounds, 2, false)?;
-        Ok(PyPrediction {
-            motion: p.motion.to_vec().into_pyarray(py).into_any().unbind(),
-            log_score: p.log_score,
-            nfev: p.nfev,
-            nit: p.nit,
-            converged: p.converged,
-            modes: modes.unbind(),
-            mode_scores: p.mode_scores.into_pyarray(py).into_any().unbind(),
-            empty: p.empty.into_pyarray(py).into_any().unbind(),
-            n_selected: n_sel.into_pyarray(py).into_any().unbind(),
-            n_within: n_within.into_pyarray(py).into_any().unbind(),
-            dropped_mass: p.dropped_mass.into_pyarray(py).into_any().unbind(),
-            stats_exact: p.stats_exact.into_pyarray(py).into_any().unbind(),
-            bounds: bounds.unbind(),
-            time_conditional: timings.conditional_s,
-            time_optimise: timings.optimise_s,
-        })
+        py_prediction(py, p, timings)
     }
 
     /// Many independent steps in parallel (rayon over the steps, the GIL released): step k
@@ -1256,43 +1275,23 @@ impl PyPoe {
             Some(v) => v.iter().map(read_seed).collect::<PyResult<_>>()?,
             None => (0..k as u64).collect(),
         };
-        let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
-        let search = Search::parse(search).map_err(|e| value_err(e.to_string()))?;
-        let d_max = match &d_max {
-            Some(d) => read_d_max(d, e)?,
-            None => DMax::All(kde::DEFAULT_D_MAX),
-        };
-        check_max_samples(max_samples)?;
-        let strategy = read_strategy(strategy)?;
-        if popsize < strategy.min_popsize() {
-            return Err(value_err(format!(
-                "popsize: strategy {} needs at least {} individuals, got {popsize}",
-                strategy.name(),
-                strategy.min_popsize()
-            )));
-        }
-        check_count("popsize", popsize, MAX_POPSIZE)?;
-        check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
-        check_count("n_modes", n_modes, MAX_MODES)?;
-        let base = PredictOptions {
+        let base = read_options(
+            e,
             popsize,
             max_generations,
             tol,
             n_modes,
-            d_max,
-            fallback: read_policy(fallback, k_nearest)?,
+            d_max.as_ref(),
+            fallback,
+            k_nearest,
             max_samples,
-            use_index,
             strategy,
-            mutation: match &mutation {
-                Some(m) => read_mutation(m)?,
-                None => Mutation::Dither(0.5, 1.0),
-            },
+            mutation.as_ref(),
             recombination,
             precision,
+            use_index,
             search,
-            ..PredictOptions::default()
-        };
+        )?;
         let opts: Vec<PredictOptions> = seeds
             .iter()
             .map(|&seed| PredictOptions {
