@@ -10,7 +10,9 @@ bash scripts/setup.sh
 # The optional extras have tests too (Ray backend, HDF5 logs): install their packages, as
 # pyproject.toml lists them, without reinstalling pushrs.
 echo "== extras: ray, hdf5"
-python3 -c 'import tomllib; d = tomllib.load(open("pyproject.toml", "rb"))["project"]
+python3 -c 'try: import tomllib
+except ImportError: import tomli as tomllib  # Python 3.10: the test extra installs tomli
+d = tomllib.load(open("pyproject.toml", "rb"))["project"]
 print("\n".join(d["optional-dependencies"]["ray"] + d["optional-dependencies"]["hdf5"]))' \
   | xargs python3 -m pip install --quiet --disable-pip-version-check
 echo "== cargo fmt";    cargo fmt --all --check
