@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from pushrs import baselines, metrics, sim
+from pushrs import baselines, metrics, pushers, sim
 from pushrs.baselines import FollowPredictor, PhysicsPredictor, identify_friction
 from pushrs.data import Trial
 from pushrs.shapes import box, preset
 from pushrs.sim import PhysicsParams
-from pushrs.sim.replay import ReplayWorld, replay
+from pushrs.sim.replay import ReplayWorld, arm_can_follow, arm_replay, replay
 
 R = 0.015
 
@@ -107,23 +107,77 @@ def family_trials():
 
 @pytest.mark.slow
 def test_replay_with_the_true_parameters_reproduces_the_trials(family_trials):
-    # The ground-truth replay: kinematic finger, true physics, against 10 trials of each family.
-    # Measured on these trials (mm): box mean 0.6; polyflap mean 1.37, median 0.6, one fast
-    # impact at 7 mm. The bar is a mean below 1 mm: met for the box family, not yet
-    # for the polyflap (a kinematic finger does not yield at impact as the arm's ~0.5 kg tip
-    # does); the bound below is what holds, the gap is reported in docs/predictor.md.
-    bound = {"box": 1e-3, "polyflap": 1.5e-3}
+    # The ground-truth replay: the arm driven along the recorded path (the default), true physics,
+    # against 10 trials of each family. Measured on these trials (mm, MuJoCo 4.1): polyflap mean
+    # 0.56, median 0.44, max 2.5; box mean 0.74, median 0.31, max 2.8. The kinematic pusher gave
+    # polyflap 1.32 (one fast impact at 7 mm) and box 0.70 on the same trials.
     for fam, data in family_trials.items():
         model = PhysicsPredictor().fit(data)
+        assert model.replay == "arm"
         errors = [metrics.trajectory_error(t.shape, t.object_pose, model.predict_trajectory(
             t.shape, t.object_pose[0], t.finger_pose)) for t in data]
-        assert np.mean(errors) < bound[fam], (fam, np.round(np.array(errors) * 1000, 3))
+        assert model.kinematic_fallbacks == 0, fam
+        assert np.mean(errors) < 1e-3, (fam, np.round(np.array(errors) * 1000, 3))
         assert np.median(errors) < 0.8e-3, (fam, np.round(np.array(errors) * 1000, 3))
         # Doubled friction is a different world: it must be further off on the same trials.
         wrong = baselines.physics_baseline("physics-friction-x2", data)
         wrong_errors = [metrics.trajectory_error(t.shape, t.object_pose, wrong.predict_trajectory(
             t.shape, t.object_pose[0], t.finger_pose)) for t in data]
         assert np.mean(wrong_errors) > 2 * np.mean(errors), fam
+
+
+def test_arm_replay_is_deterministic_and_yields_at_impact(family_trials):
+    # Trial 2 of the polyflap set is the fast impact the kinematic pusher replays worst (7 mm):
+    # the arm's fingertip gives way there as the recorded one did.
+    t = family_trials["polyflap"][2]
+    arm = PhysicsPredictor().fit(family_trials["polyflap"])
+    kin = PhysicsPredictor(replay="kinematic").fit(family_trials["polyflap"])
+    a = arm.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
+    np.testing.assert_array_equal(a, arm.predict_trajectory(t.shape, t.object_pose[0],
+                                                            t.finger_pose))
+    np.testing.assert_array_equal(a, arm_replay(t.shape, t.object_pose[0],
+                                                           t.finger_pose, t.dt))
+    k = kin.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
+    e_arm = metrics.trajectory_error(t.shape, t.object_pose, a)
+    e_kin = metrics.trajectory_error(t.shape, t.object_pose, k)
+    assert e_arm < 0.5 * e_kin, (e_arm, e_kin)
+    assert arm.kinematic_fallbacks == 0 and "arm" in repr(arm)
+
+
+def test_paths_the_arm_cannot_follow_are_replayed_kinematically():
+    shape = preset("box")
+    learn = [Trial(shape, np.tile([0.1, 0, 0.05, 1, 0, 0, 0], (2, 1)),
+                   np.tile([0.35, 0, 0.06, 1, 0, 0, 0], (2, 1)), 0.1, finger_radius=R)]
+    b = np.r_[0.35, 0.0, 0.0501, 1.0, 0.0, 0.0, 0.0]
+    far = _straight_push(shape, 0.2, 0.9, n=11)  # past the arm's reach (~0.6 m)
+    model = PhysicsPredictor().fit(learn)
+    np.testing.assert_array_equal(
+        model.predict_trajectory(shape, b, far),
+        PhysicsPredictor(replay="kinematic").fit(learn).predict_trajectory(shape, b, far))
+    assert model.kinematic_fallbacks == 1
+    world = model.arm_world(shape)
+    assert not arm_can_follow(world, far)
+    assert arm_can_follow(world, far[:3])
+    with pytest.raises(ValueError, match="finger_pose"):
+        arm_replay(shape, b, far, 0.1, world=world)
+    # A rod must hang as the arm holds it: a tilted one is not the arm's.
+    rod = pushers.rod(0.005, 0.1)
+    rod_world = sim.World(shape, pusher=rod)
+    path = _straight_push(shape, 0.2, 0.3, n=5)
+    path[:, 3:] = rod_world.pusher_quat_for(path[:, :3])
+    assert arm_can_follow(rod_world, path)
+    tilted = path.copy()
+    tilted[:, 3:] = [1.0, 0.0, 0.0, 0.0]
+    assert not arm_can_follow(rod_world, tilted)
+    assert arm_can_follow(sim.World(shape), tilted)  # a sphere's turn is nothing
+    with pytest.raises(ValueError, match="replay"):
+        PhysicsPredictor(replay="mocap")
+    with pytest.raises(ValueError, match="passes"):
+        PhysicsPredictor(passes=3)
+    with pytest.raises(ValueError, match="passes"):
+        arm_replay(shape, b, far[:3], 0.1, passes=0)
+    with pytest.raises(ValueError, match="replay"):
+        baselines.physics_baseline("physics-mass-x2", learn, replay="arm2")
 
 
 def test_mis_specified_engines_change_the_model_as_named():

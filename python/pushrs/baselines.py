@@ -4,7 +4,8 @@
   at its current pose, the object takes the smallest horizontal translation that removes the
   penetration (pushed along, no rotation); otherwise it stays (docs/predictor.md, Baselines).
 - `PhysicsPredictor`: the physics engine as the predictor. The recorded finger path is replayed
-  kinematically (`pushrs.sim.replay`) against the object with given `PhysicsParams`.
+  (`pushrs.sim.replay`: by default with the arm itself, `replay="arm"`, or with a kinematic
+  pusher, `replay="kinematic"`) against the object with given `PhysicsParams`.
 - `identify_friction`: fits the sliding frictions of the engine by minimising E on learning
   trials (`scipy.optimize`).
 - `PHYSICS_BASELINES` and `physics_baseline`: the named mis-specifications the experiments use.
@@ -26,7 +27,8 @@ from pushrs import metrics, pushers, shapes
 from pushrs.data import validate_poses
 from pushrs.geometry import proximity_query
 from pushrs.sim.params import PhysicsParams
-from pushrs.sim.replay import ReplayWorld, replay
+from pushrs.sim.replay import REPLAYS, ReplayWorld, arm_can_follow, arm_replay, replay
+from pushrs.sim.world import World
 
 __all__ = [
     "FOLLOW_MAX_ITERATIONS",
@@ -74,6 +76,18 @@ def _dt(trials) -> float:
     if any(not math.isclose(float(t.dt), dt) for t in trials):
         raise ValueError("dataset: expected one sampling interval dt for all trials")
     return dt
+
+
+def _check_replay(replay: str) -> str:
+    if replay not in REPLAYS:
+        raise ValueError(f"replay: expected one of {REPLAYS}, got {replay!r}")
+    return replay
+
+
+def _check_passes(passes) -> int:
+    if isinstance(passes, bool) or passes not in (1, 2):
+        raise ValueError(f"passes: expected 1 or 2, got {passes!r}")
+    return int(passes)
 
 
 def _check_inputs(initial_object_pose, finger_pose) -> tuple[np.ndarray, np.ndarray]:
@@ -165,10 +179,14 @@ def longest_axis(shape) -> np.ndarray:
 class PhysicsPredictor:
     """MuJoCo as the predictor: the recorded finger path replayed against the object.
 
-    The finger path is replayed kinematically (`pushrs.sim.replay.replay`) in the push world
-    built with ``physics``; the finger geometry is the learning data's (``fit``). With the world's
-    true parameters this reproduces the recorded trials (E < 1 mm on average, tested); the
-    baselines give it wrong ones.
+    The finger path is replayed in the push world built with ``physics``, with the learning
+    data's pusher (``fit``): by default (``replay="arm"``) the arm itself is driven along it
+    (`pushrs.sim.replay.arm_replay`), so that the fingertip yields at an impact as the arm's does;
+    a path the arm cannot follow (`arm_can_follow`: out of reach, or a rod's or plate's
+    orientation the arm does not hold) is replayed kinematically instead, and counted in
+    ``kinematic_fallbacks``. ``replay="kinematic"`` moves a pusher body exactly along every path
+    (`pushrs.sim.replay.replay`). With the world's true parameters the replay reproduces the
+    recorded trials (E < 1 mm on average, tested); the baselines give it wrong ones.
 
     Args:
         physics: the engine's parameters (default `PhysicsParams()`, the world's true ones).
@@ -176,15 +194,20 @@ class PhysicsPredictor:
             `longest_axis` (set per shape, since the predicted shape may differ from the learned
             one); added to ``physics.object_com_offset``.
         name: a label for tables.
+        replay: "arm" (default) or "kinematic" (`pushrs.sim.replay.REPLAYS`).
+        passes: the arm replay's passes (1, or 2 to correct its references by the first pass's
+            fingertip error: closer to the recording, twice the cost).
 
     Attributes:
         physics: as given (its finger radius replaced by the data's in `fit`).
+        replay, passes: as given.
         dt: the learning trials' sampling interval, from `fit`.
         n_samples: learning samples seen by `fit`.
+        kinematic_fallbacks: paths the arm could not follow, replayed kinematically.
     """
 
     def __init__(self, physics: PhysicsParams | None = None, *, com_shift: float = 0.0,
-                 name: str = "physics") -> None:
+                 name: str = "physics", replay: str = "arm", passes: int = 1) -> None:
         if physics is not None and not isinstance(physics, PhysicsParams):
             raise ValueError(f"physics: expected a PhysicsParams or None, got {type(physics)}")
         if not math.isfinite(com_shift):
@@ -192,6 +215,10 @@ class PhysicsPredictor:
         self.physics = physics or PhysicsParams()
         self.com_shift = float(com_shift)
         self.name = name
+        self.replay = _check_replay(replay)
+        self.passes = _check_passes(passes)
+        self.kinematic_fallbacks = 0
+        self._arm_worlds: dict[Any, World] = {}
         self.dt: float | None = None
         self.pusher: pushers.Pusher | None = None
         self.n_samples = 0
@@ -211,11 +238,17 @@ class PhysicsPredictor:
         self.dt = _dt(trials)
         self.n_samples = sum(t.n_steps - 1 for t in trials)
         self._worlds = {}
+        self._arm_worlds = {}
         return self
 
     def __getstate__(self) -> dict[str, Any]:
         # The cached MuJoCo worlds are rebuilt where the predictor is unpickled (a Ray task).
-        return {**self.__dict__, "_worlds": {}}
+        return {**self.__dict__, "_worlds": {}, "_arm_worlds": {}}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Predictors pickled before the arm replay existed replayed kinematically.
+        self.__dict__.update({"replay": "kinematic", "passes": 1, "kinematic_fallbacks": 0,
+                              "_arm_worlds": {}, **state})
 
     def physics_for(self, shape) -> PhysicsParams:
         """The parameters the engine uses for ``shape`` (with ``com_shift`` applied)."""
@@ -226,12 +259,21 @@ class PhysicsPredictor:
         return self.physics.replace(object_com_offset=tuple(com.tolist()))
 
     def world(self, shape) -> ReplayWorld:
-        """The replay world of ``shape`` (built once per shape)."""
+        """The kinematic replay world of ``shape`` (built once per shape)."""
         shape = shapes.as_shape(shape)
         key = repr(shape.to_dict())
         if key not in self._worlds:
             self._worlds[key] = ReplayWorld(shape, self.physics_for(shape), pusher=self.pusher)
         return self._worlds[key]
+
+    def arm_world(self, shape) -> World:
+        """The arm world (`pushrs.sim.World`) of ``shape`` that the arm replay drives (built once
+        per shape)."""
+        shape = shapes.as_shape(shape)
+        key = repr(shape.to_dict())
+        if key not in self._arm_worlds:
+            self._arm_worlds[key] = World(shape, self.physics_for(shape), pusher=self.pusher)
+        return self._arm_worlds[key]
 
     def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
                            ) -> np.ndarray:
@@ -250,10 +292,15 @@ class PhysicsPredictor:
         b, fingers = _check_inputs(initial_object_pose, finger_pose)
         if len(fingers) == 1:
             return b[None].copy()
+        if self.replay == "arm":
+            world = self.arm_world(shape)
+            if arm_can_follow(world, fingers):
+                return arm_replay(shape, b, fingers, self.dt, world=world, passes=self.passes)
+            self.kinematic_fallbacks += 1
         return replay(shape, b, fingers, self.dt, world=self.world(shape))
 
     def __repr__(self) -> str:
-        return f"PhysicsPredictor({self.name!r})"
+        return f"PhysicsPredictor({self.name!r}, replay={self.replay!r})"
 
 
 def _scale_friction(physics: PhysicsParams, factor: float) -> PhysicsParams:
@@ -284,7 +331,7 @@ COM_SHIFT = 0.01
 
 
 def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None,
-                     **identify: Any) -> PhysicsPredictor:
+                     replay: str = "arm", **identify: Any) -> PhysicsPredictor:
     """The fitted `PhysicsPredictor` of one of `PHYSICS_BASELINES`.
 
     Args:
@@ -292,23 +339,27 @@ def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None
         learn: the learning trials (finger geometry; the identification data).
         physics: the true parameters that the mis-specifications start from (default
             `PhysicsParams()`, the experiments' world).
+        replay: the predictor's replay, "arm" (default) or "kinematic" (`PhysicsPredictor`);
+            "physics-identified" is also fitted with it.
         **identify: passed to `identify_friction` for "physics-identified".
 
     Raises:
         ValueError: for an unknown method.
     """
     base = physics or PhysicsParams()
+    _check_replay(replay)
     if method == "physics-friction-x0.5":
-        model = PhysicsPredictor(_scale_friction(base, 0.5), name=method)
+        model = PhysicsPredictor(_scale_friction(base, 0.5), name=method, replay=replay)
     elif method == "physics-friction-x2":
-        model = PhysicsPredictor(_scale_friction(base, 2.0), name=method)
+        model = PhysicsPredictor(_scale_friction(base, 2.0), name=method, replay=replay)
     elif method == "physics-mass-x2":
-        model = PhysicsPredictor(_scale_mass(base, 2.0), name=method)
+        model = PhysicsPredictor(_scale_mass(base, 2.0), name=method, replay=replay)
     elif method == "physics-com-1cm":
-        model = PhysicsPredictor(base, com_shift=COM_SHIFT, name=method)
+        model = PhysicsPredictor(base, com_shift=COM_SHIFT, name=method, replay=replay)
     elif method == "physics-identified":
-        fitted, record = identify_friction(learn, physics=base, return_record=True, **identify)
-        model = PhysicsPredictor(fitted, name=method)
+        fitted, record = identify_friction(learn, physics=base, return_record=True,
+                                           replay=replay, **identify)
+        model = PhysicsPredictor(fitted, name=method, replay=replay)
         model.identification = record
     else:
         raise ValueError(f"method: unknown physics baseline {method!r}; expected one of "
@@ -325,14 +376,15 @@ FRICTION_GRID = tuple(round(0.1 * 2 ** (k / 2), 4) for k in range(9))
 
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
                       grid=FRICTION_GRID, bounds=(0.02, 3.0), maxfev: int = 40,
-                      return_record: bool = False):
+                      return_record: bool = False, replay: str = "arm"):
     """Fit the engine's sliding frictions to learning trials by minimising E (eq. 15).
 
     Two coefficients are fitted: ``table_friction`` (object on table) and ``finger_friction``
     (finger on object); the fingertip and the table geoms have MuJoCo priority over the object's,
     so each contact takes its coefficient from them, and both shape a push (whether the finger
     slides along the object or turns it). Mass and centre of mass stay at ``physics``'s. The
-    mean E of the kinematic replays of the first ``max_trials`` learning trials is minimised: a
+    mean E of the replays (``replay``, as `PhysicsPredictor`'s) of the first ``max_trials``
+    learning trials is minimised: a
     grid search over ``grid`` x ``grid``, then Nelder-Mead in log coordinates from the best cell
     (`scipy.optimize.minimize`, at most ``maxfev`` evaluations), within ``bounds``.
 
@@ -345,6 +397,7 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         maxfev: Nelder-Mead's evaluation limit.
 
         return_record: also return the fit's record.
+        replay: "arm" (default) or "kinematic": how the trials are replayed (`PhysicsPredictor`).
 
     Returns:
         ``physics`` with the fitted ``table_friction`` and ``finger_friction``; with
@@ -364,9 +417,10 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     grid = [float(g) for g in grid]
     if not grid or any(not (lo <= g <= hi) for g in grid):
         raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
+    _check_replay(replay)
     pusher = _pusher(trials)
     base = _with_pusher(physics or PhysicsParams(), pusher)
-    dt = _dt(trials)
+    _dt(trials)  # one sampling interval
     used = trials[:max_trials]
     cache: dict[tuple[float, float], float] = {}
 
@@ -374,10 +428,10 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         key = (round(table, 6), round(finger, 6))
         if key not in cache:
             p = base.replace(table_friction=key[0], finger_friction=key[1])
+            model = PhysicsPredictor(p, replay=replay).fit(used)
             errors = []
             for k, t in enumerate(used):
-                pred = replay(t.shape, t.object_pose[0], t.finger_pose, dt,
-                              world=ReplayWorld(t.shape, p, pusher=pusher))
+                pred = model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
                 errors.append(metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k))
             cache[key] = float(np.mean(errors))
         return cache[key]
@@ -401,5 +455,6 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         "grid_best": [a0, b0],
         "evaluations": len(cache),
         "trials": len(used),
+        "replay": replay,
     }
     return (fitted, record) if return_record else fitted

@@ -17,6 +17,8 @@ test_baselines.py checks E < 1 mm); with other parameters it is the physics-engi
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -26,16 +28,25 @@ from pushrs.data import validate_poses
 from pushrs.errors import SimulationError
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams
-from pushrs.sim.world import RUNAWAY_DISTANCE, world_xml
+from pushrs.sim.world import RUNAWAY_DISTANCE, World, pushing_ik, world_xml
 
-__all__ = ["PUSHER_MASS", "ReplayWorld", "replay"]
+__all__ = ["ARM_ORIENTATION_TOLERANCE", "PUSHER_MASS", "REPLAYS", "ReplayWorld", "arm_can_follow",
+           "arm_replay", "replay"]
+
+#: The two replays: "arm" drives the arm world itself along the recorded path (`arm_replay`),
+#: "kinematic" moves a pusher body exactly along it (`replay`).
+REPLAYS = ("arm", "kinematic")
+#: A rod or plate path whose recorded orientation is further than this (radians) from the one
+#: the arm holds at the same point (`World.pusher_quat_for`) is not one the arm can follow.
+ARM_ORIENTATION_TOLERANCE = math.radians(2.0)
 
 #: Mass (kg) of the replayed pusher body: ~1e4 times the objects' (tens of grams to ~0.5 kg), so
 #: within one step a contact impulse changes its velocity by well under a micron per second.
 PUSHER_MASS = 1000.0
 
-_GEOM_FIELDS = ("type", "size", "pos", "quat", "friction", "solref", "solimp", "condim", "priority",
-                "contype", "conaffinity", "margin", "gap", "solmix")
+#: MuJoCo 4 removed the geoms' solmix (the world leaves it at its default, which every geom
+#: shares, so it never decided a contact's parameters); it is copied where it exists.
+_HAS_SOLMIX = hasattr(mujoco.MjModel, "geom_solmix")
 
 
 def _quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -83,8 +94,9 @@ class ReplayWorld:
                 "condim": int(arm.geom_condim[g]), "priority": int(arm.geom_priority[g]),
                 "contype": int(arm.geom_contype[g]), "conaffinity": int(arm.geom_conaffinity[g]),
                 "margin": float(arm.geom_margin[g]), "gap": float(arm.geom_gap[g]),
-                "solmix": float(arm.geom_solmix[g]),
             })
+            if _HAS_SOLMIX:
+                pusher_geoms[-1]["solmix"] = float(arm.geom_solmix[g])
         if not pusher_geoms:
             raise ValueError("physics: the arm world's hand carries no colliding geom to replay")
         for s in list(spec.sensors):
@@ -99,8 +111,8 @@ class ReplayWorld:
         body.add_freejoint(name="pusher")
         for i, geom in enumerate(pusher_geoms):
             g = body.add_geom(name=f"pusher_{i}")
-            for k in _GEOM_FIELDS:
-                setattr(g, k, geom[k])
+            for k, v in geom.items():
+                setattr(g, k, v)
             g.mass = 0.0
             g.rgba = [0.8, 0.1, 0.1, 1.0]
         self.model = spec.compile()
@@ -221,3 +233,126 @@ def _check(world: ReplayWorld, seed: int | None) -> None:
     pos = d.qpos[world.obj_qpos:world.obj_qpos + 3]
     if not np.all(np.isfinite(d.qpos)) or np.linalg.norm(pos) > RUNAWAY_DISTANCE or pos[2] < -0.05:
         raise SimulationError(f"object ran away in the replay at t={d.time:.3f} s", seed=seed)
+
+
+def _arm_world(shape, physics, world, pusher) -> World:
+    if world is None:
+        return World(as_shape(shape), physics, pusher=pusher)
+    if not isinstance(world, World):
+        raise TypeError(f"world: expected a pushrs.sim.World, got {type(world).__name__}")
+    if physics is not None and physics != world.physics:
+        raise ValueError("physics: differs from the physics of the given world; pass one of them")
+    if pusher is not None and pusher != world.pusher:
+        raise ValueError("pusher: differs from the pusher of the given world; pass one of them")
+    return world
+
+
+def arm_can_follow(world: World, finger_pose: np.ndarray) -> bool:
+    """Whether the arm of ``world`` can follow ``finger_pose`` (T, 7) as `arm_replay` drives it:
+    every sample within reach and the joint ranges (`pushing_ik`), and, for a rod or a plate, the
+    recorded orientation within `ARM_ORIENTATION_TOLERANCE` of the one the arm holds there (a
+    sphere's orientation changes nothing it touches)."""
+    fp = validate_poses("finger_pose", finger_pose)
+    _, ok = pushing_ik(fp[:, :3], joint_margin=1e-3)
+    if not ok.all():
+        return False
+    if world.pusher.kind == "sphere":
+        return True
+    held = world.pusher_quat_for(fp[:, :3])
+    q = fp[:, 3:] / np.linalg.norm(fp[:, 3:], axis=1, keepdims=True)
+    cos_half = np.clip(np.abs(np.sum(held * q, axis=1)), 0.0, 1.0)
+    return bool(np.all(2.0 * np.arccos(cos_half) <= ARM_ORIENTATION_TOLERANCE))
+
+
+def arm_replay(
+    shape: Shape | str,
+    initial_object_pose: np.ndarray,
+    finger_pose: np.ndarray,
+    dt: float,
+    *,
+    physics: PhysicsParams | None = None,
+    world: World | None = None,
+    pusher=None,
+    passes: int = 1,
+    seed: int | None = None,
+) -> np.ndarray:
+    """Replay a recorded finger trajectory with the arm itself and return the object's trajectory.
+
+    The push world of the trial (`pushrs.sim.World`: arm, servos, pusher, object) is driven as a
+    trial drives it (`simulate_push`), with the recorded path in place of the commanded line: at
+    every physics step the servos' references are the closed-form IK (`pushing_ik`) of a cubic
+    spline through the recorded positions, plus the servos' lag times the references' rate (fed
+    forward). The fingertip so yields at an impact as the arm's does (its effective mass on its
+    position servos) instead of moving exactly as recorded. With ``passes=2`` the path is run
+    again with its references moved by the first run's fingertip error at the samples, which
+    brings the fingertip from within ~0.3 mm of the recording to within ~0.07 mm (twice the cost).
+
+    Args:
+        shape: the object or a preset name.
+        initial_object_pose: (7,) the object's pose at t = 0 [x, y, z, qw, qx, qy, qz].
+        finger_pose: (T, 7) the finger poses A_t, sampled every `dt` seconds; positions the arm
+            can reach (`arm_can_follow`). Their orientations are the arm's own.
+        dt: seconds between samples; a multiple of the physics timestep.
+        physics: parameters (default `PhysicsParams()`); must match `world`'s when both given.
+        world: a `World` of the same shape to reuse (its physics and pusher are the replay's).
+        pusher: what the arm carries (default: a sphere of `physics.finger_radius`).
+        passes: 1, or 2 to correct the references by the first run's fingertip error.
+        seed: carried by a SimulationError.
+
+    Returns:
+        (T, 7) object poses, row 0 the initial pose.
+
+    Raises:
+        ValueError: on malformed poses, a path outside the arm's reach, a `dt` that is not a
+            multiple of the timestep, or `passes` other than 1 or 2.
+        SimulationError: if the simulation diverges.
+    """
+    fp = validate_poses("finger_pose", finger_pose)
+    op = np.asarray(initial_object_pose, dtype=np.float64)
+    if op.shape != (7,) or not np.all(np.isfinite(op)):
+        raise ValueError(f"initial_object_pose: expected 7 finite numbers, got shape {op.shape}")
+    if isinstance(passes, bool) or passes not in (1, 2):
+        raise ValueError(f"passes: expected 1 or 2, got {passes!r}")
+    world = _arm_world(shape, physics, world, pusher)
+    h = float(world.model.opt.timestep)
+    per_sample = round(dt / h)
+    if per_sample < 1 or abs(per_sample * h - dt) > 1e-9 * max(1.0, dt):
+        raise ValueError(f"dt: {dt} s is not a multiple of the timestep {h} s")
+    if not arm_can_follow(world, fp):
+        raise ValueError("finger_pose: the arm cannot follow this path (a position out of its "
+                         "reach or joint ranges, or an orientation it does not hold); replay it "
+                         "kinematically (pushrs.sim.replay.replay)")
+    target = fp[:, :3]
+    out, tip = _arm_run(world, op, target, per_sample, seed)
+    if passes == 2:
+        out, _ = _arm_run(world, op, target - (tip - target), per_sample, seed)
+    return out
+
+
+def _arm_run(world: World, op: np.ndarray, target: np.ndarray, per_sample: int,
+             seed: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """One arm replay towards fingertip positions ``target`` (T, 3): the object's poses and the
+    fingertip's positions at the samples."""
+    m, d = world.model, world.data
+    h = float(m.opt.timestep)
+    n_steps = (len(target) - 1) * per_sample
+    spline = CubicSpline(np.arange(len(target)) * per_sample * h, target, axis=0)
+    q, _ = pushing_ik(spline(np.arange(n_steps + 1) * h))
+    q[:, 0] = np.unwrap(q[:, 0])
+    ctrl = q + world.servo_lead * np.gradient(q, h, axis=0)
+    mujoco.mj_resetData(m, d)
+    world.set_arm(q[0])
+    world.set_object_pose(op)
+    out = np.empty((len(target), 7))
+    tip = np.empty((len(target), 3))
+    out[0] = world.object_pose()
+    tip[0] = d.site_xpos[world.tip_site]
+    for k in range(1, len(target)):
+        for i in range((k - 1) * per_sample, k * per_sample):
+            d.ctrl[:] = ctrl[i]
+            mujoco.mj_step(m, d)
+        world.check(seed)
+        mujoco.mj_kinematics(m, d)
+        out[k] = world.object_pose()
+        tip[k] = d.site_xpos[world.tip_site]
+    return out, tip

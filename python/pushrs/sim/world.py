@@ -42,6 +42,7 @@ __all__ = [
     "IK_TOLERANCE",
     "PUSHER_MOUNT",
     "World",
+    "pushing_ik",
     "world_xml",
 ]
 
@@ -120,6 +121,40 @@ def _hand_quat_for(points: np.ndarray) -> np.ndarray:
     yaw = np.stack([np.cos(az / 2), zero, zero, np.sin(az / 2)], axis=1)
     th = math.radians(90.0 + FINGER_PITCH_DEG)
     return quat_mul(yaw, np.array([math.cos(th / 2), 0.0, math.sin(th / 2), 0.0]))
+
+
+def pushing_ik(points: np.ndarray, *, joint_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Joint angles, in closed form, that put the fingertip frame's origin at ``points`` with the
+    hand as `World.solve_ik` holds it while pushing: base yaw along the point's azimuth, the
+    finger `FINGER_PITCH_DEG` below horizontal, wrist roll 0, elbow bent upwards.
+
+    This is the orientation the IK of a rod or plate converges to (`_hand_quat_for`); for a
+    sphere, whose IK stops once the position is reached, the wrist pitch differs from the
+    numerical solution by a few milliradians and the fingertip position not at all.
+
+    Args:
+        points: (N, 3) or (3,) fingertip positions in the world.
+        joint_margin: radians the angles must keep inside `JOINT_RANGES_DEG` to count as reachable.
+
+    Returns:
+        (q (N, 5), reachable (N,) bool): the joint angles (clipped to the elbow's reach where a
+        point is too far) and whether each point is within the arm's reach and joint ranges.
+    """
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    yaw = np.arctan2(p[:, 1], p[:, 0])
+    alpha = math.radians(90.0 + FINGER_PITCH_DEG)  # the hand's z axis turned about y from up
+    hand = WRIST_LINK + FINGER_LENGTH  # wrist pitch axis -> fingertip, along the hand's z
+    wr = np.hypot(p[:, 0], p[:, 1]) - hand * math.sin(alpha)
+    wz = p[:, 2] - hand * math.cos(alpha) - SHOULDER_HEIGHT
+    c2 = (wr**2 + wz**2 - UPPER_ARM**2 - FOREARM**2) / (2 * UPPER_ARM * FOREARM)
+    elbow = np.arccos(np.clip(c2, -1.0, 1.0))
+    shoulder = np.arctan2(wr, wz) - np.arctan2(FOREARM * np.sin(elbow),
+                                               UPPER_ARM + FOREARM * np.cos(elbow))
+    shoulder = (shoulder + np.pi) % (2 * np.pi) - np.pi
+    q = np.stack([yaw, shoulder, elbow, alpha - shoulder - elbow, np.zeros_like(yaw)], axis=1)
+    lim = np.radians(np.asarray(JOINT_RANGES_DEG, dtype=np.float64))
+    inside = np.all((q >= lim[:, 0] + joint_margin) & (q <= lim[:, 1] - joint_margin), axis=1)
+    return q, (np.abs(c2) <= 1.0) & inside
 
 
 def _world_pusher(physics: PhysicsParams, pusher: _pushers.Pusher | None) -> _pushers.Pusher:
