@@ -416,3 +416,47 @@ def test_rod_experiment_runs_end_to_end_with_the_rod(tmp_path):
         test.shape, test[0].object_pose, np.tile(test[0].object_pose[0], (test[0].n_steps, 1)),
         seed=experiments._seed_for(0, "points", "0"))
     assert rows[0].results["static"].per_trial_cm[0] == pytest.approx(100 * static)
+
+
+def test_rod_experiment_carries_the_physics_rows_replayed_with_the_rod(tmp_path, monkeypatch):
+    # The rod table has every method, the physics-engine rows included, and their replay pushes
+    # with the learning trials' rod, through the arm (the rod hangs as the arm holds it).
+    from pushrs import baselines, experiments
+
+    assert set(experiments.ROD_METHODS) == set(experiments.METHODS)
+    assert set(baselines.PHYSICS_BASELINES) <= set(experiments.ROD_METHODS)
+    monkeypatch.setitem(experiments.SCALES, "tiny",
+                        experiments.Scale(learn_trials=1, test_trials=1, fig6_trials=(1, 1)))
+    seen = []
+    orig = baselines.physics_baseline
+
+    def spy(method, learn, **kw):
+        model = orig(method, learn, **kw)
+        seen.append(model)
+        return model
+
+    monkeypatch.setattr(baselines, "physics_baseline", spy)
+    rows = experiments.run_rod(scale="tiny", seed=0, workers=1, progress=False,
+                               methods=("static", "physics-friction-x2"))
+    assert all(set(r.results) == {"static", "physics-friction-x2"} for r in rows)
+    assert all(np.isfinite(r.results["physics-friction-x2"].error_cm) for r in rows)
+    (model,) = seen
+    assert model.pusher == ROD and model.replay == "arm" and model.kinematic_fallbacks == 0
+    world = model.arm_world("box")
+    tip = world.model.geom("fingertip")
+    assert tip.type[0] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    np.testing.assert_allclose(tip.size[:2], [0.005, 0.05])
+
+
+@pytest.mark.slow
+def test_the_true_engine_replays_rod_pushes_within_a_millimetre():
+    # 6 box trials pushed by the rod, replayed by the true-parameter engine (mm, MuJoCo 4.1:
+    # mean 0.30, max 0.51; on 30 box trials 0.46, on 30 polyflap trials 0.40).
+    from pushrs.baselines import PhysicsPredictor
+
+    data = sim.collect("box", 6, seed=11, workers=1, progress=False, pusher=ROD)
+    model = PhysicsPredictor().fit(data)
+    errors = [pushrs.metrics.trajectory_error(t.shape, t.object_pose, model.predict_trajectory(
+        t.shape, t.object_pose[0], t.finger_pose)) for t in data]
+    assert model.kinematic_fallbacks == 0
+    assert np.mean(errors) < 1e-3, np.round(np.array(errors) * 1000, 3)

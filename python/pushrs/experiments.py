@@ -317,9 +317,11 @@ ROD_PUSHER = pushers.rod(0.005, 0.1)
 ROD_TABLE: list[tuple[str, str]] = [("box", "box"), ("box", "box-narrowed-40")]
 """(learned shape, predicted shape) of each row of the rod experiment (the paper has none)."""
 
-ROD_METHODS: tuple[str, ...] = tuple(m for m in METHODS if not m.startswith("physics"))
-"""Methods of the rod experiment: every method of :data:`METHODS` but the physics-engine
-replays, whose replay world carries a sphere finger."""
+ROD_METHODS: tuple[str, ...] = METHODS
+"""Methods of the rod experiment: every method of :data:`METHODS`, the physics-engine rows
+included (their replay carries the learning trials' rod; with the true parameters it reproduces
+rod pushes to E 0.46 mm on the box and 0.40 mm on the polyflap, 30 trials each,
+docs/predictor.md)."""
 
 
 def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers=None,
