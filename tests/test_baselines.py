@@ -76,6 +76,31 @@ def test_follow_moves_horizontally_only_over_an_edge_and_not_under_a_press_from_
     np.testing.assert_allclose(model.predict_trajectory(shape, b, press), np.tile(b, (4, 1)))
 
 
+def test_follow_with_a_thin_rod_pushes_the_box_ahead_even_when_it_moves_past_its_radius():
+    # A 5 mm rod moving 1.2 cm per sample: in one step its axis would end inside the box, where
+    # the proximity query's normal (closest object point -> axis) turns over. Swept in sub-steps
+    # of half its radius, the box rides ahead of it; the one-step rule pulled the box through
+    # the rod and left it behind (the rod table's follow at 8.99 cm, worse than static).
+    rod = pushers.rod(0.005, 0.1)
+    shape = box(0.1, 0.1, 0.05)
+    b = np.array([0.3, 0.0, 0.025, 1.0, 0.0, 0.0, 0.0])  # near face at x = 0.25
+    fingers = _straight_push(shape, 0.15, 0.366, n=19, z=0.01)  # 1.2 cm per step
+    fingers[:, 3:] = [0.0, 1.0, 0.0, 0.0]  # the rod frame: z down, the rod up from z = 0.01
+    learn = [Trial(shape, fingers[:2], np.tile(b, (2, 1)), 0.1, pusher=rod)]
+    poses = FollowPredictor().fit(learn).predict_trajectory(shape, b, fingers)
+    np.testing.assert_allclose(poses[:, 0], np.maximum(0.3, fingers[:, 0] + 0.005 + 0.05),
+                               atol=1e-5)
+    np.testing.assert_allclose(poses[:, 1:], np.tile(b[1:], (19, 1)), atol=1e-9)
+    from pushrs.geometry import proximity_query
+
+    assert proximity_query(shape, rod).query(fingers, poses).distance.min() > -1e-5
+    one_step = FollowPredictor(sweep=False).fit(learn).predict_trajectory(shape, b, fingers)
+    assert one_step[-1, 0] < fingers[-1, 0]  # the old rule: the box ends behind the rod
+    with pytest.raises(TypeError, match="sweep"):
+        FollowPredictor(sweep=1)
+    assert baselines.follow_half_width(pushers.plate(0.06, 0.01)) == pytest.approx(0.005)
+
+
 def test_baselines_refuse_bad_input():
     shape, model = _fitted_follow()
     with pytest.raises(RuntimeError, match="fit"):

@@ -32,10 +32,12 @@ from pushrs.sim.world import World
 
 __all__ = [
     "FOLLOW_MAX_ITERATIONS",
+    "FOLLOW_SUBSTEP_FRACTION",
     "FOLLOW_TOLERANCE",
     "PHYSICS_BASELINES",
     "FollowPredictor",
     "PhysicsPredictor",
+    "follow_half_width",
     "identify_friction",
     "longest_axis",
     "physics_baseline",
@@ -49,6 +51,19 @@ FOLLOW_MAX_ITERATIONS = 8
 #: Below this horizontal length of the contact normal the finger presses (nearly) straight down
 #: on the object: the table holds the object up and no horizontal translation removes it.
 FOLLOW_MIN_HORIZONTAL = 1e-3
+#: With ``sweep=True`` the finger moves from one pose to the next in sub-steps of at most this
+#: fraction of its half-width (`follow_half_width`), so that it never sinks past its own centre
+#: (a sphere's) or axis (a rod's) into the object, where the proximity query's contact normal,
+#: taken from the object's closest point to that centre, turns over.
+FOLLOW_SUBSTEP_FRACTION = 0.5
+
+
+def follow_half_width(pusher: pushers.Pusher) -> float:
+    """The pusher's half-width across a push (m): a sphere's or rod's radius, half a plate's
+    thickness."""
+    if pusher.kind == "plate":
+        return 0.5 * pusher.params["thickness"]
+    return float(pusher.radius)
 
 
 def _trials(dataset) -> list:
@@ -109,15 +124,31 @@ class FollowPredictor:
     d >= -`FOLLOW_TOLERANCE`. Otherwise P_{t+1} = P_t. The orientation and height never change:
     the table holds the object, and the guess has no notion of torque.
 
+    With ``sweep=True`` (the default) the finger goes from A_t to A_{t+1} in equal sub-steps of
+    at most `FOLLOW_SUBSTEP_FRACTION` times its half-width (`follow_half_width`; positions
+    linear, orientations slerped), the object pushed out at each, so that a thin pusher moving
+    further than its radius in one sample (a 5 mm rod at 1.2 cm per 0.1 s) pushes the object
+    along instead of jumping through it. ``sweep=False`` is the one-step rule above.
+
+    Args:
+        sweep: sub-step the finger's motion between samples (see above).
+
     Attributes:
         pusher: the learning trials' pusher, from `fit` (None before); `finger_radius` is a
             sphere's radius.
         n_samples: learning samples seen by `fit` (it learns nothing from them).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, sweep: bool = True) -> None:
+        if not isinstance(sweep, bool):
+            raise TypeError(f"sweep: expected True or False, got {sweep!r}")
+        self.sweep = sweep
         self.pusher: pushers.Pusher | None = None
         self.n_samples = 0
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Predictors pickled before the sweep existed took one step per sample.
+        self.__dict__.update({"sweep": False, **state})
 
     @property
     def finger_radius(self) -> float | None:
@@ -153,20 +184,48 @@ class FollowPredictor:
         poses = np.empty((len(fingers), 7))
         poses[0] = b
         pose = b.copy()
+        step = FOLLOW_SUBSTEP_FRACTION * follow_half_width(self.pusher)
         for t in range(len(fingers) - 1):
-            a1 = fingers[t + 1]
-            for _ in range(FOLLOW_MAX_ITERATIONS):
-                prox = query.query(a1, pose)
-                depth = -float(prox.distance[0])
-                if depth <= FOLLOW_TOLERANCE:
-                    break
-                n_h = np.array([prox.normal[0, 0], prox.normal[0, 1], 0.0])
-                h2 = float(n_h @ n_h)
-                if h2 < FOLLOW_MIN_HORIZONTAL**2:
-                    break
-                pose[:3] -= depth / h2 * n_h
+            for a1 in _sweep(fingers[t], fingers[t + 1], step if self.sweep else np.inf):
+                _push_out(query, a1, pose)
             poses[t + 1] = pose
         return poses
+
+
+def _sweep(a0: np.ndarray, a1: np.ndarray, step: float) -> np.ndarray:
+    """(K, 7) finger poses from a0 (excluded) to a1 (included), at most ``step`` apart."""
+    k = max(1, math.ceil(float(np.linalg.norm(a1[:3] - a0[:3])) / step))
+    if k == 1:
+        return a1[None]
+    s = np.arange(1, k + 1) / k
+    out = np.empty((k, 7))
+    out[:, :3] = a0[:3] + s[:, None] * (a1[:3] - a0[:3])
+    q0 = a0[3:] / np.linalg.norm(a0[3:])
+    q1 = a1[3:] / np.linalg.norm(a1[3:])
+    if q0 @ q1 < 0:
+        q1 = -q1
+    angle = math.acos(min(1.0, float(q0 @ q1)))
+    if angle < 1e-9:
+        out[:, 3:] = q1
+    else:
+        out[:, 3:] = (np.sin((1 - s) * angle)[:, None] * q0
+                      + np.sin(s * angle)[:, None] * q1) / math.sin(angle)
+    out[-1] = a1
+    return out
+
+
+def _push_out(query, finger: np.ndarray, pose: np.ndarray) -> None:
+    """Translate ``pose`` (in place) horizontally out of the finger at ``finger`` (7,)."""
+    for _ in range(FOLLOW_MAX_ITERATIONS):
+        prox = query.query(finger, pose)
+        depth = -float(prox.distance[0])
+        if depth <= FOLLOW_TOLERANCE:
+            return
+        n_h = np.array([prox.normal[0, 0], prox.normal[0, 1], 0.0])
+        h2 = float(n_h @ n_h)
+        if h2 < FOLLOW_MIN_HORIZONTAL**2:
+            return
+        pose[:3] -= depth / h2 * n_h
 
 
 def longest_axis(shape) -> np.ndarray:
