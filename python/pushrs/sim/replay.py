@@ -1,18 +1,27 @@
-"""Kinematic replay: a recorded finger path pushes the object with no arm in the loop.
+"""Replays: a recorded finger path pushes the object, with or without the arm in the loop.
 
-`ReplayWorld` is the push world of `pushrs.sim.world` (same table, object, contacts and solver
-options, built from `world_xml`) with the arm removed and its colliding fingertip geoms moved onto
-one free "pusher" body whose frame is the fingertip frame A_t. `replay` drives that body along a
-recorded finger trajectory: before every physics step the pusher's position and velocity are set
-to the trajectory's (a cubic spline through the recorded positions, orientations slerped), so the
-object meets a finger that moves exactly as recorded, with the right contact velocities, whatever
-the forces. The pusher is made very heavy and gravity-compensated so that, within a step, contact
-impulses do not move it either; its contacts keep the arm finger's impedance (the hand's inverse
-weights).
+Two replays of a trial's recorded finger poses against an object (`REPLAYS`):
 
-With the world's true `PhysicsParams` the replay reproduces the recorded trial (tests/
-test_baselines.py checks E < 1 mm); with other parameters it is the physics-engine baseline of
-`pushrs.baselines.PhysicsPredictor`.
+- `arm_replay` drives the push world itself (`pushrs.sim.World`: arm, servos, pusher) along the
+  recorded path, the servos' references the closed-form IK (`pushrs.sim.world.pushing_ik`) of a
+  spline through the recorded positions with their lag fed forward, as `simulate_push` drives a
+  commanded line. The fingertip so meets the object with the arm's effective mass on its position
+  servos and yields at an impact as the recorded one did. It needs a path the arm can follow
+  (`arm_can_follow`).
+- `replay` is kinematic: `ReplayWorld` is the push world of `pushrs.sim.world` (same table,
+  object, contacts and solver options, built from `world_xml`) with the arm removed and its
+  colliding fingertip geoms moved onto one free "pusher" body whose frame is the fingertip frame
+  A_t. Before every physics step the pusher's position and velocity are set to the trajectory's
+  (a cubic spline through the recorded positions, orientations slerped), so the object meets a
+  finger that moves exactly as recorded, with the right contact velocities, whatever the forces.
+  The pusher is made very heavy and gravity-compensated so that, within a step, contact impulses
+  do not move it either; its contacts keep the arm finger's impedance (the hand's inverse
+  weights). Any path, reachable or not.
+
+With the world's true `PhysicsParams` either reproduces the recorded trial (tests/
+test_baselines.py checks E < 1 mm for the arm replay, the default of
+`pushrs.baselines.PhysicsPredictor`; docs/predictor.md has both replays' fidelity); with other
+parameters it is the physics-engine baseline.
 """
 
 from __future__ import annotations
