@@ -39,12 +39,17 @@ from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.world import RUNAWAY_DISTANCE, World, pushing_ik, world_xml
 
-__all__ = ["ARM_ORIENTATION_TOLERANCE", "PUSHER_MASS", "REPLAYS", "ReplayWorld", "arm_can_follow",
+__all__ = ["ARM_JOINT_TOLERANCE", "ARM_ORIENTATION_TOLERANCE", "PUSHER_MASS", "REPLAYS", "ReplayWorld", "arm_can_follow",
            "arm_replay", "replay"]
 
 #: The two replays: "arm" drives the arm world itself along the recorded path (`arm_replay`),
 #: "kinematic" moves a pusher body exactly along it (`replay`).
 REPLAYS = ("arm", "kinematic")
+#: Radians by which the closed-form IK may pass a joint's range and the path still count as one
+#: the arm can follow: the servos' references are clipped to the ranges, which moves the
+#: fingertip by at most ~0.4 mm there. Recorded trials start with the elbow at its 165° limit
+#: now and then (the numerical IK tilts a sphere's finger to stay inside it).
+ARM_JOINT_TOLERANCE = math.radians(0.1)
 #: A rod or plate path whose recorded orientation is further than this (radians) from the one
 #: the arm holds at the same point (`World.pusher_quat_for`) is not one the arm can follow.
 ARM_ORIENTATION_TOLERANCE = math.radians(2.0)
@@ -258,12 +263,14 @@ def _arm_world(shape, physics, world, pusher) -> World:
 
 def arm_can_follow(world: World, finger_pose: np.ndarray) -> bool:
     """Whether the arm of ``world`` can follow ``finger_pose`` (T, 7) as `arm_replay` drives it:
-    every sample within reach and the joint ranges (`pushing_ik`), and, for a rod or a plate, the
+    every sample within reach and the joint ranges (`pushing_ik`, give or take
+    `ARM_JOINT_TOLERANCE`), and, for a rod or a plate, the
     recorded orientation within `ARM_ORIENTATION_TOLERANCE` of the one the arm holds there (a
     sphere's orientation changes nothing it touches)."""
     fp = validate_poses("finger_pose", finger_pose)
-    _, ok = pushing_ik(fp[:, :3], joint_margin=1e-3)
-    if not ok.all():
+    q, ok = pushing_ik(fp[:, :3], joint_margin=-ARM_JOINT_TOLERANCE)
+    yaw = np.unwrap(q[:, 0])  # the base turns continuously: no jump across its range's gap
+    if not ok.all() or np.any(np.abs(yaw) > world.joint_range[0, 1] + ARM_JOINT_TOLERANCE):
         return False
     if world.pusher.kind == "sphere":
         return True
@@ -348,6 +355,7 @@ def _arm_run(world: World, op: np.ndarray, target: np.ndarray, per_sample: int,
     spline = CubicSpline(np.arange(len(target)) * per_sample * h, target, axis=0)
     q, _ = pushing_ik(spline(np.arange(n_steps + 1) * h))
     q[:, 0] = np.unwrap(q[:, 0])
+    q = np.clip(q, world.joint_range[:, 0], world.joint_range[:, 1])
     ctrl = q + world.servo_lead * np.gradient(q, h, axis=0)
     mujoco.mj_resetData(m, d)
     world.set_arm(q[0])
