@@ -451,7 +451,7 @@ def test_rod_experiment_carries_the_physics_rows_replayed_with_the_rod(tmp_path,
 @pytest.mark.slow
 def test_the_true_engine_replays_rod_pushes_within_a_millimetre():
     # 6 box trials pushed by the rod, replayed by the true-parameter engine (mm, MuJoCo 4.1:
-    # mean 0.30, max 0.51; on 30 box trials 0.46, on 30 polyflap trials 0.40).
+    # mean 0.27, max 0.51; on 30 box trials 0.46, on 30 polyflap trials 0.40).
     from pushrs.baselines import PhysicsPredictor
 
     data = sim.collect("box", 6, seed=11, workers=1, progress=False, pusher=ROD)
