@@ -4,7 +4,8 @@
   at its current pose, the object takes the smallest horizontal translation that removes the
   penetration (pushed along, no rotation); otherwise it stays (docs/predictor.md, Baselines).
 - `PhysicsPredictor`: the physics engine as the predictor. The recorded finger path is replayed
-  kinematically (`pushrs.sim.replay`) against the object with given `PhysicsParams`.
+  (`pushrs.sim.replay`: by default with the arm itself, `replay="arm"`, or with a kinematic
+  pusher, `replay="kinematic"`) against the object with given `PhysicsParams`.
 - `identify_friction`: fits the sliding frictions of the engine by minimising E on learning
   trials (`scipy.optimize`).
 - `PHYSICS_BASELINES` and `physics_baseline`: the named mis-specifications the experiments use.
@@ -26,14 +27,17 @@ from pushrs import metrics, pushers, shapes
 from pushrs.data import validate_poses
 from pushrs.geometry import proximity_query
 from pushrs.sim.params import PhysicsParams
-from pushrs.sim.replay import ReplayWorld, replay
+from pushrs.sim.replay import REPLAYS, ReplayWorld, arm_can_follow, arm_replay, replay
+from pushrs.sim.world import World
 
 __all__ = [
     "FOLLOW_MAX_ITERATIONS",
+    "FOLLOW_SUBSTEP_FRACTION",
     "FOLLOW_TOLERANCE",
     "PHYSICS_BASELINES",
     "FollowPredictor",
     "PhysicsPredictor",
+    "follow_half_width",
     "identify_friction",
     "longest_axis",
     "physics_baseline",
@@ -47,6 +51,19 @@ FOLLOW_MAX_ITERATIONS = 8
 #: Below this horizontal length of the contact normal the finger presses (nearly) straight down
 #: on the object: the table holds the object up and no horizontal translation removes it.
 FOLLOW_MIN_HORIZONTAL = 1e-3
+#: With ``sweep=True`` the finger moves from one pose to the next in sub-steps of at most this
+#: fraction of its half-width (`follow_half_width`), so that it never sinks past its own centre
+#: (a sphere's) or axis (a rod's) into the object, where the proximity query's contact normal,
+#: taken from the object's closest point to that centre, turns over.
+FOLLOW_SUBSTEP_FRACTION = 0.5
+
+
+def follow_half_width(pusher: pushers.Pusher) -> float:
+    """The pusher's half-width across a push (m): a sphere's or rod's radius, half a plate's
+    thickness."""
+    if pusher.kind == "plate":
+        return 0.5 * pusher.params["thickness"]
+    return float(pusher.radius)
 
 
 def _trials(dataset) -> list:
@@ -76,6 +93,18 @@ def _dt(trials) -> float:
     return dt
 
 
+def _check_replay(replay: str) -> str:
+    if replay not in REPLAYS:
+        raise ValueError(f"replay: expected one of {REPLAYS}, got {replay!r}")
+    return replay
+
+
+def _check_passes(passes) -> int:
+    if isinstance(passes, bool) or passes not in (1, 2):
+        raise ValueError(f"passes: expected 1 or 2, got {passes!r}")
+    return int(passes)
+
+
 def _check_inputs(initial_object_pose, finger_pose) -> tuple[np.ndarray, np.ndarray]:
     b = np.asarray(initial_object_pose, dtype=np.float64)
     if b.shape != (7,) or not np.all(np.isfinite(b)):
@@ -95,15 +124,31 @@ class FollowPredictor:
     d >= -`FOLLOW_TOLERANCE`. Otherwise P_{t+1} = P_t. The orientation and height never change:
     the table holds the object, and the guess has no notion of torque.
 
+    With ``sweep=True`` (the default) the finger goes from A_t to A_{t+1} in equal sub-steps of
+    at most `FOLLOW_SUBSTEP_FRACTION` times its half-width (`follow_half_width`; positions
+    linear, orientations slerped), the object pushed out at each, so that a thin pusher moving
+    further than its radius in one sample (a 5 mm rod at 1.2 cm per 0.1 s) pushes the object
+    along instead of jumping through it. ``sweep=False`` is the one-step rule above.
+
+    Args:
+        sweep: sub-step the finger's motion between samples (see above).
+
     Attributes:
         pusher: the learning trials' pusher, from `fit` (None before); `finger_radius` is a
             sphere's radius.
         n_samples: learning samples seen by `fit` (it learns nothing from them).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, sweep: bool = True) -> None:
+        if not isinstance(sweep, bool):
+            raise TypeError(f"sweep: expected True or False, got {sweep!r}")
+        self.sweep = sweep
         self.pusher: pushers.Pusher | None = None
         self.n_samples = 0
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Predictors pickled before the sweep existed took one step per sample.
+        self.__dict__.update({"sweep": False, **state})
 
     @property
     def finger_radius(self) -> float | None:
@@ -139,20 +184,48 @@ class FollowPredictor:
         poses = np.empty((len(fingers), 7))
         poses[0] = b
         pose = b.copy()
+        step = FOLLOW_SUBSTEP_FRACTION * follow_half_width(self.pusher)
         for t in range(len(fingers) - 1):
-            a1 = fingers[t + 1]
-            for _ in range(FOLLOW_MAX_ITERATIONS):
-                prox = query.query(a1, pose)
-                depth = -float(prox.distance[0])
-                if depth <= FOLLOW_TOLERANCE:
-                    break
-                n_h = np.array([prox.normal[0, 0], prox.normal[0, 1], 0.0])
-                h2 = float(n_h @ n_h)
-                if h2 < FOLLOW_MIN_HORIZONTAL**2:
-                    break
-                pose[:3] -= depth / h2 * n_h
+            for a1 in _sweep(fingers[t], fingers[t + 1], step if self.sweep else np.inf):
+                _push_out(query, a1, pose)
             poses[t + 1] = pose
         return poses
+
+
+def _sweep(a0: np.ndarray, a1: np.ndarray, step: float) -> np.ndarray:
+    """(K, 7) finger poses from a0 (excluded) to a1 (included), at most ``step`` apart."""
+    k = max(1, math.ceil(float(np.linalg.norm(a1[:3] - a0[:3])) / step))
+    if k == 1:
+        return a1[None]
+    s = np.arange(1, k + 1) / k
+    out = np.empty((k, 7))
+    out[:, :3] = a0[:3] + s[:, None] * (a1[:3] - a0[:3])
+    q0 = a0[3:] / np.linalg.norm(a0[3:])
+    q1 = a1[3:] / np.linalg.norm(a1[3:])
+    if q0 @ q1 < 0:
+        q1 = -q1
+    angle = math.acos(min(1.0, float(q0 @ q1)))
+    if angle < 1e-9:
+        out[:, 3:] = q1
+    else:
+        out[:, 3:] = (np.sin((1 - s) * angle)[:, None] * q0
+                      + np.sin(s * angle)[:, None] * q1) / math.sin(angle)
+    out[-1] = a1
+    return out
+
+
+def _push_out(query, finger: np.ndarray, pose: np.ndarray) -> None:
+    """Translate ``pose`` (in place) horizontally out of the finger at ``finger`` (7,)."""
+    for _ in range(FOLLOW_MAX_ITERATIONS):
+        prox = query.query(finger, pose)
+        depth = -float(prox.distance[0])
+        if depth <= FOLLOW_TOLERANCE:
+            return
+        n_h = np.array([prox.normal[0, 0], prox.normal[0, 1], 0.0])
+        h2 = float(n_h @ n_h)
+        if h2 < FOLLOW_MIN_HORIZONTAL**2:
+            return
+        pose[:3] -= depth / h2 * n_h
 
 
 def longest_axis(shape) -> np.ndarray:
@@ -165,10 +238,14 @@ def longest_axis(shape) -> np.ndarray:
 class PhysicsPredictor:
     """MuJoCo as the predictor: the recorded finger path replayed against the object.
 
-    The finger path is replayed kinematically (`pushrs.sim.replay.replay`) in the push world
-    built with ``physics``; the finger geometry is the learning data's (``fit``). With the world's
-    true parameters this reproduces the recorded trials (E < 1 mm on average, tested); the
-    baselines give it wrong ones.
+    The finger path is replayed in the push world built with ``physics``, with the learning
+    data's pusher (``fit``): by default (``replay="arm"``) the arm itself is driven along it
+    (`pushrs.sim.replay.arm_replay`), so that the fingertip yields at an impact as the arm's does;
+    a path the arm cannot follow (`arm_can_follow`: out of reach, or a rod's or plate's
+    orientation the arm does not hold) is replayed kinematically instead, and counted in
+    ``kinematic_fallbacks``. ``replay="kinematic"`` moves a pusher body exactly along every path
+    (`pushrs.sim.replay.replay`). With the world's true parameters the replay reproduces the
+    recorded trials (E < 1 mm on average, tested); the baselines give it wrong ones.
 
     Args:
         physics: the engine's parameters (default `PhysicsParams()`, the world's true ones).
@@ -176,15 +253,20 @@ class PhysicsPredictor:
             `longest_axis` (set per shape, since the predicted shape may differ from the learned
             one); added to ``physics.object_com_offset``.
         name: a label for tables.
+        replay: "arm" (default) or "kinematic" (`pushrs.sim.replay.REPLAYS`).
+        passes: the arm replay's passes (1, or 2 to correct its references by the first pass's
+            fingertip error: closer to the recording, twice the cost).
 
     Attributes:
         physics: as given (its finger radius replaced by the data's in `fit`).
+        replay, passes: as given.
         dt: the learning trials' sampling interval, from `fit`.
         n_samples: learning samples seen by `fit`.
+        kinematic_fallbacks: paths the arm could not follow, replayed kinematically.
     """
 
     def __init__(self, physics: PhysicsParams | None = None, *, com_shift: float = 0.0,
-                 name: str = "physics") -> None:
+                 name: str = "physics", replay: str = "arm", passes: int = 1) -> None:
         if physics is not None and not isinstance(physics, PhysicsParams):
             raise ValueError(f"physics: expected a PhysicsParams or None, got {type(physics)}")
         if not math.isfinite(com_shift):
@@ -192,6 +274,10 @@ class PhysicsPredictor:
         self.physics = physics or PhysicsParams()
         self.com_shift = float(com_shift)
         self.name = name
+        self.replay = _check_replay(replay)
+        self.passes = _check_passes(passes)
+        self.kinematic_fallbacks = 0
+        self._arm_worlds: dict[Any, World] = {}
         self.dt: float | None = None
         self.pusher: pushers.Pusher | None = None
         self.n_samples = 0
@@ -211,11 +297,17 @@ class PhysicsPredictor:
         self.dt = _dt(trials)
         self.n_samples = sum(t.n_steps - 1 for t in trials)
         self._worlds = {}
+        self._arm_worlds = {}
         return self
 
     def __getstate__(self) -> dict[str, Any]:
         # The cached MuJoCo worlds are rebuilt where the predictor is unpickled (a Ray task).
-        return {**self.__dict__, "_worlds": {}}
+        return {**self.__dict__, "_worlds": {}, "_arm_worlds": {}}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Predictors pickled before the arm replay existed replayed kinematically.
+        self.__dict__.update({"replay": "kinematic", "passes": 1, "kinematic_fallbacks": 0,
+                              "_arm_worlds": {}, **state})
 
     def physics_for(self, shape) -> PhysicsParams:
         """The parameters the engine uses for ``shape`` (with ``com_shift`` applied)."""
@@ -226,12 +318,21 @@ class PhysicsPredictor:
         return self.physics.replace(object_com_offset=tuple(com.tolist()))
 
     def world(self, shape) -> ReplayWorld:
-        """The replay world of ``shape`` (built once per shape)."""
+        """The kinematic replay world of ``shape`` (built once per shape)."""
         shape = shapes.as_shape(shape)
         key = repr(shape.to_dict())
         if key not in self._worlds:
             self._worlds[key] = ReplayWorld(shape, self.physics_for(shape), pusher=self.pusher)
         return self._worlds[key]
+
+    def arm_world(self, shape) -> World:
+        """The arm world (`pushrs.sim.World`) of ``shape`` that the arm replay drives (built once
+        per shape)."""
+        shape = shapes.as_shape(shape)
+        key = repr(shape.to_dict())
+        if key not in self._arm_worlds:
+            self._arm_worlds[key] = World(shape, self.physics_for(shape), pusher=self.pusher)
+        return self._arm_worlds[key]
 
     def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
                            ) -> np.ndarray:
@@ -250,10 +351,15 @@ class PhysicsPredictor:
         b, fingers = _check_inputs(initial_object_pose, finger_pose)
         if len(fingers) == 1:
             return b[None].copy()
+        if self.replay == "arm":
+            world = self.arm_world(shape)
+            if arm_can_follow(world, fingers):
+                return arm_replay(shape, b, fingers, self.dt, world=world, passes=self.passes)
+            self.kinematic_fallbacks += 1
         return replay(shape, b, fingers, self.dt, world=self.world(shape))
 
     def __repr__(self) -> str:
-        return f"PhysicsPredictor({self.name!r})"
+        return f"PhysicsPredictor({self.name!r}, replay={self.replay!r})"
 
 
 def _scale_friction(physics: PhysicsParams, factor: float) -> PhysicsParams:
@@ -284,7 +390,7 @@ COM_SHIFT = 0.01
 
 
 def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None,
-                     **identify: Any) -> PhysicsPredictor:
+                     replay: str = "arm", **identify: Any) -> PhysicsPredictor:
     """The fitted `PhysicsPredictor` of one of `PHYSICS_BASELINES`.
 
     Args:
@@ -292,23 +398,27 @@ def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None
         learn: the learning trials (finger geometry; the identification data).
         physics: the true parameters that the mis-specifications start from (default
             `PhysicsParams()`, the experiments' world).
+        replay: the predictor's replay, "arm" (default) or "kinematic" (`PhysicsPredictor`);
+            "physics-identified" is also fitted with it.
         **identify: passed to `identify_friction` for "physics-identified".
 
     Raises:
         ValueError: for an unknown method.
     """
     base = physics or PhysicsParams()
+    _check_replay(replay)
     if method == "physics-friction-x0.5":
-        model = PhysicsPredictor(_scale_friction(base, 0.5), name=method)
+        model = PhysicsPredictor(_scale_friction(base, 0.5), name=method, replay=replay)
     elif method == "physics-friction-x2":
-        model = PhysicsPredictor(_scale_friction(base, 2.0), name=method)
+        model = PhysicsPredictor(_scale_friction(base, 2.0), name=method, replay=replay)
     elif method == "physics-mass-x2":
-        model = PhysicsPredictor(_scale_mass(base, 2.0), name=method)
+        model = PhysicsPredictor(_scale_mass(base, 2.0), name=method, replay=replay)
     elif method == "physics-com-1cm":
-        model = PhysicsPredictor(base, com_shift=COM_SHIFT, name=method)
+        model = PhysicsPredictor(base, com_shift=COM_SHIFT, name=method, replay=replay)
     elif method == "physics-identified":
-        fitted, record = identify_friction(learn, physics=base, return_record=True, **identify)
-        model = PhysicsPredictor(fitted, name=method)
+        fitted, record = identify_friction(learn, physics=base, return_record=True,
+                                           replay=replay, **identify)
+        model = PhysicsPredictor(fitted, name=method, replay=replay)
         model.identification = record
     else:
         raise ValueError(f"method: unknown physics baseline {method!r}; expected one of "
@@ -325,14 +435,15 @@ FRICTION_GRID = tuple(round(0.1 * 2 ** (k / 2), 4) for k in range(9))
 
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
                       grid=FRICTION_GRID, bounds=(0.02, 3.0), maxfev: int = 40,
-                      return_record: bool = False):
+                      return_record: bool = False, replay: str = "arm"):
     """Fit the engine's sliding frictions to learning trials by minimising E (eq. 15).
 
     Two coefficients are fitted: ``table_friction`` (object on table) and ``finger_friction``
     (finger on object); the fingertip and the table geoms have MuJoCo priority over the object's,
     so each contact takes its coefficient from them, and both shape a push (whether the finger
     slides along the object or turns it). Mass and centre of mass stay at ``physics``'s. The
-    mean E of the kinematic replays of the first ``max_trials`` learning trials is minimised: a
+    mean E of the replays (``replay``, as `PhysicsPredictor`'s) of the first ``max_trials``
+    learning trials is minimised: a
     grid search over ``grid`` x ``grid``, then Nelder-Mead in log coordinates from the best cell
     (`scipy.optimize.minimize`, at most ``maxfev`` evaluations), within ``bounds``.
 
@@ -345,6 +456,7 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         maxfev: Nelder-Mead's evaluation limit.
 
         return_record: also return the fit's record.
+        replay: "arm" (default) or "kinematic": how the trials are replayed (`PhysicsPredictor`).
 
     Returns:
         ``physics`` with the fitted ``table_friction`` and ``finger_friction``; with
@@ -364,9 +476,10 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     grid = [float(g) for g in grid]
     if not grid or any(not (lo <= g <= hi) for g in grid):
         raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
+    _check_replay(replay)
     pusher = _pusher(trials)
     base = _with_pusher(physics or PhysicsParams(), pusher)
-    dt = _dt(trials)
+    _dt(trials)  # one sampling interval
     used = trials[:max_trials]
     cache: dict[tuple[float, float], float] = {}
 
@@ -374,10 +487,10 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         key = (round(table, 6), round(finger, 6))
         if key not in cache:
             p = base.replace(table_friction=key[0], finger_friction=key[1])
+            model = PhysicsPredictor(p, replay=replay).fit(used)
             errors = []
             for k, t in enumerate(used):
-                pred = replay(t.shape, t.object_pose[0], t.finger_pose, dt,
-                              world=ReplayWorld(t.shape, p, pusher=pusher))
+                pred = model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
                 errors.append(metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k))
             cache[key] = float(np.mean(errors))
         return cache[key]
@@ -401,5 +514,6 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         "grid_best": [a0, b0],
         "evaluations": len(cache),
         "trials": len(used),
+        "replay": replay,
     }
     return (fitted, record) if return_record else fitted
