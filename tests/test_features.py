@@ -73,3 +73,60 @@ def test_gravity_representation_has_height_and_up_vector():
 def test_unknown_representation():
     with pytest.raises(ValueError, match="representation"):
         features.global_condition(A0, A1, B0, "nope")
+
+
+def _random_proximity(n, rng):
+    from pushrs.geometry import Proximity
+
+    normal = rng.normal(size=(n, 3))
+    normal[0] = [0.0, 0.0, 1.0]  # world up along the normal: the degenerate branch
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    opt = rng.normal(size=(n, 3)) * 0.05 + [0.4, 0.0, 0.03]
+    return Proximity(distance=rng.normal(size=n) * 0.01, finger_point=opt + 0.01 * normal,
+                     object_point=opt, normal=normal)
+
+
+@pytest.mark.parametrize("representation", ["gravity", "paper"])
+@pytest.mark.parametrize("pusher", ["sphere", "rod", "plate"])
+def test_step_inputs_batch_equals_the_numpy_functions(representation, pusher):
+    from pushrs import pushers
+    from pushrs.geometry import local_frames
+
+    p = {"sphere": pushers.sphere(0.01), "rod": pushers.rod(0.008, 0.05),
+         "plate": pushers.plate(0.04, 0.01)}[pusher]
+    rng = np.random.default_rng(5)
+    n = 12
+    a = np.array([_pose(rng.normal(size=3) * 0.1, rng.normal(size=3)) for _ in range(n)])
+    a1 = np.array([_pose(x[:3] + rng.normal(size=3) * 0.01, rng.normal(size=3)) for x in a])
+    a1[1] = a[1]  # a finger at rest: the motion direction is zero
+    b = np.array([_pose(rng.normal(size=3) * 0.1, rng.normal(size=3)) for _ in range(n)])
+    prox = _random_proximity(n, rng)
+    ap, bp = local_frames(prox, a1[:, :3] - a[:, :3])
+    got = features.step_inputs_batch(a, a1, b, prox, representation, p)
+    gy = features.global_condition(a, a1, b, representation, p)
+    ly = features.local_condition(a, a1, ap, bp)
+    lo = features.local_offset(b, bp)
+    for i, inp in enumerate(got):
+        np.testing.assert_allclose(inp.global_y, gy[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(inp.local_y, ly[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(inp.local_offset, lo[i], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(inp.global_offset, [0, 0, 0, 1, 0, 0, 0])
+
+
+def test_step_inputs_batch_names_bad_input():
+    from pushrs import _core
+
+    rng = np.random.default_rng(1)
+    prox = _random_proximity(2, rng)
+    a = np.array([A0, A0])
+    with pytest.raises(ValueError, match="representation"):
+        features.step_inputs_batch(a, a, a, prox, "euler")
+    with pytest.raises(ValueError, match="b: expected 2 rows"):
+        features.step_inputs_batch(a, a, a[:1], prox)
+    bad = a.copy()
+    bad[1, 3:] = [2.0, 0, 0, 0]
+    with pytest.raises(ValueError, match="row 1"):
+        features.step_inputs_batch(a, a, bad, prox)
+    with pytest.raises(ValueError, match="axes"):
+        _core.step_features(a, a, a, prox.finger_point, prox.object_point, prox.normal,
+                            "gravity", [3])

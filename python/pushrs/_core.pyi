@@ -39,6 +39,19 @@ def se3_inverse(a: ArrayLike) -> NDArray[np.float64]: ...
 def se3_relative(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]: ...
 def se3_express(m: ArrayLike, l: ArrayLike) -> NDArray[np.float64]: ...
 def se3_transform_points(pose: ArrayLike, pts: ArrayLike) -> NDArray[np.float64]: ...
+def step_features(
+    a: ArrayLike,
+    a1: ArrayLike,
+    b: ArrayLike,
+    finger_point: ArrayLike,
+    object_point: ArrayLike,
+    normal: ArrayLike,
+    representation: str,
+    axes: Sequence[int] = ...,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The experts' inputs of K steps (pushrs.features.step_inputs_batch): poses (K, 7),
+    closest points and normal (K, 3); returns (global_y (K, K_g), local_y (K, 12),
+    local_offset (K, 7))."""
 
 class Conditional:
     """Weighted samples representing p(z | y) (eqs. 11-14)."""

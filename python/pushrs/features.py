@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pushrs import se3
+from pushrs import _core, se3
 from pushrs.geometry import quat_to_mat
 
 MOTION_DIM = 6
@@ -221,3 +221,30 @@ def step_inputs(
         global_offset=_IDENTITY.copy(),
         local_offset=local_offset(object_pose, object_contact)[0],
     )
+
+
+def step_inputs_batch(finger_pose, next_finger_pose, object_pose, proximity,
+                      representation: str = "paper", pusher=None) -> list[ExpertInputs]:
+    """:func:`step_inputs` of K steps at once, the contact frames made from ``proximity`` (a
+    :class:`pushrs.geometry.Proximity` of K rows between ``finger_pose`` and ``object_pose``) as
+    :func:`pushrs.geometry.local_frames` makes them, in one call of the Rust core (the same
+    numbers as the NumPy functions of this module, to rounding; a rollout's steps need them one
+    at a time, where NumPy's per-call overhead was most of the step).
+
+    Args:
+        finger_pose, next_finger_pose, object_pose: (K, 7) poses ``A_t``, ``A_{t+1}``, ``B_t``.
+        proximity: the closest points of ``A_t`` and ``B_t``, K rows.
+        representation: the global expert's representation.
+        pusher: the :class:`pushrs.pushers.Pusher` (default: a sphere).
+
+    Returns:
+        K :class:`ExpertInputs`.
+    """
+    _check_representation(representation)
+    a, a1, b = _rows(finger_pose), _rows(next_finger_pose), _rows(object_pose)
+    axes = list(pusher.feature_axes) if (pusher is not None and representation == "gravity") \
+        else []
+    gy, ly, lo = _core.step_features(a, a1, b, proximity.finger_point, proximity.object_point,
+                                     proximity.normal, representation, axes)
+    return [ExpertInputs(global_y=gy[i], local_y=ly[i], global_offset=_IDENTITY.copy(),
+                         local_offset=lo[i]) for i in range(len(a))]

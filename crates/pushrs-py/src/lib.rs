@@ -1395,11 +1395,14 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         wrap_pyfunction!(se3_relative, m)?,
         wrap_pyfunction!(se3_express, m)?,
         wrap_pyfunction!(se3_transform_points, m)?,
+        wrap_pyfunction!(step_features::step_features, m)?,
     ] {
         m.add_function(f)?;
     }
     Ok(())
 }
+
+mod step_features;
 
 #[cfg(test)]
 mod panic_tests;
