@@ -138,6 +138,7 @@ def test_predict_before_fit_is_an_error():
         ({"bandwidth": "wide"}, "bandwidth"),
         ({"colour": 1}, "colour"),
         ({"search": "grid"}, "search"),
+        ({"penetration_fallback": "up"}, "penetration_fallback"),
     ],
 )
 def test_bad_config_is_named(kwargs, match):
@@ -196,4 +197,48 @@ def test_predict_trajectories_equals_one_trial_at_a_time(model, learn, search):
 
 def test_paper_config_keeps_de():
     assert PAPER_CONFIG["search"] == "de"
-    assert PushPredictor().config.search == "de"
+    assert PushPredictor().config.search == "newton"
+    assert PushPredictor().config.penetration_fallback == "push-out"
+
+
+def _pushing_step(model, learn):
+    """A learning step in which the object moves and staying put would let the finger sink
+    into it: its plan, and the proximity query."""
+    from pushrs.geometry import proximity_query
+    from pushrs.predictor import _Pending
+
+    query = proximity_query(learn.shape, model.pusher)
+    for trial in learn:
+        b, a = trial.object_pose, trial.finger_pose
+        stay = query.query(a[1:], b[:-1]).distance
+        for t in np.flatnonzero(stay < -(model.contact_depth + 0.004)):
+            prox = query.query(a[t], b[t])
+            plan = model._step_plan(b[t], a[t], a[t + 1], False, prox, 0)
+            if isinstance(plan, _Pending):
+                return plan, query
+    raise AssertionError("no pushing step in the learning trials")
+
+
+def test_push_out_lifts_a_penetrating_mode_out_of_the_finger(model, learn):
+    from pushrs import se3
+    from pushrs.predictor import PENETRATION_MARGIN
+
+    plan, query = _pushing_step(model, learn)
+    m = model.with_config(penetration_fallback="push-out")
+    stay = np.zeros((1, 6))
+    modes, scores, _ = m._push_out_modes(query, plan, stay, np.array([0.0]))
+    pose = se3.compose(plan.b, se3.exp(modes[0]))
+    depth = -query.query(plan.a1, pose).distance[0]
+    assert depth <= model.contact_depth + PENETRATION_MARGIN
+    assert np.linalg.norm(modes[0][:3]) > 1e-3  # it moved
+    np.testing.assert_array_equal(modes[1], stay[0])  # the product's own mode follows
+    assert np.isfinite(scores[0])
+    # The previous rule keeps the only mode, penetrating.
+    best, _ = model.with_config(penetration_fallback="least")._least_penetrating(
+        query, plan.b, plan.a1, stay)
+    assert best == 0
+
+
+def test_penetration_fallback_is_checked():
+    with pytest.raises(ValueError, match="penetration_fallback"):
+        PushPredictor(penetration_fallback="sideways")

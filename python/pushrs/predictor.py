@@ -30,17 +30,19 @@ from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs._io import atomic_savez
 from pushrs._load import Archive, check_format
 from pushrs.errors import ModelFormatError
-from pushrs.geometry import as_pusher, local_frames, proximity_query
+from pushrs.geometry import as_pusher, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
 SEARCHES = ("de", "newton")
-"""How the product of experts is maximised: ``"de"`` (default), differential evolution (the
-paper's), or ``"newton"``, coarse-to-fine multi-start Newton ascent. On the benchmark's synthetic
-data Newton reached DE's log score or better on every query at a fraction of the cost, but in
-the paper-scale Table III its predictor's E was far worse than DE's (box -> polyflap 3.67 against
-2.56 cm, polyflap -> box 4.18 against 2.10 cm; docs/benchmarks.md), so DE stays the default
-until that is understood."""
+"""How the product of experts is maximised: ``"newton"`` (default), coarse-to-fine multi-start
+Newton ascent, or ``"de"``, differential evolution (the paper's). With the ``"least"``
+non-penetration fallback Newton's predictor was far worse than DE's (paper-scale Table III, and
+on validation data 3.11 against 2.31 cm box -> box): Newton returns the product's few distinct
+maxima, DE many points of its final population, and when the best mode penetrates, one of
+those points often does not. With the ``"push-out"`` fallback (the default) Newton is at least
+as accurate as DE with ``"least"`` on all four validation pairs, at a tenth of the time
+(docs/predictor.md, "Newton and non-penetration")."""
 
 BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving")
 """Bandwidth rules: ``"silverman"`` (default, the paper) / ``"scott"`` apply the rule of thumb to
@@ -66,6 +68,24 @@ below both)."""
 PENETRATION_MARGIN = 0.002
 """Metres of interpenetration allowed beyond the deepest seen in the learning data before
 ``non_penetration`` rejects a predicted mode."""
+
+PENETRATION_FALLBACKS = ("least", "push-out")
+"""What ``non_penetration`` does when the best mode penetrates: ``"push-out"`` (default) also
+pushes each better-scoring (penetrating) mode's object out of the finger, horizontally along the
+contact normal as :class:`pushrs.baselines.FollowPredictor` does, else along the finger's
+horizontal motion, by no more than the finger moved plus :data:`PENETRATION_MARGIN`, and takes
+whichever of those and the first non-penetrating mode the product scores best (the least
+penetrating mode when none qualifies); ``"least"`` (the previous rule) takes the first mode that
+does not penetrate, else the one that penetrates least. Measured on validation data in
+docs/predictor.md ("Newton and non-penetration")."""
+
+PUSH_OUT_ITERATIONS = 8
+"""Push-out steps at most: first-order steps along the normal (a corner between two pieces can
+need more than one), or bisections along the finger's motion (to 1/256 of its reach)."""
+
+PUSH_OUT_MIN_HORIZONTAL = 0.5
+"""Below this horizontal part of the contact normal the finger presses (almost) straight down:
+the table holds the object and it is not pushed out."""
 
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
@@ -106,9 +126,11 @@ class PredictorConfig:
             to move; the step is then the identity, as those data say.
         non_penetration: among the ``candidate_modes`` best distinct modes of the product, take
             the best-scoring one that does not push the object into the finger's next position
-            deeper than the learning data ever saw (rigid bodies do not interpenetrate); when all
-            do, the one that penetrates least. Off, the best mode is taken (the paper).
+            deeper than the learning data ever saw (rigid bodies do not interpenetrate); when the
+            best does, see ``penetration_fallback``. Off, the best mode is taken (the paper).
         candidate_modes: distinct modes examined by ``non_penetration``.
+        penetration_fallback: one of :data:`PENETRATION_FALLBACKS`, what ``non_penetration``
+            does when the best mode penetrates.
         seed: default seed of predictions.
         search: one of :data:`SEARCHES`; ``popsize``, ``max_generations`` and ``tol`` apply to
             ``"de"`` only.
@@ -128,7 +150,8 @@ class PredictorConfig:
     non_penetration: bool = True
     candidate_modes: int = 8
     seed: int = 0
-    search: str = "de"
+    search: str = "newton"
+    penetration_fallback: str = "push-out"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
@@ -136,6 +159,9 @@ class PredictorConfig:
             raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
         if self.search not in SEARCHES:
             raise ValueError(f"search: expected one of {SEARCHES}, got {self.search!r}")
+        if self.penetration_fallback not in PENETRATION_FALLBACKS:
+            raise ValueError(f"penetration_fallback: expected one of {PENETRATION_FALLBACKS}, "
+                             f"got {self.penetration_fallback!r}")
         if self.representation not in features.REPRESENTATIONS:
             raise ValueError(
                 f"representation: expected one of {features.REPRESENTATIONS}, "
@@ -392,16 +418,24 @@ class PushPredictor:
         a = _as_pose(finger_pose, "finger_pose")
         a1 = _as_pose(next_finger_pose, "next_finger_pose")
         seed = self.config.seed if seed is None else check_seed(seed)
-        return self._step(shape, b, a, a1, int(seed), at_rest)
+        return self._step(shape, b, a, a1, int(seed), at_rest)[0]
 
-    def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
-        prox = proximity_query(shape, self.pusher).query(a[None], b[None])
+    def _step(self, shape, b, a, a1, seed: int, at_rest: bool, query=None, prox=None):
+        """One step; ``query``: the shape's proximity query (default: looked up), ``prox``: its
+        answer for ``a`` and ``b`` when the caller has it. Returns the step and, when it is
+        known, the proximity of ``a1`` and the predicted pose (the next step's ``prox``)."""
+        if query is None:
+            query = proximity_query(shape, self.pusher)
+        if prox is None:
+            prox = query.query(a[None], b[None])
         plan = self._step_plan(b, a, a1, at_rest, prox, 0)
         if not isinstance(plan, _Pending):
-            return plan
+            return plan, None
+        # One thread: a single step gains nothing from the pool (the answer is the same
+        # whatever the thread count) and handing it over costs more than it saves.
         res = self._product(self.config.method).predict(
-            plan.ys, plan.offsets, seed=seed, **self._predict_kwargs(plan))
-        return self._step_finish(shape, plan, res)
+            plan.ys, plan.offsets, seed=seed, threads=1, **self._predict_kwargs(plan))
+        return self._step_finish(shape, plan, res, query)
 
     def _predict_kwargs(self, plan) -> dict:
         cfg = self.config
@@ -422,8 +456,9 @@ class PushPredictor:
         if cfg.rest_shortcut and at_rest and distance > self.rest_distance + REST_DISTANCE_MARGIN:
             return _done(b, distance, identity, skipped=True)
         if inputs is None:
-            ap, bp = local_frames(_row(prox, row), (a1[:3] - a[:3])[None])
-            inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation, self.pusher)
+            inputs = features.step_inputs_batch(a[None], a1[None], b[None],
+                                                prox if len(prox) == 1 else _row(prox, row),
+                                                cfg.representation, self.pusher)[0]
         kg = self._global.dim - 6
         if cfg.method == "regression":
             cond = self._global.conditional(
@@ -439,29 +474,131 @@ class PushPredictor:
         # squared Mahalanobis distance grows linearly with it.
         d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
         n_modes = max(cfg.n_modes, cfg.candidate_modes) if cfg.non_penetration else cfg.n_modes
-        return _Pending(b=b, a1=a1, distance=distance, ys=ys, offsets=np.asarray(offsets),
+        return _Pending(b=b, a1=a1, a=a, distance=distance, ys=ys, offsets=np.asarray(offsets),
                         d_max=d_max, n_modes=n_modes)
 
-    def _step_finish(self, shape, plan, res) -> StepPrediction:
+    def _step_finish(self, shape, plan, res, query=None):
+        """The step from the product's answer ``res``, the modes ordered by ``non_penetration``;
+        and the proximity of the finger ``plan.a1`` and the predicted pose when it was queried
+        on the way (else None)."""
         cfg = self.config
         modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
-        best = 0
-        if cfg.non_penetration and len(modes) > 1:
-            best = self._least_penetrating(shape, plan.b, plan.a1, modes)
-            order = np.r_[best, np.delete(np.arange(len(modes)), best)]
-            modes, scores = modes[order], scores[order]
+        if query is None:
+            query = proximity_query(shape, self.pusher)
+        after = None
+        if cfg.non_penetration and cfg.penetration_fallback == "push-out":
+            modes, scores, after = self._push_out_modes(query, plan, modes, scores)
+        elif cfg.non_penetration and len(modes) > 1:
+            best, after = self._least_penetrating(query, plan.b, plan.a1, modes)
+            if best:
+                order = np.r_[best, np.delete(np.arange(len(modes)), best)]
+                modes, scores = modes[order], scores[order]
         modes, scores = modes[: cfg.n_modes], scores[: cfg.n_modes]
-        return _done(plan.b, plan.distance, modes[0].copy(), float(scores[0]), modes, scores,
+        step = _done(plan.b, plan.distance, modes[0].copy(), float(scores[0]), modes, scores,
                      int(res.nfev), empty=np.asarray(res.empty))
+        return step, after
 
-    def _least_penetrating(self, shape, b, a1, modes: np.ndarray) -> int:
+    def _push_out_modes(self, query, plan, modes: np.ndarray, scores: np.ndarray):
+        """``non_penetration`` with ``penetration_fallback="push-out"``: the first mode (best
+        first) that keeps the finger outside the object within the learned contact depth goes
+        first; when there is none, the modes pushed out of the finger (see
+        :data:`PENETRATION_FALLBACKS`) are scored by the product and the best that could be
+        pushed out goes first; when none could, the one that penetrates least."""
+        b, a1 = plan.b, plan.a1
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        prox = query.query(np.repeat(a1[None], len(modes), axis=0), poses)
+        ok = np.flatnonzero(prox.distance >= -(self.contact_depth + PENETRATION_MARGIN))
+        if len(ok) and ok[0] == 0:
+            order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]
+            return modes[order], scores[order], _row(prox, int(ok[0]))
+        n_push = int(ok[0]) if len(ok) else len(modes)
+        pushed = []
+        u = np.array([a1[0] - plan.a[0], a1[1] - plan.a[1], 0.0])
+        reach = float(np.linalg.norm(u)) + PENETRATION_MARGIN
+        u /= max(reach - PENETRATION_MARGIN, 1e-12)
+        for i in range(n_push):
+            pose = self._push_normal(query, a1, poses[i], -float(prox.distance[i]),
+                                     prox.normal[i], reach)
+            if pose is None and float(u @ u) > 0.5:
+                pose = self._push_along(query, a1, poses[i], u, reach)
+            if pose is not None:
+                pushed.append(se3.log(se3.relative(b, pose)))
+        if not pushed and len(ok):
+            order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]
+            return modes[order], scores[order], _row(prox, int(ok[0]))
+        if not pushed:
+            best = int(np.argmax(prox.distance))
+            order = np.r_[best, np.delete(np.arange(len(modes)), best)]
+            return modes[order], scores[order], _row(prox, best)
+        pushed = np.array(pushed)
+        kw = self._predict_kwargs(plan)
+        ps = np.asarray(self._product(self.config.method).log_score(
+            plan.ys, plan.offsets, pushed,
+            **{k: kw[k] for k in ("d_max", "fallback", "k_nearest", "max_samples")}))
+        j = int(np.argmax(ps))
+        if len(ok) and scores[ok[0]] >= ps[j]:
+            order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]
+            return modes[order], scores[order], _row(prox, int(ok[0]))
+        return np.vstack([pushed[j], modes]), np.r_[float(ps[j]), scores], None
+
+    def _push_normal(self, query, a1, pose, depth, normal, reach):
+        """``pose`` translated horizontally out of the finger ``a1`` along the contact normal,
+        as :class:`pushrs.baselines.FollowPredictor` does, until the finger is no deeper than
+        the learned contact depth; None when that takes more than ``reach`` or fails."""
+        start = pose[:3].copy()
+        pose = pose.copy()
+        for _ in range(PUSH_OUT_ITERATIONS):
+            excess = depth - self.contact_depth
+            if excess <= 0:
+                break
+            n_h = np.array([normal[0], normal[1], 0.0])
+            h2 = float(n_h @ n_h)
+            if h2 < PUSH_OUT_MIN_HORIZONTAL ** 2:
+                return None
+            pose[:3] -= excess / h2 * n_h
+            p = query.query(a1, pose)
+            depth, normal = -float(p.distance[0]), p.normal[0]
+        if depth > self.contact_depth + PENETRATION_MARGIN:
+            return None
+        if np.linalg.norm(pose[:3] - start) > reach:
+            return None
+        return pose
+
+    def _push_along(self, query, a1, pose, u, reach):
+        """``pose`` translated along the horizontal unit vector ``u`` by the least distance in
+        ``[0, reach]`` (to :data:`PUSH_OUT_ITERATIONS` bisections) that brings the finger ``a1``
+        no deeper than the learned contact depth; None when even ``reach`` does not."""
+        def moved(s):
+            p = pose.copy()
+            p[:3] += s * u
+            return p
+        if -float(query.query(a1, moved(reach)).distance[0]) > self.contact_depth:
+            return None
+        lo, hi = 0.0, reach
+        for _ in range(PUSH_OUT_ITERATIONS):
+            mid = 0.5 * (lo + hi)
+            if -float(query.query(a1, moved(mid)).distance[0]) > self.contact_depth:
+                lo = mid
+            else:
+                hi = mid
+        return moved(hi)
+
+    def _least_penetrating(self, query, b, a1, modes: np.ndarray):
         """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
-        object within the learned contact depth, else of the one that penetrates least."""
+        object within the learned contact depth, else of the one that penetrates least; and the
+        proximity of ``a1`` and that mode's pose (one row). The best mode is queried first and
+        the others only when it penetrates (the same answer as querying all)."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
         fingers = np.repeat(a1[None], len(modes), axis=0)
-        dist = proximity_query(shape, self.pusher).query(fingers, poses).distance
-        ok = np.flatnonzero(dist >= -(self.contact_depth + PENETRATION_MARGIN))
-        return int(ok[0]) if len(ok) else int(np.argmax(dist))
+        first = query.query(fingers[:1], poses[:1])
+        limit = -(self.contact_depth + PENETRATION_MARGIN)
+        if first.distance[0] >= limit:
+            return 0, first
+        rest = query.query(fingers[1:], poses[1:])
+        dist = np.r_[first.distance, rest.distance]
+        ok = np.flatnonzero(dist >= limit)
+        best = int(ok[0]) if len(ok) else int(np.argmax(dist))
+        return best, (first if best == 0 else _row(rest, best - 1))
 
     def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
                            return_steps: bool = False, pusher=None):
@@ -498,9 +635,11 @@ class PushPredictor:
         poses[0] = b
         steps = []
         at_rest = True
+        query = proximity_query(shape, self.pusher)
+        prox = None
         for t in range(len(fingers) - 1):
-            step = self._step(shape, poses[t], fingers[t], fingers[t + 1],
-                              int(step_seeds[t] >> np.uint64(1)), at_rest)
+            step, prox = self._step(shape, poses[t], fingers[t], fingers[t + 1],
+                                    int(step_seeds[t] >> np.uint64(1)), at_rest, query, prox)
             poses[t + 1] = step.object_pose
             at_rest = _motion_at_rest(step.motion)
             steps.append(step)
@@ -556,12 +695,14 @@ class PushPredictor:
         poses[:, 0] = init
         at_rest = np.ones(k, dtype=bool)
         query = proximity_query(shape, self.pusher)
+        known = [None] * k  # each trial's proximity for its next step, when already queried
         for t in range(t_len - 1):
-            prox = query.query(fing[:, t], poses[:, t])
-            batch = _batch_inputs(fing[:, t], fing[:, t + 1], poses[:, t], prox,
-                                  self.config.representation, self.pusher)
+            prox = _gather_proximity(query, fing[:, t], poses[:, t], known)
+            batch = features.step_inputs_batch(fing[:, t], fing[:, t + 1], poses[:, t], prox,
+                                               self.config.representation, self.pusher)
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
                                      prox, i, batch[i]) for i in range(k)]
+            known = [None] * k
             pending = [i for i in range(k) if isinstance(plans[i], _Pending)]
             if pending:
                 first = plans[pending[0]]
@@ -572,7 +713,7 @@ class PushPredictor:
                     ys, offsets, seeds=[int(step_seeds[i, t]) for i in pending],
                     threads=threads, **self._predict_kwargs(first))
                 for i, res in zip(pending, results):
-                    plans[i] = self._step_finish(shape, plans[i], res)
+                    plans[i], known[i] = self._step_finish(shape, plans[i], res, query)
             for i in range(k):
                 poses[i, t + 1] = plans[i].object_pose
                 at_rest[i] = _motion_at_rest(plans[i].motion)
@@ -775,18 +916,20 @@ class _Pending:
     offsets: np.ndarray
     d_max: np.ndarray
     n_modes: int
+    a: np.ndarray | None = None
 
 
-def _batch_inputs(a, a1, b, prox, representation: str, pusher=None) -> list:
-    """The features of K steps at once (finger ``a`` -> ``a1``, object ``b``, all (K, 7)), row
-    for row what :func:`pushrs.features.step_inputs` gives for each step alone."""
-    ap, bp = local_frames(prox, a1[:, :3] - a[:, :3])
-    gy = features.global_condition(a, a1, b, representation, pusher)
-    ly = features.local_condition(a, a1, ap, bp)
-    lo = features.local_offset(b, bp)
-    ident = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-    return [features.ExpertInputs(global_y=gy[i], local_y=ly[i], global_offset=ident.copy(),
-                                  local_offset=lo[i]) for i in range(len(a))]
+def _gather_proximity(query, a, b, known):
+    """The proximity of K steps (finger ``a``, object ``b``, (K, 7)): ``known[i]`` (one row)
+    where given, the others queried in one call."""
+    missing = [i for i, p in enumerate(known) if p is None]
+    if len(missing) == len(known):
+        return query.query(a, b)
+    asked = query.query(a[missing], b[missing]) if missing else None
+    rows = {i: _row(asked, j) for j, i in enumerate(missing)}
+    parts = [known[i] if known[i] is not None else rows[i] for i in range(len(known))]
+    return type(parts[0])(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                             for f in dataclasses.fields(parts[0])})
 
 
 def _row(prox, row: int):
