@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -230,7 +231,10 @@ def _as_pose(value, name: str) -> np.ndarray:
 
 
 def _motion_at_rest(motion: np.ndarray) -> bool:
-    return bool(_rest_rows(np.asarray(motion)[None])[0])
+    """:func:`_rest_rows` of one motion, in scalar arithmetic (the same sums in the same order)."""
+    m = [float(v) for v in motion]
+    return (math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) < REST_TRANSLATION
+            and math.sqrt(m[3] * m[3] + m[4] * m[4] + m[5] * m[5]) < REST_ROTATION)
 
 
 class PushPredictor:
@@ -506,11 +510,14 @@ class PushPredictor:
         pushed out goes first; when none could, the one that penetrates least."""
         b, a1 = plan.b, plan.a1
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        prox = query.query(np.repeat(a1[None], len(modes), axis=0), poses)
-        ok = np.flatnonzero(prox.distance >= -(self.contact_depth + PENETRATION_MARGIN))
-        if len(ok) and ok[0] == 0:
-            order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]
-            return modes[order], scores[order], _row(prox, int(ok[0]))
+        fingers = np.repeat(a1[None], len(modes), axis=0)
+        limit = -(self.contact_depth + PENETRATION_MARGIN)
+        first = query.query(fingers[:1], poses[:1])
+        if first.distance[0] >= limit:  # the best mode (the same as querying all of them)
+            return modes, scores, first
+        prox = _concat_proximity([first, query.query(fingers[1:], poses[1:])]) \
+            if len(modes) > 1 else first
+        ok = np.flatnonzero(prox.distance >= limit)
         n_push = int(ok[0]) if len(ok) else len(modes)
         pushed = []
         u = np.array([a1[0] - plan.a[0], a1[1] - plan.a[1], 0.0])
@@ -927,7 +934,12 @@ def _gather_proximity(query, a, b, known):
         return query.query(a, b)
     asked = query.query(a[missing], b[missing]) if missing else None
     rows = {i: _row(asked, j) for j, i in enumerate(missing)}
-    parts = [known[i] if known[i] is not None else rows[i] for i in range(len(known))]
+    return _concat_proximity([known[i] if known[i] is not None else rows[i]
+                              for i in range(len(known))])
+
+
+def _concat_proximity(parts):
+    """One proximity of the rows of ``parts`` in order."""
     return type(parts[0])(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
                              for f in dataclasses.fields(parts[0])})
 
