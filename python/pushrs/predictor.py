@@ -481,19 +481,20 @@ class PushPredictor:
         return _Pending(b=b, a1=a1, a=a, distance=distance, ys=ys, offsets=np.asarray(offsets),
                         d_max=d_max, n_modes=n_modes)
 
-    def _step_finish(self, shape, plan, res, query=None):
+    def _step_finish(self, shape, plan, res, query=None, first=None):
         """The step from the product's answer ``res``, the modes ordered by ``non_penetration``;
         and the proximity of the finger ``plan.a1`` and the predicted pose when it was queried
-        on the way (else None)."""
+        on the way (else None). ``first``: the proximity of ``plan.a1`` and the best mode's pose
+        when the caller has queried it (in a batch)."""
         cfg = self.config
         modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
         if query is None:
             query = proximity_query(shape, self.pusher)
         after = None
         if cfg.non_penetration and cfg.penetration_fallback == "push-out":
-            modes, scores, after = self._push_out_modes(query, plan, modes, scores)
+            modes, scores, after = self._push_out_modes(query, plan, modes, scores, first)
         elif cfg.non_penetration and len(modes) > 1:
-            best, after = self._least_penetrating(query, plan.b, plan.a1, modes)
+            best, after = self._least_penetrating(query, plan.b, plan.a1, modes, first)
             if best:
                 order = np.r_[best, np.delete(np.arange(len(modes)), best)]
                 modes, scores = modes[order], scores[order]
@@ -502,7 +503,8 @@ class PushPredictor:
                      int(res.nfev), empty=np.asarray(res.empty))
         return step, after
 
-    def _push_out_modes(self, query, plan, modes: np.ndarray, scores: np.ndarray):
+    def _push_out_modes(self, query, plan, modes: np.ndarray, scores: np.ndarray,
+                        first=None):
         """``non_penetration`` with ``penetration_fallback="push-out"``: the first mode (best
         first) that keeps the finger outside the object within the learned contact depth goes
         first; when there is none, the modes pushed out of the finger (see
@@ -512,7 +514,8 @@ class PushPredictor:
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
         fingers = np.repeat(a1[None], len(modes), axis=0)
         limit = -(self.contact_depth + PENETRATION_MARGIN)
-        first = query.query(fingers[:1], poses[:1])
+        if first is None:
+            first = query.query(fingers[:1], poses[:1])
         if first.distance[0] >= limit:  # the best mode (the same as querying all of them)
             return modes, scores, first
         prox = _concat_proximity([first, query.query(fingers[1:], poses[1:])]) \
@@ -540,7 +543,7 @@ class PushPredictor:
         pushed = np.array(pushed)
         kw = self._predict_kwargs(plan)
         ps = np.asarray(self._product(self.config.method).log_score(
-            plan.ys, plan.offsets, pushed,
+            plan.ys, plan.offsets, pushed, threads=1,
             **{k: kw[k] for k in ("d_max", "fallback", "k_nearest", "max_samples")}))
         j = int(np.argmax(ps))
         if len(ok) and scores[ok[0]] >= ps[j]:
@@ -590,14 +593,34 @@ class PushPredictor:
                 hi = mid
         return moved(hi)
 
-    def _least_penetrating(self, query, b, a1, modes: np.ndarray):
+    def _best_mode_proximity(self, query, plans, results) -> list:
+        """For a batch of steps, the proximity of each finger ``a1`` and its best mode's pose
+        where non-penetration will look at it (else None), in one query: row for row what
+        :meth:`_step_finish` would query one step at a time."""
+        cfg = self.config
+        if not cfg.non_penetration:
+            return [None] * len(plans)
+        need = [j for j, r in enumerate(results)
+                if cfg.penetration_fallback == "push-out" or len(r.modes) > 1]
+        out = [None] * len(plans)
+        if need:
+            b = np.array([plans[j].b for j in need])
+            a1 = np.array([plans[j].a1 for j in need])
+            best = np.array([np.asarray(results[j].modes)[0] for j in need])
+            prox = query.query(a1, se3.compose(b, se3.exp(best)))
+            for row, j in enumerate(need):
+                out[j] = _row(prox, row)
+        return out
+
+    def _least_penetrating(self, query, b, a1, modes: np.ndarray, first=None):
         """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
         object within the learned contact depth, else of the one that penetrates least; and the
         proximity of ``a1`` and that mode's pose (one row). The best mode is queried first and
         the others only when it penetrates (the same answer as querying all)."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
         fingers = np.repeat(a1[None], len(modes), axis=0)
-        first = query.query(fingers[:1], poses[:1])
+        if first is None:
+            first = query.query(fingers[:1], poses[:1])
         limit = -(self.contact_depth + PENETRATION_MARGIN)
         if first.distance[0] >= limit:
             return 0, first
@@ -719,8 +742,9 @@ class PushPredictor:
                 results = self._product(self.config.method).predict_batch(
                     ys, offsets, seeds=[int(step_seeds[i, t]) for i in pending],
                     threads=threads, **self._predict_kwargs(first))
-                for i, res in zip(pending, results):
-                    plans[i], known[i] = self._step_finish(shape, plans[i], res, query)
+                firsts = self._best_mode_proximity(query, [plans[i] for i in pending], results)
+                for i, res, first in zip(pending, results, firsts):
+                    plans[i], known[i] = self._step_finish(shape, plans[i], res, query, first)
             for i in range(k):
                 poses[i, t + 1] = plans[i].object_pose
                 at_rest[i] = _motion_at_rest(plans[i].motion)
