@@ -119,6 +119,7 @@ impl KernelDensity {
             fallback_used: false,
             dropped_mass: 0.0,
             stats_exact: true,
+            z: None,
         };
         if let Some(cap) = max_samples {
             if out.sel.len() > cap {
@@ -146,6 +147,7 @@ impl KernelDensity {
             fallback_used: false,
             dropped_mass: 0.0,
             stats_exact: true,
+            z: None,
         };
         if let Fallback::Nearest(k) = fallback {
             let d = self.sq_mahalanobis(y, dims)?;
@@ -171,6 +173,7 @@ impl KernelDensity {
             fallback_used,
             dropped_mass,
             stats_exact,
+            z: pre,
         } = s;
         let mut is_cond = vec![false; self.dim];
         for &j in dims {
@@ -178,13 +181,19 @@ impl KernelDensity {
         }
         let free: Vec<usize> = (0..self.dim).filter(|&j| !is_cond[j]).collect();
         let l = free.len();
-        let mut z = vec![0.0; sel.len() * l];
-        for (k, &j) in free.iter().enumerate() {
-            let col = &self.cols[j];
-            for (row, &(i, _)) in z.chunks_exact_mut(l).zip(&sel) {
-                row[k] = col[i];
+        let z = match pre {
+            Some(z) if z.len() == sel.len() * l => z,
+            _ => {
+                let mut z = vec![0.0; sel.len() * l];
+                for (k, &j) in free.iter().enumerate() {
+                    let col = &self.cols[j];
+                    for (row, &(i, _)) in z.chunks_exact_mut(l).zip(&sel) {
+                        row[k] = col[i];
+                    }
+                }
+                z
             }
-        }
+        };
         let indices: Vec<usize> = sel.iter().map(|p| p.0).collect();
         let sq_dist: Vec<f64> = sel.iter().map(|p| p.1).collect();
         let mut log_w: Vec<f64> = sq_dist.iter().map(|v| -0.5 * v).collect();
@@ -270,6 +279,9 @@ pub(crate) struct Selection {
     pub(crate) fallback_used: bool,
     pub(crate) dropped_mass: f64,
     pub(crate) stats_exact: bool,
+    /// The free dimensions of the selected samples, row-major in `sel`'s order, when the
+    /// selection already gathered them (the index, from its leaf-ordered rows).
+    pub(crate) z: Option<Vec<f64>>,
 }
 
 /// Keeps the `cap` samples of `sel` with the smallest distances (ties by index), in no order.

@@ -1,21 +1,30 @@
-//! A leaf-bucketed k-d partition of the conditioning columns, so that a capped conditional does
-//! not scan all N samples.
+//! A leaf-bucketed k-d partition of the conditioning columns in their principal axes, so that
+//! a capped conditional does not scan all N samples.
 //!
-//! The samples are split recursively at the median of the dimension with the largest spread in
-//! bandwidth units, down to leaves of at most [`LEAF`] samples; the conditioning columns are
-//! copied in leaf order (struct of arrays, contiguous per leaf) with each leaf's bounding box.
-//! A query computes a lower bound of every leaf's squared Mahalanobis distance (the distance to
-//! the box), visits the leaves in increasing bound and keeps the `max_samples` closest samples
-//! seen so far; it stops at the first leaf whose bound exceeds the current `max_samples`-th
-//! distance, since no sample there can enter the cap.
+//! At build time the conditioning columns are divided by the bandwidth and rotated onto their
+//! principal axes (the eigenvectors of their covariance, largest variance first); the first
+//! [`PROJ_DIMS`] rotated coordinates of every sample are kept. Push data has few latent causes,
+//! so a handful of principal coordinates carry almost all of a distance: the squared distance
+//! over them is a tight lower bound of the full one. The samples are split recursively at the
+//! median of the rotated coordinate with the largest spread, down to leaves of at most
+//! [`LEAF`] samples, and the columns (original and rotated) are copied in leaf order with each
+//! leaf's bounding box in the rotated coordinates.
 //!
-//! Exactness: a leaf's bound is computed with the same floating-point operations in the same
-//! order as a sample's distance, with each coordinate replaced by the box's nearest value, and
-//! every one of those operations is monotone, so the bound never exceeds the computed distance
-//! of any sample in the leaf. The distances of the visited samples are computed exactly as the
-//! full scan computes them. The selected samples, distances and weights are therefore identical
-//! to the scan's, bit for bit (tested); only the statistics of the samples the query never
-//! looked at ([`super::Conditional::stats_exact`]) are lost.
+//! A query rotates `y` the same way, computes a lower bound of every leaf's squared distance
+//! (the distance to its box), visits the leaves in increasing bound and keeps the
+//! `max_samples` closest samples seen so far, their cap-th distance `tau` shrinking as it goes.
+//! In a visited leaf each sample's rotated distance is a lower bound of its own distance: only
+//! samples whose bound is at most `tau` get their exact distance. The search stops at the first
+//! leaf whose bound exceeds `tau`.
+//!
+//! Exactness: the distance of every sample that can enter the cap is computed with the scan's
+//! arithmetic (the same operations in the same order), so the selected samples, distances and
+//! weights are the scan's bit for bit (tested, ties included). The bounds are in different
+//! arithmetic (a rotation), so each is lowered by a margin far above its rounding error
+//! ([`CondIndex::threshold`]) before it is compared; and when the bandwidth has changed since
+//! the build (samples added), the bounds are scaled by the smallest squared ratio of the old
+//! bandwidth to the new, which keeps them below the new distances. Only the statistics of the
+//! samples the query never looked at ([`super::Conditional::stats_exact`]) are lost.
 
 use crate::conditional::{dropped_fraction, keep_closest, Selection};
 use crate::scan::{scan_block_dispatch, BLOCK};
@@ -25,8 +34,19 @@ use crate::KernelDensity;
 /// compute and sort; 128 measured best on the benchmark's data at N = 1e4 - 1e6.
 pub const LEAF: usize = 128;
 
+/// Rotated (principal) coordinates kept per sample for the bounds: on the benchmark's data
+/// (four latent causes in 12-18 conditioning columns) four already bound the cap's distances
+/// within a few percent; eight leave room for data with more causes at little cost.
+pub const PROJ_DIMS: usize = 8;
+
 /// Members of a node looked at to choose its split dimension.
 const SPREAD_SAMPLE: usize = 512;
+
+/// The packed position of a tail sample (not in the leaves).
+const TAIL: usize = 0xffff_ffff;
+
+/// Relative margin of a bound against rounding (the rounding errors are ~1e-15 relative).
+const REL_MARGIN: f64 = 1e-9;
 
 /// Below this many samples the full scan is about as fast, and
 /// [`KernelDensity::conditional_indexed`] uses it.
@@ -43,48 +63,162 @@ pub struct CondIndex {
     perm: Vec<usize>,
     /// Leaf `l` holds positions `starts[l] .. starts[l + 1]`.
     starts: Vec<usize>,
-    /// `cols[k][p]`: conditioning dimension `dims[k]` of the sample at position `p`.
-    cols: Vec<Vec<f64>>,
-    /// Bounding boxes, `lo[k * n_leaves + l] ..= hi[k * n_leaves + l]` (one column per
-    /// dimension, so the bounds of all leaves are computed in one vectorised pass).
+    /// Position of each sample index (the inverse of `perm`).
+    inv: Vec<usize>,
+    /// The samples in leaf order, row-major, `width` values each: the conditioning dimensions
+    /// (in `dims` order), then the free ones in increasing order (a conditional's `z`).
+    rows: Vec<f64>,
+    width: usize,
+    /// The rotated coordinates, leaf by leaf: leaf `l` (positions `a .. a + len`) holds
+    /// coordinate `r` of its samples at `proj[a * m + r * len ..][.. len]`.
+    proj: Vec<f64>,
+    /// Rotated coordinates kept per sample (`m`).
+    n_proj: usize,
+    /// The bandwidths of `dims` at the build, the mean of the scaled columns and the rotation
+    /// (`basis[k * m + r]`: component `k` of axis `r`, `m = proj.len()`).
+    h_build: Vec<f64>,
+    mean: Vec<f64>,
+    basis: Vec<f64>,
+    /// Largest norm of a centred scaled sample (sets the margin of the bounds).
+    radius: f64,
+    /// Bounding boxes in the rotated coordinates, `lo[r * n_leaves + l] ..= hi[r * n_leaves +
+    /// l]` (one column per coordinate, so the bounds of all leaves are one vectorised pass).
     lo: Vec<f64>,
     hi: Vec<f64>,
+}
+
+/// The principal axes of the rows `x` (`n x k`, row-major), largest variance first: at most
+/// `m` of them, as `basis[j * m + r]`.
+fn principal_axes(x: &[f64], k: usize, m: usize) -> Vec<f64> {
+    let n = x.len() / k.max(1);
+    let mut cov = nalgebra::DMatrix::<f64>::zeros(k, k);
+    // At most 20,000 evenly spaced rows: the axes only need to be good, not exact.
+    let step = n.div_ceil(20_000).max(1);
+    let mut cnt = 0.0f64;
+    for row in x.chunks_exact(k).step_by(step) {
+        for a in 0..k {
+            for b in a..k {
+                cov[(a, b)] += row[a] * row[b];
+            }
+        }
+        cnt += 1.0;
+    }
+    for a in 0..k {
+        for b in a..k {
+            let v = cov[(a, b)] / cnt.max(1.0);
+            cov[(a, b)] = v;
+            cov[(b, a)] = v;
+        }
+    }
+    let eig = nalgebra::SymmetricEigen::new(cov);
+    let mut order: Vec<usize> = (0..k).collect();
+    order.sort_by(|&a, &b| {
+        eig.eigenvalues[b]
+            .total_cmp(&eig.eigenvalues[a])
+            .then(a.cmp(&b))
+    });
+    let mut basis = vec![0.0; k * m];
+    for (r, &c) in order.iter().take(m).enumerate() {
+        for j in 0..k {
+            let v = eig.eigenvectors[(j, c)];
+            basis[j * m + r] = if v.is_finite() { v } else { 0.0 };
+        }
+    }
+    basis
 }
 
 impl CondIndex {
     /// Builds the index of `kde` over `dims` (checked by the caller).
     pub(crate) fn build(kde: &KernelDensity, dims: &[usize]) -> Self {
         let k = dims.len();
-        let cols: Vec<&[f64]> = dims.iter().map(|&j| kde.cols[j].as_slice()).collect();
-        let ih: Vec<f64> = dims.iter().map(|&j| 1.0 / kde.h[j]).collect();
-        let mut perm: Vec<usize> = (0..kde.n).collect();
+        let n = kde.n;
+        let m = PROJ_DIMS.min(k);
+        let h_build: Vec<f64> = dims.iter().map(|&j| kde.h[j]).collect();
+        let mean: Vec<f64> = dims
+            .iter()
+            .zip(&h_build)
+            .map(|(&j, h)| kde.cols[j].iter().map(|v| v / h).sum::<f64>() / n.max(1) as f64)
+            .collect();
+        // Centred scaled rows.
+        let mut rows = vec![0.0; n * k];
+        for (kk, (&j, h)) in dims.iter().zip(&h_build).enumerate() {
+            for (i, v) in kde.cols[j].iter().enumerate() {
+                rows[i * k + kk] = v / h - mean[kk];
+            }
+        }
+        let basis = principal_axes(&rows, k, m);
+        let radius = rows
+            .chunks_exact(k.max(1))
+            .map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt())
+            .fold(0.0, f64::max);
+        let mut proj_rows: Vec<Vec<f64>> = vec![vec![0.0; n]; m];
+        for (i, row) in rows.chunks_exact(k.max(1)).enumerate() {
+            let p = project(row, &basis, m);
+            for (r, v) in p.iter().enumerate().take(m) {
+                proj_rows[r][i] = *v;
+            }
+        }
+        drop(rows);
+        let pcols: Vec<&[f64]> = proj_rows.iter().map(Vec::as_slice).collect();
+        let ones = vec![1.0; m];
+        let mut perm: Vec<usize> = (0..n).collect();
         let mut lens = Vec::new();
-        split(&mut perm, &cols, &ih, &mut lens);
+        split(&mut perm, &pcols, &ones, &mut lens);
         let mut starts = Vec::with_capacity(lens.len() + 1);
         starts.push(0);
         for l in &lens {
             starts.push(starts.last().copied().unwrap_or(0) + l);
         }
-        let pcols: Vec<Vec<f64>> = cols
+        let mut is_cond = vec![false; kde.dim];
+        for &j in dims {
+            is_cond[j] = true;
+        }
+        let order: Vec<usize> = dims
             .iter()
-            .map(|c| perm.iter().map(|&i| c[i]).collect())
+            .copied()
+            .chain((0..kde.dim).filter(|&j| !is_cond[j]))
             .collect();
+        let width = order.len();
+        let mut out_rows = vec![0.0; n * width];
+        for (row, &i) in out_rows.chunks_exact_mut(width.max(1)).zip(&perm) {
+            for (v, &j) in row.iter_mut().zip(&order) {
+                *v = kde.cols[j][i];
+            }
+        }
+        let mut inv = vec![0usize; n];
+        for (p, &i) in perm.iter().enumerate() {
+            inv[i] = p;
+        }
         let n_leaves = lens.len();
-        let mut lo = vec![0.0; n_leaves * k];
-        let mut hi = vec![0.0; n_leaves * k];
+        let mut proj = vec![0.0; n * m];
+        let mut lo = vec![0.0; n_leaves * m];
+        let mut hi = vec![0.0; n_leaves * m];
         for l in 0..n_leaves {
-            for (kk, c) in pcols.iter().enumerate() {
-                let part = &c[starts[l]..starts[l + 1]];
-                lo[kk * n_leaves + l] = part.iter().copied().fold(f64::INFINITY, f64::min);
-                hi[kk * n_leaves + l] = part.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let (a, b) = (starts[l], starts[l + 1]);
+            let len = b - a;
+            for (r, c) in proj_rows.iter().enumerate() {
+                let dst = &mut proj[a * m + r * len..a * m + (r + 1) * len];
+                for (d, &i) in dst.iter_mut().zip(&perm[a..b]) {
+                    *d = c[i];
+                }
+                lo[r * n_leaves + l] = dst.iter().copied().fold(f64::INFINITY, f64::min);
+                hi[r * n_leaves + l] = dst.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             }
         }
         Self {
             dims: dims.to_vec(),
-            n_indexed: kde.n,
+            n_indexed: n,
             perm,
+            inv,
             starts,
-            cols: pcols,
+            rows: out_rows,
+            width,
+            proj,
+            n_proj: m,
+            h_build,
+            mean,
+            basis,
+            radius,
             lo,
             hi,
         }
@@ -111,10 +245,20 @@ impl CondIndex {
         self.starts.len() - 1
     }
 
-    /// Bytes held: the copied columns, the permutation and the boxes.
+    /// Bytes held: the copied and rotated columns, the permutation and the boxes.
     pub fn bytes(&self) -> usize {
-        8 * (self.cols.len() * self.perm.len() + self.perm.len() + self.starts.len())
-            + 8 * (self.lo.len() + self.hi.len())
+        8 * (self.rows.len() + self.proj.len() + 2 * self.perm.len() + self.starts.len())
+            + 8 * (self.lo.len() + self.hi.len() + self.basis.len())
+    }
+
+    /// The largest rotated squared distance `b` (of a sample, or of a leaf's box) for which the
+    /// true squared distance may be at most `tau`: with `s` the squared ratio of the build's
+    /// bandwidth to today's (at least its smallest, `scale`) and `e` a bound on the rotation's
+    /// rounding error in distance units, the true distance is at least
+    /// `scale (1 - REL_MARGIN) (sqrt(b) - e)^2`; this solves that for `b` and rounds up.
+    fn threshold(&self, tau: f64, scale: f64, err: f64) -> f64 {
+        let t = (tau / (scale * (1.0 - REL_MARGIN))).max(0.0).sqrt() + err;
+        t * t * (1.0 + REL_MARGIN)
     }
 
     /// The samples within `d_max` of `y` (the `cap` closest of them with a cap), as the full
@@ -126,36 +270,62 @@ impl CondIndex {
         d_max: f64,
         cap: Option<usize>,
     ) -> Option<Selection> {
-        let scaled: Vec<(&[f64], f64, f64)> = self
-            .cols
+        let k = self.dims.len();
+        let m = self.n_proj;
+        // The exact distance's terms, as the scan computes them.
+        let exact: Vec<(f64, f64)> = self
+            .dims
             .iter()
-            .zip(&self.dims)
             .zip(y)
-            .map(|((c, &j), &yj)| (c.as_slice(), yj, 1.0 / kde.h[j]))
+            .map(|(&j, &yj)| (yj, 1.0 / kde.h[j]))
             .collect();
+        // The query in the rotated coordinates, and how far the bounds may be off.
+        let yc: Vec<f64> = y
+            .iter()
+            .zip(&self.h_build)
+            .zip(&self.mean)
+            .map(|((v, h), c)| v / h - c)
+            .collect();
+        let py = project(&yc, &self.basis, m);
+        let ynorm = yc.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let err = 1e-9 * (self.radius + ynorm) * (k as f64).sqrt() + f64::MIN_POSITIVE;
+        let scale = self
+            .dims
+            .iter()
+            .zip(&self.h_build)
+            .map(|(&j, hb)| (hb / kde.h[j]).powi(2))
+            .fold(f64::INFINITY, f64::min);
+        let usable = scale.is_finite() && scale > 0.0 && err.is_finite();
+        if !usable {
+            return None;
+        }
+        let bscaled: Vec<(&[f64], f64, f64)> = (0..m).map(|r| (&[][..], py[r], 1.0)).collect();
         let nl = self.n_leaves();
         let mut lbs = vec![0.0f64; nl];
-        crate::scan::leaf_bounds_dispatch(&scaled, &self.lo, &self.hi, &mut lbs);
+        crate::scan::leaf_bounds_dispatch(&bscaled, &self.lo, &self.hi, &mut lbs);
+        let thr_max = self.threshold(d_max, scale, err);
         // Leaves that may hold a sample within d_max, sorted lazily by bound (ties by leaf):
         // a step needs the first few dozen, so sorting all of them would cost more.
         let mut order: Vec<(f64, usize)> = lbs
             .iter()
             .enumerate()
-            .filter(|(_, b)| **b <= d_max)
+            .filter(|(_, b)| **b <= thr_max)
             .map(|(l, b)| (*b, l))
             .collect();
         let by_bound = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         let mut sorted = 0usize;
         let cap = cap.unwrap_or(usize::MAX);
         let mut tau = d_max;
+        let mut thr = thr_max;
         let mut kept: Vec<(usize, f64)> = Vec::new();
         let mut within = 0usize;
-        // -d/2 of every visited sample within d_max (for the dropped mass).
+        // -d/2 of every sample found within d_max (for the dropped mass).
         let mut neg: Vec<f64> = Vec::new();
         let mut buf: Vec<(usize, f64)> = Vec::with_capacity(BLOCK);
+        // Whether a sample that might be within d_max was left unexamined.
         let mut pruned = false;
-        // A visited block's samples, `(sample index, d)`.
-        let mut take = |buf: &[(usize, f64)], tau: &mut f64| {
+        // A visited block's samples within d_max, `(sample index, d)`.
+        let mut take = |buf: &[(usize, f64)], tau: &mut f64, thr: &mut f64| {
             within += buf.len();
             for &(i, d) in buf {
                 neg.push(-0.5 * d);
@@ -163,12 +333,15 @@ impl CondIndex {
                     kept.push((i, d));
                 }
             }
-            if cap != usize::MAX && kept.len() >= 2 * cap {
+            if cap != usize::MAX && kept.len() >= cap && (*tau == d_max || kept.len() >= 2 * cap) {
                 keep_closest(&mut kept, cap);
                 // The cap-th distance: `keep_closest` leaves it last.
                 *tau = kept[cap - 1].1;
+                *thr = self.threshold(*tau, scale, err);
             }
         };
+        // Indices and positions fit in 32 bits each (the tail's are packed too).
+        let packed = usize::BITS == 64 && kde.n < (1usize << 32);
         // The tail (samples added since the build), in blocks over the density's own columns.
         if kde.n > self.n_indexed {
             let tail: Vec<(&[f64], f64, f64)> = self
@@ -181,9 +354,14 @@ impl CondIndex {
                 let len = BLOCK.min(kde.n - a);
                 buf.clear();
                 scan_block_dispatch(&tail, a, len, d_max, &mut buf);
-                take(&buf, &mut tau);
+                if packed {
+                    buf.iter_mut().for_each(|p| p.0 = (p.0 << 32) | TAIL);
+                }
+                take(&buf, &mut tau, &mut thr);
             }
         }
+        let mut lb = [0.0f64; LEAF];
+        let mut pos: Vec<usize> = Vec::with_capacity(LEAF);
         for i in 0..order.len() {
             if i == sorted {
                 // Sort the next (at least 32, doubling) leaves: the smallest bounds not yet taken.
@@ -195,39 +373,206 @@ impl CondIndex {
                 rest[..want - sorted].sort_unstable_by(by_bound);
                 sorted = want;
             }
-            let (lb, l) = order[i];
-            if lb > tau {
+            let (bound, l) = order[i];
+            if bound > thr {
                 // This leaf and every later one might hold samples within d_max; none can
                 // enter the cap.
                 pruned = true;
                 break;
             }
             let (a, b) = (self.starts[l], self.starts[l + 1]);
+            let len = b - a;
+            let lb = &mut lb[..len];
+            leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py, lb);
+            pos.clear();
+            for (p, v) in lb.iter().enumerate() {
+                if *v <= thr {
+                    pos.push(a + p);
+                }
+            }
+            if pos.len() < len {
+                pruned = true;
+            }
             buf.clear();
-            scan_block_dispatch(&scaled, a, b - a, d_max, &mut buf);
-            buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
-            take(&buf, &mut tau);
+            exact_dispatch(&self.rows, self.width, &exact, &pos, d_max, &mut buf);
+            // `(index << 32 | position, d)`: orders as the index (ties of the cap) and keeps
+            // the position for gathering z.
+            if packed {
+                buf.iter_mut()
+                    .for_each(|p| p.0 = (self.perm[p.0] << 32) | p.0);
+            } else {
+                buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
+            }
+            take(&buf, &mut tau, &mut thr);
         }
         if kept.is_empty() {
             return None;
         }
         keep_closest(&mut kept, cap);
         kept.sort_unstable_by_key(|p| p.0);
+        // The free dimensions of the kept samples, from their (nearby) leaf-ordered rows; the
+        // tail's from the density's columns.
+        let free = self.width - k;
+        let mut z = Vec::with_capacity(kept.len() * free);
+        let mut is_cond = vec![false; kde.dim];
+        for &j in &self.dims {
+            is_cond[j] = true;
+        }
+        for e in kept.iter_mut() {
+            let (i, p) = if packed {
+                (e.0 >> 32, e.0 & 0xffff_ffff)
+            } else {
+                (
+                    e.0,
+                    if e.0 < self.n_indexed {
+                        self.inv[e.0]
+                    } else {
+                        TAIL
+                    },
+                )
+            };
+            e.0 = i;
+            if p != TAIL {
+                let r = p * self.width;
+                z.extend_from_slice(&self.rows[r + k..r + self.width]);
+            } else {
+                z.extend(
+                    (0..kde.dim)
+                        .filter(|&j| !is_cond[j])
+                        .map(|j| kde.cols[j][i]),
+                );
+            }
+        }
         let dropped_mass = if within > kept.len() {
             dropped_fraction(&kept, super::logsumexp(&neg))
         } else {
             0.0
         };
-        let sel = Selection {
+        // Without a cap, tau stays d_max and only samples beyond d_max are skipped.
+        let stats_exact = !pruned || cap == usize::MAX;
+        Some(Selection {
             sel: kept,
             n_within: within,
             empty: false,
             fallback_used: false,
             dropped_mass,
-            stats_exact: !pruned,
-        };
-        Some(sel)
+            stats_exact,
+            z: Some(z),
+        })
     }
+}
+
+/// `row . basis` (the first `m` principal coordinates of a centred scaled row).
+fn project(row: &[f64], basis: &[f64], m: usize) -> [f64; PROJ_DIMS] {
+    let mut p = [0.0; PROJ_DIMS];
+    for (j, v) in row.iter().enumerate() {
+        for r in 0..m {
+            p[r] += v * basis[j * m + r];
+        }
+    }
+    p
+}
+
+/// The rotated squared distances to `py` of one leaf's samples, from its block `proj`
+/// (`m` coordinates of `out.len()` samples, coordinate by coordinate).
+#[inline(always)]
+fn leaf_filter(proj: &[f64], m: usize, py: &[f64; PROJ_DIMS], out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    let len = out.len();
+    for (c, &q) in proj.chunks_exact(len.max(1)).zip(&py[..m]) {
+        for (o, &v) in out.iter_mut().zip(c) {
+            let u = q - v;
+            *o += u * u;
+        }
+    }
+}
+
+/// The scan's squared distances of the positions `pos` (the same operations in the same
+/// order as [`crate::scan::scan_block`], four samples side by side), appending `(position,
+/// d)` for `d <= d_max`.
+#[inline(always)]
+fn exact(
+    rows: &[f64],
+    width: usize,
+    terms: &[(f64, f64)],
+    pos: &[usize],
+    d_max: f64,
+    out: &mut Vec<(usize, f64)>,
+) {
+    let k = terms.len();
+    let mut quads = pos.chunks_exact(4);
+    for q in &mut quads {
+        let r: [&[f64]; 4] = std::array::from_fn(|t| &rows[q[t] * width..q[t] * width + k]);
+        let mut acc = [0.0f64; 4];
+        for (j, &(yj, ih)) in terms.iter().enumerate() {
+            for t in 0..4 {
+                let u = (yj - r[t][j]) * ih;
+                acc[t] += u * u;
+            }
+        }
+        for t in 0..4 {
+            if acc[t] <= d_max {
+                out.push((q[t], acc[t]));
+            }
+        }
+    }
+    for &p in quads.remainder() {
+        let r = &rows[p * width..p * width + k];
+        let mut acc = 0.0f64;
+        for (&v, &(yj, ih)) in r.iter().zip(terms) {
+            let u = (yj - v) * ih;
+            acc += u * u;
+        }
+        if acc <= d_max {
+            out.push((p, acc));
+        }
+    }
+}
+
+fn leaf_filter_dispatch(proj: &[f64], m: usize, py: &[f64; PROJ_DIMS], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    {
+        #[target_feature(enable = "avx2")]
+        fn avx2(proj: &[f64], m: usize, py: &[f64; PROJ_DIMS], out: &mut [f64]) {
+            leaf_filter(proj, m, py, out);
+        }
+        if crate::scan::simd::has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            return unsafe { avx2(proj, m, py, out) };
+        }
+    }
+    leaf_filter(proj, m, py, out);
+}
+
+fn exact_dispatch(
+    rows: &[f64],
+    width: usize,
+    terms: &[(f64, f64)],
+    pos: &[usize],
+    d_max: f64,
+    out: &mut Vec<(usize, f64)>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    {
+        #[target_feature(enable = "avx2")]
+        fn avx2(
+            rows: &[f64],
+            width: usize,
+            terms: &[(f64, f64)],
+            pos: &[usize],
+            d_max: f64,
+            out: &mut Vec<(usize, f64)>,
+        ) {
+            exact(rows, width, terms, pos, d_max, out);
+        }
+        if crate::scan::simd::has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            return unsafe { avx2(rows, width, terms, pos, d_max, out) };
+        }
+    }
+    exact(rows, width, terms, pos, d_max, out);
 }
 
 /// Splits `perm` in place into leaves of at most [`LEAF`] samples (pushing their lengths in

@@ -328,6 +328,65 @@ mod inner {
         }
     }
 
+    /// The index against the scan on ties (every row three times, coordinates on a coarse
+    /// grid, so many distances are equal and the cap cuts through them), with fewer
+    /// conditioning columns than principal coordinates (2) and more (18, a 4-D latent like the
+    /// benchmark's), and the k-nearest fallback.
+    #[test]
+    fn index_matches_the_scan_on_ties_and_dimensions() {
+        for (k_cond, grid, seed) in [(2usize, true, 31u64), (18, true, 32), (18, false, 33)] {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let n_base = MIN_INDEXED;
+            let d = k_cond + 6;
+            let mut rows = Vec::with_capacity(3 * n_base * d);
+            for _ in 0..n_base {
+                let u: [f64; 4] = std::array::from_fn(|_| 2.0 * uniform01(&mut rng) - 1.0);
+                let mut row = Vec::with_capacity(d);
+                for j in 0..k_cond {
+                    let v = (u[j % 4] * (1.0 + 0.2 * j as f64) + 0.4 * u[(j + 1) % 4]).tanh()
+                        + 0.02 * standard_normal(&mut rng);
+                    row.push(if grid { (v * 4.0).round() / 4.0 } else { v });
+                }
+                for j in 0..6 {
+                    row.push(0.01 * u[j % 4] + 0.001 * standard_normal(&mut rng));
+                }
+                for _ in 0..3 {
+                    rows.extend_from_slice(&row);
+                }
+            }
+            let k = KernelDensity::new(&rows, d, BandwidthRule::Silverman).expect("kde");
+            let dims: Vec<usize> = (0..k_cond).collect();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            for q in 0..10 {
+                let base = (q * 1013) % k.n_samples();
+                let far = if q == 9 { 40.0 } else { 0.0 };
+                let y: Vec<f64> = dims.iter().map(|&j| k.column(j)[base] + far).collect();
+                for cap in [Some(1), Some(7), Some(64), Some(1000), None] {
+                    for d_max in [4.0 * k_cond as f64, 0.5] {
+                        let fb = Fallback::Nearest(5);
+                        let a = k
+                            .conditional_capped(&y, &dims, d_max, fb, cap)
+                            .expect("scan");
+                        let b = k
+                            .conditional_indexed(&y, &dims, d_max, fb, cap)
+                            .expect("ix");
+                        assert_eq!(a.indices(), b.indices(), "k {k_cond} q {q} cap {cap:?}");
+                        assert_eq!(bits(a.sq_distances()), bits(b.sq_distances()));
+                        assert_eq!(bits(a.log_weights()), bits(b.log_weights()));
+                        assert_eq!(bits(a.samples()), bits(b.samples()));
+                        assert_eq!(a.fallback_used(), b.fallback_used());
+                        assert_eq!(a.is_empty_match(), b.is_empty_match());
+                        if b.stats_exact() {
+                            assert_eq!(a.n_within(), b.n_within());
+                        } else {
+                            assert!(b.n_within() <= a.n_within() && b.n_within() >= b.len());
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn index_follows_add_and_checks_dims() {
         let mut k = index_data(MIN_INDEXED + 1, 23, true);
