@@ -32,7 +32,7 @@ use crate::KernelDensity;
 
 /// Samples per leaf. Small leaves have tight boxes (more leaves pruned) but more bounds to
 /// compute and sort; 128 measured best on the benchmark's data at N = 1e4 - 1e6.
-pub const LEAF: usize = 128;
+pub const LEAF: usize = 64;
 
 /// Rotated (principal) coordinates kept per sample for the bounds: on the benchmark's data
 /// (four latent causes in 12-18 conditioning columns) four already bound the cap's distances
@@ -50,7 +50,7 @@ const REL_MARGIN: f64 = 1e-9;
 
 /// Below this many samples the full scan is about as fast, and
 /// [`KernelDensity::conditional_indexed`] uses it.
-pub const MIN_INDEXED: usize = 4 * LEAF * 8;
+pub const MIN_INDEXED: usize = 4096;
 
 /// The index of one set of conditioning dimensions of one [`KernelDensity`].
 #[derive(Debug, Clone)]
@@ -335,8 +335,9 @@ impl CondIndex {
             }
             if cap != usize::MAX && kept.len() >= cap && (*tau == d_max || kept.len() >= 2 * cap) {
                 keep_closest(&mut kept, cap);
-                // The cap-th distance: `keep_closest` leaves it last.
-                *tau = kept[cap - 1].1;
+                // The cap-th distance: the largest kept one (`keep_closest` leaves it last
+                // when it dropped any; with exactly `cap` kept it did nothing).
+                *tau = kept.iter().map(|e| e.1).fold(f64::NEG_INFINITY, f64::max);
                 *thr = self.threshold(*tau, scale, err);
             }
         };

@@ -361,7 +361,14 @@ mod inner {
                 let base = (q * 1013) % k.n_samples();
                 let far = if q == 9 { 40.0 } else { 0.0 };
                 let y: Vec<f64> = dims.iter().map(|&j| k.column(j)[base] + far).collect();
-                for cap in [Some(1), Some(7), Some(64), Some(1000), None] {
+                // Every cap up to 150 on two queries: some make the kept count hit the cap
+                // exactly at a leaf's end.
+                let caps: Vec<Option<usize>> = if q < 2 {
+                    (1..=150).map(Some).collect()
+                } else {
+                    vec![Some(1), Some(7), Some(64), Some(1000), None]
+                };
+                for cap in caps {
                     for d_max in [4.0 * k_cond as f64, 0.5] {
                         let fb = Fallback::Nearest(5);
                         let a = k

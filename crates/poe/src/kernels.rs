@@ -179,9 +179,11 @@ impl ExpertScorer {
     /// The scorer of the mixture of the rows `s` (row-major M x 6, in the expert's frame) with
     /// log weights `lw` and bandwidth `h`.
     pub(crate) fn from_rows(s: &[f64], lw: &[f64], h: &[f64], l: &Isometry3<f64>) -> Self {
-        let mut order: Vec<usize> = (0..lw.len()).collect();
-        // A total order (ties by index), so the unstable sort gives the stable sort's result.
-        order.sort_unstable_by(|a, b| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b)));
+        // Decreasing weight, ties by index (a total order, so the unstable sort gives the stable
+        // sort's result), sorted as contiguous (weight, index) pairs.
+        let mut keyed: Vec<(f64, usize)> = lw.iter().copied().zip(0..).collect();
+        keyed.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let order: Vec<usize> = keyed.into_iter().map(|p| p.1).collect();
         let mut inv_h = [0.0; MOTION_DIM];
         for (a, b) in inv_h.iter_mut().zip(h) {
             *a = 1.0 / b;

@@ -486,8 +486,14 @@ fn coarse_expert(
     if let Ok(mean) = c.mean() {
         seeds.push(to_common(&mean));
     }
+    // The heaviest kernels (ties by index), without sorting them all.
+    let heavier = |a: &usize, b: &usize| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b));
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_unstable_by(|a, b| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b)));
+    if n > SEED_HEAVIEST {
+        order.select_nth_unstable_by(SEED_HEAVIEST - 1, heavier);
+        order.truncate(SEED_HEAVIEST);
+    }
+    order.sort_unstable_by(heavier);
     for &i in order.iter().take(SEED_HEAVIEST) {
         seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
     }
