@@ -179,10 +179,28 @@ impl CondIndex {
             .chain((0..kde.dim).filter(|&j| !is_cond[j]))
             .collect();
         let width = order.len();
+        // A row-major copy in sample order first (blocks of samples, so the column reads are
+        // sequential), then whole rows in leaf order: one random access per row, not per value.
+        let w = width.max(1);
+        let mut full = vec![0.0; n * width];
+        for a0 in (0..n).step_by(512) {
+            let b0 = (a0 + 512).min(n);
+            for (c, &j) in order.iter().enumerate() {
+                for (t, &v) in kde.cols[j][a0..b0].iter().enumerate() {
+                    full[(a0 + t) * w + c] = v;
+                }
+            }
+        }
         let mut out_rows = vec![0.0; n * width];
-        for (row, &i) in out_rows.chunks_exact_mut(width.max(1)).zip(&perm) {
-            for (v, &j) in row.iter_mut().zip(&order) {
-                *v = kde.cols[j][i];
+        for (row, &i) in out_rows.chunks_exact_mut(w).zip(&perm) {
+            row.copy_from_slice(&full[i * w..(i + 1) * w]);
+        }
+        drop(full);
+        // The rotated coordinates row-major too (one cache line per sample for m = 8).
+        let mut prow = vec![0.0; n * m];
+        for (r, c) in proj_rows.iter().enumerate() {
+            for (i, &v) in c.iter().enumerate() {
+                prow[i * m + r] = v;
             }
         }
         let mut inv = vec![0usize; n];
@@ -196,11 +214,13 @@ impl CondIndex {
         for l in 0..n_leaves {
             let (a, b) = (starts[l], starts[l + 1]);
             let len = b - a;
-            for (r, c) in proj_rows.iter().enumerate() {
-                let dst = &mut proj[a * m + r * len..a * m + (r + 1) * len];
-                for (d, &i) in dst.iter_mut().zip(&perm[a..b]) {
-                    *d = c[i];
+            for (t, &i) in perm[a..b].iter().enumerate() {
+                for r in 0..m {
+                    proj[a * m + r * len + t] = prow[i * m + r];
                 }
+            }
+            for r in 0..m {
+                let dst = &proj[a * m + r * len..a * m + (r + 1) * len];
                 lo[r * n_leaves + l] = dst.iter().copied().fold(f64::INFINITY, f64::min);
                 hi[r * n_leaves + l] = dst.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             }
