@@ -54,6 +54,7 @@ import numpy as np
 
 from pushrs import se3
 from pushrs.geometry import quat_to_mat
+from pushrs.rotations import mat_to_quat
 
 MOTION_DIM = 6
 """Length of a motion 6-vector: the part of each joint vector the experts predict."""
@@ -221,3 +222,132 @@ def step_inputs(
         global_offset=_IDENTITY.copy(),
         local_offset=local_offset(object_pose, object_contact)[0],
     )
+
+
+# ---------------------------------------------------------------------------- issue 12 experts
+
+MEMORY_DIM = 6
+"""Length of the previous-motion conditioning (``memory``): ``T^{B_t-1,B_t}`` in the object
+frame, a motion 6-vector."""
+
+TABLE_COND_DIM = 13
+"""Number of conditioning numbers of the table-contact expert (see :func:`table_condition`)."""
+
+TABLE_CONTACT_BAND = 0.002
+"""Metres above the object's lowest point within which a hull point counts as touching the
+table (a flat face's corners, an edge's two ends)."""
+
+_COM_POINTS = 20000
+_COM_CACHE: dict = {}
+
+
+def previous_motion(object_pose: np.ndarray) -> np.ndarray:
+    """The object's previous motion in its own frame for every step of a trajectory.
+
+    Row ``t`` is ``log(B_{t-1}^-1 B_t)`` (the world motion ``B_t B_{t-1}^-1`` seen from ``B_t``
+    is the same transform), zero for ``t = 0`` (an object starts at rest).
+
+    Args:
+        object_pose: (T, 7) object poses ``B_0 .. B_{T-1}``.
+
+    Returns:
+        (T, 6) previous motions.
+    """
+    b = _rows(object_pose)
+    out = np.zeros((len(b), MOTION_DIM))
+    if len(b) > 1:
+        out[1:] = object_motion(b[:-1], b[1:])
+    return out
+
+
+def centre_of_mass(shape) -> np.ndarray:
+    """(3,) the shape's centre of volume in the object frame (uniform density, as the world's
+    objects; estimated from a fixed sample of its volume, cached per shape)."""
+    key = (shape.kind, str(shape.to_dict()))
+    if key not in _COM_CACHE:
+        _COM_CACHE[key] = shape.sample_points(_COM_POINTS, 0).mean(axis=0)
+    return _COM_CACHE[key]
+
+
+def table_condition(
+    shape,
+    object_pose: np.ndarray,
+    finger_pose: np.ndarray,
+    next_finger_pose: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Table contact frames and the table-contact expert's conditioning vectors (issue 12).
+
+    The frame ``C_t`` (world) sits at the centroid of the object's lowest hull points (those
+    within :data:`TABLE_CONTACT_BAND` of the lowest, at the lowest height), its z axis is the
+    world's up and its x axis the horizontal direction of the finger's motion (else the
+    horizontal direction from ``C_t`` to the finger, else the object's x axis): what the table
+    sees of the object and of the push, whatever the object's shape. Conditioning, all in
+    ``C_t``:
+
+    =========  ==========================================================
+    columns    quantity
+    =========  ==========================================================
+    0-2        the object's centre of mass (where it lies over the support)
+    3-6        the support's extent: largest and smallest x, largest and smallest y of the
+               touching points (a face, an edge, a corner)
+    7-9        the finger's position
+    10-12      the finger's translation ``A_{t+1} - A_t``
+    =========  ==========================================================
+
+    The expert scores the object's motion expressed in ``C_t``, ``log(C_t^-1 M_B C_t)``; seen
+    from the object frame its offset is ``B_t^-1 C_t`` (as the local expert's).
+
+    Args:
+        shape: the object's :class:`pushrs.shapes.Shape`.
+        object_pose: (T, 7) object poses ``B_t``.
+        finger_pose: (T, 7) finger poses ``A_t``.
+        next_finger_pose: (T, 7) finger poses ``A_{t+1}``.
+
+    Returns:
+        ``(frames (T, 7), conditions (T, 13))``.
+    """
+    b, a, a1 = _rows(object_pose), _rows(finger_pose), _rows(next_finger_pose)
+    rot = quat_to_mat(b[:, 3:])
+    hull = np.asarray(shape.hull_points, dtype=np.float64)
+    pts = np.einsum("tij,nj->tni", rot, hull) + b[:, None, :3]
+    zmin = pts[:, :, 2].min(axis=1)
+    touch = pts[:, :, 2] <= zmin[:, None] + TABLE_CONTACT_BAND
+    w = touch / touch.sum(axis=1, keepdims=True)
+    origin = np.einsum("tn,tni->ti", w, pts)
+    origin[:, 2] = zmin
+    x = np.zeros((len(b), 3))
+    x[:, :2] = (a1 - a)[:, :2]
+    weak = np.linalg.norm(x, axis=1) < 1e-4
+    x[weak, :2] = (a[weak, :2] - origin[weak, :2])
+    weak = np.linalg.norm(x, axis=1) < 1e-6
+    x[weak, :2] = rot[weak, :2, 0]
+    weak = np.linalg.norm(x, axis=1) < 1e-6
+    x[weak] = [1.0, 0.0, 0.0]
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    z = np.broadcast_to([0.0, 0.0, 1.0], x.shape)
+    y = np.cross(z, x)
+    rc = np.stack([x, y, z], axis=2)  # columns: the frame's axes in the world
+    frames = np.hstack([origin, mat_to_quat(rc)])
+
+    def seen(p):  # world points (T, 3) or (T, N, 3) in C_t
+        o = origin if p.ndim == 2 else origin[:, None, :]
+        return np.einsum("tji,t...j->t...i", rc, p - o)
+
+    com = seen(np.einsum("tij,j->ti", rot, centre_of_mass(shape)) + b[:, :3])
+    local = seen(pts)
+    big = np.where(touch[..., None], local, np.nan)
+    extent = np.stack([np.nanmax(big[:, :, 0], axis=1), np.nanmin(big[:, :, 0], axis=1),
+                       np.nanmax(big[:, :, 1], axis=1), np.nanmin(big[:, :, 1], axis=1)], axis=1)
+    finger = seen(a[:, :3])
+    push = np.einsum("tji,tj->ti", rc, a1[:, :3] - a[:, :3])
+    return frames, np.hstack([com, extent, finger, push])
+
+
+def table_features(trial) -> np.ndarray:
+    """Joint learning samples of the table-contact expert for one trial: ``(T-1, 19)``, the
+    :func:`table_condition` of every step followed by the object's motion in ``C_t``."""
+    a, b = trial.finger_pose, trial.object_pose
+    frames, cond = table_condition(trial.shape, b[:-1], a[:-1], a[1:])
+    x = object_motion(b[:-1], b[1:])
+    z = se3.log(se3.express(se3.exp(x), se3.relative(b[:-1], frames)))
+    return np.hstack([cond, z])

@@ -53,9 +53,16 @@ PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "
 improvements (see docs/predictor.md)."""
 
 MODEL_FORMAT = "pushrs-model"
-MODEL_FORMAT_VERSION = 2
-"""Version 2 records the pusher; version 1 files (sphere fingers) load as a sphere of their
-``finger_radius``."""
+MODEL_FORMAT_VERSION = 3
+"""Version 3 may hold the samples of the ``memory="expert"`` and ``table_expert`` experts (and a
+global expert with ``memory="global"``'s six more columns); version 2 records the pusher; version
+1 files (sphere fingers) load as a sphere of their ``finger_radius``. Files of versions 1 and 2
+have neither switch and load as before."""
+
+MEMORIES = (None, "global", "expert")
+"""Where the object's previous motion ``T^{B_t-1,B_t}`` enters (issue 12, docs/predictor.md):
+``None`` (default, the paper: nowhere), ``"global"`` (six more conditioning numbers of the global
+expert) or ``"expert"`` (a third expert of the next motion given the previous one)."""
 
 REST_TRANSLATION = 5e-4
 """An object whose step moves it less than 0.5 mm ...""" 
@@ -112,6 +119,13 @@ class PredictorConfig:
         seed: default seed of predictions.
         search: one of :data:`SEARCHES`; ``popsize``, ``max_generations`` and ``tol`` apply to
             ``"de"`` only.
+        memory: one of :data:`MEMORIES`: condition on the object's previous motion in the
+            object frame (in a rollout the predicted previous step, in learning the recorded one;
+            zero at ``t = 0``), in the global expert or as a third expert.
+        table_expert: add the table-contact expert (:func:`pushrs.features.table_condition`):
+            a frame at the object's lowest points on the table, conditioned on the support, the
+            centre of mass and the finger's push seen from it, scoring the object's motion in
+            that frame (``poe`` only).
     """
 
     method: str = "poe"
@@ -129,11 +143,18 @@ class PredictorConfig:
     candidate_modes: int = 8
     seed: int = 0
     search: str = "de"
+    memory: str | None = None
+    table_expert: bool = False
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
+        if self.memory not in MEMORIES:
+            raise ValueError(f"memory: expected one of {MEMORIES}, got {self.memory!r}")
+        if self.table_expert not in (True, False) or not isinstance(
+                self.table_expert, (bool, np.bool_)):
+            raise ValueError(f"table_expert: expected True or False, got {self.table_expert!r}")
         if self.search not in SEARCHES:
             raise ValueError(f"search: expected one of {SEARCHES}, got {self.search!r}")
         if self.representation not in features.REPRESENTATIONS:
@@ -227,6 +248,8 @@ class PushPredictor:
         self.config.validate()
         self._global: KernelDensity | None = None
         self._local: KernelDensity | None = None
+        self._memory: KernelDensity | None = None
+        self._table: KernelDensity | None = None
         self._poe: dict[str, ProductOfExperts] = {}
         self.pusher: pushers.Pusher | None = None
         self.rest_distance: float = 0.0
@@ -271,7 +294,7 @@ class PushPredictor:
 
     def fit(self, dataset) -> PushPredictor:
         """Forget everything and learn from ``dataset`` (a :class:`pushrs.Dataset` or trials)."""
-        self._global = self._local = None
+        self._global = self._local = self._memory = self._table = None
         self._poe = {}
         self.training_shapes = []
         self.rest_distance = 0.0
@@ -314,10 +337,17 @@ class PushPredictor:
                              f"{self.pusher}")
         rep = self.config.representation
         g, lo = features.dataset_features(trials, rep)
+        extra = self._extra_features(trials)
+        if self.config.memory == "global":
+            g = np.hstack([g[:, :-features.MOTION_DIM], extra.pop("memory_prev"),
+                           g[:, -features.MOTION_DIM:]])
         if self._global is None:
             bw_g, bw_l = self._bandwidths(g, lo)
             self._global = KernelDensity(g, bandwidth=bw_g)
             self._local = KernelDensity(lo, bandwidth=bw_l)
+            for name, samples in extra.items():
+                setattr(self, f"_{name}", KernelDensity(samples, bandwidth=self._extra_bw(
+                    samples)))
         elif self.config.bandwidth == "silverman-moving":
             # The rule depends on which samples move: recompute it on the grown memory.
             g = np.vstack([np.asarray(self._global.samples), g])
@@ -325,14 +355,20 @@ class PushPredictor:
             bw_g, bw_l = self._bandwidths(g, lo)
             self._global = KernelDensity(g, bandwidth=bw_g)
             self._local = KernelDensity(lo, bandwidth=bw_l)
+            for name, samples in extra.items():
+                samples = np.vstack([np.asarray(getattr(self, f"_{name}").samples), samples])
+                setattr(self, f"_{name}", KernelDensity(samples, bandwidth=self._extra_bw(
+                    samples)))
         else:
             self._global.add(g)
             self._local.add(lo)
+            for name, samples in extra.items():
+                getattr(self, f"_{name}").add(samples)
         if self.config.max_samples is not None:
             # The k-d indexes of the conditioning columns, now rather than in the first
             # prediction (an index grown by add is rebuilt once a quarter of it is new).
-            self._global.build_index(list(range(self._global.dim - 6)))
-            self._local.build_index(list(range(features.LOCAL_COND_DIM)))
+            for kde in self._experts():
+                kde.build_index(list(range(kde.dim - features.MOTION_DIM)))
         self._poe = {}
         self.pusher = pusher
         self.rest_distance = max(self.rest_distance, _rest_distance(trials))
@@ -343,6 +379,41 @@ class PushPredictor:
                 self.training_shapes.append(d)
         return self
 
+    def _extra_features(self, trials) -> dict:
+        """Learning samples of the switches' extra columns and experts: ``memory_prev`` (the
+        previous motions, for ``memory="global"``), ``memory`` and ``table`` (joint samples of
+        the third and fourth experts)."""
+        out = {}
+        if self.config.memory is not None:
+            prev = np.vstack([features.previous_motion(t.object_pose)[:-1] for t in trials])
+            if self.config.memory == "global":
+                out["memory_prev"] = prev
+            else:
+                x = np.vstack([features.object_motion(t.object_pose[:-1], t.object_pose[1:])
+                               for t in trials])
+                out["memory"] = np.hstack([prev, x])
+        if self.config.table_expert:
+            out["table"] = np.vstack([features.table_features(t) for t in trials])
+        return out
+
+    def _extra_bw(self, samples: np.ndarray):
+        """Bandwidth of an extra expert: the config's rule (an array of bandwidths covers the
+        global and local experts only; the extra experts then take Silverman's rule)."""
+        bw = self.config.bandwidth
+        if bw == "silverman-moving":
+            return moving_bandwidth(samples, ~_rest_rows(samples[:, -features.MOTION_DIM:]))
+        return bw if isinstance(bw, str) else "silverman"
+
+    def _experts(self) -> list:
+        """The fitted experts of the product: global, local, then the switches' extra ones."""
+        return [k for k in (self._global, self._local, self._memory, self._table)
+                if k is not None]
+
+    def _wants(self, name: str) -> bool:
+        """Whether the config has the extra expert ``name`` of :data:`_EXTRA_EXPERTS`."""
+        return {"memory": self.config.memory == "expert",
+                "table": bool(self.config.table_expert)}[name]
+
     def _require_fitted(self) -> None:
         if self._global is None:
             raise PushrsError("PushPredictor is not fitted: call fit(dataset) first")
@@ -350,9 +421,10 @@ class PushPredictor:
     def _product(self, method: str) -> ProductOfExperts:
         if method not in self._poe:
             kg = self._global.dim - 6
-            experts = {"poe": [0, 1], "global": [0], "local": [1]}[method]
-            kdes = [self._global, self._local]
-            dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))]
+            kdes = self._experts()
+            experts = {"poe": list(range(len(kdes))), "global": [0], "local": [1]}[method]
+            dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))] + [
+                list(range(k.dim - features.MOTION_DIM)) for k in kdes[2:]]
             self._poe[method] = ProductOfExperts([kdes[e] for e in experts],
                                                  [dims[e] for e in experts])
         return self._poe[method]
@@ -367,6 +439,7 @@ class PushPredictor:
         *,
         seed=None,
         at_rest: bool = False,
+        previous_motion=None,
     ) -> StepPrediction:
         """Predict the object's pose after the finger moves from ``finger_pose`` to the next.
 
@@ -378,6 +451,8 @@ class PushPredictor:
             seed: seed of the optimisation (default: the config's).
             at_rest: whether the object was at rest in the previous step (enables the rest
                 shortcut, see :class:`PredictorConfig`).
+            previous_motion: (6,) the object's previous motion ``log(B_{t-1}^-1 B_t)``, what
+                ``memory`` conditions on (default zero: the object was at rest).
 
         Returns:
             A :class:`StepPrediction`.
@@ -392,11 +467,20 @@ class PushPredictor:
         a = _as_pose(finger_pose, "finger_pose")
         a1 = _as_pose(next_finger_pose, "next_finger_pose")
         seed = self.config.seed if seed is None else check_seed(seed)
-        return self._step(shape, b, a, a1, int(seed), at_rest)
+        if previous_motion is None:
+            prev = np.zeros(features.MOTION_DIM)
+        else:
+            prev = np.asarray(previous_motion, dtype=np.float64)
+            if prev.shape != (features.MOTION_DIM,) or not np.all(np.isfinite(prev)):
+                raise ValueError(f"previous_motion: expected 6 finite numbers [tx, ty, tz, rx, "
+                                 f"ry, rz], got shape {prev.shape}")
+        return self._step(shape, b, a, a1, int(seed), at_rest, prev)
 
-    def _step(self, shape, b, a, a1, seed: int, at_rest: bool) -> StepPrediction:
+    def _step(self, shape, b, a, a1, seed: int, at_rest: bool, prev=None) -> StepPrediction:
         prox = proximity_query(shape, self.pusher).query(a[None], b[None])
-        plan = self._step_plan(b, a, a1, at_rest, prox, 0)
+        extra = self._extra_inputs(shape, b[None], a[None], a1[None],
+                                   np.zeros((1, 6)) if prev is None else prev[None])
+        plan = self._step_plan(b, a, a1, at_rest, prox, 0, extra=extra[0])
         if not isinstance(plan, _Pending):
             return plan
         res = self._product(self.config.method).predict(
@@ -410,10 +494,30 @@ class PushPredictor:
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
                 "search": cfg.search}
 
-    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int, inputs=None):
+    def _extra_inputs(self, shape, b, a, a1, prev) -> list:
+        """Per row of the (K, 7) poses and (K, 6) previous motions: the global expert's extra
+        conditioning and the extra experts' ``(y, offset)``, as :meth:`_step_plan` takes them."""
+        k = len(b)
+        out = [{"global": [], "experts": []} for _ in range(k)]
+        ident = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        if self.config.memory == "global":
+            for i in range(k):
+                out[i]["global"] = prev[i]
+        elif self.config.memory == "expert":
+            for i in range(k):
+                out[i]["experts"].append((prev[i], ident))
+        if self.config.table_expert and self.config.method == "poe":
+            frames, cond = features.table_condition(shape, b, a, a1)
+            offsets = se3.relative(b, frames)
+            for i in range(k):
+                out[i]["experts"].append((cond[i], offsets[i]))
+        return out
+
+    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int, inputs=None, extra=None):
         """Row ``row`` of the proximity ``prox`` (finger ``a``, object ``b``): the step decided
         without the product (a :class:`StepPrediction`), or what to ask of it (``_Pending``).
-        ``inputs``: the step's features when the caller computed them (in a batch)."""
+        ``inputs``: the step's features when the caller computed them (in a batch); ``extra``:
+        the row of :meth:`_extra_inputs`."""
         cfg = self.config
         distance = float(prox.distance[row])
         identity = np.zeros(6)
@@ -425,15 +529,18 @@ class PushPredictor:
             ap, bp = local_frames(_row(prox, row), (a1[:3] - a[:3])[None])
             inputs = features.step_inputs(a, a1, b, ap[0], bp[0], cfg.representation, self.pusher)
         kg = self._global.dim - 6
+        extra = extra or {"global": [], "experts": []}
+        gy = np.concatenate([inputs.global_y, extra["global"]])
         if cfg.method == "regression":
             cond = self._global.conditional(
-                inputs.global_y, list(range(kg)), d_max=cfg.d_max * kg,
+                gy, list(range(kg)), d_max=cfg.d_max * kg,
                 fallback="nearest", k_nearest=cfg.k_nearest,
             )
             return _done(b, distance, _wrap_motion(cond.mean()), empty=np.array([cond.empty]))
-        ys = {"poe": [inputs.global_y, inputs.local_y], "global": [inputs.global_y],
+        more = extra["experts"] if cfg.method == "poe" else []
+        ys = {"poe": [gy, inputs.local_y] + [y for y, _ in more], "global": [gy],
               "local": [inputs.local_y]}[cfg.method]
-        offsets = {"poe": [inputs.global_offset, inputs.local_offset],
+        offsets = {"poe": [inputs.global_offset, inputs.local_offset] + [o for _, o in more],
                    "global": [inputs.global_offset], "local": [inputs.local_offset]}[cfg.method]
         # One d_max for both experts, scaled by each one's conditioning dimension: the mean
         # squared Mahalanobis distance grows linearly with it.
@@ -498,11 +605,13 @@ class PushPredictor:
         poses[0] = b
         steps = []
         at_rest = True
+        prev = np.zeros(features.MOTION_DIM)
         for t in range(len(fingers) - 1):
             step = self._step(shape, poses[t], fingers[t], fingers[t + 1],
-                              int(step_seeds[t] >> np.uint64(1)), at_rest)
+                              int(step_seeds[t] >> np.uint64(1)), at_rest, prev)
             poses[t + 1] = step.object_pose
             at_rest = _motion_at_rest(step.motion)
+            prev = step.motion
             steps.append(step)
         return (poses, steps) if return_steps else poses
 
@@ -555,13 +664,15 @@ class PushPredictor:
         poses = np.empty((k, t_len, 7))
         poses[:, 0] = init
         at_rest = np.ones(k, dtype=bool)
+        prev = np.zeros((k, features.MOTION_DIM))
         query = proximity_query(shape, self.pusher)
         for t in range(t_len - 1):
             prox = query.query(fing[:, t], poses[:, t])
             batch = _batch_inputs(fing[:, t], fing[:, t + 1], poses[:, t], prox,
                                   self.config.representation, self.pusher)
+            extra = self._extra_inputs(shape, poses[:, t], fing[:, t], fing[:, t + 1], prev)
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
-                                     prox, i, batch[i]) for i in range(k)]
+                                     prox, i, batch[i], extra[i]) for i in range(k)]
             pending = [i for i in range(k) if isinstance(plans[i], _Pending)]
             if pending:
                 first = plans[pending[0]]
@@ -576,6 +687,7 @@ class PushPredictor:
             for i in range(k):
                 poses[i, t + 1] = plans[i].object_pose
                 at_rest[i] = _motion_at_rest(plans[i].motion)
+                prev[i] = plans[i].motion
         return poses
 
     # ------------------------------------------------------------------ persistence
@@ -595,11 +707,18 @@ class PushPredictor:
             "global_bandwidth": np.asarray(self._global.bandwidth).tolist(),
             "local_bandwidth": np.asarray(self._local.bandwidth).tolist(),
         }
+        arrays = {}
+        for name in _EXTRA_EXPERTS:
+            kde = getattr(self, f"_{name}")
+            if kde is not None:
+                meta[f"{name}_bandwidth"] = np.asarray(kde.bandwidth).tolist()
+                arrays[f"{name}_samples"] = np.asarray(kde.samples)
         atomic_savez(
             path,
             meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
             global_samples=np.asarray(self._global.samples),
             local_samples=np.asarray(self._local.samples),
+            **arrays,
         )
 
     @classmethod
@@ -627,8 +746,10 @@ class PushPredictor:
                 model = cls(**config)
             except (TypeError, ValueError) as exc:
                 raise ModelFormatError(f"{ar.path!r} holds an invalid config: {exc}") from exc
+            extras = [n for n in _EXTRA_EXPERTS if model._wants(n)]
             bws = []
-            for name in ("global_bandwidth", "local_bandwidth"):
+            for name in ("global_bandwidth", "local_bandwidth",
+                         *(f"{n}_bandwidth" for n in extras)):
                 bw = meta.get(name)
                 if not (isinstance(bw, list) and bw and all(
                         isinstance(v, (int, float)) and not isinstance(v, bool) for v in bw)):
@@ -646,15 +767,20 @@ class PushPredictor:
                     ar.damaged(f"metadata 'finger_radius' is {radius!r}, expected a positive "
                                "number")
                 pusher = as_pusher(float(radius))
+            memory_cols = features.MEMORY_DIM if model.config.memory == "global" else 0
             dims = (features.global_cond_dim(model.config.representation, pusher)
-                    + features.MOTION_DIM,
-                    features.LOCAL_COND_DIM + features.MOTION_DIM)
-            for name, bw, dim in zip(("global_bandwidth", "local_bandwidth"), bws, dims):
+                    + memory_cols + features.MOTION_DIM,
+                    features.LOCAL_COND_DIM + features.MOTION_DIM,
+                    *(_EXTRA_EXPERTS[n] + features.MOTION_DIM for n in extras))
+            for name, bw, dim in zip(("global_bandwidth", "local_bandwidth",
+                                      *(f"{n}_bandwidth" for n in extras)), bws, dims):
                 if len(bw) != dim:
                     ar.damaged(f"{name} has {len(bw)} values, expected "
                                f"{dim} for representation {model.config.representation!r}")
             g = ar.array("global_samples", "<f8", (None, dims[0]))
             lo = ar.array("local_samples", "<f8", (len(g), dims[1]))
+            more = [ar.array(f"{n}_samples", "<f8", (len(g), dim))
+                    for n, dim in zip(extras, dims[2:])]
             scalars = {}
             for name, default in (("rest_distance", None), ("contact_depth", 0.0)):
                 v = meta.get(name, default)
@@ -671,6 +797,8 @@ class PushPredictor:
         try:
             model._global = KernelDensity(g, bandwidth=bws[0])
             model._local = KernelDensity(lo, bandwidth=bws[1])
+            for n, samples, bw in zip(extras, more, bws[2:]):
+                setattr(model, f"_{n}", KernelDensity(samples, bandwidth=bw))
         except ValueError as exc:
             raise ModelFormatError(f"{ar.path!r} is a damaged pushrs model file: {exc}") from exc
         model.pusher = pusher
@@ -684,8 +812,14 @@ class PushPredictor:
 
         Useful to compare methods on one memory: ``model.with_config(method="regression")``.
         """
+        fixed = [k for k in ("memory", "table_expert")
+                 if k in changes and changes[k] != getattr(self.config, k)]
+        if fixed and self.fitted:
+            raise ValueError(f"{fixed[0]}: changes what the experts store; fit a new predictor "
+                             "with it instead")
         other = PushPredictor(**{**dataclasses.asdict(self.config), **changes})
         other._global, other._local = self._global, self._local
+        other._memory, other._table = self._memory, self._table
         other.pusher, other.rest_distance = self.pusher, self.rest_distance
         other.contact_depth = self.contact_depth
         other.training_shapes = self.training_shapes
@@ -693,6 +827,11 @@ class PushPredictor:
 
     def __repr__(self) -> str:
         return f"PushPredictor(method={self.config.method!r}, n_samples={self.n_samples})"
+
+
+_EXTRA_EXPERTS = {"memory": features.MEMORY_DIM, "table": features.TABLE_COND_DIM}
+"""The switches' extra experts (attribute ``_name``, file arrays ``name_samples`` and metadata
+``name_bandwidth``) and their numbers of conditioning columns."""
 
 
 def _rest_rows(motion: np.ndarray) -> np.ndarray:

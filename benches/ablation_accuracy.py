@@ -1,0 +1,99 @@
+"""Validation ablation of issue 12's memory of motion and table-contact expert (docs/predictor.md).
+
+Learns on the pre-collected validation learning sets (100 trials, seed 1001) and predicts the
+30 validation trials (seed 1002) of the same object and of the other one (Table III's transfer),
+with ``experiments.evaluate(..., seed=5)``. Prints, per learnt -> predicted pair and
+configuration, E (cm, mean ± s.e.m.), E per true outcome class (none / slide / tilt / topple),
+outcome agreement and the cost per predicted step, next to ``follow``, ``static`` and
+``physics-mass-x2``. Results are also written as JSON (``--out``), one entry per row, so that a
+long run can be resumed row by row (``--resume``).
+
+    MUJOCO_GL=osmesa python benches/ablation_accuracy.py --out /tmp/ablation.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import pushrs
+from pushrs import experiments
+from pushrs.predictor import PushPredictor
+
+VAL = "/work/cache/val"
+
+CONFIGS: dict[str, dict] = {
+    "default": {},
+    "memory=global": {"memory": "global"},
+    "memory=expert": {"memory": "expert"},
+    "table_expert": {"table_expert": True},
+    "memory=global + table_expert": {"memory": "global", "table_expert": True},
+}
+
+BASELINES = ("follow", "static", "physics-mass-x2")
+
+PAIRS = (("polyflap", "polyflap"), ("box", "box"), ("box", "polyflap"), ("polyflap", "box"))
+
+
+def _row(res) -> dict:
+    return {"E": res.error_cm, "sem": res.error_sem_cm, "agreement": res.outcome_agreement,
+            "by_outcome": res.error_by_outcome_cm, "seconds": res.seconds}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--pairs", nargs="+", default=[f"{a}:{b}" for a, b in PAIRS],
+                        help="learnt:predicted object pairs")
+    parser.add_argument("--baselines", nargs="*", default=list(BASELINES))
+    parser.add_argument("--val", type=int, default=30, help="validation trials (first n)")
+    parser.add_argument("--data", default=VAL, help="folder of the validation datasets")
+    parser.add_argument("--out", default="ablation_accuracy.json")
+    parser.add_argument("--resume", action="store_true", help="skip rows already in --out")
+    args = parser.parse_args(argv)
+    rows: dict = {}
+    if args.resume and os.path.exists(args.out):
+        with open(args.out) as f:
+            rows = json.load(f)
+    for pair in args.pairs:
+        learnt, predicted = pair.split(":")
+        learn = pushrs.Dataset.load(f"{args.data}/{learnt}-learn100-s1001.npz")
+        val = pushrs.Dataset.load(f"{args.data}/{predicted}-val30-s1002.npz")
+        trials = list(val)[: args.val]
+        val = pushrs.Dataset(trials) if len(trials) < len(val) else val
+        steps = sum(len(t.finger_pose) - 1 for t in trials)
+        todo = [(n, CONFIGS[n]) for n in args.configs] + [(b, None) for b in args.baselines]
+        for name, cfg in todo:
+            key = f"{pair} {name}"
+            if key in rows:
+                continue
+            t0 = time.perf_counter()
+            if cfg is None:
+                models = experiments.predictors(learn, methods=[name])
+            else:
+                models = {"poe": PushPredictor(**cfg).fit(learn)}
+            fit_s = time.perf_counter() - t0
+            res = next(iter(experiments.evaluate(models, val, seed=5, progress=False).values()))
+            rows[key] = {**_row(res), "fit_seconds": fit_s, "ms_per_step":
+                         1000 * res.seconds / steps}
+            by = " / ".join("-" if v is None else f"{v:.2f}" for v in res.error_by_outcome_cm.values())
+            print(f"{pair:18s} {name:32s} E {res.error_cm:.2f} ± {res.error_sem_cm:.2f}  "
+                  f"[{by}]  agree {res.outcome_agreement:.0%}  "
+                  f"{rows[key]['ms_per_step']:.1f} ms/step", flush=True)
+            with open(args.out, "w") as f:
+                json.dump(rows, f, indent=1)
+    print()
+    print("| learnt -> predicted | configuration | E (cm) | none / slide / tilt / topple | "
+          "outcome agreement | ms / step |")
+    print("|---|---|---|---|---|---|")
+    for key, r in rows.items():
+        pair, name = key.split(" ", 1)
+        by = " / ".join("-" if v is None else f"{v:.2f}" for v in r["by_outcome"].values())
+        print(f"| {pair.replace(':', ' -> ')} | {name} | {r['E']:.2f} ± {r['sem']:.2f} | {by} | "
+              f"{r['agreement']:.0%} | {r['ms_per_step']:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
