@@ -9,6 +9,10 @@ outcome agreement and the cost per predicted step, next to ``follow``, ``static`
 long run can be resumed row by row (``--resume``).
 
     MUJOCO_GL=osmesa python benches/ablation_accuracy.py --out /tmp/ablation.json
+
+``--timing N`` instead times the rollouts of the first N validation trials of each pair under
+each configuration, the configurations interleaved and repeated (``--repeats``) so that a load
+that changes during the run hits them alike; it prints the fastest ms per predicted step.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import argparse
 import json
 import os
 import time
+
+import numpy as np
 
 import pushrs
 from pushrs import experiments
@@ -29,7 +35,7 @@ CONFIGS: dict[str, dict] = {
     "memory=global": {"memory": "global"},
     "memory=expert": {"memory": "expert"},
     "table_expert": {"table_expert": True},
-    "memory=global + table_expert": {"memory": "global", "table_expert": True},
+    "memory=expert + table_expert": {"memory": "expert", "table_expert": True},
 }
 
 BASELINES = ("follow", "static", "physics-mass-x2")
@@ -52,7 +58,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", default=VAL, help="folder of the validation datasets")
     parser.add_argument("--out", default="ablation_accuracy.json")
     parser.add_argument("--resume", action="store_true", help="skip rows already in --out")
+    parser.add_argument("--timing", type=int, default=0,
+                        help="time the rollouts of this many trials instead of scoring")
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
+    if args.timing:
+        return timing(args)
     rows: dict = {}
     if args.resume and os.path.exists(args.out):
         with open(args.out) as f:
@@ -93,6 +104,29 @@ def main(argv: list[str] | None = None) -> None:
         by = " / ".join("-" if v is None else f"{v:.2f}" for v in r["by_outcome"].values())
         print(f"| {pair.replace(':', ' -> ')} | {name} | {r['E']:.2f} ± {r['sem']:.2f} | {by} | "
               f"{r['agreement']:.0%} | {r['ms_per_step']:.1f} |")
+
+
+def timing(args) -> None:
+    """Fastest ms per predicted step of each configuration (interleaved repeats)."""
+    for pair in args.pairs:
+        learnt, predicted = pair.split(":")
+        learn = pushrs.Dataset.load(f"{args.data}/{learnt}-learn100-s1001.npz")
+        trials = list(pushrs.Dataset.load(f"{args.data}/{predicted}-val30-s1002.npz"))
+        trials = trials[: args.timing]
+        init = np.array([t.object_pose[0] for t in trials])
+        fing = np.array([t.finger_pose for t in trials])
+        steps = len(trials) * (fing.shape[1] - 1)
+        models = {n: PushPredictor(**CONFIGS[n]).fit(learn) for n in args.configs}
+        best = {n: np.inf for n in models}
+        for _ in range(args.repeats):
+            for name, model in models.items():
+                t0 = time.perf_counter()
+                model.predict_trajectories(trials[0].shape, init, fing, seed=5)
+                best[name] = min(best[name], time.perf_counter() - t0)
+        base = best[args.configs[0]]
+        for name, sec in best.items():
+            print(f"{pair:18s} {name:32s} {1000 * sec / steps:7.2f} ms/step  "
+                  f"x{sec / base:.2f} of {args.configs[0]}", flush=True)
 
 
 if __name__ == "__main__":

@@ -114,10 +114,26 @@ def test_save_load_keeps_the_switches(trials, tmp_path, config):
     model.save(path)
     loaded = PushPredictor.load(path)
     assert loaded.config == model.config
+    with np.load(path) as npz:
+        assert ("memory_samples" in npz.files) == (config.get("memory") == "expert")
+        assert ("table_samples" in npz.files) == bool(config.get("table_expert"))
     kicked = trials[0]
     a = model.predict_trajectory(BOX, kicked.object_pose[0], kicked.finger_pose, seed=2)
     b = loaded.predict_trajectory(BOX, kicked.object_pose[0], kicked.finger_pose, seed=2)
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_model_without_the_switches_is_still_a_version_2_file(trials, tmp_path):
+    import json
+
+    path = tmp_path / "model.npz"
+    PushPredictor(**FAST).fit(trials).save(path)
+    with np.load(path) as npz:
+        meta = json.loads(bytes(npz["meta"]).decode())
+        assert sorted(npz.files) == ["global_samples", "local_samples", "meta"]
+    assert meta["format_version"] == 2
+    assert "memory" not in meta["config"] and "table_expert" not in meta["config"]
+    assert PushPredictor.load(path).config == PushPredictor(**FAST).config
 
 
 def test_switches_are_checked_and_fixed_by_the_samples(memory_model):

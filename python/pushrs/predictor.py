@@ -54,10 +54,11 @@ improvements (see docs/predictor.md)."""
 
 MODEL_FORMAT = "pushrs-model"
 MODEL_FORMAT_VERSION = 3
-"""Version 3 may hold the samples of the ``memory="expert"`` and ``table_expert`` experts (and a
-global expert with ``memory="global"``'s six more columns); version 2 records the pusher; version
-1 files (sphere fingers) load as a sphere of their ``finger_radius``. Files of versions 1 and 2
-have neither switch and load as before."""
+"""Version 3 is a model with ``memory`` or ``table_expert`` on: it may hold the samples of the
+``memory="expert"`` and ``table_expert`` experts, and ``memory="global"`` gives the global
+expert six more columns. A model with both off is still written as version 2 (without the two
+settings in its config), which a version-2 reader loads. Version 2 records the pusher; version
+1 files (sphere fingers) load as a sphere of their ``finger_radius``."""
 
 MEMORIES = (None, "global", "expert")
 """Where the object's previous motion ``T^{B_t-1,B_t}`` enters (issue 12, docs/predictor.md):
@@ -694,11 +695,16 @@ class PushPredictor:
     def save(self, path) -> None:
         """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
         self._require_fitted()
+        config = dataclasses.asdict(self.config)
+        version = MODEL_FORMAT_VERSION
+        if config["memory"] is None and not config["table_expert"]:
+            del config["memory"], config["table_expert"]  # what a version-2 reader knows
+            version = 2
         meta = {
             "format": MODEL_FORMAT,
-            "format_version": MODEL_FORMAT_VERSION,
+            "format_version": version,
             "pushrs_version": pushrs.__version__,
-            "config": dataclasses.asdict(self.config),
+            "config": config,
             "finger_radius": self.finger_radius,
             "pusher": self.pusher.to_dict(),
             "rest_distance": self.rest_distance,
