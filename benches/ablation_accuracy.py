@@ -4,9 +4,10 @@ Learns on the pre-collected validation learning sets (100 trials, seed 1001) and
 30 validation trials (seed 1002) of the same object and of the other one (Table III's transfer),
 with ``experiments.evaluate(..., seed=5)``. Prints, per learnt -> predicted pair and
 configuration, E (cm, mean ± s.e.m.), E per true outcome class (none / slide / tilt / topple),
-outcome agreement and the cost per predicted step, next to ``follow``, ``static`` and
-``physics-mass-x2``. Results are also written as JSON (``--out``), one entry per row, so that a
-long run can be resumed row by row (``--resume``).
+outcome agreement and the cost per predicted step, next to ``follow`` and ``static`` (and any
+other baseline of ``experiments.METHODS`` named in ``--baselines``, e.g. ``physics-mass-x2``).
+Results are also written as JSON (``--out``), one entry per row, so that a long run can be
+resumed row by row (``--resume``).
 
     MUJOCO_GL=osmesa python benches/ablation_accuracy.py --out /tmp/ablation.json
 
@@ -38,14 +39,15 @@ CONFIGS: dict[str, dict] = {
     "memory=expert + table_expert": {"memory": "expert", "table_expert": True},
 }
 
-BASELINES = ("follow", "static", "physics-mass-x2")
+BASELINES = ("follow", "static")
 
 PAIRS = (("polyflap", "polyflap"), ("box", "box"), ("box", "polyflap"), ("polyflap", "box"))
 
 
 def _row(res) -> dict:
     return {"E": res.error_cm, "sem": res.error_sem_cm, "agreement": res.outcome_agreement,
-            "by_outcome": res.error_by_outcome_cm, "seconds": res.seconds}
+            "by_outcome": res.error_by_outcome_cm, "seconds": res.seconds,
+            "per_trial_cm": res.per_trial_cm}
 
 
 def main(argv: list[str] | None = None) -> None:
