@@ -1,5 +1,6 @@
 """pushrs.plan: pushes, goals, the CEM planner, the closed loop in MuJoCo, suites."""
 
+import itertools
 import json
 import math
 
@@ -179,9 +180,10 @@ def test_goal_bad_input():
 
 def test_planner_is_deterministic_and_cem_improves(model, box_pose):
     goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.02, float(plan.yaw_of(box_pose)))
-    a = plan.Planner(model, "box", samples=8, iterations=3, seed=5).plan(box_pose, goal)
-    b = plan.Planner(model, "box", samples=8, iterations=3, seed=5).plan(box_pose, goal)
-    one = plan.Planner(model, "box", samples=8, iterations=1, seed=5).plan(box_pose, goal)
+    kw = {"motion_weight": 0.0, "cost": "sum", "early_stop": None}
+    a = plan.Planner(model, "box", samples=8, iterations=3, seed=5, **kw).plan(box_pose, goal)
+    b = plan.Planner(model, "box", samples=8, iterations=3, seed=5, **kw).plan(box_pose, goal)
+    one = plan.Planner(model, "box", samples=8, iterations=1, seed=5, **kw).plan(box_pose, goal)
     assert a.pushes == b.pushes and a.cost == b.cost
     assert a.cost <= one.cost < plan.planner.INVALID_COST
     # The plan's cost is the goal's cost of its own predicted final pose.
@@ -211,9 +213,11 @@ class LoopOnly:
 def test_planner_uses_batched_rollouts_with_the_same_result(data, model, box_pose):
     batched = BatchedPredictor(popsize=12, max_generations=8).fit(data)
     goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.0, float(plan.yaw_of(box_pose)))
-    loop = plan.Planner(LoopOnly(model), "box", samples=6, iterations=2, seed=2)
-    bat = plan.Planner(batched, "box", samples=6, iterations=2, seed=2)
-    real = plan.Planner(model, "box", samples=6, iterations=2, seed=2)  # predict_trajectories
+    # search="de", the models' own: LoopOnly has no search to set.
+    kw = {"samples": 6, "iterations": 2, "seed": 2, "search": "de", "early_stop": None}
+    loop = plan.Planner(LoopOnly(model), "box", **kw)
+    bat = plan.Planner(batched, "box", **kw)
+    real = plan.Planner(model, "box", **kw)  # predict_trajectories with per-trial seeds
     assert not loop.batched and bat.batched and real.batched
     BatchedPredictor.calls = 0
     a, b, c = loop.plan(box_pose, goal), bat.plan(box_pose, goal), real.plan(box_pose, goal)
@@ -221,11 +225,69 @@ def test_planner_uses_batched_rollouts_with_the_same_result(data, model, box_pos
     assert a.pushes == b.pushes == c.pushes and a.cost == b.cost == c.cost
 
 
+def test_planner_search_is_planner_side(model, box_pose):
+    p = plan.Planner(model, "box", samples=4, iterations=1, search="newton")
+    assert p.model.config.search == "newton" and model.config.search == "de"
+    assert p.model.n_samples == model.n_samples
+    assert plan.Planner(model, "box", search=None).model is model
+    assert plan.Planner(LoopOnly(model), "box", search="newton").model.model is model
+    goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.0, float(plan.yaw_of(box_pose)))
+    assert p.plan(box_pose, goal).cost < plan.planner.INVALID_COST
+
+
+def test_length_groups_cover_every_candidate_once():
+    lengths = [30, 12, 12, 40, 13, 29, 41, 12, 31]
+    groups = plan.planner._length_groups(lengths)
+    assert sorted(i for g in groups for i in g) == list(range(len(lengths)))
+    assert 1 < len(groups) <= 3 and all(len(g) >= 2 for g in groups)
+    # Sorted by length: no group's longest exceeds the next group's shortest.
+    for g, h in itertools.pairwise(groups):
+        assert max(lengths[i] for i in g) <= min(lengths[i] for i in h)
+    assert plan.planner._length_groups([5, 5, 5]) == [[0, 1, 2]]
+
+
+def test_pushes_shrink_as_the_goal_nears(model, box_pose):
+    near = plan.PlanarGoal(box_pose[0] + 0.02, 0.0, float(plan.yaw_of(box_pose)))
+    p = plan.Planner(model, "box", samples=8, iterations=2, seed=1, length_scale=1.0,
+                     length_margin=0.01)
+    assert p._length_bound(box_pose, near) == pytest.approx(0.03, abs=1e-3)
+    assert p.plan(box_pose, near).pushes[0].length <= 0.03 + 1e-9
+    far = plan.PlanarGoal(box_pose[0] + 0.12, 0.0, 0.0)
+    assert p._length_bound(box_pose, far) == push.BOUNDS["length"][1]
+    assert plan.Planner(model, "box", length_scale=None)._length_bound(box_pose, near) == \
+        push.BOUNDS["length"][1]
+
+
+def test_planner_costs(model, box_pose):
+    goal = plan.PlanarGoal(0.4, 0.0, 0.0)
+    poses = np.tile(box_pose, (2, 1))
+    poses[:, 0] = 0.4 + np.array([0.01, 0.03])
+    poses[:, 3:] = [1, 0, 0, 0]
+    s = plan.Planner(model, "box", cost="sum")._goal_cost(goal, poses)
+    m = plan.Planner(model, "box", cost="max")._goal_cost(goal, poses)
+    np.testing.assert_allclose(s, goal.cost(poses))
+    np.testing.assert_allclose(m, [0.5 + 0.05, 1.5 + 0.15])
+    # The motion term: of two pushes, the one predicted to move the object more costs more.
+    p = plan.Planner(model, "box", samples=2, iterations=1, motion_weight=1.0, cost="sum")
+    q = plan.Planner(model, "box", samples=2, iterations=1, motion_weight=0.0, cost="sum")
+    x = np.array([[[math.pi, 0.0, 0.05, 0.1, 0.5]], [[math.pi, 0.0, 0.12, 0.1, 0.5]]])
+    cp = p.rollout(box_pose, x, 0, goal)[0]
+    cq = q.rollout(box_pose, x, 0, goal)[0]
+    assert np.all(cp > cq)
+
+
 def test_planner_bad_input(model, box_pose):
     with pytest.raises(TypeError, match="model"):
         plan.Planner(object(), "box")
     with pytest.raises(ValueError, match="samples"):
         plan.Planner(model, "box", samples=0)
+    for name, bad in (("rollout_settle", 0.9), ("rollout_settle", -1.0), ("length_scale", 0.0),
+                      ("early_stop", float("nan")), ("motion_weight", -1.0), ("cost", "min"),
+                      ("threads", 0), ("length_margin", float("inf"))):
+        with pytest.raises(ValueError, match=name):
+            plan.Planner(model, "box", **{name: bad})
+    with pytest.raises(ValueError, match="search"):
+        plan.Planner(model, "box", search="sgd")
     p = plan.Planner(model, "box", samples=2, iterations=1)
     with pytest.raises(ValueError, match="object_pose"):
         p.plan(box_pose[:3], (0.4, 0.0, 0.0))

@@ -15,6 +15,7 @@ __all__ = ["add_parsers", "cmd_plan", "cmd_plan_suite"]
 
 def add_parsers(sub, *, shape_type, positive_int) -> None:
     """Add the two subcommands to `pushrs`'s subparsers."""
+    from pushrs.plan import planner as pl
     from pushrs.plan.planner import DEFAULT_ITERATIONS, DEFAULT_SAMPLES
     from pushrs.plan.suites import MODELS, SUITES
 
@@ -26,6 +27,26 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
         p.add_argument("--horizon", type=positive_int, default=1,
                        help="pushes per plan, the first executed (default: %(default)s)")
         p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+        p.add_argument("--search", choices=("newton", "de", "model"), default=pl.DEFAULT_SEARCH,
+                       help="the learnt model's search in planning rollouts; 'model': the "
+                            "model's own (default: %(default)s)")
+        p.add_argument("--threads", type=positive_int, default=pl.DEFAULT_THREADS,
+                       help="threads of a batched rollout (default: %(default)s)")
+        p.add_argument("--rollout-settle", type=float, default=pl.DEFAULT_ROLLOUT_SETTLE,
+                       help="seconds of the finger's final rest rolled out (default: "
+                            "%(default)s)")
+        p.add_argument("--length-scale", type=float, default=pl.DEFAULT_LENGTH_SCALE,
+                       help="pushes at most this times the goal's distance plus "
+                            "--length-margin (default: %(default)s, off)")
+        p.add_argument("--length-margin", type=float, default=pl.DEFAULT_LENGTH_MARGIN,
+                       help="metres (default: %(default)s)")
+        p.add_argument("--motion-weight", type=float, default=pl.DEFAULT_MOTION_WEIGHT,
+                       help="cost per predicted displacement over the tolerance (default: "
+                            "%(default)s)")
+        p.add_argument("--early-stop", type=float, default=pl.DEFAULT_EARLY_STOP,
+                       help="stop the CEM at a best cost this low (default: %(default)s)")
+        p.add_argument("--cost", choices=pl.COSTS, default=pl.DEFAULT_COST,
+                       help="candidate cost (default: %(default)s)")
 
     p = sub.add_parser(
         "plan", help="push an object to a goal with a model, closed loop in MuJoCo",
@@ -62,8 +83,36 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
     p.add_argument("--learn-trials", type=positive_int, default=100,
                    help="learning trials of the learnt and follow models (default: 100)")
     p.add_argument("--out", default="results/plan", help="folder (default: results/plan)")
+    p.add_argument("--chunk", type=positive_int, default=None,
+                   help="run the models in turn on rounds of this many tasks (default: all "
+                        "tasks of one model, then the next)")
     planner_options(p)
     p.add_argument("--no-progress", action="store_true", help="no line per task")
+
+
+class _NoModel:
+    """Stands in for a model while the planner's settings are checked."""
+
+    def predict_trajectory(self, *args, **kwargs):  # pragma: no cover - never called
+        raise NotImplementedError
+
+
+def planner_kwargs(args, *, user_error) -> dict:
+    """The `pushrs.plan.run` planner settings of parsed arguments, checked (a bad one raises
+    ``user_error`` naming its option)."""
+    from pushrs.plan.planner import Planner
+
+    kw = {"horizon": args.horizon, "samples": args.samples, "iterations": args.iterations,
+          "search": None if args.search == "model" else args.search, "threads": args.threads,
+          "rollout_settle": args.rollout_settle, "length_scale": args.length_scale,
+          "length_margin": args.length_margin, "motion_weight": args.motion_weight,
+          "early_stop": args.early_stop, "cost": args.cost}
+    try:
+        Planner(_NoModel(), "box", **kw)
+    except ValueError as exc:
+        name, _, rest = str(exc).partition(":")
+        raise user_error(f"--{name.replace('_', '-')}:{rest}") from None
+    return kw
 
 
 def _start_pose(shape, x: float, y: float, yaw_deg: float) -> np.ndarray:
@@ -84,6 +133,7 @@ def cmd_plan(args, *, load, user_error, out_folder) -> int:
         if os.path.splitext(path)[1].lower() not in IMAGE_EXTS + VIDEO_EXTS:
             raise user_error(f"--render: expected a .png, .jpg, .gif or .mp4 file, got {path!r}")
         out_folder(path)
+    options = planner_kwargs(args, user_error=user_error)
     model = "random" if args.model == "random" else load(PushPredictor.load, args.model, "model")
     shape = shapes.preset(args.shape)
     x, y, yaw = args.start
@@ -97,7 +147,7 @@ def cmd_plan(args, *, load, user_error, out_folder) -> int:
                            float(plan.yaw_of(start)) + math.radians(dyaw),
                            tolerance=goal.tolerance, yaw_tolerance=goal.yaw_tolerance)
     res = plan.run(shape, model, start, goal, max_pushes=args.max_pushes, seed=args.seed,
-                   horizon=args.horizon, samples=args.samples, iterations=args.iterations)
+                   **options)
     for k, (p, s) in enumerate(zip(res.pushes, res.planning_seconds)):
         print(f"push {k + 1}: angle {math.degrees(p.angle):.0f} deg, direction "
               f"{math.degrees(p.direction):.0f} deg, length {100 * p.length:.1f} cm, speed "
@@ -184,21 +234,26 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
     from pushrs._io import atomic_write_text
     from pushrs.plan.suites import SUITES, build_model, run_suite, summarise
 
+    options = planner_kwargs(args, user_error=user_error)
     os.makedirs(args.out, exist_ok=True)
     learned = SUITES[args.suite][0]
     rows_path = os.path.join(args.out, f"{args.suite}-rows.json")
-    all_rows = []
+    models = {}
     for name in args.models:
         try:
-            model = build_model(name, learned, learn_trials=args.learn_trials,
-                                cache_dir=os.path.join(args.out, "models"),
-                                progress=not args.no_progress)
+            models[name] = build_model(name, learned, learn_trials=args.learn_trials,
+                                       cache_dir=os.path.join(args.out, "models"),
+                                       progress=not args.no_progress)
         except ImportError as exc:
             raise user_error(f"--models: {name} needs pushrs.baselines ({exc})") from None
-        all_rows += run_suite(args.suite, model, model_name=name, n=args.tasks, seed=args.seed,
-                              results=rows_path, progress=not args.no_progress,
-                              horizon=args.horizon, samples=args.samples,
-                              iterations=args.iterations)
+    # In rounds of --chunk tasks, every model in turn: a run stopped early has the same first
+    # tasks for every model.
+    chunk = args.chunk or args.tasks
+    for n in [*range(chunk, args.tasks, chunk), args.tasks]:
+        all_rows = []
+        for name, model in models.items():
+            all_rows += run_suite(args.suite, model, model_name=name, n=n, seed=args.seed,
+                                  results=rows_path, progress=not args.no_progress, **options)
     summary = summarise(all_rows)
     base = os.path.join(args.out, args.suite)
     atomic_write_text(base + ".csv", _csv(summary))
@@ -206,6 +261,7 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
                                                   "tasks": args.tasks, "samples": args.samples,
                                                   "iterations": args.iterations,
                                                   "horizon": args.horizon,
+                                                  "planner": options,
                                                   "learn_trials": args.learn_trials,
                                                   "summary": summary}, indent=1))
     bar_plot(summary, base + ".png")

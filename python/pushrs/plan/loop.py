@@ -111,6 +111,7 @@ def run(
     dt: float = DEFAULT_DT,
     physics: PhysicsParams | None = None,
     world: World | None = None,
+    **planner_options: Any,
 ) -> RunResult:
     """Push the object from `start_pose` to `goal`, replanning after every executed push.
 
@@ -126,6 +127,8 @@ def run(
         dt: sampling interval of paths and recordings (s).
         physics: the simulated world's parameters (default `PhysicsParams()`).
         world: a `World` of this shape to reuse.
+        **planner_options: the `Planner`'s other settings (search, threads, rollout_settle,
+            length_scale, length_margin, motion_weight, early_stop); ignored for random pushes.
 
     Returns:
         A `RunResult`; `success` False with the best pose reached when `max_pushes` run out.
@@ -145,7 +148,8 @@ def run(
         raise ValueError(f"start_pose: the object is {r:.3f} m from the arm's base, out of its "
                          f"reach ({REACH[0]:.2f} to {REACH[1]:.2f} m)")
     planner = _planner(model, shape, int(np.random.SeedSequence(seed).generate_state(1)[0]), dt,
-                       horizon=horizon, samples=samples, iterations=iterations)
+                       horizon=horizon, samples=samples, iterations=iterations,
+                       **planner_options)
     world = world or World(shape, physics)
     pushes: list[Push] = []
     plans: list[Plan] = []

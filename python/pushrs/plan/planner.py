@@ -24,12 +24,21 @@ from typing import Any
 
 import numpy as np
 
-from pushrs.plan.goals import Goal, as_goal
-from pushrs.plan.push import BOUNDS, FINGER_RADIUS, Push, reachable
+from pushrs.plan.goals import FaceGoal, Goal, PlanarGoal, PoseGoal, as_goal
+from pushrs.plan.push import (
+    BOUNDS,
+    FINGER_RADIUS,
+    SETTLE_TIME,
+    Push,
+    finger_orientation,
+    reachable,
+)
 from pushrs.shapes import Shape, as_shape
 
-__all__ = ["DEFAULT_ITERATIONS", "DEFAULT_SAMPLES", "INVALID_COST", "Plan", "Planner",
-           "RandomPlanner"]
+__all__ = ["COSTS", "DEFAULT_COST", "DEFAULT_EARLY_STOP", "DEFAULT_ITERATIONS",
+           "DEFAULT_LENGTH_MARGIN", "DEFAULT_LENGTH_SCALE", "DEFAULT_MOTION_WEIGHT",
+           "DEFAULT_ROLLOUT_SETTLE", "DEFAULT_SAMPLES", "DEFAULT_SEARCH", "DEFAULT_THREADS",
+           "INVALID_COST", "Plan", "Planner", "RandomPlanner"]
 
 #: Candidates per CEM round, and rounds, by default (docs/plan.md: the planning time they give).
 DEFAULT_SAMPLES = 24
@@ -43,6 +52,20 @@ INVALID_COST = 1e6
 MIN_STD_FRACTION = 0.02
 #: Sampling interval (s) of the finger paths rolled out: the learning trials' (TrialConfig).
 DEFAULT_DT = 0.1
+#: The learnt model's search in planning rollouts (a planner-side setting: the model's own
+#: default is left alone); None keeps the model's. docs/plan.md: Newton is ~10x cheaper a step.
+DEFAULT_SEARCH: str | None = "newton"
+#: Defaults of the `Planner`'s closed-loop settings (docs/plan.md: what they were chosen on).
+DEFAULT_ROLLOUT_SETTLE = 0.1
+DEFAULT_LENGTH_SCALE: float | None = None
+DEFAULT_LENGTH_MARGIN = 0.02
+DEFAULT_MOTION_WEIGHT = 0.0
+DEFAULT_EARLY_STOP: float | None = None
+DEFAULT_COST = "sum"
+#: Candidate costs the planner knows (`Planner`'s ``cost``).
+COSTS = ("sum", "max")
+#: Threads of a batched rollout (`predict_trajectories(..., threads=)`), when the model takes it.
+DEFAULT_THREADS: int | None = 2
 
 _LO = np.array([b[0] for b in BOUNDS.values()])
 _HI = np.array([b[1] for b in BOUNDS.values()])
@@ -110,6 +133,26 @@ class Planner:
         dt: sampling interval of the rolled-out finger paths (s; the model's learning dt).
         finger_radius: the fingertip sphere's radius (m).
         seed: seeds the CEM draws and the rollouts; the same seed gives the same plans.
+        search: for a model with ``with_config`` and a ``config.search`` (`PushPredictor`), the
+            product-of-experts search its rollouts use here ("newton", "de"); None: the model's.
+        threads: threads of a batched rollout, for a model whose `predict_trajectories` takes
+            ``threads``; None: the model's default (all).
+        rollout_settle: seconds of the finger's final rest rolled out (at most `SETTLE_TIME`;
+            the executed push always rests `SETTLE_TIME` and more).
+        length_scale: when set, the push lengths searched are at most ``length_scale`` times the
+            goal's remaining distance plus ``length_margin`` (m; within `BOUNDS`), so pushes
+            shrink as the goal nears (planar and pose goals only).
+        length_margin: see ``length_scale``.
+        motion_weight: adds this times the predicted centre displacement over the goal's
+            tolerance (2 cm for goals without one) to each candidate's cost: a model's error grows
+            with the motion it predicts, so of two equally good predicted outcomes the one
+            reached with the smaller, surer move is preferred.
+        early_stop: stop the CEM after a round whose best cost is at most this (1 is just within
+            tolerance); None: always run ``iterations`` rounds.
+        cost: "sum" (the goal's `cost`: weighted translation plus rotation) or "max" (for planar
+            and pose goals: the larger of the two weighted errors plus a tenth of their sum, so
+            a candidate within both tolerances costs less than 1.2 and one outside either costs
+            more than 1, as the goal's test of success counts them).
 
     Raises:
         ValueError: naming the bad argument; TypeError for a model without `predict_trajectory`.
@@ -118,11 +161,17 @@ class Planner:
     def __init__(self, model: Any, shape: Shape | str, *, horizon: int = 1,
                  samples: int = DEFAULT_SAMPLES, iterations: int = DEFAULT_ITERATIONS,
                  elite: float = ELITE_FRACTION, dt: float = DEFAULT_DT,
-                 finger_radius: float = FINGER_RADIUS, seed: int = 0) -> None:
+                 finger_radius: float = FINGER_RADIUS, seed: int = 0,
+                 search: str | None = DEFAULT_SEARCH, threads: int | None = DEFAULT_THREADS,
+                 rollout_settle: float = DEFAULT_ROLLOUT_SETTLE,
+                 length_scale: float | None = DEFAULT_LENGTH_SCALE,
+                 length_margin: float = DEFAULT_LENGTH_MARGIN,
+                 motion_weight: float = DEFAULT_MOTION_WEIGHT,
+                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST) -> None:
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
-        self.model = model
+        self.model = _with_search(model, search)
         self.shape = as_shape(shape)
         self.horizon = _positive_int("horizon", horizon)
         self.samples = _positive_int("samples", samples)
@@ -134,33 +183,74 @@ class Planner:
             raise ValueError(f"dt: must be positive, got {dt!r}")
         self.dt = float(dt)
         self.finger_radius = float(finger_radius)
+        if not (isinstance(rollout_settle, (int, float)) and 0 <= rollout_settle <= SETTLE_TIME):
+            raise ValueError(f"rollout_settle: expected seconds in [0, {SETTLE_TIME}], got "
+                             f"{rollout_settle!r}")
+        self.rollout_settle = float(rollout_settle)
+        for name, v in (("length_scale", length_scale), ("early_stop", early_stop)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a positive number or None, got {v!r}")
+        for name, v in (("length_margin", length_margin), ("motion_weight", motion_weight)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
+        self.length_scale = None if length_scale is None else float(length_scale)
+        self.length_margin = float(length_margin)
+        self.motion_weight = float(motion_weight)
+        self.early_stop = None if early_stop is None else float(early_stop)
+        if cost not in COSTS:
+            raise ValueError(f"cost: expected one of {COSTS}, got {cost!r}")
+        self.cost = cost
+        if threads is not None:
+            threads = _positive_int("threads", threads)
+        model = self.model
         self.batched = callable(getattr(model, "predict_trajectories", None))
+        params = _parameters(model.predict_trajectories) if self.batched else set()
         # Every candidate of a plan is rolled out on the same seed; a batched call that takes
         # per-trial seeds (PushPredictor's) is given that seed for each.
-        self._per_trial_seeds = self.batched and "seeds" in _parameters(model.predict_trajectories)
+        self._per_trial_seeds = "seeds" in params
+        self._batch_kw = {"threads": threads} if threads is not None and "threads" in params \
+            else {}
+        self._hi = _HI.copy()
         self.rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ rollouts
     def _paths(self, poses: np.ndarray, vectors: np.ndarray) -> list[np.ndarray | None]:
         out: list[np.ndarray | None] = []
+        cut = round((SETTLE_TIME - self.rollout_settle) / self.dt + 1e-9)
         for pose, v in zip(poses, vectors):
             push = Push.from_vector(v)
             line = push.finger_line(self.shape, pose, self.finger_radius)
             if line is None or not reachable(line):
                 out.append(None)
-            else:
-                out.append(push.to_finger_path(self.shape, pose, self.dt, self.finger_radius))
+                continue
+            t = np.arange(max(2, push.n_steps(self.dt) - cut)) * self.dt
+            pts = line.position(t)
+            out.append(np.c_[pts, finger_orientation(pts)])
         return out
 
     def _predict(self, poses: np.ndarray, paths: list[np.ndarray], seed: int) -> list[np.ndarray]:
         """Predicted (T_k, 7) object poses of each path from each pose."""
+        if self.batched and len(paths) > 1 and self._per_trial_seeds:
+            # Per-trial seeds make a trial's rollout independent of its batch: roll the paths
+            # out in groups of similar length, so few steps are spent on padding.
+            out: list[np.ndarray] = [np.zeros((0, 7))] * len(paths)
+            for group in _length_groups([len(p) for p in paths]):
+                t_max = max(len(paths[k]) for k in group)
+                fingers = np.stack([np.concatenate([paths[k], np.repeat(
+                    paths[k][-1:], t_max - len(paths[k]), axis=0)]) for k in group])
+                res = np.asarray(self.model.predict_trajectories(
+                    self.shape, poses[group], fingers, seeds=[seed] * len(group),
+                    **self._batch_kw))
+                for j, k in enumerate(group):
+                    out[k] = res[j, :len(paths[k])]
+            return out
         if self.batched and len(paths) > 1:
             t_max = max(len(p) for p in paths)
             fingers = np.stack([np.concatenate([p, np.repeat(p[-1:], t_max - len(p), axis=0)])
                                 for p in paths])
-            kw = {"seeds": [seed] * len(paths)} if self._per_trial_seeds else {"seed": seed}
-            out = np.asarray(self.model.predict_trajectories(self.shape, poses, fingers, **kw))
-            return [out[k, :len(p)] for k, p in enumerate(paths)]
+            out_b = np.asarray(self.model.predict_trajectories(self.shape, poses, fingers,
+                                                               seed=seed, **self._batch_kw))
+            return [out_b[k, :len(p)] for k, p in enumerate(paths)]
         return [np.asarray(self.model.predict_trajectory(self.shape, pose, path, seed=seed))
                 for pose, path in zip(poses, paths)]
 
@@ -195,18 +285,38 @@ class Planner:
                 fingers[i].append(p)
         costs = np.full(k, INVALID_COST)
         if valid.any():
-            costs[valid] = goal.cost(poses[valid])
+            costs[valid] = self._goal_cost(goal, poses[valid])
+            if self.motion_weight > 0:
+                tol = float(getattr(goal, "tolerance", 0.02)) if not isinstance(
+                    goal, FaceGoal) else 0.02
+                moved = np.hypot(*(poses[valid, :2] - object_pose[:2]).T)
+                costs[valid] += self.motion_weight * moved / tol
         return costs, preds, fingers, n
+
+    def _goal_cost(self, goal: Goal, poses: np.ndarray) -> np.ndarray:
+        if self.cost == "max" and isinstance(goal, (PlanarGoal, PoseGoal)):
+            dt, dr = goal.errors(poses)
+            a, b = goal.weights[0] * dt, goal.weights[1] * dr
+            return np.maximum(a, b) + 0.1 * (a + b)
+        return goal.cost(poses)
 
     # ------------------------------------------------------------------ CEM
     def _draw(self, mean: np.ndarray | None, std: np.ndarray | None, n: int) -> np.ndarray:
         shape = (n, self.horizon, len(_LO))
+        hi = self._hi
         if mean is None:
-            return self.rng.uniform(_LO, _HI, size=shape)
+            return self.rng.uniform(_LO, hi, size=shape)
         x = mean + std * self.rng.standard_normal(size=shape)
         x[..., 0] = (x[..., 0] + math.pi) % (2 * math.pi) - math.pi
-        x[..., 1:] = np.clip(x[..., 1:], _LO[1:], _HI[1:])
+        x[..., 1:] = np.clip(x[..., 1:], _LO[1:], hi[1:])
         return x
+
+    def _length_bound(self, pose: np.ndarray, goal: Goal) -> float:
+        """Longest push searched now (`length_scale`), within `BOUNDS`."""
+        if self.length_scale is None or not isinstance(goal, (PlanarGoal, PoseGoal)):
+            return float(_HI[2])
+        d = float(goal.errors(pose)[0][0])
+        return float(np.clip(self.length_scale * d + self.length_margin, _LO[2] + 0.005, _HI[2]))
 
     def plan(self, object_pose: Any, goal: Any) -> Plan:
         """The best push sequence found for moving the object from `object_pose` to `goal`.
@@ -226,8 +336,10 @@ class Planner:
         goal = as_goal(goal)
         goal.check(self.shape)
         seed = int(self.rng.integers(2**31))
+        self._hi = _HI.copy()
+        self._hi[2] = self._length_bound(pose, goal)
         mean = std = None
-        span = _HI - _LO
+        span = self._hi - _LO
         best_x = best_c = None
         elite_x = np.zeros((0, self.horizon, len(_LO)))
         elite_c = np.zeros(0)
@@ -244,6 +356,8 @@ class Planner:
             order = np.argsort(all_c, kind="stable")[: self.n_elite]
             elite_x, elite_c = all_x[order], all_c[order]
             best_x, best_c = elite_x[0], float(elite_c[0])
+            if self.early_stop is not None and best_c <= self.early_stop:
+                break
             ok = elite_c < INVALID_COST
             if ok.sum() < 2:  # nothing to fit yet: draw uniformly again
                 mean = std = None
@@ -275,7 +389,13 @@ class RandomPlanner:
     MAX_DRAWS = 200
 
     def __init__(self, shape: Shape | str, *, dt: float = DEFAULT_DT,
-                 finger_radius: float = FINGER_RADIUS, seed: int = 0) -> None:
+                 finger_radius: float = FINGER_RADIUS, seed: int = 0,
+                 search: str | None = DEFAULT_SEARCH, threads: int | None = DEFAULT_THREADS,
+                 rollout_settle: float = DEFAULT_ROLLOUT_SETTLE,
+                 length_scale: float | None = DEFAULT_LENGTH_SCALE,
+                 length_margin: float = DEFAULT_LENGTH_MARGIN,
+                 motion_weight: float = DEFAULT_MOTION_WEIGHT,
+                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST) -> None:
         self.shape = as_shape(shape)
         self.dt = float(dt)
         self.finger_radius = float(finger_radius)
@@ -297,6 +417,42 @@ class RandomPlanner:
                             time.process_time() - c0)
         return Plan([], INVALID_COST, [], [], 0, time.perf_counter() - t0,
                     time.process_time() - c0)
+
+
+def _with_search(model: Any, search: str | None) -> Any:
+    """``model`` with its product-of-experts search set to ``search`` for planning (a copy that
+    shares its samples, `with_config`), or ``model`` itself when it has no such setting."""
+    if search is None:
+        return model
+    cfg = getattr(model, "config", None)
+    if cfg is None or not hasattr(cfg, "search") or not callable(getattr(model, "with_config",
+                                                                         None)):
+        return model
+    if cfg.search == search:
+        return model
+    return model.with_config(search=search)
+
+
+def _length_groups(lengths: list[int], max_groups: int = 3) -> list[list[int]]:
+    """Indices of `lengths` in at most `max_groups` groups of similar length (sorted, split
+    where it saves the most padded steps), each with at least 2 members."""
+    order = sorted(range(len(lengths)), key=lambda k: (lengths[k], k))
+    groups = [order]
+    while len(groups) < max_groups:
+        best = None
+        for gi, g in enumerate(groups):
+            ls = [lengths[k] for k in g]
+            whole = len(g) * ls[-1]
+            for cut in range(2, len(g) - 1):
+                saved = whole - cut * ls[cut - 1] - (len(g) - cut) * ls[-1]
+                if best is None or saved > best[0]:
+                    best = (saved, gi, cut)
+        if best is None or best[0] <= 0:
+            break
+        _, gi, cut = best
+        g = groups.pop(gi)
+        groups[gi:gi] = [g[:cut], g[cut:]]
+    return groups
 
 
 def _parameters(fn) -> set[str]:
