@@ -83,8 +83,10 @@ class ReplayWorld:
                 "condim": int(arm.geom_condim[g]), "priority": int(arm.geom_priority[g]),
                 "contype": int(arm.geom_contype[g]), "conaffinity": int(arm.geom_conaffinity[g]),
                 "margin": float(arm.geom_margin[g]), "gap": float(arm.geom_gap[g]),
-                "solmix": float(arm.geom_solmix[g]),
             })
+            # MuJoCo 4 has no solmix (geom_solmix went with it); copy it where it exists.
+            if hasattr(arm, "geom_solmix"):
+                pusher_geoms[-1]["solmix"] = float(arm.geom_solmix[g])
         if not pusher_geoms:
             raise ValueError("physics: the arm world's hand carries no colliding geom to replay")
         for s in list(spec.sensors):
@@ -100,7 +102,8 @@ class ReplayWorld:
         for i, geom in enumerate(pusher_geoms):
             g = body.add_geom(name=f"pusher_{i}")
             for k in _GEOM_FIELDS:
-                setattr(g, k, geom[k])
+                if k in geom:
+                    setattr(g, k, geom[k])
             g.mass = 0.0
             g.rgba = [0.8, 0.1, 0.1, 1.0]
         self.model = spec.compile()
