@@ -58,12 +58,16 @@ def test_plan_bad_goal_is_a_clear_error(tmp_path):
     out = pushrs("plan", "--model", "random", "--shape", "box", "--goal", 0.1, 0, cwd=tmp_path,
                  check=False)
     assert out.returncode == 2 and "--goal" in out.stderr
+    for opt, bad in (("--rollout-settle", 2.0), ("--length-scale", -1), ("--motion-weight", -1)):
+        out = pushrs("plan", "--model", "random", "--shape", "box", "--goal", 0.1, 0, 0, opt, bad,
+                     cwd=tmp_path, check=False)
+        assert out.returncode == 2 and f"pushrs: error: {opt}:" in out.stderr, out.stderr
 
 
 @pytest.mark.slow
 def test_plan_suite_writes_csv_json_plot_and_resumes(tmp_path):
     args = ("plan-suite", "--suite", "box-planar", "--models", "random", "--tasks", 1,
-            "--out", "res", "--no-progress")
+            "--out", "res", "--no-progress", "--chunk", 1)
     first = pushrs(*args, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     res = tmp_path / "res"

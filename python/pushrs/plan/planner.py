@@ -57,9 +57,9 @@ DEFAULT_DT = 0.1
 DEFAULT_SEARCH: str | None = "newton"
 #: Defaults of the `Planner`'s closed-loop settings (docs/plan.md: what they were chosen on).
 DEFAULT_ROLLOUT_SETTLE = 0.1
-DEFAULT_LENGTH_SCALE: float | None = None
+DEFAULT_LENGTH_SCALE: float | None = 1.5
 DEFAULT_LENGTH_MARGIN = 0.02
-DEFAULT_MOTION_WEIGHT = 0.0
+DEFAULT_MOTION_WEIGHT = 0.3
 DEFAULT_EARLY_STOP: float | None = None
 DEFAULT_COST = "sum"
 #: Candidate costs the planner knows (`Planner`'s ``cost``).
