@@ -252,6 +252,9 @@ def test_pushes_shrink_as_the_goal_nears(model, box_pose):
                      length_margin=0.01)
     assert p._length_bound(box_pose, near) == pytest.approx(0.03, abs=1e-3)
     assert p.plan(box_pose, near).pushes[0].length <= 0.03 + 1e-9
+    # A turn left to make needs a push as long as the arc the box's ends travel (8 cm x angle).
+    turn = plan.PlanarGoal(box_pose[0] + 0.02, 0.0, float(plan.yaw_of(box_pose)) + 0.5)
+    assert p._length_bound(box_pose, turn) == pytest.approx(0.03 + 0.08 * 0.5, abs=1e-3)
     far = plan.PlanarGoal(box_pose[0] + 0.15, 0.0, 0.0)
     assert p._length_bound(box_pose, far) == push.BOUNDS["length"][1]
     assert plan.Planner(model, "box", length_scale=None)._length_bound(box_pose, near) == \

@@ -141,7 +141,9 @@ class Planner:
             the executed push always rests `SETTLE_TIME` and more).
         length_scale: when set, the push lengths searched are at most ``length_scale`` times the
             goal's remaining distance plus ``length_margin`` (m; within `BOUNDS`), so pushes
-            shrink as the goal nears (planar and pose goals only).
+            shrink as the goal nears (planar and pose goals only). The distance is the centre's
+            plus the heading (or rotation) error times half the object's larger horizontal
+            extent: the arc its far end travels to turn to the goal.
         length_margin: see ``length_scale``.
         motion_weight: adds this times the predicted centre displacement over the goal's
             tolerance (2 cm for goals without one) to each candidate's cost: a model's error grows
@@ -211,6 +213,7 @@ class Planner:
         self._batch_kw = {"threads": threads} if threads is not None and "threads" in params \
             else {}
         self._hi = _HI.copy()
+        self._turn_radius = 0.5 * float(np.max(np.asarray(self.shape.extent)[:2]))
         self.rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ rollouts
@@ -315,7 +318,10 @@ class Planner:
         """Longest push searched now (`length_scale`), within `BOUNDS`."""
         if self.length_scale is None or not isinstance(goal, (PlanarGoal, PoseGoal)):
             return float(_HI[2])
-        d = float(goal.errors(pose)[0][0])
+        dt, dr = goal.errors(pose)
+        # The distance left to go: the centre's, plus the arc the object's far corners travel to
+        # turn to the goal's heading (a turn needs a push as long as that arc).
+        d = float(dt[0]) + float(dr[0]) * self._turn_radius
         return float(np.clip(self.length_scale * d + self.length_margin, _LO[2] + 0.005, _HI[2]))
 
     def plan(self, object_pose: Any, goal: Any) -> Plan:
