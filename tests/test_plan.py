@@ -254,7 +254,9 @@ def test_pushes_shrink_as_the_goal_nears(model, box_pose):
     assert p.plan(box_pose, near).pushes[0].length <= 0.03 + 1e-9
     # A turn left to make needs a push as long as the arc the box's ends travel (8 cm x angle).
     turn = plan.PlanarGoal(box_pose[0] + 0.02, 0.0, float(plan.yaw_of(box_pose)) + 0.5)
-    assert p._length_bound(box_pose, turn) == pytest.approx(0.03 + 0.08 * 0.5, abs=1e-3)
+    assert p._length_bound(box_pose, turn) == pytest.approx(0.03, abs=1e-3)
+    t = plan.Planner(model, "box", length_scale=1.0, length_margin=0.01, length_turn=True)
+    assert t._length_bound(box_pose, turn) == pytest.approx(0.03 + 0.08 * 0.5, abs=1e-3)
     far = plan.PlanarGoal(box_pose[0] + 0.15, 0.0, 0.0)
     assert p._length_bound(box_pose, far) == push.BOUNDS["length"][1]
     assert plan.Planner(model, "box", length_scale=None)._length_bound(box_pose, near) == \
@@ -286,7 +288,7 @@ def test_planner_bad_input(model, box_pose):
         plan.Planner(model, "box", samples=0)
     for name, bad in (("rollout_settle", 0.9), ("rollout_settle", -1.0), ("length_scale", 0.0),
                       ("early_stop", float("nan")), ("motion_weight", -1.0), ("cost", "min"),
-                      ("threads", 0), ("length_margin", float("inf"))):
+                      ("threads", 0), ("length_margin", float("inf")), ("length_turn", 1)):
         with pytest.raises(ValueError, match=name):
             plan.Planner(model, "box", **{name: bad})
     with pytest.raises(ValueError, match="search"):

@@ -40,6 +40,8 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
                             "--length-margin (default: %(default)s, off)")
         p.add_argument("--length-margin", type=float, default=pl.DEFAULT_LENGTH_MARGIN,
                        help="metres (default: %(default)s)")
+        p.add_argument("--length-turn", action="store_true",
+                       help="the push length bound also counts the turn left to make")
         p.add_argument("--motion-weight", type=float, default=pl.DEFAULT_MOTION_WEIGHT,
                        help="cost per predicted displacement over the tolerance (default: "
                             "%(default)s)")
@@ -105,7 +107,8 @@ def planner_kwargs(args, *, user_error) -> dict:
     kw = {"horizon": args.horizon, "samples": args.samples, "iterations": args.iterations,
           "search": None if args.search == "model" else args.search, "threads": args.threads,
           "rollout_settle": args.rollout_settle, "length_scale": args.length_scale,
-          "length_margin": args.length_margin, "motion_weight": args.motion_weight,
+          "length_margin": args.length_margin, "length_turn": args.length_turn,
+          "motion_weight": args.motion_weight,
           "early_stop": args.early_stop, "cost": args.cost}
     try:
         Planner(_NoModel(), "box", **kw)

@@ -141,9 +141,10 @@ class Planner:
             the executed push always rests `SETTLE_TIME` and more).
         length_scale: when set, the push lengths searched are at most ``length_scale`` times the
             goal's remaining distance plus ``length_margin`` (m; within `BOUNDS`), so pushes
-            shrink as the goal nears (planar and pose goals only). The distance is the centre's
-            plus the heading (or rotation) error times half the object's larger horizontal
-            extent: the arc its far end travels to turn to the goal.
+            shrink as the goal nears (planar and pose goals only). The distance is the centre's;
+            with ``length_turn``, plus the heading (or rotation) error times half the object's
+            larger horizontal extent: the arc its far end travels to turn to the goal.
+        length_turn: see ``length_scale``.
         length_margin: see ``length_scale``.
         motion_weight: adds this times the predicted centre displacement over the goal's
             tolerance (2 cm for goals without one) to each candidate's cost: a model's error grows
@@ -167,7 +168,7 @@ class Planner:
                  search: str | None = DEFAULT_SEARCH, threads: int | None = DEFAULT_THREADS,
                  rollout_settle: float = DEFAULT_ROLLOUT_SETTLE,
                  length_scale: float | None = DEFAULT_LENGTH_SCALE,
-                 length_margin: float = DEFAULT_LENGTH_MARGIN,
+                 length_margin: float = DEFAULT_LENGTH_MARGIN, length_turn: bool = False,
                  motion_weight: float = DEFAULT_MOTION_WEIGHT,
                  early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST) -> None:
         if not callable(getattr(model, "predict_trajectory", None)):
@@ -197,6 +198,9 @@ class Planner:
                 raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
         self.length_scale = None if length_scale is None else float(length_scale)
         self.length_margin = float(length_margin)
+        if length_turn is not True and length_turn is not False:
+            raise ValueError(f"length_turn: expected True or False, got {length_turn!r}")
+        self.length_turn = length_turn
         self.motion_weight = float(motion_weight)
         self.early_stop = None if early_stop is None else float(early_stop)
         if cost not in COSTS:
@@ -321,7 +325,7 @@ class Planner:
         dt, dr = goal.errors(pose)
         # The distance left to go: the centre's, plus the arc the object's far corners travel to
         # turn to the goal's heading (a turn needs a push as long as that arc).
-        d = float(dt[0]) + float(dr[0]) * self._turn_radius
+        d = float(dt[0]) + (float(dr[0]) * self._turn_radius if self.length_turn else 0.0)
         return float(np.clip(self.length_scale * d + self.length_margin, _LO[2] + 0.005, _HI[2]))
 
     def plan(self, object_pose: Any, goal: Any) -> Plan:
@@ -399,7 +403,7 @@ class RandomPlanner:
                  search: str | None = DEFAULT_SEARCH, threads: int | None = DEFAULT_THREADS,
                  rollout_settle: float = DEFAULT_ROLLOUT_SETTLE,
                  length_scale: float | None = DEFAULT_LENGTH_SCALE,
-                 length_margin: float = DEFAULT_LENGTH_MARGIN,
+                 length_margin: float = DEFAULT_LENGTH_MARGIN, length_turn: bool = False,
                  motion_weight: float = DEFAULT_MOTION_WEIGHT,
                  early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST) -> None:
         self.shape = as_shape(shape)
