@@ -321,6 +321,26 @@ def test_run_is_deterministic_and_reports_the_best_pose(model, box_pose):
     json.dumps(a.to_dict())
 
 
+def test_run_adapt_learns_online_and_leaves_the_model_alone(monkeypatch, data, model, box_pose):
+    n0 = model.n_samples
+    seen = []
+    set_model = plan.Planner.set_model
+
+    def spy(self, m):
+        seen.append(m.n_samples)
+        set_model(self, m)
+
+    monkeypatch.setattr(plan.Planner, "set_model", spy)
+    goal = plan.PlanarGoal(box_pose[0] + 0.12, 0.05, float(plan.yaw_of(box_pose)))
+    r = plan.run("box", model, box_pose, goal, max_pushes=2, seed=1, samples=4, iterations=1,
+                 adapt=data)
+    assert model.n_samples == n0
+    # The planner starts with the model, then gets one refitted on the trials and each push.
+    assert seen[0] == n0 and len(seen) == 1 + r.n_pushes
+    steps = [t.n_steps - 1 for t in r.trials]
+    assert seen[1:] == [n0 + sum(steps[: k + 1]) for k in range(r.n_pushes)]
+
+
 def test_run_bad_input_fails_before_simulating(monkeypatch, model, box_pose):
     def no_sim(*args, **kwargs):
         raise AssertionError("simulated despite bad input")
@@ -338,6 +358,10 @@ def test_run_bad_input_fails_before_simulating(monkeypatch, model, box_pose):
         plan.run("box", model, np.r_[1.0, 0, 0.06, 1, 0, 0, 0], (0.4, 0.0, 0.0))
     with pytest.raises(ValueError, match="model"):
         plan.run("box", "oracle", box_pose, (0.4, 0.0, 0.0))
+    with pytest.raises(ValueError, match="adapt"):
+        plan.run("box", "random", box_pose, (0.4, 0.0, 0.0), adapt=[])
+    with pytest.raises(ValueError, match="adapt"):
+        plan.run("box", model, box_pose, (0.4, 0.0, 0.0), adapt=[])
 
 
 def test_random_pushes_never_reaching_return_the_best_pose(box_pose):

@@ -7,6 +7,7 @@ the push plus `EXECUTE_SETTLE` seconds so the object comes to rest before it is 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -111,6 +112,7 @@ def run(
     dt: float = DEFAULT_DT,
     physics: PhysicsParams | None = None,
     world: World | None = None,
+    adapt: Any = None,
     **planner_options: Any,
 ) -> RunResult:
     """Push the object from `start_pose` to `goal`, replanning after every executed push.
@@ -126,6 +128,10 @@ def run(
         horizon, samples, iterations: the `Planner`'s; only the first push of a plan is executed.
         dt: sampling interval of paths and recordings (s).
         physics: the simulated world's parameters (default `PhysicsParams()`).
+        adapt: the learning trials of a memory-based `model` (a `pushrs.Dataset` or trials):
+            after every executed push the planner's model is refitted on them and the pushes
+            executed so far (a new model with the same settings; `model` is left alone), so it
+            learns online from what it sees. None (default): the model stays as given.
         world: a `World` of this shape to reuse.
         **planner_options: the `Planner`'s other settings (search, threads, rollout_settle,
             length_scale, length_margin, motion_weight, early_stop); ignored for random pushes.
@@ -147,6 +153,15 @@ def run(
     if not REACH[0] <= r <= REACH[1]:
         raise ValueError(f"start_pose: the object is {r:.3f} m from the arm's base, out of its "
                          f"reach ({REACH[0]:.2f} to {REACH[1]:.2f} m)")
+    base_trials = None
+    if adapt is not None:
+        if isinstance(model, str) or not callable(getattr(model, "fit", None)) \
+                or not hasattr(model, "config"):
+            raise ValueError("adapt: needs a memory-based model with fit and config "
+                             "(a PushPredictor)")
+        base_trials = list(adapt)
+        if not base_trials:
+            raise ValueError("adapt: expected learning trials, got none")
     planner = _planner(model, shape, int(np.random.SeedSequence(seed).generate_state(1)[0]), dt,
                        horizon=horizon, samples=samples, iterations=iterations,
                        **planner_options)
@@ -181,6 +196,9 @@ def run(
         pushes.append(push)
         plans.append(plan)
         trials.append(trial)
+        if base_trials is not None:
+            refit = type(model)(**dataclasses.asdict(model.config)).fit([*base_trials, *trials])
+            planner.set_model(refit)
         pose = trial.object_pose[-1].copy()
         c = float(goal.cost(pose)[0])
         if c < best_cost:

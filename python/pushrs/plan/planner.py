@@ -174,7 +174,6 @@ class Planner:
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
-        self.model = _with_search(model, search)
         self.shape = as_shape(shape)
         self.horizon = _positive_int("horizon", horizon)
         self.samples = _positive_int("samples", samples)
@@ -208,17 +207,25 @@ class Planner:
         self.cost = cost
         if threads is not None:
             threads = _positive_int("threads", threads)
-        model = self.model
+        self._search, self._threads = search, threads
+        self.set_model(model)
+        self._hi = _HI.copy()
+        self._turn_radius = 0.5 * float(np.max(np.asarray(self.shape.extent)[:2]))
+        self.rng = np.random.default_rng(seed)
+
+    def set_model(self, model: Any) -> None:
+        """Plan with ``model`` from now on (the same settings; e.g. a model refitted online)."""
+        if not callable(getattr(model, "predict_trajectory", None)):
+            raise TypeError(f"model: expected an object with predict_trajectory, got "
+                            f"{type(model).__name__}")
+        self.model = model = _with_search(model, self._search)
         self.batched = callable(getattr(model, "predict_trajectories", None))
         params = _parameters(model.predict_trajectories) if self.batched else set()
         # Every candidate of a plan is rolled out on the same seed; a batched call that takes
         # per-trial seeds (PushPredictor's) is given that seed for each.
         self._per_trial_seeds = "seeds" in params
-        self._batch_kw = {"threads": threads} if threads is not None and "threads" in params \
-            else {}
-        self._hi = _HI.copy()
-        self._turn_radius = 0.5 * float(np.max(np.asarray(self.shape.extent)[:2]))
-        self.rng = np.random.default_rng(seed)
+        self._batch_kw = {"threads": self._threads} \
+            if self._threads is not None and "threads" in params else {}
 
     # ------------------------------------------------------------------ rollouts
     def _paths(self, poses: np.ndarray, vectors: np.ndarray) -> list[np.ndarray | None]:
