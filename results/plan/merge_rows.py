@@ -4,7 +4,8 @@ into results/plan/<suite>-rows.json, and write <suite>.csv, .json and .png as pl
     python results/plan/merge_rows.py OUT_DIR [OUT_DIR ...]
 
 Each OUT_DIR holds <suite>-rows.json files written by `pushrs plan-suite --out OUT_DIR`. Prints
-the Markdown table of every suite found, and, per suite, the task indices each model ran.
+the Markdown table of every suite found, per suite the task indices each model ran, and, where
+the models ran different numbers of tasks, the table of the tasks every model ran.
 """
 import json
 import os
@@ -43,3 +44,8 @@ for suite, rows in by_suite.items():
     for m in tasks:
         idx = sorted(r["index"] for r in unique if r["model"] == m)
         print(f"  {suite} {m}: tasks {idx[0]}-{idx[-1]} ({len(idx)})")
+    # The models on the tasks every one of them ran (the first k: the runs go in task order).
+    k = min(tasks.values())
+    if len(set(tasks.values())) > 1:
+        print(f"\n{suite}, the first {k} tasks (those every model ran):\n")
+        print(markdown(summarise([r for r in unique if r["index"] < k])))
