@@ -33,7 +33,8 @@ def fixture_data():
 @pytest.fixture(name="model", scope="module")
 def fixture_model(data):
     """A small real PushPredictor: 4 box trials, a cheap DE."""
-    return pushrs.PushPredictor(popsize=12, max_generations=8).fit(data)
+    # search="de": the planner's own search is tested against it (planner-side Newton).
+    return pushrs.PushPredictor(popsize=12, max_generations=8, search="de").fit(data)
 
 
 class BatchedPredictor(pushrs.PushPredictor):
@@ -211,7 +212,7 @@ class LoopOnly:
 
 
 def test_planner_uses_batched_rollouts_with_the_same_result(data, model, box_pose):
-    batched = BatchedPredictor(popsize=12, max_generations=8).fit(data)
+    batched = BatchedPredictor(popsize=12, max_generations=8, search="de").fit(data)
     goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.0, float(plan.yaw_of(box_pose)))
     # search="de", the models' own: LoopOnly has no search to set.
     kw = {"samples": 6, "iterations": 2, "seed": 2, "search": "de", "early_stop": None}
