@@ -113,6 +113,13 @@ class MethodResult:
     error_by_outcome_cm: dict[str, float | None] = field(default_factory=dict)
     """E (cm) over the test trials of each true outcome class (none/slide/tilt/topple; None
     where the test set has no trial of that class)."""
+    penetration_max_mm: float | None = None
+    """Deepest penetration (mm) of the finger into the *predicted* object over every step of
+    every test trial (signed distance of :func:`pushrs.geometry.proximity_query`; 0 when it never
+    penetrates; None in results written before it was measured)."""
+    penetration_mean_mm: float | None = None
+    """Mean over the test trials of each trial's deepest penetration (mm) into the predicted
+    object."""
     params: dict = field(default_factory=dict)
     """Fitted parameters of the method where it fits some (``physics-identified``: the
     identified frictions and the fit's record)."""
@@ -188,6 +195,14 @@ def _rollouts(predictor, shape, trials, seed: int) -> list[np.ndarray]:
     return out
 
 
+def penetration_depth(shape, trial, poses) -> float:
+    """Deepest penetration (metres, >= 0) of ``trial``'s finger into the object at ``poses``
+    (T, 7) over the trial's steps, from the shape's geometry (``mj_geomDistance``)."""
+    query = pushrs.geometry.proximity_query(shape, trial.pusher)
+    dist = query.query(np.asarray(trial.finger_pose), np.asarray(poses)).distance
+    return max(0.0, float(-np.min(dist)))
+
+
 def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
              label: str = "") -> dict[str, MethodResult]:
     """Predict every test trial with every method and score them on the same attached points.
@@ -215,7 +230,7 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
                unit="trial", disable=not progress, leave=False)
     results = {}
     for method, predictor in models.items():
-        errors, finals, preds, over_time = [], [], [], []
+        errors, finals, preds, over_time, depths = [], [], [], [], []
         start = time.perf_counter()
         rollouts = _rollouts(predictor, shape, trials, seed)
         for k, trial in enumerate(trials):
@@ -228,6 +243,7 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
                 d = metrics.point_distances(shape, trial.object_pose, pred, seed=point_seed)
                 over_time.append((d * 100).tolist())
             preds.append(pred)
+            depths.append(penetration_depth(shape, trial, pred))
             bar.update()
         seconds = time.perf_counter() - start
         e = np.asarray(errors) * 100
@@ -241,6 +257,8 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
             per_trial_cm=e.tolist(),
             over_time_cm=over_time,
             error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
+            penetration_max_mm=float(np.max(depths) * 1000),
+            penetration_mean_mm=float(np.mean(depths) * 1000),
             params=dict(getattr(predictor, "identification", {}) or {}),
         )
     bar.close()
