@@ -42,11 +42,13 @@ the paper-scale Table III its predictor's E was far worse than DE's (box -> poly
 2.56 cm, polyflap -> box 4.18 against 2.10 cm; docs/benchmarks.md), so DE stays the default
 until that is understood."""
 
-BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving")
+BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving", "lcv")
 """Bandwidth rules: ``"silverman"`` (default, the paper) / ``"scott"`` apply the rule of thumb to
 every dimension; ``"silverman-moving"`` takes the spread of the motion dimensions from the samples
 in which the object moves (see :func:`moving_bandwidth`; measured worse than ``"silverman"`` once
-``non_penetration`` is on, docs/predictor.md)."""
+``non_penetration`` is on, docs/predictor.md); ``"lcv"`` fits every dimension's bandwidth of each
+expert by likelihood cross-validation of its conditional on the learning samples
+(:func:`cv_bandwidth`)."""
 
 PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de"}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
@@ -66,6 +68,24 @@ below both)."""
 PENETRATION_MARGIN = 0.002
 """Metres of interpenetration allowed beyond the deepest seen in the learning data before
 ``non_penetration`` rejects a predicted mode."""
+
+CONTACT_CONSTRAINTS = ("off", "correct", "rescore")
+"""Modes of the hard contact constraint (``PredictorConfig.contact_constraint``): ``"off"``
+(default); ``"correct"``, the chosen mode, if it leaves the finger's next position deeper inside
+the object than the learning data saw, is pushed out geometrically (:func:`push_out`);
+``"rescore"``, every candidate mode is pushed out so, rescored under the product, and the best
+corrected mode taken."""
+
+CONTACT_TOLERANCE = 1e-6
+"""Metres of penetration beyond the learned contact depth that the contact constraint tolerates
+(the iteration stops there)."""
+
+CONTACT_MAX_ITERATIONS = 8
+"""First-order push-out steps at most (a corner between two pieces can need several)."""
+
+CONTACT_MIN_HORIZONTAL = 1e-3
+"""Below this horizontal part of the contact normal the finger presses (almost) straight down,
+the table holds the object, and the contact constraint leaves the pose as it is."""
 
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
@@ -108,7 +128,14 @@ class PredictorConfig:
             the best-scoring one that does not push the object into the finger's next position
             deeper than the learning data ever saw (rigid bodies do not interpenetrate); when all
             do, the one that penetrates least. Off, the best mode is taken (the paper).
-        candidate_modes: distinct modes examined by ``non_penetration``.
+        candidate_modes: distinct modes examined by ``non_penetration`` (and by the contact
+            constraint's ``"rescore"``).
+        contact_constraint: one of :data:`CONTACT_CONSTRAINTS`: a hard constraint that the
+            chosen motion never leaves the finger's next position deeper inside the object than
+            the learning data saw, by the smallest horizontal translation of the predicted pose
+            (:func:`push_out`); ``"correct"`` corrects the chosen mode, ``"rescore"`` corrects
+            every candidate mode and takes the best under the product. Applies to the methods
+            the product maximises (``poe``, ``global``, ``local``).
         seed: default seed of predictions.
         search: one of :data:`SEARCHES`; ``popsize``, ``max_generations`` and ``tol`` apply to
             ``"de"`` only.
@@ -127,6 +154,7 @@ class PredictorConfig:
     rest_shortcut: bool = True
     non_penetration: bool = True
     candidate_modes: int = 8
+    contact_constraint: str = "off"
     seed: int = 0
     search: str = "de"
 
@@ -145,6 +173,9 @@ class PredictorConfig:
             raise ValueError(
                 f"bandwidth: expected one of {BANDWIDTH_RULES} or an array, got {self.bandwidth!r}"
             )
+        if self.contact_constraint not in CONTACT_CONSTRAINTS:
+            raise ValueError(f"contact_constraint: expected one of {CONTACT_CONSTRAINTS}, "
+                             f"got {self.contact_constraint!r}")
         if not (np.isfinite(self.d_max) and self.d_max > 0):
             raise ValueError(f"d_max: expected a positive number, got {self.d_max!r}")
         for name in ("k_nearest", "popsize", "max_generations", "n_modes", "candidate_modes"):
@@ -262,6 +293,9 @@ class PushPredictor:
             if bw == "silverman-moving":
                 moving = ~_rest_rows(g[:, -features.MOTION_DIM:])
                 return (moving_bandwidth(g, moving), moving_bandwidth(lo, moving))
+            if bw == "lcv":
+                return (cv_bandwidth(g, g.shape[1] - features.MOTION_DIM),
+                        cv_bandwidth(lo, features.LOCAL_COND_DIM))
             return bw, bw
         arr = np.asarray(bw, dtype=np.float64)
         want = g.shape[1] + lo.shape[1]
@@ -318,8 +352,9 @@ class PushPredictor:
             bw_g, bw_l = self._bandwidths(g, lo)
             self._global = KernelDensity(g, bandwidth=bw_g)
             self._local = KernelDensity(lo, bandwidth=bw_l)
-        elif self.config.bandwidth == "silverman-moving":
-            # The rule depends on which samples move: recompute it on the grown memory.
+        elif self.config.bandwidth in ("silverman-moving", "lcv"):
+            # The rule depends on all samples (which move; the fit): recompute it on the grown
+            # memory.
             g = np.vstack([np.asarray(self._global.samples), g])
             lo = np.vstack([np.asarray(self._local.samples), lo])
             bw_g, bw_l = self._bandwidths(g, lo)
@@ -438,7 +473,8 @@ class PushPredictor:
         # One d_max for both experts, scaled by each one's conditioning dimension: the mean
         # squared Mahalanobis distance grows linearly with it.
         d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
-        n_modes = max(cfg.n_modes, cfg.candidate_modes) if cfg.non_penetration else cfg.n_modes
+        wide = cfg.non_penetration or cfg.contact_constraint == "rescore"
+        n_modes = max(cfg.n_modes, cfg.candidate_modes) if wide else cfg.n_modes
         return _Pending(b=b, a1=a1, distance=distance, ys=ys, offsets=np.asarray(offsets),
                         d_max=d_max, n_modes=n_modes)
 
@@ -446,13 +482,52 @@ class PushPredictor:
         cfg = self.config
         modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
         best = 0
-        if cfg.non_penetration and len(modes) > 1:
+        if cfg.contact_constraint == "rescore":
+            modes, scores = self._rescored(shape, plan, modes)
+        elif cfg.non_penetration and len(modes) > 1:
             best = self._least_penetrating(shape, plan.b, plan.a1, modes)
             order = np.r_[best, np.delete(np.arange(len(modes)), best)]
             modes, scores = modes[order], scores[order]
-        modes, scores = modes[: cfg.n_modes], scores[: cfg.n_modes]
+        modes, scores = modes[: cfg.n_modes].copy(), scores[: cfg.n_modes].copy()
+        if cfg.contact_constraint == "correct":
+            fixed, moved = self._push_out_motions(shape, plan.b, plan.a1, modes[:1])
+            if moved[0]:
+                modes[0] = fixed[0]
+                scores[0] = self._score(plan, fixed)[0]
         return _done(plan.b, plan.distance, modes[0].copy(), float(scores[0]), modes, scores,
                      int(res.nfev), empty=np.asarray(res.empty))
+
+    def _push_out_motions(self, shape, b, a1, modes: np.ndarray):
+        """The motions ``modes`` (k, 6) from ``b`` corrected by :func:`push_out` against the
+        finger at ``a1`` to the learned contact depth, and which of them changed."""
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        fixed, moved = push_out(proximity_query(shape, self.pusher), a1, poses,
+                                self.contact_depth)
+        out = modes.copy()
+        if np.any(moved):
+            out[moved] = se3.log(se3.relative(np.repeat(b[None], int(moved.sum()), axis=0),
+                                              fixed[moved]))
+        return out, moved
+
+    def _score(self, plan, motions: np.ndarray) -> np.ndarray:
+        """Log scores of the product at ``motions`` (k, 6) for the step ``plan``."""
+        cfg = self.config
+        return np.asarray(self._product(cfg.method).log_score(
+            plan.ys, plan.offsets, motions, d_max=list(plan.d_max), fallback="nearest",
+            k_nearest=cfg.k_nearest, max_samples=cfg.max_samples))
+
+    def _rescored(self, shape, plan, modes: np.ndarray):
+        """Every mode pushed out (:func:`push_out`) and rescored, best first; modes the
+        push-out could not bring within the learned depth (a finger pressing straight down)
+        come after those it could, least penetrating first."""
+        fixed, _ = self._push_out_motions(shape, plan.b, plan.a1, modes)
+        scores = self._score(plan, fixed)
+        poses = se3.compose(np.repeat(plan.b[None], len(fixed), axis=0), se3.exp(fixed))
+        fingers = np.repeat(plan.a1[None], len(fixed), axis=0)
+        dist = proximity_query(shape, self.pusher).query(fingers, poses).distance
+        ok = dist >= -(self.contact_depth + CONTACT_TOLERANCE + 1e-9)
+        order = np.lexsort((-np.where(ok, scores, dist), ~ok))
+        return fixed[order], scores[order]
 
     def _least_penetrating(self, shape, b, a1, modes: np.ndarray) -> int:
         """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
@@ -729,6 +804,139 @@ def moving_bandwidth(samples: np.ndarray, moving: np.ndarray) -> np.ndarray:
         sigma = samples[moving, -features.MOTION_DIM:].std(axis=0, ddof=1)
         bw[-features.MOTION_DIM:] = np.maximum(sigma * factor, bw[-features.MOTION_DIM:])
     return bw
+
+
+LCV_HELD_OUT = 400
+"""Held-out samples of :func:`cv_bandwidth`'s likelihood (a fixed random subset)."""
+
+LCV_BLOCK = 50
+"""Samples on either side of a held-out one (in the order stored, i.e. time within a trial) that
+:func:`cv_bandwidth` leaves out with it (h-block cross-validation)."""
+
+LCV_NEIGHBOURS = 1024
+"""Samples, nearest in the conditioning columns under Silverman's bandwidths, that make each
+held-out sample's conditional in :func:`cv_bandwidth` (the predictor's own cap,
+``max_samples``)."""
+
+LCV_RANGE = 10.0
+""":func:`cv_bandwidth` keeps every bandwidth within this factor of Silverman's."""
+
+
+def cv_bandwidth(samples: np.ndarray, n_cond: int, *, held_out: int = LCV_HELD_OUT,
+                 block: int = LCV_BLOCK, neighbours: int = LCV_NEIGHBOURS,
+                 seed: int = 0) -> np.ndarray:
+    """Per-dimension bandwidths that maximise the cross-validated likelihood of the conditional.
+
+    The predictor uses each expert through its conditional ``p(z | y)`` (eqs. 11-14): weights
+    ``exp(-d_i / 2)`` from the conditioning bandwidths, Gaussian kernels of the motion
+    bandwidths. This fits all ``D`` bandwidths (one per dimension) to maximise
+    ``sum_m log p(z_m | y_m)`` over ``held_out`` learning samples ``m`` (a fixed random subset),
+    each predicted from the other samples without the ``block`` samples stored on either side of
+    it: consecutive samples of a trial are near-duplicates, and plain leave-one-out would shrink
+    the kernels onto them (h-block cross-validation, Burman, Chow and Nolan 1994). Each
+    conditional keeps the ``neighbours`` samples nearest in the conditioning columns under
+    Silverman's bandwidths (as the predictor caps its conditionals), chosen once. L-BFGS-B over
+    log bandwidths from Silverman's rule, within a factor :data:`LCV_RANGE` of it; a constant
+    column keeps its floor.
+
+    Args:
+        samples: (N, D) joint samples, the ``n_cond`` conditioning columns first.
+        n_cond: number of conditioning columns.
+        held_out: held-out samples in the likelihood (all when N is smaller).
+        block: samples left out on either side of each held-out one.
+        neighbours: samples in each held-out sample's conditional.
+        seed: seed of the held-out subset.
+
+    Returns:
+        (D,) kernel standard deviations.
+    """
+    from scipy.optimize import minimize
+
+    x = np.asarray(samples, dtype=np.float64)
+    n, d = x.shape
+    h0 = np.asarray(KernelDensity(x, bandwidth="silverman").bandwidth, dtype=np.float64)
+    free = x.std(axis=0) > 0
+    rng = np.random.default_rng(seed)
+    rows = np.sort(rng.choice(n, size=min(held_out, n), replace=False))
+    far = np.abs(rows[:, None] - np.arange(n)[None]) > block
+    k = min(neighbours, int(far.sum(axis=1).min()))
+    if k < 2:
+        return h0
+    dist = (((x[rows, None, :n_cond] - x[None, :, :n_cond]) / h0[:n_cond]) ** 2).sum(axis=2)
+    dist[~far] = np.inf
+    near = np.argpartition(dist, k - 1, axis=1)[:, :k]  # (m, k)
+    diff2 = ((x[rows][:, None, :] - x[near]) ** 2).astype(np.float32)  # (m, k, D)
+    cond = np.arange(d) < n_cond
+    m = len(rows)
+
+    def objective(u: np.ndarray):
+        h = h0.copy()
+        h[free] = np.exp(u)
+        sq = diff2 / (h * h).astype(np.float32)
+        dy = sq[:, :, cond].sum(axis=2)
+        la = -0.5 * (dy + sq[:, :, ~cond].sum(axis=2))
+        lb = -0.5 * dy
+        ma, mb = la.max(axis=1, keepdims=True), lb.max(axis=1, keepdims=True)
+        ea, eb = np.exp(la - ma), np.exp(lb - mb)
+        sa, sb = ea.sum(axis=1, keepdims=True), eb.sum(axis=1, keepdims=True)
+        total = float(np.sum(np.log(sa) + ma - np.log(sb) - mb))
+        total -= m * float(np.sum(np.log(h[~cond])))
+        a, b = ea / sa, eb / sb
+        grad = np.zeros(d)
+        grad[cond] = np.einsum("mk,mkj->j", a - b, sq[:, :, cond])
+        grad[~cond] = np.einsum("mk,mkj->j", a, sq[:, :, ~cond]) - m
+        return -total / m, -grad[free] / m
+
+    u0 = np.log(h0[free])
+    span = np.log(LCV_RANGE)
+    res = minimize(objective, u0, jac=True, method="L-BFGS-B",
+                   bounds=list(zip(u0 - span, u0 + span)), options={"maxiter": 100})
+    h = h0.copy()
+    h[free] = np.exp(res.x)
+    return h
+
+
+def push_out(query, finger_pose, object_poses, depth: float = 0.0):
+    """Translate object poses horizontally, by the smallest amount, until the finger at
+    ``finger_pose`` is at most ``depth`` metres inside each (the hard contact constraint).
+
+    For each pose: with the signed distance ``d`` and normal ``n`` (object -> finger) of
+    ``query`` (a :class:`pushrs.geometry.ProximityQuery`), while the excess ``e = -d - depth`` is
+    above :data:`CONTACT_TOLERANCE`, translate the object by ``-e / |n_h|^2 * n_h`` with
+    ``n_h = (n_x, n_y, 0)``: the smallest horizontal translation whose component along ``n`` is
+    ``e`` (the object stays on the table; orientation and height are kept). It stops after
+    :data:`CONTACT_MAX_ITERATIONS` steps, or when ``|n_h|`` is below
+    :data:`CONTACT_MIN_HORIZONTAL` (the finger presses down and the table holds the object), as
+    :class:`pushrs.baselines.FollowPredictor` does.
+
+    Args:
+        query: the shape's and pusher's proximity query.
+        finger_pose: (7,) the finger's pose.
+        object_poses: (k, 7) object poses.
+        depth: penetration allowed, metres (the learned contact depth).
+
+    Returns:
+        ``(poses, moved)``: the (k, 7) corrected poses and a (k,) mask of those that changed.
+    """
+    poses = np.array(object_poses, dtype=np.float64, copy=True)
+    fingers = np.repeat(np.asarray(finger_pose, dtype=np.float64)[None], len(poses), axis=0)
+    moved = np.zeros(len(poses), dtype=bool)
+    active = np.ones(len(poses), dtype=bool)
+    for _ in range(CONTACT_MAX_ITERATIONS):
+        idx = np.flatnonzero(active)
+        if len(idx) == 0:
+            break
+        prox = query.query(fingers[idx], poses[idx])
+        excess = -prox.distance - depth
+        n_h = prox.normal.copy()
+        n_h[:, 2] = 0.0
+        h2 = np.einsum("ij,ij->i", n_h, n_h)
+        go = (excess > CONTACT_TOLERANCE) & (h2 >= CONTACT_MIN_HORIZONTAL**2)
+        active[idx[~go]] = False
+        sel = idx[go]
+        poses[sel, :3] -= (excess[go] / h2[go])[:, None] * n_h[go]
+        moved[sel] = True
+    return poses, moved
 
 
 def _wrap_motion(motion: np.ndarray) -> np.ndarray:
