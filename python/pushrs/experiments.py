@@ -113,6 +113,9 @@ class MethodResult:
     error_by_outcome_cm: dict[str, float | None] = field(default_factory=dict)
     """E (cm) over the test trials of each true outcome class (none/slide/tilt/topple; None
     where the test set has no trial of that class)."""
+    params: dict = field(default_factory=dict)
+    """Fitted parameters of the method where it fits some (``physics-identified``: the
+    identified frictions and the fit's record)."""
     penetration_max_mm: float | None = None
     """Deepest penetration (mm) of the finger into the *predicted* object over every step of
     every test trial (signed distance of :func:`pushrs.geometry.proximity_query`; 0 when it never
@@ -120,9 +123,6 @@ class MethodResult:
     penetration_mean_mm: float | None = None
     """Mean over the test trials of each trial's deepest penetration (mm) into the predicted
     object."""
-    params: dict = field(default_factory=dict)
-    """Fitted parameters of the method where it fits some (``physics-identified``: the
-    identified frictions and the fit's record)."""
 
 
 @dataclass
