@@ -51,6 +51,8 @@ def test_ray_collect_and_evaluate_equal_the_local_backend(local_ray, tmp_path):
         assert got[m].outcome_agreement == want[m].outcome_agreement
         assert got[m].over_time_cm == want[m].over_time_cm
         assert got[m].error_by_outcome_cm == want[m].error_by_outcome_cm
+        assert got[m].penetration_max_mm == want[m].penetration_max_mm
+        assert got[m].penetration_mean_mm == want[m].penetration_mean_mm
 
     # The baselines (pure Python, shipped to the tasks as themselves) and a whole experiment.
     models = experiments.predictors(local, ["poe", "follow", "physics-friction-x2"],

@@ -89,7 +89,7 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
     """
     from tqdm.auto import tqdm
 
-    from pushrs.experiments import OVER_TIME_TRIALS, MethodResult
+    from pushrs.experiments import OVER_TIME_TRIALS, MethodResult, penetration_depth
 
     ray = _import_ray()
     started = False
@@ -129,6 +129,7 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
     for method in models:
         per = [scores[(method, k)] for k in range(len(trials))]
         e = np.asarray([p["error"] for p in per]) * 100
+        depths = [penetration_depth(t.shape, t, p["pred"]) for t, p in zip(trials, per)]
         results[method] = MethodResult(
             method=method,
             error_cm=float(e.mean()),
@@ -140,5 +141,7 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
             per_trial_cm=e.tolist(),
             over_time_cm=[p["over_time"] for p in per if p["over_time"] is not None],
             error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
+            penetration_max_mm=float(max(depths) * 1000),
+            penetration_mean_mm=float(np.mean(depths) * 1000),
         )
     return results
