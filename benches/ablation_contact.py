@@ -33,6 +33,7 @@ CONFIGS: dict[str, dict] = {
     "contact rescore": {"contact_constraint": "rescore"},
     "lcv bandwidth": {"bandwidth": "lcv"},
     "lcv bandwidth + contact correct": {"bandwidth": "lcv", "contact_constraint": "correct"},
+    "lcv bandwidth + contact rescore": {"bandwidth": "lcv", "contact_constraint": "rescore"},
 }
 """Configurations measured (changes from the default :class:`PredictorConfig`). Those with the
 same ``bandwidth`` share one fitted memory (``with_config``)."""
@@ -50,6 +51,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="/work/cache/val", help="folder of the datasets")
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--rows", nargs="+", default=[f"{a}->{b}" for a, b in ROWS],
+                        choices=[f"{a}->{b}" for a, b in ROWS], help="learnt->predicted rows")
     parser.add_argument("--out", default=None, help="write the results as JSON here")
     args = parser.parse_args(argv)
     load = {}
@@ -58,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
             os.path.join(args.data, f"{name}-learn100-s1001.npz"))
         load[name, "val"] = pushrs.Dataset.load(os.path.join(args.data, f"{name}-val30-s1002.npz"))
     out: dict = {}
-    for learned, predicted in ROWS:
+    for learned, predicted in (r.split("->") for r in args.rows):
         learn, val = load[learned, "learn"], load[predicted, "val"]
         n_steps = sum(t.n_steps - 1 for t in val)
         row = out.setdefault(f"{learned}->{predicted}", {})
