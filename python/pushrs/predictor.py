@@ -54,6 +54,10 @@ PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md)."""
 
+LEGACY_CONFIG = {"contact_constraint": "off"}
+"""Values of the settings added after model format 2, for files that do not record them (they
+predicted without them)."""
+
 MODEL_FORMAT = "pushrs-model"
 MODEL_FORMAT_VERSION = 2
 """Version 2 records the pusher; version 1 files (sphere fingers) load as a sphere of their
@@ -698,6 +702,9 @@ class PushPredictor:
             config = meta.get("config")
             if not isinstance(config, dict):
                 ar.damaged("metadata 'config' is not an object")
+            # Settings added after a file was written take the value that reproduces its
+            # predictions, whatever today's default.
+            config = {**LEGACY_CONFIG, **config}
             try:
                 model = cls(**config)
             except (TypeError, ValueError) as exc:
