@@ -87,9 +87,12 @@ CONTACT_TOLERANCE = 1e-6
 CONTACT_MAX_ITERATIONS = 8
 """First-order push-out steps at most (a corner between two pieces can need several)."""
 
-CONTACT_MIN_HORIZONTAL = 1e-3
-"""Below this horizontal part of the contact normal the finger presses (almost) straight down,
-the table holds the object, and the contact constraint leaves the pose as it is."""
+CONTACT_MIN_HORIZONTAL = 0.1
+"""Below this horizontal part of the contact normal (within ~84 deg of vertical) the finger presses
+(almost) straight down, the table holds the object, and the contact constraint leaves the pose as
+it is. A horizontal push-out moves ``e / |n_h|`` for a penetration ``e``: with ``follow``'s 1e-3 a
+polyflap-learnt model predicting the box threw one validation trial's box metres away (E 12.9
+against 2.3 cm with 0.1; docs/predictor.md)."""
 
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
