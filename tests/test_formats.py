@@ -14,7 +14,7 @@ import sys
 import pytest
 
 import pushrs
-from pushrs.predictor import PredictorConfig
+from pushrs.predictor import LEGACY_CONFIG, PredictorConfig
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FIXTURES = os.path.join(HERE, "fixtures")
@@ -35,8 +35,10 @@ def test_old_dataset_loads_identically(name):
 def test_old_model_loads_identically(name):
     model = pushrs.PushPredictor.load(os.path.join(FIXTURES, name))
     got, want = model_digest(model), EXPECTED[name]
-    # Settings added to PredictorConfig since (e.g. search) load at their defaults.
-    defaults = dataclasses.asdict(PredictorConfig())
+    # Settings added to PredictorConfig since load at the values the file predicted with
+    # (LEGACY_CONFIG: search "de", the "least" non-penetration rule), the others at their
+    # defaults (switches that are off).
+    defaults = {**dataclasses.asdict(PredictorConfig()), **LEGACY_CONFIG}
     added = set(got["config"]) - set(want["config"])
     assert {k: got["config"][k] for k in added} == {k: defaults[k] for k in added}
     got["config"] = {k: v for k, v in got["config"].items() if k not in added}
