@@ -55,6 +55,23 @@ de = m.differential_evolution(lambda x: float(x @ x), [[-1.0, 1.0]], popsize=8,
 /// (entry point, Python statements exercising it on degenerate input).
 const CASES: &[(&str, &str)] = &[
     ("se3_exp", "for a in ARRAYS: call(m.se3_exp, a)"),
+    (
+        "step_features",
+        r#"
+P2 = np.tile(POSE, (2, 1))
+V2 = np.zeros((2, 3))
+good = [P2, P2, P2, V2, V2, np.tile([0.0, 0.0, 1.0], (2, 1))]
+for i in range(6):
+    for a in ARRAYS + [np.full((2, 3), np.nan), np.full((2, 3), BIG), np.zeros((3, 3))]:
+        args = list(good)
+        args[i] = a
+        for rep in ("paper", "gravity"):
+            call(m.step_features, *args, rep)
+for rep in ("", "other", "gravity"):
+    for axes in ([], [0, 1, 2], [3], [2**63 - 1], [0] * 1000):
+        call(m.step_features, *good, rep, axes)
+"#,
+    ),
     ("se3_log", "for a in ARRAYS: call(m.se3_log, a)"),
     ("se3_compose", "for a in ARRAYS:\n for b in ARRAYS: call(m.se3_compose, a, b)"),
     ("se3_inverse", "for a in ARRAYS: call(m.se3_inverse, a)"),
