@@ -682,11 +682,12 @@ class PushPredictor:
         return out, moved
 
     def _score(self, plan, motions: np.ndarray) -> np.ndarray:
-        """Log scores of the product at ``motions`` (k, 6) for the step ``plan``."""
+        """Log scores of the product at ``motions`` (k, 6) for the step ``plan`` (one thread: a
+        step's few motions gain nothing from the pool)."""
         cfg = self.config
         return np.asarray(self._product(cfg.method).log_score(
             plan.ys, plan.offsets, motions, d_max=list(plan.d_max), fallback="nearest",
-            k_nearest=cfg.k_nearest, max_samples=cfg.max_samples))
+            k_nearest=cfg.k_nearest, max_samples=cfg.max_samples, threads=1))
 
     def _rescored(self, query, plan, modes: np.ndarray):
         """``contact_constraint="rescore"``: every mode pushed out (:func:`push_out`) and
@@ -739,10 +740,7 @@ class PushPredictor:
             order = np.r_[best, np.delete(np.arange(len(modes)), best)]
             return modes[order], scores[order], _row(prox, best)
         pushed = np.array(pushed)
-        kw = self._predict_kwargs(plan)
-        ps = np.asarray(self._product(self.config.method).log_score(
-            plan.ys, plan.offsets, pushed, threads=1,
-            **{k: kw[k] for k in ("d_max", "fallback", "k_nearest", "max_samples")}))
+        ps = self._score(plan, pushed)
         j = int(np.argmax(ps))
         if len(ok) and scores[ok[0]] >= ps[j]:
             order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]

@@ -35,6 +35,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from pushrs.data import validate_poses
 from pushrs.errors import SimulationError
+from pushrs.rotations import quat_angle
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.world import RUNAWAY_DISTANCE, World, pushing_ik, world_xml
@@ -276,8 +277,7 @@ def arm_can_follow(world: World, finger_pose: np.ndarray) -> bool:
         return True
     held = world.pusher_quat_for(fp[:, :3])
     q = fp[:, 3:] / np.linalg.norm(fp[:, 3:], axis=1, keepdims=True)
-    cos_half = np.clip(np.abs(np.sum(held * q, axis=1)), 0.0, 1.0)
-    return bool(np.all(2.0 * np.arccos(cos_half) <= ARM_ORIENTATION_TOLERANCE))
+    return bool(np.all(quat_angle(held, q) <= ARM_ORIENTATION_TOLERANCE))
 
 
 def arm_replay(
