@@ -6,7 +6,7 @@ import pytest
 import pushrs
 from pushrs import experiments, shapes
 from pushrs.geometry import proximity_query
-from pushrs.predictor import CONTACT_TOLERANCE, PushPredictor, cv_bandwidth, push_out
+from pushrs.predictor import CONTACT_TOLERANCE, PAPER_CONFIG, PushPredictor, cv_bandwidth, push_out
 
 IDENT = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
@@ -77,8 +77,11 @@ def test_contact_constraint_keeps_the_finger_within_the_learned_depth(learn):
     assert worst["off"] > limit  # without it the finger sinks into the predicted object
 
 
-def test_contact_constraint_is_checked_and_defaults_off():
-    assert PushPredictor().config.contact_constraint == "off"
+def test_contact_constraint_is_checked_and_defaults_to_rescore():
+    assert PushPredictor().config.contact_constraint == "rescore"
+    assert PushPredictor().config.bandwidth == "lcv"
+    assert PushPredictor(**PAPER_CONFIG).config.contact_constraint == "off"
+    assert PushPredictor(**PAPER_CONFIG).config.bandwidth == "silverman"
     with pytest.raises(ValueError, match="contact_constraint"):
         PushPredictor(contact_constraint="hard")
 
@@ -100,7 +103,7 @@ def test_cv_bandwidth_smooths_out_an_irrelevant_conditioning_dimension():
 def test_lcv_model_saves_and_loads(learn, tmp_path):
     data = learn
     model = PushPredictor(bandwidth="lcv", popsize=10, max_generations=5).fit(data)
-    silverman = PushPredictor(popsize=10, max_generations=5).fit(data)
+    silverman = PushPredictor(bandwidth="silverman", popsize=10, max_generations=5).fit(data)
     assert not np.allclose(model._global.bandwidth, silverman._global.bandwidth)
     model.save(tmp_path / "m.npz")
     back = PushPredictor.load(tmp_path / "m.npz")

@@ -154,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``pushrs`` (exposed for documentation and tests)."""
     from pushrs import __version__, experiments
     from pushrs.experiments import SCALES
-    from pushrs.predictor import BANDWIDTH_RULES, METHODS
+    from pushrs.predictor import BANDWIDTH_RULES, METHODS, PredictorConfig
 
     parser = argparse.ArgumentParser(
         prog="pushrs",
@@ -184,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="poe", help="prediction method")
     p.add_argument("--representation", choices=("gravity", "paper"), default="gravity",
                    help="global expert's features (default: gravity; paper: eq. 6 as printed)")
-    p.add_argument("--bandwidth", choices=BANDWIDTH_RULES, default=BANDWIDTH_RULES[0],
+    p.add_argument("--bandwidth", choices=BANDWIDTH_RULES, default=PredictorConfig.bandwidth,
                    help="kernel bandwidth rule (default: %(default)s)")
     _add_de(p)
     p.add_argument("--no-progress", action="store_true", help=argparse.SUPPRESS)

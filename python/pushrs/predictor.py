@@ -46,14 +46,16 @@ as accurate as DE with ``"least"`` on all four validation pairs, at a tenth of t
 (docs/predictor.md, "Newton and non-penetration")."""
 
 BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving", "lcv")
-"""Bandwidth rules: ``"silverman"`` (default, the paper) / ``"scott"`` apply the rule of thumb to
+"""Bandwidth rules: ``"silverman"`` (the paper) / ``"scott"`` apply the rule of thumb to
 every dimension; ``"silverman-moving"`` takes the spread of the motion dimensions from the samples
 in which the object moves (see :func:`moving_bandwidth`; measured worse than ``"silverman"`` once
 ``non_penetration`` is on, docs/predictor.md); ``"lcv"`` fits every dimension's bandwidth of each
 expert by likelihood cross-validation of its conditional on the learning samples
-(:func:`cv_bandwidth`)."""
+(:func:`cv_bandwidth`), the default: better than ``"silverman"`` on all four validation pairs
+(docs/predictor.md, "Cross-validated bandwidths")."""
 
-PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de"}
+PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de",
+                "bandwidth": "silverman", "contact_constraint": "off"}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md)."""
 
@@ -106,10 +108,12 @@ the table holds the object and it is not pushed out."""
 
 CONTACT_CONSTRAINTS = ("off", "correct", "rescore")
 """Modes of the hard contact constraint (``PredictorConfig.contact_constraint``): ``"off"``
-(default); ``"correct"``, the chosen mode, if it leaves the finger's next position deeper inside
+(the paper's); ``"correct"``, the chosen mode, if it leaves the finger's next position deeper inside
 the object than the learning data saw, is pushed out geometrically (:func:`push_out`);
-``"rescore"``, every candidate mode is pushed out so, rescored under the product, and the best
-corrected mode taken."""
+``"rescore"`` (default), every candidate mode is pushed out so, rescored under the product, and
+the best corrected mode taken. With ``bandwidth="lcv"`` it is as accurate as ``"off"`` on the
+validation pairs, with the finger at most 1.5 mm inside the predicted object against 3.5-8.6 mm
+(docs/predictor.md)."""
 
 CONTACT_TOLERANCE = 1e-6
 """Metres of penetration beyond the learned contact depth that the contact constraint tolerates
@@ -191,7 +195,7 @@ class PredictorConfig:
 
     method: str = "poe"
     representation: str = "gravity"
-    bandwidth: str | list = "silverman"
+    bandwidth: str | list = "lcv"
     d_max: float = 4.0
     k_nearest: int = 32
     max_samples: int | None = 1024
@@ -202,7 +206,7 @@ class PredictorConfig:
     rest_shortcut: bool = True
     non_penetration: bool = True
     candidate_modes: int = 8
-    contact_constraint: str = "off"
+    contact_constraint: str = "rescore"
     seed: int = 0
     search: str = "newton"
     penetration_fallback: str = "push-out"
@@ -1196,19 +1200,28 @@ def cv_bandwidth(samples: np.ndarray, n_cond: int, *, held_out: int = LCV_HELD_O
     k = min(neighbours, int(far.sum(axis=1).min()))
     if k < 2:
         return h0
-    dist = (((x[rows, None, :n_cond] - x[None, :, :n_cond]) / h0[:n_cond]) ** 2).sum(axis=2)
+    scaled = x[:, :n_cond] / h0[:n_cond]
+    # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b: (held_out, N) memory, not (held_out, N, n_cond).
+    sq_norm = np.einsum("ij,ij->i", scaled, scaled)
+    dist = sq_norm[rows, None] + sq_norm[None, :] - 2.0 * (scaled[rows] @ scaled.T)
     dist[~far] = np.inf
     near = np.argpartition(dist, k - 1, axis=1)[:, :k]  # (m, k)
     diff2 = ((x[rows][:, None, :] - x[near]) ** 2).astype(np.float32)  # (m, k, D)
     cond = np.arange(d) < n_cond
     m = len(rows)
+    # Squared differences dimension-major, (D_part, m * k): each evaluation is then four
+    # matrix-vector products over them (the weighted distances, and the gradient), as einsum's
+    # plain loops (a multithreaded BLAS was 20x slower on a loaded 2-core machine).
+    d2_cond = np.ascontiguousarray(diff2[:, :, cond].reshape(m * k, -1).T)
+    d2_motion = np.ascontiguousarray(diff2[:, :, ~cond].reshape(m * k, -1).T)
+    del diff2
 
     def objective(u: np.ndarray):
         h = h0.copy()
         h[free] = np.exp(u)
-        sq = diff2 / (h * h).astype(np.float32)
-        dy = sq[:, :, cond].sum(axis=2)
-        la = -0.5 * (dy + sq[:, :, ~cond].sum(axis=2))
+        w = (1.0 / (h * h)).astype(np.float32)
+        dy = np.einsum("j,jn->n", w[cond], d2_cond).reshape(m, k)
+        la = -0.5 * (dy + np.einsum("j,jn->n", w[~cond], d2_motion).reshape(m, k))
         lb = -0.5 * dy
         ma, mb = la.max(axis=1, keepdims=True), lb.max(axis=1, keepdims=True)
         ea, eb = np.exp(la - ma), np.exp(lb - mb)
@@ -1217,8 +1230,8 @@ def cv_bandwidth(samples: np.ndarray, n_cond: int, *, held_out: int = LCV_HELD_O
         total -= m * float(np.sum(np.log(h[~cond])))
         a, b = ea / sa, eb / sb
         grad = np.zeros(d)
-        grad[cond] = np.einsum("mk,mkj->j", a - b, sq[:, :, cond])
-        grad[~cond] = np.einsum("mk,mkj->j", a, sq[:, :, ~cond]) - m
+        grad[cond] = np.einsum("jn,n->j", d2_cond, (a - b).ravel()) * w[cond]
+        grad[~cond] = np.einsum("jn,n->j", d2_motion, a.ravel()) * w[~cond] - m
         return -total / m, -grad[free] / m
 
     u0 = np.log(h0[free])
