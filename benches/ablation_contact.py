@@ -23,20 +23,25 @@ import os
 import pushrs
 from pushrs import experiments
 from pushrs.baselines import FollowPredictor
-from pushrs.predictor import PushPredictor
+from pushrs.predictor import PredictorConfig, PushPredictor
+
+_SILVERMAN = {"bandwidth": "silverman", "contact_constraint": "off"}
+"""The default before 2026-12-16, which the switches below were measured against."""
 
 CONFIGS: dict[str, dict] = {
     "default": {},
-    "contact correct": {"contact_constraint": "correct"},
-    "contact correct, no non-penetration": {"contact_constraint": "correct",
+    "previous default (silverman, no contact constraint)": _SILVERMAN,
+    "contact correct": {**_SILVERMAN, "contact_constraint": "correct"},
+    "contact correct, no non-penetration": {**_SILVERMAN, "contact_constraint": "correct",
                                             "non_penetration": False},
-    "contact rescore": {"contact_constraint": "rescore"},
-    "lcv bandwidth": {"bandwidth": "lcv"},
+    "contact rescore": {**_SILVERMAN, "contact_constraint": "rescore"},
+    "lcv bandwidth": {"bandwidth": "lcv", "contact_constraint": "off"},
     "lcv bandwidth + contact correct": {"bandwidth": "lcv", "contact_constraint": "correct"},
     "lcv bandwidth + contact rescore": {"bandwidth": "lcv", "contact_constraint": "rescore"},
 }
-"""Configurations measured (changes from the default :class:`PredictorConfig`). Those with the
-same ``bandwidth`` share one fitted memory (``with_config``)."""
+"""Configurations measured (changes from the default :class:`PredictorConfig`, which since
+2026-12-16 is ``lcv bandwidth + contact rescore``). Those with the same ``bandwidth`` share one
+fitted memory (``with_config``)."""
 
 ROWS = (("polyflap", "polyflap"), ("box", "box"), ("box", "polyflap"), ("polyflap", "box"))
 
@@ -73,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
         fitted: dict = {}
         for name in args.configs:
             cfg = CONFIGS[name]
-            bw = cfg.get("bandwidth", "silverman")
+            bw = cfg.get("bandwidth", PredictorConfig.bandwidth)
             if bw not in fitted:
                 fitted[bw] = PushPredictor(bandwidth=bw).fit(learn)
             model = fitted[bw].with_config(**cfg)
