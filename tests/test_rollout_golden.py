@@ -1,0 +1,82 @@
+"""Rollouts bit for bit as the code before issue 10's rollout speed-ups predicted them.
+
+``tests/fixtures/rollouts-expected.npz`` holds the poses that commit f60aaa9 (the merged main
+before the speed work: Newton and push-out the defaults) predicted from the learning trials of
+``tests/fixtures/rollouts-learn.npz``, for several settings, one trial at a time and batched
+(``tests/fixtures/make_rollouts.py`` made both files with that code). Every speed-up of a step
+(running it on the calling thread, reusing the step's conditionals for push-out's scores, the
+faster scorer build, the Python fast paths) must leave them unchanged.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+import pushrs
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FIXTURES = os.path.join(HERE, "fixtures")
+
+N_LEARN = 9
+"""Learning trials of the fixture's 12; the other three give the test paths."""
+
+STEPS = 60
+"""Poses of each test path (59 steps)."""
+
+CONFIGS = {
+    "default": ({}, 1),
+    "de": ({"search": "de", "popsize": 20, "max_generations": 15}, 1),
+    "least": ({"penetration_fallback": "least"}, 1),
+    "rescore": ({"contact_constraint": "rescore"}, 1),
+    "correct": ({"contact_constraint": "correct"}, 1),
+    "global": ({"method": "global"}, 1),
+    "local": ({"method": "local"}, 1),
+    "no-penetration": ({"non_penetration": False}, 1),
+    "paper": ({"representation": "paper"}, 1),
+    "memory": ({"memory": "expert"}, 1),
+    # The learning trials five times over: N >= 4096, so the conditionals go through the index.
+    "indexed": ({}, 5),
+}
+"""Name -> (settings, how many times the learning trials are stored)."""
+
+
+def load_learning():
+    """The fixture's learning trials and the three test trials (cut to :data:`STEPS` poses)."""
+    trials = list(pushrs.Dataset.load(os.path.join(FIXTURES, "rollouts-learn.npz")))
+    return trials[:N_LEARN], trials[N_LEARN:]
+
+
+def rollouts(name: str, learn, tests):
+    """``(single, batch)``: the (3, STEPS, 7) poses of the test paths rolled out one at a time
+    (seed k for trial k) and in one ``predict_trajectories`` batch (seed 0)."""
+    config, repeats = CONFIGS[name]
+    model = pushrs.PushPredictor(**config).fit(learn)
+    for _ in range(repeats - 1):
+        model.add(learn)
+    shape = tests[0].shape
+    single = np.array([model.predict_trajectory(shape, t.object_pose[0], t.finger_pose[:STEPS],
+                                                seed=k) for k, t in enumerate(tests)])
+    batch = model.predict_trajectories(shape, np.array([t.object_pose[0] for t in tests]),
+                                       np.array([t.finger_pose[:STEPS] for t in tests]), seed=0)
+    return single, batch
+
+
+@pytest.fixture(scope="module")
+def fixture_data():
+    learn, tests = load_learning()
+    with np.load(os.path.join(FIXTURES, "rollouts-expected.npz")) as f:
+        expected = {k: f[k] for k in f.files}
+    return learn, tests, expected
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_rollouts_bit_for_bit_as_before(fixture_data, name):
+    learn, tests, expected = fixture_data
+    single, batch = rollouts(name, learn, tests)
+    moved = np.linalg.norm(single[:, -1, :3] - single[:, 0, :3], axis=1)
+    assert np.max(moved) > 0.01, "the fixture's pushes should move the object"
+    assert np.array_equal(single, expected[f"{name}/single"]), name
+    assert np.array_equal(batch, expected[f"{name}/batch"]), name
