@@ -42,6 +42,9 @@ impl Prepared {
     /// If `xs.len() != 6 * out.len()`.
     pub fn score_batch_with(&self, xs: &[f64], out: &mut [f64], precision: Precision) {
         assert_eq!(xs.len(), MOTION_DIM * out.len(), "score_batch: xs is n x 6");
+        if crate::par::is_serial() {
+            return self.score_serial(xs, out, precision);
+        }
         xs.par_chunks(MOTION_DIM * SCORE_GROUP)
             .zip(out.par_chunks_mut(SCORE_GROUP))
             .for_each(|(x, o)| self.score_serial(x, o, precision));
@@ -147,25 +150,24 @@ impl ProductOfExperts {
             EmptyPolicy::Skip | EmptyPolicy::Error => Fallback::Empty,
         };
         // The experts' conditionals and scorers, in parallel (one task each).
-        let built: Vec<Result<(Conditional, Option<ExpertScorer>), PoeError>> = self
-            .experts
-            .par_iter()
-            .zip(ys)
-            .zip(offsets)
-            .enumerate()
-            .map(|(i, ((ex, y), l))| {
-                let (d_max, cap) = (cond.d_max.get(i), cond.max_samples);
-                let c = if cond.use_index {
-                    ex.kde
-                        .conditional_indexed(y, &ex.cond_dims, d_max, kfb, cap)
-                } else {
-                    ex.kde.conditional_capped(y, &ex.cond_dims, d_max, kfb, cap)
-                }
-                .map_err(|source| PoeError::Kde { expert: i, source })?;
-                let scorer = (!c.is_empty()).then(|| ExpertScorer::new(&c, l));
-                Ok((c, scorer))
-            })
-            .collect();
+        let build = |i: usize| -> Result<(Conditional, Option<ExpertScorer>), PoeError> {
+            let (ex, y, l) = (&self.experts[i], &ys[i], &offsets[i]);
+            let (d_max, cap) = (cond.d_max.get(i), cond.max_samples);
+            let c = if cond.use_index {
+                ex.kde
+                    .conditional_indexed(y, &ex.cond_dims, d_max, kfb, cap)
+            } else {
+                ex.kde.conditional_capped(y, &ex.cond_dims, d_max, kfb, cap)
+            }
+            .map_err(|source| PoeError::Kde { expert: i, source })?;
+            let scorer = (!c.is_empty()).then(|| ExpertScorer::new(&c, l));
+            Ok((c, scorer))
+        };
+        let built: Vec<_> = if crate::par::is_serial() {
+            (0..e).map(build).collect()
+        } else {
+            (0..e).into_par_iter().map(build).collect()
+        };
         let mut conds = Vec::with_capacity(e);
         let mut scorers = Vec::new();
         for (i, b) in built.into_iter().enumerate() {

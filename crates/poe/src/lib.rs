@@ -18,7 +18,8 @@
 //! - [`search`]: the strategies that maximise the product behind one trait, [`ModeSearch`]:
 //!   [`search::de`] (differential evolution, the paper's) and [`search::newton`] (coarse-to-fine
 //!   multi-start Newton, the default);
-//! - [`modes`]: distinct modes, best first, from a search's candidates.
+//! - [`modes`]: distinct modes, best first, from a search's candidates;
+//! - [`par`]: whether a step's parallel loops use rayon's pool or the calling thread.
 //!
 //! [`ProductOfExperts::predict`] = [`ProductOfExperts::prepare`] + the chosen search;
 //! [`ProductOfExperts::predict_batch`] runs many independent steps in parallel.
@@ -28,6 +29,7 @@ mod error;
 pub mod kernels;
 pub mod modes;
 pub mod options;
+pub mod par;
 pub mod search;
 
 pub use conditioning::Prepared;

@@ -276,6 +276,20 @@ fn identical_across_thread_counts_for_both_searches() {
         for threads in [2, 3] {
             assert_eq!(a, run(threads), "{search:?}, {threads} threads");
         }
+        // On the calling thread, outside any pool (poe::par::serial), and its log scores.
+        let inline = poe::par::serial(|| {
+            assert!(poe::par::is_serial());
+            poe.predict(&ys, &offsets, &opts).expect("predict")
+        });
+        assert_eq!(a, inline, "{search:?}, serial");
+        let cond = opts.cond();
+        let pooled = poe
+            .log_score(&ys, &offsets, &a.modes, &cond)
+            .expect("score");
+        let serial =
+            poe::par::serial(|| poe.log_score(&ys, &offsets, &a.modes, &cond)).expect("score");
+        assert_eq!(pooled, serial, "{search:?}, log_score serial");
+        assert_eq!(pooled, a.mode_scores, "{search:?}, log_score of the modes");
     }
 }
 

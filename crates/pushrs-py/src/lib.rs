@@ -908,6 +908,21 @@ fn read_d_max(d_max: &Bound<'_, PyAny>, n_experts: usize) -> PyResult<DMax> {
     Ok(DMax::PerExpert(vals))
 }
 
+/// Runs `f` on a rayon pool of `threads` threads (cached per count), or on the global pool;
+/// with `inline` and one thread, on the calling thread instead ([`poe::par::serial`]: the same
+/// result without handing the work to the pool's thread and back). `inline` is for work whose
+/// every parallel loop is the `poe` crate's (a Newton step, a log score with the index).
+fn with_threads_inline<T: Send>(
+    threads: Option<usize>,
+    inline: bool,
+    f: impl FnOnce() -> T + Send,
+) -> PyResult<T> {
+    if inline && threads == Some(1) {
+        return Ok(poe::par::serial(f));
+    }
+    with_threads(threads, f)
+}
+
 /// Runs `f` on a rayon pool of `threads` threads (cached per count), or on the global pool.
 fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyResult<T> {
     static POOLS: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>> = Mutex::new(Vec::new());
@@ -1175,8 +1190,11 @@ impl PyPoe {
             )?
         };
         let poe = self.build(py)?;
+        let inline = opts.search == Search::Newton && opts.use_index;
         let (p, timings) = py
-            .detach(|| with_threads(threads, || poe.predict_timed(&ys, &offsets, &opts)))?
+            .detach(|| {
+                with_threads_inline(threads, inline, || poe.predict_timed(&ys, &offsets, &opts))
+            })?
             .map_err(poe_err)?;
         py_prediction(py, p, timings)
     }
@@ -1354,7 +1372,11 @@ impl PyPoe {
             .collect();
         let poe = self.build(py)?;
         let out = py
-            .detach(|| with_threads(threads, || poe.log_score(&ys, &offsets, &xs, &cond)))?
+            .detach(|| {
+                with_threads_inline(threads, use_index, || {
+                    poe.log_score(&ys, &offsets, &xs, &cond)
+                })
+            })?
             .map_err(poe_err)?;
         Ok(out.into_pyarray(py))
     }

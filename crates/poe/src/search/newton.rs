@@ -425,9 +425,15 @@ fn climb(
     let mut cs: Vec<Climber> = starts.iter().map(|x| Climber::new(*x)).collect();
     let merge2 = MERGE_DIST * MERGE_DIST;
     while cs.iter().any(|c| c.active) {
-        cs.par_iter_mut()
-            .filter(|c| c.active)
-            .for_each(|c| c.iterate(scorers, scale, tol));
+        if crate::par::is_serial() {
+            cs.iter_mut()
+                .filter(|c| c.active)
+                .for_each(|c| c.iterate(scorers, scale, tol));
+        } else {
+            cs.par_iter_mut()
+                .filter(|c| c.active)
+                .for_each(|c| c.iterate(scorers, scale, tol));
+        }
         if merge {
             for i in 0..cs.len() {
                 if !cs[i].active {
@@ -526,16 +532,26 @@ impl ModeSearch for MultiStartNewton {
         let scale = prep.scale();
         let active = prep.active();
         // Coarse experts and seeds, per expert in parallel (one ChaCha stream each).
-        let parts: Vec<(Option<ExpertScorer>, Vec<Motion>)> = active
-            .par_iter()
-            .zip(prep.scorers.par_iter())
-            .enumerate()
-            .map(|(k, (&i, full))| {
-                let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-                rng.set_stream(k as u64);
-                coarse_expert(&prep.conds[i], full, &prep.offsets[i], &mut rng)
-            })
-            .collect();
+        let one = |(k, (&i, full)): (usize, (&usize, &ExpertScorer))| {
+            let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+            rng.set_stream(k as u64);
+            coarse_expert(&prep.conds[i], full, &prep.offsets[i], &mut rng)
+        };
+        let parts: Vec<(Option<ExpertScorer>, Vec<Motion>)> = if crate::par::is_serial() {
+            active
+                .iter()
+                .zip(&prep.scorers)
+                .enumerate()
+                .map(one)
+                .collect()
+        } else {
+            active
+                .par_iter()
+                .zip(prep.scorers.par_iter())
+                .enumerate()
+                .map(one)
+                .collect()
+        };
         let coarse: Vec<&ExpertScorer> = parts
             .iter()
             .zip(&prep.scorers)
