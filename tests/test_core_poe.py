@@ -291,3 +291,40 @@ def test_index_gives_the_scan_prediction():
         np.testing.assert_array_equal(
             poe.log_score(ys, offsets, x, d_max=[3.0, 1.5], max_samples=cap),
             poe.log_score(ys, offsets, x, d_max=[3.0, 1.5], max_samples=cap, use_index=False))
+
+
+def test_kept_conditionals_score_as_fresh_ones_and_never_go_stale():
+    """``keep=True`` leaves the step's conditionals for ``log_score`` of the same step: the
+    same numbers as conditioning again, for that step only, and never after a density grew."""
+    rng = np.random.default_rng(7)
+    a = draw(800, 2, [(0.6, SLIDE), (0.4, TOPPLE)], IDENTITY, rng)
+    b = draw(800, 1, [(0.5, TOPPLE), (0.5, SPIN)], OFFSET_B, rng)
+    ka, kb = KernelDensity(a), KernelDensity(b)
+    poe = ProductOfExperts([ka, kb], [[0, 1], [0]])
+    ys = [np.array([0.1, -0.2]), np.array([0.3])]
+    offsets = np.array([IDENTITY, OFFSET_B])
+    x = TOPPLE + rng.normal(size=(7, 6)) * NOISE * 3
+    kw = {"d_max": [6.0, 3.0], "max_samples": 300}
+
+    def fresh(ys_, ka_=ka, kb_=kb):
+        return ProductOfExperts([ka_, kb_], [[0, 1], [0]]).log_score(ys_, offsets, x, **kw)
+
+    p = poe.predict(ys, offsets, seed=2, n_modes=3, keep=True, **kw)
+    np.testing.assert_array_equal(poe.log_score(ys, offsets, p.modes, **kw), p.mode_scores)
+    np.testing.assert_array_equal(poe.log_score(ys, offsets, x, threads=1, **kw), fresh(ys))
+    other = [ys[0] + 0.3, ys[1]]  # another step: conditioned anew
+    np.testing.assert_array_equal(poe.log_score(other, offsets, x, **kw), fresh(other))
+    # Other conditioning options are another step too.
+    want = ProductOfExperts([ka, kb], [[0, 1], [0]]).log_score(ys, offsets, x, d_max=[6.0, 3.0])
+    np.testing.assert_array_equal(poe.log_score(ys, offsets, x, d_max=[6.0, 3.0]), want)
+    # Batched steps keep theirs, each its own.
+    ysb = [np.array([ys[0], other[0]]), np.array([ys[1], other[1]])]
+    poe.predict_batch(ysb, np.repeat(offsets[None], 2, axis=0), keep=True, **kw)
+    for i, y in enumerate((ys, other)):
+        np.testing.assert_array_equal(poe.log_score(y, offsets, x, **kw), fresh(y))
+    # A density that grew makes the kept conditionals stale: never used again.
+    before = poe.log_score(ys, offsets, x, **kw)
+    kb.add(draw(400, 1, [(1.0, SPIN)], OFFSET_B, rng))
+    after = poe.log_score(ys, offsets, x, **kw)
+    assert not np.array_equal(after, before)
+    np.testing.assert_array_equal(after, fresh(ys, ka, kb))

@@ -201,6 +201,7 @@ class ProductOfExperts:
         precision: str = "f32",
         use_index: bool = True,
         search: str = "newton",
+        keep: bool = False,
     ) -> Prediction:
         """search: "newton" (coarse-to-fine multi-start Newton, default) or "de" (differential
         evolution, the paper's; popsize, max_generations, tol, strategy, mutation,
@@ -211,7 +212,11 @@ class ProductOfExperts:
         arithmetic of the DE objective, "f32" (default, faster; log-score error ~1e-5 nats) or
         "f64"; log_score and mode_scores are always recomputed in f64. use_index: select each
         conditional through the expert's k-d index (same samples and weights as the scan,
-        built on first use) instead of scanning all N."""
+        built on first use) instead of scanning all N. keep: hold on to this step's
+        conditionals (replacing those kept before), so that ``log_score`` of the same step (the
+        same ys, offsets, d_max, fallback, k_nearest, max_samples and use_index) scores with
+        them instead of conditioning again: the same numbers, without the conditioning's
+        cost."""
     def predict_batch(
         self,
         ys: Sequence[ArrayLike],
@@ -233,10 +238,11 @@ class ProductOfExperts:
         precision: str = "f32",
         use_index: bool = True,
         search: str = "newton",
+        keep: bool = False,
     ) -> list[Prediction]:
         """K independent steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7), seeds
         (K,) (default 0..K-1). Step k equals ``predict([y[k] for y in ys], offsets[k],
-        seed=seeds[k], ...)`` whatever ``threads``."""
+        seed=seeds[k], ...)`` whatever ``threads``. keep: as ``predict``'s, for all K steps."""
     def log_score(
         self,
         ys: Sequence[ArrayLike],
@@ -249,4 +255,6 @@ class ProductOfExperts:
         max_samples: int | None = 1024,
         threads: int | None = None,
         use_index: bool = True,
-    ) -> NDArray[np.float64]: ...
+    ) -> NDArray[np.float64]:
+        """Log scores (M,) of the motions x (M, 6) for one step; with the conditionals of a
+        ``keep=True`` prediction of the same step when there are (the same numbers)."""

@@ -577,10 +577,14 @@ class PushPredictor:
 
     def _predict_kwargs(self, plan) -> dict:
         cfg = self.config
+        # Keep the step's conditionals where _score may score more motions of it (push-out, the
+        # contact constraint): log_score then reuses them (the same numbers).
+        keep = cfg.contact_constraint != "off" or (
+            cfg.non_penetration and cfg.penetration_fallback == "push-out")
         return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
                 "n_modes": plan.n_modes, "d_max": list(plan.d_max), "fallback": "nearest",
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
-                "search": cfg.search}
+                "search": cfg.search, "keep": bool(keep)}
 
     def _extra_inputs(self, shape, b, a, a1, prev) -> list:
         """Per row of the (K, 7) poses and (K, 6) previous motions: the global expert's extra

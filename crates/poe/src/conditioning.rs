@@ -81,6 +81,15 @@ impl Prepared {
         }
     }
 
+    /// Log scores of the motions `xs` (common frame): [`Prepared::score_batch`] of their rows,
+    /// what [`ProductOfExperts::log_score`] gives for this step's inputs.
+    pub fn log_score(&self, xs: &[Motion]) -> Vec<f64> {
+        let flat: Vec<f64> = xs.iter().flatten().copied().collect();
+        let mut out = vec![0.0; xs.len()];
+        self.score_batch(&flat, &mut out);
+        out
+    }
+
     /// The experts whose conditional has samples (the order of the scorers).
     pub fn active(&self) -> Vec<usize> {
         (0..self.conds.len())
@@ -202,10 +211,6 @@ impl ProductOfExperts {
         xs: &[Motion],
         cond: &CondOptions,
     ) -> Result<Vec<f64>, PoeError> {
-        let p = self.prepare(ys, offsets, cond)?;
-        let flat: Vec<f64> = xs.iter().flatten().copied().collect();
-        let mut out = vec![0.0; xs.len()];
-        p.score_batch(&flat, &mut out);
-        Ok(out)
+        Ok(self.prepare(ys, offsets, cond)?.log_score(xs))
     }
 }

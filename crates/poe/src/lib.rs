@@ -205,6 +205,21 @@ impl ProductOfExperts {
         offsets: &[Isometry3<f64>],
         opts: &PredictOptions,
     ) -> Result<(Prediction, Timings), PoeError> {
+        self.predict_kept(ys, offsets, opts).map(|(p, t, _)| (p, t))
+    }
+
+    /// As [`ProductOfExperts::predict_timed`], also returning the step's conditionals, so that
+    /// more motions of the same step are scored without conditioning again
+    /// ([`Prepared::log_score`], the same numbers as [`ProductOfExperts::log_score`]).
+    ///
+    /// # Errors
+    /// As [`ProductOfExperts::predict`].
+    pub fn predict_kept(
+        &self,
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        opts: &PredictOptions,
+    ) -> Result<(Prediction, Timings, Prepared), PoeError> {
         let t0 = Instant::now();
         if opts.n_modes == 0 {
             return Err(PoeError::Option(
@@ -249,7 +264,7 @@ impl ProductOfExperts {
             conditional_s: cond_s,
             optimise_s: ((t2 - t0).as_secs_f64() - cond_s).max(0.0),
         };
-        Ok((prediction, timings))
+        Ok((prediction, timings, prep))
     }
 
     /// Many independent steps in parallel (rayon over the steps): step `k` is
@@ -266,6 +281,25 @@ impl ProductOfExperts {
         offsets: &[Vec<Isometry3<f64>>],
         opts: &[PredictOptions],
     ) -> Result<Vec<Result<(Prediction, Timings), PoeError>>, PoeError> {
+        Ok(self
+            .predict_batch_kept(ys, offsets, opts)?
+            .into_iter()
+            .map(|r| r.map(|(p, t, _)| (p, t)))
+            .collect())
+    }
+
+    /// As [`ProductOfExperts::predict_batch`], each step with its conditionals (see
+    /// [`ProductOfExperts::predict_kept`]).
+    ///
+    /// # Errors
+    /// As [`ProductOfExperts::predict_batch`].
+    #[allow(clippy::type_complexity)]
+    pub fn predict_batch_kept(
+        &self,
+        ys: &[Vec<Vec<f64>>],
+        offsets: &[Vec<Isometry3<f64>>],
+        opts: &[PredictOptions],
+    ) -> Result<Vec<Result<(Prediction, Timings, Prepared), PoeError>>, PoeError> {
         let k = ys.len();
         for (what, got) in [("offsets", offsets.len()), ("opts", opts.len())] {
             if got != k && !(what == "opts" && got == 1) {
@@ -280,7 +314,7 @@ impl ProductOfExperts {
             .into_par_iter()
             .map(|i| {
                 let o = if opts.len() == 1 { &opts[0] } else { &opts[i] };
-                self.predict_timed(&ys[i], &offsets[i], o)
+                self.predict_kept(&ys[i], &offsets[i], o)
             })
             .collect())
     }

@@ -836,6 +836,42 @@ fn differential_evolution(
 struct PyPoe {
     experts: Vec<Py<PyKde>>,
     cond_dims: Vec<Vec<usize>>,
+    /// The conditionals of the last `predict` / `predict_batch` called with `keep=True`.
+    kept: Mutex<Vec<Kept>>,
+}
+
+/// A step's conditionals kept by `predict(..., keep=True)`, with what made them: `log_score`
+/// of the same step (the same experts, conditioning vectors, offsets and conditioning options)
+/// scores with them instead of conditioning again (the same numbers).
+struct Kept {
+    /// The experts' densities when the step was conditioned: a `KernelDensity.add` since moves
+    /// a density to a new allocation (`Arc::make_mut` with a weak reference outstanding), so a
+    /// stale entry never matches (and the weak reference keeps the old address from reuse).
+    kdes: Vec<std::sync::Weak<KernelDensity>>,
+    ys: Vec<Vec<f64>>,
+    offsets: Vec<Isometry3<f64>>,
+    cond: CondOptions,
+    prep: Arc<poe::Prepared>,
+}
+
+impl Kept {
+    fn matches(
+        &self,
+        kdes: &[Arc<KernelDensity>],
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        cond: &CondOptions,
+    ) -> bool {
+        self.kdes.len() == kdes.len()
+            && self
+                .kdes
+                .iter()
+                .zip(kdes)
+                .all(|(w, a)| std::ptr::eq(w.as_ptr(), Arc::as_ptr(a)))
+            && self.ys == ys
+            && self.offsets == offsets
+            && &self.cond == cond
+    }
 }
 
 /// Result of `ProductOfExperts.predict`.
@@ -1058,13 +1094,36 @@ fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<Py
 type Step = (Vec<Vec<f64>>, Vec<Isometry3<f64>>);
 
 impl PyPoe {
-    fn build(&self, py: Python<'_>) -> PyResult<ProductOfExperts> {
-        let kdes = self
-            .experts
+    fn kdes(&self, py: Python<'_>) -> Vec<Arc<KernelDensity>> {
+        self.experts
             .iter()
             .map(|e| e.borrow(py).inner.clone())
-            .collect();
-        ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)
+            .collect()
+    }
+
+    fn build(&self, py: Python<'_>) -> PyResult<ProductOfExperts> {
+        ProductOfExperts::from_parts(self.kdes(py), self.cond_dims.clone()).map_err(poe_err)
+    }
+
+    /// Replaces the kept conditionals with `entries` (a poisoned lock only loses the cache).
+    fn keep(&self, entries: Vec<Kept>) {
+        if let Ok(mut k) = self.kept.lock() {
+            *k = entries;
+        }
+    }
+
+    /// The kept conditionals of this step, if a `keep=True` prediction made them.
+    fn find_kept(
+        &self,
+        kdes: &[Arc<KernelDensity>],
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        cond: &CondOptions,
+    ) -> Option<Arc<poe::Prepared>> {
+        let k = self.kept.lock().ok()?;
+        k.iter()
+            .find(|e| e.matches(kdes, ys, offsets, cond))
+            .map(|e| e.prep.clone())
     }
 
     fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray) -> PyResult<Step> {
@@ -1119,6 +1178,7 @@ impl PyPoe {
         let s = Self {
             experts: experts.into_iter().map(Bound::unbind).collect(),
             cond_dims,
+            kept: Mutex::new(Vec::new()),
         };
         s.build(py)?;
         Ok(s)
@@ -1141,7 +1201,7 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
                         recombination=0.7, threads=None, precision="f32", use_index=true,
-                        search="newton"))]
+                        search="newton", keep=false))]
     #[allow(clippy::too_many_arguments)]
     fn predict(
         &self,
@@ -1164,6 +1224,7 @@ impl PyPoe {
         precision: &str,
         use_index: bool,
         search: &str,
+        keep: bool,
     ) -> PyResult<PyPrediction> {
         let (ys, offsets) = self.read_step(ys, offsets)?;
         let opts = PredictOptions {
@@ -1189,13 +1250,24 @@ impl PyPoe {
                 search,
             )?
         };
-        let poe = self.build(py)?;
+        let kdes = self.kdes(py);
+        let poe =
+            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
         let inline = opts.search == Search::Newton && opts.use_index;
-        let (p, timings) = py
+        let (p, timings, prep) = py
             .detach(|| {
-                with_threads_inline(threads, inline, || poe.predict_timed(&ys, &offsets, &opts))
+                with_threads_inline(threads, inline, || poe.predict_kept(&ys, &offsets, &opts))
             })?
             .map_err(poe_err)?;
+        if keep {
+            self.keep(vec![Kept {
+                kdes: kdes.iter().map(Arc::downgrade).collect(),
+                cond: opts.cond(),
+                ys,
+                offsets,
+                prep: Arc::new(prep),
+            }]);
+        }
         py_prediction(py, p, timings)
     }
 
@@ -1209,7 +1281,7 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
                         mutation=None, recombination=0.7, threads=None, precision="f32",
-                        use_index=true, search="newton"))]
+                        use_index=true, search="newton", keep=false))]
     #[allow(clippy::too_many_arguments)]
     fn predict_batch(
         &self,
@@ -1232,6 +1304,7 @@ impl PyPoe {
         precision: &str,
         use_index: bool,
         search: &str,
+        keep: bool,
     ) -> PyResult<Vec<PyPrediction>> {
         let e = self.experts.len();
         if ys.len() != e {
@@ -1317,21 +1390,35 @@ impl PyPoe {
                 ..base.clone()
             })
             .collect();
-        let poe = self.build(py)?;
+        let kdes = self.kdes(py);
+        let poe =
+            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
         let results = py
             .detach(|| {
                 with_threads(threads, || {
-                    poe.predict_batch(&step_ys, &step_offsets, &opts)
+                    poe.predict_batch_kept(&step_ys, &step_offsets, &opts)
                 })
             })?
             .map_err(poe_err)?;
-        results
-            .into_iter()
-            .map(|r| {
-                let (p, t) = r.map_err(poe_err)?;
-                py_prediction(py, p, t)
-            })
-            .collect()
+        let mut out = Vec::with_capacity(k);
+        let mut kept = Vec::new();
+        for (s, r) in results.into_iter().enumerate() {
+            let (p, t, prep) = r.map_err(poe_err)?;
+            out.push(py_prediction(py, p, t)?);
+            if keep {
+                kept.push(Kept {
+                    kdes: kdes.iter().map(Arc::downgrade).collect(),
+                    ys: step_ys[s].clone(),
+                    offsets: step_offsets[s].clone(),
+                    cond: opts[s].cond(),
+                    prep: Arc::new(prep),
+                });
+            }
+        }
+        if keep {
+            self.keep(kept);
+        }
+        Ok(out)
     }
 
     /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).
@@ -1370,7 +1457,12 @@ impl PyPoe {
             .chunks_exact(6)
             .map(|c| std::array::from_fn(|j| c[j]))
             .collect();
-        let poe = self.build(py)?;
+        let kdes = self.kdes(py);
+        if let Some(prep) = self.find_kept(&kdes, &ys, &offsets, &cond) {
+            let out = py.detach(|| with_threads_inline(threads, true, || prep.log_score(&xs)))?;
+            return Ok(out.into_pyarray(py));
+        }
+        let poe = ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)?;
         let out = py
             .detach(|| {
                 with_threads_inline(threads, use_index, || {

@@ -208,7 +208,8 @@ for v in FLOATS:
 for kw in [{"d_max": []}, {"d_max": [1.0, 2.0]}, {"fallback": ""}, {"strategy": ""},
            {"precision": ""}, {"seed": -1}, {"seed": 1.5}, {"mutation": (2.0, 0.0)},
            {"use_index": False, "max_samples": None}, {"fallback": "error"},
-           {"fallback": "skip"}]:
+           {"fallback": "skip"}, {"keep": True}, {"keep": True, "search": "de"},
+           {"keep": True, "fallback": "skip"}, {"keep": None}]:
     p(**kw)
 call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="error")
 call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="skip")
@@ -233,7 +234,8 @@ for v in FLOATS:
         b(**{name: v})
 for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"seeds": [1.5, 1]}, {"search": ""},
            {"search": "newton"}, {"precision": ""}, {"fallback": "error"}, {"fallback": "skip"},
-           {"use_index": False, "max_samples": None}]:
+           {"use_index": False, "max_samples": None}, {"keep": True},
+           {"keep": True, "fallback": "skip"}, {"keep": 2}]:
     b(**kw)
 "#,
     ),
@@ -250,6 +252,14 @@ for c in COUNTS:
 for v in FLOATS:
     call(poe.log_score, Y, POSE, np.zeros(6), d_max=v)
 call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="error")
+# With kept conditionals of the same step (and of a step whose experts all abstained).
+call(poe.predict, Y, POSE, popsize=8, max_generations=1, keep=True)
+for x in ARRAYS:
+    call(poe.log_score, Y, POSE, x)
+for c in COUNTS:
+    call(poe.log_score, Y, POSE, np.zeros(6), threads=c)
+call(poe.predict, [np.full(2, 1e6)], POSE, fallback="skip", keep=True)
+call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="skip")
 "#,
     ),
     ("ProductOfExperts.n_experts", "poe.n_experts"),
