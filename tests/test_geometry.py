@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pushrs import shapes
+from pushrs import pushers, shapes
 from pushrs.geometry import (
     Proximity,
     ProximityQuery,
@@ -88,6 +88,34 @@ def test_proximity_rejects_bad_inputs():
         q.query(np.tile([0, 0, 0, 1, 0, 0, 0.0], (2, 1)), np.tile([0, 0, 0, 1, 0, 0, 0.0], (3, 1)))
     with pytest.raises(ValueError, match="finger_radius"):
         ProximityQuery(shapes.preset("box"), 0.0)
+
+
+@pytest.mark.parametrize("pusher", [pushers.sphere(0.015), pushers.rod(0.01, 0.08),
+                                    pushers.plate(0.06, 0.01)])
+@pytest.mark.parametrize("shape", ["polyflap", "box"])
+def test_one_row_queries_equal_the_array_code_bit_for_bit(pusher, shape):
+    """A single row goes through a scalar fast path (sphere and rod): the same numbers as the
+    same row queried among others, touching, apart and interpenetrating, and the same errors."""
+    q = ProximityQuery(shapes.preset(shape), pusher)
+    n = 300
+    obj = np.hstack([RNG.normal(scale=0.02, size=(n, 3)), _unit(n)])
+    fing = np.hstack([RNG.normal(scale=0.06, size=(n, 3)), _unit(n)])
+    fing[::7, :3] = obj[::7, :3]  # the finger's centre at the object's origin (deep inside)
+    batch = q.query(fing, obj)
+    assert np.min(batch.distance) < 0 < np.max(batch.distance)
+    assert (q._query_one(fing[0], obj[0]) is None) == (pusher.kind == "plate")
+    for i in range(n):
+        for a, b in ((fing[i], obj[i]), (fing[i:i + 1], obj[i:i + 1])):
+            one = q.query(a, b)
+            for name in ("distance", "finger_point", "object_point", "normal"):
+                got, want = getattr(one, name), getattr(batch, name)[i:i + 1]
+                assert got.shape == want.shape and np.array_equal(got, want), (name, i)
+    bad = fing[0].copy()
+    bad[1] = np.nan
+    with pytest.raises(ValueError, match="finger_pose: contains NaN"):
+        q.query(bad, obj[0])
+    with pytest.raises(ValueError, match=r"object_pose: expected shape \(T, 7\)"):
+        q.query(fing[0], obj[0, :6])
 
 
 def _prox(normals, fpts=None, opts=None):

@@ -12,6 +12,7 @@ Poses are `(T, 7)` float64 `[x, y, z, qw, qx, qy, qz]` (MuJoCo order).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -141,6 +142,8 @@ class ProximityQuery:
             g for g in range(self._model.ngeom) if self._model.geom_bodyid[g] == obj_body
         ]
         self._fromto = np.zeros(6)
+        self._radius = self.pusher.radius
+        self._core_length = self.pusher.core_length
 
     def query(self, finger_pose: np.ndarray, object_pose: np.ndarray) -> Proximity:
         """Closest points for each step.
@@ -155,6 +158,9 @@ class ProximityQuery:
         Raises:
             ValueError: on mismatched shapes or non-finite values.
         """
+        one = self._query_one(finger_pose, object_pose)
+        if one is not None:
+            return one
         fp = _check_poses("finger_pose", finger_pose)
         op = _check_poses("object_pose", object_pose)
         if fp.shape[0] != op.shape[0]:
@@ -204,6 +210,60 @@ class ProximityQuery:
             normal[bad] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
         fpt = centre - self.pusher.radius * normal
         return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
+
+    def _query_one(self, finger_pose, object_pose) -> Proximity | None:
+        """:meth:`query` of one finger and one object pose (each (7,) or (1, 7) float64) in
+        scalar arithmetic, for a sphere or a rod: the same operations in the same order as the
+        array code (bit for bit, tested), without its per-call overhead (a rollout queries one
+        row at a time, hundreds of times). None for anything else, which :meth:`query`'s array
+        code then handles (and rejects with its messages)."""
+        if not (self.pusher.kind != "plate"
+                and isinstance(finger_pose, np.ndarray) and isinstance(object_pose, np.ndarray)
+                and finger_pose.dtype == np.float64 and object_pose.dtype == np.float64
+                and finger_pose.size == 7 and object_pose.size == 7
+                and finger_pose.shape[-1] == 7 and object_pose.shape[-1] == 7
+                and finger_pose.ndim <= 2 and object_pose.ndim <= 2):
+            return None
+        fp = finger_pose.reshape(7)
+        op = object_pose.reshape(7)
+        if not math.isfinite(float(fp.sum()) + float(op.sum())):
+            return None  # NaN or inf (or a huge sum): the array code decides
+        m, d = self._model, self._data
+        d.mocap_pos[0] = fp[:3]
+        d.mocap_quat[0] = fp[3:]
+        d.mocap_pos[1] = op[:3]
+        d.mocap_quat[1] = op[3:]
+        mujoco.mj_kinematics(m, d)
+        fromto = self._fromto
+        best = math.inf
+        f = o = None
+        for g in self._object_geoms:
+            dg = mujoco.mj_geomDistance(m, d, self._finger_geom, g, DISTMAX, fromto)
+            if dg < best:
+                best = dg
+                f = fromto[:3].tolist()
+                o = fromto[3:].tolist()
+        c = fp[:3].tolist()
+        if self.pusher.kind == "rod":
+            w, x, y, z = fp[3:].tolist()
+            a = [-(2 * (x * z + w * y)), -(2 * (y * z - w * x)), -(1 - 2 * (x * x + y * y))]
+            s = (o[0] - c[0]) * a[0] + (o[1] - c[1]) * a[1] + (o[2] - c[2]) * a[2]
+            s = max(s, 0.0)  # np.clip's maximum, then minimum
+            length = self._core_length
+            s = min(s, length)
+            c = [c[k] + s * a[k] for k in range(3)]
+        v = [c[k] - o[k] for k in range(3)]
+        norm = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        if norm > 1e-12:
+            n = [v[k] / norm for k in range(3)]
+        else:
+            w3 = [f[k] - o[k] for k in range(3)]
+            wn = math.sqrt(w3[0] * w3[0] + w3[1] * w3[1] + w3[2] * w3[2])
+            n = [w3[k] / max(wn, 1e-300) for k in range(3)] if wn > 1e-12 else _UP.tolist()
+        r = self._radius
+        return Proximity(distance=np.array([best]),
+                         finger_point=np.array([[c[k] - r * n[k] for k in range(3)]]),
+                         object_point=np.array([o]), normal=np.array([n]))
 
     @staticmethod
     def _box_normals(fp: np.ndarray, dist: np.ndarray, fpt: np.ndarray,
