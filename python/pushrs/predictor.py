@@ -714,13 +714,14 @@ class PushPredictor:
         :data:`PENETRATION_FALLBACKS`) are scored by the product and the best that could be
         pushed out goes first; when none could, the one that penetrates least."""
         b, a1 = plan.b, plan.a1
-        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fingers = np.repeat(a1[None], len(modes), axis=0)
         limit = -(self.contact_depth + PENETRATION_MARGIN)
         if first is None:
-            first = query.query(fingers[:1], poses[:1])
+            # The best mode's pose alone (row 0 of the poses below, the same numbers).
+            first = query.query(a1[None], se3.compose(b[None], se3.exp(modes[:1])))
         if first.distance[0] >= limit:  # the best mode (the same as querying all of them)
             return modes, scores, first
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        fingers = np.repeat(a1[None], len(modes), axis=0)
         prox = _concat_proximity([first, query.query(fingers[1:], poses[1:])]) \
             if len(modes) > 1 else first
         ok = np.flatnonzero(prox.distance >= limit)
@@ -817,13 +818,13 @@ class PushPredictor:
         object within the learned contact depth, else of the one that penetrates least; and the
         proximity of ``a1`` and that mode's pose (one row). The best mode is queried first and
         the others only when it penetrates (the same answer as querying all)."""
-        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fingers = np.repeat(a1[None], len(modes), axis=0)
         if first is None:
-            first = query.query(fingers[:1], poses[:1])
+            first = query.query(a1[None], se3.compose(b[None], se3.exp(modes[:1])))
         limit = -(self.contact_depth + PENETRATION_MARGIN)
         if first.distance[0] >= limit:
             return 0, first
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        fingers = np.repeat(a1[None], len(modes), axis=0)
         rest = query.query(fingers[1:], poses[1:])
         dist = np.r_[first.distance, rest.distance]
         ok = np.flatnonzero(dist >= limit)
