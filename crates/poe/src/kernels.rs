@@ -5,6 +5,7 @@ pub use kde::exp_nonpositive;
 use kde::{lanes_exp_sum, Conditional, LANES};
 use nalgebra::{Isometry3, Matrix3, Vector3};
 use se3::{FrameOffset, Motion};
+use std::sync::OnceLock;
 
 /// Log-space cutoff of the kernel sum: once the largest remaining weight is more than 36 nats
 /// below the largest term so far, every remaining term is below `exp(-36) ~ 2e-16` of it, under
@@ -138,6 +139,22 @@ pub fn exp_f32_one_pass(x: f32) -> f32 {
     f32::from_bits(p.to_bits().wrapping_add(t.to_bits() << 23))
 }
 
+/// [`ExpertScorer`]'s columns in f32.
+#[derive(Debug, Clone)]
+struct F32Columns {
+    cols: [Vec<f32>; MOTION_DIM],
+    a: Vec<f32>,
+    /// `a_i - log w_0` (the one-pass f32 path).
+    a_s: Vec<f32>,
+}
+
+/// A key whose increasing order is the decreasing [`f64::total_cmp`] order of `v`.
+fn descending_key(v: f64) -> u64 {
+    let b = v.to_bits() as i64;
+    let ordered = b ^ (((b >> 63) as u64) >> 1) as i64; // total_cmp's i64 order
+    !((ordered as u64) ^ (1 << 63))
+}
+
 /// Precomputed per-expert data for the score's inner loop.
 ///
 /// With `Z_i` a selected motion divided by the bandwidth, `c` the mean of the `Z_i`, `u = zs - c`
@@ -160,11 +177,9 @@ pub(crate) struct ExpertScorer {
     pub(crate) a: Vec<f64>,
     /// `log w_i`, same order (for the cutoff).
     pub(crate) log_w: Vec<f64>,
-    /// `cols` and `a` rounded to f32 (the [`Precision::F32`] path).
-    cols32: [Vec<f32>; MOTION_DIM],
-    a32: Vec<f32>,
-    /// `a_i - log w_0` in f32 (the one-pass f32 path).
-    a32s: Vec<f32>,
+    /// `cols` and `a` rounded to f32 (the [`Precision::F32`] path), made on first use: the
+    /// Newton search and the reported scores never need them.
+    f32: OnceLock<F32Columns>,
     pub(crate) inv_h: [f64; MOTION_DIM],
     /// Mean of the scaled samples.
     pub(crate) center: [f64; MOTION_DIM],
@@ -180,10 +195,14 @@ impl ExpertScorer {
     /// log weights `lw` and bandwidth `h`.
     pub(crate) fn from_rows(s: &[f64], lw: &[f64], h: &[f64], l: &Isometry3<f64>) -> Self {
         // Decreasing weight, ties by index (a total order, so the unstable sort gives the stable
-        // sort's result), sorted as contiguous (weight, index) pairs.
-        let mut keyed: Vec<(f64, usize)> = lw.iter().copied().zip(0..).collect();
-        keyed.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let order: Vec<usize> = keyed.into_iter().map(|p| p.1).collect();
+        // sort's result): integer keys (weight key, index) sort faster than a comparator.
+        let mut keyed: Vec<u128> = lw
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (u128::from(descending_key(v)) << 64) | i as u128)
+            .collect();
+        keyed.sort_unstable();
+        let order: Vec<usize> = keyed.into_iter().map(|k| k as u64 as usize).collect();
         let mut inv_h = [0.0; MOTION_DIM];
         for (a, b) in inv_h.iter_mut().zip(h) {
             *a = 1.0 / b;
@@ -213,9 +232,7 @@ impl ExpertScorer {
             offset: FrameOffset::new(l),
             rot_t: l.rotation.to_rotation_matrix().into_inner().transpose(),
             t_l: l.translation.vector,
-            cols32: std::array::from_fn(|j| cols[j].iter().map(|&v| v as f32).collect()),
-            a32: a.iter().map(|&v| v as f32).collect(),
-            a32s: a.iter().map(|&v| (v - log_w[0]) as f32).collect(),
+            f32: OnceLock::new(),
             cols,
             a,
             log_w,
@@ -223,6 +240,15 @@ impl ExpertScorer {
             center,
             norm: -h.iter().map(|v| v.ln()).sum::<f64>() - 0.5 * MOTION_DIM as f64 * LN_2PI,
         }
+    }
+
+    /// The f32 columns, made on first use.
+    fn f32_columns(&self) -> &F32Columns {
+        self.f32.get_or_init(|| F32Columns {
+            cols: std::array::from_fn(|j| self.cols[j].iter().map(|&v| v as f32).collect()),
+            a: self.a.iter().map(|&v| v as f32).collect(),
+            a_s: self.a.iter().map(|&v| (v - self.log_w[0]) as f32).collect(),
+        })
     }
 
     /// Whether the frame offset is the identity (its Jacobian is then the identity too).
@@ -299,7 +325,8 @@ impl ExpertScorer {
     ) {
         let us32: [[f32; MOTION_DIM]; G] = std::array::from_fn(|g| us[g].map(|v| v as f32));
         let h32: [f32; G] = half.map(|v| v as f32);
-        let n = self.a32s.len();
+        let f32c = self.f32_columns();
+        let n = f32c.a_s.len();
         let w0 = self.log_w.first().copied().unwrap_or(f64::NEG_INFINITY);
         let mut s = [0.0f64; G];
         let mut done = [false; G];
@@ -319,8 +346,8 @@ impl ExpertScorer {
                 break;
             }
             let len = end - start;
-            let a = &self.a32s[start..end];
-            let c: [&[f32]; MOTION_DIM] = std::array::from_fn(|j| &self.cols32[j][start..end]);
+            let a = &f32c.a_s[start..end];
+            let c: [&[f32]; MOTION_DIM] = std::array::from_fn(|j| &f32c.cols[j][start..end]);
             let whole = len - len % LANES32;
             // Two queries at a time over the block (their coordinates stay in registers, and two
             // independent dependency chains per kernel keep the FMA pipes busy; the block's
@@ -386,7 +413,8 @@ impl ExpertScorer {
         let mut s = [0.0f64; G];
         let mut done = [false; G];
         let mut buf = [[0.0f32; SCORE_BLOCK]; G];
-        let n = self.a32.len();
+        let f32c = self.f32_columns();
+        let n = f32c.a.len();
         let mut start = 0;
         while start < n {
             let end = (start + SCORE_BLOCK).min(n);
@@ -400,8 +428,8 @@ impl ExpertScorer {
                 break;
             }
             let len = end - start;
-            let a = &self.a32[start..end];
-            let c: [&[f32]; MOTION_DIM] = std::array::from_fn(|j| &self.cols32[j][start..end]);
+            let a = &f32c.a[start..end];
+            let c: [&[f32]; MOTION_DIM] = std::array::from_fn(|j| &f32c.cols[j][start..end]);
             // One pass over the block: each column value is loaded once for the G queries, the
             // terms stay in registers (the loop vectorises over the kernels).
             let c: [&[f32]; MOTION_DIM] = c.map(|col| &col[..len]);
@@ -605,6 +633,33 @@ mod simd {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn descending_keys_sort_as_total_cmp_descending() {
+        let mut v = vec![
+            0.0,
+            -0.0,
+            -1.0,
+            1.0,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            -1e-300,
+            -7.25,
+            -7.25,
+            f64::MIN,
+            3.5e-12,
+        ];
+        let mut x = 0.5f64;
+        for _ in 0..500 {
+            x = (x * 3.7 + 0.123).fract();
+            v.push(-40.0 * x);
+        }
+        let mut by_cmp: Vec<usize> = (0..v.len()).collect();
+        by_cmp.sort_by(|&a, &b| v[b].total_cmp(&v[a]).then(a.cmp(&b)));
+        let mut by_key: Vec<usize> = (0..v.len()).collect();
+        by_key.sort_by_key(|&i| (descending_key(v[i]), i));
+        assert_eq!(by_cmp, by_key);
+    }
     use kde::{Fallback, KernelDensity};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
