@@ -328,3 +328,27 @@ def test_kept_conditionals_score_as_fresh_ones_and_never_go_stale():
     after = poe.log_score(ys, offsets, x, **kw)
     assert not np.array_equal(after, before)
     np.testing.assert_array_equal(after, fresh(ys, ka, kb))
+
+
+def test_predict_batch_start_gives_predict_batch(step):
+    """The batch started on a thread of its own gives predict_batch's predictions, once."""
+    poe, _, _, ys, offsets = step
+    k = 4
+    ysb = [np.array([ys[0] + 0.05 * i for i in range(k)]),
+           np.array([ys[1] - 0.05 * i for i in range(k)])]
+    offb = np.repeat(offsets[None], k, axis=0)
+    want = poe.predict_batch(ysb, offb, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
+    job = poe.predict_batch_start(ysb, offb, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
+    got = job.wait()
+    assert job.done
+    for p, q in zip(got, want, strict=True):
+        np.testing.assert_array_equal(p.modes, q.modes)
+        np.testing.assert_array_equal(p.mode_scores, q.mode_scores)
+        assert p.nfev == q.nfev
+    with pytest.raises(PushrsError, match="already waited"):
+        job.wait()
+    with pytest.raises(ValueError, match="offsets: expected shape"):
+        poe.predict_batch_start(ysb, offb[:3])
+    failing = poe.predict_batch_start([ysb[0] + 1e6, ysb[1]], offb, fallback="error")
+    with pytest.raises(PushrsError):
+        failing.wait()

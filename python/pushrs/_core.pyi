@@ -213,7 +213,8 @@ class ProductOfExperts:
         "f64"; log_score and mode_scores are always recomputed in f64. use_index: select each
         conditional through the expert's k-d index (same samples and weights as the scan,
         built on first use) instead of scanning all N. keep: hold on to this step's
-        conditionals (replacing those kept before), so that ``log_score`` of the same step (the
+        conditionals (those of the last two ``keep=True`` calls are held), so that
+        ``log_score`` of the same step (the
         same ys, offsets, d_max, fallback, k_nearest, max_samples and use_index) scores with
         them instead of conditioning again: the same numbers, without the conditioning's
         cost."""
@@ -243,6 +244,31 @@ class ProductOfExperts:
         """K independent steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7), seeds
         (K,) (default 0..K-1). Step k equals ``predict([y[k] for y in ys], offsets[k],
         seed=seeds[k], ...)`` whatever ``threads``. keep: as ``predict``'s, for all K steps."""
+    def predict_batch_start(
+        self,
+        ys: Sequence[ArrayLike],
+        offsets: ArrayLike,
+        *,
+        seeds: Sequence[Seed] | None = None,
+        popsize: int = 90,
+        max_generations: int = 100,
+        tol: float = 0.01,
+        n_modes: int = 1,
+        d_max: float | Sequence[float] | None = 50.0,
+        fallback: str = "nearest",
+        k_nearest: int = 32,
+        max_samples: int | None = 1024,
+        strategy: str = "rand1bin",
+        mutation: float | tuple[float, float] | None = (0.5, 1.0),
+        recombination: float = 0.7,
+        threads: int | None = None,
+        precision: str = "f32",
+        use_index: bool = True,
+        search: str = "newton",
+        keep: bool = False,
+    ) -> PendingBatch:
+        """``predict_batch`` started on a thread of its own (the inputs are read now, the steps
+        run without the GIL): ``.wait()`` gives its Predictions, the same ones."""
     def log_score(
         self,
         ys: Sequence[ArrayLike],
@@ -258,3 +284,11 @@ class ProductOfExperts:
     ) -> NDArray[np.float64]:
         """Log scores (M,) of the motions x (M, 6) for one step; with the conditionals of a
         ``keep=True`` prediction of the same step when there are (the same numbers)."""
+
+class PendingBatch:
+    """A batch started by ``ProductOfExperts.predict_batch_start``."""
+    @property
+    def done(self) -> bool:
+        """Whether its thread has finished."""
+    def wait(self) -> list[Prediction]:
+        """Its Predictions (once; a second call raises PushrsError)."""

@@ -224,9 +224,9 @@ class ProximityQuery:
                 and finger_pose.shape[-1] == 7 and object_pose.shape[-1] == 7
                 and finger_pose.ndim <= 2 and object_pose.ndim <= 2):
             return None
-        fp = finger_pose.reshape(7)
-        op = object_pose.reshape(7)
-        if not math.isfinite(float(fp.sum()) + float(op.sum())):
+        fp = finger_pose.ravel().tolist()
+        op = object_pose.ravel().tolist()
+        if not math.isfinite(sum(fp) + sum(op)):
             return None  # NaN or inf (or a huge sum): the array code decides
         m, d = self._model, self._data
         d.mocap_pos[0] = fp[:3]
@@ -243,9 +243,9 @@ class ProximityQuery:
                 best = dg
                 f = fromto[:3].tolist()
                 o = fromto[3:].tolist()
-        c = fp[:3].tolist()
+        c = fp[:3]
         if self.pusher.kind == "rod":
-            w, x, y, z = fp[3:].tolist()
+            w, x, y, z = fp[3:]
             a = [-(2 * (x * z + w * y)), -(2 * (y * z - w * x)), -(1 - 2 * (x * x + y * y))]
             s = (o[0] - c[0]) * a[0] + (o[1] - c[1]) * a[1] + (o[2] - c[2]) * a[2]
             s = max(s, 0.0)  # np.clip's maximum, then minimum

@@ -31,7 +31,7 @@ from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs._io import atomic_savez
 from pushrs._load import Archive, check_format
 from pushrs.errors import ModelFormatError
-from pushrs.geometry import as_pusher, proximity_query
+from pushrs.geometry import Proximity, as_pusher, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
@@ -623,18 +623,22 @@ class PushPredictor:
                                                 cfg.representation, self.pusher)[0]
         kg = self._global.dim - 6
         extra = extra or {"global": [], "experts": []}
-        gy = np.concatenate([inputs.global_y, extra["global"]])
+        gy = (np.concatenate([inputs.global_y, extra["global"]]) if len(extra["global"])
+              else inputs.global_y)
         if cfg.method == "regression":
             cond = self._global.conditional(
                 gy, list(range(kg)), d_max=cfg.d_max * kg,
                 fallback="nearest", k_nearest=cfg.k_nearest,
             )
             return _done(b, distance, _wrap_motion(cond.mean()), empty=np.array([cond.empty]))
-        more = extra["experts"] if cfg.method == "poe" else []
-        ys = {"poe": [gy, inputs.local_y] + [y for y, _ in more], "global": [gy],
-              "local": [inputs.local_y]}[cfg.method]
-        offsets = {"poe": [inputs.global_offset, inputs.local_offset] + [o for _, o in more],
-                   "global": [inputs.global_offset], "local": [inputs.local_offset]}[cfg.method]
+        if cfg.method == "poe":
+            more = extra["experts"]
+            ys = [gy, inputs.local_y] + [y for y, _ in more]
+            offsets = [inputs.global_offset, inputs.local_offset] + [o for _, o in more]
+        elif cfg.method == "global":
+            ys, offsets = [gy], [inputs.global_offset]
+        else:  # local
+            ys, offsets = [inputs.local_y], [inputs.local_offset]
         # One d_max for both experts, scaled by each one's conditioning dimension: the mean
         # squared Mahalanobis distance grows linearly with it.
         d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
@@ -931,30 +935,69 @@ class PushPredictor:
         prev = np.zeros((k, features.MOTION_DIM))
         query = proximity_query(shape, self.pusher)
         known = [None] * k  # each trial's proximity for its next step, when already queried
-        for t in range(t_len - 1):
-            prox = _gather_proximity(query, fing[:, t], poses[:, t], known)
-            batch = features.step_inputs_batch(fing[:, t], fing[:, t + 1], poses[:, t], prox,
-                                               self.config.representation, self.pusher)
-            extra = self._extra_inputs(shape, poses[:, t], fing[:, t], fing[:, t + 1], prev)
+        product = self._product(self.config.method)
+        cfg = self.config
+
+        def plan(idx, t):
+            """The steps ``t`` of the trials ``idx``: their plans and which need the product."""
+            prox = _gather_proximity(query, fing[idx, t], poses[idx, t], [known[i] for i in idx])
+            for i in idx:
+                known[i] = None
+            batch = features.step_inputs_batch(fing[idx, t], fing[idx, t + 1], poses[idx, t],
+                                               prox, cfg.representation, self.pusher)
+            extra = self._extra_inputs(shape, poses[idx, t], fing[idx, t], fing[idx, t + 1],
+                                       prev[idx])
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
-                                     prox, i, batch[i], extra[i]) for i in range(k)]
-            known = [None] * k
-            pending = [i for i in range(k) if isinstance(plans[i], _Pending)]
-            if pending:
-                first = plans[pending[0]]
-                n_exp = len(first.ys)
-                ys = [np.array([plans[i].ys[e] for i in pending]) for e in range(n_exp)]
-                offsets = np.array([plans[i].offsets for i in pending])
-                results = self._product(self.config.method).predict_batch(
-                    ys, offsets, seeds=[int(step_seeds[i, t]) for i in pending],
-                    threads=threads, **self._predict_kwargs(first))
-                firsts = self._best_mode_proximity(query, [plans[i] for i in pending], results)
-                for i, res, first in zip(pending, results, firsts):
-                    plans[i], known[i] = self._step_finish(shape, plans[i], res, query, first)
-            for i in range(k):
-                poses[i, t + 1] = plans[i].object_pose
-                at_rest[i] = _motion_at_rest(plans[i].motion)
-                prev[i] = plans[i].motion
+                                     prox, r, batch[r], extra[r]) for r, i in enumerate(idx)]
+            return plans, [r for r, p in enumerate(plans) if isinstance(p, _Pending)]
+
+        def start(idx, t, plans, pending, background):
+            """The product's batch of the pending steps: a thunk, or a started PendingBatch."""
+            if not pending:
+                return list
+            first = plans[pending[0]]
+            ys = [np.array([plans[r].ys[e] for r in pending]) for e in range(len(first.ys))]
+            offsets = np.array([plans[r].offsets for r in pending])
+            kw = {"seeds": [int(step_seeds[idx[r], t]) for r in pending], "threads": threads,
+                  **self._predict_kwargs(first)}
+            if background:
+                return product.predict_batch_start(ys, offsets, **kw).wait
+            return lambda: product.predict_batch(ys, offsets, **kw)
+
+        def finish(idx, t, plans, pending, results):
+            """The steps ``t`` of the trials ``idx`` from the product's results."""
+            firsts = self._best_mode_proximity(query, [plans[r] for r in pending], results)
+            for r, res, fst in zip(pending, results, firsts):
+                plans[r], known[idx[r]] = self._step_finish(shape, plans[r], res, query, fst)
+            for r, i in enumerate(idx):
+                poses[i, t + 1] = plans[r].object_pose
+                at_rest[i] = _motion_at_rest(plans[r].motion)
+                prev[i] = plans[r].motion
+
+        # With more than one thread the trials form two groups, and one group's batch runs
+        # (predict_batch_start, no GIL) while the other group's steps are finished and its next
+        # steps planned: the Python work of a step overlaps the product's. Each trial's steps
+        # are its own, so the poses are those of one group (and of one trial at a time). One
+        # thread keeps everything on the calling thread, one group.
+        two = threads != 1 and k > 1
+        groups = [np.arange(0, k, 2), np.arange(1, k, 2)] if two else [np.arange(k)]
+        n_steps = t_len - 1
+        if n_steps == 0:
+            return poses
+        plans = [plan(groups[0], 0)] + ([plan(groups[1], 0)] if two else [])
+        jobs = [start(groups[0], 0, *plans[0], two), None]
+        for t in range(n_steps):
+            for g, idx in enumerate(groups):
+                results = jobs[g]()
+                # Start the other group's next batch before finishing this one.
+                h, th = (1, t) if g == 0 else (0, t + 1)
+                if two and th < n_steps:
+                    jobs[h] = start(groups[h], th, *plans[h], True)
+                finish(idx, t, *plans[g], results)
+                if t + 1 < n_steps:
+                    plans[g] = plan(idx, t + 1)
+                    if not two:
+                        jobs[g] = start(idx, t + 1, *plans[g], False)
         return poses
 
     # ------------------------------------------------------------------ persistence
@@ -1339,14 +1382,18 @@ def _gather_proximity(query, a, b, known):
 
 def _concat_proximity(parts):
     """One proximity of the rows of ``parts`` in order."""
-    return type(parts[0])(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                             for f in dataclasses.fields(parts[0])})
+    return Proximity(*(np.concatenate([getattr(p, name) for p in parts])
+                       for name in _PROXIMITY_FIELDS))
 
 
 def _row(prox, row: int):
     """Row ``row`` of a proximity result, as a result of one row."""
-    return type(prox)(**{f.name: getattr(prox, f.name)[row:row + 1]
-                         for f in dataclasses.fields(prox)})
+    return Proximity(prox.distance[row:row + 1], prox.finger_point[row:row + 1],
+                     prox.object_point[row:row + 1], prox.normal[row:row + 1])
+
+
+_PROXIMITY_FIELDS = ("distance", "finger_point", "object_point", "normal")
+"""The fields of :class:`pushrs.geometry.Proximity`, in order."""
 
 
 def _done(b, distance, motion, score=np.nan, modes=None, scores=None, nfev=0, skipped=False,

@@ -836,9 +836,15 @@ fn differential_evolution(
 struct PyPoe {
     experts: Vec<Py<PyKde>>,
     cond_dims: Vec<Vec<usize>>,
-    /// The conditionals of the last `predict` / `predict_batch` called with `keep=True`.
-    kept: Mutex<Vec<Kept>>,
+    /// The conditionals of the last [`KEPT_CALLS`] `predict` / `predict_batch` calls made with
+    /// `keep=True`, the newest last.
+    kept: Mutex<std::collections::VecDeque<Vec<Kept>>>,
 }
+
+/// `keep=True` calls whose conditionals are held: two, so that a rollout that alternates two
+/// groups of trials (one group's batch predicted while the other's steps are finished,
+/// `PushPredictor.predict_trajectories`) finds each group's.
+const KEPT_CALLS: usize = 2;
 
 /// A step's conditionals kept by `predict(..., keep=True)`, with what made them: `log_score`
 /// of the same step (the same experts, conditioning vectors, offsets and conditioning options)
@@ -1090,6 +1096,70 @@ fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<Py
     })
 }
 
+/// One step's result in a batch: the prediction, its timings and its conditionals.
+type BatchResults = Vec<Result<(Prediction, Timings, poe::Prepared), PoeError>>;
+
+/// `predict_batch`'s checked inputs.
+struct BatchJob {
+    poe: ProductOfExperts,
+    kdes: Vec<Arc<KernelDensity>>,
+    ys: Vec<Vec<Vec<f64>>>,
+    offsets: Vec<Vec<Isometry3<f64>>>,
+    opts: Vec<PredictOptions>,
+    threads: Option<usize>,
+    keep: bool,
+}
+
+/// A batch started by `ProductOfExperts.predict_batch_start`.
+#[pyclass(name = "PendingBatch", module = "pushrs._core", frozen)]
+struct PyPendingBatch {
+    poe: Py<PyPoe>,
+    /// The job and its thread until `wait` takes them.
+    #[allow(clippy::type_complexity)]
+    state: Mutex<
+        Option<(
+            BatchJob,
+            std::thread::JoinHandle<PyResult<Result<BatchResults, PoeError>>>,
+        )>,
+    >,
+}
+
+#[pymethods]
+impl PyPendingBatch {
+    /// The batch's Predictions (waits for its thread, the GIL released). Raises PushrsError if
+    /// called twice.
+    fn wait(&self, py: Python<'_>) -> PyResult<Vec<PyPrediction>> {
+        let taken = self
+            .state
+            .lock()
+            .map_err(|_| PushrsError::new_err("PendingBatch: lock poisoned"))?
+            .take();
+        let Some((job, handle)) = taken else {
+            return Err(PushrsError::new_err(
+                "PendingBatch.wait: already waited for (a batch gives its predictions once)",
+            ));
+        };
+        let joined = py.detach(|| handle.join());
+        let results = joined
+            .map_err(|_| PushrsError::new_err("predict_batch_start: the batch's thread failed"))??
+            .map_err(poe_err)?;
+        self.poe.get().finish_batch(py, &job, results)
+    }
+
+    /// Whether the batch's thread has finished (`wait` then returns at once).
+    #[getter]
+    fn done(&self) -> bool {
+        match self.state.lock() {
+            Ok(s) => s.as_ref().is_none_or(|(_, h)| h.is_finished()),
+            Err(_) => true,
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!("PendingBatch(done={})", self.done())
+    }
+}
+
 /// One step's checked inputs: the experts' conditioning vectors and frame offsets.
 type Step = (Vec<Vec<f64>>, Vec<Isometry3<f64>>);
 
@@ -1105,10 +1175,165 @@ impl PyPoe {
         ProductOfExperts::from_parts(self.kdes(py), self.cond_dims.clone()).map_err(poe_err)
     }
 
-    /// Replaces the kept conditionals with `entries` (a poisoned lock only loses the cache).
+    /// The checked inputs of `predict_batch` (see there).
+    #[allow(clippy::too_many_arguments)]
+    fn batch_job(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+        precision: &str,
+        use_index: bool,
+        search: &str,
+        keep: bool,
+    ) -> PyResult<BatchJob> {
+        let e = self.experts.len();
+        if ys.len() != e {
+            return Err(value_err(format!(
+                "ys: expected {e} arrays (K, k_e) (one per expert), got {}",
+                ys.len()
+            )));
+        }
+        let cols: Vec<Rows> = ys
+            .iter()
+            .enumerate()
+            .map(|(i, y)| read_rows(y, &format!("ys[{i}]"), Some(self.cond_dims[i].len()), false))
+            .collect::<PyResult<_>>()?;
+        let k = cols[0].rows;
+        if let Some(i) = cols.iter().position(|c| c.rows != k) {
+            return Err(value_err(format!(
+                "ys[{i}]: expected {k} rows (one per step, as ys[0]), got {}",
+                cols[i].rows
+            )));
+        }
+        let shape = offsets.shape().to_vec();
+        if shape.as_slice() != [k, e, 7] {
+            return Err(value_err(format!(
+                "offsets: expected shape ({k}, {e}, 7) (steps, experts, pose), got {}",
+                shape_str(&shape)
+            )));
+        }
+        let flat: Vec<f64> = offsets.as_array().iter().copied().collect();
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(value_err("offsets: expected finite values, got NaN or inf"));
+        }
+        let all = to_poses(
+            &Rows {
+                data: flat,
+                rows: k * e,
+                cols: 7,
+                one_d: false,
+            },
+            "offsets",
+        )?;
+        let step_ys: Vec<Vec<Vec<f64>>> = (0..k)
+            .map(|s| {
+                cols.iter()
+                    .map(|c| c.data[s * c.cols..(s + 1) * c.cols].to_vec())
+                    .collect()
+            })
+            .collect();
+        let step_offsets: Vec<Vec<Isometry3<f64>>> = all
+            .chunks(e.max(1))
+            .map(<[Isometry3<f64>]>::to_vec)
+            .collect();
+        let seeds: Vec<u64> = match &seeds {
+            Some(v) if v.len() != k => {
+                return Err(value_err(format!(
+                    "seeds: expected {k} seeds (one per step), got {}",
+                    v.len()
+                )))
+            }
+            Some(v) => v.iter().map(read_seed).collect::<PyResult<_>>()?,
+            None => (0..k as u64).collect(),
+        };
+        let base = read_options(
+            e,
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max.as_ref(),
+            fallback,
+            k_nearest,
+            max_samples,
+            strategy,
+            mutation.as_ref(),
+            recombination,
+            precision,
+            use_index,
+            search,
+        )?;
+        let opts: Vec<PredictOptions> = seeds
+            .iter()
+            .map(|&seed| PredictOptions {
+                seed,
+                ..base.clone()
+            })
+            .collect();
+        let kdes = self.kdes(py);
+        let poe =
+            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
+        Ok(BatchJob {
+            poe,
+            kdes,
+            ys: step_ys,
+            offsets: step_offsets,
+            opts,
+            threads,
+            keep,
+        })
+    }
+
+    /// The Predictions of a batch's results, and its conditionals kept when it asked.
+    fn finish_batch(
+        &self,
+        py: Python<'_>,
+        job: &BatchJob,
+        results: BatchResults,
+    ) -> PyResult<Vec<PyPrediction>> {
+        let mut out = Vec::with_capacity(results.len());
+        let mut kept = Vec::new();
+        for (s, r) in results.into_iter().enumerate() {
+            let (p, t, prep) = r.map_err(poe_err)?;
+            out.push(py_prediction(py, p, t)?);
+            if job.keep {
+                kept.push(Kept {
+                    kdes: job.kdes.iter().map(Arc::downgrade).collect(),
+                    ys: job.ys[s].clone(),
+                    offsets: job.offsets[s].clone(),
+                    cond: job.opts[s].cond(),
+                    prep: Arc::new(prep),
+                });
+            }
+        }
+        if job.keep {
+            self.keep(kept);
+        }
+        Ok(out)
+    }
+
+    /// Keeps the conditionals `entries` of one call, dropping the oldest call's beyond
+    /// [`KEPT_CALLS`] (a poisoned lock only loses the cache).
     fn keep(&self, entries: Vec<Kept>) {
         if let Ok(mut k) = self.kept.lock() {
-            *k = entries;
+            if k.len() >= KEPT_CALLS {
+                k.pop_front();
+            }
+            k.push_back(entries);
         }
     }
 
@@ -1122,6 +1347,8 @@ impl PyPoe {
     ) -> Option<Arc<poe::Prepared>> {
         let k = self.kept.lock().ok()?;
         k.iter()
+            .rev()
+            .flatten()
             .find(|e| e.matches(kdes, ys, offsets, cond))
             .map(|e| e.prep.clone())
     }
@@ -1178,7 +1405,7 @@ impl PyPoe {
         let s = Self {
             experts: experts.into_iter().map(Bound::unbind).collect(),
             cond_dims,
-            kept: Mutex::new(Vec::new()),
+            kept: Mutex::new(std::collections::VecDeque::new()),
         };
         s.build(py)?;
         Ok(s)
@@ -1306,119 +1533,115 @@ impl PyPoe {
         search: &str,
         keep: bool,
     ) -> PyResult<Vec<PyPrediction>> {
-        let e = self.experts.len();
-        if ys.len() != e {
-            return Err(value_err(format!(
-                "ys: expected {e} arrays (K, k_e) (one per expert), got {}",
-                ys.len()
-            )));
-        }
-        let cols: Vec<Rows> = ys
-            .iter()
-            .enumerate()
-            .map(|(i, y)| read_rows(y, &format!("ys[{i}]"), Some(self.cond_dims[i].len()), false))
-            .collect::<PyResult<_>>()?;
-        let k = cols[0].rows;
-        if let Some(i) = cols.iter().position(|c| c.rows != k) {
-            return Err(value_err(format!(
-                "ys[{i}]: expected {k} rows (one per step, as ys[0]), got {}",
-                cols[i].rows
-            )));
-        }
-        let shape = offsets.shape().to_vec();
-        if shape.as_slice() != [k, e, 7] {
-            return Err(value_err(format!(
-                "offsets: expected shape ({k}, {e}, 7) (steps, experts, pose), got {}",
-                shape_str(&shape)
-            )));
-        }
-        let flat: Vec<f64> = offsets.as_array().iter().copied().collect();
-        if flat.iter().any(|v| !v.is_finite()) {
-            return Err(value_err("offsets: expected finite values, got NaN or inf"));
-        }
-        let all = to_poses(
-            &Rows {
-                data: flat,
-                rows: k * e,
-                cols: 7,
-                one_d: false,
-            },
-            "offsets",
-        )?;
-        let step_ys: Vec<Vec<Vec<f64>>> = (0..k)
-            .map(|s| {
-                cols.iter()
-                    .map(|c| c.data[s * c.cols..(s + 1) * c.cols].to_vec())
-                    .collect()
-            })
-            .collect();
-        let step_offsets: Vec<Vec<Isometry3<f64>>> = all
-            .chunks(e.max(1))
-            .map(<[Isometry3<f64>]>::to_vec)
-            .collect();
-        let seeds: Vec<u64> = match &seeds {
-            Some(v) if v.len() != k => {
-                return Err(value_err(format!(
-                    "seeds: expected {k} seeds (one per step), got {}",
-                    v.len()
-                )))
-            }
-            Some(v) => v.iter().map(read_seed).collect::<PyResult<_>>()?,
-            None => (0..k as u64).collect(),
-        };
-        let base = read_options(
-            e,
+        let job = self.batch_job(
+            py,
+            ys,
+            offsets,
+            seeds,
             popsize,
             max_generations,
             tol,
             n_modes,
-            d_max.as_ref(),
+            d_max,
             fallback,
             k_nearest,
             max_samples,
             strategy,
-            mutation.as_ref(),
+            mutation,
             recombination,
+            threads,
             precision,
             use_index,
             search,
+            keep,
         )?;
-        let opts: Vec<PredictOptions> = seeds
-            .iter()
-            .map(|&seed| PredictOptions {
-                seed,
-                ..base.clone()
-            })
-            .collect();
-        let kdes = self.kdes(py);
-        let poe =
-            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
+        let (poe, step_ys, step_offsets, opts) =
+            (job.poe.clone(), &job.ys, &job.offsets, &job.opts);
         let results = py
             .detach(|| {
-                with_threads(threads, || {
-                    poe.predict_batch_kept(&step_ys, &step_offsets, &opts)
+                with_threads(job.threads, || {
+                    poe.predict_batch_kept(step_ys, step_offsets, opts)
                 })
             })?
             .map_err(poe_err)?;
-        let mut out = Vec::with_capacity(k);
-        let mut kept = Vec::new();
-        for (s, r) in results.into_iter().enumerate() {
-            let (p, t, prep) = r.map_err(poe_err)?;
-            out.push(py_prediction(py, p, t)?);
-            if keep {
-                kept.push(Kept {
-                    kdes: kdes.iter().map(Arc::downgrade).collect(),
-                    ys: step_ys[s].clone(),
-                    offsets: step_offsets[s].clone(),
-                    cond: opts[s].cond(),
-                    prep: Arc::new(prep),
-                });
-            }
-        }
-        if keep {
-            self.keep(kept);
-        }
-        Ok(out)
+        self.finish_batch(py, &job, results)
+    }
+
+    /// As `predict_batch`, started on a thread of its own: returns at once a PendingBatch
+    /// whose `wait()` gives the predictions (the same ones). The inputs are read now; the
+    /// steps run without the GIL, so the caller's Python runs meanwhile (a rollout finishes one
+    /// group of trials while the next group's batch runs).
+    #[pyo3(signature = (ys, offsets, *, seeds=None, popsize=90, max_generations=100,
+                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
+                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
+                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
+                        mutation=None, recombination=0.7, threads=None, precision="f32",
+                        use_index=true, search="newton", keep=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict_batch_start(
+        slf: &Bound<'_, Self>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+        precision: &str,
+        use_index: bool,
+        search: &str,
+        keep: bool,
+    ) -> PyResult<PyPendingBatch> {
+        let py = slf.py();
+        let job = slf.get().batch_job(
+            py,
+            ys,
+            offsets,
+            seeds,
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max,
+            fallback,
+            k_nearest,
+            max_samples,
+            strategy,
+            mutation,
+            recombination,
+            threads,
+            precision,
+            use_index,
+            search,
+            keep,
+        )?;
+        let (poe, step_ys, step_offsets, opts, threads) = (
+            job.poe.clone(),
+            job.ys.clone(),
+            job.offsets.clone(),
+            job.opts.clone(),
+            job.threads,
+        );
+        let handle = std::thread::Builder::new()
+            .name("pushrs-batch".into())
+            .spawn(move || {
+                with_threads(threads, || {
+                    poe.predict_batch_kept(&step_ys, &step_offsets, &opts)
+                })
+            })
+            .map_err(|e| PushrsError::new_err(format!("predict_batch_start: no thread: {e}")))?;
+        Ok(PyPendingBatch {
+            poe: slf.clone().unbind(),
+            state: Mutex::new(Some((job, handle))),
+        })
     }
 
     /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).
@@ -1500,6 +1723,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDeResult>()?;
     m.add_class::<PyPoe>()?;
     m.add_class::<PyPrediction>()?;
+    m.add_class::<PyPendingBatch>()?;
     m.add_function(wrap_pyfunction!(differential_evolution, m)?)?;
     for f in [
         wrap_pyfunction!(se3_exp, m)?,

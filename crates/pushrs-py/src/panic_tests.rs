@@ -240,6 +240,65 @@ for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"seeds": [1.5, 1]}, {"search": ""
 "#,
     ),
     (
+        "ProductOfExperts.predict_batch_start",
+        r#"
+YB = [np.zeros((2, 2))]
+OB = np.tile(POSE, (2, 1, 1))
+def bs(*args, **kw):
+    try:
+        job = poe.predict_batch_start(*args, **kw)
+    except MemoryError:
+        raise
+    except Exception:
+        return
+    call(job.wait)
+    call(job.wait)  # twice: an ordinary error
+for ys in [[], YB, YB * 2, [np.zeros((3, 2))]] + [[a] for a in ARRAYS]:
+    for off in ARRAYS + [OB, POSE, np.tile(POSE, (3, 1, 1))]:
+        bs(ys, off, popsize=8, max_generations=1)
+for c in COUNTS:
+    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
+                 "threads"]:
+        bs(YB, OB, **{"popsize": 8, "max_generations": 1, name: c})
+for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"search": ""}, {"fallback": "error"},
+           {"fallback": "skip"}, {"keep": True}, {"d_max": float("nan")}]:
+    bs([np.full((2, 2), 1e6)], OB, **{"popsize": 8, "max_generations": 1, **kw})
+    bs(YB, OB, **{"popsize": 8, "max_generations": 1, **kw})
+job = poe.predict_batch_start(YB, OB, keep=True)
+call(lambda: job.done)
+job = None  # dropped without waiting: its thread finishes alone
+"#,
+    ),
+    (
+        "PendingBatch.wait",
+        r#"
+job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)), fallback="error")
+call(job.wait)
+call(job.wait)
+job = poe.predict_batch_start([np.full((2, 2), 1e6)], np.tile(POSE, (2, 1, 1)),
+                              fallback="error")
+call(job.wait)
+"#,
+    ),
+    (
+        "PendingBatch.__repr__",
+        r#"
+job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+repr(job)
+call(job.wait)
+repr(job)
+"#,
+    ),
+    (
+        "PendingBatch.done",
+        r#"
+job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+call(lambda: job.done)
+call(job.wait)
+call(lambda: job.done)
+"#,
+    ),
+    (
         "ProductOfExperts.log_score",
         r#"
 for x in ARRAYS:
