@@ -309,12 +309,13 @@ def bench_mujoco(repeats: int = 30) -> dict:
     return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep)}
 
 
-def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: int = 3,
+def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: int = 5,
                   batch: int = 64) -> dict:
     """Rollouts with the real predictor, trained on ``n_trials`` simulated pushes: a
-    ``steps``-step ``predict_trajectory`` with each search (median of ``repeats``), and
+    ``steps``-step ``predict_trajectory`` with each search (median wall time of ``repeats``,
+    and the least CPU time, which other processes on a shared machine inflate less), and
     ``predict_trajectories`` over ``batch`` trials (the learning trials' finger paths, cycled)
-    on 1 and 2 threads."""
+    on 1 and 2 threads (best of 2 each; wall, process CPU and the calling thread's CPU)."""
     try:
         import pushrs
         from pushrs import sim
@@ -333,13 +334,15 @@ def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: 
                "n_samples": int(sum(len(tr.object_pose) - 1 for tr in train))}
         for search in ("newton", "de"):
             m = model.with_config(search=search)
-            ts = []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
+            ts, cpu = [], []
+            for _ in range(repeats if search == "newton" else min(repeats, 3)):
+                t0, c0 = time.perf_counter(), time.process_time()
                 poses = m.predict_trajectory(test.shape, test.object_pose[0], finger, seed=0)
                 ts.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
             t = float(np.median(ts))
             out[search] = {"total_s": t, "per_step_s": t / (len(finger) - 1), "runs_s": ts,
+                           "cpu_s": float(min(cpu)), "cpu_runs_s": cpu,
                            "final_position_error_mm": float(1e3 * np.linalg.norm(
                                poses[-1, :3] - test.object_pose[len(finger) - 1, :3]))}
         # The default search's figures where older readers look for them.
@@ -348,14 +351,19 @@ def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: 
         src = [tr for tr in train if len(tr.finger_pose) > steps] or [test]
         init = np.array([src[k % len(src)].object_pose[0] for k in range(batch)])
         fing = np.array([src[k % len(src)].finger_pose[: steps + 1] for k in range(batch)])
-        by_threads = {}
+        by_threads, cpu, main = {}, {}, {}
         for threads in (1, 2, 1, 2):
-            t0 = time.perf_counter()
+            t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
             model.predict_trajectories(test.shape, init, fing, seed=0, threads=threads)
             by_threads.setdefault(threads, []).append(time.perf_counter() - t0)
+            cpu.setdefault(threads, []).append(time.process_time() - c0)
+            main.setdefault(threads, []).append(time.thread_time() - m0)
+        best = {n: int(np.argmin(v)) for n, v in by_threads.items()}
         out["batch"] = {"trials": batch, "steps": steps,
                         "t1_s": float(min(by_threads[1])), "t2_s": float(min(by_threads[2])),
-                        "runs_s": by_threads}
+                        "runs_s": by_threads, "cpu_runs_s": cpu, "main_thread_runs_s": main,
+                        "cpu1_s": cpu[1][best[1]], "cpu2_s": cpu[2][best[2]],
+                        "main1_s": main[1][best[1]], "main2_s": main[2][best[2]]}
         return out
     except Exception as e:  # noqa: BLE001  (the rollout is optional: report why, go on)
         return {"ok": False, "note": f"{type(e).__name__}: {e}"}
@@ -456,12 +464,18 @@ def format_table(res: dict) -> str:
                              f"PushPredictor(method='poe') trained on {ro['train_trials']} "
                              f"trials ({ro['n_samples']} samples): {x['total_s'] * 1e3:.1f} ms "
                              f"({x['per_step_s'] * 1e3:.2f} ms per step, median of "
-                             f"{len(x['runs_s'])})")
+                             f"{len(x['runs_s'])})"
+                             + (f"; CPU {x['cpu_s'] * 1e3:.1f} ms (least of "
+                                f"{len(x['cpu_runs_s'])})" if "cpu_s" in x else ""))
             if "batch" in ro:
                 b = ro["batch"]
                 lines.append(f"predict_trajectories, {b['trials']} trials x {b['steps']} steps: "
                              f"1 thread {b['t1_s']:.2f} s, 2 threads {b['t2_s']:.2f} s "
                              f"({b['t1_s'] / b['t2_s']:.2f}x; best of 2 each)")
+                if "cpu1_s" in b:
+                    lines.append(f"predict_trajectories CPU (those runs): 1 thread {b['cpu1_s']:.2f} s "
+                                 f"(calling thread {b['main1_s']:.2f} s), 2 threads "
+                                 f"{b['cpu2_s']:.2f} s (calling thread {b['main2_s']:.2f} s)")
         else:
             lines.append(f"rollout: skipped ({ro['note']})")
     return "\n".join(lines)
@@ -561,7 +575,9 @@ def newton_target_lines(res: dict) -> list[str]:
     if ro.get("ok") and "newton" in ro:
         t = ro["newton"]["total_s"]
         out.append(f"  rollout {ro['steps']} steps (newton): {t * 1e3:.1f} ms (target <= 30 ms): "
-                   + ("met" if t <= 0.03 else "NOT met"))
+                   + ("met" if t <= 0.03 else "NOT met")
+                   + (f" (CPU {ro['newton']['cpu_s'] * 1e3:.1f} ms)"
+                      if "cpu_s" in ro["newton"] else ""))
     if ro.get("ok") and "batch" in ro:
         g = ro["batch"]["t1_s"] / ro["batch"]["t2_s"]
         out.append(f"  predict_trajectories {ro['batch']['trials']} trials, 2 threads over 1: "
