@@ -208,19 +208,18 @@ impl ExpertScorer {
             *a = 1.0 / b;
         }
         let n = order.len().max(1) as f64;
-        let center: [f64; MOTION_DIM] = std::array::from_fn(|j| {
+        // The scaled samples in weight order, their mean, then centred in place (the same
+        // products and sums as computing each from the rows).
+        let mut cols: [Vec<f64>; MOTION_DIM] = std::array::from_fn(|j| {
             order
                 .iter()
                 .map(|&i| s[i * MOTION_DIM + j] * inv_h[j])
-                .sum::<f64>()
-                / n
-        });
-        let cols: [Vec<f64>; MOTION_DIM] = std::array::from_fn(|j| {
-            order
-                .iter()
-                .map(|&i| s[i * MOTION_DIM + j] * inv_h[j] - center[j])
                 .collect()
         });
+        let center: [f64; MOTION_DIM] = std::array::from_fn(|j| cols[j].iter().sum::<f64>() / n);
+        for (col, c) in cols.iter_mut().zip(center) {
+            col.iter_mut().for_each(|v| *v -= c);
+        }
         let log_w: Vec<f64> = order.iter().map(|&i| lw[i]).collect();
         let a: Vec<f64> = (0..order.len())
             .map(|k| {

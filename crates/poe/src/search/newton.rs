@@ -467,11 +467,18 @@ fn coarse_expert(
     let lw = c.log_weights();
     let zs = c.samples();
     let n = c.len();
+    // The weights once, for the cumulative weight and the weighted mean (the sums of
+    // `Conditional::cdf`-order draws and of `Conditional::mean`, in the same order).
     let mut cdf = Vec::with_capacity(n);
+    let mut mean = [0.0; MOTION_DIM];
     let mut acc = 0.0;
-    for v in lw {
-        acc += v.exp();
+    for (v, zi) in lw.iter().zip(zs.chunks_exact(MOTION_DIM)) {
+        let w = v.exp();
+        acc += w;
         cdf.push(acc);
+        for (a, b) in mean.iter_mut().zip(zi) {
+            *a += w * b;
+        }
     }
     let u0 = kde::uniform01(rng);
     // Systematic draw of k kernels: positions (i + u0) / k of the cumulative weight.
@@ -489,8 +496,8 @@ fn coarse_expert(
     for i in drawn {
         seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
     }
-    if let Ok(mean) = c.mean() {
-        seeds.push(to_common(&mean));
+    if !c.is_empty() {
+        seeds.push(to_common(&mean)); // c.mean(), bit for bit
     }
     // The heaviest kernels (ties by index), without sorting them all.
     let heavier = |a: &usize, b: &usize| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b));
