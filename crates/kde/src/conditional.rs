@@ -125,8 +125,7 @@ impl KernelDensity {
             if out.sel.len() > cap {
                 let full: Vec<f64> = out.sel.iter().map(|p| -0.5 * p.1).collect();
                 let lse_full = logsumexp(&full);
-                keep_closest(&mut out.sel, cap);
-                out.sel.sort_unstable_by_key(|p| p.0);
+                keep_closest_in_order(&mut out.sel, cap);
                 out.dropped_mass = dropped_fraction(&out.sel, lse_full);
             }
         }
@@ -236,7 +235,7 @@ impl KernelDensity {
             scan_block_dispatch(&scaled, start, BLOCK.min(n - start), d_max, out);
         };
         if n_blocks <= BLOCKS_PER_TASK {
-            let mut out = Vec::new();
+            let mut out = Vec::with_capacity(n); // at most BLOCKS_PER_TASK * BLOCK samples
             (0..n_blocks).for_each(|b| scan(b, &mut out));
             return out;
         }
@@ -289,6 +288,18 @@ pub(crate) fn keep_closest(sel: &mut Vec<(usize, f64)>, cap: usize) {
     if sel.len() > cap {
         sel.select_nth_unstable_by(cap - 1, by_distance);
         sel.truncate(cap);
+    }
+}
+
+/// [`keep_closest`] then a sort by index, for `sel` in increasing index order (the scan's): the
+/// `cap` closest (ties by index) are those not after the `cap`-th in [`by_distance`] order, kept
+/// in place, so no sort is needed.
+pub(crate) fn keep_closest_in_order(sel: &mut Vec<(usize, f64)>, cap: usize) {
+    if sel.len() > cap {
+        let mut scratch = sel.clone();
+        let (_, pivot, _) = scratch.select_nth_unstable_by(cap - 1, by_distance);
+        let pivot = *pivot;
+        sel.retain(|p| by_distance(p, &pivot) != std::cmp::Ordering::Greater);
     }
 }
 

@@ -501,3 +501,26 @@ mod inner {
         }
     }
 }
+
+#[test]
+fn keep_closest_in_order_is_keep_closest_then_sorted() {
+    use crate::conditional::{keep_closest, keep_closest_in_order};
+    let mut x = 0.3f64;
+    for n in [1usize, 5, 100, 2000] {
+        // Distances with many ties (a coarse grid), in increasing index order.
+        let sel: Vec<(usize, f64)> = (0..n)
+            .map(|i| {
+                x = (x * 3.9 + 0.17).fract();
+                (3 * i + 1, (x * 20.0).floor() / 4.0)
+            })
+            .collect();
+        for cap in [1, 2, n / 3 + 1, n.saturating_sub(1).max(1), n, n + 4] {
+            let mut want = sel.clone();
+            keep_closest(&mut want, cap);
+            want.sort_unstable_by_key(|p| p.0);
+            let mut got = sel.clone();
+            keep_closest_in_order(&mut got, cap);
+            assert_eq!(got, want, "n {n}, cap {cap}");
+        }
+    }
+}
