@@ -677,17 +677,18 @@ class PushPredictor:
                      int(res.nfev), empty=np.asarray(res.empty))
         return step, after
 
-    def _push_out_motions(self, query, b, a1, modes: np.ndarray):
+    def _push_out_motions(self, query, b, a1, modes: np.ndarray, distances: bool = False):
         """The motions ``modes`` (k, 6) from ``b`` corrected by :func:`push_out` against the
         finger at ``a1`` to the learned contact depth (``contact_constraint``), and which of
-        them changed."""
+        them changed; with ``distances``, also the signed distances of those that did not (nan
+        for those that did)."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fixed, moved = push_out(query, a1, poses, self.contact_depth)
+        fixed, moved, known = _push_out(query, a1, poses, self.contact_depth)
         out = modes.copy()
         if np.any(moved):
             out[moved] = se3.log(se3.relative(np.repeat(b[None], int(moved.sum()), axis=0),
                                               fixed[moved]))
-        return out, moved
+        return (out, moved, known) if distances else (out, moved)
 
     def _score(self, plan, motions: np.ndarray) -> np.ndarray:
         """Log scores of the product at ``motions`` (k, 6) for the step ``plan`` (one thread: a
@@ -701,11 +702,15 @@ class PushPredictor:
         """``contact_constraint="rescore"``: every mode pushed out (:func:`push_out`) and
         rescored, best first; modes the push-out could not bring within the learned depth (a
         finger pressing straight down) come after those it could, least penetrating first."""
-        fixed, _ = self._push_out_motions(query, plan.b, plan.a1, modes)
+        fixed, moved, dist = self._push_out_motions(query, plan.b, plan.a1, modes, True)
         scores = self._score(plan, fixed)
-        poses = se3.compose(np.repeat(plan.b[None], len(fixed), axis=0), se3.exp(fixed))
-        fingers = np.repeat(plan.a1[None], len(fixed), axis=0)
-        dist = query.query(fingers, poses).distance
+        # The modes that did not move are at the poses push-out queried (the same numbers):
+        # only the moved ones are queried again.
+        if np.any(moved):
+            poses = se3.compose(np.repeat(plan.b[None], int(moved.sum()), axis=0),
+                                se3.exp(fixed[moved]))
+            fingers = np.repeat(plan.a1[None], len(poses), axis=0)
+            dist[moved] = query.query(fingers, poses).distance
         ok = dist >= -(self.contact_depth + CONTACT_TOLERANCE + 1e-9)
         order = np.lexsort((-np.where(ok, scores, dist), ~ok))
         return fixed[order], scores[order]
@@ -1300,15 +1305,25 @@ def push_out(query, finger_pose, object_poses, depth: float = 0.0):
     Returns:
         ``(poses, moved)``: the (k, 7) corrected poses and a (k,) mask of those that changed.
     """
+    poses, moved, _ = _push_out(query, finger_pose, object_poses, depth)
+    return poses, moved
+
+
+def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
+    """:func:`push_out`, also returning the (k,) signed distances of the poses that did not
+    move (queried at their pose; nan for those that moved, whose final pose was not queried)."""
     poses = np.array(object_poses, dtype=np.float64, copy=True)
+    known = np.full(len(poses), np.nan)
     fingers = np.repeat(np.asarray(finger_pose, dtype=np.float64)[None], len(poses), axis=0)
     moved = np.zeros(len(poses), dtype=bool)
     active = np.ones(len(poses), dtype=bool)
-    for _ in range(CONTACT_MAX_ITERATIONS):
+    for it in range(CONTACT_MAX_ITERATIONS):
         idx = np.flatnonzero(active)
         if len(idx) == 0:
             break
         prox = query.query(fingers[idx], poses[idx])
+        if it == 0:
+            known[idx] = prox.distance
         excess = -prox.distance - depth
         n_h = prox.normal.copy()
         n_h[:, 2] = 0.0
@@ -1318,7 +1333,8 @@ def push_out(query, finger_pose, object_poses, depth: float = 0.0):
         sel = idx[go]
         poses[sel, :3] -= (excess[go] / h2[go])[:, None] * n_h[go]
         moved[sel] = True
-    return poses, moved
+    known[moved] = np.nan
+    return poses, moved, known
 
 
 def _wrap_motion(motion: np.ndarray) -> np.ndarray:
