@@ -31,7 +31,7 @@ from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs._io import atomic_savez
 from pushrs._load import Archive, check_format
 from pushrs.errors import ModelFormatError
-from pushrs.geometry import as_pusher, proximity_query
+from pushrs.geometry import Proximity, as_pusher, proximity_query
 
 METHODS = ("poe", "global", "local", "regression", "static")
 
@@ -581,10 +581,14 @@ class PushPredictor:
 
     def _predict_kwargs(self, plan) -> dict:
         cfg = self.config
+        # Keep the step's conditionals where _score may score more motions of it (push-out, the
+        # contact constraint): log_score then reuses them (the same numbers).
+        keep = cfg.contact_constraint != "off" or (
+            cfg.non_penetration and cfg.penetration_fallback == "push-out")
         return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
                 "n_modes": plan.n_modes, "d_max": list(plan.d_max), "fallback": "nearest",
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
-                "search": cfg.search}
+                "search": cfg.search, "keep": bool(keep)}
 
     def _extra_inputs(self, shape, b, a, a1, prev) -> list:
         """Per row of the (K, 7) poses and (K, 6) previous motions: the global expert's extra
@@ -623,18 +627,22 @@ class PushPredictor:
                                                 cfg.representation, self.pusher)[0]
         kg = self._global.dim - 6
         extra = extra or {"global": [], "experts": []}
-        gy = np.concatenate([inputs.global_y, extra["global"]])
+        gy = (np.concatenate([inputs.global_y, extra["global"]]) if len(extra["global"])
+              else inputs.global_y)
         if cfg.method == "regression":
             cond = self._global.conditional(
                 gy, list(range(kg)), d_max=cfg.d_max * kg,
                 fallback="nearest", k_nearest=cfg.k_nearest,
             )
             return _done(b, distance, _wrap_motion(cond.mean()), empty=np.array([cond.empty]))
-        more = extra["experts"] if cfg.method == "poe" else []
-        ys = {"poe": [gy, inputs.local_y] + [y for y, _ in more], "global": [gy],
-              "local": [inputs.local_y]}[cfg.method]
-        offsets = {"poe": [inputs.global_offset, inputs.local_offset] + [o for _, o in more],
-                   "global": [inputs.global_offset], "local": [inputs.local_offset]}[cfg.method]
+        if cfg.method == "poe":
+            more = extra["experts"]
+            ys = [gy, inputs.local_y] + [y for y, _ in more]
+            offsets = [inputs.global_offset, inputs.local_offset] + [o for _, o in more]
+        elif cfg.method == "global":
+            ys, offsets = [gy], [inputs.global_offset]
+        else:  # local
+            ys, offsets = [inputs.local_y], [inputs.local_offset]
         # One d_max for both experts, scaled by each one's conditioning dimension: the mean
         # squared Mahalanobis distance grows linearly with it.
         d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
@@ -673,17 +681,18 @@ class PushPredictor:
                      int(res.nfev), empty=np.asarray(res.empty))
         return step, after
 
-    def _push_out_motions(self, query, b, a1, modes: np.ndarray):
+    def _push_out_motions(self, query, b, a1, modes: np.ndarray, distances: bool = False):
         """The motions ``modes`` (k, 6) from ``b`` corrected by :func:`push_out` against the
         finger at ``a1`` to the learned contact depth (``contact_constraint``), and which of
-        them changed."""
+        them changed; with ``distances``, also the signed distances of those that did not (nan
+        for those that did)."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fixed, moved = push_out(query, a1, poses, self.contact_depth)
+        fixed, moved, known = _push_out(query, a1, poses, self.contact_depth)
         out = modes.copy()
         if np.any(moved):
             out[moved] = se3.log(se3.relative(np.repeat(b[None], int(moved.sum()), axis=0),
                                               fixed[moved]))
-        return out, moved
+        return (out, moved, known) if distances else (out, moved)
 
     def _score(self, plan, motions: np.ndarray) -> np.ndarray:
         """Log scores of the product at ``motions`` (k, 6) for the step ``plan`` (one thread: a
@@ -697,11 +706,15 @@ class PushPredictor:
         """``contact_constraint="rescore"``: every mode pushed out (:func:`push_out`) and
         rescored, best first; modes the push-out could not bring within the learned depth (a
         finger pressing straight down) come after those it could, least penetrating first."""
-        fixed, _ = self._push_out_motions(query, plan.b, plan.a1, modes)
+        fixed, moved, dist = self._push_out_motions(query, plan.b, plan.a1, modes, True)
         scores = self._score(plan, fixed)
-        poses = se3.compose(np.repeat(plan.b[None], len(fixed), axis=0), se3.exp(fixed))
-        fingers = np.repeat(plan.a1[None], len(fixed), axis=0)
-        dist = query.query(fingers, poses).distance
+        # The modes that did not move are at the poses push-out queried (the same numbers):
+        # only the moved ones are queried again.
+        if np.any(moved):
+            poses = se3.compose(np.repeat(plan.b[None], int(moved.sum()), axis=0),
+                                se3.exp(fixed[moved]))
+            fingers = np.repeat(plan.a1[None], len(poses), axis=0)
+            dist[moved] = query.query(fingers, poses).distance
         ok = dist >= -(self.contact_depth + CONTACT_TOLERANCE + 1e-9)
         order = np.lexsort((-np.where(ok, scores, dist), ~ok))
         return fixed[order], scores[order]
@@ -714,13 +727,14 @@ class PushPredictor:
         :data:`PENETRATION_FALLBACKS`) are scored by the product and the best that could be
         pushed out goes first; when none could, the one that penetrates least."""
         b, a1 = plan.b, plan.a1
-        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fingers = np.repeat(a1[None], len(modes), axis=0)
         limit = -(self.contact_depth + PENETRATION_MARGIN)
         if first is None:
-            first = query.query(fingers[:1], poses[:1])
+            # The best mode's pose alone (row 0 of the poses below, the same numbers).
+            first = query.query(a1[None], se3.compose(b[None], se3.exp(modes[:1])))
         if first.distance[0] >= limit:  # the best mode (the same as querying all of them)
             return modes, scores, first
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        fingers = np.repeat(a1[None], len(modes), axis=0)
         prox = _concat_proximity([first, query.query(fingers[1:], poses[1:])]) \
             if len(modes) > 1 else first
         ok = np.flatnonzero(prox.distance >= limit)
@@ -817,13 +831,13 @@ class PushPredictor:
         object within the learned contact depth, else of the one that penetrates least; and the
         proximity of ``a1`` and that mode's pose (one row). The best mode is queried first and
         the others only when it penetrates (the same answer as querying all)."""
-        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fingers = np.repeat(a1[None], len(modes), axis=0)
         if first is None:
-            first = query.query(fingers[:1], poses[:1])
+            first = query.query(a1[None], se3.compose(b[None], se3.exp(modes[:1])))
         limit = -(self.contact_depth + PENETRATION_MARGIN)
         if first.distance[0] >= limit:
             return 0, first
+        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
+        fingers = np.repeat(a1[None], len(modes), axis=0)
         rest = query.query(fingers[1:], poses[1:])
         dist = np.r_[first.distance, rest.distance]
         ok = np.flatnonzero(dist >= limit)
@@ -930,30 +944,69 @@ class PushPredictor:
         prev = np.zeros((k, features.MOTION_DIM))
         query = proximity_query(shape, self.pusher)
         known = [None] * k  # each trial's proximity for its next step, when already queried
-        for t in range(t_len - 1):
-            prox = _gather_proximity(query, fing[:, t], poses[:, t], known)
-            batch = features.step_inputs_batch(fing[:, t], fing[:, t + 1], poses[:, t], prox,
-                                               self.config.representation, self.pusher)
-            extra = self._extra_inputs(shape, poses[:, t], fing[:, t], fing[:, t + 1], prev)
+        product = self._product(self.config.method)
+        cfg = self.config
+
+        def plan(idx, t):
+            """The steps ``t`` of the trials ``idx``: their plans and which need the product."""
+            prox = _gather_proximity(query, fing[idx, t], poses[idx, t], [known[i] for i in idx])
+            for i in idx:
+                known[i] = None
+            batch = features.step_inputs_batch(fing[idx, t], fing[idx, t + 1], poses[idx, t],
+                                               prox, cfg.representation, self.pusher)
+            extra = self._extra_inputs(shape, poses[idx, t], fing[idx, t], fing[idx, t + 1],
+                                       prev[idx])
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
-                                     prox, i, batch[i], extra[i]) for i in range(k)]
-            known = [None] * k
-            pending = [i for i in range(k) if isinstance(plans[i], _Pending)]
-            if pending:
-                first = plans[pending[0]]
-                n_exp = len(first.ys)
-                ys = [np.array([plans[i].ys[e] for i in pending]) for e in range(n_exp)]
-                offsets = np.array([plans[i].offsets for i in pending])
-                results = self._product(self.config.method).predict_batch(
-                    ys, offsets, seeds=[int(step_seeds[i, t]) for i in pending],
-                    threads=threads, **self._predict_kwargs(first))
-                firsts = self._best_mode_proximity(query, [plans[i] for i in pending], results)
-                for i, res, first in zip(pending, results, firsts):
-                    plans[i], known[i] = self._step_finish(shape, plans[i], res, query, first)
-            for i in range(k):
-                poses[i, t + 1] = plans[i].object_pose
-                at_rest[i] = _motion_at_rest(plans[i].motion)
-                prev[i] = plans[i].motion
+                                     prox, r, batch[r], extra[r]) for r, i in enumerate(idx)]
+            return plans, [r for r, p in enumerate(plans) if isinstance(p, _Pending)]
+
+        def start(idx, t, plans, pending, background):
+            """The product's batch of the pending steps: a thunk, or a started PendingBatch."""
+            if not pending:
+                return list
+            first = plans[pending[0]]
+            ys = [np.array([plans[r].ys[e] for r in pending]) for e in range(len(first.ys))]
+            offsets = np.array([plans[r].offsets for r in pending])
+            kw = {"seeds": [int(step_seeds[idx[r], t]) for r in pending], "threads": threads,
+                  **self._predict_kwargs(first)}
+            if background:
+                return product.predict_batch_start(ys, offsets, **kw).wait
+            return lambda: product.predict_batch(ys, offsets, **kw)
+
+        def finish(idx, t, plans, pending, results):
+            """The steps ``t`` of the trials ``idx`` from the product's results."""
+            firsts = self._best_mode_proximity(query, [plans[r] for r in pending], results)
+            for r, res, fst in zip(pending, results, firsts):
+                plans[r], known[idx[r]] = self._step_finish(shape, plans[r], res, query, fst)
+            for r, i in enumerate(idx):
+                poses[i, t + 1] = plans[r].object_pose
+                at_rest[i] = _motion_at_rest(plans[r].motion)
+                prev[i] = plans[r].motion
+
+        # With more than one thread the trials form two groups, and one group's batch runs
+        # (predict_batch_start, no GIL) while the other group's steps are finished and its next
+        # steps planned: the Python work of a step overlaps the product's. Each trial's steps
+        # are its own, so the poses are those of one group (and of one trial at a time). One
+        # thread keeps everything on the calling thread, one group.
+        two = threads != 1 and k > 1
+        groups = [np.arange(0, k, 2), np.arange(1, k, 2)] if two else [np.arange(k)]
+        n_steps = t_len - 1
+        if n_steps == 0:
+            return poses
+        plans = [plan(groups[0], 0)] + ([plan(groups[1], 0)] if two else [])
+        jobs = [start(groups[0], 0, *plans[0], two), None]
+        for t in range(n_steps):
+            for g, idx in enumerate(groups):
+                results = jobs[g]()
+                # Start the other group's next batch before finishing this one.
+                h, th = (1, t) if g == 0 else (0, t + 1)
+                if two and th < n_steps:
+                    jobs[h] = start(groups[h], th, *plans[h], True)
+                finish(idx, t, *plans[g], results)
+                if t + 1 < n_steps:
+                    plans[g] = plan(idx, t + 1)
+                    if not two:
+                        jobs[g] = start(idx, t + 1, *plans[g], False)
         return poses
 
     # ------------------------------------------------------------------ persistence
@@ -1265,15 +1318,25 @@ def push_out(query, finger_pose, object_poses, depth: float = 0.0):
     Returns:
         ``(poses, moved)``: the (k, 7) corrected poses and a (k,) mask of those that changed.
     """
+    poses, moved, _ = _push_out(query, finger_pose, object_poses, depth)
+    return poses, moved
+
+
+def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
+    """:func:`push_out`, also returning the (k,) signed distances of the poses that did not
+    move (queried at their pose; nan for those that moved, whose final pose was not queried)."""
     poses = np.array(object_poses, dtype=np.float64, copy=True)
+    known = np.full(len(poses), np.nan)
     fingers = np.repeat(np.asarray(finger_pose, dtype=np.float64)[None], len(poses), axis=0)
     moved = np.zeros(len(poses), dtype=bool)
     active = np.ones(len(poses), dtype=bool)
-    for _ in range(CONTACT_MAX_ITERATIONS):
+    for it in range(CONTACT_MAX_ITERATIONS):
         idx = np.flatnonzero(active)
         if len(idx) == 0:
             break
         prox = query.query(fingers[idx], poses[idx])
+        if it == 0:
+            known[idx] = prox.distance
         excess = -prox.distance - depth
         n_h = prox.normal.copy()
         n_h[:, 2] = 0.0
@@ -1283,7 +1346,8 @@ def push_out(query, finger_pose, object_poses, depth: float = 0.0):
         sel = idx[go]
         poses[sel, :3] -= (excess[go] / h2[go])[:, None] * n_h[go]
         moved[sel] = True
-    return poses, moved
+    known[moved] = np.nan
+    return poses, moved, known
 
 
 def _wrap_motion(motion: np.ndarray) -> np.ndarray:
@@ -1347,14 +1411,18 @@ def _gather_proximity(query, a, b, known):
 
 def _concat_proximity(parts):
     """One proximity of the rows of ``parts`` in order."""
-    return type(parts[0])(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                             for f in dataclasses.fields(parts[0])})
+    return Proximity(*(np.concatenate([getattr(p, name) for p in parts])
+                       for name in _PROXIMITY_FIELDS))
 
 
 def _row(prox, row: int):
     """Row ``row`` of a proximity result, as a result of one row."""
-    return type(prox)(**{f.name: getattr(prox, f.name)[row:row + 1]
-                         for f in dataclasses.fields(prox)})
+    return Proximity(prox.distance[row:row + 1], prox.finger_point[row:row + 1],
+                     prox.object_point[row:row + 1], prox.normal[row:row + 1])
+
+
+_PROXIMITY_FIELDS = ("distance", "finger_point", "object_point", "normal")
+"""The fields of :class:`pushrs.geometry.Proximity`, in order."""
 
 
 def _done(b, distance, motion, score=np.nan, modes=None, scores=None, nfev=0, skipped=False,

@@ -836,6 +836,48 @@ fn differential_evolution(
 struct PyPoe {
     experts: Vec<Py<PyKde>>,
     cond_dims: Vec<Vec<usize>>,
+    /// The conditionals of the last [`KEPT_CALLS`] `predict` / `predict_batch` calls made with
+    /// `keep=True`, the newest last.
+    kept: Mutex<std::collections::VecDeque<Vec<Kept>>>,
+}
+
+/// `keep=True` calls whose conditionals are held: two, so that a rollout that alternates two
+/// groups of trials (one group's batch predicted while the other's steps are finished,
+/// `PushPredictor.predict_trajectories`) finds each group's.
+const KEPT_CALLS: usize = 2;
+
+/// A step's conditionals kept by `predict(..., keep=True)`, with what made them: `log_score`
+/// of the same step (the same experts, conditioning vectors, offsets and conditioning options)
+/// scores with them instead of conditioning again (the same numbers).
+struct Kept {
+    /// The experts' densities when the step was conditioned: a `KernelDensity.add` since moves
+    /// a density to a new allocation (`Arc::make_mut` with a weak reference outstanding), so a
+    /// stale entry never matches (and the weak reference keeps the old address from reuse).
+    kdes: Vec<std::sync::Weak<KernelDensity>>,
+    ys: Vec<Vec<f64>>,
+    offsets: Vec<Isometry3<f64>>,
+    cond: CondOptions,
+    prep: Arc<poe::Prepared>,
+}
+
+impl Kept {
+    fn matches(
+        &self,
+        kdes: &[Arc<KernelDensity>],
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        cond: &CondOptions,
+    ) -> bool {
+        self.kdes.len() == kdes.len()
+            && self
+                .kdes
+                .iter()
+                .zip(kdes)
+                .all(|(w, a)| std::ptr::eq(w.as_ptr(), Arc::as_ptr(a)))
+            && self.ys == ys
+            && self.offsets == offsets
+            && &self.cond == cond
+    }
 }
 
 /// Result of `ProductOfExperts.predict`.
@@ -906,6 +948,21 @@ fn read_d_max(d_max: &Bound<'_, PyAny>, n_experts: usize) -> PyResult<DMax> {
         return Err(bad(vals[i], &format!(" for expert {i}")));
     }
     Ok(DMax::PerExpert(vals))
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (cached per count), or on the global pool;
+/// with `inline` and one thread, on the calling thread instead ([`poe::par::serial`]: the same
+/// result without handing the work to the pool's thread and back). `inline` is for work whose
+/// every parallel loop is the `poe` crate's (a Newton step, a log score with the index).
+fn with_threads_inline<T: Send>(
+    threads: Option<usize>,
+    inline: bool,
+    f: impl FnOnce() -> T + Send,
+) -> PyResult<T> {
+    if inline && threads == Some(1) {
+        return Ok(poe::par::serial(f));
+    }
+    with_threads(threads, f)
 }
 
 /// Runs `f` on a rayon pool of `threads` threads (cached per count), or on the global pool.
@@ -1039,161 +1096,88 @@ fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<Py
     })
 }
 
+/// One step's result in a batch: the prediction, its timings and its conditionals.
+type BatchResults = Vec<Result<(Prediction, Timings, poe::Prepared), PoeError>>;
+
+/// `predict_batch`'s checked inputs.
+struct BatchJob {
+    poe: ProductOfExperts,
+    kdes: Vec<Arc<KernelDensity>>,
+    ys: Vec<Vec<Vec<f64>>>,
+    offsets: Vec<Vec<Isometry3<f64>>>,
+    opts: Vec<PredictOptions>,
+    threads: Option<usize>,
+    keep: bool,
+}
+
+/// A batch started by `ProductOfExperts.predict_batch_start`.
+#[pyclass(name = "PendingBatch", module = "pushrs._core", frozen)]
+struct PyPendingBatch {
+    poe: Py<PyPoe>,
+    /// The job and its thread until `wait` takes them.
+    #[allow(clippy::type_complexity)]
+    state: Mutex<
+        Option<(
+            BatchJob,
+            std::thread::JoinHandle<PyResult<Result<BatchResults, PoeError>>>,
+        )>,
+    >,
+}
+
+#[pymethods]
+impl PyPendingBatch {
+    /// The batch's Predictions (waits for its thread, the GIL released). Raises PushrsError if
+    /// called twice.
+    fn wait(&self, py: Python<'_>) -> PyResult<Vec<PyPrediction>> {
+        let taken = self
+            .state
+            .lock()
+            .map_err(|_| PushrsError::new_err("PendingBatch: lock poisoned"))?
+            .take();
+        let Some((job, handle)) = taken else {
+            return Err(PushrsError::new_err(
+                "PendingBatch.wait: already waited for (a batch gives its predictions once)",
+            ));
+        };
+        let joined = py.detach(|| handle.join());
+        let results = joined
+            .map_err(|_| PushrsError::new_err("predict_batch_start: the batch's thread failed"))??
+            .map_err(poe_err)?;
+        self.poe.get().finish_batch(py, &job, results)
+    }
+
+    /// Whether the batch's thread has finished (`wait` then returns at once).
+    #[getter]
+    fn done(&self) -> bool {
+        match self.state.lock() {
+            Ok(s) => s.as_ref().is_none_or(|(_, h)| h.is_finished()),
+            Err(_) => true,
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!("PendingBatch(done={})", self.done())
+    }
+}
+
 /// One step's checked inputs: the experts' conditioning vectors and frame offsets.
 type Step = (Vec<Vec<f64>>, Vec<Isometry3<f64>>);
 
 impl PyPoe {
-    fn build(&self, py: Python<'_>) -> PyResult<ProductOfExperts> {
-        let kdes = self
-            .experts
+    fn kdes(&self, py: Python<'_>) -> Vec<Arc<KernelDensity>> {
+        self.experts
             .iter()
             .map(|e| e.borrow(py).inner.clone())
-            .collect();
-        ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)
+            .collect()
     }
 
-    fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray) -> PyResult<Step> {
-        let e = self.experts.len();
-        if ys.len() != e {
-            return Err(value_err(format!(
-                "ys: expected {e} conditioning vectors (one per expert), got {}",
-                ys.len()
-            )));
-        }
-        let ys = ys
-            .iter()
-            .enumerate()
-            .map(|(i, y)| read_vec(y, &format!("ys[{i}]"), Some(self.cond_dims[i].len())))
-            .collect::<PyResult<Vec<_>>>()?;
-        let r = read_rows(&offsets, "offsets", Some(7), e == 1)?;
-        if r.rows != e {
-            return Err(value_err(format!(
-                "offsets: expected {e} poses (7,) (one per expert), got {}",
-                r.rows
-            )));
-        }
-        Ok((ys, to_poses(&r, "offsets")?))
-    }
-}
-
-#[pymethods]
-impl PyPoe {
-    #[new]
-    fn new(
-        py: Python<'_>,
-        experts: Vec<Bound<'_, PyKde>>,
-        cond_dims: Vec<Vec<i64>>,
-    ) -> PyResult<Self> {
-        if experts.is_empty() {
-            return Err(value_err(
-                "experts: expected at least one KernelDensity, got none",
-            ));
-        }
-        if experts.len() != cond_dims.len() {
-            return Err(value_err(format!(
-                "cond_dims: expected {} lists (one per expert), got {}",
-                experts.len(),
-                cond_dims.len()
-            )));
-        }
-        let cond_dims = cond_dims
-            .iter()
-            .enumerate()
-            .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
-            .collect::<PyResult<Vec<_>>>()?;
-        let s = Self {
-            experts: experts.into_iter().map(Bound::unbind).collect(),
-            cond_dims,
-        };
-        s.build(py)?;
-        Ok(s)
+    fn build(&self, py: Python<'_>) -> PyResult<ProductOfExperts> {
+        ProductOfExperts::from_parts(self.kdes(py), self.cond_dims.clone()).map_err(poe_err)
     }
 
-    #[getter]
-    fn n_experts(&self) -> usize {
-        self.experts.len()
-    }
-
-    #[getter]
-    fn cond_dims(&self) -> Vec<Vec<usize>> {
-        self.cond_dims.clone()
-    }
-
-    /// Predicts the motion (6,) in the common frame maximising the product of the experts'
-    /// conditionals; expert e scores log p_e(log(L_e^-1 exp(x) L_e) | y_e).
-    #[pyo3(signature = (ys, offsets, *, seed=None, popsize=90, max_generations=100,
-                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
-                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
-                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
-                        recombination=0.7, threads=None, precision="f32", use_index=true,
-                        search="newton"))]
+    /// The checked inputs of `predict_batch` (see there).
     #[allow(clippy::too_many_arguments)]
-    fn predict(
-        &self,
-        py: Python<'_>,
-        ys: Vec<AnyArray>,
-        offsets: AnyArray,
-        seed: Option<Bound<'_, PyAny>>,
-        popsize: usize,
-        max_generations: usize,
-        tol: f64,
-        n_modes: usize,
-        d_max: Option<Bound<'_, PyAny>>,
-        fallback: &str,
-        k_nearest: usize,
-        max_samples: Option<usize>,
-        strategy: &str,
-        mutation: Option<Bound<'_, PyAny>>,
-        recombination: f64,
-        threads: Option<usize>,
-        precision: &str,
-        use_index: bool,
-        search: &str,
-    ) -> PyResult<PyPrediction> {
-        let (ys, offsets) = self.read_step(ys, offsets)?;
-        let opts = PredictOptions {
-            seed: match &seed {
-                Some(s) => read_seed(s)?,
-                None => 0,
-            },
-            ..read_options(
-                self.experts.len(),
-                popsize,
-                max_generations,
-                tol,
-                n_modes,
-                d_max.as_ref(),
-                fallback,
-                k_nearest,
-                max_samples,
-                strategy,
-                mutation.as_ref(),
-                recombination,
-                precision,
-                use_index,
-                search,
-            )?
-        };
-        let poe = self.build(py)?;
-        let (p, timings) = py
-            .detach(|| with_threads(threads, || poe.predict_timed(&ys, &offsets, &opts)))?
-            .map_err(poe_err)?;
-        py_prediction(py, p, timings)
-    }
-
-    /// Many independent steps in parallel (rayon over the steps, the GIL released): step k
-    /// has the conditioning vectors `ys[e][k]` (each `ys[e]` is (K, k_e)), the frame offsets
-    /// `offsets[k]` (K, n_experts, 7) and the seed `seeds[k]` (default k). Each returned
-    /// Prediction equals `predict` called alone with those inputs and seed, whatever the thread
-    /// count. The other keywords are `predict`'s, shared by every step.
-    #[pyo3(signature = (ys, offsets, *, seeds=None, popsize=90, max_generations=100,
-                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
-                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
-                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
-                        mutation=None, recombination=0.7, threads=None, precision="f32",
-                        use_index=true, search="newton"))]
-    #[allow(clippy::too_many_arguments)]
-    fn predict_batch(
+    fn batch_job(
         &self,
         py: Python<'_>,
         ys: Vec<AnyArray>,
@@ -1214,7 +1198,8 @@ impl PyPoe {
         precision: &str,
         use_index: bool,
         search: &str,
-    ) -> PyResult<Vec<PyPrediction>> {
+        keep: bool,
+    ) -> PyResult<BatchJob> {
         let e = self.experts.len();
         if ys.len() != e {
             return Err(value_err(format!(
@@ -1299,21 +1284,364 @@ impl PyPoe {
                 ..base.clone()
             })
             .collect();
-        let poe = self.build(py)?;
+        let kdes = self.kdes(py);
+        let poe =
+            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
+        Ok(BatchJob {
+            poe,
+            kdes,
+            ys: step_ys,
+            offsets: step_offsets,
+            opts,
+            threads,
+            keep,
+        })
+    }
+
+    /// The Predictions of a batch's results, and its conditionals kept when it asked.
+    fn finish_batch(
+        &self,
+        py: Python<'_>,
+        job: &BatchJob,
+        results: BatchResults,
+    ) -> PyResult<Vec<PyPrediction>> {
+        let mut out = Vec::with_capacity(results.len());
+        let mut kept = Vec::new();
+        for (s, r) in results.into_iter().enumerate() {
+            let (p, t, prep) = r.map_err(poe_err)?;
+            out.push(py_prediction(py, p, t)?);
+            if job.keep {
+                kept.push(Kept {
+                    kdes: job.kdes.iter().map(Arc::downgrade).collect(),
+                    ys: job.ys[s].clone(),
+                    offsets: job.offsets[s].clone(),
+                    cond: job.opts[s].cond(),
+                    prep: Arc::new(prep),
+                });
+            }
+        }
+        if job.keep {
+            self.keep(kept);
+        }
+        Ok(out)
+    }
+
+    /// Keeps the conditionals `entries` of one call, dropping the oldest call's beyond
+    /// [`KEPT_CALLS`] (a poisoned lock only loses the cache).
+    fn keep(&self, entries: Vec<Kept>) {
+        if let Ok(mut k) = self.kept.lock() {
+            if k.len() >= KEPT_CALLS {
+                k.pop_front();
+            }
+            k.push_back(entries);
+        }
+    }
+
+    /// The kept conditionals of this step, if a `keep=True` prediction made them.
+    fn find_kept(
+        &self,
+        kdes: &[Arc<KernelDensity>],
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        cond: &CondOptions,
+    ) -> Option<Arc<poe::Prepared>> {
+        let k = self.kept.lock().ok()?;
+        k.iter()
+            .rev()
+            .flatten()
+            .find(|e| e.matches(kdes, ys, offsets, cond))
+            .map(|e| e.prep.clone())
+    }
+
+    fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray) -> PyResult<Step> {
+        let e = self.experts.len();
+        if ys.len() != e {
+            return Err(value_err(format!(
+                "ys: expected {e} conditioning vectors (one per expert), got {}",
+                ys.len()
+            )));
+        }
+        let ys = ys
+            .iter()
+            .enumerate()
+            .map(|(i, y)| read_vec(y, &format!("ys[{i}]"), Some(self.cond_dims[i].len())))
+            .collect::<PyResult<Vec<_>>>()?;
+        let r = read_rows(&offsets, "offsets", Some(7), e == 1)?;
+        if r.rows != e {
+            return Err(value_err(format!(
+                "offsets: expected {e} poses (7,) (one per expert), got {}",
+                r.rows
+            )));
+        }
+        Ok((ys, to_poses(&r, "offsets")?))
+    }
+}
+
+#[pymethods]
+impl PyPoe {
+    #[new]
+    fn new(
+        py: Python<'_>,
+        experts: Vec<Bound<'_, PyKde>>,
+        cond_dims: Vec<Vec<i64>>,
+    ) -> PyResult<Self> {
+        if experts.is_empty() {
+            return Err(value_err(
+                "experts: expected at least one KernelDensity, got none",
+            ));
+        }
+        if experts.len() != cond_dims.len() {
+            return Err(value_err(format!(
+                "cond_dims: expected {} lists (one per expert), got {}",
+                experts.len(),
+                cond_dims.len()
+            )));
+        }
+        let cond_dims = cond_dims
+            .iter()
+            .enumerate()
+            .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
+            .collect::<PyResult<Vec<_>>>()?;
+        let s = Self {
+            experts: experts.into_iter().map(Bound::unbind).collect(),
+            cond_dims,
+            kept: Mutex::new(std::collections::VecDeque::new()),
+        };
+        s.build(py)?;
+        Ok(s)
+    }
+
+    #[getter]
+    fn n_experts(&self) -> usize {
+        self.experts.len()
+    }
+
+    #[getter]
+    fn cond_dims(&self) -> Vec<Vec<usize>> {
+        self.cond_dims.clone()
+    }
+
+    /// Predicts the motion (6,) in the common frame maximising the product of the experts'
+    /// conditionals; expert e scores log p_e(log(L_e^-1 exp(x) L_e) | y_e).
+    #[pyo3(signature = (ys, offsets, *, seed=None, popsize=90, max_generations=100,
+                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
+                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
+                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
+                        recombination=0.7, threads=None, precision="f32", use_index=true,
+                        search="newton", keep=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seed: Option<Bound<'_, PyAny>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+        precision: &str,
+        use_index: bool,
+        search: &str,
+        keep: bool,
+    ) -> PyResult<PyPrediction> {
+        let (ys, offsets) = self.read_step(ys, offsets)?;
+        let opts = PredictOptions {
+            seed: match &seed {
+                Some(s) => read_seed(s)?,
+                None => 0,
+            },
+            ..read_options(
+                self.experts.len(),
+                popsize,
+                max_generations,
+                tol,
+                n_modes,
+                d_max.as_ref(),
+                fallback,
+                k_nearest,
+                max_samples,
+                strategy,
+                mutation.as_ref(),
+                recombination,
+                precision,
+                use_index,
+                search,
+            )?
+        };
+        let kdes = self.kdes(py);
+        let poe =
+            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
+        let inline = opts.search == Search::Newton && opts.use_index;
+        let (p, timings, prep) = py
+            .detach(|| {
+                with_threads_inline(threads, inline, || poe.predict_kept(&ys, &offsets, &opts))
+            })?
+            .map_err(poe_err)?;
+        if keep {
+            self.keep(vec![Kept {
+                kdes: kdes.iter().map(Arc::downgrade).collect(),
+                cond: opts.cond(),
+                ys,
+                offsets,
+                prep: Arc::new(prep),
+            }]);
+        }
+        py_prediction(py, p, timings)
+    }
+
+    /// Many independent steps in parallel (rayon over the steps, the GIL released): step k
+    /// has the conditioning vectors `ys[e][k]` (each `ys[e]` is (K, k_e)), the frame offsets
+    /// `offsets[k]` (K, n_experts, 7) and the seed `seeds[k]` (default k). Each returned
+    /// Prediction equals `predict` called alone with those inputs and seed, whatever the thread
+    /// count. The other keywords are `predict`'s, shared by every step.
+    #[pyo3(signature = (ys, offsets, *, seeds=None, popsize=90, max_generations=100,
+                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
+                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
+                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
+                        mutation=None, recombination=0.7, threads=None, precision="f32",
+                        use_index=true, search="newton", keep=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict_batch(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+        precision: &str,
+        use_index: bool,
+        search: &str,
+        keep: bool,
+    ) -> PyResult<Vec<PyPrediction>> {
+        let job = self.batch_job(
+            py,
+            ys,
+            offsets,
+            seeds,
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max,
+            fallback,
+            k_nearest,
+            max_samples,
+            strategy,
+            mutation,
+            recombination,
+            threads,
+            precision,
+            use_index,
+            search,
+            keep,
+        )?;
+        let (poe, step_ys, step_offsets, opts) =
+            (job.poe.clone(), &job.ys, &job.offsets, &job.opts);
         let results = py
             .detach(|| {
-                with_threads(threads, || {
-                    poe.predict_batch(&step_ys, &step_offsets, &opts)
+                with_threads(job.threads, || {
+                    poe.predict_batch_kept(step_ys, step_offsets, opts)
                 })
             })?
             .map_err(poe_err)?;
-        results
-            .into_iter()
-            .map(|r| {
-                let (p, t) = r.map_err(poe_err)?;
-                py_prediction(py, p, t)
+        self.finish_batch(py, &job, results)
+    }
+
+    /// As `predict_batch`, started on a thread of its own: returns at once a PendingBatch
+    /// whose `wait()` gives the predictions (the same ones). The inputs are read now; the
+    /// steps run without the GIL, so the caller's Python runs meanwhile (a rollout finishes one
+    /// group of trials while the next group's batch runs).
+    #[pyo3(signature = (ys, offsets, *, seeds=None, popsize=90, max_generations=100,
+                        tol=poe::DEFAULT_TOL, n_modes=1, d_max=None,
+                        fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
+                        max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
+                        mutation=None, recombination=0.7, threads=None, precision="f32",
+                        use_index=true, search="newton", keep=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict_batch_start(
+        slf: &Bound<'_, Self>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        popsize: usize,
+        max_generations: usize,
+        tol: f64,
+        n_modes: usize,
+        d_max: Option<Bound<'_, PyAny>>,
+        fallback: &str,
+        k_nearest: usize,
+        max_samples: Option<usize>,
+        strategy: &str,
+        mutation: Option<Bound<'_, PyAny>>,
+        recombination: f64,
+        threads: Option<usize>,
+        precision: &str,
+        use_index: bool,
+        search: &str,
+        keep: bool,
+    ) -> PyResult<PyPendingBatch> {
+        let py = slf.py();
+        let job = slf.get().batch_job(
+            py,
+            ys,
+            offsets,
+            seeds,
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max,
+            fallback,
+            k_nearest,
+            max_samples,
+            strategy,
+            mutation,
+            recombination,
+            threads,
+            precision,
+            use_index,
+            search,
+            keep,
+        )?;
+        let (poe, step_ys, step_offsets, opts, threads) = (
+            job.poe.clone(),
+            job.ys.clone(),
+            job.offsets.clone(),
+            job.opts.clone(),
+            job.threads,
+        );
+        let handle = std::thread::Builder::new()
+            .name("pushrs-batch".into())
+            .spawn(move || {
+                with_threads(threads, || {
+                    poe.predict_batch_kept(&step_ys, &step_offsets, &opts)
+                })
             })
-            .collect()
+            .map_err(|e| PushrsError::new_err(format!("predict_batch_start: no thread: {e}")))?;
+        Ok(PyPendingBatch {
+            poe: slf.clone().unbind(),
+            state: Mutex::new(Some((job, handle))),
+        })
     }
 
     /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).
@@ -1352,9 +1680,18 @@ impl PyPoe {
             .chunks_exact(6)
             .map(|c| std::array::from_fn(|j| c[j]))
             .collect();
-        let poe = self.build(py)?;
+        let kdes = self.kdes(py);
+        if let Some(prep) = self.find_kept(&kdes, &ys, &offsets, &cond) {
+            let out = py.detach(|| with_threads_inline(threads, true, || prep.log_score(&xs)))?;
+            return Ok(out.into_pyarray(py));
+        }
+        let poe = ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)?;
         let out = py
-            .detach(|| with_threads(threads, || poe.log_score(&ys, &offsets, &xs, &cond)))?
+            .detach(|| {
+                with_threads_inline(threads, use_index, || {
+                    poe.log_score(&ys, &offsets, &xs, &cond)
+                })
+            })?
             .map_err(poe_err)?;
         Ok(out.into_pyarray(py))
     }
@@ -1386,6 +1723,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDeResult>()?;
     m.add_class::<PyPoe>()?;
     m.add_class::<PyPrediction>()?;
+    m.add_class::<PyPendingBatch>()?;
     m.add_function(wrap_pyfunction!(differential_evolution, m)?)?;
     for f in [
         wrap_pyfunction!(se3_exp, m)?,

@@ -208,7 +208,8 @@ for v in FLOATS:
 for kw in [{"d_max": []}, {"d_max": [1.0, 2.0]}, {"fallback": ""}, {"strategy": ""},
            {"precision": ""}, {"seed": -1}, {"seed": 1.5}, {"mutation": (2.0, 0.0)},
            {"use_index": False, "max_samples": None}, {"fallback": "error"},
-           {"fallback": "skip"}]:
+           {"fallback": "skip"}, {"keep": True}, {"keep": True, "search": "de"},
+           {"keep": True, "fallback": "skip"}, {"keep": None}]:
     p(**kw)
 call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="error")
 call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="skip")
@@ -233,8 +234,68 @@ for v in FLOATS:
         b(**{name: v})
 for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"seeds": [1.5, 1]}, {"search": ""},
            {"search": "newton"}, {"precision": ""}, {"fallback": "error"}, {"fallback": "skip"},
-           {"use_index": False, "max_samples": None}]:
+           {"use_index": False, "max_samples": None}, {"keep": True},
+           {"keep": True, "fallback": "skip"}, {"keep": 2}]:
     b(**kw)
+"#,
+    ),
+    (
+        "ProductOfExperts.predict_batch_start",
+        r#"
+YB = [np.zeros((2, 2))]
+OB = np.tile(POSE, (2, 1, 1))
+def bs(*args, **kw):
+    try:
+        job = poe.predict_batch_start(*args, **kw)
+    except MemoryError:
+        raise
+    except Exception:
+        return
+    call(job.wait)
+    call(job.wait)  # twice: an ordinary error
+for ys in [[], YB, YB * 2, [np.zeros((3, 2))]] + [[a] for a in ARRAYS]:
+    for off in ARRAYS + [OB, POSE, np.tile(POSE, (3, 1, 1))]:
+        bs(ys, off, popsize=8, max_generations=1)
+for c in COUNTS:
+    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
+                 "threads"]:
+        bs(YB, OB, **{"popsize": 8, "max_generations": 1, name: c})
+for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"search": ""}, {"fallback": "error"},
+           {"fallback": "skip"}, {"keep": True}, {"d_max": float("nan")}]:
+    bs([np.full((2, 2), 1e6)], OB, **{"popsize": 8, "max_generations": 1, **kw})
+    bs(YB, OB, **{"popsize": 8, "max_generations": 1, **kw})
+job = poe.predict_batch_start(YB, OB, keep=True)
+call(lambda: job.done)
+job = None  # dropped without waiting: its thread finishes alone
+"#,
+    ),
+    (
+        "PendingBatch.wait",
+        r#"
+job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)), fallback="error")
+call(job.wait)
+call(job.wait)
+job = poe.predict_batch_start([np.full((2, 2), 1e6)], np.tile(POSE, (2, 1, 1)),
+                              fallback="error")
+call(job.wait)
+"#,
+    ),
+    (
+        "PendingBatch.__repr__",
+        r#"
+job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+repr(job)
+call(job.wait)
+repr(job)
+"#,
+    ),
+    (
+        "PendingBatch.done",
+        r#"
+job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+call(lambda: job.done)
+call(job.wait)
+call(lambda: job.done)
 "#,
     ),
     (
@@ -250,6 +311,14 @@ for c in COUNTS:
 for v in FLOATS:
     call(poe.log_score, Y, POSE, np.zeros(6), d_max=v)
 call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="error")
+# With kept conditionals of the same step (and of a step whose experts all abstained).
+call(poe.predict, Y, POSE, popsize=8, max_generations=1, keep=True)
+for x in ARRAYS:
+    call(poe.log_score, Y, POSE, x)
+for c in COUNTS:
+    call(poe.log_score, Y, POSE, np.zeros(6), threads=c)
+call(poe.predict, [np.full(2, 1e6)], POSE, fallback="skip", keep=True)
+call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="skip")
 "#,
     ),
     ("ProductOfExperts.n_experts", "poe.n_experts"),

@@ -425,9 +425,15 @@ fn climb(
     let mut cs: Vec<Climber> = starts.iter().map(|x| Climber::new(*x)).collect();
     let merge2 = MERGE_DIST * MERGE_DIST;
     while cs.iter().any(|c| c.active) {
-        cs.par_iter_mut()
-            .filter(|c| c.active)
-            .for_each(|c| c.iterate(scorers, scale, tol));
+        if crate::par::is_serial() {
+            cs.iter_mut()
+                .filter(|c| c.active)
+                .for_each(|c| c.iterate(scorers, scale, tol));
+        } else {
+            cs.par_iter_mut()
+                .filter(|c| c.active)
+                .for_each(|c| c.iterate(scorers, scale, tol));
+        }
         if merge {
             for i in 0..cs.len() {
                 if !cs[i].active {
@@ -461,11 +467,18 @@ fn coarse_expert(
     let lw = c.log_weights();
     let zs = c.samples();
     let n = c.len();
+    // The weights once, for the cumulative weight and the weighted mean (the sums of
+    // `Conditional::cdf`-order draws and of `Conditional::mean`, in the same order).
     let mut cdf = Vec::with_capacity(n);
+    let mut mean = [0.0; MOTION_DIM];
     let mut acc = 0.0;
-    for v in lw {
-        acc += v.exp();
+    for (v, zi) in lw.iter().zip(zs.chunks_exact(MOTION_DIM)) {
+        let w = v.exp();
+        acc += w;
         cdf.push(acc);
+        for (a, b) in mean.iter_mut().zip(zi) {
+            *a += w * b;
+        }
     }
     let u0 = kde::uniform01(rng);
     // Systematic draw of k kernels: positions (i + u0) / k of the cumulative weight.
@@ -483,8 +496,8 @@ fn coarse_expert(
     for i in drawn {
         seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
     }
-    if let Ok(mean) = c.mean() {
-        seeds.push(to_common(&mean));
+    if !c.is_empty() {
+        seeds.push(to_common(&mean)); // c.mean(), bit for bit
     }
     // The heaviest kernels (ties by index), without sorting them all.
     let heavier = |a: &usize, b: &usize| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b));
@@ -526,16 +539,26 @@ impl ModeSearch for MultiStartNewton {
         let scale = prep.scale();
         let active = prep.active();
         // Coarse experts and seeds, per expert in parallel (one ChaCha stream each).
-        let parts: Vec<(Option<ExpertScorer>, Vec<Motion>)> = active
-            .par_iter()
-            .zip(prep.scorers.par_iter())
-            .enumerate()
-            .map(|(k, (&i, full))| {
-                let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-                rng.set_stream(k as u64);
-                coarse_expert(&prep.conds[i], full, &prep.offsets[i], &mut rng)
-            })
-            .collect();
+        let one = |(k, (&i, full)): (usize, (&usize, &ExpertScorer))| {
+            let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+            rng.set_stream(k as u64);
+            coarse_expert(&prep.conds[i], full, &prep.offsets[i], &mut rng)
+        };
+        let parts: Vec<(Option<ExpertScorer>, Vec<Motion>)> = if crate::par::is_serial() {
+            active
+                .iter()
+                .zip(&prep.scorers)
+                .enumerate()
+                .map(one)
+                .collect()
+        } else {
+            active
+                .par_iter()
+                .zip(prep.scorers.par_iter())
+                .enumerate()
+                .map(one)
+                .collect()
+        };
         let coarse: Vec<&ExpertScorer> = parts
             .iter()
             .zip(&prep.scorers)
