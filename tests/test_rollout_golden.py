@@ -1,7 +1,7 @@
 """Rollouts bit for bit as the code before issue 10's rollout speed-ups predicted them.
 
 ``tests/fixtures/rollouts-expected.npz`` holds the poses that commit f60aaa9 (the merged main
-before the speed work: Newton and push-out the defaults) predicted from the learning trials of
+before the speed work: Newton and push-out the defaults; ``lcv-rescore``: 1bfd08b) predicted from the learning trials of
 ``tests/fixtures/rollouts-learn.npz``, for several settings, one trial at a time and batched
 (``tests/fixtures/make_rollouts.py`` made both files with that code). Every speed-up of a step
 (running it on the calling thread, reusing the step's conditionals for push-out's scores, the
@@ -26,19 +26,25 @@ N_LEARN = 9
 STEPS = 60
 """Poses of each test path (59 steps)."""
 
+BEFORE = {"bandwidth": "silverman", "contact_constraint": "off"}
+"""The defaults of f60aaa9 that changed after it (1bfd08b): the fixture's settings spell them out."""
+
 CONFIGS = {
-    "default": ({}, 1),
-    "de": ({"search": "de", "popsize": 20, "max_generations": 15}, 1),
-    "least": ({"penetration_fallback": "least"}, 1),
-    "rescore": ({"contact_constraint": "rescore"}, 1),
-    "correct": ({"contact_constraint": "correct"}, 1),
-    "global": ({"method": "global"}, 1),
-    "local": ({"method": "local"}, 1),
-    "no-penetration": ({"non_penetration": False}, 1),
-    "paper": ({"representation": "paper"}, 1),
-    "memory": ({"memory": "expert"}, 1),
+    "default": (BEFORE, 1),
+    "de": ({**BEFORE, "search": "de", "popsize": 20, "max_generations": 15}, 1),
+    "least": ({**BEFORE, "penetration_fallback": "least"}, 1),
+    "rescore": ({**BEFORE, "contact_constraint": "rescore"}, 1),
+    "correct": ({**BEFORE, "contact_constraint": "correct"}, 1),
+    "global": ({**BEFORE, "method": "global"}, 1),
+    "local": ({**BEFORE, "method": "local"}, 1),
+    "no-penetration": ({**BEFORE, "non_penetration": False}, 1),
+    "paper": ({**BEFORE, "representation": "paper"}, 1),
+    "memory": ({**BEFORE, "memory": "expert"}, 1),
     # The learning trials five times over: N >= 4096, so the conditionals go through the index.
-    "indexed": ({}, 5),
+    "indexed": (BEFORE, 5),
+    # Today's defaults (lcv bandwidths, the rescoring contact constraint), as 1bfd08b, the
+    # commit that made them the defaults, predicted them before the speed-ups were merged.
+    "lcv-rescore": ({}, 1),
 }
 """Name -> (settings, how many times the learning trials are stored)."""
 
