@@ -193,6 +193,23 @@ def test_planner_is_deterministic_and_cem_improves(model, box_pose):
     assert a.rollouts > 8
 
 
+def test_planner_rollout_seeds_average_the_cost(model, box_pose):
+    goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.02, float(plan.yaw_of(box_pose)))
+    kw = {"samples": 4, "iterations": 1, "seed": 3, "motion_weight": 0.0}
+    one = plan.Planner(model, "box", **kw).plan(box_pose, goal)
+    two = plan.Planner(model, "box", rollout_seeds=2, **kw).plan(box_pose, goal)
+    again = plan.Planner(model, "box", rollout_seeds=2, **kw).plan(box_pose, goal)
+    assert two.pushes == again.pushes and two.cost == again.cost
+    # The same candidates, each rolled out twice: its cost is the mean over both seeds.
+    assert two.rollouts == 2 * one.rollouts
+    p = plan.Planner(model, "box", rollout_seeds=2, **kw)
+    seed = int(p.rng.integers(2**31))
+    extra = int(np.random.SeedSequence(seed).generate_state(1)[0]) % 2**31
+    x = two.pushes[0].to_vector()[None, None]
+    mean = 0.5 * (p.rollout(box_pose, x, seed, goal)[0] + p.rollout(box_pose, x, extra, goal)[0])
+    assert two.cost == pytest.approx(float(mean[0]))
+
+
 def test_planner_horizon_two(model, box_pose):
     goal = plan.PlanarGoal(box_pose[0] + 0.1, 0.0, float(plan.yaw_of(box_pose)))
     p = plan.Planner(model, "box", horizon=2, samples=6, iterations=1, seed=1).plan(box_pose, goal)
@@ -273,6 +290,14 @@ def test_planner_costs(model, box_pose):
     m = plan.Planner(model, "box", cost="max")._goal_cost(goal, poses)
     np.testing.assert_allclose(s, goal.cost(poses))
     np.testing.assert_allclose(m, [0.5 + 0.05, 1.5 + 0.15])
+    # rotation_weight scales the heading's part only.
+    turned = poses.copy()
+    turned[:, 3:] = [math.cos(0.1), 0, 0, math.sin(0.1)]  # 0.2 rad off the goal's heading
+    w = goal.weights
+    r = plan.Planner(model, "box", rotation_weight=3.0)._goal_cost(goal, turned)
+    np.testing.assert_allclose(r, w[0] * np.array([0.01, 0.03]) + 3.0 * w[1] * 0.2)
+    np.testing.assert_allclose(plan.Planner(model, "box", rotation_weight=1.0)._goal_cost(
+        goal, turned), goal.cost(turned))
     # The motion term: of two pushes, the one predicted to move the object more costs more.
     p = plan.Planner(model, "box", samples=2, iterations=1, motion_weight=1.0, cost="sum")
     q = plan.Planner(model, "box", samples=2, iterations=1, motion_weight=0.0, cost="sum")
@@ -289,7 +314,9 @@ def test_planner_bad_input(model, box_pose):
         plan.Planner(model, "box", samples=0)
     for name, bad in (("rollout_settle", 0.9), ("rollout_settle", -1.0), ("length_scale", 0.0),
                       ("early_stop", float("nan")), ("motion_weight", -1.0), ("cost", "min"),
-                      ("threads", 0), ("length_margin", float("inf")), ("length_turn", 1)):
+                      ("threads", 0), ("length_margin", float("inf")), ("length_turn", 1),
+                      ("rotation_weight", -0.5), ("rotation_weight", float("nan")),
+                      ("rollout_seeds", 0), ("rollout_seeds", 1.5)):
         with pytest.raises(ValueError, match=name):
             plan.Planner(model, "box", **{name: bad})
     with pytest.raises(ValueError, match="search"):

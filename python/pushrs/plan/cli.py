@@ -49,6 +49,12 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
                        help="stop the CEM at a best cost this low (default: %(default)s)")
         p.add_argument("--cost", choices=pl.COSTS, default=pl.DEFAULT_COST,
                        help="candidate cost (default: %(default)s)")
+        p.add_argument("--rotation-weight", type=float, default=pl.DEFAULT_ROTATION_WEIGHT,
+                       help="times the goal's heading weight in the candidate cost (default: "
+                            "%(default)s)")
+        p.add_argument("--rollout-seeds", type=positive_int, default=pl.DEFAULT_ROLLOUT_SEEDS,
+                       help="rollouts per candidate, its cost their mean (default: "
+                            "%(default)s)")
 
     p = sub.add_parser(
         "plan", help="push an object to a goal with a model, closed loop in MuJoCo",
@@ -109,7 +115,8 @@ def planner_kwargs(args, *, user_error) -> dict:
           "rollout_settle": args.rollout_settle, "length_scale": args.length_scale,
           "length_margin": args.length_margin, "length_turn": args.length_turn,
           "motion_weight": args.motion_weight,
-          "early_stop": args.early_stop, "cost": args.cost}
+          "early_stop": args.early_stop, "cost": args.cost,
+          "rotation_weight": args.rotation_weight, "rollout_seeds": args.rollout_seeds}
     try:
         Planner(_NoModel(), "box", **kw)
     except ValueError as exc:

@@ -37,7 +37,7 @@ from pushrs.shapes import Shape, as_shape
 
 __all__ = ["COSTS", "DEFAULT_COST", "DEFAULT_EARLY_STOP", "DEFAULT_ITERATIONS",
            "DEFAULT_LENGTH_MARGIN", "DEFAULT_LENGTH_SCALE", "DEFAULT_MOTION_WEIGHT",
-           "DEFAULT_ROLLOUT_SETTLE", "DEFAULT_SAMPLES", "DEFAULT_SEARCH", "DEFAULT_THREADS",
+           "DEFAULT_ROLLOUT_SEEDS", "DEFAULT_ROLLOUT_SETTLE", "DEFAULT_ROTATION_WEIGHT", "DEFAULT_SAMPLES", "DEFAULT_SEARCH", "DEFAULT_THREADS",
            "INVALID_COST", "Plan", "Planner", "RandomPlanner"]
 
 #: Candidates per CEM round, and rounds, by default (docs/plan.md: the planning time they give).
@@ -62,6 +62,8 @@ DEFAULT_LENGTH_MARGIN = 0.02
 DEFAULT_MOTION_WEIGHT = 0.3
 DEFAULT_EARLY_STOP: float | None = None
 DEFAULT_COST = "sum"
+DEFAULT_ROTATION_WEIGHT = 1.0
+DEFAULT_ROLLOUT_SEEDS = 1
 #: Candidate costs the planner knows (`Planner`'s ``cost``).
 COSTS = ("sum", "max")
 #: Threads of a batched rollout (`predict_trajectories(..., threads=)`), when the model takes it.
@@ -156,6 +158,13 @@ class Planner:
             and pose goals: the larger of the two weighted errors plus a tenth of their sum, so
             a candidate within both tolerances costs less than 1.2 and one outside either costs
             more than 1, as the goal's test of success counts them).
+        rotation_weight: multiplies the goal's heading (or rotation) weight in the candidates'
+            cost (planar and pose goals), so the planner turns the object while it still has
+            room to, rather than bringing it to the goal's place and then turning it in place
+            (docs/plan.md). The goal's own cost and test of success are left alone.
+        rollout_seeds: rollouts of each candidate, on as many seeds (the first the plan's, the
+            others derived from it); its cost is their mean, so a push is not chosen for one
+            lucky sample of a stochastic model. Costs that many times the rollouts.
 
     Raises:
         ValueError: naming the bad argument; TypeError for a model without `predict_trajectory`.
@@ -170,7 +179,9 @@ class Planner:
                  length_scale: float | None = DEFAULT_LENGTH_SCALE,
                  length_margin: float = DEFAULT_LENGTH_MARGIN, length_turn: bool = False,
                  motion_weight: float = DEFAULT_MOTION_WEIGHT,
-                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST) -> None:
+                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST,
+                 rotation_weight: float = DEFAULT_ROTATION_WEIGHT,
+                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS) -> None:
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
@@ -192,7 +203,8 @@ class Planner:
         for name, v in (("length_scale", length_scale), ("early_stop", early_stop)):
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: expected a positive number or None, got {v!r}")
-        for name, v in (("length_margin", length_margin), ("motion_weight", motion_weight)):
+        for name, v in (("length_margin", length_margin), ("motion_weight", motion_weight),
+                        ("rotation_weight", rotation_weight)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
         self.length_scale = None if length_scale is None else float(length_scale)
@@ -201,6 +213,8 @@ class Planner:
             raise ValueError(f"length_turn: expected True or False, got {length_turn!r}")
         self.length_turn = length_turn
         self.motion_weight = float(motion_weight)
+        self.rotation_weight = float(rotation_weight)
+        self.rollout_seeds = _positive_int("rollout_seeds", rollout_seeds)
         self.early_stop = None if early_stop is None else float(early_stop)
         if cost not in COSTS:
             raise ValueError(f"cost: expected one of {COSTS}, got {cost!r}")
@@ -308,10 +322,13 @@ class Planner:
         return costs, preds, fingers, n
 
     def _goal_cost(self, goal: Goal, poses: np.ndarray) -> np.ndarray:
-        if self.cost == "max" and isinstance(goal, (PlanarGoal, PoseGoal)):
+        planar = isinstance(goal, (PlanarGoal, PoseGoal))
+        if planar and (self.cost == "max" or self.rotation_weight != 1.0):
             dt, dr = goal.errors(poses)
-            a, b = goal.weights[0] * dt, goal.weights[1] * dr
-            return np.maximum(a, b) + 0.1 * (a + b)
+            a, b = goal.weights[0] * dt, self.rotation_weight * goal.weights[1] * dr
+            if self.cost == "max":
+                return np.maximum(a, b) + 0.1 * (a + b)
+            return a + b
         return goal.cost(poses)
 
     # ------------------------------------------------------------------ CEM
@@ -353,6 +370,10 @@ class Planner:
         goal = as_goal(goal)
         goal.check(self.shape)
         seed = int(self.rng.integers(2**31))
+        # More rollout seeds (`rollout_seeds`) come from this one, so the candidates drawn are
+        # the same whatever their number.
+        extra = [int(x) % 2**31 for x in np.random.SeedSequence(seed).generate_state(
+            self.rollout_seeds - 1)] if self.rollout_seeds > 1 else []
         self._hi = _HI.copy()
         self._hi[2] = self._length_bound(pose, goal)
         mean = std = None
@@ -366,6 +387,12 @@ class Planner:
             x = self._draw(mean, std, self.samples)
             c, preds, fingers, n = self.rollout(pose, x, seed, goal)
             rollouts += n
+            for s_extra in extra:  # the mean cost over several rollout seeds
+                c_extra, _, _, n_extra = self.rollout(pose, x, s_extra, goal)
+                c = c + c_extra
+                rollouts += n_extra
+            if extra:
+                c = c / (1 + len(extra))
             for xi, pi, fi in zip(x, preds, fingers):
                 keep[xi.tobytes()] = (pi, fi)
             all_x = np.concatenate([elite_x, x])
@@ -412,7 +439,9 @@ class RandomPlanner:
                  length_scale: float | None = DEFAULT_LENGTH_SCALE,
                  length_margin: float = DEFAULT_LENGTH_MARGIN, length_turn: bool = False,
                  motion_weight: float = DEFAULT_MOTION_WEIGHT,
-                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST) -> None:
+                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST,
+                 rotation_weight: float = DEFAULT_ROTATION_WEIGHT,
+                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS) -> None:
         self.shape = as_shape(shape)
         self.dt = float(dt)
         self.finger_radius = float(finger_radius)
