@@ -470,3 +470,15 @@ def test_build_model_names():
     assert suites.build_model("random", "box") == "random"
     with pytest.raises(ValueError, match="name"):
         suites.build_model("oracle-x3", "box")
+    with pytest.raises(ValueError, match="bandwidth"):
+        suites.build_model("learnt", "box", bandwidth="widest")
+
+
+def test_build_model_bandwidth_names_its_cache(tmp_path, data):
+    data.save(tmp_path / "box-100-1001.data.npz")  # the learning trials, shared
+    m = suites.build_model("learnt", "box", cache_dir=tmp_path, bandwidth="scott")
+    assert m.config.bandwidth == "scott"
+    assert (tmp_path / "box-100-1001-scott.model.npz").exists()
+    assert not (tmp_path / "box-100-1001.model.npz").exists()
+    again = suites.build_model("learnt", "box", cache_dir=tmp_path, bandwidth="scott")
+    assert again.config.bandwidth == "scott" and again.n_samples == m.n_samples

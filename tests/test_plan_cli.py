@@ -58,10 +58,17 @@ def test_plan_bad_goal_is_a_clear_error(tmp_path):
     out = pushrs("plan", "--model", "random", "--shape", "box", "--goal", 0.1, 0, cwd=tmp_path,
                  check=False)
     assert out.returncode == 2 and "--goal" in out.stderr
-    for opt, bad in (("--rollout-settle", 2.0), ("--length-scale", -1), ("--motion-weight", -1)):
+    for opt, bad in (("--rollout-settle", 2.0), ("--length-scale", -1), ("--motion-weight", -1),
+                     ("--rotation-weight", -1)):
         out = pushrs("plan", "--model", "random", "--shape", "box", "--goal", 0.1, 0, 0, opt, bad,
                      cwd=tmp_path, check=False)
         assert out.returncode == 2 and f"pushrs: error: {opt}:" in out.stderr, out.stderr
+
+
+def test_plan_suite_bad_bandwidth(tmp_path):
+    out = pushrs("plan-suite", "--suite", "box-planar", "--models", "learnt", "--tasks", 1,
+                 "--bandwidth", "widest", "--out", "res", cwd=tmp_path, check=False)
+    assert out.returncode == 2 and "pushrs: error: --bandwidth:" in out.stderr, out.stderr
 
 
 @pytest.mark.slow

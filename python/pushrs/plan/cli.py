@@ -90,6 +90,9 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
     p.add_argument("--tasks", type=positive_int, default=50, help="tasks (default: 50)")
     p.add_argument("--learn-trials", type=positive_int, default=100,
                    help="learning trials of the learnt and follow models (default: 100)")
+    p.add_argument("--bandwidth", default=None,
+                   help="the learnt model's bandwidth rule (pushrs.predictor.BANDWIDTH_RULES, "
+                        "e.g. lcv; default: the predictor's default)")
     p.add_argument("--out", default="results/plan", help="folder (default: results/plan)")
     p.add_argument("--chunk", type=positive_int, default=None,
                    help="run the models in turn on rounds of this many tasks (default: all "
@@ -243,8 +246,12 @@ def bar_plot(rows, path) -> str:
 def cmd_plan_suite(args, *, user_error, out_folder) -> int:
     from pushrs._io import atomic_write_text
     from pushrs.plan.suites import SUITES, build_model, run_suite, summarise
+    from pushrs.predictor import BANDWIDTH_RULES
 
     options = planner_kwargs(args, user_error=user_error)
+    if args.bandwidth is not None and args.bandwidth not in BANDWIDTH_RULES:
+        raise user_error(f"--bandwidth: expected one of {', '.join(BANDWIDTH_RULES)}, got "
+                         f"{args.bandwidth!r}")
     os.makedirs(args.out, exist_ok=True)
     learned = SUITES[args.suite][0]
     rows_path = os.path.join(args.out, f"{args.suite}-rows.json")
@@ -253,7 +260,8 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
         try:
             models[name] = build_model(name, learned, learn_trials=args.learn_trials,
                                        cache_dir=os.path.join(args.out, "models"),
-                                       progress=not args.no_progress)
+                                       progress=not args.no_progress,
+                                       bandwidth=args.bandwidth if name == "learnt" else None)
         except ImportError as exc:
             raise user_error(f"--models: {name} needs pushrs.baselines ({exc})") from None
     # In rounds of --chunk tasks, every model in turn: a run stopped early has the same first
@@ -273,6 +281,7 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
                                                   "horizon": args.horizon,
                                                   "planner": options,
                                                   "learn_trials": args.learn_trials,
+                                                  "bandwidth": args.bandwidth,
                                                   "summary": summary}, indent=1))
     bar_plot(summary, base + ".png")
     print(markdown(summary))

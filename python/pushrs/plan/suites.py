@@ -259,7 +259,8 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
-                cache_dir: str | os.PathLike[str] | None = None, progress: bool = False) -> Any:
+                cache_dir: str | os.PathLike[str] | None = None, progress: bool = False,
+                bandwidth: str | None = None) -> Any:
     """The model `name` (`MODELS`) for a suite whose learnt model is learnt on `learned_shape`.
 
     "learnt" is a `pushrs.PushPredictor` fitted on `learn_trials` random trials (seed
@@ -267,13 +268,22 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
     ones are `pushrs.baselines.PhysicsPredictor`s (`pushrs.baselines.physics_baseline`:
     friction x 0.5 and x 2 scale the table's and the finger's, mass x 2 the density);
     "follow" is `pushrs.baselines.FollowPredictor` fitted on the same trials; "random" is the
-    string "random" (`pushrs.plan.run` draws random pushes).
+    string "random" (`pushrs.plan.run` draws random pushes). ``bandwidth`` (a
+    `pushrs.predictor.BANDWIDTH_RULES` name) fits the learnt model with that bandwidth rule
+    instead of `PushPredictor`'s default; its cached model file is named after it
+    (``<shape>-<trials>-<seed>-<bandwidth>.model.npz``), the learning trials are shared.
 
     Raises:
         ValueError: for an unknown name; ImportError when `pushrs.baselines` is missing.
     """
     if name not in MODELS:
         raise ValueError(f"name: unknown model {name!r}; expected one of {MODELS}")
+    if bandwidth is not None:
+        from pushrs.predictor import BANDWIDTH_RULES
+
+        if bandwidth not in BANDWIDTH_RULES:
+            raise ValueError(f"bandwidth: expected one of {BANDWIDTH_RULES} or None, got "
+                             f"{bandwidth!r}")
     if name == "random":
         return "random"
     from pushrs import PushPredictor, sim
@@ -300,11 +310,14 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
         return data
 
     if name == "learnt":
-        if cache and os.path.exists(cache + ".model.npz"):
-            return PushPredictor.load(cache + ".model.npz")
-        model = PushPredictor().fit(dataset())
-        if cache:
-            model.save(cache + ".model.npz")
+        model_file = None if cache is None else \
+            cache + ("" if bandwidth is None else f"-{bandwidth}") + ".model.npz"
+        if model_file and os.path.exists(model_file):
+            return PushPredictor.load(model_file)
+        kw = {} if bandwidth is None else {"bandwidth": bandwidth}
+        model = PushPredictor(**kw).fit(dataset())
+        if model_file:
+            model.save(model_file)
         return model
     from pushrs import baselines
 
