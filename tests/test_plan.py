@@ -181,7 +181,7 @@ def test_goal_bad_input():
 
 def test_planner_is_deterministic_and_cem_improves(model, box_pose):
     goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.02, float(plan.yaw_of(box_pose)))
-    kw = {"motion_weight": 0.0, "cost": "sum", "early_stop": None}
+    kw = {"motion_weight": 0.0, "cost": "sum", "early_stop": None, "rotation_weight": 1.0}
     a = plan.Planner(model, "box", samples=8, iterations=3, seed=5, **kw).plan(box_pose, goal)
     b = plan.Planner(model, "box", samples=8, iterations=3, seed=5, **kw).plan(box_pose, goal)
     one = plan.Planner(model, "box", samples=8, iterations=1, seed=5, **kw).plan(box_pose, goal)
@@ -208,6 +208,10 @@ def test_planner_rollout_seeds_average_the_cost(model, box_pose):
     x = two.pushes[0].to_vector()[None, None]
     mean = 0.5 * (p.rollout(box_pose, x, seed, goal)[0] + p.rollout(box_pose, x, extra, goal)[0])
     assert two.cost == pytest.approx(float(mean[0]))
+    # With the default rotation_weight (2) the heading counts twice the goal's own weight.
+    d = plan.Planner(model, "box", seed=5, motion_weight=0.0).plan(box_pose, goal)
+    dt, dr = goal.errors(d.predicted[-1][-1])
+    assert d.cost == pytest.approx(goal.weights[0] * dt[0] + 2.0 * goal.weights[1] * dr[0])
 
 
 def test_planner_horizon_two(model, box_pose):
