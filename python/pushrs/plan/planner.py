@@ -62,8 +62,9 @@ DEFAULT_LENGTH_MARGIN = 0.02
 DEFAULT_MOTION_WEIGHT = 0.3
 DEFAULT_EARLY_STOP: float | None = None
 DEFAULT_COST = "sum"
-#: docs/plan.md, 2026-12-16 (Results, 21:40-22:27 UTC): with twice the goal's heading weight the learnt model turns the
-#: object while it still has room to; 64 of 80 validation tasks against 52 (lcv bandwidths).
+#: docs/plan.md (Results, 2026-12-16 21:40-22:27 UTC): with twice the goal's heading weight the
+#: learnt model turns the object while it still has room to; 64 of 80 validation tasks against
+#: 52 (lcv bandwidths).
 DEFAULT_ROTATION_WEIGHT = 2.0
 DEFAULT_ROLLOUT_SEEDS = 1
 #: Candidate costs the planner knows (`Planner`'s ``cost``).
