@@ -86,3 +86,21 @@ def test_rollouts_bit_for_bit_as_before(fixture_data, name):
     assert np.max(moved) > 0.01, "the fixture's pushes should move the object"
     assert np.array_equal(single, expected[f"{name}/single"]), name
     assert np.array_equal(batch, expected[f"{name}/batch"]), name
+
+
+@pytest.mark.parametrize("method", ["static", "regression"])
+def test_batched_rollouts_of_the_methods_without_a_product(fixture_data, method):
+    """``predict_trajectories`` of ``static`` and ``regression`` (no product of experts to batch)
+    equals their rollouts one trial at a time."""
+    learn, tests, _ = fixture_data
+    model = pushrs.PushPredictor(method=method).fit(learn)
+    shape = tests[0].shape
+    finger = np.array([t.finger_pose[:STEPS] for t in tests])
+    start = np.array([t.object_pose[0] for t in tests])
+    batch = model.predict_trajectories(shape, start, finger, seeds=[0, 1, 2], threads=2)
+    assert batch.shape == (3, STEPS, 7)
+    for k, t in enumerate(tests):
+        single = model.predict_trajectory(shape, start[k], finger[k], seed=k)
+        np.testing.assert_allclose(batch[k], single, atol=1e-12)
+    if method == "static":
+        assert np.array_equal(batch, np.repeat(start[:, None], STEPS, axis=1))

@@ -944,8 +944,9 @@ class PushPredictor:
         prev = np.zeros((k, features.MOTION_DIM))
         query = proximity_query(shape, self.pusher)
         known = [None] * k  # each trial's proximity for its next step, when already queried
-        product = self._product(self.config.method)
         cfg = self.config
+        # static and regression never reach the product (their steps need no batch).
+        product = self._product(cfg.method) if cfg.method in ("poe", "global", "local") else None
 
         def plan(idx, t):
             """The steps ``t`` of the trials ``idx``: their plans and which need the product."""
