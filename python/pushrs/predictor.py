@@ -662,7 +662,7 @@ class PushPredictor:
             query = proximity_query(shape, self.pusher)
         after = None
         if cfg.contact_constraint == "rescore":
-            modes, scores = self._rescored(query, plan, modes)
+            modes, scores, after = self._rescored(query, plan, modes)
         elif cfg.non_penetration and cfg.penetration_fallback == "push-out":
             modes, scores, after = self._push_out_modes(query, plan, modes, scores, first)
         elif cfg.non_penetration and len(modes) > 1:
@@ -684,15 +684,16 @@ class PushPredictor:
     def _push_out_motions(self, query, b, a1, modes: np.ndarray, distances: bool = False):
         """The motions ``modes`` (k, 6) from ``b`` corrected by :func:`push_out` against the
         finger at ``a1`` to the learned contact depth (``contact_constraint``), and which of
-        them changed; with ``distances``, also the signed distances of those that did not (nan
-        for those that did)."""
+        them changed; with ``distances``, also the proximity of ``a1`` and the modes' poses
+        as push-out first queried it (all k rows; those of the modes that moved are not at
+        their corrected pose)."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fixed, moved, known = _push_out(query, a1, poses, self.contact_depth)
+        fixed, moved, first = _push_out(query, a1, poses, self.contact_depth, True)
         out = modes.copy()
         if np.any(moved):
             out[moved] = se3.log(se3.relative(np.repeat(b[None], int(moved.sum()), axis=0),
                                               fixed[moved]))
-        return (out, moved, known) if distances else (out, moved)
+        return (out, moved, first) if distances else (out, moved)
 
     def _score(self, plan, motions: np.ndarray) -> np.ndarray:
         """Log scores of the product at ``motions`` (k, 6) for the step ``plan`` (one thread: a
@@ -705,19 +706,31 @@ class PushPredictor:
     def _rescored(self, query, plan, modes: np.ndarray):
         """``contact_constraint="rescore"``: every mode pushed out (:func:`push_out`) and
         rescored, best first; modes the push-out could not bring within the learned depth (a
-        finger pressing straight down) come after those it could, least penetrating first."""
-        fixed, moved, dist = self._push_out_motions(query, plan.b, plan.a1, modes, True)
+        finger pressing straight down) come after those it could, least penetrating first.
+        Also returns the proximity of ``plan.a1`` and the best mode's pose (one row), which
+        the next step of a rollout needs: every mode's pose is queried here anyway."""
+        fixed, moved, first = self._push_out_motions(query, plan.b, plan.a1, modes, True)
         scores = self._score(plan, fixed)
         # The modes that did not move are at the poses push-out queried (the same numbers):
         # only the moved ones are queried again.
+        dist = first.distance.copy()
+        again = None
         if np.any(moved):
             poses = se3.compose(np.repeat(plan.b[None], int(moved.sum()), axis=0),
                                 se3.exp(fixed[moved]))
             fingers = np.repeat(plan.a1[None], len(poses), axis=0)
-            dist[moved] = query.query(fingers, poses).distance
+            again = query.query(fingers, poses)
+            dist[moved] = again.distance
         ok = dist >= -(self.contact_depth + CONTACT_TOLERANCE + 1e-9)
         order = np.lexsort((-np.where(ok, scores, dist), ~ok))
-        return fixed[order], scores[order]
+        # The best mode's proximity: the row queried at its final pose, which is the pose the
+        # step predicts (se3.compose of the same motion, row for row the same numbers).
+        best = int(order[0])
+        if moved[best]:
+            after = _row(again, int(np.count_nonzero(moved[:best])))
+        else:
+            after = _row(first, best)
+        return fixed[order], scores[order], after
 
     def _push_out_modes(self, query, plan, modes: np.ndarray, scores: np.ndarray,
                         first=None):
@@ -1322,14 +1335,16 @@ def push_out(query, finger_pose, object_poses, depth: float = 0.0):
     return poses, moved
 
 
-def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
+def _push_out(query, finger_pose, object_poses, depth: float = 0.0, first: bool = False):
     """:func:`push_out`, also returning the (k,) signed distances of the poses that did not
-    move (queried at their pose; nan for those that moved, whose final pose was not queried)."""
+    move (queried at their pose; nan for those that moved, whose final pose was not queried);
+    with ``first``, instead the proximity of all k poses as given (the first query)."""
     poses = np.array(object_poses, dtype=np.float64, copy=True)
     known = np.full(len(poses), np.nan)
     fingers = np.repeat(np.asarray(finger_pose, dtype=np.float64)[None], len(poses), axis=0)
     moved = np.zeros(len(poses), dtype=bool)
     active = np.ones(len(poses), dtype=bool)
+    asked = None
     for it in range(CONTACT_MAX_ITERATIONS):
         idx = np.flatnonzero(active)
         if len(idx) == 0:
@@ -1337,6 +1352,7 @@ def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
         prox = query.query(fingers[idx], poses[idx])
         if it == 0:
             known[idx] = prox.distance
+            asked = prox
         excess = -prox.distance - depth
         n_h = prox.normal.copy()
         n_h[:, 2] = 0.0
@@ -1346,6 +1362,8 @@ def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
         sel = idx[go]
         poses[sel, :3] -= (excess[go] / h2[go])[:, None] * n_h[go]
         moved[sel] = True
+    if first:
+        return poses, moved, asked
     known[moved] = np.nan
     return poses, moved, known
 
