@@ -1340,6 +1340,8 @@ def _push_out(query, finger_pose, object_poses, depth: float = 0.0, first: bool 
     move (queried at their pose; nan for those that moved, whose final pose was not queried);
     with ``first``, instead the proximity of all k poses as given (the first query)."""
     poses = np.array(object_poses, dtype=np.float64, copy=True)
+    if poses.ndim == 2 and len(poses) == 1:
+        return _push_out_one(query, finger_pose, poses, depth, first)
     known = np.full(len(poses), np.nan)
     fingers = np.repeat(np.asarray(finger_pose, dtype=np.float64)[None], len(poses), axis=0)
     moved = np.zeros(len(poses), dtype=bool)
@@ -1366,6 +1368,34 @@ def _push_out(query, finger_pose, object_poses, depth: float = 0.0, first: bool 
         return poses, moved, asked
     known[moved] = np.nan
     return poses, moved, known
+
+
+def _push_out_one(query, finger_pose, poses, depth: float, first: bool):
+    """:func:`_push_out` of one pose ((1, 7), a copy it may change) in scalar arithmetic: the
+    array code's operations in the same order (bit for bit, golden rollouts), without its
+    per-row array overhead; most steps of a rollout push out one mode."""
+    finger = np.asarray(finger_pose, dtype=np.float64)[None]
+    moved = False
+    asked = None
+    min_h2 = CONTACT_MIN_HORIZONTAL**2
+    for it in range(CONTACT_MAX_ITERATIONS):
+        prox = query.query(finger, poses)
+        if it == 0:
+            asked = prox
+        d = float(prox.distance[0])
+        nx, ny = prox.normal[0, :2].tolist()
+        excess = -d - depth
+        h2 = nx * nx + ny * ny + 0.0 * 0.0  # einsum over (n_x, n_y, 0), as the array code
+        if not (excess > CONTACT_TOLERANCE and h2 >= min_h2):
+            break
+        c = excess / h2
+        x, y, z = poses[0, :3].tolist()
+        poses[0, :3] = (x - c * nx, y - c * ny, z - c * 0.0)
+        moved = True
+    mask = np.array([moved])
+    if first:
+        return poses, mask, asked
+    return poses, mask, np.array([np.nan if moved else float(asked.distance[0])])
 
 
 def _wrap_motion(motion: np.ndarray) -> np.ndarray:
