@@ -711,6 +711,11 @@ class PushPredictor:
         the next step of a rollout needs: every mode's pose is queried here anyway."""
         fixed, moved, first = self._push_out_motions(query, plan.b, plan.a1, modes, True)
         scores = self._score(plan, fixed)
+        if len(fixed) == 1:  # nothing to order: the proximity of its final pose
+            if not moved[0]:
+                return fixed, scores, first
+            pose = se3.compose(plan.b, se3.exp(fixed[0]))
+            return fixed, scores, query.query(plan.a1[None], pose[None])
         # The modes that did not move are at the poses push-out queried (the same numbers):
         # only the moved ones are queried again.
         dist = first.distance.copy()
@@ -887,7 +892,8 @@ class PushPredictor:
         b = _as_pose(initial_object_pose, "initial_object_pose")
         fingers = pushrs.data.validate_poses("finger_pose", finger_pose, min_rows=1)
         seed = self.config.seed if seed is None else check_seed(seed)
-        step_seeds = np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
+        step_seeds = (np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
+                      >> np.uint64(1)).tolist()
         poses = np.empty((len(fingers), 7))
         poses[0] = b
         steps = []
@@ -897,7 +903,7 @@ class PushPredictor:
         prev = np.zeros(features.MOTION_DIM)
         for t in range(len(fingers) - 1):
             step, prox = self._step(shape, poses[t], fingers[t], fingers[t + 1],
-                                    int(step_seeds[t] >> np.uint64(1)), at_rest, query, prox,
+                                    step_seeds[t], at_rest, query, prox,
                                     prev)
             poses[t + 1] = step.object_pose
             at_rest = _motion_at_rest(step.motion)
