@@ -331,6 +331,8 @@ def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: 
         finger = test.finger_pose[: steps + 1]
         out = {"ok": True, "steps": len(finger) - 1, "train_trials": len(train),
                "collect_s": t_collect, "default_search": model.config.search,
+               "bandwidth": model.config.bandwidth,
+               "contact_constraint": model.config.contact_constraint,
                "n_samples": int(sum(len(tr.object_pose) - 1 for tr in train))}
         for search in ("newton", "de"):
             m = model.with_config(search=search)
@@ -460,7 +462,11 @@ def format_table(res: dict) -> str:
                 if search not in ro:
                     continue
                 x = ro[search]
-                lines.append(f"rollout, search={search}: {ro['steps']} steps with "
+                cfg = (f", the default configuration (bandwidth={ro['bandwidth']!r}, "
+                       f"contact_constraint={ro['contact_constraint']!r})"
+                       if "contact_constraint" in ro and search == ro.get("default_search")
+                       else "")
+                lines.append(f"rollout, search={search}{cfg}: {ro['steps']} steps with "
                              f"PushPredictor(method='poe') trained on {ro['train_trials']} "
                              f"trials ({ro['n_samples']} samples): {x['total_s'] * 1e3:.1f} ms "
                              f"({x['per_step_s'] * 1e3:.2f} ms per step, median of "
@@ -576,7 +582,8 @@ def newton_target_lines(res: dict) -> list[str]:
         t = ro["newton"]["total_s"]
         out.append(f"  rollout {ro['steps']} steps (newton): {t * 1e3:.1f} ms (target <= 30 ms): "
                    + ("met" if t <= 0.03 else "NOT met")
-                   + (f" (CPU {ro['newton']['cpu_s'] * 1e3:.1f} ms)"
+                   + (f" (CPU {ro['newton']['cpu_s'] * 1e3:.1f} ms: "
+                      + ("met" if ro["newton"]["cpu_s"] <= 0.03 else "NOT met") + ")"
                       if "cpu_s" in ro["newton"] else ""))
     if ro.get("ok") and "batch" in ro:
         g = ro["batch"]["t1_s"] / ro["batch"]["t2_s"]

@@ -129,6 +129,14 @@ it is. A horizontal push-out moves ``e / |n_h|`` for a penetration ``e``: with `
 polyflap-learnt model predicting the box threw one validation trial's box metres away (E 12.9
 against 2.3 cm with 0.1; docs/predictor.md)."""
 
+WARM_STARTS = ("off", "seed", "few")
+"""Values of :attr:`PredictorConfig.warm_start`: ``"off"`` (default), ``"seed"`` (the object's
+previous motion is one more Newton seed), ``"few"`` (that seed, and each expert draws only
+:data:`WARM_SEED_DRAWS` kernel centres as seeds instead of the search's 8)."""
+
+WARM_SEED_DRAWS = 2
+"""Kernel centres drawn per expert as Newton seeds with ``warm_start="few"``."""
+
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
 in the learning data, before the rest shortcut trusts that the finger is out of reach."""
@@ -191,6 +199,10 @@ class PredictorConfig:
             a frame at the object's lowest points on the table, conditioned on the support, the
             centre of mass and the finger's push seen from it, scoring the object's motion in
             that frame (``poe`` only).
+        warm_start: one of :data:`WARM_STARTS`: start the Newton search (``search="newton"``)
+            also from the object's previous motion (in a rollout the previous step's prediction;
+            ``predict_step``'s ``previous_motion``, zero by default), and with ``"few"`` from
+            fewer kernel centres. Off by default (the searches' own seeds).
     """
 
     method: str = "poe"
@@ -212,9 +224,13 @@ class PredictorConfig:
     penetration_fallback: str = "push-out"
     memory: str | None = None
     table_expert: bool = False
+    warm_start: str = "off"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start: expected one of {WARM_STARTS}, "
+                             f"got {self.warm_start!r}")
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
         if self.memory not in MEMORIES:
@@ -575,9 +591,16 @@ class PushPredictor:
             return plan, None
         # One thread: a single step gains nothing from the pool (the answer is the same
         # whatever the thread count) and handing it over costs more than it saves.
+        kw = self._predict_kwargs(plan)
+        if self._warm():
+            kw["warm_start"] = np.zeros(features.MOTION_DIM) if prev is None else prev
         res = self._product(self.config.method).predict(
-            plan.ys, plan.offsets, seed=seed, threads=1, **self._predict_kwargs(plan))
+            plan.ys, plan.offsets, seed=seed, threads=1, **kw)
         return self._step_finish(shape, plan, res, query)
+
+    def _warm(self) -> bool:
+        """Whether the Newton search starts also from the previous motion (``warm_start``)."""
+        return self.config.warm_start != "off" and self.config.search == "newton"
 
     def _predict_kwargs(self, plan) -> dict:
         cfg = self.config
@@ -588,7 +611,9 @@ class PushPredictor:
         return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
                 "n_modes": plan.n_modes, "d_max": list(plan.d_max), "fallback": "nearest",
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
-                "search": cfg.search, "keep": bool(keep)}
+                "search": cfg.search, "keep": bool(keep),
+                **({"seed_draws": WARM_SEED_DRAWS}
+                   if self._warm() and cfg.warm_start == "few" else {})}
 
     def _extra_inputs(self, shape, b, a, a1, prev) -> list:
         """Per row of the (K, 7) poses and (K, 6) previous motions: the global expert's extra
@@ -988,6 +1013,8 @@ class PushPredictor:
             offsets = np.array([plans[r].offsets for r in pending])
             kw = {"seeds": [int(step_seeds[idx[r], t]) for r in pending], "threads": threads,
                   **self._predict_kwargs(first)}
+            if self._warm():
+                kw["warm_starts"] = prev[[idx[r] for r in pending]]
             if background:
                 return product.predict_batch_start(ys, offsets, **kw).wait
             return lambda: product.predict_batch(ys, offsets, **kw)

@@ -47,6 +47,31 @@ const MAX_THREADS: usize = 1024;
 /// Largest array one call returns, in bytes (draws of `Conditional.sample`).
 const MAX_OUTPUT_BYTES: usize = 1 << 32;
 
+/// Largest `seed_draws` of the Newton search (kernel centres drawn per expert as seeds).
+const MAX_SEED_DRAWS: usize = 4096;
+
+/// Warm starts of the Newton search: a (6,) motion when `rows` is None, else (rows, 6) (one
+/// per step of a batch); finite values, else a ValueError naming `name`.
+fn read_warm(a: &AnyArray, name: &str, rows: Option<usize>) -> PyResult<Vec<se3::Motion>> {
+    let r = read_rows(a, name, Some(poe::MOTION_DIM), rows.is_none())?;
+    let want = rows.unwrap_or(1);
+    if r.rows != want || (rows.is_none() && !r.one_d) {
+        let shape = if rows.is_some() {
+            format!("({want}, 6) (one per step)")
+        } else {
+            "(6,)".to_string()
+        };
+        return Err(value_err(format!(
+            "{name}: expected shape {shape}, got shape {}",
+            shape_str(a.shape())
+        )));
+    }
+    Ok(r.data
+        .chunks_exact(poe::MOTION_DIM)
+        .map(|c| std::array::from_fn(|j| c[j]))
+        .collect())
+}
+
 /// `value` if `1 <= value <= max`, else a ValueError naming `name`.
 fn check_count(name: &str, value: usize, max: usize) -> PyResult<usize> {
     if value == 0 || value > max {
@@ -1199,6 +1224,8 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
+        warm_starts: Option<AnyArray>,
+        seed_draws: usize,
     ) -> PyResult<BatchJob> {
         let e = self.experts.len();
         if ys.len() != e {
@@ -1277,10 +1304,21 @@ impl PyPoe {
             use_index,
             search,
         )?;
+        check_at_most("seed_draws", seed_draws, MAX_SEED_DRAWS)?;
+        let warm: Vec<Vec<se3::Motion>> = match &warm_starts {
+            Some(w) => read_warm(w, "warm_starts", Some(k))?
+                .into_iter()
+                .map(|m| vec![m])
+                .collect(),
+            None => vec![Vec::new(); k],
+        };
         let opts: Vec<PredictOptions> = seeds
             .iter()
-            .map(|&seed| PredictOptions {
+            .zip(warm)
+            .map(|(&seed, warm_seeds)| PredictOptions {
                 seed,
+                warm_seeds,
+                seed_draws,
                 ..base.clone()
             })
             .collect();
@@ -1428,7 +1466,8 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
                         recombination=0.7, threads=None, precision="f32", use_index=true,
-                        search="newton", keep=false))]
+                        search="newton", keep=false, warm_start=None,
+                        seed_draws=poe::search::newton::SEED_DRAWS))]
     #[allow(clippy::too_many_arguments)]
     fn predict(
         &self,
@@ -1452,13 +1491,22 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
+        warm_start: Option<AnyArray>,
+        seed_draws: usize,
     ) -> PyResult<PyPrediction> {
         let (ys, offsets) = self.read_step(ys, offsets)?;
+        check_at_most("seed_draws", seed_draws, MAX_SEED_DRAWS)?;
+        let warm_seeds = match &warm_start {
+            Some(w) => read_warm(w, "warm_start", None)?,
+            None => Vec::new(),
+        };
         let opts = PredictOptions {
             seed: match &seed {
                 Some(s) => read_seed(s)?,
                 None => 0,
             },
+            warm_seeds,
+            seed_draws,
             ..read_options(
                 self.experts.len(),
                 popsize,
@@ -1508,7 +1556,8 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
                         mutation=None, recombination=0.7, threads=None, precision="f32",
-                        use_index=true, search="newton", keep=false))]
+                        use_index=true, search="newton", keep=false, warm_starts=None,
+                        seed_draws=poe::search::newton::SEED_DRAWS))]
     #[allow(clippy::too_many_arguments)]
     fn predict_batch(
         &self,
@@ -1532,6 +1581,8 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
+        warm_starts: Option<AnyArray>,
+        seed_draws: usize,
     ) -> PyResult<Vec<PyPrediction>> {
         let job = self.batch_job(
             py,
@@ -1554,6 +1605,8 @@ impl PyPoe {
             use_index,
             search,
             keep,
+            warm_starts,
+            seed_draws,
         )?;
         let (poe, step_ys, step_offsets, opts) =
             (job.poe.clone(), &job.ys, &job.offsets, &job.opts);
@@ -1576,7 +1629,8 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
                         mutation=None, recombination=0.7, threads=None, precision="f32",
-                        use_index=true, search="newton", keep=false))]
+                        use_index=true, search="newton", keep=false, warm_starts=None,
+                        seed_draws=poe::search::newton::SEED_DRAWS))]
     #[allow(clippy::too_many_arguments)]
     fn predict_batch_start(
         slf: &Bound<'_, Self>,
@@ -1599,6 +1653,8 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
+        warm_starts: Option<AnyArray>,
+        seed_draws: usize,
     ) -> PyResult<PyPendingBatch> {
         let py = slf.py();
         let job = slf.get().batch_job(
@@ -1622,6 +1678,8 @@ impl PyPoe {
             use_index,
             search,
             keep,
+            warm_starts,
+            seed_draws,
         )?;
         let (poe, step_ys, step_offsets, opts, threads) = (
             job.poe.clone(),
