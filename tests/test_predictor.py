@@ -139,6 +139,7 @@ def test_predict_before_fit_is_an_error():
         ({"colour": 1}, "colour"),
         ({"search": "grid"}, "search"),
         ({"penetration_fallback": "up"}, "penetration_fallback"),
+        ({"warm_start": "on"}, "warm_start"),
     ],
 )
 def test_bad_config_is_named(kwargs, match):
@@ -193,6 +194,24 @@ def test_predict_trajectories_equals_one_trial_at_a_time(model, learn, search):
         predictor.predict_trajectories(learn.shape, init[:, :6], fingers)
     with pytest.raises(ValueError, match="seeds"):
         predictor.predict_trajectories(learn.shape, init, fingers, seeds=[1])
+
+
+def test_warm_start_rollouts_batch_as_one_at_a_time(model, learn):
+    predictor = model.with_config(warm_start="few")
+    assert model.config.warm_start == "off"
+    trials = list(learn)[:2]
+    t = min(len(tr.finger_pose) for tr in trials)
+    init = np.array([tr.object_pose[0] for tr in trials])
+    fingers = np.array([tr.finger_pose[:t] for tr in trials])
+    batch = predictor.predict_trajectories(learn.shape, init, fingers, seed=9, threads=2)
+    for k, s in enumerate(trial_seeds(9, 2)):
+        one, steps = predictor.predict_trajectory(learn.shape, init[k], fingers[k], seed=s,
+                                                  return_steps=True)
+        np.testing.assert_array_equal(batch[k], one)
+        # Fewer seeds than the cold search: fewer passes over the kernels on some step.
+        _, cold = model.predict_trajectory(learn.shape, init[k], fingers[k], seed=s,
+                                           return_steps=True)
+        assert sum(st.nfev for st in steps) != sum(st.nfev for st in cold)
 
 
 def test_paper_config_keeps_de():

@@ -202,6 +202,11 @@ for c in COUNTS:
                  "threads"]:
         p(**{name: c})
     p(seed=c)
+    p(seed_draws=c)
+    p(seed_draws=c, warm_start=np.zeros(6))
+for a in ARRAYS + [np.full(6, BIG), np.full(6, -BIG), np.full(6, 1e300)]:
+    p(warm_start=a)
+    p(warm_start=a, search="de")
 for v in FLOATS:
     for name in ["tol", "d_max", "recombination", "mutation"]:
         p(**{name: v})
@@ -229,6 +234,9 @@ for c in COUNTS:
                  "threads"]:
         b(**{name: c})
     b(seeds=[c, c])
+    b(seed_draws=c, warm_starts=np.zeros((2, 6)))
+for a in ARRAYS + [np.full((2, 6), 1e300), np.full((2, 6), -BIG), np.zeros((3, 6))]:
+    b(warm_starts=a)
 for v in FLOATS:
     for name in ["tol", "d_max", "recombination", "mutation"]:
         b(**{name: v})
@@ -260,6 +268,9 @@ for c in COUNTS:
     for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
                  "threads"]:
         bs(YB, OB, **{"popsize": 8, "max_generations": 1, name: c})
+    bs(YB, OB, seed_draws=c, warm_starts=np.zeros((2, 6)))
+for a in ARRAYS + [np.full((2, 6), 1e300), np.zeros((3, 6))]:
+    bs(YB, OB, warm_starts=a)
 for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"search": ""}, {"fallback": "error"},
            {"fallback": "skip"}, {"keep": True}, {"d_max": float("nan")}]:
     bs([np.full((2, 2), 1e6)], OB, **{"popsize": 8, "max_generations": 1, **kw})
