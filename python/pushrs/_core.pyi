@@ -202,6 +202,8 @@ class ProductOfExperts:
         use_index: bool = True,
         search: str = "newton",
         keep: bool = False,
+        warm_start: ArrayLike | None = None,
+        seed_draws: int = 8,
     ) -> Prediction:
         """search: "newton" (coarse-to-fine multi-start Newton, default) or "de" (differential
         evolution, the paper's; popsize, max_generations, tol, strategy, mutation,
@@ -217,7 +219,10 @@ class ProductOfExperts:
         ``log_score`` of the same step (the
         same ys, offsets, d_max, fallback, k_nearest, max_samples and use_index) scores with
         them instead of conditioning again: the same numbers, without the conditioning's
-        cost."""
+        cost. warm_start: (6,) one more Newton seed in the common frame (a rollout's previous
+        motion), climbed after the experts' own; seed_draws: weighted kernel centres drawn per
+        expert as Newton seeds (default 8). predict_batch takes ``warm_starts`` (K, 6), one
+        per step. DE ignores both."""
     def predict_batch(
         self,
         ys: Sequence[ArrayLike],
@@ -240,6 +245,8 @@ class ProductOfExperts:
         use_index: bool = True,
         search: str = "newton",
         keep: bool = False,
+        warm_starts: ArrayLike | None = None,
+        seed_draws: int = 8,
     ) -> list[Prediction]:
         """K independent steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7), seeds
         (K,) (default 0..K-1). Step k equals ``predict([y[k] for y in ys], offsets[k],
@@ -266,6 +273,8 @@ class ProductOfExperts:
         use_index: bool = True,
         search: str = "newton",
         keep: bool = False,
+        warm_starts: ArrayLike | None = None,
+        seed_draws: int = 8,
     ) -> PendingBatch:
         """``predict_batch`` started on a thread of its own (the inputs are read now, the steps
         run without the GIL): ``.wait()`` gives its Predictions, the same ones."""
