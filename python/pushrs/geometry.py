@@ -204,11 +204,11 @@ class ProximityQuery:
         ok = norm > 1e-12
         normal[ok] = v[ok] / norm[ok, None]
         bad = ~ok
-        if np.any(bad):  # centre on the surface: fall back on the fromto direction
+        if bad.any():  # centre on the surface: fall back on the fromto direction
             w = fpt[bad] - opt[bad]
             wn = np.linalg.norm(w, axis=1)
             normal[bad] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
-        fpt = centre - self.pusher.radius * normal
+        fpt = centre - self._radius * normal
         return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
 
     def _query_one(self, finger_pose, object_pose) -> Proximity | None:

@@ -715,7 +715,7 @@ class PushPredictor:
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
         fixed, moved, first = _push_out(query, a1, poses, self.contact_depth, True)
         out = modes.copy()
-        if np.any(moved):
+        if moved.any():
             out[moved] = se3.log(se3.relative(np.repeat(b[None], int(moved.sum()), axis=0),
                                               fixed[moved]))
         return (out, moved, first) if distances else (out, moved)
@@ -745,7 +745,7 @@ class PushPredictor:
         # only the moved ones are queried again.
         dist = first.distance.copy()
         again = None
-        if np.any(moved):
+        if moved.any():
             poses = se3.compose(np.repeat(plan.b[None], int(moved.sum()), axis=0),
                                 se3.exp(fixed[moved]))
             fingers = np.repeat(plan.a1[None], len(poses), axis=0)
