@@ -46,6 +46,24 @@ def test_push_out_moves_a_penetrated_object_horizontally_to_the_allowed_depth(bo
     np.testing.assert_array_equal(fixed, poses)
 
 
+def test_push_out_of_one_pose_equals_its_row_of_a_batch(box_query):
+    # One pose takes push-out's scalar path, several the array code: the same numbers.
+    rng = np.random.default_rng(3)
+    finger = np.array([0.02, 0.0, 0.05, 1, 0, 0, 0])
+    poses = np.repeat(IDENT[None], 12, axis=0)
+    poses[:, :2] = rng.normal(scale=0.03, size=(12, 2))
+    poses[:, 2] = 0.05
+    angle = rng.uniform(-np.pi, np.pi, 12)
+    poses[:, 3], poses[:, 6] = np.cos(angle / 2), np.sin(angle / 2)
+    for allowed in (0.0, 0.0015):
+        fixed, moved = push_out(box_query, finger, poses, allowed)
+        assert 0 < moved.sum() < len(poses)
+        for k in range(len(poses)):
+            one, m = push_out(box_query, finger, poses[k:k + 1], allowed)
+            np.testing.assert_array_equal(one[0], fixed[k])
+            assert m[0] == moved[k]
+
+
 def test_push_out_leaves_an_object_pressed_straight_down(box_query):
     pose = IDENT.copy()
     top = np.array([[0.0, 0.0, z, 1, 0, 0, 0] for z in np.linspace(0.0, 0.4, 401)])
