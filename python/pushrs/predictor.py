@@ -129,6 +129,14 @@ it is. A horizontal push-out moves ``e / |n_h|`` for a penetration ``e``: with `
 polyflap-learnt model predicting the box threw one validation trial's box metres away (E 12.9
 against 2.3 cm with 0.1; docs/predictor.md)."""
 
+WARM_STARTS = ("off", "seed", "few")
+"""Values of :attr:`PredictorConfig.warm_start`: ``"off"`` (default), ``"seed"`` (the object's
+previous motion is one more Newton seed), ``"few"`` (that seed, and each expert draws only
+:data:`WARM_SEED_DRAWS` kernel centres as seeds instead of the search's 8)."""
+
+WARM_SEED_DRAWS = 2
+"""Kernel centres drawn per expert as Newton seeds with ``warm_start="few"``."""
+
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
 in the learning data, before the rest shortcut trusts that the finger is out of reach."""
@@ -191,6 +199,10 @@ class PredictorConfig:
             a frame at the object's lowest points on the table, conditioned on the support, the
             centre of mass and the finger's push seen from it, scoring the object's motion in
             that frame (``poe`` only).
+        warm_start: one of :data:`WARM_STARTS`: start the Newton search (``search="newton"``)
+            also from the object's previous motion (in a rollout the previous step's prediction;
+            ``predict_step``'s ``previous_motion``, zero by default), and with ``"few"`` from
+            fewer kernel centres. Off by default (the searches' own seeds).
     """
 
     method: str = "poe"
@@ -212,9 +224,13 @@ class PredictorConfig:
     penetration_fallback: str = "push-out"
     memory: str | None = None
     table_expert: bool = False
+    warm_start: str = "off"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start: expected one of {WARM_STARTS}, "
+                             f"got {self.warm_start!r}")
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
         if self.memory not in MEMORIES:
@@ -575,9 +591,16 @@ class PushPredictor:
             return plan, None
         # One thread: a single step gains nothing from the pool (the answer is the same
         # whatever the thread count) and handing it over costs more than it saves.
+        kw = self._predict_kwargs(plan)
+        if self._warm():
+            kw["warm_start"] = np.zeros(features.MOTION_DIM) if prev is None else prev
         res = self._product(self.config.method).predict(
-            plan.ys, plan.offsets, seed=seed, threads=1, **self._predict_kwargs(plan))
+            plan.ys, plan.offsets, seed=seed, threads=1, **kw)
         return self._step_finish(shape, plan, res, query)
+
+    def _warm(self) -> bool:
+        """Whether the Newton search starts also from the previous motion (``warm_start``)."""
+        return self.config.warm_start != "off" and self.config.search == "newton"
 
     def _predict_kwargs(self, plan) -> dict:
         cfg = self.config
@@ -588,7 +611,9 @@ class PushPredictor:
         return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
                 "n_modes": plan.n_modes, "d_max": list(plan.d_max), "fallback": "nearest",
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
-                "search": cfg.search, "keep": bool(keep)}
+                "search": cfg.search, "keep": bool(keep),
+                **({"seed_draws": WARM_SEED_DRAWS}
+                   if self._warm() and cfg.warm_start == "few" else {})}
 
     def _extra_inputs(self, shape, b, a, a1, prev) -> list:
         """Per row of the (K, 7) poses and (K, 6) previous motions: the global expert's extra
@@ -662,7 +687,7 @@ class PushPredictor:
             query = proximity_query(shape, self.pusher)
         after = None
         if cfg.contact_constraint == "rescore":
-            modes, scores = self._rescored(query, plan, modes)
+            modes, scores, after = self._rescored(query, plan, modes)
         elif cfg.non_penetration and cfg.penetration_fallback == "push-out":
             modes, scores, after = self._push_out_modes(query, plan, modes, scores, first)
         elif cfg.non_penetration and len(modes) > 1:
@@ -684,15 +709,16 @@ class PushPredictor:
     def _push_out_motions(self, query, b, a1, modes: np.ndarray, distances: bool = False):
         """The motions ``modes`` (k, 6) from ``b`` corrected by :func:`push_out` against the
         finger at ``a1`` to the learned contact depth (``contact_constraint``), and which of
-        them changed; with ``distances``, also the signed distances of those that did not (nan
-        for those that did)."""
+        them changed; with ``distances``, also the proximity of ``a1`` and the modes' poses
+        as push-out first queried it (all k rows; those of the modes that moved are not at
+        their corrected pose)."""
         poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fixed, moved, known = _push_out(query, a1, poses, self.contact_depth)
+        fixed, moved, first = _push_out(query, a1, poses, self.contact_depth, True)
         out = modes.copy()
-        if np.any(moved):
+        if moved.any():
             out[moved] = se3.log(se3.relative(np.repeat(b[None], int(moved.sum()), axis=0),
                                               fixed[moved]))
-        return (out, moved, known) if distances else (out, moved)
+        return (out, moved, first) if distances else (out, moved)
 
     def _score(self, plan, motions: np.ndarray) -> np.ndarray:
         """Log scores of the product at ``motions`` (k, 6) for the step ``plan`` (one thread: a
@@ -705,19 +731,36 @@ class PushPredictor:
     def _rescored(self, query, plan, modes: np.ndarray):
         """``contact_constraint="rescore"``: every mode pushed out (:func:`push_out`) and
         rescored, best first; modes the push-out could not bring within the learned depth (a
-        finger pressing straight down) come after those it could, least penetrating first."""
-        fixed, moved, dist = self._push_out_motions(query, plan.b, plan.a1, modes, True)
+        finger pressing straight down) come after those it could, least penetrating first.
+        Also returns the proximity of ``plan.a1`` and the best mode's pose (one row), which
+        the next step of a rollout needs: every mode's pose is queried here anyway."""
+        fixed, moved, first = self._push_out_motions(query, plan.b, plan.a1, modes, True)
         scores = self._score(plan, fixed)
+        if len(fixed) == 1:  # nothing to order: the proximity of its final pose
+            if not moved[0]:
+                return fixed, scores, first
+            pose = se3.compose(plan.b, se3.exp(fixed[0]))
+            return fixed, scores, query.query(plan.a1[None], pose[None])
         # The modes that did not move are at the poses push-out queried (the same numbers):
         # only the moved ones are queried again.
-        if np.any(moved):
+        dist = first.distance.copy()
+        again = None
+        if moved.any():
             poses = se3.compose(np.repeat(plan.b[None], int(moved.sum()), axis=0),
                                 se3.exp(fixed[moved]))
             fingers = np.repeat(plan.a1[None], len(poses), axis=0)
-            dist[moved] = query.query(fingers, poses).distance
+            again = query.query(fingers, poses)
+            dist[moved] = again.distance
         ok = dist >= -(self.contact_depth + CONTACT_TOLERANCE + 1e-9)
         order = np.lexsort((-np.where(ok, scores, dist), ~ok))
-        return fixed[order], scores[order]
+        # The best mode's proximity: the row queried at its final pose, which is the pose the
+        # step predicts (se3.compose of the same motion, row for row the same numbers).
+        best = int(order[0])
+        if moved[best]:
+            after = _row(again, int(np.count_nonzero(moved[:best])))
+        else:
+            after = _row(first, best)
+        return fixed[order], scores[order], after
 
     def _push_out_modes(self, query, plan, modes: np.ndarray, scores: np.ndarray,
                         first=None):
@@ -874,7 +917,8 @@ class PushPredictor:
         b = _as_pose(initial_object_pose, "initial_object_pose")
         fingers = pushrs.data.validate_poses("finger_pose", finger_pose, min_rows=1)
         seed = self.config.seed if seed is None else check_seed(seed)
-        step_seeds = np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
+        step_seeds = (np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
+                      >> np.uint64(1)).tolist()
         poses = np.empty((len(fingers), 7))
         poses[0] = b
         steps = []
@@ -884,7 +928,7 @@ class PushPredictor:
         prev = np.zeros(features.MOTION_DIM)
         for t in range(len(fingers) - 1):
             step, prox = self._step(shape, poses[t], fingers[t], fingers[t + 1],
-                                    int(step_seeds[t] >> np.uint64(1)), at_rest, query, prox,
+                                    step_seeds[t], at_rest, query, prox,
                                     prev)
             poses[t + 1] = step.object_pose
             at_rest = _motion_at_rest(step.motion)
@@ -970,6 +1014,8 @@ class PushPredictor:
             offsets = np.array([plans[r].offsets for r in pending])
             kw = {"seeds": [int(step_seeds[idx[r], t]) for r in pending], "threads": threads,
                   **self._predict_kwargs(first)}
+            if self._warm():
+                kw["warm_starts"] = prev[[idx[r] for r in pending]]
             if background:
                 return product.predict_batch_start(ys, offsets, **kw).wait
             return lambda: product.predict_batch(ys, offsets, **kw)
@@ -1323,14 +1369,18 @@ def push_out(query, finger_pose, object_poses, depth: float = 0.0):
     return poses, moved
 
 
-def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
+def _push_out(query, finger_pose, object_poses, depth: float = 0.0, first: bool = False):
     """:func:`push_out`, also returning the (k,) signed distances of the poses that did not
-    move (queried at their pose; nan for those that moved, whose final pose was not queried)."""
+    move (queried at their pose; nan for those that moved, whose final pose was not queried);
+    with ``first``, instead the proximity of all k poses as given (the first query)."""
     poses = np.array(object_poses, dtype=np.float64, copy=True)
+    if poses.ndim == 2 and len(poses) == 1:
+        return _push_out_one(query, finger_pose, poses, depth, first)
     known = np.full(len(poses), np.nan)
     fingers = np.repeat(np.asarray(finger_pose, dtype=np.float64)[None], len(poses), axis=0)
     moved = np.zeros(len(poses), dtype=bool)
     active = np.ones(len(poses), dtype=bool)
+    asked = None
     for it in range(CONTACT_MAX_ITERATIONS):
         idx = np.flatnonzero(active)
         if len(idx) == 0:
@@ -1338,6 +1388,7 @@ def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
         prox = query.query(fingers[idx], poses[idx])
         if it == 0:
             known[idx] = prox.distance
+            asked = prox
         excess = -prox.distance - depth
         n_h = prox.normal.copy()
         n_h[:, 2] = 0.0
@@ -1347,8 +1398,38 @@ def _push_out(query, finger_pose, object_poses, depth: float = 0.0):
         sel = idx[go]
         poses[sel, :3] -= (excess[go] / h2[go])[:, None] * n_h[go]
         moved[sel] = True
+    if first:
+        return poses, moved, asked
     known[moved] = np.nan
     return poses, moved, known
+
+
+def _push_out_one(query, finger_pose, poses, depth: float, first: bool):
+    """:func:`_push_out` of one pose ((1, 7), a copy it may change) in scalar arithmetic: the
+    array code's operations in the same order (bit for bit, golden rollouts), without its
+    per-row array overhead; most steps of a rollout push out one mode."""
+    finger = np.asarray(finger_pose, dtype=np.float64)[None]
+    moved = False
+    asked = None
+    min_h2 = CONTACT_MIN_HORIZONTAL**2
+    for it in range(CONTACT_MAX_ITERATIONS):
+        prox = query.query(finger, poses)
+        if it == 0:
+            asked = prox
+        d = float(prox.distance[0])
+        nx, ny = prox.normal[0, :2].tolist()
+        excess = -d - depth
+        h2 = nx * nx + ny * ny + 0.0 * 0.0  # einsum over (n_x, n_y, 0), as the array code
+        if not (excess > CONTACT_TOLERANCE and h2 >= min_h2):
+            break
+        c = excess / h2
+        x, y, z = poses[0, :3].tolist()
+        poses[0, :3] = (x - c * nx, y - c * ny, z - c * 0.0)
+        moved = True
+    mask = np.array([moved])
+    if first:
+        return poses, mask, asked
+    return poses, mask, np.array([np.nan if moved else float(asked.distance[0])])
 
 
 def _wrap_motion(motion: np.ndarray) -> np.ndarray:
