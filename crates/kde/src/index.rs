@@ -383,8 +383,27 @@ impl CondIndex {
         }
         let mut lb = [0.0f64; LEAF];
         let mut pos: Vec<usize> = Vec::with_capacity(LEAF);
-        for i in 0..order.len() {
+        let mut i = 0;
+        while i < order.len() {
             if i == sorted {
+                // The threshold only shrinks: leaves not yet sorted whose bound exceeds it now
+                // can never be visited, so they leave the selection before it (most of them
+                // once the cap is full), and the search is as pruned as at a break.
+                let before = order.len();
+                let mut w = sorted;
+                for r in sorted..before {
+                    if order[r].0 <= thr {
+                        order[w] = order[r];
+                        w += 1;
+                    }
+                }
+                order.truncate(w);
+                if w < before {
+                    pruned = true;
+                }
+                if sorted == order.len() {
+                    break;
+                }
                 // Sort the next (at least 32, doubling) leaves: the smallest bounds not yet taken.
                 let want = (2 * sorted).max(32).min(order.len());
                 let rest = &mut order[sorted..];
@@ -425,6 +444,7 @@ impl CondIndex {
                 buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
             }
             take(&buf, &mut tau, &mut thr);
+            i += 1;
         }
         if kept.is_empty() {
             return None;
