@@ -1,7 +1,8 @@
 """Rollouts bit for bit as the code before issue 10's rollout speed-ups predicted them.
 
 ``tests/fixtures/rollouts-expected.npz`` holds the poses that commit f60aaa9 (the merged main
-before the speed work: Newton and push-out the defaults; ``lcv-rescore``: 1bfd08b) predicted from the learning trials of
+before the speed work: Newton and push-out the defaults; ``lcv-rescore``: 1bfd08b; ``cap512*``: the
+commit that lowered the conditional's cap to 512) predicted from the learning trials of
 ``tests/fixtures/rollouts-learn.npz``, for several settings, one trial at a time and batched
 (``tests/fixtures/make_rollouts.py`` made both files with that code). Every speed-up of a step
 (running it on the calling thread, reusing the step's conditionals for push-out's scores, the
@@ -26,8 +27,9 @@ N_LEARN = 9
 STEPS = 60
 """Poses of each test path (59 steps)."""
 
-BEFORE = {"bandwidth": "silverman", "contact_constraint": "off"}
-"""The defaults of f60aaa9 that changed after it (1bfd08b): the fixture's settings spell them out."""
+BEFORE = {"bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024}
+"""The defaults of f60aaa9 that changed after it (1bfd08b; the cap on 2026-12-21): the fixture's
+settings spell them out."""
 
 CONFIGS = {
     "default": (BEFORE, 1),
@@ -44,7 +46,11 @@ CONFIGS = {
     "indexed": (BEFORE, 5),
     # Today's defaults (lcv bandwidths, the rescoring contact constraint), as 1bfd08b, the
     # commit that made them the defaults, predicted them before the speed-ups were merged.
-    "lcv-rescore": ({}, 1),
+    "lcv-rescore": ({"max_samples": 1024}, 1),
+    # Today's defaults (the cap of 512), as the commit that made it the default predicted them,
+    # with few samples and through the index.
+    "cap512": ({}, 1),
+    "cap512-indexed": ({}, 5),
 }
 """Name -> (settings, how many times the learning trials are stored)."""
 

@@ -55,9 +55,10 @@ expert by likelihood cross-validation of its conditional on the learning samples
 (docs/predictor.md, "Cross-validated bandwidths")."""
 
 PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de",
-                "bandwidth": "silverman", "contact_constraint": "off"}
+                "bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
-improvements (see docs/predictor.md)."""
+improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper rows were
+measured with before the default fell to 512 (the paper itself has no cap; ``None``)."""
 
 LEGACY_CONFIG = {"contact_constraint": "off", "penetration_fallback": "least", "search": "de"}
 """Values of the settings added since model format 1, for files that do not record them: the
@@ -166,7 +167,8 @@ class PredictorConfig:
             multiple of the number of conditioning dimensions (so one value suits both experts).
         k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
         max_samples: at most this many samples (the nearest) in each expert's conditional, or
-            None for all within ``d_max`` (the paper); see docs/core.md.
+            None for all within ``d_max`` (the paper); see docs/core.md. 512 by default (1024
+            until 2026-12-21; docs/predictor.md, "The conditional's cap").
         popsize: differential evolution population.
         max_generations: differential evolution generations.
         tol: absolute tolerance on the spread of the population's scores that stops DE early.
@@ -210,7 +212,7 @@ class PredictorConfig:
     bandwidth: str | list = "lcv"
     d_max: float = 4.0
     k_nearest: int = 32
-    max_samples: int | None = 1024
+    max_samples: int | None = 512
     popsize: int = 90
     max_generations: int = 100
     tol: float = 1e-4
