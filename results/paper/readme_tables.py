@@ -103,6 +103,34 @@ def main(argv: list[str] | None = None) -> None:
                          f"{100 * pn['outcome_agreement']:.0f}%.")
             print(line)
         print()
+    print("## per class\n")
+    print(class_table(a.folder))
+
+
+CLASSES = ("none", "slide", "tilt", "topple")
+BY_CLASS = ("poe", "follow", "static", "physics-identified")
+
+
+def class_table(folder: str, names=("table1", "table2", "table3")) -> str:
+    """The README's "Where each method fails" table: E per true outcome class of Tables I-III."""
+    lines = ["| learned | predicted | samples | test trials n/s/t/T | "
+             + " | ".join(f"{m} (none / slide / tilt / topple)" for m in BY_CLASS) + " |",
+             "|---" * (4 + len(BY_CLASS)) + "|"]
+    for name in names:
+        path = os.path.join(folder, f"{name}.json")
+        if not os.path.exists(path):
+            continue
+        with open(path) as fh:
+            rows = json.load(fh)["rows"]
+        for r in rows:
+            counts = "/".join(str(r["true_outcomes"].get(c, 0)) for c in CLASSES)
+
+            def by(m: str, r: dict = r) -> str:
+                e = r["results"].get(m, {}).get("error_by_outcome_cm", {})
+                return " / ".join("-" if e.get(c) is None else f"{e[c]:.2f}" for c in CLASSES)
+            lines.append(f"| {r['learned']} | {r['predicted']} | {r['n_learning_samples']} | "
+                         f"{counts} | " + " | ".join(by(m) for m in BY_CLASS) + " |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
