@@ -65,6 +65,26 @@ def test_plan_bad_goal_is_a_clear_error(tmp_path):
         assert out.returncode == 2 and f"pushrs: error: {opt}:" in out.stderr, out.stderr
 
 
+def test_plan_options_reach_the_planner():
+    from pushrs.cli import build_parser
+    from pushrs.plan.cli import planner_kwargs
+
+    parser = build_parser()
+    base = ["plan-suite", "--suite", "box-planar"]
+    kw = planner_kwargs(parser.parse_args(base), user_error=ValueError)
+    assert kw["contact_constraint"] is None and kw["warm_start"] is False
+    assert kw["init"] == "uniform"
+    kw = planner_kwargs(parser.parse_args([*base, "--contact-constraint", "off", "--warm-start",
+                                           "--init", "lhs"]), user_error=ValueError)
+    assert kw["contact_constraint"] == "off" and kw["warm_start"] is True and kw["init"] == "lhs"
+    kw = planner_kwargs(parser.parse_args([*base, "--no-warm-start"]), user_error=ValueError)
+    assert kw["warm_start"] is False
+    for opt, bad in (("--contact-constraint", "hard"), ("--init", "sobol")):
+        with pytest.raises(SystemExit) as exc:
+            parser.parse_args([*base, opt, bad])
+        assert exc.value.code == 2
+
+
 def test_plan_suite_bad_bandwidth(tmp_path):
     out = pushrs("plan-suite", "--suite", "box-planar", "--models", "learnt", "--tasks", 1,
                  "--bandwidth", "widest", "--out", "res", cwd=tmp_path, check=False)

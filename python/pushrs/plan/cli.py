@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import json
@@ -55,6 +56,16 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
         p.add_argument("--rollout-seeds", type=positive_int, default=pl.DEFAULT_ROLLOUT_SEEDS,
                        help="rollouts per candidate, its cost their mean (default: "
                             "%(default)s)")
+        p.add_argument("--contact-constraint", choices=(*pl.CONTACT_CONSTRAINTS, "model"),
+                       default=pl.DEFAULT_CONTACT_CONSTRAINT or "model",
+                       help="the learnt model's contact constraint in planning rollouts; "
+                            "'model': the model's own (default: %(default)s)")
+        p.add_argument("--warm-start", action=argparse.BooleanOptionalAction,
+                       default=pl.DEFAULT_WARM_START,
+                       help="start each plan's first CEM round from the last plan's elites "
+                            "(default: %(default)s)")
+        p.add_argument("--init", choices=pl.INITS, default=pl.DEFAULT_INIT,
+                       help="the first CEM round's draws (default: %(default)s)")
 
     p = sub.add_parser(
         "plan", help="push an object to a goal with a model, closed loop in MuJoCo",
@@ -119,7 +130,9 @@ def planner_kwargs(args, *, user_error) -> dict:
           "length_margin": args.length_margin, "length_turn": args.length_turn,
           "motion_weight": args.motion_weight,
           "early_stop": args.early_stop, "cost": args.cost,
-          "rotation_weight": args.rotation_weight, "rollout_seeds": args.rollout_seeds}
+          "rotation_weight": args.rotation_weight, "rollout_seeds": args.rollout_seeds,
+          "contact_constraint": None if args.contact_constraint == "model"
+          else args.contact_constraint, "warm_start": args.warm_start, "init": args.init}
     try:
         Planner(_NoModel(), "box", **kw)
     except ValueError as exc:

@@ -135,7 +135,8 @@ def run(
         world: a `World` of this shape to reuse.
         **planner_options: the `Planner`'s other settings (search, threads, rollout_settle,
             length_scale, length_margin, length_turn, motion_weight, early_stop, cost,
-            rotation_weight, rollout_seeds); ignored for random pushes.
+            rotation_weight, rollout_seeds, contact_constraint, warm_start, init); ignored for
+            random pushes.
 
     Returns:
         A `RunResult`; `success` False with the best pose reached when `max_pushes` run out.

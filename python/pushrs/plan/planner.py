@@ -33,12 +33,32 @@ from pushrs.plan.push import (
     finger_orientation,
     reachable,
 )
+from pushrs.predictor import CONTACT_CONSTRAINTS
 from pushrs.shapes import Shape, as_shape
 
-__all__ = ["COSTS", "DEFAULT_COST", "DEFAULT_EARLY_STOP", "DEFAULT_ITERATIONS",
-           "DEFAULT_LENGTH_MARGIN", "DEFAULT_LENGTH_SCALE", "DEFAULT_MOTION_WEIGHT",
-           "DEFAULT_ROLLOUT_SEEDS", "DEFAULT_ROLLOUT_SETTLE", "DEFAULT_ROTATION_WEIGHT", "DEFAULT_SAMPLES", "DEFAULT_SEARCH", "DEFAULT_THREADS",
-           "INVALID_COST", "Plan", "Planner", "RandomPlanner"]
+__all__ = [
+    "COSTS",
+    "DEFAULT_CONTACT_CONSTRAINT",
+    "DEFAULT_COST",
+    "DEFAULT_EARLY_STOP",
+    "DEFAULT_INIT",
+    "DEFAULT_ITERATIONS",
+    "DEFAULT_LENGTH_MARGIN",
+    "DEFAULT_LENGTH_SCALE",
+    "DEFAULT_MOTION_WEIGHT",
+    "DEFAULT_ROLLOUT_SEEDS",
+    "DEFAULT_ROLLOUT_SETTLE",
+    "DEFAULT_ROTATION_WEIGHT",
+    "DEFAULT_SAMPLES",
+    "DEFAULT_SEARCH",
+    "DEFAULT_THREADS",
+    "DEFAULT_WARM_START",
+    "INITS",
+    "INVALID_COST",
+    "Plan",
+    "Planner",
+    "RandomPlanner",
+]
 
 #: Candidates per CEM round, and rounds, by default (docs/plan.md: the planning time they give).
 DEFAULT_SAMPLES = 24
@@ -55,6 +75,16 @@ DEFAULT_DT = 0.1
 #: The learnt model's search in planning rollouts (a planner-side setting: the model's own
 #: default is left alone); None keeps the model's. docs/plan.md: Newton is ~10x cheaper a step.
 DEFAULT_SEARCH: str | None = "newton"
+#: The learnt model's hard contact constraint in planning rollouts (``config.contact_constraint``
+#: of a `PushPredictor`, set planner-side as `DEFAULT_SEARCH`); None keeps the model's.
+DEFAULT_CONTACT_CONSTRAINT: str | None = None
+#: Whether a plan's first CEM round starts from the last plan's elites (`Planner`'s
+#: ``warm_start``).
+DEFAULT_WARM_START = False
+#: How the first CEM round draws its candidates: "uniform" (independent uniform draws) or "lhs"
+#: (a Latin hypercube: every parameter's range, the contact angle's included, covered evenly).
+DEFAULT_INIT = "uniform"
+INITS = ("uniform", "lhs")
 #: Defaults of the `Planner`'s closed-loop settings (docs/plan.md: what they were chosen on).
 DEFAULT_ROLLOUT_SETTLE = 0.1
 DEFAULT_LENGTH_SCALE: float | None = 1.5
@@ -168,6 +198,16 @@ class Planner:
         rollout_seeds: rollouts of each candidate, on as many seeds (the first the plan's, the
             others derived from it); its cost is their mean, so a push is not chosen for one
             lucky sample of a stochastic model. Costs that many times the rollouts.
+        contact_constraint: for a model with ``with_config`` and a
+            ``config.contact_constraint`` (`PushPredictor`), the hard contact constraint its
+            rollouts use here ("off", "correct", "rescore"; a copy sharing the samples, as
+            ``search``); None: the model's own.
+        warm_start: the first CEM round of a plan re-scores the elites of this planner's last
+            plan (their lengths clipped to the bound now; with ``horizon`` > 1 shifted by the
+            push executed since, a uniform draw appended) in place of as many fresh draws, so a
+            replan starts from what was best a push ago. The same number of rollouts.
+        init: how the first round (and a round redrawn for want of valid elites) draws:
+            "uniform" or "lhs" (a Latin hypercube over the push parameters).
 
     Raises:
         ValueError: naming the bad argument; TypeError for a model without `predict_trajectory`.
@@ -184,7 +224,9 @@ class Planner:
                  motion_weight: float = DEFAULT_MOTION_WEIGHT,
                  early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST,
                  rotation_weight: float = DEFAULT_ROTATION_WEIGHT,
-                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS) -> None:
+                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS,
+                 contact_constraint: str | None = DEFAULT_CONTACT_CONSTRAINT,
+                 warm_start: bool = DEFAULT_WARM_START, init: str = DEFAULT_INIT) -> None:
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
@@ -224,7 +266,18 @@ class Planner:
         self.cost = cost
         if threads is not None:
             threads = _positive_int("threads", threads)
+        if contact_constraint is not None and contact_constraint not in CONTACT_CONSTRAINTS:
+            raise ValueError(f"contact_constraint: expected one of {CONTACT_CONSTRAINTS} or "
+                             f"None, got {contact_constraint!r}")
+        if warm_start is not True and warm_start is not False:
+            raise ValueError(f"warm_start: expected True or False, got {warm_start!r}")
+        self.warm_start = warm_start
+        if init not in INITS:
+            raise ValueError(f"init: expected one of {INITS}, got {init!r}")
+        self.init = init
+        self._warm: np.ndarray | None = None
         self._search, self._threads = search, threads
+        self._contact_constraint = contact_constraint
         self.set_model(model)
         self._hi = _HI.copy()
         self._turn_radius = 0.5 * float(np.max(np.asarray(self.shape.extent)[:2]))
@@ -235,7 +288,8 @@ class Planner:
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
-        self.model = model = _with_search(model, self._search)
+        self.model = model = _with_config(model, search=self._search,
+                                          contact_constraint=self._contact_constraint)
         self.batched = callable(getattr(model, "predict_trajectories", None))
         params = _parameters(model.predict_trajectories) if self.batched else set()
         # Every candidate of a plan is rolled out on the same seed; a batched call that takes
@@ -339,6 +393,11 @@ class Planner:
         shape = (n, self.horizon, len(_LO))
         hi = self._hi
         if mean is None:
+            if self.init == "lhs":
+                # Per parameter and push, one draw in each of n equal strata, in a random order.
+                u = (np.argsort(self.rng.random(size=shape), axis=0)
+                     + self.rng.random(size=shape)) / n
+                return _LO + u * (hi - _LO)
             return self.rng.uniform(_LO, hi, size=shape)
         x = mean + std * self.rng.standard_normal(size=shape)
         x[..., 0] = (x[..., 0] + math.pi) % (2 * math.pi) - math.pi
@@ -354,6 +413,25 @@ class Planner:
         # turn to the goal's heading (a turn needs a push as long as that arc).
         d = float(dt[0]) + (float(dr[0]) * self._turn_radius if self.length_turn else 0.0)
         return float(np.clip(self.length_scale * d + self.length_margin, _LO[2] + 0.005, _HI[2]))
+
+    def _warm_candidates(self) -> np.ndarray | None:
+        """The last plan's valid elites for this plan's first round (`warm_start`): shifted by
+        the push executed since (horizon > 1: a uniform draw appended), lengths within the
+        current bound; at most ``samples`` - 1 of them, so at least one fresh draw."""
+        if self._warm is None or len(self._warm) == 0:
+            return None
+        w = self._warm[: self.samples - 1].copy()
+        if len(w) == 0:
+            return None
+        if self.horizon > 1:
+            w[:, :-1] = w[:, 1:]
+            w[:, -1] = self.rng.uniform(_LO, self._hi, size=(len(w), len(_LO)))
+        w[..., 2] = np.clip(w[..., 2], _LO[2], self._hi[2])
+        return w
+
+    def reset(self) -> None:
+        """Forget the last plan (`warm_start`): the next plan starts from fresh draws only."""
+        self._warm = None
 
     def plan(self, object_pose: Any, goal: Any) -> Plan:
         """The best push sequence found for moving the object from `object_pose` to `goal`.
@@ -386,8 +464,12 @@ class Planner:
         elite_c = np.zeros(0)
         keep: dict[bytes, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         rollouts = 0
-        for _ in range(self.iterations):
+        warm = self._warm_candidates() if self.warm_start else None
+        for it in range(self.iterations):
             x = self._draw(mean, std, self.samples)
+            if it == 0 and warm is not None:
+                # The last plan's elites in place of the first fresh draws.
+                x[:len(warm)] = warm
             c, preds, fingers, n = self.rollout(pose, x, seed, goal)
             rollouts += n
             for s_extra in extra:  # the mean cost over several rollout seeds
@@ -417,6 +499,7 @@ class Planner:
             dev[..., 0] = (dev[..., 0] + math.pi) % (2 * math.pi) - math.pi
             std = np.maximum(np.sqrt((dev**2).mean(axis=0)), MIN_STD_FRACTION * span)
         assert best_x is not None and best_c is not None
+        self._warm = elite_x[elite_c < INVALID_COST].copy()
         preds, fingers = keep[best_x.tobytes()]
         return Plan([Push.from_vector(v) for v in best_x], best_c, list(preds), list(fingers),
                     rollouts, time.perf_counter() - t0, time.process_time() - c0)
@@ -444,7 +527,9 @@ class RandomPlanner:
                  motion_weight: float = DEFAULT_MOTION_WEIGHT,
                  early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST,
                  rotation_weight: float = DEFAULT_ROTATION_WEIGHT,
-                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS) -> None:
+                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS,
+                 contact_constraint: str | None = DEFAULT_CONTACT_CONSTRAINT,
+                 warm_start: bool = DEFAULT_WARM_START, init: str = DEFAULT_INIT) -> None:
         self.shape = as_shape(shape)
         self.dt = float(dt)
         self.finger_radius = float(finger_radius)
@@ -468,18 +553,18 @@ class RandomPlanner:
                     time.process_time() - c0)
 
 
-def _with_search(model: Any, search: str | None) -> Any:
-    """``model`` with its product-of-experts search set to ``search`` for planning (a copy that
-    shares its samples, `with_config`), or ``model`` itself when it has no such setting."""
-    if search is None:
-        return model
+def _with_config(model: Any, **settings: str | None) -> Any:
+    """``model`` with some predictor settings changed for planning (``search``: its
+    product-of-experts search, ``contact_constraint``: its hard contact constraint; a copy that
+    shares its samples, `with_config`), or ``model`` itself when it has no such settings or
+    they are already so. A setting given as None keeps the model's."""
     cfg = getattr(model, "config", None)
-    if cfg is None or not hasattr(cfg, "search") or not callable(getattr(model, "with_config",
-                                                                         None)):
+    if cfg is None or not callable(getattr(model, "with_config", None)):
         return model
-    if cfg.search == search:
-        return model
-    return model.with_config(search=search)
+    changes = {k: v for k, v in settings.items()
+               if v is not None and hasattr(cfg, k) and getattr(cfg, k) != v}
+    return model.with_config(**changes) if changes else model
+
 
 
 def _length_groups(lengths: list[int], max_groups: int = 3) -> list[list[int]]:
