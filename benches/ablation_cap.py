@@ -67,11 +67,11 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"{key:18s} {name:10s} E {r.error_cm:.3f} ± {r.error_sem_cm:.3f} cm  "
                       f"agree {r.outcome_agreement:.3f}  {r.seconds:.1f} s", flush=True)
     base = f"cap {caps[0]}"
-    for key in out:
+    for key, row in out.items():
         for c in caps[1:]:
             d = per_trial[(key, f"cap {c}")] - per_trial[(key, base)]
             sem = float(d.std(ddof=1) / np.sqrt(len(d)))
-            out[key][f"cap {c} - {base}"] = {"mean": float(d.mean()), "sem": sem}
+            row[f"cap {c} - {base}"] = {"mean": float(d.mean()), "sem": sem}
             print(f"{key:18s} cap {c} - {base}: {d.mean():+.3f} ± {sem:.3f} cm")
     if args.json:
         with open(args.json, "w") as f:
