@@ -289,7 +289,22 @@ fn identical_across_thread_counts_for_both_searches() {
         let serial =
             poe::par::serial(|| poe.log_score(&ys, &offsets, &a.modes, &cond)).expect("score");
         assert_eq!(pooled, serial, "{search:?}, log_score serial");
-        assert_eq!(pooled, a.mode_scores, "{search:?}, log_score of the modes");
+        match search {
+            // DE's mode scores are the scorer's own (score_batch): the same bits.
+            Search::De => assert_eq!(pooled, a.mode_scores, "{search:?}, log_score of the modes"),
+            // Newton's refined modes carry the log density of its last moment pass (blocks
+            // with a running maximum), the same sum in another order: equal to rounding (with
+            // the cap of 1024 these happened to be the same bits; at 512 they differ by 1 ulp).
+            Search::Newton => {
+                assert_eq!(pooled.len(), a.mode_scores.len());
+                for (p, m) in pooled.iter().zip(&a.mode_scores) {
+                    assert!(
+                        (p - m).abs() <= 1e-12 * p.abs().max(1.0),
+                        "{search:?}: {p} vs {m}"
+                    );
+                }
+            }
+        }
     }
 }
 
