@@ -212,7 +212,7 @@ class PredictorConfig:
     bandwidth: str | list = "lcv"
     d_max: float = 4.0
     k_nearest: int = 32
-    max_samples: int | None = 512
+    max_samples: int | None = _core.DEFAULT_MAX_SAMPLES
     popsize: int = 90
     max_generations: int = 100
     tol: float = 1e-4

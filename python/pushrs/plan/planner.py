@@ -418,7 +418,7 @@ class Planner:
         """The last plan's valid elites for this plan's first round (`warm_start`): shifted by
         the push executed since (horizon > 1: a uniform draw appended), lengths within the
         current bound; at most ``samples`` - 1 of them, so at least one fresh draw."""
-        if self._warm is None or len(self._warm) == 0:
+        if self._warm is None:
             return None
         w = self._warm[: self.samples - 1].copy()
         if len(w) == 0:
