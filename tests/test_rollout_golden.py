@@ -85,13 +85,35 @@ def fixture_data():
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
-def test_rollouts_bit_for_bit_as_before(fixture_data, name):
+def test_rollouts_bit_for_bit_as_before(fixture_data, name, monkeypatch):
+    """The Python step loop (``CORE_ROLLOUTS`` off: the reference) gives the fixture's poses."""
+    monkeypatch.setattr(pushrs.predictor, "CORE_ROLLOUTS", False)
     learn, tests, expected = fixture_data
     single, batch = rollouts(name, learn, tests)
     moved = np.linalg.norm(single[:, -1, :3] - single[:, 0, :3], axis=1)
     assert np.max(moved) > 0.01, "the fixture's pushes should move the object"
     assert np.array_equal(single, expected[f"{name}/single"]), name
     assert np.array_equal(batch, expected[f"{name}/batch"]), name
+
+
+CORE_TOLERANCE = 1e-8
+"""Largest pose difference of the core's rollouts from the fixture: only their closest points
+differ from the Python loop's, at rounding level (tests/test_core_rollout.py)."""
+
+
+@pytest.mark.parametrize("name", sorted(n for n, (c, _) in CONFIGS.items()
+                                        if c.get("contact_constraint", "rescore") == "rescore"
+                                        and "method" not in c and "memory" not in c))
+def test_core_rollouts_as_before_to_rounding(fixture_data, name):
+    """The settings whose rollouts run whole in the core (``CORE_ROLLOUTS``): the fixture's
+    poses to rounding, one trial at a time and batched."""
+    learn, tests, expected = fixture_data
+    config, _ = CONFIGS[name]
+    model = pushrs.PushPredictor(**config).fit(learn)
+    assert model._core_pieces(tests[0].shape) is not None
+    single, batch = rollouts(name, learn, tests)
+    assert np.abs(single - expected[f"{name}/single"]).max() < CORE_TOLERANCE, name
+    assert np.abs(batch - expected[f"{name}/batch"]).max() < CORE_TOLERANCE, name
 
 
 @pytest.mark.parametrize("method", ["static", "regression"])

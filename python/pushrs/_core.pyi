@@ -53,6 +53,45 @@ def step_features(
     closest points and normal (K, 3); returns (global_y (K, K_g), local_y (K, 12),
     local_offset (K, 7))."""
 
+def rollouts(
+    poe: ProductOfExperts,
+    pieces: ArrayLike,
+    radius: float,
+    initial: ArrayLike,
+    fingers: ArrayLike,
+    seeds: Sequence[Sequence[int]],
+    *,
+    d_max: Sequence[float],
+    n_modes: int,
+    popsize: int,
+    max_generations: int,
+    tol: float,
+    k_nearest: int,
+    max_samples: int | None,
+    search: str,
+    representation: str,
+    rest_shortcut: bool,
+    rest_threshold: float,
+    rest_translation: float,
+    rest_rotation: float,
+    contact_depth: float,
+    contact_tolerance: float,
+    contact_max_iterations: int,
+    contact_min_horizontal: float,
+    threads: int | None = ...,
+) -> NDArray[np.float64]:
+    """K rollouts whole in the core (the rollout crate; pushrs.predictor.CORE_ROLLOUTS): a
+    sphere of `radius` pushing the object of box `pieces` (P, 15: half sizes, centre, row-major
+    rotation), from `initial` (K, 7) along `fingers` (K, T, 7), step t of trial k seeded by
+    `seeds[k][t]`, every step PushPredictor._step with the "rescore" contact constraint.
+    Returns the (K, T, 7) poses, the same whatever `threads`."""
+
+def box_proximity(
+    pieces: ArrayLike, radius: float, finger: ArrayLike, object: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Closest points of a sphere at `finger` (N, 7) and the box `pieces` (P, 15) at `object`
+    (N, 7), in closed form: (distance (N,), finger_point, object_point, normal (N, 3))."""
+
 class Conditional:
     """Weighted samples representing p(z | y) (eqs. 11-14)."""
 

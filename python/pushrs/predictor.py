@@ -142,6 +142,15 @@ REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
 in the learning data, before the rest shortcut trusts that the finger is out of reach."""
 
+CORE_ROLLOUTS = True
+"""Whether rollouts run whole in the core (``_core.rollouts``, the ``rollout`` crate) where it
+applies: ``method="poe"`` with the ``"rescore"`` contact constraint, no ``memory``, table expert
+or warm start, a sphere pusher, and an object made of boxes (the box and polyflap presets and
+their resized variants). Every step is the Python loop's, operation for operation, except the
+closest points: a closed form there instead of MuJoCo's ``mj_geomDistance``, equal to rounding
+(docs/benchmarks.md, "Rollouts in the core"). False runs the Python loop everywhere (the
+reference that ``tests/test_rollout_golden.py`` pins bit for bit)."""
+
 
 CONFIG_CEILINGS = {
     "popsize": _core.MAX_POPSIZE,
@@ -600,6 +609,35 @@ class PushPredictor:
             plan.ys, plan.offsets, seed=seed, threads=1, **kw)
         return self._step_finish(shape, plan, res, query)
 
+    def _core_pieces(self, shape) -> np.ndarray | None:
+        """The (P, 15) boxes of ``shape`` when its rollouts can run whole in the core
+        (:data:`CORE_ROLLOUTS`), else None."""
+        cfg = self.config
+        if not (CORE_ROLLOUTS and cfg.method == "poe" and cfg.contact_constraint == "rescore"
+                and cfg.memory is None and not cfg.table_expert and not self._warm()
+                and self.pusher.kind == "sphere" and len(self._experts()) == 2):
+            return None
+        return shape.box_pieces()
+
+    def _core_rollouts(self, pieces, init, fingers, step_seeds, threads):
+        """:meth:`predict_trajectories`' poses (K, T, 7) from ``_core.rollouts``: every step as
+        :meth:`_step` takes it (the same settings, ``_step_plan``'s ``d_max`` and modes)."""
+        cfg = self.config
+        kg = self._global.dim - 6
+        return _core.rollouts(
+            self._product("poe"), pieces, float(self.pusher.radius), init, fingers,
+            [[int(v) for v in row] for row in step_seeds],
+            d_max=[cfg.d_max * float(kg), cfg.d_max * float(features.LOCAL_COND_DIM)],
+            n_modes=max(cfg.n_modes, cfg.candidate_modes), popsize=cfg.popsize,
+            max_generations=cfg.max_generations, tol=cfg.tol, k_nearest=cfg.k_nearest,
+            max_samples=cfg.max_samples, search=cfg.search, representation=cfg.representation,
+            rest_shortcut=bool(cfg.rest_shortcut),
+            rest_threshold=self.rest_distance + REST_DISTANCE_MARGIN,
+            rest_translation=REST_TRANSLATION, rest_rotation=float(REST_ROTATION),
+            contact_depth=float(self.contact_depth), contact_tolerance=CONTACT_TOLERANCE,
+            contact_max_iterations=CONTACT_MAX_ITERATIONS,
+            contact_min_horizontal=CONTACT_MIN_HORIZONTAL, threads=threads)
+
     def _warm(self) -> bool:
         """Whether the Newton search starts also from the previous motion (``warm_start``)."""
         return self.config.warm_start != "off" and self.config.search == "newton"
@@ -921,6 +959,10 @@ class PushPredictor:
         seed = self.config.seed if seed is None else check_seed(seed)
         step_seeds = (np.random.SeedSequence(int(seed)).generate_state(len(fingers), np.uint64)
                       >> np.uint64(1)).tolist()
+        if not return_steps:
+            pieces = self._core_pieces(shape)
+            if pieces is not None:
+                return self._core_rollouts(pieces, b[None], fingers[None], [step_seeds], 1)[0]
         poses = np.empty((len(fingers), 7))
         poses[0] = b
         steps = []
@@ -984,6 +1026,9 @@ class PushPredictor:
         t_len = fing.shape[1]
         step_seeds = np.array([np.random.SeedSequence(s).generate_state(t_len, np.uint64)
                                for s in seeds]).reshape(k, t_len) >> np.uint64(1)
+        pieces = self._core_pieces(shape)
+        if pieces is not None:
+            return self._core_rollouts(pieces, init, fing, step_seeds.tolist(), threads)
         poses = np.empty((k, t_len, 7))
         poses[:, 0] = init
         at_rest = np.ones(k, dtype=bool)

@@ -281,6 +281,14 @@ class Shape:
         """Number of MuJoCo geoms the shape becomes."""
         return len(self._pieces)
 
+    def box_pieces(self) -> np.ndarray | None:
+        """The shape's boxes as (P, 15) rows (half sizes, centre, row-major rotation, in the
+        object frame) when every piece is a box, else None: what the core's closed-form
+        proximity takes (``_core.rollouts``)."""
+        if not all(isinstance(p, _BoxPiece) for p in self._pieces):
+            return None
+        return np.array([np.concatenate([p.half, p.pos, p.rot.ravel()]) for p in self._pieces])
+
     def sample_points(self, n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
         """Points uniformly distributed in the shape's volume, in the object frame.
 

@@ -1792,12 +1792,15 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         wrap_pyfunction!(se3_express, m)?,
         wrap_pyfunction!(se3_transform_points, m)?,
         wrap_pyfunction!(step_features::step_features, m)?,
+        wrap_pyfunction!(rollout::rollouts, m)?,
+        wrap_pyfunction!(rollout::box_proximity, m)?,
     ] {
         m.add_function(f)?;
     }
     Ok(())
 }
 
+mod rollout;
 mod step_features;
 
 #[cfg(test)]

@@ -72,6 +72,54 @@ for rep in ("", "other", "gravity"):
         call(m.step_features, *good, rep, axes)
 "#,
     ),
+    (
+        "rollouts",
+        r#"
+kg = m.KernelDensity(rng.normal(size=(60, 16)))
+kl = m.KernelDensity(rng.normal(size=(60, 18)))
+poe2 = m.ProductOfExperts([kg, kl], [list(range(10)), list(range(12))])
+BOX = np.r_[[0.08, 0.025, 0.06], [0.0, 0.0, 0.0], np.eye(3).ravel()][None]
+F = np.tile(POSE, (1, 3, 1))
+KW = dict(d_max=[40.0, 48.0], n_modes=8, popsize=90, max_generations=100, tol=1e-4,
+          k_nearest=32, max_samples=512, search="newton", representation="gravity",
+          rest_shortcut=True, rest_threshold=0.02, rest_translation=5e-4, rest_rotation=0.004,
+          contact_depth=0.001, contact_tolerance=1e-6, contact_max_iterations=8,
+          contact_min_horizontal=0.1)
+good = [poe2, BOX, 0.01, POSE[None], F, [[1, 2, 3]]]
+for i in range(1, 5):
+    for a in ARRAYS + [np.full((1, 15), BIG), np.full((1, 3, 7), BIG), np.zeros((1, 0, 7))]:
+        args = list(good)
+        args[i] = a
+        call(m.rollouts, *args, **KW)
+for v in FLOATS:
+    call(m.rollouts, poe2, BOX, v, POSE[None], F, [[1, 2, 3]], **KW)
+    for key in ("tol", "rest_threshold", "rest_translation", "rest_rotation", "contact_depth",
+                "contact_tolerance", "contact_min_horizontal"):
+        call(m.rollouts, *good, **{**KW, key: v})
+    call(m.rollouts, *good, **{**KW, "d_max": [v, v]})
+for c in COUNTS:
+    for key in ("n_modes", "popsize", "max_generations", "k_nearest", "max_samples",
+                "contact_max_iterations"):
+        call(m.rollouts, *good, **{**KW, key: c})
+    call(m.rollouts, *good, **{**KW, "threads": c})
+    call(m.rollouts, poe2, BOX, 0.01, POSE[None], F, [[c, c, c]], **KW)
+call(m.rollouts, poe, BOX, 0.01, POSE[None], F, [[1, 2, 3]], **KW)
+call(m.rollouts, *good[:5], [[-1, 2, 3]], **KW)
+"#,
+    ),
+    (
+        "box_proximity",
+        r#"
+BOX = np.r_[[0.08, 0.025, 0.06], [0.0, 0.0, 0.0], np.eye(3).ravel()][None]
+for a in ARRAYS:
+    call(m.box_proximity, a, 0.01, POSE[None], POSE[None])
+    call(m.box_proximity, BOX, 0.01, a, a)
+    call(m.box_proximity, BOX, 0.01, a, POSE[None])
+for v in FLOATS:
+    call(m.box_proximity, BOX, v, POSE[None], POSE[None])
+    call(m.box_proximity, np.full((1, 15), v), 0.01, POSE[None], POSE[None])
+"#,
+    ),
     ("se3_log", "for a in ARRAYS: call(m.se3_log, a)"),
     ("se3_compose", "for a in ARRAYS:\n for b in ARRAYS: call(m.se3_compose, a, b)"),
     ("se3_inverse", "for a in ARRAYS: call(m.se3_inverse, a)"),
