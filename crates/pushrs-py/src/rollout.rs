@@ -2,8 +2,8 @@
 //! finger and an object made of boxes (`PushPredictor.predict_trajectories`' fast path).
 
 use super::{
-    check_count, out_rows, read_options, read_rows, value_err, with_threads, AnyArray, PushrsError,
-    PyPoe, MAX_OUTPUT_BYTES,
+    check_count, out_rows, read_options, read_rows, to_poses, value_err, with_threads, AnyArray,
+    PushrsError, PyPoe, MAX_OUTPUT_BYTES,
 };
 use features::Representation;
 use nalgebra::Matrix3;
@@ -53,18 +53,14 @@ fn read_pieces(pieces: &AnyArray) -> PyResult<BoxShape> {
     Ok(BoxShape { pieces })
 }
 
+/// Poses (N, 7), checked as every pose argument is (`to_poses`), in the pose layout.
 fn read_poses(a: &AnyArray, name: &str) -> PyResult<Vec<se3::Pose>> {
     let r = read_rows(a, name, Some(7), false)?;
-    r.data
+    to_poses(&r, name)?;
+    Ok(r.data
         .chunks_exact(7)
-        .enumerate()
-        .map(|(i, p)| {
-            let mut q = [0.0; 7];
-            q.copy_from_slice(p);
-            se3::pose_to_iso(&q).map_err(|e| value_err(format!("{name}[{i}]: {e}")))?;
-            Ok(q)
-        })
-        .collect()
+        .map(|p| std::array::from_fn(|j| p[j]))
+        .collect())
 }
 
 fn finite_at_least(name: &str, v: f64, min: f64) -> PyResult<f64> {
