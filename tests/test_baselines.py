@@ -249,3 +249,9 @@ def test_identified_friction_fits_better_than_its_grid_and_a_wrong_guess(family_
         identify_friction(data, max_trials=0)
     with pytest.raises(ValueError, match="grid"):
         identify_friction(data, grid=(5.0,))
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            identify_friction(data, workers=bad)
+    # Replayed by two worker processes: the same replays, the same fit.
+    assert identify_friction(data, max_trials=2, grid=(0.1, 1.6), maxfev=8,
+                             return_record=True, workers=2) == (fitted, record)

@@ -18,6 +18,9 @@ of `pushrs.PushPredictor`, so the experiments score them the same way.
 from __future__ import annotations
 
 import math
+import os
+import signal
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -433,9 +436,37 @@ def physics_baseline(method: str, learn, *, physics: PhysicsParams | None = None
 FRICTION_GRID = tuple(round(0.1 * 2 ** (k / 2), 4) for k in range(9))
 
 
+_IDENTIFY: dict[str, Any] = {}
+"""A worker process's share of `identify_friction`: the trials, the other parameters, the replay."""
+
+
+def _identify_init(trials, base: PhysicsParams, replay: str) -> None:
+    from pushrs.sim.engines import _die_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C means
+    _die_with_parent()
+    _IDENTIFY.update(trials=trials, base=base, replay=replay)
+
+
+def _replay_error(trials, base: PhysicsParams, replay: str, table: float, finger: float,
+                  k: int) -> float:
+    """E of learning trial ``k`` replayed with the frictions ``(table, finger)``."""
+    p = base.replace(table_friction=table, finger_friction=finger)
+    model = PhysicsPredictor(p, replay=replay).fit(trials)
+    t = trials[k]
+    pred = model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
+    return metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k)
+
+
+def _identify_task(table: float, finger: float, k: int) -> float:
+    s = _IDENTIFY
+    return _replay_error(s["trials"], s["base"], s["replay"], table, finger, k)
+
+
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
                       grid=FRICTION_GRID, bounds=(0.02, 3.0), maxfev: int = 40,
-                      return_record: bool = False, replay: str = "arm"):
+                      return_record: bool = False, replay: str = "arm",
+                      workers: int | None = 1):
     """Fit the engine's sliding frictions to learning trials by minimising E (eq. 15).
 
     Two coefficients are fitted: ``table_friction`` (object on table) and ``finger_friction``
@@ -457,6 +488,9 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
 
         return_record: also return the fit's record.
         replay: "arm" (default) or "kinematic": how the trials are replayed (`PhysicsPredictor`).
+        workers: processes that replay the trials (1: this process; None: one per CPU). The
+            grid's cells are replayed all at once, and each Nelder-Mead evaluation's trials side
+            by side; every replay is the same whatever the count (so is the fit, tested).
 
     Returns:
         ``physics`` with the fitted ``table_friction`` and ``finger_friction``; with
@@ -477,39 +511,60 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     if not grid or any(not (lo <= g <= hi) for g in grid):
         raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
     _check_replay(replay)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ValueError(f"workers: expected a positive integer or None, got {workers!r}")
+    n_workers = (os.cpu_count() or 1) if workers is None else workers
     pusher = _pusher(trials)
     base = _with_pusher(physics or PhysicsParams(), pusher)
     _dt(trials)  # one sampling interval
     used = trials[:max_trials]
     cache: dict[tuple[float, float], float] = {}
+    pool = None
+    if n_workers > 1:
+        from pushrs.sim.engines import _context
+
+        pool = ProcessPoolExecutor(min(n_workers, 9 * len(used)), mp_context=_context(),
+                                   initializer=_identify_init, initargs=(used, base, replay))
+
+    def evaluate(pairs) -> None:
+        """The mean E of every ``(table, finger)`` in ``pairs`` not yet known, into ``cache``."""
+        keys = list(dict.fromkeys((round(a, 6), round(b, 6)) for a, b in pairs))
+        keys = [key for key in keys if key not in cache]
+        tasks = [(a, b, k) for a, b in keys for k in range(len(used))]
+        if pool is None:
+            errors = [_replay_error(used, base, replay, *task) for task in tasks]
+        else:
+            errors = [f.result() for f in [pool.submit(_identify_task, *task) for task in tasks]]
+        for j, key in enumerate(keys):
+            cache[key] = float(np.mean(errors[j * len(used):(j + 1) * len(used)]))
 
     def mean_error(table: float, finger: float) -> float:
-        key = (round(table, 6), round(finger, 6))
-        if key not in cache:
-            p = base.replace(table_friction=key[0], finger_friction=key[1])
-            model = PhysicsPredictor(p, replay=replay).fit(used)
-            errors = []
-            for k, t in enumerate(used):
-                pred = model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
-                errors.append(metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k))
-            cache[key] = float(np.mean(errors))
-        return cache[key]
+        evaluate([(table, finger)])
+        return cache[(round(table, 6), round(finger, 6))]
 
     def objective(x: np.ndarray) -> float:
         table, finger = np.clip(np.exp(x), lo, hi)
         return mean_error(float(table), float(finger))
 
-    start_error = mean_error(base.table_friction, base.finger_friction)
-    cells = [(mean_error(a, b), a, b) for a in grid for b in grid]
-    _, a0, b0 = min(cells)
-    res = optimize.minimize(objective, np.log([a0, b0]), method="Nelder-Mead",
-                            options={"maxfev": maxfev, "xatol": 0.02, "fatol": 1e-5})
-    table, finger = (float(v) for v in np.clip(np.exp(res.x), lo, hi))
+    try:
+        evaluate([(base.table_friction, base.finger_friction)]
+                 + [(a, b) for a in grid for b in grid])
+        start_error = mean_error(base.table_friction, base.finger_friction)
+        cells = [(mean_error(a, b), a, b) for a in grid for b in grid]
+        _, a0, b0 = min(cells)
+        res = optimize.minimize(objective, np.log([a0, b0]), method="Nelder-Mead",
+                                options={"maxfev": maxfev, "xatol": 0.02, "fatol": 1e-5})
+        table, finger = (float(v) for v in np.clip(np.exp(res.x), lo, hi))
+        final_error = mean_error(table, finger)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     fitted = base.replace(table_friction=table, finger_friction=finger)
     record = {
         "table_friction": table,
         "finger_friction": finger,
-        "error_m": mean_error(table, finger),
+        "error_m": final_error,
         "error_at_given_m": start_error,
         "grid_best": [a0, b0],
         "evaluations": len(cache),

@@ -146,12 +146,15 @@ def _seed_for(seed: int, *words: str) -> int:
                .generate_state(1)[0])
 
 
-def predictors(learn, methods=METHODS, config: dict | None = None) -> dict[str, PushPredictor]:
+def predictors(learn, methods=METHODS, config: dict | None = None, *,
+               workers: int | None = 1) -> dict[str, PushPredictor]:
     """Fit the predictors that ``methods`` need on ``learn`` and return one per method.
 
     The default-settings model is fitted once and shared by ``poe`` and the baselines (through
     :meth:`PushPredictor.with_config`); ``poe-paper`` gets its own model with the paper's
-    representation and bandwidth. ``config`` overrides settings of both.
+    representation and bandwidth. ``config`` overrides settings of both. ``workers``: processes
+    that replay the learning trials of ``physics-identified``'s fit
+    (:func:`pushrs.baselines.identify_friction`; the same fit whatever the count).
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -163,7 +166,8 @@ def predictors(learn, methods=METHODS, config: dict | None = None) -> dict[str, 
             out[m] = baselines.FollowPredictor().fit(learn)
             continue
         if m in baselines.PHYSICS_BASELINES:
-            out[m] = baselines.physics_baseline(m, learn)
+            kw = {"workers": workers} if m == "physics-identified" else {}
+            out[m] = baselines.physics_baseline(m, learn, **kw)
             continue
         if m == "poe-paper":
             out[m] = PushPredictor(**{**(config or {}), **PAPER_CONFIG}).fit(learn)
@@ -291,7 +295,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
         if learned not in models:
             learn = sim.collect(learned, sizes.learn_trials, seed=_seed_for(seed, "learn", learned),
                                 workers=workers, progress=progress)
-            models[learned] = predictors(learn, methods, config)
+            models[learned] = predictors(learn, methods, config, workers=workers)
         test = sim.collect(predicted, sizes.test_trials, seed=_seed_for(seed, "test", predicted),
                            workers=workers, progress=progress)
         results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
@@ -320,7 +324,7 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=No
     for n in sorted(sizes.fig6_trials):
         # Each point is a fresh fit on the first n trials (the same as adding trials online:
         # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
-        models = predictors(trials[: min(n, len(trials))], methods, config)
+        models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers)
         n_samples = next(iter(models.values())).n_samples
         results = evaluate_on(backend, models, test, address=address, workers=workers,
                               seed=seed, progress=progress, label=f"{n_samples} samples")
@@ -364,7 +368,7 @@ def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers
             learn = sim.collect(learned, sizes.learn_trials,
                                 seed=_seed_for(seed, "learn", learned, "rod"), workers=workers,
                                 progress=progress, pusher=pusher)
-            models[learned] = predictors(learn, methods, config)
+            models[learned] = predictors(learn, methods, config, workers=workers)
         test = sim.collect(predicted, sizes.test_trials,
                            seed=_seed_for(seed, "test", predicted, "rod"), workers=workers,
                            progress=progress, pusher=pusher)
