@@ -449,10 +449,17 @@ def _identify_init(trials, base: PhysicsParams, replay: str) -> None:
 
 
 def _replay_error(trials, base: PhysicsParams, replay: str, table: float, finger: float,
-                  k: int) -> float:
-    """E of learning trial ``k`` replayed with the frictions ``(table, finger)``."""
-    p = base.replace(table_friction=table, finger_friction=finger)
-    model = PhysicsPredictor(p, replay=replay).fit(trials)
+                  k: int, last: dict | None = None) -> float:
+    """E of learning trial ``k`` replayed with the frictions ``(table, finger)``; ``last`` keeps
+    the predictor of the last frictions asked, whose MuJoCo worlds the next trials of the same
+    frictions reuse (a replay resets its world: the same numbers as a new one, tested)."""
+    if last is not None and last.get("key") == (table, finger):
+        model = last["model"]
+    else:
+        p = base.replace(table_friction=table, finger_friction=finger)
+        model = PhysicsPredictor(p, replay=replay).fit(trials)
+        if last is not None:
+            last.update(key=(table, finger), model=model)
     t = trials[k]
     pred = model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)
     return metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k)
@@ -460,7 +467,8 @@ def _replay_error(trials, base: PhysicsParams, replay: str, table: float, finger
 
 def _identify_task(table: float, finger: float, k: int) -> float:
     s = _IDENTIFY
-    return _replay_error(s["trials"], s["base"], s["replay"], table, finger, k)
+    return _replay_error(s["trials"], s["base"], s["replay"], table, finger, k,
+                         s.setdefault("last", {}))
 
 
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
@@ -533,7 +541,8 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         keys = [key for key in keys if key not in cache]
         tasks = [(a, b, k) for a, b in keys for k in range(len(used))]
         if pool is None:
-            errors = [_replay_error(used, base, replay, *task) for task in tasks]
+            last: dict = {}
+            errors = [_replay_error(used, base, replay, *task, last) for task in tasks]
         else:
             errors = [f.result() for f in [pool.submit(_identify_task, *task) for task in tasks]]
         for j, key in enumerate(keys):
