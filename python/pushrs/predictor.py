@@ -931,6 +931,10 @@ class PushPredictor:
                            return_steps: bool = False, pusher=None):
         """Predict the object's poses along a finger trajectory by chaining steps.
 
+        Without ``return_steps`` the whole rollout runs in the core where
+        :data:`CORE_ROLLOUTS` applies (the default predictor, a sphere, an object of boxes):
+        the same steps, the closest points in closed form.
+
         Args:
             shape: the object's shape (or a preset name); may differ from the learned ones.
             initial_object_pose: (7,) object pose at ``t = 0`` (at rest).
@@ -982,9 +986,10 @@ class PushPredictor:
 
     def predict_trajectories(self, shape, initial_poses, finger_poses, *, seed=None,
                              seeds=None, threads=None):
-        """Roll out K trials side by side: the steps of all trials at one time are predicted in
-        one parallel batch (``ProductOfExperts.predict_batch``), and their proximity queries in
-        one call.
+        """Roll out K trials side by side: where :data:`CORE_ROLLOUTS` applies, every trial
+        whole in the core, the trials in parallel (``_core.rollouts``, the GIL released);
+        otherwise the steps of all trials at one time are predicted in one parallel batch
+        (``ProductOfExperts.predict_batch``), and their proximity queries in one call.
 
         Trial ``k`` gives exactly ``predict_trajectory(shape, initial_poses[k], finger_poses[k],
         seed=s_k)``, with ``s_k = trial_seeds(seed, K)[k]`` (see :func:`trial_seeds`) or
