@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -441,10 +440,9 @@ _IDENTIFY: dict[str, Any] = {}
 
 
 def _identify_init(trials, base: PhysicsParams, replay: str) -> None:
-    from pushrs.sim.engines import _die_with_parent
+    from pushrs.sim.engines import _worker_setup
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C means
-    _die_with_parent()
+    _worker_setup()
     _IDENTIFY.update(trials=trials, base=base, replay=replay)
 
 
@@ -532,8 +530,10 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     if n_workers > 1:
         from pushrs.sim.engines import _context
 
-        pool = ProcessPoolExecutor(min(n_workers, 9 * len(used)), mp_context=_context(),
-                                   initializer=_identify_init, initargs=(used, base, replay))
+        # No more workers than replays at once (the grid's, with the given values' own).
+        pool = ProcessPoolExecutor(min(n_workers, (len(grid) ** 2 + 1) * len(used)),
+                                   mp_context=_context(), initializer=_identify_init,
+                                   initargs=(used, base, replay))
 
     def evaluate(pairs) -> None:
         """The mean E of every ``(table, finger)`` in ``pairs`` not yet known, into ``cache``."""

@@ -106,18 +106,6 @@ impl ContactConstraint {
             first.push(f);
         }
         let scores = prep.log_score(&fixed);
-        if k == 1 {
-            let after = if moved[0] {
-                shape.proximity(radius, a1, &compose_motion(b, &fixed[0])?)
-            } else {
-                first[0]
-            };
-            return Ok(Chosen {
-                motion: fixed[0],
-                score: scores[0],
-                after,
-            });
-        }
         // The modes that did not move are at the poses push-out queried; the moved ones are
         // queried again at their final pose.
         let mut at = first;

@@ -57,6 +57,21 @@ impl Proximity {
     }
 }
 
+/// The face of a box (half sizes `h`, box frame) nearest to `q` inside it: its axis and the
+/// depth of `q` below it (the first of equals).
+fn nearest_face(h: &[f64; 3], q: &Vector3<f64>) -> (usize, f64) {
+    let mut axis = 0;
+    let mut depth = f64::INFINITY;
+    for i in 0..3 {
+        let d = h[i] - q[i].abs();
+        if d < depth {
+            depth = d;
+            axis = i;
+        }
+    }
+    (axis, depth)
+}
+
 /// The closest point of a box (half sizes `h`, box frame) to `q`, and the signed distance of
 /// `q` from the box's surface (negative inside).
 fn closest_on_box(h: &[f64; 3], q: &Vector3<f64>) -> (Vector3<f64>, f64) {
@@ -69,16 +84,8 @@ fn closest_on_box(h: &[f64; 3], q: &Vector3<f64>) -> (Vector3<f64>, f64) {
         );
         return (c, (q - c).norm());
     }
-    // Inside (or on the surface): the nearest face, the first of equals.
-    let mut axis = 0;
-    let mut depth = f64::INFINITY;
-    for i in 0..3 {
-        let d = h[i] - q[i].abs();
-        if d < depth {
-            depth = d;
-            axis = i;
-        }
-    }
+    // Inside (or on the surface): pushed to the nearest face.
+    let (axis, depth) = nearest_face(h, q);
     let mut c = *q;
     c[axis] = if q[axis] < 0.0 { -h[axis] } else { h[axis] };
     (c, -depth)
@@ -95,35 +102,31 @@ impl BoxShape {
         let tb = Vector3::new(object[0], object[1], object[2]);
         let centre = Vector3::new(finger[0], finger[1], finger[2]);
         let local = rb.transpose() * (centre - tb);
+        // The nearest piece (the first of equals) and its closest point, in its box frame.
         let mut best = f64::INFINITY;
-        let mut point = Vector3::zeros();
-        let mut outward = Vector3::z();
-        for piece in &self.pieces {
-            let pos = Vector3::from(piece.pos);
-            let qb = piece.rot.transpose() * (local - pos);
+        let mut nearest = (0, Vector3::zeros());
+        for (i, piece) in self.pieces.iter().enumerate() {
+            let qb = piece.rot.transpose() * (local - Vector3::from(piece.pos));
             let (cp, d) = closest_on_box(&piece.half, &qb);
-            let dist = d - radius;
-            if dist < best {
-                best = dist;
-                point = piece.rot * cp + pos;
-                // The face's outward normal, for a centre exactly on the surface.
-                let mut face = Vector3::zeros();
-                let (mut axis, mut depth) = (2, f64::INFINITY);
-                for i in 0..3 {
-                    let e = piece.half[i] - cp[i].abs();
-                    if e < depth {
-                        depth = e;
-                        axis = i;
-                    }
-                }
-                face[axis] = if cp[axis] < 0.0 { -1.0 } else { 1.0 };
-                outward = piece.rot * face;
+            if d - radius < best {
+                best = d - radius;
+                nearest = (i, cp);
             }
         }
-        let o = rb * point + tb;
+        let (i, cp) = nearest;
+        let piece = &self.pieces[i];
+        let o = rb * (piece.rot * cp + Vector3::from(piece.pos)) + tb;
         let v = centre - o;
         let norm = v.norm();
-        let n = if norm > 1e-12 { v / norm } else { rb * outward };
+        let n = if norm > 1e-12 {
+            v / norm
+        } else {
+            // A centre exactly on the surface: the face's outward normal.
+            let (axis, _) = nearest_face(&piece.half, &cp);
+            let mut face = Vector3::zeros();
+            face[axis] = if cp[axis] < 0.0 { -1.0 } else { 1.0 };
+            rb * (piece.rot * face)
+        };
         let f = centre - radius * n;
         Proximity {
             distance: best.min(DISTMAX),

@@ -17,7 +17,8 @@
 //! the `[x, y, z, qw, qx, qy, qz]` layout of the `pushrs.se3` wrappers. Only the closest points
 //! differ, at rounding level (MuJoCo builds the box's frame from quaternions); a rollout that
 //! reaches a knife-edge decision (a sample at the cap's edge, a mode at the contact depth's
-//! limit) may then take the other branch. `tests/test_fast_rollout.py` measures how often.
+//! limit) may then take the other branch. tests/test_core_rollout.py and
+//! tests/test_rollout_golden.py measure the differences.
 
 pub mod constraint;
 pub mod geometry;

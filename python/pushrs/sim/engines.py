@@ -84,10 +84,16 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker_main(conn: multiprocessing.connection.Connection, fn: Callable[..., Any],
-                 kwargs: dict[str, Any]) -> None:
+def _worker_setup() -> None:
+    """What every worker process does first: ignore SIGINT (the parent decides what a Ctrl-C
+    means) and die with its parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
+
+
+def _worker_main(conn: multiprocessing.connection.Connection, fn: Callable[..., Any],
+                 kwargs: dict[str, Any]) -> None:
+    _worker_setup()
     while True:
         try:
             msg = conn.recv()
