@@ -205,6 +205,47 @@ def test_paths_the_arm_cannot_follow_are_replayed_kinematically():
         baselines.physics_baseline("physics-mass-x2", learn, replay="arm2")
 
 
+def test_replays_in_worker_processes_are_the_serial_replays_bit_for_bit(family_trials):
+    # PhysicsPredictor.predict_trajectories replays trials in a process pool (the experiments'
+    # physics rows): each trial exactly as predict_trajectory, the kinematic fallbacks of the
+    # workers counted in the caller's predictor.
+    data = family_trials["box"][:3]
+    t0 = data[0]
+    init = np.array([t.object_pose[0] for t in data])
+    fingers = np.array([t.finger_pose for t in data])
+    # One path past the arm's reach: a worker replays it kinematically.
+    fingers[2] = _straight_push(t0.shape, 0.2, 0.9, n=len(t0.finger_pose))
+    serial = baselines.physics_baseline("physics-friction-x2", data)
+    want = np.stack([serial.predict_trajectory(t0.shape, init[k], fingers[k]) for k in range(3)])
+    assert serial.kinematic_fallbacks == 1
+    model = baselines.physics_baseline("physics-friction-x2", data)
+    np.testing.assert_array_equal(model.predict_trajectories(t0.shape, init, fingers), want)
+    np.testing.assert_array_equal(
+        model.predict_trajectories(t0.shape, init, fingers, workers=2), want)
+    with baselines.replay_pool(2) as pool:
+        for _ in range(2):  # the second call reuses the workers' worlds
+            np.testing.assert_array_equal(
+                model.predict_trajectories(t0.shape, init, fingers, executor=pool), want)
+    assert model.kinematic_fallbacks == 4
+    assert model.predict_trajectories(t0.shape, init[:0], fingers[:0]).shape == (
+        0, fingers.shape[1], 7)
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="workers"):
+            model.predict_trajectories(t0.shape, init, fingers, workers=bad)
+    with pytest.raises(ValueError, match="initial_object_poses"):
+        model.predict_trajectories(t0.shape, init[0], fingers)
+    with pytest.raises(ValueError, match="finger_poses"):
+        model.predict_trajectories(t0.shape, init, fingers[:2])
+    with pytest.raises(ValueError, match="seeds"):
+        model.predict_trajectories(t0.shape, init, fingers, seeds=[1])
+    bad_pose = init.copy()
+    bad_pose[1, 0] = np.nan
+    with pytest.raises(ValueError, match="initial_object_pose"):
+        model.predict_trajectories(t0.shape, bad_pose, fingers, workers=2)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        PhysicsPredictor().predict_trajectories(t0.shape, init, fingers)
+
+
 def test_mis_specified_engines_change_the_model_as_named():
     shape = preset("box")
     learn = [Trial(shape, np.tile([0.1, 0, 0.05, 1, 0, 0, 0], (2, 1)),

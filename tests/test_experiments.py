@@ -2,6 +2,7 @@
 
 import csv
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -65,6 +66,13 @@ def test_baselines_are_methods_of_every_table_with_per_class_errors_and_fitted_v
     models = experiments.predictors(learn, methods)
     results = experiments.evaluate(models, test, seed=0, progress=False)
     assert list(results) == methods
+    # The physics rows' replays in worker processes (one pool for the row): the same results.
+    pooled = experiments.evaluate(models, test, seed=0, progress=False, workers=2)
+    for m in methods:
+        assert {**asdict(pooled[m]), "seconds": 0} == {**asdict(results[m]), "seconds": 0}, m
+    for bad in (0, 1.5, "2"):
+        with pytest.raises(ValueError, match="workers"):
+            experiments.evaluate(models, test, progress=False, workers=bad)
     follow = results["follow"]
     by_hand = [metrics.trajectory_error(test.shape, t.object_pose, models["follow"]
                                         .predict_trajectory(test.shape, t.object_pose[0],

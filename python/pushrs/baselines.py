@@ -17,9 +17,11 @@ of `pushrs.PushPredictor`, so the experiments score them the same way.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
+import pickle
+from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -360,8 +362,100 @@ class PhysicsPredictor:
             self.kinematic_fallbacks += 1
         return replay(shape, b, fingers, self.dt, world=self.world(shape))
 
+    def predict_trajectories(self, shape, initial_object_poses, finger_poses, *, seeds=None,
+                             workers: int = 1, executor: Executor | None = None) -> np.ndarray:
+        """Object poses (K, T, 7) of K trials: trial ``k`` is ``predict_trajectory(shape,
+        initial_object_poses[k], finger_poses[k])`` to the last bit, whatever the workers.
+
+        Args:
+            shape: the object's shape (or a preset name).
+            initial_object_poses: (K, 7) object poses at ``t = 0``.
+            finger_poses: (K, T, 7) the finger's poses.
+            seeds: accepted for the common interface (the simulation is deterministic).
+            workers: processes that replay the trials (1: this process), when no ``executor``
+                is given: a pool started for this call.
+            executor: a process pool of :func:`replay_pool` to replay in (its start-up paid
+                once for many calls, e.g. every physics baseline of one experiment row).
+
+        Raises:
+            RuntimeError: if not fitted.
+            ValueError: on malformed poses or ``workers``.
+            pushrs.SimulationError: if a simulation diverges.
+        """
+        if self.dt is None:
+            raise RuntimeError("PhysicsPredictor is not fitted: call fit(dataset) first")
+        shape = shapes.as_shape(shape)
+        b = np.asarray(initial_object_poses, dtype=np.float64)
+        if b.ndim != 2 or b.shape[1] != 7:
+            raise ValueError(f"initial_object_poses: expected shape (K, 7), got {b.shape}")
+        f = np.asarray(finger_poses, dtype=np.float64)
+        if f.ndim != 3 or f.shape[0] != len(b) or f.shape[2] != 7:
+            raise ValueError(f"finger_poses: expected shape ({len(b)}, T, 7), got {f.shape}")
+        if seeds is not None and len(seeds) != len(b):
+            raise ValueError(f"seeds: expected {len(b)} seeds, got {len(seeds)}")
+        n = _check_workers(workers)
+        for k in range(len(b)):  # every input checked before any replay
+            _check_inputs(b[k], f[k])
+        if executor is None and (n == 1 or len(b) < 2):
+            return np.stack([self.predict_trajectory(shape, b[k], f[k]) for k in range(len(b))]
+                            ) if len(b) else np.empty((0, f.shape[1], 7))
+        own = executor is None
+        pool = replay_pool(min(n, len(b))) if own else executor
+        try:
+            clone = copy.copy(self)  # without its worlds (__getstate__) or fallback count
+            clone.kinematic_fallbacks = 0
+            state = pickle.dumps(clone)
+            futures = [pool.submit(_replay_task, state, shape, b[k], f[k]) for k in range(len(b))]
+            try:
+                out = [fut.result() for fut in futures]
+            except BaseException:
+                for fut in futures:  # a shared pool does not run the rest of a failed call
+                    fut.cancel()
+                raise
+        finally:
+            if own:
+                pool.shutdown(cancel_futures=True)
+        self.kinematic_fallbacks += sum(fallbacks for _, fallbacks in out)
+        return np.stack([poses for poses, _ in out])
+
     def __repr__(self) -> str:
         return f"PhysicsPredictor({self.name!r}, replay={self.replay!r})"
+
+
+def _check_workers(workers) -> int:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: expected a positive integer, got {workers!r}")
+    return workers
+
+
+def replay_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes for :meth:`PhysicsPredictor.predict_trajectories`'
+    ``executor``. Each worker keeps the predictors it was sent, with their MuJoCo worlds, for
+    the next trials of the same predictor (a replay resets its world: the same numbers as a new
+    one). The caller shuts it down (``with replay_pool(2) as pool: ...``)."""
+    from pushrs.sim.engines import _context, _worker_setup
+
+    return ProcessPoolExecutor(_check_workers(workers), mp_context=_context(),
+                               initializer=_worker_setup)
+
+
+_REPLAYERS: dict[bytes, PhysicsPredictor] = {}
+"""A replay worker's predictors, by their pickled state (at most `_REPLAYERS_MAX`)."""
+
+_REPLAYERS_MAX = 16
+
+
+def _replay_task(state: bytes, shape, b: np.ndarray, fingers: np.ndarray):
+    """One trial of `PhysicsPredictor.predict_trajectories` in a worker: its poses, and 1 if
+    the arm could not follow the path (a kinematic fallback), else 0."""
+    model = _REPLAYERS.get(state)
+    if model is None:
+        if len(_REPLAYERS) >= _REPLAYERS_MAX:
+            _REPLAYERS.clear()
+        model = _REPLAYERS[state] = pickle.loads(state)
+    before = model.kinematic_fallbacks
+    poses = model.predict_trajectory(shape, b, fingers)
+    return poses, model.kinematic_fallbacks - before
 
 
 def _scale_friction(physics: PhysicsParams, factor: float) -> PhysicsParams:

@@ -9,6 +9,7 @@ a PNG for Fig. 6).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -178,13 +179,16 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
     return out
 
 
-def _rollouts(predictor, shape, trials, seed: int) -> list[np.ndarray]:
+def _rollouts(predictor, shape, trials, seed: int, executor=None) -> list[np.ndarray]:
     """Every trial's predicted poses, the trials of one length rolled out side by side
-    (:meth:`PushPredictor.predict_trajectories`, the same poses as one trial at a time)."""
+    (:meth:`PushPredictor.predict_trajectories`, the same poses as one trial at a time; a
+    `PhysicsPredictor`'s replays in the processes of ``executor`` when one is given)."""
     if not hasattr(predictor, "predict_trajectories"):  # a model without batched rollouts
         return [predictor.predict_trajectory(shape, t.object_pose[0], t.finger_pose,
                                              seed=_seed_for(seed, "predict", str(k)))
                 for k, t in enumerate(trials)]
+    extra = ({"executor": executor}
+             if isinstance(predictor, baselines.PhysicsPredictor) and executor else {})
     out: list = [None] * len(trials)
     by_len: dict[int, list[int]] = {}
     for k, trial in enumerate(trials):
@@ -193,7 +197,7 @@ def _rollouts(predictor, shape, trials, seed: int) -> list[np.ndarray]:
         poses = predictor.predict_trajectories(
             shape, np.array([trials[k].object_pose[0] for k in ks]),
             np.array([trials[k].finger_pose for k in ks]),
-            seeds=[_seed_for(seed, "predict", str(k)) for k in ks])
+            seeds=[_seed_for(seed, "predict", str(k)) for k in ks], **extra)
         for k, p in zip(ks, poses):
             out[k] = p
     return out
@@ -208,7 +212,7 @@ def penetration_depth(shape, trial, poses) -> float:
 
 
 def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
-             label: str = "") -> dict[str, MethodResult]:
+             label: str = "", workers: int | None = 1) -> dict[str, MethodResult]:
     """Predict every test trial with every method and score them on the same attached points.
 
     Args:
@@ -220,6 +224,9 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
         seed: seed of predictions and of the attached points.
         progress: show a progress bar.
         label: text in the progress bar.
+        workers: processes that replay the physics baselines' trials (`PhysicsPredictor`; one
+            pool for all of them, :func:`pushrs.baselines.replay_pool`); 1 (default): this
+            process; None: one per CPU. The results are the same whatever the count.
 
     Returns:
         method name -> :class:`MethodResult`.
@@ -233,40 +240,56 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
     bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
                unit="trial", disable=not progress, leave=False)
     results = {}
-    for method, predictor in models.items():
-        errors, finals, preds, over_time, depths = [], [], [], [], []
-        start = time.perf_counter()
-        rollouts = _rollouts(predictor, shape, trials, seed)
-        for k, trial in enumerate(trials):
-            pred = rollouts[k]
-            point_seed = _seed_for(seed, "points", str(k))
-            errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
-                                                   seed=point_seed))
-            finals.append(metrics.final_error(shape, trial.object_pose, pred, seed=point_seed))
-            if k < OVER_TIME_TRIALS:
-                d = metrics.point_distances(shape, trial.object_pose, pred, seed=point_seed)
-                over_time.append((d * 100).tolist())
-            preds.append(pred)
-            depths.append(penetration_depth(shape, trial, pred))
-            bar.update()
-        seconds = time.perf_counter() - start
-        e = np.asarray(errors) * 100
-        results[method] = MethodResult(
-            method=method,
-            error_cm=float(e.mean()),
-            error_sem_cm=float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else 0.0,
-            final_error_cm=float(np.mean(finals) * 100),
-            outcome_agreement=metrics.outcome_agreement([t.object_pose for t in trials], preds),
-            seconds=seconds,
-            per_trial_cm=e.tolist(),
-            over_time_cm=over_time,
-            error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
-            penetration_max_mm=float(np.max(depths) * 1000),
-            penetration_mean_mm=float(np.mean(depths) * 1000),
-            params=dict(getattr(predictor, "identification", {}) or {}),
-        )
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ValueError(f"workers: expected a positive integer or None, got {workers!r}")
+    n_workers = (os.cpu_count() or 1) if workers is None else workers
+    physics = any(isinstance(p, baselines.PhysicsPredictor) for p in models.values())
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if physics and n_workers > 1 and len(trials) > 1:
+            pool = baselines.replay_pool(min(n_workers, len(trials)))
+            # On an error or a Ctrl-C the queued replays are dropped, not run to the end.
+            stack.callback(pool.shutdown, cancel_futures=True)
+        for method, predictor in models.items():
+            results[method] = _evaluate_method(method, predictor, shape, trials, seed, pool, bar)
     bar.close()
     return results
+
+
+def _evaluate_method(method, predictor, shape, trials, seed, pool, bar) -> MethodResult:
+    """:func:`evaluate` of one method."""
+    errors, finals, preds, over_time, depths = [], [], [], [], []
+    start = time.perf_counter()
+    rollouts = _rollouts(predictor, shape, trials, seed, pool)
+    for k, trial in enumerate(trials):
+        pred = rollouts[k]
+        point_seed = _seed_for(seed, "points", str(k))
+        errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
+                                               seed=point_seed))
+        finals.append(metrics.final_error(shape, trial.object_pose, pred, seed=point_seed))
+        if k < OVER_TIME_TRIALS:
+            d = metrics.point_distances(shape, trial.object_pose, pred, seed=point_seed)
+            over_time.append((d * 100).tolist())
+        preds.append(pred)
+        depths.append(penetration_depth(shape, trial, pred))
+        bar.update()
+    seconds = time.perf_counter() - start
+    e = np.asarray(errors) * 100
+    return MethodResult(
+        method=method,
+        error_cm=float(e.mean()),
+        error_sem_cm=float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else 0.0,
+        final_error_cm=float(np.mean(finals) * 100),
+        outcome_agreement=metrics.outcome_agreement([t.object_pose for t in trials], preds),
+        seconds=seconds,
+        per_trial_cm=e.tolist(),
+        over_time_cm=over_time,
+        error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
+        penetration_max_mm=float(np.max(depths) * 1000),
+        penetration_mean_mm=float(np.mean(depths) * 1000),
+        params=dict(getattr(predictor, "identification", {}) or {}),
+    )
 
 
 def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
@@ -575,7 +598,7 @@ def evaluate_on(backend: str, models, test, *, address: str | None = None,
     ``workers`` CPUs); ``kwargs`` are :func:`evaluate`'s.
     """
     if backend == "local":
-        return evaluate(models, test, **kwargs)
+        return evaluate(models, test, workers=workers, **kwargs)
     if backend != "ray":
         raise ValueError(f"backend: expected 'local' or 'ray', got {backend!r}")
     from pushrs.distributed import evaluate_ray
