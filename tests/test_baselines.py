@@ -296,3 +296,23 @@ def test_identified_friction_fits_better_than_its_grid_and_a_wrong_guess(family_
     # Replayed by two worker processes: the same replays, the same fit.
     assert identify_friction(data, max_trials=2, grid=(0.1, 1.6), maxfev=8,
                              return_record=True, workers=2) == (fitted, record)
+
+
+def test_the_friction_race_finds_the_full_grids_best_cell_with_fewer_replays(family_trials):
+    # The grid is raced: cells whose partial E already exceeds the best complete cell's mean
+    # stop early. Its best cell must be the full grid's, found by brute force here.
+    data = family_trials["box"]
+    grid = (0.1, 0.4, 1.6)
+    base = PhysicsParams()
+    full = {(a, b): np.mean([baselines._replay_error(data[:5], base, "arm", a, b, k)
+                             for k in range(5)]) for a in grid for b in grid}
+    want = min((e, a, b) for (a, b), e in full.items())
+    records = [identify_friction(data, max_trials=5, grid=grid, maxfev=2, return_record=True,
+                                 workers=workers)[1] for workers in (1, 2)]
+    assert records[0] == records[1]
+    record = records[0]
+    assert record["grid_best"] == [want[1], want[2]], (record, want)
+    assert record["evaluations"] <= 1 + 9 + 2
+    # Not every cell was replayed on all five trials (the given values' five, two Nelder-Mead
+    # evaluations' ten, at most 45 of the grid's: 47 in all when this was written).
+    assert record["replays"] < 5 + 10 + 45, record

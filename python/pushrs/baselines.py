@@ -557,10 +557,17 @@ def _replay_error(trials, base: PhysicsParams, replay: str, table: float, finger
     return metrics.trajectory_error(t.shape, t.object_pose, pred, seed=k)
 
 
-def _identify_task(table: float, finger: float, k: int) -> float:
+def _identify_task(table: float, finger: float, ks: list[int]) -> list[float]:
+    """E of the learning trials ``ks`` replayed with ``(table, finger)`` (one world for them)."""
     s = _IDENTIFY
-    return _replay_error(s["trials"], s["base"], s["replay"], table, finger, k,
-                         s.setdefault("last", {}))
+    last = s.setdefault("last", {})
+    return [_replay_error(s["trials"], s["base"], s["replay"], table, finger, k, last)
+            for k in ks]
+
+
+#: Learning trials that every grid cell of `identify_friction` is first replayed on, and how
+#: many more each surviving cell gets per round of the race.
+RACE_FIRST, RACE_STEP = 2, 2
 
 
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
@@ -619,42 +626,81 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     base = _with_pusher(physics or PhysicsParams(), pusher)
     _dt(trials)  # one sampling interval
     used = trials[:max_trials]
+    n = len(used)
+    # Per (table, finger): the E of its first trials, in trial order; and the mean E of the
+    # pairs replayed on all of them (the same np.mean of the same list as a full evaluation).
+    errs: dict[tuple[float, float], list[float]] = {}
     cache: dict[tuple[float, float], float] = {}
     pool = None
     if n_workers > 1:
         from pushrs.sim.engines import _context
 
-        # No more workers than replays at once (the grid's, with the given values' own).
-        pool = ProcessPoolExecutor(min(n_workers, (len(grid) ** 2 + 1) * len(used)),
+        # No more workers than replays at once (the grid's first round, the given values').
+        pool = ProcessPoolExecutor(min(n_workers, (len(grid) ** 2 + 1) * n),
                                    mp_context=_context(), initializer=_identify_init,
                                    initargs=(used, base, replay))
 
-    def evaluate(pairs) -> None:
-        """The mean E of every ``(table, finger)`` in ``pairs`` not yet known, into ``cache``."""
-        keys = list(dict.fromkeys((round(a, 6), round(b, 6)) for a, b in pairs))
-        keys = [key for key in keys if key not in cache]
-        tasks = [(a, b, k) for a, b in keys for k in range(len(used))]
+    def key_of(a: float, b: float) -> tuple[float, float]:
+        return (round(a, 6), round(b, 6))
+
+    def advance(wants: dict[tuple[float, float], int]) -> None:
+        """Replays every key's next trials up to ``wants[key]`` of them, all at once (a key's
+        trials in contiguous chunks, one world each, as many chunks as workers when the keys
+        are fewer than the workers)."""
+        tasks = []
+        for key, upto in wants.items():
+            ks = list(range(len(errs.setdefault(key, [])), min(upto, n)))
+            parts = n_workers if (pool is not None and len(wants) < n_workers) else 1
+            size = -(-len(ks) // parts) if ks else 0
+            tasks += [(key, ks[i:i + size]) for i in range(0, len(ks), max(size, 1))]
         if pool is None:
             last: dict = {}
-            errors = [_replay_error(used, base, replay, *task, last) for task in tasks]
+            results = [[_replay_error(used, base, replay, *key, k, last) for k in ks]
+                       for key, ks in tasks]
         else:
-            errors = [f.result() for f in [pool.submit(_identify_task, *task) for task in tasks]]
-        for j, key in enumerate(keys):
-            cache[key] = float(np.mean(errors[j * len(used):(j + 1) * len(used)]))
+            results = [f.result() for f in
+                       [pool.submit(_identify_task, *key, ks) for key, ks in tasks]]
+        for (key, _), r in zip(tasks, results):
+            errs[key].extend(r)  # the chunks of a key are in trial order
+        for key in wants:
+            if len(errs[key]) == n and key not in cache:
+                cache[key] = float(np.mean(errs[key]))
 
     def mean_error(table: float, finger: float) -> float:
-        evaluate([(table, finger)])
-        return cache[(round(table, 6), round(finger, 6))]
+        key = key_of(table, finger)
+        if key not in cache:
+            advance({key: n})
+        return cache[key]
 
     def objective(x: np.ndarray) -> float:
         table, finger = np.clip(np.exp(x), lo, hi)
         return mean_error(float(table), float(finger))
 
+    def race() -> list[tuple[float, float, float]]:
+        """``(mean E, table, finger)`` of the grid's cells that can be its best: every cell is
+        replayed on the first trials, then the most promising one on all of them, and the
+        rest a few trials more per round while their partial sum / n, a lower bound of their
+        mean E (each trial's E is >= 0), is within the best complete cell's mean E. A cell
+        beyond it cannot be the best, so the best cell, and the fit, are those of the full
+        grid (tested) at a fraction of its replays."""
+        cells = {key_of(a, b): (a, b) for a in grid for b in grid}
+        advance({key: RACE_FIRST for key in cells if key not in cache}
+                | {key_of(base.table_friction, base.finger_friction): n})
+        while True:
+            done = [cache[key] for key in cells if key in cache]
+            best = min(done, default=math.inf)
+            # Beyond the best complete mean by more than the sums' rounding: not the best.
+            live = [key for key in cells if key not in cache
+                    and sum(errs[key]) / n <= best * (1 + 1e-9) + 1e-300]
+            if not live:
+                break
+            lead = min(live, key=lambda key: (sum(errs[key]) / len(errs[key]), key))
+            advance({key: n if key == lead else len(errs[key]) + RACE_STEP for key in live})
+        return [(cache[key], a, b) for key, (a, b) in cells.items() if key in cache]
+
     try:
-        evaluate([(base.table_friction, base.finger_friction)]
-                 + [(a, b) for a in grid for b in grid])
+        cells = race()
         start_error = mean_error(base.table_friction, base.finger_friction)
-        cells = [(mean_error(a, b), a, b) for a in grid for b in grid]
         _, a0, b0 = min(cells)
         res = optimize.minimize(objective, np.log([a0, b0]), method="Nelder-Mead",
                                 options={"maxfev": maxfev, "xatol": 0.02, "fatol": 1e-5})
@@ -670,7 +716,9 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         "error_m": final_error,
         "error_at_given_m": start_error,
         "grid_best": [a0, b0],
-        "evaluations": len(cache),
+        # Distinct pairs looked at (the grid's cells whether the race finished them or not).
+        "evaluations": len(set(cache) | {key_of(a, b) for a in grid for b in grid}),
+        "replays": sum(len(v) for v in errs.values()),
         "trials": len(used),
         "replay": replay,
     }
