@@ -298,6 +298,27 @@ def test_identified_friction_fits_better_than_its_grid_and_a_wrong_guess(family_
                              return_record=True, workers=2) == (fitted, record)
 
 
+def test_frictions_changed_in_place_replay_as_a_world_built_with_them(family_trials):
+    # identify_friction's workers change a world's frictions in place instead of compiling a
+    # new one for every (table, finger): the model's numbers and every replay must be the same.
+    for fam, data in family_trials.items():
+        t = data[2]
+        model = baselines.physics_baseline("physics-friction-x2", data)
+        model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose)  # builds its world
+        for table, finger in ((0.2828, 0.8), (0.5, 0.3)):
+            model.set_friction(table, finger)
+            fresh = PhysicsPredictor(model.physics).fit(data)
+            np.testing.assert_array_equal(
+                model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose),
+                fresh.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose))
+            np.testing.assert_array_equal(model.arm_world(t.shape).model.geom_friction,
+                                          fresh.arm_world(t.shape).model.geom_friction)
+            assert (model.physics.table_friction, model.physics.finger_friction) == (
+                table, finger), fam
+    with pytest.raises(ValueError, match="friction"):
+        model.set_friction(-1.0, 0.3)
+
+
 def test_the_friction_race_finds_the_full_grids_best_cell_with_fewer_replays(family_trials):
     # The grid is raced: cells whose partial E already exceeds the best complete cell's mean
     # stop early. Its best cell must be the full grid's, found by brute force here.

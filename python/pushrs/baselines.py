@@ -313,6 +313,20 @@ class PhysicsPredictor:
         self.__dict__.update({"replay": "kinematic", "passes": 1, "kinematic_fallbacks": 0,
                               "_arm_worlds": {}, **state})
 
+    def set_friction(self, table_friction: float, finger_friction: float) -> None:
+        """Replay from now on with these sliding frictions: the arm worlds built so far are
+        changed in place (`pushrs.sim.World.set_friction`, the same numbers as new ones), the
+        kinematic ones are built anew when next needed.
+
+        Raises:
+            ValueError: on a friction `PhysicsParams` refuses.
+        """
+        self.physics = self.physics.replace(table_friction=float(table_friction),
+                                            finger_friction=float(finger_friction))
+        for world in self._arm_worlds.values():
+            world.set_friction(table_friction, finger_friction)
+        self._worlds = {}
+
     def physics_for(self, shape) -> PhysicsParams:
         """The parameters the engine uses for ``shape`` (with ``com_shift`` applied)."""
         shape = shapes.as_shape(shape)
@@ -543,10 +557,14 @@ def _identify_init(trials, base: PhysicsParams, replay: str) -> None:
 def _replay_error(trials, base: PhysicsParams, replay: str, table: float, finger: float,
                   k: int, last: dict | None = None) -> float:
     """E of learning trial ``k`` replayed with the frictions ``(table, finger)``; ``last`` keeps
-    the predictor of the last frictions asked, whose MuJoCo worlds the next trials of the same
-    frictions reuse (a replay resets its world: the same numbers as a new one, tested)."""
-    if last is not None and last.get("key") == (table, finger):
+    the predictor of the last frictions asked, whose MuJoCo worlds the next trials reuse (a
+    replay resets its world, and `PhysicsPredictor.set_friction` changes the frictions in place:
+    the same numbers as new worlds, tested)."""
+    if last is not None and "model" in last:
         model = last["model"]
+        if last["key"] != (table, finger):
+            model.set_friction(table, finger)
+            last["key"] = (table, finger)
     else:
         p = base.replace(table_friction=table, finger_friction=finger)
         model = PhysicsPredictor(p, replay=replay).fit(trials)

@@ -354,6 +354,26 @@ class World:
         self._jacr = np.zeros((3, m.nv))
         self.set_arm(HOME_QPOS)
 
+    def set_friction(self, table_friction: float, finger_friction: float) -> None:
+        """Give the object's, the table's and the pusher's geoms these sliding frictions in
+        place, as `world_xml` writes them: the same model numbers as a world built with them
+        (a MuJoCo compile derives nothing else from friction), without compiling one.
+
+        Raises:
+            ValueError: on a friction `PhysicsParams` refuses.
+        """
+        p = self.physics.replace(table_friction=float(table_friction),
+                                 finger_friction=float(finger_friction))
+        m = self.model
+        table = [float(v) for v in _f(p.table_friction, p.torsional_friction, 1e-4).split()]
+        finger = [float(v) for v in _f(p.finger_friction, 0.005, 1e-4).split()]
+        table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
+        for g in range(m.ngeom):
+            if g == table_geom or m.geom_bodyid[g] == self.object_body:
+                m.geom_friction[g] = table
+        m.geom_friction[self.fingertip_geom] = finger
+        self.physics = p
+
     # ------------------------------------------------------------------ state access
 
     def set_arm(self, q: np.ndarray) -> None:
