@@ -535,6 +535,9 @@ def test_the_oracle_predicts_the_executed_push(data, box_pose):
 
     goal = plan.PlanarGoal(box_pose[0] + 0.06, 0.0, float(plan.yaw_of(box_pose)))
     oracle = PhysicsPredictor().fit(data)
+    # Its batched replays are not padding-invariant (causal_rollouts False): one candidate at a
+    # time, as before PhysicsPredictor.predict_trajectories existed.
+    assert not plan.Planner(oracle, "box").batched
     r = plan.run("box", oracle, box_pose, goal, max_pushes=1, seed=0, samples=6, iterations=1)
     predicted = r.plans[0].predicted[0][-1]
     assert np.linalg.norm(predicted[:2] - r.final_pose[:2]) < 0.005

@@ -269,6 +269,12 @@ class PhysicsPredictor:
         kinematic_fallbacks: paths the arm could not follow, replayed kinematically.
     """
 
+    causal_rollouts = False
+    """A replay's poses near a path's end depend on the path after them (the arm's references
+    are interpolated ahead), so a path padded with the finger at rest replays differently (by
+    up to 1e-7 m): `pushrs.plan.Planner` rolls its candidates out one at a time, as before
+    `predict_trajectories` existed."""
+
     def __init__(self, physics: PhysicsParams | None = None, *, com_shift: float = 0.0,
                  name: str = "physics", replay: str = "arm", passes: int = 1) -> None:
         if physics is not None and not isinstance(physics, PhysicsParams):

@@ -290,7 +290,12 @@ class Planner:
                             f"{type(model).__name__}")
         self.model = model = _with_config(model, search=self._search,
                                           contact_constraint=self._contact_constraint)
-        self.batched = callable(getattr(model, "predict_trajectories", None))
+        # Candidates are batched with their paths padded (the finger at rest), which only a
+        # model whose poses up to t do not depend on the path after t may take: a model says
+        # otherwise with ``causal_rollouts = False`` (`PhysicsPredictor`: the arm replay's
+        # references look ahead), and is rolled out one candidate at a time.
+        self.batched = (callable(getattr(model, "predict_trajectories", None))
+                        and getattr(model, "causal_rollouts", True))
         params = _parameters(model.predict_trajectories) if self.batched else set()
         # Every candidate of a plan is rolled out on the same seed; a batched call that takes
         # per-trial seeds (PushPredictor's) is given that seed for each.
