@@ -442,9 +442,17 @@ class PhysicsPredictor:
         return f"PhysicsPredictor({self.name!r}, replay={self.replay!r})"
 
 
-def _check_workers(workers) -> int:
+def _check_workers(workers, *, allow_none: bool = False) -> int:
+    """The number of worker processes ``workers`` asks for (None, where allowed: one per CPU).
+
+    Raises:
+        ValueError: naming ``workers`` when it is not a positive integer (or None, if allowed).
+    """
+    if allow_none and workers is None:
+        return os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers: expected a positive integer, got {workers!r}")
+        what = "a positive integer or None" if allow_none else "a positive integer"
+        raise ValueError(f"workers: expected {what}, got {workers!r}")
     return workers
 
 
@@ -642,10 +650,7 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     if not grid or any(not (lo <= g <= hi) for g in grid):
         raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
     _check_replay(replay)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"workers: expected a positive integer or None, got {workers!r}")
-    n_workers = (os.cpu_count() or 1) if workers is None else workers
+    n_workers = _check_workers(workers, allow_none=True)
     pusher = _pusher(trials)
     base = _with_pusher(physics or PhysicsParams(), pusher)
     _dt(trials)  # one sampling interval
@@ -667,18 +672,21 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     def key_of(a: float, b: float) -> tuple[float, float]:
         return (round(a, 6), round(b, 6))
 
+    # This process's world, its frictions changed for each pair (as a worker's).
+    last: dict = {}
+
     def advance(wants: dict[tuple[float, float], int]) -> None:
         """Replays every key's next trials up to ``wants[key]`` of them, all at once (a key's
         trials in contiguous chunks, one world each, as many chunks as workers when the keys
         are fewer than the workers)."""
+        parts = n_workers if (pool is not None and len(wants) < n_workers) else 1
         tasks = []
         for key, upto in wants.items():
             ks = list(range(len(errs.setdefault(key, [])), min(upto, n)))
-            parts = n_workers if (pool is not None and len(wants) < n_workers) else 1
-            size = -(-len(ks) // parts) if ks else 0
-            tasks += [(key, ks[i:i + size]) for i in range(0, len(ks), max(size, 1))]
+            if ks:
+                size = -(-len(ks) // parts)
+                tasks += [(key, ks[i:i + size]) for i in range(0, len(ks), size)]
         if pool is None:
-            last: dict = {}
             results = [[_replay_error(used, base, replay, *key, k, last) for k in ks]
                        for key, ks in tasks]
         else:

@@ -240,10 +240,7 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
     bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
                unit="trial", disable=not progress, leave=False)
     results = {}
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"workers: expected a positive integer or None, got {workers!r}")
-    n_workers = (os.cpu_count() or 1) if workers is None else workers
+    n_workers = baselines._check_workers(workers, allow_none=True)
     physics = any(isinstance(p, baselines.PhysicsPredictor) for p in models.values())
     with contextlib.ExitStack() as stack:
         pool = None

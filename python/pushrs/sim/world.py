@@ -365,8 +365,9 @@ class World:
         p = self.physics.replace(table_friction=float(table_friction),
                                  finger_friction=float(finger_friction))
         m = self.model
-        table = [float(v) for v in _f(p.table_friction, p.torsional_friction, 1e-4).split()]
-        finger = [float(v) for v in _f(p.finger_friction, 0.005, 1e-4).split()]
+        # `world_xml`'s values (its `_f` writes repr(float), which reads back to the same float).
+        table = [float(v) for v in (p.table_friction, p.torsional_friction, 1e-4)]
+        finger = [float(v) for v in (p.finger_friction, 0.005, 1e-4)]
         table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
         for g in range(m.ngeom):
             if g == table_geom or m.geom_bodyid[g] == self.object_body:
