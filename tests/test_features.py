@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pushrs import features
+from pushrs import features, shapes
 
 
 def _pose(xyz, rotvec):
@@ -86,7 +86,7 @@ def _random_proximity(n, rng):
                      object_point=opt, normal=normal)
 
 
-@pytest.mark.parametrize("representation", ["gravity", "paper"])
+@pytest.mark.parametrize("representation", ["gravity", "paper", "heading"])
 @pytest.mark.parametrize("pusher", ["sphere", "rod", "plate"])
 def test_step_inputs_batch_equals_the_numpy_functions(representation, pusher):
     from pushrs import pushers
@@ -102,15 +102,20 @@ def test_step_inputs_batch_equals_the_numpy_functions(representation, pusher):
     b = np.array([_pose(rng.normal(size=3) * 0.1, rng.normal(size=3)) for _ in range(n)])
     prox = _random_proximity(n, rng)
     ap, bp = local_frames(prox, a1[:, :3] - a[:, :3])
-    got = features.step_inputs_batch(a, a1, b, prox, representation, p)
-    gy = features.global_condition(a, a1, b, representation, p)
+    sym = shapes.preset("box").symmetries() if representation == "heading" else None
+    got = features.step_inputs_batch(a, a1, b, prox, representation, p, sym)
+    gy = features.global_condition(a, a1, b, representation, p, sym)
+    go = features.global_offset(b, representation, a, sym)
     ly = features.local_condition(a, a1, ap, bp)
     lo = features.local_offset(b, bp)
+    assert gy.shape == (n, features.global_cond_dim(representation, p))
     for i, inp in enumerate(got):
         np.testing.assert_allclose(inp.global_y, gy[i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(inp.local_y, ly[i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(inp.local_offset, lo[i], rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(inp.global_offset, [0, 0, 0, 1, 0, 0, 0])
+        np.testing.assert_allclose(inp.global_offset, go[i], rtol=0, atol=1e-12)
+    if representation != "heading":
+        np.testing.assert_array_equal(go, np.tile([0, 0, 0, 1, 0, 0, 0], (n, 1)))
 
 
 def test_step_inputs_batch_names_bad_input():

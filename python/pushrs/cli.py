@@ -182,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset file or sharded folder written by 'pushrs collect'")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--method", choices=METHODS, default="poe", help="prediction method")
-    p.add_argument("--representation", choices=("gravity", "paper"), default="gravity",
+    p.add_argument("--representation", choices=("gravity", "heading", "paper"), default="gravity",
                    help="global expert's features (default: gravity; paper: eq. 6 as printed)")
     p.add_argument("--bandwidth", choices=BANDWIDTH_RULES, default=PredictorConfig.bandwidth,
                    help="kernel bandwidth rule (default: %(default)s)")

@@ -67,8 +67,10 @@ non-penetration rule before ``penetration_fallback``), so an old file predicts a
 whatever today's defaults are."""
 
 MODEL_FORMAT = "pushrs-model"
-MODEL_FORMAT_VERSION = 3
-"""Version 3 is a model with ``memory`` or ``table_expert`` on: it may hold the samples of the
+MODEL_FORMAT_VERSION = 4
+"""Version 4 is a model with ``representation="heading"``: its metadata holds the object
+``symmetries`` its global features pool (:meth:`pushrs.shapes.Shape.symmetries`); a version-3
+reader would reject the representation. Version 3 is a model with ``memory`` or ``table_expert`` on: it may hold the samples of the
 ``memory="expert"`` and ``table_expert`` experts, and ``memory="global"`` gives the global
 expert six more columns. A model with both off is still written as version 2 (without the two
 settings in its config), which a version-2 reader loads. Version 2 records the pusher; version
@@ -168,8 +170,9 @@ class PredictorConfig:
 
     Attributes:
         method: one of :data:`METHODS`.
-        representation: the global expert's representation, ``"gravity"`` (default) or
-            ``"paper"`` (see :mod:`pushrs.features`).
+        representation: the global expert's representation, ``"gravity"`` (default),
+            ``"heading"`` (the object's symmetries pooled, in a frame whose z axis is world up;
+            :mod:`pushrs.features`) or ``"paper"``.
         bandwidth: one of :data:`BANDWIDTH_RULES`, or a list of per-dimension kernel standard
             deviations for the global expert followed by those of the local expert.
         d_max: largest squared Mahalanobis distance of a sample in a conditional (eq. 11), as a
@@ -358,6 +361,11 @@ class PushPredictor:
         self.rest_distance: float = 0.0
         self.contact_depth: float = 0.0
         self.training_shapes: list[dict] = []
+        self.symmetries: np.ndarray | None = None
+        """(G, 3, 3) the rotations of the object frame under which the ``"heading"``
+        representation describes states alike (:func:`pushrs.features.canonical_symmetry`):
+        those of every shape of the first fitted trials (:meth:`pushrs.shapes.Shape.symmetries`,
+        intersected); None for the other representations."""
 
     # ------------------------------------------------------------------ learning
     @property
@@ -403,6 +411,7 @@ class PushPredictor:
         self._global = self._local = self._memory = self._table = None
         self._poe = {}
         self.training_shapes = []
+        self.symmetries = None
         self.rest_distance = 0.0
         self.contact_depth = 0.0
         return self.add(dataset)
@@ -442,7 +451,9 @@ class PushPredictor:
             raise ValueError(f"dataset: pushed with {pusher}, but the model was learnt with "
                              f"{self.pusher}")
         rep = self.config.representation
-        g, lo = features.dataset_features(trials, rep)
+        if rep == "heading" and self.symmetries is None:
+            self.symmetries = common_symmetries([t.shape for t in trials])
+        g, lo = features.dataset_features(trials, rep, self.symmetries)
         extra = self._extra_features(trials)
         if self.config.memory == "global":
             g = np.hstack([g[:, :-features.MOTION_DIM], extra.pop("memory_prev"),
@@ -636,7 +647,8 @@ class PushPredictor:
             rest_translation=REST_TRANSLATION, rest_rotation=float(REST_ROTATION),
             contact_depth=float(self.contact_depth), contact_tolerance=CONTACT_TOLERANCE,
             contact_max_iterations=CONTACT_MAX_ITERATIONS,
-            contact_min_horizontal=CONTACT_MIN_HORIZONTAL, threads=threads)
+            contact_min_horizontal=CONTACT_MIN_HORIZONTAL, threads=threads,
+            symmetries=self.symmetries)
 
     def _warm(self) -> bool:
         """Whether the Newton search starts also from the previous motion (``warm_start``)."""
@@ -689,7 +701,8 @@ class PushPredictor:
         if inputs is None:
             inputs = features.step_inputs_batch(a[None], a1[None], b[None],
                                                 prox if len(prox) == 1 else _row(prox, row),
-                                                cfg.representation, self.pusher)[0]
+                                                cfg.representation, self.pusher,
+                                                self.symmetries)[0]
         kg = self._global.dim - 6
         extra = extra or {"global": [], "experts": []}
         gy = (np.concatenate([inputs.global_y, extra["global"]]) if len(extra["global"])
@@ -1050,7 +1063,8 @@ class PushPredictor:
             for i in idx:
                 known[i] = None
             batch = features.step_inputs_batch(fing[idx, t], fing[idx, t + 1], poses[idx, t],
-                                               prox, cfg.representation, self.pusher)
+                                               prox, cfg.representation, self.pusher,
+                                               self.symmetries)
             extra = self._extra_inputs(shape, poses[idx, t], fing[idx, t], fing[idx, t + 1],
                                        prev[idx])
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
@@ -1114,9 +1128,13 @@ class PushPredictor:
         self._require_fitted()
         config = dataclasses.asdict(self.config)
         version = MODEL_FORMAT_VERSION
-        if config["memory"] is None and not config["table_expert"]:
+        if config["representation"] == "heading":
+            pass  # version 4
+        elif config["memory"] is None and not config["table_expert"]:
             del config["memory"], config["table_expert"]  # what a version-2 reader knows
             version = 2
+        else:
+            version = 3
         meta = {
             "format": MODEL_FORMAT,
             "format_version": version,
@@ -1130,6 +1148,8 @@ class PushPredictor:
             "global_bandwidth": np.asarray(self._global.bandwidth).tolist(),
             "local_bandwidth": np.asarray(self._local.bandwidth).tolist(),
         }
+        if self.symmetries is not None:
+            meta["symmetries"] = np.asarray(self.symmetries).tolist()
         arrays = {}
         for name in _EXTRA_EXPERTS:
             kde = getattr(self, f"_{name}")
@@ -1214,6 +1234,9 @@ class PushPredictor:
                 if not ok or v < 0:
                     ar.damaged(f"metadata {name!r} is {v!r}, expected a non-negative number")
                 scalars[name] = float(v)
+            symmetries = None
+            if model.config.representation == "heading":
+                symmetries = _read_symmetries(ar, meta.get("symmetries"))
             shapes_seen = meta.get("training_shapes")
             if not isinstance(shapes_seen, list) or not all(
                     isinstance(d, dict) for d in shapes_seen):
@@ -1231,6 +1254,7 @@ class PushPredictor:
         model.rest_distance = scalars["rest_distance"]
         model.contact_depth = scalars["contact_depth"]
         model.training_shapes = shapes_seen
+        model.symmetries = symmetries
         return model
 
     def with_config(self, **changes) -> PushPredictor:
@@ -1238,7 +1262,7 @@ class PushPredictor:
 
         Useful to compare methods on one memory: ``model.with_config(method="regression")``.
         """
-        fixed = [k for k in ("memory", "table_expert")
+        fixed = [k for k in ("memory", "table_expert", "representation")
                  if k in changes and changes[k] != getattr(self.config, k)]
         if fixed and self.fitted:
             raise ValueError(f"{fixed[0]}: changes what the experts store; fit a new predictor "
@@ -1249,6 +1273,7 @@ class PushPredictor:
         other.pusher, other.rest_distance = self.pusher, self.rest_distance
         other.contact_depth = self.contact_depth
         other.training_shapes = self.training_shapes
+        other.symmetries = self.symmetries
         return other
 
     def __repr__(self) -> str:
@@ -1258,6 +1283,38 @@ class PushPredictor:
 _EXTRA_EXPERTS = {"memory": features.MEMORY_DIM, "table": features.TABLE_COND_DIM}
 """The switches' extra experts (attribute ``_name``, file arrays ``name_samples`` and metadata
 ``name_bandwidth``) and their numbers of conditioning columns."""
+
+
+def common_symmetries(shapes) -> np.ndarray:
+    """(G, 3, 3) the rotations that are symmetries of every shape in ``shapes``
+    (:meth:`pushrs.shapes.Shape.symmetries`), the identity first."""
+    out = None
+    for shape in {id(s): s for s in shapes}.values():
+        g = shape.symmetries()
+        if out is None:
+            out = g
+        else:
+            keep = [m for m in out if np.any(np.all(np.abs(g - m) < 1e-9, axis=(1, 2)))]
+            out = np.array(keep)
+    return out
+
+
+def _read_symmetries(ar, value) -> np.ndarray:
+    """A heading model's metadata ``symmetries``: (G, 3, 3) rotation matrices, the identity
+    first."""
+    try:
+        g = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        g = None
+    if g is None or g.ndim != 3 or g.shape[1:] != (3, 3) or len(g) == 0 \
+            or not np.all(np.isfinite(g)):
+        ar.damaged(f"metadata 'symmetries' is {str(value)[:60]!r}, expected a list of 3 x 3 "
+                   "rotation matrices")
+    eye = np.eye(3)
+    if not (np.allclose(g @ np.transpose(g, (0, 2, 1)), eye, atol=1e-9)
+            and np.allclose(np.linalg.det(g), 1.0, atol=1e-9) and np.allclose(g[0], eye)):
+        ar.damaged("metadata 'symmetries' are not rotation matrices with the identity first")
+    return g
 
 
 def _rest_rows(motion: np.ndarray) -> np.ndarray:

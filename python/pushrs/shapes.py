@@ -227,6 +227,23 @@ class _SpherePiece(_Piece):
 # ---------------------------------------------------------------------------- Shape
 
 
+def _axis_rotations() -> np.ndarray:
+    """(24, 3, 3) the rotations that permute the axes with signs, the identity first."""
+    import itertools
+
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                out.append(m)
+    return np.array(out)
+
+
+_AXIS_ROTATIONS = _axis_rotations()
+
+
 class Shape:
     """A rigid object: a union of convex pieces in the object frame.
 
@@ -280,6 +297,37 @@ class Shape:
     def n_geoms(self) -> int:
         """Number of MuJoCo geoms the shape becomes."""
         return len(self._pieces)
+
+    def symmetries(self) -> np.ndarray:
+        """(G, 3, 3) the rotations of the object frame about its origin, among the 24 that
+        permute its axes (with signs, determinant +1), that map the shape onto itself: every
+        piece's hull points onto those of a piece of the same kind and size, to 1e-6 of the
+        shape's size. The identity comes first. A box with three different sides has 4 (the
+        half turns about its axes), a cube 24, the paper's polyflap 2 (the half turn about the
+        vertical that swaps its flaps). The ``"heading"`` representation
+        (:func:`pushrs.features.canonical_symmetry`) describes states that differ by one of
+        them alike, so that their learning samples pool."""
+        if getattr(self, "_symmetries", None) is None:
+            pts = [np.asarray(p.hull_points(), dtype=np.float64) for p in self._pieces]
+            kinds = [type(p).__name__ for p in self._pieces]
+            scale = max(float(np.abs(np.concatenate(pts)).max()), 1e-12)
+            tol = 1e-6 * scale
+            found = []
+            for r in _AXIS_ROTATIONS:
+                free = set(range(len(pts)))
+                for i, p in enumerate(pts):
+                    q = p @ r.T
+                    match = next((j for j in sorted(free) if kinds[j] == kinds[i]
+                                  and len(pts[j]) == len(q) and np.linalg.norm(
+                                      q[:, None] - pts[j][None], axis=2).min(axis=1).max() <= tol),
+                                 None)
+                    if match is None:
+                        break
+                    free.discard(match)
+                else:
+                    found.append(r)
+            self._symmetries = np.array(found)
+        return self._symmetries.copy()
 
     def box_pieces(self) -> np.ndarray | None:
         """The shape's boxes as (P, 15) rows (half sizes, centre, row-major rotation, in the

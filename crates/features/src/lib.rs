@@ -16,7 +16,7 @@ use se3::{Pose, Se3Error};
 pub const DEGENERATE_SIN: f64 = 1e-3;
 
 /// The global expert's representation (`pushrs.features.REPRESENTATIONS`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Representation {
     /// 18 numbers: the finger's pose in the object frame, the object's world pose, the finger's
     /// motion in the object frame.
@@ -25,6 +25,21 @@ pub enum Representation {
     /// frame, finger translation in the object frame) plus 3 per pusher axis in `axes` (that
     /// axis of the pusher frame in the object frame).
     Gravity { axes: Vec<usize> },
+    /// 13 numbers plus 3 per pusher axis, in the object's canonical heading frame (the object's
+    /// symmetries pooled, the vertical one frame axis; `pushrs.features`, "heading"):
+    /// - `B' = B_t Σ`, where `Σ` is the element of `symmetries` (rotations of the object frame
+    ///   that map the shape onto itself; none means the identity only) that [`canonical_symmetry`]
+    ///   picks, so states that differ by a symmetry of the shape get one description;
+    /// - `G_t = B' S(u')` ([`heading_swing`], `u'` world up in `B'`), whose z axis is world up.
+    ///
+    /// Numbers: the finger's position in `G_t` (3), the object's height, `u'` (3), the finger's
+    /// translation in `G_t` (3), the finger's position in `B'` (3), then each pusher axis in
+    /// `G_t`. The global expert scores the object's motion in `G_t` (offset `Σ S(u')`): a turn
+    /// about the vertical is the same rotation about `G_t`'s z whichever face the object rests on.
+    Heading {
+        axes: Vec<usize>,
+        symmetries: Vec<[[f64; 3]; 3]>,
+    },
 }
 
 impl Representation {
@@ -33,6 +48,7 @@ impl Representation {
         match self {
             Self::Paper => 18,
             Self::Gravity { axes } => 10 + 3 * axes.len(),
+            Self::Heading { axes, .. } => HEADING_DIM + 3 * axes.len(),
         }
     }
 }
@@ -54,6 +70,71 @@ pub struct StepFeatures {
     pub local_y: [f64; 12],
     /// `B_t^-1 B^p_t`, the object contact frame in the object frame.
     pub local_offset: Pose,
+    /// The global expert's frame in the object frame: the identity, except for
+    /// [`Representation::Heading`] (`S(u)`, no translation).
+    pub global_offset: Pose,
+}
+
+/// Conditioning numbers of [`Representation::Heading`] before the pusher's axes
+/// (`pushrs.features.HEADING_DIM`).
+pub const HEADING_DIM: usize = 13;
+
+/// [`canonical_symmetry`]'s generic directions and tie width (`pushrs.features.CANON_UP`,
+/// `CANON_FINGER`, `CANON_TIE`): unit vectors on no symmetry axis or mirror plane of a box.
+pub const CANON_UP: [f64; 3] = [0.5997301821134201, 0.7496627276417751, 0.27987408498626276];
+pub const CANON_FINGER: [f64; 3] = [0.8004403633330706, 0.5002752270831691, 0.3301816498748916];
+pub const CANON_TIE: f64 = 0.25;
+
+/// The symmetry `Σ` of `symmetries` that describes a state: world up `u` and the finger's
+/// position `f` in the object frame become `Σ^T u`, `Σ^T f`. Of the `Σ` whose `CANON_UP . Σ^T u`
+/// is within `CANON_TIE` of the largest (the faces the object rests on, told apart first), the
+/// one with the largest `CANON_FINGER . Σ^T f` (the side the finger is on), the first of equals.
+/// The identity where `symmetries` is empty.
+pub fn canonical_symmetry(
+    symmetries: &[[[f64; 3]; 3]],
+    u: &[f64; 3],
+    f: &[f64; 3],
+) -> [[f64; 3]; 3] {
+    let t = |m: &[[f64; 3]; 3], v: &[f64; 3]| -> [f64; 3] {
+        std::array::from_fn(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
+    };
+    let up: Vec<f64> = symmetries
+        .iter()
+        .map(|m| dot(&CANON_UP, &t(m, u)))
+        .collect();
+    let top = up.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let mut best: Option<(usize, f64)> = None;
+    for (i, m) in symmetries.iter().enumerate() {
+        if up[i] >= top - CANON_TIE {
+            let side = dot(&CANON_FINGER, &t(m, f));
+            if best.is_none_or(|(_, b)| side > b) {
+                best = Some((i, side));
+            }
+        }
+    }
+    match best {
+        Some((i, _)) => symmetries[i],
+        None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    }
+}
+
+/// Below this `1 + u_z` the world's up is (nearly) the object's `-z`, where the smallest
+/// rotation from `e_z` is not unique: [`heading_swing`] then turns half a turn about x
+/// (`pushrs.features.SWING_POLE`).
+pub const SWING_POLE: f64 = 1e-9;
+
+/// `[w, x, y, z]` of the smallest rotation taking `e_z` to `u` (world up in the object frame,
+/// normalised here): `(1 + u_z, -u_y, u_x, 0)` normalised; half a turn about x where
+/// `1 + u_z / |u| < SWING_POLE` (`pushrs.features.heading_swing`).
+pub fn heading_swing(u: &[f64; 3]) -> [f64; 4] {
+    let n = dot(u, u).sqrt();
+    let w = 1.0 + u[2] / n;
+    if w.is_nan() || w < SWING_POLE {
+        return [0.0, 1.0, 0.0, 0.0];
+    }
+    let q = [w, -u[1] / n, u[0] / n, 0.0];
+    let m = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+    [q[0] / m, q[1] / m, q[2] / m, 0.0]
 }
 
 /// What `pushrs.se3` returns to Python and reads back: a pose array, normalised on reading.
@@ -195,6 +276,7 @@ pub fn step_features(
     let fio = se3::log(&round_trip(&finger_in_object)?);
     let finger_motion = se3::log(&round_trip(&se3::express(&m_a, &ib))?);
     let mut global_y = Vec::with_capacity(rep.global_dim());
+    let mut global_offset = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
     match rep {
         Representation::Paper => {
             global_y.extend_from_slice(&fio);
@@ -213,6 +295,39 @@ pub fn step_features(
                 }
             }
         }
+        Representation::Heading { axes, symmetries } => {
+            let rb = quat_to_mat(&b[3..]);
+            // A world vector in the object frame, R_B^T v; an object-frame vector in Σ, Σ^T v.
+            let in_b = |v: [f64; 3]| -> [f64; 3] {
+                std::array::from_fn(|k| rb[0][k] * v[0] + rb[1][k] * v[1] + rb[2][k] * v[2])
+            };
+            let tr = |m: &[[f64; 3]; 3], v: [f64; 3]| -> [f64; 3] {
+                std::array::from_fn(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
+            };
+            let f = in_b([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
+            let sigma = canonical_symmetry(symmetries, &rb[2], &f);
+            let up = tr(&sigma, rb[2]);
+            let qs = heading_swing(&up);
+            let rs = quat_to_mat(&qs);
+            let to_g = |v: [f64; 3]| tr(&rs, tr(&sigma, in_b(v)));
+            global_y.extend(to_g([a[0] - b[0], a[1] - b[1], a[2] - b[2]]));
+            global_y.push(b[2]);
+            global_y.extend_from_slice(&up);
+            global_y.extend(to_g(mdir));
+            global_y.extend(tr(&sigma, f));
+            if !axes.is_empty() {
+                let ra = quat_to_mat(&a[3..]);
+                for &k in axes {
+                    global_y.extend(to_g(std::array::from_fn(|r| ra[r][k.min(2)])));
+                }
+            }
+            // Σ S(u') as a rotation of the object frame.
+            let off: [[f64; 3]; 3] = std::array::from_fn(|r| {
+                std::array::from_fn(|c| (0..3).map(|k| sigma[r][k] * rs[k][c]).sum())
+            });
+            let q = mat_to_quat(&off);
+            global_offset = [0.0, 0.0, 0.0, q[0], q[1], q[2], q[3]];
+        }
     }
     let contact_pose = se3::log(&round_trip(&se3::relative(&ap, &bp))?);
     let local_motion = se3::log(&round_trip(&se3::express(&m_a, &bp))?);
@@ -223,6 +338,7 @@ pub fn step_features(
         global_y,
         local_y,
         local_offset: se3::iso_to_pose(&se3::relative(&ib, &bp)),
+        global_offset,
     })
 }
 
@@ -295,5 +411,52 @@ mod tests {
         let g = step_features(&a, &a1, &b, &contact, &with_axis).expect("features");
         assert_eq!(g.global_y.len(), 13);
         assert!(step_features(&a, &a1, &[0.0; 7], &contact, &rep).is_err());
+    }
+
+    #[test]
+    fn heading_swing_takes_e_z_to_world_up_even_at_the_pole() {
+        for u in [
+            [0.0, 0.0, 1.0],
+            [0.0, 1.0, 0.0],
+            unit([0.7, 0.1, -0.7]),
+            [0.0, 0.0, -1.0],
+            unit([1e-12, 0.0, -1.0]),
+        ] {
+            let r = quat_to_mat(&heading_swing(&u));
+            for k in 0..3 {
+                assert!((r[k][2] - u[k]).abs() < 1e-9, "{u:?}: {r:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn canonical_symmetry_picks_the_face_then_the_finger_side() {
+        let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let rx = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]];
+        let ry = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]];
+        let rz = [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]];
+        let box_group = [id, rx, ry, rz];
+        assert_eq!(
+            canonical_symmetry(&[], &[0.0, -1.0, 0.0], &[0.1, 0.0, 0.0]),
+            id
+        );
+        // Resting on -y: the half turns about x or z read it as +y; the finger on -x picks z's.
+        assert_eq!(
+            canonical_symmetry(&box_group, &[0.0, -1.0, 0.0], &[-0.1, 0.0, 0.0]),
+            rz
+        );
+        assert_eq!(
+            canonical_symmetry(&box_group, &[0.0, -1.0, 0.0], &[0.1, 0.0, 0.0]),
+            rx
+        );
+        assert_eq!(
+            canonical_symmetry(&box_group, &[0.0, 1.0, 0.0], &[0.1, 0.0, 0.0]),
+            id
+        );
+        let rep = Representation::Heading {
+            axes: vec![2],
+            symmetries: box_group.to_vec(),
+        };
+        assert_eq!(rep.global_dim(), HEADING_DIM + 3);
     }
 }

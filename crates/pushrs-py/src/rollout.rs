@@ -5,6 +5,7 @@ use super::{
     check_count, out_rows, read_options, read_rows, to_poses, value_err, with_threads, AnyArray,
     PushrsError, PyPoe, MAX_OUTPUT_BYTES,
 };
+use crate::step_features::read_symmetries;
 use features::Representation;
 use nalgebra::Matrix3;
 use numpy::ndarray::Array3;
@@ -80,13 +81,14 @@ fn finite_at_least(name: &str, v: f64, min: f64) -> PyResult<f64> {
 /// `PushPredictor._step` with the contact constraint "rescore" (the other keywords are its
 /// settings, see `pushrs.predictor`). Trials run in parallel on `threads` (default: all), each
 /// trial's steps in order on one thread: the result is the same whatever the thread count.
+/// `symmetries`: the object's (G, 3, 3) rotation symmetries of the "heading" representation.
 /// Returns the (K, T, 7) poses.
 #[pyfunction]
 #[pyo3(signature = (poe, pieces, radius, initial, fingers, seeds, *, d_max, n_modes,
                     popsize, max_generations, tol, k_nearest, max_samples, search,
                     representation, rest_shortcut, rest_threshold, rest_translation,
                     rest_rotation, contact_depth, contact_tolerance, contact_max_iterations,
-                    contact_min_horizontal, threads=None))]
+                    contact_min_horizontal, threads=None, symmetries=None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rollouts<'py>(
     py: Python<'py>,
@@ -114,6 +116,7 @@ pub(crate) fn rollouts<'py>(
     contact_max_iterations: usize,
     contact_min_horizontal: f64,
     threads: Option<usize>,
+    symmetries: Option<AnyArray<'py>>,
 ) -> PyResult<Py<PyAny>> {
     let poe_ref = poe.get();
     if poe_ref.n_experts() != 2 {
@@ -167,9 +170,13 @@ pub(crate) fn rollouts<'py>(
     let rep = match representation {
         "paper" => Representation::Paper,
         "gravity" => Representation::Gravity { axes: Vec::new() },
+        "heading" => Representation::Heading {
+            axes: Vec::new(),
+            symmetries: read_symmetries(symmetries.as_ref())?,
+        },
         other => {
             return Err(value_err(format!(
-                "representation: expected 'paper' or 'gravity', got {other:?}"
+                "representation: expected 'paper', 'gravity' or 'heading', got {other:?}"
             )))
         }
     };

@@ -2,16 +2,19 @@
 
 use super::{out_rows, read_rows, value_err, AnyArray};
 use features::{Contact, Representation};
+use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
 
 /// The conditioning vectors and local offsets of K steps (`pushrs.features`, one step per
 /// row): finger poses `a` -> `a1` and object poses `b` (K, 7), the closest points
 /// `finger_point`, `object_point` and the contact `normal` (object -> finger) between `a` and
-/// `b` (K, 3), the global `representation` ("paper" or "gravity") and, for "gravity", the
-/// pusher frame's `axes` (0-2) to append. Returns `(global_y (K, K_g), local_y (K, 12),
-/// local_offset (K, 7))`.
+/// `b` (K, 3), the global `representation` ("paper", "gravity" or "heading") and, for "gravity"
+/// and "heading", the pusher frame's `axes` (0-2) to append; for "heading" the object's
+/// `symmetries` (G, 3, 3), see [`read_symmetries`]. Returns `(global_y (K, K_g),
+/// local_y (K, 12), local_offset (K, 7), global_offset (K, 7))`.
 #[pyfunction]
-#[pyo3(signature = (a, a1, b, finger_point, object_point, normal, representation, axes=Vec::new()))]
+#[pyo3(signature = (a, a1, b, finger_point, object_point, normal, representation, axes=Vec::new(),
+                    symmetries=None))]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 pub(crate) fn step_features(
     py: Python<'_>,
@@ -23,20 +26,23 @@ pub(crate) fn step_features(
     normal: AnyArray,
     representation: &str,
     axes: Vec<usize>,
-) -> PyResult<(Py<PyAny>, Py<PyAny>, Py<PyAny>)> {
+    symmetries: Option<AnyArray>,
+) -> PyResult<(Py<PyAny>, Py<PyAny>, Py<PyAny>, Py<PyAny>)> {
+    if let Some(k) = axes.iter().find(|&&k| k > 2) {
+        return Err(value_err(format!(
+            "axes: expected pusher frame axes in 0..=2, got {k}"
+        )));
+    }
     let rep = match representation {
         "paper" => Representation::Paper,
-        "gravity" => {
-            if let Some(k) = axes.iter().find(|&&k| k > 2) {
-                return Err(value_err(format!(
-                    "axes: expected pusher frame axes in 0..=2, got {k}"
-                )));
-            }
-            Representation::Gravity { axes }
-        }
+        "gravity" => Representation::Gravity { axes },
+        "heading" => Representation::Heading {
+            axes,
+            symmetries: read_symmetries(symmetries.as_ref())?,
+        },
         other => {
             return Err(value_err(format!(
-                "representation: expected 'paper' or 'gravity', got {other:?}"
+                "representation: expected 'paper', 'gravity' or 'heading', got {other:?}"
             )))
         }
     };
@@ -73,9 +79,10 @@ pub(crate) fn step_features(
         p
     };
     let kg = rep.global_dim();
-    let (mut gy, mut ly, mut lo) = (
+    let (mut gy, mut ly, mut lo, mut go) = (
         Vec::with_capacity(k * kg),
         Vec::with_capacity(k * 12),
+        Vec::with_capacity(k * 7),
         Vec::with_capacity(k * 7),
     );
     for i in 0..k {
@@ -89,10 +96,47 @@ pub(crate) fn step_features(
         gy.extend_from_slice(&f.global_y);
         ly.extend_from_slice(&f.local_y);
         lo.extend_from_slice(&f.local_offset);
+        go.extend_from_slice(&f.global_offset);
     }
     Ok((
         out_rows(py, gy, kg, false)?.unbind(),
         out_rows(py, ly, 12, false)?.unbind(),
         out_rows(py, lo, 7, false)?.unbind(),
+        out_rows(py, go, 7, false)?.unbind(),
     ))
+}
+
+/// The object's rotation symmetries of the "heading" representation: None (the identity only)
+/// or a (G, 3, 3) array of rotation matrices (orthonormal to 1e-9, determinant +1).
+pub(crate) fn read_symmetries(a: Option<&AnyArray>) -> PyResult<Vec<[[f64; 3]; 3]>> {
+    let Some(a) = a else {
+        return Ok(Vec::new());
+    };
+    let shape = a.shape().to_vec();
+    if shape.len() != 3 || shape[1] != 3 || shape[2] != 3 || shape[0] == 0 {
+        return Err(value_err(format!(
+            "symmetries: expected shape (G, 3, 3) with G >= 1, got {shape:?}"
+        )));
+    }
+    let data: Vec<f64> = a.as_array().iter().copied().collect();
+    let mut out = Vec::with_capacity(shape[0]);
+    for (g, m) in data.chunks_exact(9).enumerate() {
+        let r: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[3 * i + j]));
+        let orthonormal = (0..3).all(|i| {
+            (0..3).all(|j| {
+                let d: f64 = (0..3).map(|k| r[k][i] * r[k][j]).sum();
+                (d - if i == j { 1.0 } else { 0.0 }).abs() <= 1e-9
+            })
+        });
+        let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+            - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+            + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+        if !(orthonormal && (det - 1.0).abs() <= 1e-9) {
+            return Err(value_err(format!(
+                "symmetries[{g}]: expected a rotation matrix (orthonormal, determinant +1), got {r:?}"
+            )));
+        }
+        out.push(r);
+    }
+    Ok(out)
 }

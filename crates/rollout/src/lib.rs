@@ -138,7 +138,7 @@ impl Roller<'_> {
             .map_err(se3_err)?;
         let ys = vec![f.global_y, f.local_y.to_vec()];
         let offsets: Vec<Isometry3<f64>> = vec![
-            Isometry3::identity(),
+            se3::pose_to_iso(&f.global_offset).map_err(se3_err)?,
             se3::pose_to_iso(&f.local_offset).map_err(se3_err)?,
         ];
         let opts = PredictOptions {
