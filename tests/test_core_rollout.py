@@ -144,6 +144,7 @@ def core_args(model, shape):
     ({"n_modes": 0}, "n_modes"),
     ({"search": "bfgs"}, "search"),
     ({"representation": "polar"}, "representation"),
+    ({"symmetries": np.eye(3)}, "symmetries"),
     ({"contact_depth": -1.0}, "contact_depth"),
     ({"contact_max_iterations": 0}, "contact_max_iterations"),
 ])
@@ -153,10 +154,11 @@ def test_core_rollouts_reject_bad_arguments(fitted, change, match):
     pieces, pose, fingers = core_args(model, shape)
     kw = {"d_max": [40.0, 48.0], "n_modes": 8, "popsize": 90, "max_generations": 100,
           "tol": 1e-4, "k_nearest": 32, "max_samples": 512, "search": "newton",
-          "representation": "gravity", "rest_shortcut": True, "rest_threshold": 0.02,
+          "representation": model.config.representation, "rest_shortcut": True,
+          "rest_threshold": 0.02,
           "rest_translation": 5e-4, "rest_rotation": 0.004, "contact_depth": 0.001,
           "contact_tolerance": 1e-6, "contact_max_iterations": 8,
-          "contact_min_horizontal": 0.1, "threads": None}
+          "contact_min_horizontal": 0.1, "threads": None, "symmetries": model.symmetries}
     args = {"pieces": pieces, "radius": 0.01, "initial": pose, "fingers": fingers,
             "seeds": [[1, 2, 3]]}
     bad = dict(kw)

@@ -156,7 +156,7 @@ def test_a_heading_model_pools_the_box_faces(heading_model, box_data):
 
 
 def test_a_heading_model_round_trips_with_its_symmetries(heading_model, box_data, tmp_path):
-    learn, test = box_data
+    _, test = box_data
     path = tmp_path / "heading.npz"
     heading_model.save(path)
     loaded = PushPredictor.load(path)

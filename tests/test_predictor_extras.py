@@ -124,16 +124,23 @@ def test_save_load_keeps_the_switches(trials, tmp_path, config):
 
 
 def test_a_model_without_the_switches_is_still_a_version_2_file(trials, tmp_path):
+    """... in a representation a version-2 reader knows; a "heading" model is version 4."""
     import json
 
     path = tmp_path / "model.npz"
-    PushPredictor(**FAST).fit(trials).save(path)
+    config = {**FAST, "representation": "gravity"}
+    PushPredictor(**config).fit(trials).save(path)
     with np.load(path) as npz:
         meta = json.loads(bytes(npz["meta"]).decode())
         assert sorted(npz.files) == ["global_samples", "local_samples", "meta"]
     assert meta["format_version"] == 2
     assert "memory" not in meta["config"] and "table_expert" not in meta["config"]
-    assert PushPredictor.load(path).config == PushPredictor(**FAST).config
+    assert PushPredictor.load(path).config == PushPredictor(**config).config
+    PushPredictor(**FAST).fit(trials).save(path)
+    with np.load(path) as npz:
+        meta = json.loads(bytes(npz["meta"]).decode())
+    assert meta["format_version"] == 4 and meta["config"]["representation"] == "heading"
+    assert len(meta["symmetries"]) == len(trials[0].shape.symmetries())
 
 
 def test_switches_are_checked_and_fixed_by_the_samples(memory_model):

@@ -27,9 +27,13 @@ N_LEARN = 9
 STEPS = 60
 """Poses of each test path (59 steps)."""
 
-BEFORE = {"bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024}
-"""The defaults of f60aaa9 that changed after it (1bfd08b; the cap on 2026-12-21): the fixture's
-settings spell them out."""
+BEFORE = {"bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
+          "representation": "gravity"}
+"""The defaults of f60aaa9 that changed after it (1bfd08b; the cap and the representation on
+2026-12-21): the fixture's settings spell them out."""
+
+GRAVITY = {"representation": "gravity"}
+"""The representation of every default below until "heading" became the default."""
 
 CONFIGS = {
     "default": (BEFORE, 1),
@@ -46,11 +50,11 @@ CONFIGS = {
     "indexed": (BEFORE, 5),
     # Today's defaults (lcv bandwidths, the rescoring contact constraint), as 1bfd08b, the
     # commit that made them the defaults, predicted them before the speed-ups were merged.
-    "lcv-rescore": ({"max_samples": 1024}, 1),
+    "lcv-rescore": ({"max_samples": 1024, **GRAVITY}, 1),
     # Today's defaults (the cap of 512), as the commit that made it the default predicted them,
     # with few samples and through the index.
-    "cap512": ({}, 1),
-    "cap512-indexed": ({}, 5),
+    "cap512": (GRAVITY, 1),
+    "cap512-indexed": (GRAVITY, 5),
 }
 """Name -> (settings, how many times the learning trials are stored)."""
 

@@ -154,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``pushrs`` (exposed for documentation and tests)."""
     from pushrs import __version__, experiments
     from pushrs.experiments import SCALES
+    from pushrs.features import REPRESENTATIONS
     from pushrs.predictor import BANDWIDTH_RULES, METHODS, PredictorConfig
 
     parser = argparse.ArgumentParser(
@@ -182,8 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset file or sharded folder written by 'pushrs collect'")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--method", choices=METHODS, default="poe", help="prediction method")
-    p.add_argument("--representation", choices=("gravity", "heading", "paper"), default="gravity",
-                   help="global expert's features (default: gravity; paper: eq. 6 as printed)")
+    p.add_argument("--representation", choices=REPRESENTATIONS,
+                   default=PredictorConfig.representation,
+                   help="global expert's features (default: %(default)s; paper: eq. 6 as printed)")
     p.add_argument("--bandwidth", choices=BANDWIDTH_RULES, default=PredictorConfig.bandwidth,
                    help="kernel bandwidth rule (default: %(default)s)")
     _add_de(p)

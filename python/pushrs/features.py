@@ -224,7 +224,9 @@ def global_condition(
     if representation == "heading":
         rb, sigma, up, rs, f = _heading_frames(a, b, symmetries)
         rg = rb @ sigma @ rs
-        to_g = lambda v: np.einsum("nji,nj->ni", rg, v)  # noqa: E731  (R_G^T v)
+        def to_g(v):  # R_G^T v
+            return np.einsum("nji,nj->ni", rg, v)
+
         cols = [to_g(a[:, :3] - b[:, :3]), b[:, 2:3], up, to_g(a1[:, :3] - a[:, :3]),
                 np.einsum("nji,nj->ni", sigma, f)]
         ra = quat_to_mat(a[:, 3:])

@@ -170,9 +170,9 @@ class PredictorConfig:
 
     Attributes:
         method: one of :data:`METHODS`.
-        representation: the global expert's representation, ``"gravity"`` (default),
-            ``"heading"`` (the object's symmetries pooled, in a frame whose z axis is world up;
-            :mod:`pushrs.features`) or ``"paper"``.
+        representation: the global expert's representation: ``"heading"`` (default since
+            2026-12-21: the object's symmetries pooled, in a frame whose z axis is world up;
+            :mod:`pushrs.features`), ``"gravity"`` (the default before) or ``"paper"``.
         bandwidth: one of :data:`BANDWIDTH_RULES`, or a list of per-dimension kernel standard
             deviations for the global expert followed by those of the local expert.
         d_max: largest squared Mahalanobis distance of a sample in a conditional (eq. 11), as a
@@ -220,7 +220,7 @@ class PredictorConfig:
     """
 
     method: str = "poe"
-    representation: str = "gravity"
+    representation: str = "heading"
     bandwidth: str | list = "lcv"
     d_max: float = 4.0
     k_nearest: int = 32
