@@ -193,3 +193,22 @@ def test_heading_rollouts_in_the_core_equal_the_python_loop(heading_model, box_d
 def test_the_representation_of_a_fitted_model_cannot_change(heading_model):
     with pytest.raises(ValueError, match="representation"):
         heading_model.with_config(representation="gravity")
+
+
+def test_regression_maps_the_mean_motion_back_to_the_object_frame(heading_model, box_data):
+    """The neighbours' mean is a motion in the heading frame G; the step is L m L^-1."""
+    learn, _ = box_data
+    t = learn[2]
+    k = int(np.argmax(np.linalg.norm(np.diff(t.object_pose[:, :3], axis=0), axis=1)))
+    b, a, a1 = t.object_pose[k], t.finger_pose[k], t.finger_pose[k + 1]
+    step = heading_model.with_config(method="regression").predict_step(learn.shape, b, a, a1)
+    kg = heading_model._global.dim - features.MOTION_DIM
+    y = features.global_condition(a, a1, b, "heading", None, heading_model.symmetries)[0]
+    cond = heading_model._global.conditional(y, list(range(kg)),
+                                             d_max=heading_model.config.d_max * kg,
+                                             fallback="nearest",
+                                             k_nearest=heading_model.config.k_nearest)
+    off = features.heading_offset(b, a, heading_model.symmetries)[0]
+    np.testing.assert_allclose(se3.log(se3.express(se3.exp(step.motion), off)), cond.mean(),
+                               atol=1e-9)
+    assert np.linalg.norm(cond.mean()) > 1e-4  # a step that moves

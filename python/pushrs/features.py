@@ -27,8 +27,10 @@ columns    quantity                                    frame
 =========  ==========================================  ==================================
 
 The product of experts searches over the object's motion in the object frame ``x = B_t^-1 B_{t+1}``
-(the global expert's own frame, offset identity); the local expert sees it through the offset
-``L = B_t^-1 B^p_t``, because ``(B^p_t)^-1 (B_t x B_t^-1) B^p_t = L^-1 x L``.
+(the global expert's own frame in ``"paper"`` and ``"gravity"``, offset identity); the local
+expert sees it through the offset ``L = B_t^-1 B^p_t``, because
+``(B^p_t)^-1 (B_t x B_t^-1) B^p_t = L^-1 x L``, and the ``"heading"`` global expert through
+:func:`global_offset`.
 
 The ``"gravity"`` representation (an improvement over the paper, see ``docs/predictor.md``)
 replaces the object's world pose ``T^{B_t,O}``, whose horizontal position and yaw carry no
@@ -37,13 +39,28 @@ the world's up direction in the object frame (4 numbers), and drops the finger's
 ``T^{A_t,B_t}`` and the rotation from its motion (a sphere tip has no orientation that matters; the
 arm's wrist turns it in ways unrelated to the push): 3 + 4 + 3 = 10 conditioning numbers.
 
+The ``"heading"`` representation (the default since 2026-12-21; docs/predictor.md, "The heading
+representation") keeps what ``"gravity"`` sees but describes it in the object's *canonical
+heading frame*. First the object frame becomes ``B' = B_t Σ``, ``Σ`` one of the shape's rotation
+symmetries (:meth:`pushrs.shapes.Shape.symmetries`; :func:`canonical_symmetry` picks it from the
+face the object rests on, then the finger's side), so that states which differ by a symmetry of
+the shape (a box on its +y or its -y face) get one description and their samples pool. Then
+``G_t = B' S(u')`` (:func:`heading_swing`) turns ``B'`` so that its z axis is world up. Its 13
+conditioning numbers are the finger's position in ``G_t``, the object's height, world up ``u'``
+in ``B'``, the finger's translation in ``G_t`` and the finger's position in ``B'``; the global
+expert scores the object's motion in ``G_t`` (offset ``Σ S(u')``, :func:`heading_offset`), where a
+turn about the vertical is a rotation about z whichever face the object rests on. In the object
+frame it is not: the box resting on +y or -y turns about +y or -y, and a global expert that mixes
+the two (as likelihood cross-validated bandwidths did) predicts no turn.
+
 Pushers other than a sphere (:mod:`pushrs.pushers`): the ``"gravity"`` representation appends,
 for each axis in ``Pusher.feature_axes``, that axis of the pusher frame ``A_t`` expressed in the
 object frame (3 numbers each): for a plate its face normal (13 numbers), which carries the
 plate's yaw relative to the object. A vertical rod adds nothing (its axis is world down, already
 there as world up, and its spin about that axis changes nothing it touches), and neither does a
-sphere, whose vectors stay bit-identical to those before pushers existed. The ``"paper"``
-representation already holds the finger's full orientation in ``T^{A_t,B_t}``.
+sphere, whose vectors stay bit-identical to those before pushers existed. ``"heading"`` appends
+the same axes in ``G_t``. The ``"paper"`` representation already holds the finger's full
+orientation in ``T^{A_t,B_t}``.
 """
 
 from __future__ import annotations

@@ -712,7 +712,12 @@ class PushPredictor:
                 gy, list(range(kg)), d_max=cfg.d_max * kg,
                 fallback="nearest", k_nearest=cfg.k_nearest,
             )
-            return _done(b, distance, _wrap_motion(cond.mean()), empty=np.array([cond.empty]))
+            # The neighbours' mean motion is in the global expert's frame (the object frame but
+            # for "heading"): seen from the object frame it is L m L^-1.
+            mean = cond.mean()
+            if cfg.representation == "heading":
+                mean = se3.log(se3.express(se3.exp(mean), se3.inverse(inputs.global_offset)))
+            return _done(b, distance, _wrap_motion(mean), empty=np.array([cond.empty]))
         if cfg.method == "poe":
             more = extra["experts"]
             ys = [gy, inputs.local_y] + [y for y, _ in more]
