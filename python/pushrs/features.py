@@ -223,8 +223,8 @@ def global_condition(
         finger_pose: (T, 7) finger poses ``A_t``.
         next_finger_pose: (T, 7) finger poses ``A_{t+1}``.
         object_pose: (T, 7) object poses ``B_t``.
-        representation: ``"paper"`` (18 numbers), ``"gravity"`` or ``"heading"`` (10 numbers,
-            plus 3 per axis of ``pusher.feature_axes``).
+        representation: ``"paper"`` (18 numbers), ``"gravity"`` (10 numbers) or ``"heading"``
+            (13), the last two plus 3 per axis of ``pusher.feature_axes``.
         pusher: the :class:`pushrs.pushers.Pusher` (default: a sphere).
         symmetries: the object's rotation symmetries for ``"heading"`` (see
             :func:`canonical_symmetry`; None: the identity only).

@@ -308,22 +308,27 @@ class Shape:
         (:func:`pushrs.features.canonical_symmetry`) describes states that differ by one of
         them alike, so that their learning samples pool."""
         if getattr(self, "_symmetries", None) is None:
+            from scipy.spatial import cKDTree
+
             pts = [np.asarray(p.hull_points(), dtype=np.float64) for p in self._pieces]
+            trees = [cKDTree(p) for p in pts]
             kinds = [type(p).__name__ for p in self._pieces]
             scale = max(float(np.abs(np.concatenate(pts)).max()), 1e-12)
             tol = 1e-6 * scale
+
+            def lands_on(q, i, j):  # piece i's points q, turned, on piece j's
+                return kinds[j] == kinds[i] and len(pts[j]) == len(q) and \
+                    float(trees[j].query(q)[0].max()) <= tol
+
             found = []
             for r in _AXIS_ROTATIONS:
-                free = set(range(len(pts)))
+                free = list(range(len(pts)))
                 for i, p in enumerate(pts):
                     q = p @ r.T
-                    match = next((j for j in sorted(free) if kinds[j] == kinds[i]
-                                  and len(pts[j]) == len(q) and np.linalg.norm(
-                                      q[:, None] - pts[j][None], axis=2).min(axis=1).max() <= tol),
-                                 None)
+                    match = next((j for j in free if lands_on(q, i, j)), None)
                     if match is None:
                         break
-                    free.discard(match)
+                    free.remove(match)
                 else:
                     found.append(r)
             self._symmetries = np.array(found)
