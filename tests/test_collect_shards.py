@@ -6,6 +6,7 @@ test budget.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -185,11 +186,33 @@ def test_sharded_collect_in_process_equals_memory_and_refuses_a_foreign_folder(t
 
 
 def _start_cli(out, trials=400):
+    # PYTHONFAULTHANDLER: a SIGABRT makes the CLI print every thread's stack (_communicate).
     return subprocess.Popen(
         [sys.executable, "-m", "pushrs", "collect", "--shape", "box", "--trials", str(trials),
          "--out", str(out), "--workers", "2", "--shard-size", "3", "--no-progress",
          "--resume"],
-        start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+
+
+def _communicate(proc, timeout=10):
+    """``proc.communicate``; if the CLI has not ended within ``timeout`` s, the test fails with
+    the stacks of its threads (SIGABRT under PYTHONFAULTHANDLER) instead of a bare timeout."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        below = _descendants(proc.pid)
+        for pid in [proc.pid, *below]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGABRT)
+        try:
+            _, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            err = "(no stderr: the CLI did not end on SIGABRT either)"
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail(f"the CLI did not end within {timeout} s (processes below it: {sorted(below)});"
+                    f" its stderr and its processes' stacks:\n{err}")
 
 
 @pytest.mark.slow
@@ -202,7 +225,7 @@ def test_ctrl_c_stops_within_two_seconds_and_sigterm_kills_everything(tmp_path):
     assert len(below) >= 2  # the workers
     t0 = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=10)
+    _, err = _communicate(proc)
     took = time.monotonic() - t0
     assert proc.returncode == 130, err
     assert took < 2.0, took
@@ -216,7 +239,7 @@ def test_ctrl_c_stops_within_two_seconds_and_sigterm_kills_everything(tmp_path):
     below = _descendants(proc.pid)
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=10)
+    _communicate(proc)
     assert proc.returncode in (-signal.SIGTERM, 128 + signal.SIGTERM)
     assert time.monotonic() - t0 < 2.0
     assert not _wait_gone(below)
@@ -227,7 +250,7 @@ def test_ctrl_c_stops_within_two_seconds_and_sigterm_kills_everything(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)
     time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)
-    proc.communicate(timeout=10)
+    _communicate(proc)
     assert proc.returncode in (130, -signal.SIGINT)
     assert not _wait_gone(below)
     data = pushrs.Dataset.open(out)  # every shard whole, nothing twice

@@ -233,15 +233,14 @@ def _axis_rotations() -> np.ndarray:
 
     out = []
     for perm in itertools.permutations(range(3)):
+        # The permutation's parity times the signs' product is the determinant (no LAPACK).
+        parity = (-1) ** sum(perm[i] > perm[j] for i in range(3) for j in range(i + 1, 3))
         for signs in itertools.product((1.0, -1.0), repeat=3):
-            m = np.zeros((3, 3))
-            m[range(3), perm] = signs
-            if np.linalg.det(m) > 0:
+            if parity * signs[0] * signs[1] * signs[2] > 0:
+                m = np.zeros((3, 3))
+                m[range(3), perm] = signs
                 out.append(m)
     return np.array(out)
-
-
-_AXIS_ROTATIONS = _axis_rotations()
 
 
 class Shape:
@@ -321,7 +320,7 @@ class Shape:
                     float(trees[j].query(q)[0].max()) <= tol
 
             found = []
-            for r in _AXIS_ROTATIONS:
+            for r in _axis_rotations():
                 free = list(range(len(pts)))
                 for i, p in enumerate(pts):
                     q = p @ r.T
