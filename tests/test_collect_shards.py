@@ -185,6 +185,13 @@ def test_sharded_collect_in_process_equals_memory_and_refuses_a_foreign_folder(t
         pushrs.Dataset.open(tmp_path)
 
 
+def _as_in_a_terminal():
+    """SIGINT as a terminal's foreground job has it. A job started in the background (`cmd &`
+    in a script, as CI runners may start the tests) inherits SIGINT ignored, and Python then
+    keeps ignoring it: the CLI would never see the test's Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_cli(out, trials=400):
     # PYTHONFAULTHANDLER: a SIGABRT makes the CLI print every thread's stack (_communicate).
     return subprocess.Popen(
@@ -192,7 +199,9 @@ def _start_cli(out, trials=400):
          "--out", str(out), "--workers", "2", "--shard-size", "3", "--no-progress",
          "--resume"],
         start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+        # It only resets a signal disposition between fork and exec: no lock to deadlock on.
+        preexec_fn=_as_in_a_terminal)  # noqa: PLW1509
 
 
 def _communicate(proc, timeout=10):
