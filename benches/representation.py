@@ -22,18 +22,13 @@ import os
 import time
 
 import numpy as np
+from plan_rotation import heading_change_deg  # benches/, beside this script
 
 import pushrs
 from pushrs import experiments
-from pushrs.plan import yaw_of
 from pushrs.predictor import PushPredictor
 
 SEEDS = {"learn": 1001, "val": (1002, 1003)}
-
-
-def heading_change_deg(poses: np.ndarray) -> float:
-    """The heading's change (degrees, wrapped to [-180, 180)) from the first pose to the last."""
-    return float(np.degrees(np.angle(np.exp(1j * (yaw_of(poses[-1]) - yaw_of(poses[0]))))))
 
 
 def trials(shape: str, n: int, seed: int, cache: str | None):

@@ -70,11 +70,13 @@ MODEL_FORMAT = "pushrs-model"
 MODEL_FORMAT_VERSION = 4
 """Version 4 is a model with ``representation="heading"``: its metadata holds the object
 ``symmetries`` its global features pool (:meth:`pushrs.shapes.Shape.symmetries`); a version-3
-reader would reject the representation. Version 3 is a model with ``memory`` or ``table_expert`` on: it may hold the samples of the
-``memory="expert"`` and ``table_expert`` experts, and ``memory="global"`` gives the global
-expert six more columns. A model with both off is still written as version 2 (without the two
+reader would reject the representation. Version 3 is a model with ``memory`` or
+``table_expert`` on: it may hold the samples of the ``memory="expert"`` and ``table_expert``
+experts, and ``memory="global"`` gives the global expert six more columns. A model with both off is still written as version 2 (without the two
 settings in its config), which a version-2 reader loads. Version 2 records the pusher; version
 1 files (sphere fingers) load as a sphere of their ``finger_radius``."""
+
+_IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 MEMORIES = (None, "global", "expert")
 """Where the object's previous motion ``T^{B_t-1,B_t}`` enters (issue 12, docs/predictor.md):
@@ -672,13 +674,12 @@ class PushPredictor:
         conditioning and the extra experts' ``(y, offset)``, as :meth:`_step_plan` takes them."""
         k = len(b)
         out = [{"global": [], "experts": []} for _ in range(k)]
-        ident = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
         if self.config.memory == "global":
             for i in range(k):
                 out[i]["global"] = prev[i]
         elif self.config.memory == "expert":
             for i in range(k):
-                out[i]["experts"].append((prev[i], ident))
+                out[i]["experts"].append((prev[i], _IDENTITY_POSE))
         if self.config.table_expert and self.config.method == "poe":
             frames, cond = features.table_condition(shape, b, a, a1)
             offsets = se3.relative(b, frames)
@@ -712,11 +713,11 @@ class PushPredictor:
                 gy, list(range(kg)), d_max=cfg.d_max * kg,
                 fallback="nearest", k_nearest=cfg.k_nearest,
             )
-            # The neighbours' mean motion is in the global expert's frame (the object frame but
-            # for "heading"): seen from the object frame it is L m L^-1.
-            mean = cond.mean()
-            if cfg.representation == "heading":
-                mean = se3.log(se3.express(se3.exp(mean), se3.inverse(inputs.global_offset)))
+            # The neighbours' mean motion is in the global expert's frame, offset L from the
+            # object frame (the identity but for "heading"): seen from the object, L m L^-1.
+            mean, offset = cond.mean(), inputs.global_offset
+            if not np.array_equal(offset, _IDENTITY_POSE):
+                mean = se3.log(se3.express(se3.exp(mean), se3.inverse(offset)))
             return _done(b, distance, _wrap_motion(mean), empty=np.array([cond.empty]))
         if cfg.method == "poe":
             more = extra["experts"]
@@ -1132,9 +1133,8 @@ class PushPredictor:
         """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
         self._require_fitted()
         config = dataclasses.asdict(self.config)
-        version = MODEL_FORMAT_VERSION
         if config["representation"] == "heading":
-            pass  # version 4
+            version = MODEL_FORMAT_VERSION
         elif config["memory"] is None and not config["table_expert"]:
             del config["memory"], config["table_expert"]  # what a version-2 reader knows
             version = 2
@@ -1294,7 +1294,7 @@ def common_symmetries(shapes) -> np.ndarray:
     """(G, 3, 3) the rotations that are symmetries of every shape in ``shapes``
     (:meth:`pushrs.shapes.Shape.symmetries`), the identity first."""
     out = None
-    for shape in {id(s): s for s in shapes}.values():
+    for shape in dict.fromkeys(shapes):  # each shape once (Shape compares by its description)
         g = shape.symmetries()
         if out is None:
             out = g

@@ -262,6 +262,7 @@ class Shape:
         self._pieces = pieces
         vols = np.array([p.volume() for p in pieces])
         self._piece_p = vols / vols.sum()
+        self._symmetries: np.ndarray | None = None  # symmetries(), once asked
 
     def __repr__(self) -> str:
         return f"Shape({self.name!r}, kind={self.kind!r})"
@@ -306,7 +307,7 @@ class Shape:
         vertical that swaps its flaps). The ``"heading"`` representation
         (:func:`pushrs.features.canonical_symmetry`) describes states that differ by one of
         them alike, so that their learning samples pool."""
-        if getattr(self, "_symmetries", None) is None:
+        if self._symmetries is None:
             from scipy.spatial import cKDTree
 
             pts = [np.asarray(p.hull_points(), dtype=np.float64) for p in self._pieces]

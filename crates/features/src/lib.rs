@@ -71,7 +71,7 @@ pub struct StepFeatures {
     /// `B_t^-1 B^p_t`, the object contact frame in the object frame.
     pub local_offset: Pose,
     /// The global expert's frame in the object frame: the identity, except for
-    /// [`Representation::Heading`] (`S(u)`, no translation).
+    /// [`Representation::Heading`] (`Σ S(u')`, no translation).
     pub global_offset: Pose,
 }
 
@@ -95,18 +95,15 @@ pub fn canonical_symmetry(
     u: &[f64; 3],
     f: &[f64; 3],
 ) -> [[f64; 3]; 3] {
-    let t = |m: &[[f64; 3]; 3], v: &[f64; 3]| -> [f64; 3] {
-        std::array::from_fn(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
-    };
     let up: Vec<f64> = symmetries
         .iter()
-        .map(|m| dot(&CANON_UP, &t(m, u)))
+        .map(|m| dot(&CANON_UP, &mul_t(m, u)))
         .collect();
     let top = up.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
     let mut best: Option<(usize, f64)> = None;
     for (i, m) in symmetries.iter().enumerate() {
         if up[i] >= top - CANON_TIE {
-            let side = dot(&CANON_FINGER, &t(m, f));
+            let side = dot(&CANON_FINGER, &mul_t(m, f));
             if best.is_none_or(|(_, b)| side > b) {
                 best = Some((i, side));
             }
@@ -116,6 +113,27 @@ pub fn canonical_symmetry(
         Some((i, _)) => symmetries[i],
         None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
     }
+}
+
+/// `m^T v` for a row-major 3 x 3 `m`: a world vector in the frame of rotation `m`.
+fn mul_t(m: &[[f64; 3]; 3], v: &[f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
+}
+
+/// `(B^-1 A, log(B^-1 A), log(B^-1 M_A B))`.
+type InObject = (Isometry3<f64>, [f64; 6], [f64; 6]);
+
+/// [`InObject`] as the `"paper"` and `"gravity"` numbers take it, each read back as Python reads
+/// it.
+fn in_object_frame(
+    ia: &Isometry3<f64>,
+    ib: &Isometry3<f64>,
+    m_a: &Isometry3<f64>,
+) -> Result<InObject, Se3Error> {
+    let finger_in_object = se3::relative(ib, ia);
+    let fio = se3::log(&round_trip(&finger_in_object)?);
+    let finger_motion = se3::log(&round_trip(&se3::express(m_a, ib))?);
+    Ok((finger_in_object, fio, finger_motion))
 }
 
 /// Below this `1 + u_z` the world's up is (nearly) the object's `-z`, where the smallest
@@ -272,18 +290,17 @@ pub fn step_features(
     // M_A = A_{t+1} A_t^-1, each product read back as Python reads it.
     let m_a = round_trip(&se3::compose(&ia1, &round_trip(&se3::inverse(&ia))?))?;
 
-    let finger_in_object = se3::relative(&ib, &ia);
-    let fio = se3::log(&round_trip(&finger_in_object)?);
-    let finger_motion = se3::log(&round_trip(&se3::express(&m_a, &ib))?);
     let mut global_y = Vec::with_capacity(rep.global_dim());
     let mut global_offset = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
     match rep {
         Representation::Paper => {
+            let (_, fio, finger_motion) = in_object_frame(&ia, &ib, &m_a)?;
             global_y.extend_from_slice(&fio);
             global_y.extend_from_slice(&se3::log(&ib));
             global_y.extend_from_slice(&finger_motion);
         }
         Representation::Gravity { axes } => {
+            let (finger_in_object, fio, finger_motion) = in_object_frame(&ia, &ib, &m_a)?;
             global_y.extend_from_slice(&fio[..3]);
             global_y.push(b[2]);
             global_y.extend_from_slice(&quat_to_mat(&b[3..])[2]);
@@ -297,28 +314,23 @@ pub fn step_features(
         }
         Representation::Heading { axes, symmetries } => {
             let rb = quat_to_mat(&b[3..]);
-            // A world vector in the object frame, R_B^T v; an object-frame vector in Σ, Σ^T v.
-            let in_b = |v: [f64; 3]| -> [f64; 3] {
-                std::array::from_fn(|k| rb[0][k] * v[0] + rb[1][k] * v[1] + rb[2][k] * v[2])
-            };
-            let tr = |m: &[[f64; 3]; 3], v: [f64; 3]| -> [f64; 3] {
-                std::array::from_fn(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
-            };
-            let f = in_b([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
+            // The finger's position in the object frame, R_B^T (a - b), then in B', Σ^T R_B^T.
+            let f = mul_t(&rb, &[a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
             let sigma = canonical_symmetry(symmetries, &rb[2], &f);
-            let up = tr(&sigma, rb[2]);
-            let qs = heading_swing(&up);
-            let rs = quat_to_mat(&qs);
-            let to_g = |v: [f64; 3]| tr(&rs, tr(&sigma, in_b(v)));
-            global_y.extend(to_g([a[0] - b[0], a[1] - b[1], a[2] - b[2]]));
+            let f_b = mul_t(&sigma, &f);
+            let up = mul_t(&sigma, &rb[2]);
+            let rs = quat_to_mat(&heading_swing(&up));
+            // A world vector in G_t: S^T Σ^T R_B^T v.
+            let to_g = |v: &[f64; 3]| mul_t(&rs, &mul_t(&sigma, &mul_t(&rb, v)));
+            global_y.extend(mul_t(&rs, &f_b));
             global_y.push(b[2]);
             global_y.extend_from_slice(&up);
-            global_y.extend(to_g(mdir));
-            global_y.extend(tr(&sigma, f));
+            global_y.extend(to_g(&mdir));
+            global_y.extend(f_b);
             if !axes.is_empty() {
                 let ra = quat_to_mat(&a[3..]);
                 for &k in axes {
-                    global_y.extend(to_g(std::array::from_fn(|r| ra[r][k.min(2)])));
+                    global_y.extend(to_g(&std::array::from_fn(|r| ra[r][k.min(2)])));
                 }
             }
             // Σ S(u') as a rotation of the object frame.

@@ -95,6 +95,16 @@ def _f(*v: float) -> str:
     return " ".join(repr(float(x)) for x in v)
 
 
+def _table_friction(p: PhysicsParams) -> tuple[float, float, float]:
+    """Sliding, torsional and rolling friction of the table's and the object's geoms."""
+    return float(p.table_friction), float(p.torsional_friction), 1e-4
+
+
+def _finger_friction(p: PhysicsParams) -> tuple[float, float, float]:
+    """Sliding, torsional and rolling friction of the pusher's geom."""
+    return float(p.finger_friction), 0.005, 1e-4
+
+
 def _pusher_mount() -> np.ndarray:
     # The hand's orientation while pushing straight ahead (base yaw 0, wrist roll 0) is a turn
     # about y by 90 deg + FINGER_PITCH_DEG (its z axis FINGER_PITCH_DEG below horizontal); the
@@ -214,13 +224,13 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool
     ranges = [_f(math.radians(a), math.radians(b)) for a, b in JOINT_RANGES_DEG]
     obj_geoms = shape.mjcf_geoms(
         "object", contype=3, conaffinity=3, condim=4, solref=solref, solimp=solimp,
-        friction=_f(p.table_friction, p.torsional_friction, 1e-4), rgba="0.85 0.55 0.2 1",
+        friction=_f(*_table_friction(p)), rgba="0.85 0.55 0.2 1",
         **mass_attr,
     )
     hand = _hand_parts(
         _world_pusher(p, pusher),
         f'contype="2" conaffinity="2" priority="2" condim="3" density="300" '
-        f'friction="{_f(p.finger_friction, 0.005, 1e-4)}" solref="{solref}" solimp="{solimp}" '
+        f'friction="{_f(*_finger_friction(p))}" solref="{solref}" solimp="{solimp}" '
         f'material="finger"', 0.003)
     ghost_assets = shape.mjcf_assets("ghost") if ghost else ""
     ghost_body = ""
@@ -262,7 +272,7 @@ def world_xml(shape: Shape, physics: PhysicsParams | None = None, *, ghost: bool
     <camera name="overview" mode="targetbody" target="base" pos="0.75 -0.65 0.55"/>
     <geom name="table" type="plane" size="1.5 1.5 0.05" material="table" contype="1"
           conaffinity="1" priority="1" condim="4" solref="{solref}" solimp="{solimp}"
-          friction="{_f(p.table_friction, p.torsional_friction, 1e-4)}"/>
+          friction="{_f(*_table_friction(p))}"/>
     <body name="base">
       <geom class="link" type="cylinder" size="0.06 {SHOULDER_HEIGHT / 2!r}"
             pos="0 0 {SHOULDER_HEIGHT / 2!r}" material="joint"/>
@@ -366,8 +376,7 @@ class World:
                                  finger_friction=float(finger_friction))
         m = self.model
         # `world_xml`'s values (its `_f` writes repr(float), which reads back to the same float).
-        table = [float(v) for v in (p.table_friction, p.torsional_friction, 1e-4)]
-        finger = [float(v) for v in (p.finger_friction, 0.005, 1e-4)]
+        table, finger = _table_friction(p), _finger_friction(p)
         table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
         for g in range(m.ngeom):
             if g == table_geom or m.geom_bodyid[g] == self.object_body:
