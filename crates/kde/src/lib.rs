@@ -20,6 +20,8 @@
 //! - [`conditional`]: the conditional `p(z | y)`: which samples it keeps (a full scan, a cap of
 //!   the closest, a fallback to the nearest, or the k-d [`CondIndex`]) and the weighted
 //!   [`Conditional`] they make (density, sampling, mean);
+//! - [`local_linear`]: the conditional's samples moved along its local linear trend to the query
+//!   ([`Conditional::shift_local_linear`]);
 //! - [`scan`]: the hot loops of the selection (blockwise distances with an early exit, the index's
 //!   leaf bounds) and their AVX2 / AVX-512 paths;
 //! - `index`: the k-d index over the conditioning columns;
@@ -30,6 +32,7 @@ pub mod conditional;
 pub mod density;
 mod error;
 mod index;
+pub mod local_linear;
 pub mod math;
 pub mod scan;
 #[cfg(test)]
@@ -39,6 +42,7 @@ pub use conditional::Conditional;
 pub use density::KernelDensity;
 pub use error::{BandwidthRule, Fallback, KdeError};
 pub use index::{CondIndex, LEAF as INDEX_LEAF, MIN_INDEXED};
+pub use local_linear::LocalLinear;
 pub use math::{
     exp_nonpositive, lanes_exp_sum, logsumexp, standard_normal, sum_exp_below, uniform01, LANES,
 };
