@@ -12,6 +12,8 @@ DEFAULT_D_MAX: float
 DEFAULT_K_NEAREST: int
 DEFAULT_TOL: float
 DEFAULT_MAX_SAMPLES: int
+REST_TRANSLATION: float
+REST_ROTATION: float
 QUAT_NORM_TOL: float
 MAX_ROTATION_NORM: float
 """Largest rotation-vector norm (rad) ``se3_exp`` accepts (beyond it: ValueError)."""
@@ -213,12 +215,18 @@ class Prediction:
 
 class ProductOfExperts:
     def __init__(
-        self, experts: Sequence[KernelDensity], cond_dims: Sequence[Sequence[int]]
+        self,
+        experts: Sequence[KernelDensity],
+        cond_dims: Sequence[Sequence[int]],
+        *,
+        local_linear: float | Sequence[float | None] | None = None,
     ) -> None: ...
     @property
     def n_experts(self) -> int: ...
     @property
     def cond_dims(self) -> list[list[int]]: ...
+    @property
+    def local_linear(self) -> list[float | None]: ...
     def predict(
         self,
         ys: Sequence[ArrayLike],

@@ -162,13 +162,17 @@ impl ProductOfExperts {
         let build = |i: usize| -> Result<(Conditional, Option<ExpertScorer>), PoeError> {
             let (ex, y, l) = (&self.experts[i], &ys[i], &offsets[i]);
             let (d_max, cap) = (cond.d_max.get(i), cond.max_samples);
-            let c = if cond.use_index {
+            let mut c = if cond.use_index {
                 ex.kde
                     .conditional_indexed(y, &ex.cond_dims, d_max, kfb, cap)
             } else {
                 ex.kde.conditional_capped(y, &ex.cond_dims, d_max, kfb, cap)
             }
             .map_err(|source| PoeError::Kde { expert: i, source })?;
+            if let Some(lambda) = self.local_linear[i] {
+                c.shift_local_linear(&ex.kde, y, &ex.cond_dims, lambda, crate::is_moving)
+                    .map_err(|source| PoeError::Kde { expert: i, source })?;
+            }
             let scorer = (!c.is_empty()).then(|| ExpertScorer::new(&c, l));
             Ok((c, scorer))
         };

@@ -133,10 +133,27 @@ pub struct Timings {
     pub optimise_s: f64,
 }
 
+/// A step that moves an object less than this (metres) ...
+pub const REST_TRANSLATION: f64 = 5e-4;
+/// ... and turns it less than this (radians, 0.25 degrees) leaves it at rest (simulation noise
+/// is far below both). The local linear conditionals fit and move only the samples of a motion
+/// ([`is_moving`]); `pushrs.predictor` uses the same thresholds.
+pub const REST_ROTATION: f64 = 0.25 * std::f64::consts::PI / 180.0;
+
+/// Whether the motion `z` (`[t, r]`, in any frame: both norms are the same in every frame of
+/// an object at rest, zero) moves the object: [`REST_TRANSLATION`] or [`REST_ROTATION`] or more.
+pub fn is_moving(z: &[f64]) -> bool {
+    let n = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    z.len() != MOTION_DIM || n(&z[..3]) >= REST_TRANSLATION || n(&z[3..]) >= REST_ROTATION
+}
+
 /// A product of experts.
 #[derive(Debug, Clone)]
 pub struct ProductOfExperts {
     experts: Vec<Expert>,
+    /// Per expert, the ridge of its local linear conditionals
+    /// ([`ProductOfExperts::with_local_linear`]); `None`: the paper's local constant one.
+    local_linear: Vec<Option<f64>>,
 }
 
 impl ProductOfExperts {
@@ -146,7 +163,45 @@ impl ProductOfExperts {
         if experts.is_empty() {
             return Err(PoeError::NoExperts);
         }
-        Ok(Self { experts })
+        let local_linear = vec![None; experts.len()];
+        Ok(Self {
+            experts,
+            local_linear,
+        })
+    }
+
+    /// The same product with local linear conditionals: expert `e` with ridge `lambdas[e]`
+    /// ([`kde::Conditional::shift_local_linear`]: its selected samples of a moving object moved
+    /// along their weighted linear trend to the step's conditioning vector), or the paper's
+    /// local constant conditional (`None`).
+    ///
+    /// # Errors
+    /// [`PoeError::CountMismatch`] unless there is one ridge per expert; [`PoeError::Option`]
+    /// for a ridge that is not positive and finite.
+    pub fn with_local_linear(mut self, lambdas: Vec<Option<f64>>) -> Result<Self, PoeError> {
+        if lambdas.len() != self.experts.len() {
+            return Err(PoeError::CountMismatch {
+                what: "local_linear",
+                expected: self.experts.len(),
+                got: lambdas.len(),
+            });
+        }
+        if let Some(v) = lambdas
+            .iter()
+            .flatten()
+            .find(|v| !(v.is_finite() && **v > 0.0))
+        {
+            return Err(PoeError::Option(format!(
+                "local_linear: expected positive finite ridges (or None), got {v}"
+            )));
+        }
+        self.local_linear = lambdas;
+        Ok(self)
+    }
+
+    /// Per expert, the ridge of its local linear conditionals (`None`: local constant).
+    pub fn local_linear(&self) -> &[Option<f64>] {
+        &self.local_linear
     }
 
     /// Builds the experts from densities and conditioning dims.
@@ -325,6 +380,30 @@ mod tests {
     use super::*;
     fn kde_from(rows: &[f64], dim: usize) -> Arc<KernelDensity> {
         Arc::new(KernelDensity::new(rows, dim, kde::BandwidthRule::Silverman).expect("kde"))
+    }
+
+    #[test]
+    fn local_linear_ridges_are_checked_and_rest_is_recognised() {
+        let k = kde_from(&[0.0; 14], 7);
+        let p = ProductOfExperts::from_parts(vec![k.clone(), k], vec![vec![0], vec![0]])
+            .expect("product");
+        assert_eq!(p.local_linear(), &[None, None]);
+        assert!(matches!(
+            p.clone().with_local_linear(vec![Some(0.1)]),
+            Err(PoeError::CountMismatch { .. })
+        ));
+        for bad in [0.0, -0.1, f64::NAN, f64::INFINITY] {
+            assert!(matches!(
+                p.clone().with_local_linear(vec![Some(bad), None]),
+                Err(PoeError::Option(_))
+            ));
+        }
+        let q = p.with_local_linear(vec![Some(0.05), None]).expect("ridges");
+        assert_eq!(q.local_linear(), &[Some(0.05), None]);
+        assert!(!is_moving(&[0.0; 6]));
+        assert!(!is_moving(&[4e-4, 0.0, 0.0, 0.0, 0.0, 4e-3]));
+        assert!(is_moving(&[0.0, 6e-4, 0.0, 0.0, 0.0, 0.0]));
+        assert!(is_moving(&[0.0, 0.0, 0.0, 0.0, 5e-3, 0.0]));
     }
 
     #[test]

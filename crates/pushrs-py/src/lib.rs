@@ -857,10 +857,16 @@ fn differential_evolution(
 // product of experts
 
 /// Product of experts over 6-D motions; expert e is a KernelDensity over [y_e, z_e].
+///
+/// `local_linear` (a positive ridge for every expert, a list of one ridge or None per expert, or
+/// None for the paper's local constant conditionals): the expert's conditional moves its samples
+/// of a moving object along their weighted linear trend to the step's conditioning vector
+/// (docs/predictor.md, "Local linear conditionals").
 #[pyclass(name = "ProductOfExperts", module = "pushrs._core", frozen)]
 struct PyPoe {
     experts: Vec<Py<PyKde>>,
     cond_dims: Vec<Vec<usize>>,
+    local_linear: Vec<Option<f64>>,
     /// The conditionals of the last [`KEPT_CALLS`] `predict` / `predict_batch` calls made with
     /// `keep=True`, the newest last.
     kept: Mutex<std::collections::VecDeque<Vec<Kept>>>,
@@ -1097,6 +1103,42 @@ fn read_options(
     })
 }
 
+/// `local_linear` of `ProductOfExperts(...)`: None, one ridge for all `n` experts, or a list of
+/// `n` ridges or Nones.
+fn read_local_linear(v: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Option<f64>>> {
+    let bad = |got: String| {
+        value_err(format!(
+            "local_linear: expected None, a positive ridge, or a list of {n} ridges or Nones \
+             (one per expert), got {got}"
+        ))
+    };
+    let ridge = |x: &Bound<'_, PyAny>| -> PyResult<Option<f64>> {
+        if x.is_none() {
+            return Ok(None);
+        }
+        if x.is_instance_of::<pyo3::types::PyBool>() {
+            return Err(bad(format!("{x}")));
+        }
+        match x.extract::<f64>() {
+            Ok(r) if r.is_finite() && r > 0.0 => Ok(Some(r)),
+            _ => Err(bad(format!("{x}"))),
+        }
+    };
+    let Some(v) = v else {
+        return Ok(vec![None; n]);
+    };
+    if v.is_none() {
+        return Ok(vec![None; n]);
+    }
+    if let Ok(list) = v.cast::<pyo3::types::PyList>() {
+        if list.len() != n {
+            return Err(bad(format!("a list of {}", list.len())));
+        }
+        return list.iter().map(|x| ridge(&x)).collect();
+    }
+    Ok(vec![ridge(v)?; n])
+}
+
 fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<PyPrediction> {
     let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
     let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
@@ -1197,7 +1239,14 @@ impl PyPoe {
     }
 
     fn build(&self, py: Python<'_>) -> PyResult<ProductOfExperts> {
-        ProductOfExperts::from_parts(self.kdes(py), self.cond_dims.clone()).map_err(poe_err)
+        self.product(self.kdes(py))
+    }
+
+    /// The product of the densities `kdes` (this product's, as [`PyPoe::kdes`] gives them).
+    fn product(&self, kdes: Vec<Arc<KernelDensity>>) -> PyResult<ProductOfExperts> {
+        ProductOfExperts::from_parts(kdes, self.cond_dims.clone())
+            .and_then(|p| p.with_local_linear(self.local_linear.clone()))
+            .map_err(poe_err)
     }
 
     /// The checked inputs of `predict_batch` (see there).
@@ -1323,8 +1372,7 @@ impl PyPoe {
             })
             .collect();
         let kdes = self.kdes(py);
-        let poe =
-            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
+        let poe = self.product(kdes.clone())?;
         Ok(BatchJob {
             poe,
             kdes,
@@ -1418,10 +1466,12 @@ impl PyPoe {
 #[pymethods]
 impl PyPoe {
     #[new]
+    #[pyo3(signature = (experts, cond_dims, *, local_linear=None))]
     fn new(
         py: Python<'_>,
         experts: Vec<Bound<'_, PyKde>>,
         cond_dims: Vec<Vec<i64>>,
+        local_linear: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         if experts.is_empty() {
             return Err(value_err(
@@ -1440,9 +1490,11 @@ impl PyPoe {
             .enumerate()
             .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
             .collect::<PyResult<Vec<_>>>()?;
+        let local_linear = read_local_linear(local_linear.as_ref(), experts.len())?;
         let s = Self {
             experts: experts.into_iter().map(Bound::unbind).collect(),
             cond_dims,
+            local_linear,
             kept: Mutex::new(std::collections::VecDeque::new()),
         };
         s.build(py)?;
@@ -1457,6 +1509,13 @@ impl PyPoe {
     #[getter]
     fn cond_dims(&self) -> Vec<Vec<usize>> {
         self.cond_dims.clone()
+    }
+
+    /// Per expert, the ridge of its local linear conditionals (None: local constant, the
+    /// paper's).
+    #[getter]
+    fn local_linear(&self) -> Vec<Option<f64>> {
+        self.local_linear.clone()
     }
 
     /// Predicts the motion (6,) in the common frame maximising the product of the experts'
@@ -1526,8 +1585,7 @@ impl PyPoe {
             )?
         };
         let kdes = self.kdes(py);
-        let poe =
-            ProductOfExperts::from_parts(kdes.clone(), self.cond_dims.clone()).map_err(poe_err)?;
+        let poe = self.product(kdes.clone())?;
         let inline = opts.search == Search::Newton && opts.use_index;
         let (p, timings, prep) = py
             .detach(|| {
@@ -1743,7 +1801,7 @@ impl PyPoe {
             let out = py.detach(|| with_threads_inline(threads, true, || prep.log_score(&xs)))?;
             return Ok(out.into_pyarray(py));
         }
-        let poe = ProductOfExperts::from_parts(kdes, self.cond_dims.clone()).map_err(poe_err)?;
+        let poe = self.product(kdes)?;
         let out = py
             .detach(|| {
                 with_threads_inline(threads, use_index, || {
@@ -1768,6 +1826,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_K_NEAREST", kde::DEFAULT_K_NEAREST)?;
     m.add("DEFAULT_TOL", poe::DEFAULT_TOL)?;
     m.add("DEFAULT_MAX_SAMPLES", poe::DEFAULT_MAX_SAMPLES)?;
+    m.add("REST_TRANSLATION", poe::REST_TRANSLATION)?;
+    m.add("REST_ROTATION", poe::REST_ROTATION)?;
     m.add("QUAT_NORM_TOL", se3::QUAT_NORM_TOL)?;
     m.add("MAX_ROTATION_NORM", se3::MAX_ROTATION_NORM)?;
     m.add("MAX_POPSIZE", MAX_POPSIZE)?;
