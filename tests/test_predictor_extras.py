@@ -124,11 +124,12 @@ def test_save_load_keeps_the_switches(trials, tmp_path, config):
 
 
 def test_a_model_without_the_switches_is_still_a_version_2_file(trials, tmp_path):
-    """... in a representation a version-2 reader knows; a "heading" model is version 4."""
+    """... in a representation a version-2 reader knows; a "heading" model is version 4, and
+    version 5 with the local linear conditional (the default)."""
     import json
 
     path = tmp_path / "model.npz"
-    config = {**FAST, "representation": "gravity"}
+    config = {**FAST, "representation": "gravity", "local_linear": None}
     PushPredictor(**config).fit(trials).save(path)
     with np.load(path) as npz:
         meta = json.loads(bytes(npz["meta"]).decode())
@@ -136,11 +137,18 @@ def test_a_model_without_the_switches_is_still_a_version_2_file(trials, tmp_path
     assert meta["format_version"] == 2
     assert "memory" not in meta["config"] and "table_expert" not in meta["config"]
     assert PushPredictor.load(path).config == PushPredictor(**config).config
-    PushPredictor(**FAST).fit(trials).save(path)
+    PushPredictor(**{**FAST, "local_linear": None}).fit(trials).save(path)
     with np.load(path) as npz:
         meta = json.loads(bytes(npz["meta"]).decode())
     assert meta["format_version"] == 4 and meta["config"]["representation"] == "heading"
+    assert "local_linear" not in meta["config"]
     assert len(meta["symmetries"]) == len(trials[0].shape.symmetries())
+    assert PushPredictor.load(path).config.local_linear is None
+    PushPredictor(**FAST).fit(trials).save(path)
+    with np.load(path) as npz:
+        meta = json.loads(bytes(npz["meta"]).decode())
+    assert meta["format_version"] == 5 and meta["config"]["local_linear"] == 0.05
+    assert PushPredictor.load(path).config == PushPredictor(**FAST).config
 
 
 def test_switches_are_checked_and_fixed_by_the_samples(memory_model):

@@ -28,12 +28,14 @@ STEPS = 60
 """Poses of each test path (59 steps)."""
 
 BEFORE = {"bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
-          "representation": "gravity"}
+          "representation": "gravity", "local_linear": None}
 """The defaults of f60aaa9 that changed after it (1bfd08b; the cap and the representation on
-2026-12-21): the fixture's settings spell them out."""
+2026-12-21, the local linear conditional on 2026-12-24): the fixture's settings spell them
+out."""
 
-GRAVITY = {"representation": "gravity"}
-"""The representation of every default below until "heading" became the default."""
+GRAVITY = {"representation": "gravity", "local_linear": None}
+"""The representation and the conditional of every default below until "heading" and the local
+linear conditional became the defaults."""
 
 CONFIGS = {
     "default": (BEFORE, 1),
@@ -88,14 +90,33 @@ def fixture_data():
     return learn, tests, expected
 
 
+LCV_TOLERANCE = 2e-5
+"""Largest pose difference from the fixture of a model whose bandwidths are fitted by likelihood
+cross-validation (``bandwidth="lcv"``, the default), instead of bit for bit: the fit's float32
+sums and matrix products round differently on other CPUs (NumPy's and the BLAS's SIMD paths), so
+its bandwidths differ in the last digits and its rollouts by up to 5.2 micrometres (measured
+2026-12-24 on an AVX-512 AMD EPYC against the fixture, which was bit for bit where it was made).
+Rules of thumb (``"silverman"``) are plain sums and stay bit for bit."""
+
+
+def lcv_fitted(name: str) -> bool:
+    """Whether the config ``name`` fits its bandwidths by cross-validation."""
+    return CONFIGS[name][0].get("bandwidth", pushrs.PredictorConfig.bandwidth) == "lcv"
+
+
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_rollouts_bit_for_bit_as_before(fixture_data, name, monkeypatch):
-    """The Python step loop (``CORE_ROLLOUTS`` off: the reference) gives the fixture's poses."""
+    """The Python step loop (``CORE_ROLLOUTS`` off: the reference) gives the fixture's poses
+    (to :data:`LCV_TOLERANCE` with cross-validated bandwidths)."""
     monkeypatch.setattr(pushrs.predictor, "CORE_ROLLOUTS", False)
     learn, tests, expected = fixture_data
     single, batch = rollouts(name, learn, tests)
     moved = np.linalg.norm(single[:, -1, :3] - single[:, 0, :3], axis=1)
     assert np.max(moved) > 0.01, "the fixture's pushes should move the object"
+    if lcv_fitted(name):
+        assert np.abs(single - expected[f"{name}/single"]).max() < LCV_TOLERANCE, name
+        assert np.abs(batch - expected[f"{name}/batch"]).max() < LCV_TOLERANCE, name
+        return
     assert np.array_equal(single, expected[f"{name}/single"]), name
     assert np.array_equal(batch, expected[f"{name}/batch"]), name
 
@@ -116,8 +137,9 @@ def test_core_rollouts_as_before_to_rounding(fixture_data, name):
     model = pushrs.PushPredictor(**config).fit(learn)
     assert model._core_pieces(tests[0].shape) is not None
     single, batch = rollouts(name, learn, tests)
-    assert np.abs(single - expected[f"{name}/single"]).max() < CORE_TOLERANCE, name
-    assert np.abs(batch - expected[f"{name}/batch"]).max() < CORE_TOLERANCE, name
+    tol = LCV_TOLERANCE if lcv_fitted(name) else CORE_TOLERANCE
+    assert np.abs(single - expected[f"{name}/single"]).max() < tol, name
+    assert np.abs(batch - expected[f"{name}/batch"]).max() < tol, name
 
 
 @pytest.mark.parametrize("method", ["static", "regression"])

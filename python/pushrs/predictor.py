@@ -54,21 +54,29 @@ expert by likelihood cross-validation of its conditional on the learning samples
 (:func:`cv_bandwidth`), the default: better than ``"silverman"`` on all four validation pairs
 (docs/predictor.md, "Cross-validated bandwidths")."""
 
+LOCAL_LINEAR_RIDGE = 0.05
+"""Default ridge of the global expert's local linear conditional (``PredictorConfig.local_linear``),
+in the units of the normalised weights and of conditioning offsets in bandwidths; chosen among
+0.005-0.2 on the validation seeds (docs/predictor.md, "Local linear conditionals")."""
+
 PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de",
-                "bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024}
+                "bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
+                "local_linear": None}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper rows were
 measured with before the default fell to 512 (the paper itself has no cap; ``None``)."""
 
-LEGACY_CONFIG = {"contact_constraint": "off", "penetration_fallback": "least", "search": "de"}
+LEGACY_CONFIG = {"contact_constraint": "off", "penetration_fallback": "least", "search": "de",
+                 "local_linear": None}
 """Values of the settings added since model format 1, for files that do not record them: the
 values those files predicted with (DE was the only search of format 1, ``"least"`` the only
 non-penetration rule before ``penetration_fallback``), so an old file predicts as it did
 whatever today's defaults are."""
 
 MODEL_FORMAT = "pushrs-model"
-MODEL_FORMAT_VERSION = 4
-"""Version 4 is a model with ``representation="heading"``: its metadata holds the object
+MODEL_FORMAT_VERSION = 5
+"""Version 5 is a model with a ``local_linear`` conditional (its config records the ridge; a
+version-4 reader would reject the setting); a model without one is written as before. Version 4 is a model with ``representation="heading"``: its metadata holds the object
 ``symmetries`` its global features pool (:meth:`pushrs.shapes.Shape.symmetries`); a version-3
 reader would reject the representation. Version 3 is a model with ``memory`` or
 ``table_expert`` on: it may hold the samples of the ``memory="expert"`` and ``table_expert``
@@ -83,11 +91,11 @@ MEMORIES = (None, "global", "expert")
 ``None`` (default, the paper: nowhere), ``"global"`` (six more conditioning numbers of the global
 expert) or ``"expert"`` (a third expert of the next motion given the previous one)."""
 
-REST_TRANSLATION = 5e-4
-"""An object whose step moves it less than 0.5 mm ...""" 
-REST_ROTATION = np.deg2rad(0.25)
+REST_TRANSLATION: float = _core.REST_TRANSLATION
+"""An object whose step moves it less than 0.5 mm ..."""
+REST_ROTATION: float = _core.REST_ROTATION
 """... and turns it less than 0.25 deg counts as at rest in that step (simulation noise is far
-below both)."""
+below both; the core's local linear conditionals use the same thresholds)."""
 
 PENETRATION_MARGIN = 0.002
 """Metres of interpenetration allowed beyond the deepest seen in the learning data before
@@ -219,6 +227,12 @@ class PredictorConfig:
             also from the object's previous motion (in a rollout the previous step's prediction;
             ``predict_step``'s ``previous_motion``, zero by default), and with ``"few"`` from
             fewer kernel centres. Off by default (the searches' own seeds).
+        local_linear: the ridge of the global expert's local linear conditional, or None for
+            the paper's local constant one: the selected samples of a moving object are moved
+            along their weighted linear trend to the step's conditioning vector
+            (``kde::Conditional::shift_local_linear`` in the core; docs/predictor.md, "Local
+            linear conditionals"). :data:`LOCAL_LINEAR_RIDGE` by default since 2026-12-24. The
+            local expert's stays local constant (measured worse local linear).
     """
 
     method: str = "poe"
@@ -241,9 +255,14 @@ class PredictorConfig:
     memory: str | None = None
     table_expert: bool = False
     warm_start: str = "off"
+    local_linear: float | None = LOCAL_LINEAR_RIDGE
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
+        ll = self.local_linear
+        if ll is not None and (isinstance(ll, bool) or not isinstance(ll, (int, float, np.number))
+                               or not (np.isfinite(ll) and ll > 0)):
+            raise ValueError(f"local_linear: expected a positive ridge or None, got {ll!r}")
         if self.warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start: expected one of {WARM_STARTS}, "
                              f"got {self.warm_start!r}")
@@ -547,8 +566,13 @@ class PushPredictor:
             experts = {"poe": list(range(len(kdes))), "global": [0], "local": [1]}[method]
             dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))] + [
                 list(range(k.dim - features.MOTION_DIM)) for k in kdes[2:]]
+            # The global expert's conditional is local linear (``local_linear``), the others
+            # local constant (docs/predictor.md, "Local linear conditionals").
+            ll = self.config.local_linear
+            ridges = [None if ll is None else float(ll)] + [None] * (len(kdes) - 1)
             self._poe[method] = ProductOfExperts([kdes[e] for e in experts],
-                                                 [dims[e] for e in experts])
+                                                 [dims[e] for e in experts],
+                                                 local_linear=[ridges[e] for e in experts])
         return self._poe[method]
 
     # ------------------------------------------------------------------ prediction
@@ -1133,12 +1157,17 @@ class PushPredictor:
         """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
         self._require_fitted()
         config = dataclasses.asdict(self.config)
-        if config["representation"] == "heading":
+        if config["local_linear"] is not None:
             version = MODEL_FORMAT_VERSION
+        elif config["representation"] == "heading":
+            del config["local_linear"]  # what a version-4 reader knows
+            version = 4
         elif config["memory"] is None and not config["table_expert"]:
-            del config["memory"], config["table_expert"]  # what a version-2 reader knows
+            # what a version-2 reader knows
+            del config["memory"], config["table_expert"], config["local_linear"]
             version = 2
         else:
+            del config["local_linear"]
             version = 3
         meta = {
             "format": MODEL_FORMAT,
