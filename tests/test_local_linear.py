@@ -7,7 +7,7 @@ import pytest
 
 import pushrs
 from pushrs import _core
-from pushrs.predictor import LOCAL_LINEAR_RIDGE, PushPredictor
+from pushrs.predictor import LOCAL_LINEAR_PRIOR, PushPredictor
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
@@ -90,9 +90,9 @@ def test_the_predictor_uses_it_for_the_global_expert_only(tmp_path):
     data = pushrs.sim.collect("box", 6, seed=11, progress=False, workers=1)
     learn, test = data[:5], data[5]
     model = PushPredictor(popsize=30, max_generations=30).fit(learn)
-    assert model.config.local_linear == LOCAL_LINEAR_RIDGE
-    assert model._product("poe").local_linear == [LOCAL_LINEAR_RIDGE, None]
-    assert model._product("global").local_linear == [LOCAL_LINEAR_RIDGE]
+    assert model.config.local_linear == LOCAL_LINEAR_PRIOR
+    assert model._product("poe").local_linear == [LOCAL_LINEAR_PRIOR, None]
+    assert model._product("global").local_linear == [LOCAL_LINEAR_PRIOR]
     assert model._product("local").local_linear == [None]
     off = model.with_config(local_linear=None)
     assert off._product("poe").local_linear == [None, None]
@@ -102,6 +102,6 @@ def test_the_predictor_uses_it_for_the_global_expert_only(tmp_path):
     # The file records the ridge and predicts the same after loading.
     model.save(tmp_path / "m.npz")
     back = PushPredictor.load(tmp_path / "m.npz")
-    assert back.config.local_linear == LOCAL_LINEAR_RIDGE
+    assert back.config.local_linear == LOCAL_LINEAR_PRIOR
     assert np.array_equal(back.predict_trajectory("box", test.object_pose[0], test.finger_pose,
                                                   seed=2), a)

@@ -147,7 +147,7 @@ def test_a_model_without_the_switches_is_still_a_version_2_file(trials, tmp_path
     PushPredictor(**FAST).fit(trials).save(path)
     with np.load(path) as npz:
         meta = json.loads(bytes(npz["meta"]).decode())
-    assert meta["format_version"] == 5 and meta["config"]["local_linear"] == 0.05
+    assert meta["format_version"] == 5 and meta["config"]["local_linear"] == 1.0
     assert PushPredictor.load(path).config == PushPredictor(**FAST).config
 
 

@@ -54,10 +54,11 @@ expert by likelihood cross-validation of its conditional on the learning samples
 (:func:`cv_bandwidth`), the default: better than ``"silverman"`` on all four validation pairs
 (docs/predictor.md, "Cross-validated bandwidths")."""
 
-LOCAL_LINEAR_RIDGE = 0.05
-"""Default ridge of the global expert's local linear conditional (``PredictorConfig.local_linear``),
-in the units of the normalised weights and of conditioning offsets in bandwidths; chosen among
-0.005-0.2 on the validation seeds (docs/predictor.md, "Local linear conditionals")."""
+LOCAL_LINEAR_PRIOR = 1.0
+"""Default weight of the prior on the slopes of the global expert's local linear conditional
+(``PredictorConfig.local_linear``), in effective samples per coefficient: the ridge is
+``local_linear (k + 1) / n_eff``; chosen among 0.5-2 (and fixed ridges) on the validation seeds
+(docs/predictor.md, "Local linear conditionals")."""
 
 PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de",
                 "bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
@@ -75,7 +76,7 @@ whatever today's defaults are."""
 
 MODEL_FORMAT = "pushrs-model"
 MODEL_FORMAT_VERSION = 5
-"""Version 5 is a model with a ``local_linear`` conditional (its config records the ridge; a
+"""Version 5 is a model with a ``local_linear`` conditional (its config records the prior; a
 version-4 reader would reject the setting); a model without one is written as before. Version 4 is a model with ``representation="heading"``: its metadata holds the object
 ``symmetries`` its global features pool (:meth:`pushrs.shapes.Shape.symmetries`); a version-3
 reader would reject the representation. Version 3 is a model with ``memory`` or
@@ -227,12 +228,14 @@ class PredictorConfig:
             also from the object's previous motion (in a rollout the previous step's prediction;
             ``predict_step``'s ``previous_motion``, zero by default), and with ``"few"`` from
             fewer kernel centres. Off by default (the searches' own seeds).
-        local_linear: the ridge of the global expert's local linear conditional, or None for
-            the paper's local constant one: the selected samples of a moving object are moved
-            along their weighted linear trend to the step's conditioning vector
-            (``kde::Conditional::shift_local_linear`` in the core; docs/predictor.md, "Local
-            linear conditionals"). :data:`LOCAL_LINEAR_RIDGE` by default since 2026-12-24. The
-            local expert's stays local constant (measured worse local linear).
+        local_linear: the global expert's conditional is local linear: its selected samples of
+            a moving object are moved along their weighted linear trend to the step's
+            conditioning vector (``kde::Conditional::shift_local_linear`` in the core;
+            docs/predictor.md, "Local linear conditionals"), with a prior on the trend's slopes
+            worth this many effective samples per coefficient (a sparse neighbourhood keeps
+            little of its trend); None: the paper's local constant conditional.
+            :data:`LOCAL_LINEAR_PRIOR` by default since 2026-12-24. The local expert's stays
+            local constant (measured worse local linear).
     """
 
     method: str = "poe"
@@ -255,14 +258,14 @@ class PredictorConfig:
     memory: str | None = None
     table_expert: bool = False
     warm_start: str = "off"
-    local_linear: float | None = LOCAL_LINEAR_RIDGE
+    local_linear: float | None = LOCAL_LINEAR_PRIOR
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
         ll = self.local_linear
         if ll is not None and (isinstance(ll, bool) or not isinstance(ll, (int, float, np.number))
                                or not (np.isfinite(ll) and ll > 0)):
-            raise ValueError(f"local_linear: expected a positive ridge or None, got {ll!r}")
+            raise ValueError(f"local_linear: expected a positive prior weight or None, got {ll!r}")
         if self.warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start: expected one of {WARM_STARTS}, "
                              f"got {self.warm_start!r}")

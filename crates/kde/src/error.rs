@@ -35,7 +35,7 @@ pub enum KdeError {
     BadMaxSamples,
     #[error("the conditional is empty: no sample within d_max of the conditioning vector")]
     EmptyConditional,
-    #[error("local_linear: expected a positive finite ridge, got {0}")]
+    #[error("local_linear: expected a positive finite prior weight, got {0}")]
     BadRidge(f64),
 }
 

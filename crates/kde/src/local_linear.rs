@@ -13,12 +13,17 @@
 //! `y`. The kernels, weights and bandwidths are unchanged.
 //!
 //! Only the samples that `moving` accepts are fitted and moved; the others stay where they are.
-//! For pushes these are the samples of an object at rest, a point mass at zero motion that a
-//! trend must not smear: a finger that is not yet touching the object leaves it still however
-//! close the moving samples' trend comes.
+//! For pushes `moving` rejects the samples of an object at rest: a point mass at zero motion that
+//! a trend must not smear (a finger that is not yet touching the object leaves it still, however
+//! close the moving samples' trend comes).
 //!
-//! A ridge `lambda` on the slopes (in the weights' units, which sum to one, and bandwidth units
-//! of `a`) keeps the fit defined when the samples do not span every conditioning direction.
+//! A ridge on the slopes, `lambda (k + 1) / n_eff` against the normal equations of the
+//! conditional's normalised weights (`k` conditioning dimensions, `n_eff = (sum w)^2 / sum w^2`
+//! of the fitted samples), is a prior worth `lambda` effective samples per coefficient: a
+//! well-populated neighbourhood fits its trend, a sparse one (a few heavy samples, where a trend
+//! would chase their noise across a switch of regime such as slide / topple) is shrunk towards
+//! the local constant conditional. It also keeps the fit defined when the samples do not span
+//! every conditioning direction.
 
 use crate::error::KdeError;
 use crate::{Conditional, KernelDensity};
@@ -40,8 +45,9 @@ impl Conditional {
     /// Moves every sample's free part `z_i` to `z_i - B a_i` (see the module docs): `B` the
     /// weighted least-squares slopes of `z` on the samples' scaled offsets
     /// `a_i = (y_i - y) / h` over `dims` (those the conditional was computed on, with `y`),
-    /// `lambda` the ridge on the slopes. Only the samples whose free part `moving` accepts take
-    /// part, in the fit and in the shift.
+    /// `lambda` the weight of the ridge on the slopes in effective samples per coefficient (see
+    /// the module docs). Only the samples whose free part `moving` accepts take part, in the fit
+    /// and in the shift.
     ///
     /// # Errors
     /// [`KdeError::LenMismatch`] if `y` and `dims` differ in length, [`KdeError::BadRidge`] if
@@ -114,8 +120,21 @@ impl Conditional {
                 g[(u, v)] = g[(v, u)];
             }
         }
+        // The ridge: `lambda (k + 1) / n_eff` against the normal equations of the conditional's
+        // weights (normalised over all its samples), `n_eff` the effective number of the
+        // fitted samples: a prior on the slopes that a well-populated neighbourhood outweighs
+        // and a sparse one does not.
+        let (s1, s2) = rows.iter().fold((0.0, 0.0), |(a, b), &r| {
+            let w = self.log_w[r].exp();
+            (a + w, b + w * w)
+        });
+        let n_eff = s1 * s1 / s2;
+        let ridge = lambda * p as f64 / n_eff;
+        if !ridge.is_finite() {
+            return Ok(LocalLinear::Singular);
+        }
         for u in 1..p {
-            g[(u, u)] += lambda;
+            g[(u, u)] += ridge;
         }
         let Some(chol) = g.cholesky() else {
             return Ok(LocalLinear::Singular);

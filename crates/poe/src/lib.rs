@@ -151,7 +151,7 @@ pub fn is_moving(z: &[f64]) -> bool {
 #[derive(Debug, Clone)]
 pub struct ProductOfExperts {
     experts: Vec<Expert>,
-    /// Per expert, the ridge of its local linear conditionals
+    /// Per expert, the prior weight of its local linear conditionals
     /// ([`ProductOfExperts::with_local_linear`]); `None`: the paper's local constant one.
     local_linear: Vec<Option<f64>>,
 }
@@ -170,14 +170,14 @@ impl ProductOfExperts {
         })
     }
 
-    /// The same product with local linear conditionals: expert `e` with ridge `lambdas[e]`
+    /// The same product with local linear conditionals: expert `e` with prior weight `lambdas[e]`
     /// ([`kde::Conditional::shift_local_linear`]: its selected samples of a moving object moved
     /// along their weighted linear trend to the step's conditioning vector), or the paper's
     /// local constant conditional (`None`).
     ///
     /// # Errors
-    /// [`PoeError::CountMismatch`] unless there is one ridge per expert; [`PoeError::Option`]
-    /// for a ridge that is not positive and finite.
+    /// [`PoeError::CountMismatch`] unless there is one weight per expert; [`PoeError::Option`]
+    /// for a weight that is not positive and finite.
     pub fn with_local_linear(mut self, lambdas: Vec<Option<f64>>) -> Result<Self, PoeError> {
         if lambdas.len() != self.experts.len() {
             return Err(PoeError::CountMismatch {
@@ -192,14 +192,14 @@ impl ProductOfExperts {
             .find(|v| !(v.is_finite() && **v > 0.0))
         {
             return Err(PoeError::Option(format!(
-                "local_linear: expected positive finite ridges (or None), got {v}"
+                "local_linear: expected positive finite prior weights (or None), got {v}"
             )));
         }
         self.local_linear = lambdas;
         Ok(self)
     }
 
-    /// Per expert, the ridge of its local linear conditionals (`None`: local constant).
+    /// Per expert, the prior weight of its local linear conditionals (`None`: local constant).
     pub fn local_linear(&self) -> &[Option<f64>] {
         &self.local_linear
     }

@@ -858,9 +858,10 @@ fn differential_evolution(
 
 /// Product of experts over 6-D motions; expert e is a KernelDensity over [y_e, z_e].
 ///
-/// `local_linear` (a positive ridge for every expert, a list of one ridge or None per expert, or
-/// None for the paper's local constant conditionals): the expert's conditional moves its samples
-/// of a moving object along their weighted linear trend to the step's conditioning vector
+/// `local_linear` (a positive prior weight for every expert, a list of one weight or None per
+/// expert, or None for the paper's local constant conditionals): the expert's conditional moves
+/// its samples of a moving object along their weighted linear trend to the step's conditioning
+/// vector, the trend's slopes under a prior worth that many effective samples per coefficient
 /// (docs/predictor.md, "Local linear conditionals").
 #[pyclass(name = "ProductOfExperts", module = "pushrs._core", frozen)]
 struct PyPoe {
@@ -1103,13 +1104,13 @@ fn read_options(
     })
 }
 
-/// `local_linear` of `ProductOfExperts(...)`: None, one ridge for all `n` experts, or a list of
-/// `n` ridges or Nones.
+/// `local_linear` of `ProductOfExperts(...)`: None, one prior weight for all `n` experts, or a list of
+/// `n` weights or Nones.
 fn read_local_linear(v: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Option<f64>>> {
     let bad = |got: String| {
         value_err(format!(
-            "local_linear: expected None, a positive ridge, or a list of {n} ridges or Nones \
-             (one per expert), got {got}"
+            "local_linear: expected None, a positive prior weight, or a list of {n} weights or \
+             Nones (one per expert), got {got}"
         ))
     };
     let ridge = |x: &Bound<'_, PyAny>| -> PyResult<Option<f64>> {
@@ -1511,8 +1512,8 @@ impl PyPoe {
         self.cond_dims.clone()
     }
 
-    /// Per expert, the ridge of its local linear conditionals (None: local constant, the
-    /// paper's).
+    /// Per expert, the prior weight of its local linear conditionals (None: local constant,
+    /// the paper's).
     #[getter]
     fn local_linear(&self) -> Vec<Option<f64>> {
         self.local_linear.clone()
