@@ -1,6 +1,6 @@
 """Validation of the local linear conditional (docs/predictor.md, "Local linear conditionals").
 
-Learns `--learn` trials of each object (seed 1001), then for every ridge setting predicts the
+Learns `--learn` trials of each object (seed 1001), then for every setting (`--ridges`) predicts the
 validation sets (seeds 1002 and 1003, `--val` trials each) of both objects (both learnt ->
 predicted pairs), and prints E (cm, mean ± s.e.m.) per set, E per outcome class, the outcome
 agreement, and the paired difference from the first setting over both sets. With `--plan`,
@@ -9,12 +9,12 @@ it also runs the planner's validation suites (box-planar and polyflap-planar, su
 of the reported suites is used:
 
     MUJOCO_GL=osmesa python benches/local_linear.py [--learn 100] [--val 30 50] \
-        [--ridges none 0.05 0.05:0.05] [--pairs polyflap:polyflap box:box polyflap:box \
+        [--ridges none 1 1:1] [--pairs polyflap:polyflap box:box polyflap:box \
         box:polyflap] [--plan] [--cache DIR]
 
-A ridge setting is `none` (the paper's local constant conditionals), one ridge for the global
-expert (`0.05`, the predictor's `local_linear`), or `G:L` for the global and the local expert
-(`none:0.05`: the local expert only), the latter through a subclass of the predictor.
+A setting is `none` (the paper's local constant conditionals), one prior weight for the global
+expert (`1`, the predictor's `local_linear`), or `G:L` for the global and the local expert
+(`none:1`: the local expert only).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ SEEDS = {"learn": 1001, "val": (1002, 1003), "plan": (101, 102, 103)}
 
 
 def model_for(base: PushPredictor, setting: str) -> PushPredictor:
-    """``base`` (fitted) with the ridge setting ``setting``; ``G:L`` replaces the cached product
-    of a copy by one with a ridge per expert (the predictor's setting has the global's only)."""
+    """``base`` (fitted) with the setting ``setting``; ``G:L`` replaces the cached product of a
+    copy by one with a prior weight per expert (the predictor's setting has the global's only)."""
     parse = lambda v: None if v == "none" else float(v)
     if ":" not in setting:
         return base.with_config(local_linear=parse(setting))
@@ -49,7 +49,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--learn", type=int, default=100)
     ap.add_argument("--val", type=int, nargs=2, default=(30, 50))
-    ap.add_argument("--ridges", nargs="+", default=["none", "0.05"])
+    ap.add_argument("--ridges", nargs="+", default=["none", "1"])
     ap.add_argument("--pairs", nargs="+",
                     default=["polyflap:polyflap", "box:box", "polyflap:box", "box:polyflap"])
     ap.add_argument("--plan", action="store_true")
