@@ -4,6 +4,8 @@ checks."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pushrs
 from pushrs import _core
@@ -105,3 +107,42 @@ def test_the_predictor_uses_it_for_the_global_expert_only(tmp_path):
     assert back.config.local_linear == LOCAL_LINEAR_PRIOR
     assert np.array_equal(back.predict_trajectory("box", test.object_pose[0], test.finger_pose,
                                                   seed=2), a)
+
+
+@settings(max_examples=25, deadline=None)
+@given(slopes=st.lists(st.floats(-0.05, 0.05), min_size=12, max_size=12),
+       y=st.tuples(st.floats(-0.9, 0.9), st.floats(-0.9, 0.9)))
+def test_a_motion_linear_in_the_conditioning_is_recovered_anywhere(slopes, y):
+    """On noise-free samples whose motion is linear in the two conditioning numbers, the local
+    linear conditional collapses every sample onto the motion at the query, so the product's
+    maximum is that motion (to the prior's shrinkage), wherever the query is. (The local
+    constant conditional misses it by up to 3.6 mm near the edges, where the neighbourhood is
+    one-sided.)"""
+    b = np.asarray(slopes).reshape(2, 6)
+    g = np.linspace(-1.0, 1.0, 41)
+    yy = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    z = 0.01 + yy @ b
+    kde = _core.KernelDensity(np.hstack([yy, z]), bandwidth=[0.2, 0.2] + [0.01] * 6)
+    poe = _core.ProductOfExperts([kde], [[0, 1]], local_linear=1e-3)
+    got = _predict(poe, y)
+    want = 0.01 + np.asarray(y) @ b
+    assert np.abs(got - want).max() < 1e-4, (got, want)
+
+
+def test_a_damaged_prior_in_a_model_file_is_one_clear_error(tmp_path):
+    import json
+
+    from pushrs.errors import ModelFormatError
+
+    data = pushrs.sim.collect("box", 3, seed=12, progress=False, workers=1)
+    path = tmp_path / "m.npz"
+    PushPredictor(popsize=30, max_generations=30).fit(data).save(path)
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(bytes(arrays["meta"]).decode())
+    for bad in (-1.0, 0, "x", True, [1.0]):
+        meta["config"]["local_linear"] = bad
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        np.savez(tmp_path / "bad.npz", **arrays)
+        with pytest.raises(ModelFormatError, match="local_linear"):
+            PushPredictor.load(tmp_path / "bad.npz")
