@@ -220,6 +220,7 @@ class ProductOfExperts:
         cond_dims: Sequence[Sequence[int]],
         *,
         local_linear: float | Sequence[float | None] | None = None,
+        balloon: float | Sequence[float | None] | None = None,
     ) -> None: ...
     @property
     def n_experts(self) -> int: ...
@@ -227,6 +228,8 @@ class ProductOfExperts:
     def cond_dims(self) -> list[list[int]]: ...
     @property
     def local_linear(self) -> list[float | None]: ...
+    @property
+    def balloon(self) -> list[float | None]: ...
     def predict(
         self,
         ys: Sequence[ArrayLike],

@@ -62,13 +62,13 @@ LOCAL_LINEAR_PRIOR = 1.0
 
 PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de",
                 "bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
-                "local_linear": None}
+                "local_linear": None, "balloon": None}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper rows were
 measured with before the default fell to 512 (the paper itself has no cap; ``None``)."""
 
 LEGACY_CONFIG = {"contact_constraint": "off", "penetration_fallback": "least", "search": "de",
-                 "local_linear": None}
+                 "local_linear": None, "balloon": None}
 """Values of the settings added since model format 1, for files that do not record them: the
 values those files predicted with (DE was the only search of format 1, ``"least"`` the only
 non-penetration rule before ``penetration_fallback``), so an old file predicts as it did
@@ -76,8 +76,9 @@ whatever today's defaults are."""
 
 MODEL_FORMAT = "pushrs-model"
 MODEL_FORMAT_VERSION = 5
-"""Version 5 is a model with a ``local_linear`` conditional (its config records the prior; a
-version-4 reader would reject the setting); a model without one is written as before. Version 4 is a model with ``representation="heading"``: its metadata holds the object
+"""Version 5 is a model with a ``local_linear`` conditional or ``balloon`` bandwidths (its config
+records them; a version-4 reader would reject the settings); a model with neither is written as
+before. Version 4 is a model with ``representation="heading"``: its metadata holds the object
 ``symmetries`` its global features pool (:meth:`pushrs.shapes.Shape.symmetries`); a version-3
 reader would reject the representation. Version 3 is a model with ``memory`` or
 ``table_expert`` on: it may hold the samples of the ``memory="expert"`` and ``table_expert``
@@ -236,6 +237,12 @@ class PredictorConfig:
             little of its trend); None: the paper's local constant conditional.
             :data:`LOCAL_LINEAR_PRIOR` by default since 2026-12-24. The local expert's stays
             local constant (measured worse local linear).
+        balloon: the global expert's conditionals take their motion bandwidths from their own
+            selected samples' weighted spread (Silverman's factor with their effective sample
+            size), within this factor of the fitted bandwidths (``kde::Conditional::
+            balloon_bandwidth``; docs/predictor.md, "Balloon bandwidths"); None (default): the
+            fitted bandwidths for every query. Off: measured level on E, fewer box planning
+            tasks.
     """
 
     method: str = "poe"
@@ -259,9 +266,14 @@ class PredictorConfig:
     table_expert: bool = False
     warm_start: str = "off"
     local_linear: float | None = LOCAL_LINEAR_PRIOR
+    balloon: float | None = None
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
+        bl = self.balloon
+        if bl is not None and (isinstance(bl, bool) or not isinstance(bl, (int, float, np.number))
+                               or not (np.isfinite(bl) and bl >= 1)):
+            raise ValueError(f"balloon: expected a range of at least 1 or None, got {bl!r}")
         ll = self.local_linear
         if ll is not None and (isinstance(ll, bool) or not isinstance(ll, (int, float, np.number))
                                or not (np.isfinite(ll) and ll > 0)):
@@ -571,11 +583,13 @@ class PushPredictor:
                 list(range(k.dim - features.MOTION_DIM)) for k in kdes[2:]]
             # The global expert's conditional is local linear (``local_linear``), the others
             # local constant (docs/predictor.md, "Local linear conditionals").
-            ll = self.config.local_linear
+            ll, bl = self.config.local_linear, self.config.balloon
             ridges = [None if ll is None else float(ll)] + [None] * (len(kdes) - 1)
+            ranges = [None if bl is None else float(bl)] + [None] * (len(kdes) - 1)
             self._poe[method] = ProductOfExperts([kdes[e] for e in experts],
                                                  [dims[e] for e in experts],
-                                                 local_linear=[ridges[e] for e in experts])
+                                                 local_linear=[ridges[e] for e in experts],
+                                                 balloon=[ranges[e] for e in experts])
         return self._poe[method]
 
     # ------------------------------------------------------------------ prediction
@@ -1160,18 +1174,17 @@ class PushPredictor:
         """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
         self._require_fitted()
         config = dataclasses.asdict(self.config)
-        if config["local_linear"] is not None:
+        if config["local_linear"] is not None or config["balloon"] is not None:
             version = MODEL_FORMAT_VERSION
-        elif config["representation"] == "heading":
-            del config["local_linear"]  # what a version-4 reader knows
-            version = 4
-        elif config["memory"] is None and not config["table_expert"]:
-            # what a version-2 reader knows
-            del config["memory"], config["table_expert"], config["local_linear"]
-            version = 2
         else:
-            del config["local_linear"]
-            version = 3
+            del config["local_linear"], config["balloon"]  # what a version-4 reader knows
+            if config["representation"] == "heading":
+                version = 4
+            elif config["memory"] is None and not config["table_expert"]:
+                del config["memory"], config["table_expert"]  # what a version-2 reader knows
+                version = 2
+            else:
+                version = 3
         meta = {
             "format": MODEL_FORMAT,
             "format_version": version,

@@ -154,6 +154,9 @@ pub struct ProductOfExperts {
     /// Per expert, the prior weight of its local linear conditionals
     /// ([`ProductOfExperts::with_local_linear`]); `None`: the paper's local constant one.
     local_linear: Vec<Option<f64>>,
+    /// Per expert, the range of its balloon bandwidths ([`ProductOfExperts::with_balloon`]);
+    /// `None`: the density's own.
+    balloon: Vec<Option<f64>>,
 }
 
 impl ProductOfExperts {
@@ -164,9 +167,11 @@ impl ProductOfExperts {
             return Err(PoeError::NoExperts);
         }
         let local_linear = vec![None; experts.len()];
+        let balloon = vec![None; experts.len()];
         Ok(Self {
             experts,
             local_linear,
+            balloon,
         })
     }
 
@@ -202,6 +207,40 @@ impl ProductOfExperts {
     /// Per expert, the prior weight of its local linear conditionals (`None`: local constant).
     pub fn local_linear(&self) -> &[Option<f64>] {
         &self.local_linear
+    }
+
+    /// The same product with balloon bandwidths: expert `e`'s conditionals take their motion
+    /// bandwidths from their own samples' spread, within a factor `ranges[e]` of the density's
+    /// ([`kde::Conditional::balloon_bandwidth`]; after the local linear shift), or keep the
+    /// density's (`None`).
+    ///
+    /// # Errors
+    /// [`PoeError::CountMismatch`] unless there is one range per expert; [`PoeError::Option`]
+    /// for a range that is not finite and at least 1.
+    pub fn with_balloon(mut self, ranges: Vec<Option<f64>>) -> Result<Self, PoeError> {
+        if ranges.len() != self.experts.len() {
+            return Err(PoeError::CountMismatch {
+                what: "balloon",
+                expected: self.experts.len(),
+                got: ranges.len(),
+            });
+        }
+        if let Some(v) = ranges
+            .iter()
+            .flatten()
+            .find(|v| !(v.is_finite() && **v >= 1.0))
+        {
+            return Err(PoeError::Option(format!(
+                "balloon: expected finite ranges of at least 1 (or None), got {v}"
+            )));
+        }
+        self.balloon = ranges;
+        Ok(self)
+    }
+
+    /// Per expert, the range of its balloon bandwidths (`None`: the density's bandwidths).
+    pub fn balloon(&self) -> &[Option<f64>] {
+        &self.balloon
     }
 
     /// Builds the experts from densities and conditioning dims.
@@ -398,8 +437,25 @@ mod tests {
                 Err(PoeError::Option(_))
             ));
         }
-        let q = p.with_local_linear(vec![Some(0.05), None]).expect("ridges");
+        let q = p
+            .clone()
+            .with_local_linear(vec![Some(0.05), None])
+            .expect("ridges");
         assert_eq!(q.local_linear(), &[Some(0.05), None]);
+        assert!(matches!(
+            p.clone().with_balloon(vec![Some(0.5), None]),
+            Err(PoeError::Option(_))
+        ));
+        assert!(matches!(
+            p.clone().with_balloon(vec![None]),
+            Err(PoeError::CountMismatch { .. })
+        ));
+        assert_eq!(
+            p.with_balloon(vec![None, Some(3.0)])
+                .expect("ranges")
+                .balloon(),
+            &[None, Some(3.0)]
+        );
         assert!(!is_moving(&[0.0; 6]));
         assert!(!is_moving(&[4e-4, 0.0, 0.0, 0.0, 0.0, 4e-3]));
         assert!(is_moving(&[0.0, 6e-4, 0.0, 0.0, 0.0, 0.0]));

@@ -862,12 +862,15 @@ fn differential_evolution(
 /// expert, or None for the paper's local constant conditionals): the expert's conditional moves
 /// its samples of a moving object along their weighted linear trend to the step's conditioning
 /// vector, the trend's slopes under a prior worth that many effective samples per coefficient
-/// (docs/predictor.md, "Local linear conditionals").
+/// (docs/predictor.md, "Local linear conditionals"). `balloon` (a range of at least 1, per expert
+/// or for all, or None): the expert's conditionals take their motion bandwidths from their own
+/// samples' spread, within that factor of the density's.
 #[pyclass(name = "ProductOfExperts", module = "pushrs._core", frozen)]
 struct PyPoe {
     experts: Vec<Py<PyKde>>,
     cond_dims: Vec<Vec<usize>>,
     local_linear: Vec<Option<f64>>,
+    balloon: Vec<Option<f64>>,
     /// The conditionals of the last [`KEPT_CALLS`] `predict` / `predict_batch` calls made with
     /// `keep=True`, the newest last.
     kept: Mutex<std::collections::VecDeque<Vec<Kept>>>,
@@ -1104,16 +1107,20 @@ fn read_options(
     })
 }
 
-/// `local_linear` of `ProductOfExperts(...)`: None, one prior weight for all `n` experts, or a list of
-/// `n` weights or Nones.
-fn read_local_linear(v: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Option<f64>>> {
+/// `local_linear` or `balloon` (`what`) of `ProductOfExperts(...)`: None, one positive value for
+/// all `n` experts, or a list of `n` values or Nones (the product checks the values' ranges).
+fn read_per_expert(
+    v: Option<&Bound<'_, PyAny>>,
+    n: usize,
+    what: &str,
+) -> PyResult<Vec<Option<f64>>> {
     let bad = |got: String| {
         value_err(format!(
-            "local_linear: expected None, a positive prior weight, or a list of {n} weights or \
-             Nones (one per expert), got {got}"
+            "{what}: expected None, a positive number, or a list of {n} numbers or Nones (one \
+             per expert), got {got}"
         ))
     };
-    let ridge = |x: &Bound<'_, PyAny>| -> PyResult<Option<f64>> {
+    let one = |x: &Bound<'_, PyAny>| -> PyResult<Option<f64>> {
         if x.is_none() {
             return Ok(None);
         }
@@ -1135,9 +1142,9 @@ fn read_local_linear(v: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Opt
         if list.len() != n {
             return Err(bad(format!("a list of {}", list.len())));
         }
-        return list.iter().map(|x| ridge(&x)).collect();
+        return list.iter().map(|x| one(&x)).collect();
     }
-    Ok(vec![ridge(v)?; n])
+    Ok(vec![one(v)?; n])
 }
 
 fn py_prediction(py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<PyPrediction> {
@@ -1247,6 +1254,7 @@ impl PyPoe {
     fn product(&self, kdes: Vec<Arc<KernelDensity>>) -> PyResult<ProductOfExperts> {
         ProductOfExperts::from_parts(kdes, self.cond_dims.clone())
             .and_then(|p| p.with_local_linear(self.local_linear.clone()))
+            .and_then(|p| p.with_balloon(self.balloon.clone()))
             .map_err(poe_err)
     }
 
@@ -1467,12 +1475,13 @@ impl PyPoe {
 #[pymethods]
 impl PyPoe {
     #[new]
-    #[pyo3(signature = (experts, cond_dims, *, local_linear=None))]
+    #[pyo3(signature = (experts, cond_dims, *, local_linear=None, balloon=None))]
     fn new(
         py: Python<'_>,
         experts: Vec<Bound<'_, PyKde>>,
         cond_dims: Vec<Vec<i64>>,
         local_linear: Option<Bound<'_, PyAny>>,
+        balloon: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         if experts.is_empty() {
             return Err(value_err(
@@ -1491,11 +1500,13 @@ impl PyPoe {
             .enumerate()
             .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
             .collect::<PyResult<Vec<_>>>()?;
-        let local_linear = read_local_linear(local_linear.as_ref(), experts.len())?;
+        let local_linear = read_per_expert(local_linear.as_ref(), experts.len(), "local_linear")?;
+        let balloon = read_per_expert(balloon.as_ref(), experts.len(), "balloon")?;
         let s = Self {
             experts: experts.into_iter().map(Bound::unbind).collect(),
             cond_dims,
             local_linear,
+            balloon,
             kept: Mutex::new(std::collections::VecDeque::new()),
         };
         s.build(py)?;
@@ -1517,6 +1528,12 @@ impl PyPoe {
     #[getter]
     fn local_linear(&self) -> Vec<Option<f64>> {
         self.local_linear.clone()
+    }
+
+    /// Per expert, the range of its balloon bandwidths (None: the density's bandwidths).
+    #[getter]
+    fn balloon(&self) -> Vec<Option<f64>> {
+        self.balloon.clone()
     }
 
     /// Predicts the motion (6,) in the common frame maximising the product of the experts'

@@ -239,9 +239,11 @@ for experts in [[], [kde], [kde, kde], [0]]:
 for ll in FLOATS + [None, True, "x", [], [None], [0.1, 0.1], [BIG], [float("nan")], 2**64, -1]:
     call(m.ProductOfExperts, [kde], [[0, 1]], local_linear=ll)
     call(m.ProductOfExperts, [kde, kde], [[0, 1], [0, 1]], local_linear=ll)
+    call(m.ProductOfExperts, [kde], [[0, 1]], balloon=ll)
+    call(m.ProductOfExperts, [kde], [[0, 1]], local_linear=ll, balloon=ll)
 # Local linear conditionals on degenerate steps: far queries (the nearest fallback), huge ridges.
 for ll in [1e-300, 0.05, BIG]:
-    q = m.ProductOfExperts([kde], [[0, 1]], local_linear=ll)
+    q = m.ProductOfExperts([kde], [[0, 1]], local_linear=ll, balloon=max(ll, 1.0))
     for y in [np.zeros(2), np.full(2, 1e6), np.full(2, 1e154)]:
         for search in ["newton", "de"]:
             call(q.predict, [y], POSE, popsize=8, max_generations=1, search=search)
@@ -394,6 +396,7 @@ call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="skip")
     ("ProductOfExperts.n_experts", "poe.n_experts"),
     ("ProductOfExperts.cond_dims", "poe.cond_dims"),
     ("ProductOfExperts.local_linear", "poe.local_linear"),
+    ("ProductOfExperts.balloon", "poe.balloon"),
     ("ProductOfExperts.__repr__", "repr(poe)"),
     ("Prediction.motion", "pred.motion"),
     ("Prediction.log_score", "pred.log_score"),
