@@ -130,3 +130,17 @@ def test_bad_physics_and_config_values_are_named():
         pushrs.sim.simulate_push("box", np.array([0.35, 0, 0.025, 1, 0, 0, 0.0]),
                                  pushrs.sim.FingerPath((0.2, 0, 0.03), (0.3, 0, 0.03)),
                                  config=TrialConfig(sample_dt=0.0031))
+
+
+def test_timing_the_physics_steps_leaves_the_trial_as_it_was():
+    """``run_trial(..., step_times=...)`` (what ``pushrs.bench`` times MuJoCo pushing with)
+    records one entry per physics step of the push, and the same trial as without it."""
+    plain = run_trial("box", 5)
+    times: list = []
+    timed = run_trial("box", 5, step_times=times)
+    assert np.array_equal(plain.object_pose, timed.object_pose)
+    assert np.array_equal(plain.finger_pose, timed.finger_pose)
+    # One entry per physics step of the recording (the trial's samples are 0.1 s, 50 steps).
+    assert len(times) == 50 * (len(plain.object_pose) - 1)
+    assert all(t >= 0 for t, _ in times)
+    assert any(c for _, c in times) and not all(c for _, c in times)

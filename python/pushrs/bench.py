@@ -29,7 +29,9 @@ Rows:
   identical), each after untimed warm-up steps (a fresh pool runs its first steps slower);
 - ``rust 2 thr., no index``: the same step with the conditionals scanned instead of selected
   through the k-d index (same answers); the index's build time and size are reported apart;
-- ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``);
+- ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``), the
+  arm at rest; ``mujoco_push``: the same 0.1 s while the finger pushes the polyflap (every
+  physics step of 6 random trials timed, the blocks in contact; :func:`bench_mujoco_push`);
 - ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor, with
   each search, and ``predict_trajectories`` over 64 trials on 1 and 2 threads;
 - memory per stored joint sample (both experts);
@@ -309,6 +311,40 @@ def bench_mujoco(repeats: int = 30) -> dict:
     return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep)}
 
 
+def bench_mujoco_push(shape: str = "polyflap", trials: int = 6, seed: int = 100) -> dict:
+    """MuJoCo's 0.1 s of the arm scene while the finger pushes: every physics step of ``trials``
+    random trials of ``shape`` (``run_trial(..., step_times=...)``) timed, less the timer's own
+    cost, and summed over blocks of 0.1 s; the blocks in which the fingertip touched the object
+    are the push proper (:func:`bench_mujoco` times the arm at rest, the cheapest case)."""
+    from pushrs.sim.trials import run_trial
+    from pushrs.sim.world import World
+
+    clock = time.perf_counter
+    overhead = []
+    for _ in range(2000):
+        t0 = clock()
+        overhead.append(clock() - t0)
+    tick = float(np.median(overhead))
+    steps = round(0.1 / World(shape).model.opt.timestep)
+    per_block, touched = [], []
+    for s in range(trials):
+        rec: list = []
+        try:
+            run_trial(shape, seed + s, step_times=rec)
+        except ValueError:  # no reachable push for this seed
+            continue
+        for a in range(0, len(rec) - steps + 1, steps):
+            block = rec[a:a + steps]
+            per_block.append(sum(max(t - tick, 0.0) for t, _ in block))
+            touched.append(any(c for _, c in block))
+    blocks, touched = np.asarray(per_block), np.asarray(touched, dtype=bool)
+    contact = blocks[touched]
+    return {**_stats(contact if len(contact) else blocks), "shape": shape,
+            "blocks": len(blocks), "blocks_in_contact": int(touched.sum()),
+            "median_all_s": float(np.median(blocks)) if len(blocks) else float("nan"),
+            "timer_s": tick}
+
+
 def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: int = 5,
                   batch: int = 64) -> dict:
     """Rollouts with the real predictor, trained on ``n_trials`` simulated pushes: a
@@ -384,6 +420,9 @@ def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max:
     }
     res["mujoco"] = bench_mujoco()
     log(f"mujoco 0.1 s: {res['mujoco']['median_s'] * 1e3:.3f} ms")
+    res["mujoco_push"] = bench_mujoco_push()
+    log(f"mujoco 0.1 s pushing: {res['mujoco_push']['median_s'] * 1e3:.3f} ms "
+        f"({res['mujoco_push']['blocks_in_contact']} blocks in contact)")
     for n in sizes:
         r = bench_size(n, queries=queries, reference=n <= reference_max,
                        uncapped=n <= uncapped_max, max_samples=max_samples)
@@ -567,6 +606,12 @@ def newton_target_lines(res: dict) -> list[str]:
             out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs MuJoCo "
                        f"0.1 s {mj * 1e3:.3f} ms (target: at most): "
                        + ("met" if nw["median_s"] <= mj else "NOT met"))
+            push = res.get("mujoco_push", {}).get("median_s")
+            if push:
+                out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs "
+                           f"MuJoCo 0.1 s pushing {push * 1e3:.3f} ms (information: the push "
+                           "in contact, not the issue's bar): "
+                           + ("below" if nw["median_s"] <= push else "above"))
         ok, text = score_comparison(nw, de)
         out.append(f"  {tag}: newton log score {text}: " + ("met" if ok else "NOT met"))
         equal, err = error_comparison(nw, de)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -255,6 +256,7 @@ def simulate_push(
     seed: int | None = None,
     world: World | None = None,
     pusher: _pushers.Pusher | None = None,
+    step_times: list | None = None,
 ) -> Trial:
     """Simulate one trial: the object starts at rest at `object_pose`, the finger follows `path`.
 
@@ -274,6 +276,9 @@ def simulate_push(
             physics and pusher are the trial's.
         pusher: what the arm pushes with (default: a sphere of `physics.finger_radius`); the
             path is that of its working point (pushrs.pushers).
+        step_times: a list to which every physics step appends `(seconds, touching)`: the wall
+            time of its `mj_step` and whether the fingertip touched the object after it (what
+            `pushrs.bench` times MuJoCo pushing with). The trial is the same either way.
 
     Returns:
         A `Trial` with T = duration / sample_dt + 1 samples and meta holding the path, the
@@ -331,9 +336,15 @@ def simulate_push(
     site_xpos = d.site_xpos[world.tip_site]
     sensordata = d.sensordata
     k = 1
+    clock = time.perf_counter
     for i in range(n_steps):
         d.ctrl[:] = ctrl[i]
-        mujoco.mj_step(m, d)
+        if step_times is None:
+            mujoco.mj_step(m, d)
+        else:
+            t0 = clock()
+            mujoco.mj_step(m, d)
+            step_times.append((clock() - t0, bool(sensordata[0] > 0)))
         tip[i] = site_xpos  # positions of the state at t_i (computed before integrating)
         touch[i] = sensordata[0]
         if (i + 1) % per_sample == 0:
@@ -409,6 +420,7 @@ def run_trial(
     config: TrialConfig | None = None,
     physics: PhysicsParams | None = None,
     pusher: _pushers.Pusher | None = None,
+    step_times: list | None = None,
 ) -> Trial:
     """One random push trial, fully determined by `seed`.
 
@@ -426,6 +438,7 @@ def run_trial(
         pusher: what the arm pushes with (default: a sphere of `physics.finger_radius`). The
             push height is drawn for the pusher's working point, `pusher.below` + margin above
             the table at least, and the aim point within its height band.
+        step_times: as `simulate_push`'s, for the push (not the settling).
 
     Returns:
         A `Trial` (see `simulate_push`), meta also holding "seed", "settle_time", "settled",
@@ -451,7 +464,8 @@ def run_trial(
     for attempt in range(1, config.max_attempts + 1):
         path = _sample_path(world, pose, config, rng, prox)
         try:
-            trial = simulate_push(shape, pose, path, config=config, seed=seed_val, world=world)
+            trial = simulate_push(shape, pose, path, config=config, seed=seed_val, world=world,
+                                  step_times=step_times)
         except ValueError as exc:  # out of reach: draw another push
             last_error = exc
             continue

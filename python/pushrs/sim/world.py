@@ -32,7 +32,7 @@ import numpy as np
 from pushrs import pushers as _pushers
 from pushrs.errors import SimulationError
 from pushrs.rotations import mat_to_quat, quat_mul, quat_to_mat
-from pushrs.shapes import Shape
+from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams
 
 __all__ = [
@@ -332,8 +332,9 @@ class World:
         servo_lead: (5,) seconds; the servos' steady-state lag kv/kp, fed forward by the controller.
     """
 
-    def __init__(self, shape: Shape, physics: PhysicsParams | None = None, *,
+    def __init__(self, shape: Shape | str, physics: PhysicsParams | None = None, *,
                  ghost: bool = False, pusher: _pushers.Pusher | None = None) -> None:
+        shape = as_shape(shape)
         self.shape = shape
         self.physics = physics or PhysicsParams()
         self.pusher = _world_pusher(self.physics, pusher)
