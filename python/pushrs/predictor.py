@@ -270,14 +270,12 @@ class PredictorConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
-        bl = self.balloon
-        if bl is not None and (isinstance(bl, bool) or not isinstance(bl, (int, float, np.number))
-                               or not (np.isfinite(bl) and bl >= 1)):
-            raise ValueError(f"balloon: expected a range of at least 1 or None, got {bl!r}")
-        ll = self.local_linear
-        if ll is not None and (isinstance(ll, bool) or not isinstance(ll, (int, float, np.number))
-                               or not (np.isfinite(ll) and ll > 0)):
-            raise ValueError(f"local_linear: expected a positive prior weight or None, got {ll!r}")
+        for name, ok, expected in (("balloon", lambda v: v >= 1, "a range of at least 1"),
+                                   ("local_linear", lambda v: v > 0, "a positive prior weight")):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.number))
+                                  or not (np.isfinite(v) and ok(v))):
+                raise ValueError(f"{name}: expected {expected} or None, got {v!r}")
         if self.warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start: expected one of {WARM_STARTS}, "
                              f"got {self.warm_start!r}")
@@ -581,15 +579,15 @@ class PushPredictor:
             experts = {"poe": list(range(len(kdes))), "global": [0], "local": [1]}[method]
             dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))] + [
                 list(range(k.dim - features.MOTION_DIM)) for k in kdes[2:]]
-            # The global expert's conditional is local linear (``local_linear``), the others
-            # local constant (docs/predictor.md, "Local linear conditionals").
-            ll, bl = self.config.local_linear, self.config.balloon
-            ridges = [None if ll is None else float(ll)] + [None] * (len(kdes) - 1)
-            ranges = [None if bl is None else float(bl)] + [None] * (len(kdes) - 1)
-            self._poe[method] = ProductOfExperts([kdes[e] for e in experts],
-                                                 [dims[e] for e in experts],
-                                                 local_linear=[ridges[e] for e in experts],
-                                                 balloon=[ranges[e] for e in experts])
+            # The global expert's conditional is local linear (``local_linear``) and has the
+            # balloon bandwidths (``balloon``), the others neither (docs/predictor.md).
+            def global_only(v):
+                return [None if v is None or e != 0 else float(v) for e in experts]
+
+            self._poe[method] = ProductOfExperts(
+                [kdes[e] for e in experts], [dims[e] for e in experts],
+                local_linear=global_only(self.config.local_linear),
+                balloon=global_only(self.config.balloon))
         return self._poe[method]
 
     # ------------------------------------------------------------------ prediction

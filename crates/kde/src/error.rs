@@ -36,7 +36,7 @@ pub enum KdeError {
     #[error("the conditional is empty: no sample within d_max of the conditioning vector")]
     EmptyConditional,
     #[error("local_linear: expected a positive finite prior weight, got {0}")]
-    BadRidge(f64),
+    BadPrior(f64),
     #[error("balloon: expected a finite range of at least 1, got {0}")]
     BadBalloon(f64),
 }

@@ -50,7 +50,7 @@ impl Conditional {
     /// and in the shift.
     ///
     /// # Errors
-    /// [`KdeError::LenMismatch`] if `y` and `dims` differ in length, [`KdeError::BadRidge`] if
+    /// [`KdeError::LenMismatch`] if `y` and `dims` differ in length, [`KdeError::BadPrior`] if
     /// `lambda` is not positive and finite, [`KdeError::DimOutOfRange`] for a dimension beyond
     /// the density's.
     pub fn shift_local_linear(
@@ -62,7 +62,7 @@ impl Conditional {
         moving: impl Fn(&[f64]) -> bool,
     ) -> Result<LocalLinear, KdeError> {
         if !(lambda.is_finite() && lambda > 0.0) {
-            return Err(KdeError::BadRidge(lambda));
+            return Err(KdeError::BadPrior(lambda));
         }
         if y.len() != dims.len() {
             return Err(KdeError::LenMismatch {
@@ -101,9 +101,9 @@ impl Conditional {
         let mut r = DMatrix::<f64>::zeros(p, l);
         let mut x = vec![0.0; p];
         x[0] = 1.0;
-        for (ai, &row) in a.chunks_exact(k).zip(&rows) {
+        let ws: Vec<f64> = rows.iter().map(|&r| self.log_w[r].exp()).collect();
+        for ((ai, &row), &w) in a.chunks_exact(k).zip(&rows).zip(&ws) {
             let zi = &self.z[row * l..(row + 1) * l];
-            let w = self.log_w[row].exp();
             x[1..].copy_from_slice(ai);
             for u in 0..p {
                 let wu = w * x[u];
@@ -124,10 +124,7 @@ impl Conditional {
         // weights (normalised over all its samples), `n_eff` the effective number of the
         // fitted samples: a prior on the slopes that a well-populated neighbourhood outweighs
         // and a sparse one does not.
-        let (s1, s2) = rows.iter().fold((0.0, 0.0), |(a, b), &r| {
-            let w = self.log_w[r].exp();
-            (a + w, b + w * w)
-        });
+        let (s1, s2) = ws.iter().fold((0.0, 0.0), |(a, b), &w| (a + w, b + w * w));
         let n_eff = s1 * s1 / s2;
         let ridge = lambda * p as f64 / n_eff;
         if !ridge.is_finite() {
@@ -279,7 +276,7 @@ mod tests {
         for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
             assert!(matches!(
                 c.shift_local_linear(&kde, &y, &[0, 1], bad, |_| true),
-                Err(KdeError::BadRidge(_))
+                Err(KdeError::BadPrior(_))
             ));
         }
         assert!(matches!(

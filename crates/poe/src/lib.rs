@@ -184,23 +184,12 @@ impl ProductOfExperts {
     /// [`PoeError::CountMismatch`] unless there is one weight per expert; [`PoeError::Option`]
     /// for a weight that is not positive and finite.
     pub fn with_local_linear(mut self, lambdas: Vec<Option<f64>>) -> Result<Self, PoeError> {
-        if lambdas.len() != self.experts.len() {
-            return Err(PoeError::CountMismatch {
-                what: "local_linear",
-                expected: self.experts.len(),
-                got: lambdas.len(),
-            });
-        }
-        if let Some(v) = lambdas
-            .iter()
-            .flatten()
-            .find(|v| !(v.is_finite() && **v > 0.0))
-        {
-            return Err(PoeError::Option(format!(
-                "local_linear: expected positive finite prior weights (or None), got {v}"
-            )));
-        }
-        self.local_linear = lambdas;
+        self.local_linear = self.per_expert(
+            lambdas,
+            "local_linear",
+            |v| v > 0.0,
+            "positive finite prior weights",
+        )?;
         Ok(self)
     }
 
@@ -218,24 +207,40 @@ impl ProductOfExperts {
     /// [`PoeError::CountMismatch`] unless there is one range per expert; [`PoeError::Option`]
     /// for a range that is not finite and at least 1.
     pub fn with_balloon(mut self, ranges: Vec<Option<f64>>) -> Result<Self, PoeError> {
-        if ranges.len() != self.experts.len() {
+        self.balloon = self.per_expert(
+            ranges,
+            "balloon",
+            |v| v >= 1.0,
+            "finite ranges of at least 1",
+        )?;
+        Ok(self)
+    }
+
+    /// `values` checked as one setting per expert, each `None` or finite and `ok`.
+    fn per_expert(
+        &self,
+        values: Vec<Option<f64>>,
+        what: &'static str,
+        ok: impl Fn(f64) -> bool,
+        expected: &str,
+    ) -> Result<Vec<Option<f64>>, PoeError> {
+        if values.len() != self.experts.len() {
             return Err(PoeError::CountMismatch {
-                what: "balloon",
+                what,
                 expected: self.experts.len(),
-                got: ranges.len(),
+                got: values.len(),
             });
         }
-        if let Some(v) = ranges
+        if let Some(v) = values
             .iter()
             .flatten()
-            .find(|v| !(v.is_finite() && **v >= 1.0))
+            .find(|v| !(v.is_finite() && ok(**v)))
         {
             return Err(PoeError::Option(format!(
-                "balloon: expected finite ranges of at least 1 (or None), got {v}"
+                "{what}: expected {expected} (or None), got {v}"
             )));
         }
-        self.balloon = ranges;
-        Ok(self)
+        Ok(values)
     }
 
     /// Per expert, the range of its balloon bandwidths (`None`: the density's bandwidths).
