@@ -556,10 +556,10 @@ def test_build_model_names():
 
 
 def test_build_model_bandwidth_names_its_cache(tmp_path, data):
-    data.save(tmp_path / "box-100-1001.data.npz")  # the learning trials, shared
+    data.save(tmp_path / "box-100-1001-mixed.data.npz")  # the learning trials, shared
     m = suites.build_model("learnt", "box", cache_dir=tmp_path, bandwidth="scott")
     assert m.config.bandwidth == "scott"
-    assert (tmp_path / "box-100-1001-scott.model.npz").exists()
-    assert not (tmp_path / "box-100-1001.model.npz").exists()
+    assert (tmp_path / "box-100-1001-mixed-scott.model.npz").exists()
+    assert not (tmp_path / "box-100-1001-mixed.model.npz").exists()
     again = suites.build_model("learnt", "box", cache_dir=tmp_path, bandwidth="scott")
     assert again.config.bandwidth == "scott" and again.n_samples == m.n_samples

@@ -176,6 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the arm pushes with, sizes in metres: sphere:RADIUS, "
                         "rod:RADIUS,LENGTH (vertical) or plate:WIDTH,THICKNESS (upright) "
                         "(default: sphere:0.015)")
+    p.add_argument("--pushes", choices=("random", "planner", "mixed"), default="random",
+                   help="random: the paper's random trials (default); planner: the planner's "
+                        "random pushes on an upright object (pushrs.plan.planner_trial); mixed: "
+                        "half each, as the plan suites learn (a file --out only)")
     _add_collect_scale(p)
     _add_common(p)
 
@@ -272,14 +276,31 @@ def _cmd_collect(args) -> int:
     if (args.resume or args.shard_size) and not sharded:
         raise UserError("--resume/--shard-size: need a folder --out (a sharded dataset), got "
                         f"the file {args.out!r}")
+    if args.pushes != "random" and args.pusher is not None and args.pusher.kind != "sphere":
+        raise UserError(f"--pusher: --pushes {args.pushes} pushes with a sphere, got "
+                        f"{args.pusher.kind}")
+    if args.pushes == "mixed" and sharded:
+        raise UserError("--pushes mixed: is two collections; give a file --out, or collect "
+                        "'random' and 'planner' into two folders")
     _out_folder(args.out, is_folder=sharded)
     start = time.perf_counter()
     extra = {"out": args.out, "resume": args.resume,
              "shard_size": args.shard_size or DEFAULT_SHARD_SIZE} \
         if sharded else {}
-    data = sim.collect(args.shape, args.trials, seed=args.seed, workers=args.workers,
-                       progress=not args.no_progress, pusher=args.pusher, backend=args.backend,
-                       address=args.address, **extra)
+    options = {"workers": args.workers, "progress": not args.no_progress,
+               "pusher": args.pusher, "backend": args.backend, "address": args.address}
+    if args.pushes == "random":
+        data = sim.collect(args.shape, args.trials, seed=args.seed, **options, **extra)
+    elif sharded:
+        from pushrs.plan.learning import planner_trial
+
+        data = sim.collect(args.shape, args.trials, seed=args.seed, trial=planner_trial,
+                           **options, **extra)
+    else:
+        from pushrs.plan.learning import learning_trials
+
+        data = learning_trials(args.shape, args.trials, seed=args.seed, pushes=args.pushes,
+                               **options)
     if not sharded:
         data.save(args.out)
     took = time.perf_counter() - start

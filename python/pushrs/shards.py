@@ -98,7 +98,8 @@ class ShardStore:
     Args:
         folder: the dataset's folder (created if missing).
         manifest: what is collected: JSON-able {"shape", "n_trials", "seed", "config",
-            "physics"}.
+            "physics"}, and "trial" (the trial function's name) for trials other than the
+            paper's.
         resume: continue the collection already in `folder`; otherwise `folder` must not hold
             one yet.
 
@@ -118,7 +119,7 @@ class ShardStore:
                 raise ValueError(f"out: {self.folder!r} already holds a collection; pass "
                                  "resume=True (--resume) to continue it, or choose another folder")
             have = _read_manifest(self.folder)
-            for key in ("shape", "n_trials", "seed", "config", "physics"):
+            for key in ("shape", "n_trials", "seed", "config", "physics", "trial"):
                 if have.get(key) != want.get(key):
                     raise ValueError(
                         f"out: {self.folder!r} holds a different collection ({key} differs: "

@@ -7,6 +7,8 @@
 - `Planner(model, shape, horizon=, samples=, iterations=, seed=).plan(object_pose, goal)`: the
   cross-entropy method over push parameters, scored with the model's rollouts; `RandomPlanner`.
 - `run(shape, model, start_pose, goal, max_pushes=, seed=)`: plan, execute in MuJoCo, replan.
+- `planner_trial(shape, seed)`, `learning_trials(shape, n, seed=, pushes=)`: learning trials
+  of the planner's own push space (alone or mixed with the paper's), what the suites learn from.
 - `suite(name, n, seed)`: seeded task suites (`SUITES`, module `pushrs.plan.suites`);
   `run_suite` runs one for a model, resuming from and rewriting a results file.
 
@@ -14,12 +16,14 @@ See docs/plan.md.
 """
 
 from pushrs.plan.goals import FaceGoal, PlanarGoal, PoseGoal, RegionGoal, as_goal, goal_from_dict
+from pushrs.plan.learning import LEARN_PUSHES, learning_trials, planner_trial
 from pushrs.plan.loop import RunResult, run
 from pushrs.plan.planner import Plan, Planner, RandomPlanner
 from pushrs.plan.push import Push, yaw_of
 from pushrs.plan.suites import SUITES, Task, run_suite, suite, summarise
 
 __all__ = [
+    "LEARN_PUSHES",
     "SUITES",
     "FaceGoal",
     "Plan",
@@ -33,6 +37,8 @@ __all__ = [
     "Task",
     "as_goal",
     "goal_from_dict",
+    "learning_trials",
+    "planner_trial",
     "run",
     "run_suite",
     "suite",

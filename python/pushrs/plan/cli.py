@@ -17,6 +17,7 @@ __all__ = ["add_parsers", "cmd_plan", "cmd_plan_suite"]
 def add_parsers(sub, *, shape_type, positive_int) -> None:
     """Add the two subcommands to `pushrs`'s subparsers."""
     from pushrs.plan import planner as pl
+    from pushrs.plan.learning import LEARN_PUSHES, PUSH_KINDS
     from pushrs.plan.planner import DEFAULT_ITERATIONS, DEFAULT_SAMPLES
     from pushrs.plan.suites import MODELS, SUITES
 
@@ -101,6 +102,10 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
     p.add_argument("--tasks", type=positive_int, default=50, help="tasks (default: 50)")
     p.add_argument("--learn-trials", type=positive_int, default=100,
                    help="learning trials of the learnt and follow models (default: 100)")
+    p.add_argument("--learn-pushes", choices=PUSH_KINDS, default=LEARN_PUSHES,
+                   help="the learning trials of the learnt and follow models: the paper's "
+                        "random trials, the planner's random pushes, or half each (default: "
+                        f"{LEARN_PUSHES}; pushrs.plan.learning_trials)")
     p.add_argument("--bandwidth", default=None,
                    help="the learnt model's bandwidth rule (pushrs.predictor.BANDWIDTH_RULES, "
                         "e.g. lcv; default: the predictor's default)")
@@ -274,7 +279,8 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
             models[name] = build_model(name, learned, learn_trials=args.learn_trials,
                                        cache_dir=os.path.join(args.out, "models"),
                                        progress=not args.no_progress,
-                                       bandwidth=args.bandwidth if name == "learnt" else None)
+                                       bandwidth=args.bandwidth if name == "learnt" else None,
+                                       learn_pushes=args.learn_pushes)
         except ImportError as exc:
             raise user_error(f"--models: {name} needs pushrs.baselines ({exc})") from None
     # In rounds of --chunk tasks, every model in turn: a run stopped early has the same first
@@ -294,6 +300,7 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
                                                   "horizon": args.horizon,
                                                   "planner": options,
                                                   "learn_trials": args.learn_trials,
+                                                  "learn_pushes": args.learn_pushes,
                                                   "bandwidth": args.bandwidth,
                                                   "summary": summary}, indent=1))
     bar_plot(summary, base + ".png")

@@ -31,6 +31,7 @@ from pushrs.plan.push import (
     SETTLE_TIME,
     Push,
     finger_orientation,
+    random_push,
     reachable,
 )
 from pushrs.predictor import CONTACT_CONSTRAINTS
@@ -547,13 +548,13 @@ class RandomPlanner:
         pose = _check_pose("object_pose", object_pose)
         goal = as_goal(goal)
         goal.check(self.shape)
-        for _ in range(self.MAX_DRAWS):
-            push = Push.from_vector(self.rng.uniform(_LO, _HI))
-            line = push.finger_line(self.shape, pose, self.finger_radius)
-            if line is not None and reachable(line):
-                path = push.to_finger_path(self.shape, pose, self.dt, self.finger_radius)
-                return Plan([push], float("nan"), [], [path], 0, time.perf_counter() - t0,
-                            time.process_time() - c0)
+        drawn = random_push(self.shape, pose, self.rng, finger_radius=self.finger_radius,
+                            max_draws=self.MAX_DRAWS)
+        if drawn is not None:
+            push = drawn[0]
+            path = push.to_finger_path(self.shape, pose, self.dt, self.finger_radius)
+            return Plan([push], float("nan"), [], [path], 0, time.perf_counter() - t0,
+                        time.process_time() - c0)
         return Plan([], INVALID_COST, [], [], 0, time.perf_counter() - t0,
                     time.process_time() - c0)
 

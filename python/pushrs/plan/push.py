@@ -31,7 +31,10 @@ __all__ = [
     "Push",
     "contact_point",
     "finger_orientation",
+    "random_push",
+    "reachable",
     "yaw_of",
+    "yaw_quat",
 ]
 
 #: Radius (m) of the push world's fingertip sphere (`PhysicsParams.finger_radius`).
@@ -73,6 +76,11 @@ def yaw_of(pose: np.ndarray) -> np.ndarray:
     yaw_x = np.arctan2(r[..., 1, 0], r[..., 0, 0])
     yaw_y = np.arctan2(r[..., 1, 1], r[..., 0, 1]) - math.pi / 2
     return np.where(x_flat, yaw_x, (yaw_y + math.pi) % (2 * math.pi) - math.pi)
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """(4,) the quaternion [w, x, y, z] of a turn by `yaw` radians about the table's normal."""
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 def finger_orientation(points: np.ndarray) -> np.ndarray:
@@ -242,6 +250,24 @@ class Push:
         t = np.arange(self.n_steps(dt)) * dt
         pts = line.position(t)
         return np.c_[pts, finger_orientation(pts)]
+
+
+def random_push(shape: Shape | str, object_pose: np.ndarray, rng: np.random.Generator, *,
+                finger_radius: float = FINGER_RADIUS,
+                max_draws: int = 200) -> tuple[Push, FingerPath] | None:
+    """A push drawn uniformly within `BOUNDS` among those that touch the object at `object_pose`
+    with both ends of the finger's line in the arm's reach, and its line (`Push.finger_line`);
+    None when `max_draws` draws find none. What random pushes (`pushrs.plan.RandomPlanner`) and
+    the planner-style learning trials (`pushrs.plan.planner_trial`) execute."""
+    shape = as_shape(shape)
+    lo = np.array([b[0] for b in BOUNDS.values()])
+    hi = np.array([b[1] for b in BOUNDS.values()])
+    for _ in range(max_draws):
+        push = Push.from_vector(rng.uniform(lo, hi))
+        line = push.finger_line(shape, object_pose, finger_radius)
+        if line is not None and reachable(line):
+            return push, line
+    return None
 
 
 def reachable(line: FingerPath) -> bool:

@@ -28,8 +28,9 @@ import numpy as np
 from pushrs._io import atomic_write_text
 from pushrs.geometry import quat_mul
 from pushrs.plan.goals import FaceGoal, Goal, PlanarGoal, goal_from_dict
+from pushrs.plan.learning import LEARN_PUSHES, PUSH_KINDS, learning_trials
 from pushrs.plan.loop import run
-from pushrs.plan.push import yaw_of
+from pushrs.plan.push import yaw_of, yaw_quat
 from pushrs.shapes import as_shape
 from pushrs.sim.trials import TrialConfig, settle_object
 from pushrs.sim.world import World
@@ -97,10 +98,6 @@ class Task:
                    tuple(d["start_pose"]), goal_from_dict(d["goal"]), int(d["max_pushes"]))
 
 
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
 def _task(name: str, index: int, seed: np.random.SeedSequence) -> Task:
     learned, shapes, kind, max_pushes = SUITES[name]
     rng = np.random.default_rng(seed)
@@ -113,7 +110,7 @@ def _task(name: str, index: int, seed: np.random.SeedSequence) -> Task:
     yaw0 = (0.0 if kind == "tip" else math.pi / 2) + math.radians(
         rng.uniform(-START_YAW_DEG, START_YAW_DEG))
     world = World(shape)
-    pose, _ = settle_object(world, (dist * math.cos(az), dist * math.sin(az)), _yaw_quat(yaw0),
+    pose, _ = settle_object(world, (dist * math.cos(az), dist * math.sin(az)), yaw_quat(yaw0),
                             TrialConfig(settle_time=(0.5, 2.0)))
     if kind == "tip":
         c = math.cos(math.radians(45.0))
@@ -159,7 +156,7 @@ def goal_pose(goal: Goal, start_pose: np.ndarray) -> np.ndarray | None:
     if isinstance(goal, PoseGoal):
         return np.asarray(goal.pose)
     if isinstance(goal, PlanarGoal):
-        turn = _yaw_quat(goal.yaw - float(yaw_of(start)))
+        turn = yaw_quat(goal.yaw - float(yaw_of(start)))
         return np.r_[goal.x, goal.y, start[2], quat_mul(turn, start[3:])]
     return None
 
@@ -260,11 +257,13 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
                 cache_dir: str | os.PathLike[str] | None = None, progress: bool = False,
-                bandwidth: str | None = None) -> Any:
+                bandwidth: str | None = None, learn_pushes: str = LEARN_PUSHES) -> Any:
     """The model `name` (`MODELS`) for a suite whose learnt model is learnt on `learned_shape`.
 
-    "learnt" is a `pushrs.PushPredictor` fitted on `learn_trials` random trials (seed
-    `LEARN_SEED`), saved to / loaded from `cache_dir` when given; "oracle" and the mis-specified
+    "learnt" is a `pushrs.PushPredictor` fitted on `learn_trials` learning trials (seed
+    `LEARN_SEED`, of kind `learn_pushes`: `pushrs.plan.learning_trials`; by default half the
+    paper's random trials, half the planner's random pushes), saved to / loaded from `cache_dir`
+    when given (``<shape>-<trials>-<seed>[-<kind>]``, the kind named unless "random"); "oracle" and the mis-specified
     ones are `pushrs.baselines.PhysicsPredictor`s (`pushrs.baselines.physics_baseline`:
     friction x 0.5 and x 2 scale the table's and the finger's, mass x 2 the density);
     "follow" is `pushrs.baselines.FollowPredictor` fitted on the same trials; "random" is the
@@ -274,10 +273,13 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
     (``<shape>-<trials>-<seed>-<bandwidth>.model.npz``), the learning trials are shared.
 
     Raises:
-        ValueError: for an unknown name; ImportError when `pushrs.baselines` is missing.
+        ValueError: for an unknown name or `learn_pushes`; ImportError when `pushrs.baselines`
+            is missing.
     """
     if name not in MODELS:
         raise ValueError(f"name: unknown model {name!r}; expected one of {MODELS}")
+    if learn_pushes not in PUSH_KINDS:
+        raise ValueError(f"learn_pushes: expected one of {PUSH_KINDS}, got {learn_pushes!r}")
     if bandwidth is not None:
         from pushrs.predictor import BANDWIDTH_RULES
 
@@ -286,13 +288,14 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
                              f"{bandwidth!r}")
     if name == "random":
         return "random"
-    from pushrs import PushPredictor, sim
+    from pushrs import PushPredictor
 
     cache = None
     if cache_dir is not None:
         os.makedirs(cache_dir, exist_ok=True)
+        kind = "" if learn_pushes == "random" else f"-{learn_pushes}"
         cache = os.path.join(os.fspath(cache_dir),
-                             f"{learned_shape}-{learn_trials}-{LEARN_SEED}")
+                             f"{learned_shape}-{learn_trials}-{LEARN_SEED}{kind}")
     data = None
 
     def dataset():
@@ -303,8 +306,8 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
 
                 data = Dataset.load(cache + ".data.npz")
             else:
-                data = sim.collect(learned_shape, learn_trials, seed=LEARN_SEED,
-                                   progress=progress)
+                data = learning_trials(learned_shape, learn_trials, seed=LEARN_SEED,
+                                       pushes=learn_pushes, progress=progress)
                 if cache:
                     data.save(cache + ".data.npz")
         return data

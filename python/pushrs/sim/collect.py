@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import signal
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -51,10 +52,11 @@ def trial_seeds(seed: int, n_trials: int) -> list[int]:
 
 
 def _run_one(shape_d: dict, seed: int, config_d: dict, physics_d: dict,
-             pusher_d: dict) -> tuple[str, Any]:
+             pusher_d: dict, trial_fn: Callable[..., Trial] | None = None) -> tuple[str, Any]:
+    fn = trial_fn or run_trial  # (looked up at call time: tests replace run_trial)
     try:
-        trial = run_trial(shape_from_dict(shape_d), seed, TrialConfig.from_dict(config_d),
-                          PhysicsParams.from_dict(physics_d), pusher=_pushers.from_dict(pusher_d))
+        trial = fn(shape_from_dict(shape_d), seed, TrialConfig.from_dict(config_d),
+                   PhysicsParams.from_dict(physics_d), pusher=_pushers.from_dict(pusher_d))
     except (SimulationError, ValueError) as exc:
         return "error", f"{exc.__class__.__name__}: {exc}"
     return "ok", (trial.finger_pose, trial.object_pose, trial.dt, trial.meta)
@@ -75,6 +77,7 @@ def collect(
     backend: str = "local",
     address: str | None = None,
     shard_size: int = DEFAULT_SHARD_SIZE,
+    trial: Callable[..., Trial] | None = None,
 ) -> Dataset:
     """Run `n_trials` random push trials (`run_trial`) and gather them into a `Dataset`.
 
@@ -115,6 +118,12 @@ def collect(
         address: with backend "ray", the cluster to join ("HOST:PORT" or "auto"); default: the
             Ray already initialised in this process, else a new local Ray with `workers` CPUs.
         shard_size: finished trials per shard (>= 1).
+        trial: what one trial is: a module-level function `trial(shape, seed, config, physics,
+            pusher=)` returning a `Trial`, fully determined by its seed and raising ValueError or
+            `SimulationError` for a trial to leave out (default None: `run_trial`, the paper's
+            random pushes; `pushrs.plan.planner_trial`: the planner's random pushes). Worker processes
+            and Ray import it by name. Any other is recorded in a sharded collection's manifest,
+            so `resume` does not mix two kinds.
 
     Returns:
         A `Dataset` of the successful trials in seed order; with `out`, the lazily read
@@ -141,6 +150,10 @@ def collect(
         raise ValueError("resume: needs out (the folder of the collection to continue)")
     if shard_size < 1:
         raise ValueError(f"shard_size: must be >= 1, got {shard_size}")
+    if trial is not None and (not callable(trial)
+                              or "<" in getattr(trial, "__qualname__", "<")):
+        raise ValueError(f"trial: expected a module-level function (worker processes import it "
+                         f"by name), got {trial!r}")
     config = config or TrialConfig()
     physics = physics or PhysicsParams()
     if pusher is None:
@@ -153,12 +166,15 @@ def collect(
     workers = min(workers or os.cpu_count() or 1, max(n_trials, 1))
     kwargs = {"shape_d": shape.to_dict(), "config_d": config.to_dict(),
               "physics_d": physics.to_dict(), "pusher_d": pusher.to_dict()}
+    identity = {"shape": shape.to_dict(), "n_trials": n_trials, "seed": seed,
+                "config": config.to_dict(), "physics": physics.to_dict(),
+                "pusher": pusher.to_dict()}
+    if trial is not None and trial is not run_trial:  # (the paper's keep their manifests)
+        kwargs["trial_fn"] = trial
+        identity["trial"] = f"{trial.__module__}.{trial.__qualname__}"
     store = None
     if out is not None:
-        store = ShardStore(out, {"shape": shape.to_dict(), "n_trials": n_trials, "seed": seed,
-                                 "config": config.to_dict(), "physics": physics.to_dict(),
-                                 "pusher": pusher.to_dict()},
-                           resume=resume)
+        store = ShardStore(out, identity, resume=resume)
     todo = [i for i in range(n_trials) if store is None or i not in store.done]
     batch = _Batch(shape, physics, config, seed, store, shard_size)
     bar = tqdm(total=n_trials, initial=n_trials - len(todo), disable=not progress,
