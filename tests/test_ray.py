@@ -63,6 +63,15 @@ def test_ray_collect_and_evaluate_equal_the_local_backend(local_ray, tmp_path):
         assert got[m].per_trial_cm == want[m].per_trial_cm, m
 
 
+def test_ray_collects_planner_trials_as_the_local_backend(local_ray):
+    from pushrs.plan.learning import planner_trial
+
+    local = collect("polyflap", 3, seed=5, workers=1, progress=False, trial=planner_trial)
+    remote = collect("polyflap", 3, seed=5, progress=False, backend="ray", trial=planner_trial)
+    assert _same(remote, local)
+    assert [t.meta["protocol"] for t in remote] == ["planner"] * 3
+
+
 def test_ray_backend_arguments_are_checked():
     with pytest.raises(ValueError, match="backend"):
         collect("box", 1, seed=0, backend="dask")
