@@ -125,6 +125,9 @@ def test_learning_trials_mixed_is_the_papers_first_half_and_the_planners_rest():
     ({"n": 2.5}, "n:"),
     ({"out": "folder"}, "out"),
     ({"pusher": pushers.plate(0.04, 0.01)}, "pusher"),
+    ({"physics": "x"}, "physics"),
+    ({"config": {"duration": 1}}, "config"),
+    ({"seed": -1}, "seed"),
 ])
 def test_learning_trials_bad_arguments(kwargs, match):
     kw = {"n": 2, "seed": 0, "progress": False, **kwargs}

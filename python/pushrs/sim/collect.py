@@ -131,8 +131,8 @@ def collect(
 
     Raises:
         ValueError: for a negative `n_trials`, `workers` or `shard_size` < 1, an unknown preset
-            name or backend, `resume` or `address` without what they need, or an `out` that holds
-            another collection.
+            name or backend, a `config`, `physics` or `trial` of the wrong kind, `resume` or
+            `address` without what they need, or an `out` that holds another collection.
         RuntimeError: if the worker processes die before any trial finishes (a script without
             the main guard, or a broken installation).
         KeyboardInterrupt: after a Ctrl-C, once the finished trials are written.
@@ -154,6 +154,10 @@ def collect(
                               or "<" in getattr(trial, "__qualname__", "<")):
         raise ValueError(f"trial: expected a module-level function (worker processes import it "
                          f"by name), got {trial!r}")
+    if config is not None and not isinstance(config, TrialConfig):
+        raise ValueError(f"config: expected a pushrs.sim.TrialConfig, got {config!r}")
+    if physics is not None and not isinstance(physics, PhysicsParams):
+        raise ValueError(f"physics: expected a pushrs.sim.PhysicsParams, got {physics!r}")
     config = config or TrialConfig()
     physics = physics or PhysicsParams()
     if pusher is None:
