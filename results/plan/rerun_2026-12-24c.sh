@@ -10,8 +10,8 @@
 cd "$(dirname "$0")/../.." && export MUJOCO_GL=osmesa
 OUT=/work/cache/planeng
 mkdir -p $OUT
-run() { .venv/bin/pushrs plan-suite "$@" --tasks 50 --seed 0 --no-progress; }
-date -u +"start %H:%M:%S" > $OUT.times
+run() { .venv/bin/pushrs plan-suite "$@" --tasks 50 --seed 0 --chunk 10 --no-progress; }
+date -u +"start %H:%M:%S" >> $OUT.times
 run --suite box-planar --models oracle friction-x0.5 friction-x2 mass-x2 follow random \
     --out $OUT/box > $OUT/box.log 2>&1 &
 run --suite polyflap-planar --models oracle friction-x0.5 friction-x2 mass-x2 follow random \
@@ -20,3 +20,8 @@ wait
 date -u +"box+poly done %H:%M:%S" >> $OUT.times
 run --suite novel-planar --models oracle random --out $OUT/novel > $OUT/novel.log 2>&1
 date -u +"novel done %H:%M:%S" >> $OUT.times
+# polyflap-tip, 12 tasks, the learnt model (mixed learning trials, as the other suites) beside the
+# oracle and random pushes; merged with /work/cache/planeng/tip as well.
+mkdir -p $OUT/tip/models && cp /work/cache/planmix/poly/models/polyflap-100-1001-mixed.data.npz $OUT/tip/models/
+.venv/bin/pushrs plan-suite --suite polyflap-tip --models learnt oracle random --tasks 12 --seed 0 --chunk 4 --no-progress --out $OUT/tip > $OUT/tip.log 2>&1
+date -u +"tip done %H:%M:%S" >> $OUT.times
