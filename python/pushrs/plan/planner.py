@@ -61,8 +61,9 @@ __all__ = [
     "RandomPlanner",
 ]
 
-#: Candidates per CEM round, and rounds, by default (docs/plan.md: the planning time they give).
-DEFAULT_SAMPLES = 24
+#: Candidates per CEM round, and rounds, by default (docs/plan.md: the planning time they give;
+#: 48 since the learnt model learns from the planner's own pushes, chosen on validation seeds).
+DEFAULT_SAMPLES = 48
 DEFAULT_ITERATIONS = 3
 #: Fraction of a round's candidates kept as elites (at least 2).
 ELITE_FRACTION = 0.25
