@@ -208,10 +208,15 @@ def test_planner_rollout_seeds_average_the_cost(model, box_pose):
     x = two.pushes[0].to_vector()[None, None]
     mean = 0.5 * (p.rollout(box_pose, x, seed, goal)[0] + p.rollout(box_pose, x, extra, goal)[0])
     assert two.cost == pytest.approx(float(mean[0]))
-    # With the default rotation_weight (2) the heading counts twice the goal's own weight.
+    # With the default rotation_weight (2) the heading counts twice the goal's own weight, and
+    # the default cost ("max") is the larger weighted error plus a tenth of their sum.
     d = plan.Planner(model, "box", seed=5, motion_weight=0.0).plan(box_pose, goal)
     dt, dr = goal.errors(d.predicted[-1][-1])
-    assert d.cost == pytest.approx(goal.weights[0] * dt[0] + 2.0 * goal.weights[1] * dr[0])
+    a, b = goal.weights[0] * dt[0], 2.0 * goal.weights[1] * dr[0]
+    assert d.cost == pytest.approx(max(a, b) + 0.1 * (a + b))
+    s = plan.Planner(model, "box", seed=5, motion_weight=0.0, cost="sum").plan(box_pose, goal)
+    dt, dr = goal.errors(s.predicted[-1][-1])
+    assert s.cost == pytest.approx(goal.weights[0] * dt[0] + 2.0 * goal.weights[1] * dr[0])
 
 
 def test_planner_horizon_two(model, box_pose):
@@ -372,10 +377,10 @@ def test_planner_costs(model, box_pose):
     turned = poses.copy()
     turned[:, 3:] = [math.cos(0.1), 0, 0, math.sin(0.1)]  # 0.2 rad off the goal's heading
     w = goal.weights
-    r = plan.Planner(model, "box", rotation_weight=3.0)._goal_cost(goal, turned)
+    r = plan.Planner(model, "box", rotation_weight=3.0, cost="sum")._goal_cost(goal, turned)
     np.testing.assert_allclose(r, w[0] * np.array([0.01, 0.03]) + 3.0 * w[1] * 0.2)
-    np.testing.assert_allclose(plan.Planner(model, "box", rotation_weight=1.0)._goal_cost(
-        goal, turned), goal.cost(turned))
+    np.testing.assert_allclose(plan.Planner(model, "box", rotation_weight=1.0, cost="sum")
+                               ._goal_cost(goal, turned), goal.cost(turned))
     # The motion term: of two pushes, the one predicted to move the object more costs more.
     p = plan.Planner(model, "box", samples=2, iterations=1, motion_weight=1.0, cost="sum")
     q = plan.Planner(model, "box", samples=2, iterations=1, motion_weight=0.0, cost="sum")

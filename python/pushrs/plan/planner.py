@@ -93,7 +93,9 @@ DEFAULT_LENGTH_SCALE: float | None = 1.5
 DEFAULT_LENGTH_MARGIN = 0.02
 DEFAULT_MOTION_WEIGHT = 0.3
 DEFAULT_EARLY_STOP: float | None = None
-DEFAULT_COST = "sum"
+#: "max" since 2026-12-24 (docs/plan.md, "Learning trials for planning"): over 120 validation
+#: tasks each, box 110 -> 113, polyflap 108 -> 117, novel 109 -> 108 with 48 samples.
+DEFAULT_COST = "max"
 #: docs/plan.md (Results, 2026-12-16 21:40-22:27 UTC): with twice the goal's heading weight the
 #: learnt model turns the object while it still has room to; 64 of 80 validation tasks against
 #: 52 (lcv bandwidths).
