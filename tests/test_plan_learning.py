@@ -64,6 +64,10 @@ def test_planner_trial_refuses_other_pushers():
         learning.planner_trial("box", 1, pusher=pushers.rod(0.01, 0.1))
     with pytest.raises(ValueError, match="seed"):
         learning.planner_trial("box", -1)
+    for kw, name in (({"config": "fast"}, "config"), ({"physics": {"timestep": 1}}, "physics"),
+                     ({"pusher": "sphere"}, "pusher")):
+        with pytest.raises(ValueError, match=name):
+            learning.planner_trial("box", 1, **kw)
 
 
 def test_random_push_touches_the_object_in_reach():

@@ -88,12 +88,19 @@ def planner_trial(
         "attempts", "initial_object_pose" and `simulate_push`'s.
 
     Raises:
-        ValueError: for a pusher that is not a sphere, or when no reachable push is found.
+        ValueError: for a bad seed, a config, physics or pusher of the wrong kind, a pusher that
+            is not a sphere, or when no reachable push is found.
         SimulationError: if the simulation diverges.
     """
     shape = as_shape(shape)
     seed = check_seed(seed)
+    if config is not None and not isinstance(config, TrialConfig):
+        raise ValueError(f"config: expected a pushrs.sim.TrialConfig, got {config!r}")
+    if physics is not None and not isinstance(physics, PhysicsParams):
+        raise ValueError(f"physics: expected a pushrs.sim.PhysicsParams, got {physics!r}")
     config = config or TrialConfig()
+    if pusher is not None and not isinstance(pusher, _pushers.Pusher):
+        raise ValueError(f"pusher: expected a pushrs.pushers.Pusher, got {pusher!r}")
     if pusher is not None and pusher.kind != "sphere":
         raise ValueError(f"pusher: planner trials push with a sphere finger, got a "
                          f"{pusher.kind!r}")
