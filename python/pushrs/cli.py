@@ -289,18 +289,17 @@ def _cmd_collect(args) -> int:
         if sharded else {}
     options = {"workers": args.workers, "progress": not args.no_progress,
                "pusher": args.pusher, "backend": args.backend, "address": args.address}
-    if args.pushes == "random":
-        data = sim.collect(args.shape, args.trials, seed=args.seed, **options, **extra)
-    elif sharded:
-        from pushrs.plan.learning import planner_trial
-
-        data = sim.collect(args.shape, args.trials, seed=args.seed, trial=planner_trial,
-                           **options, **extra)
-    else:
+    if args.pushes == "mixed":  # two collections (a file --out only, checked above)
         from pushrs.plan.learning import learning_trials
 
-        data = learning_trials(args.shape, args.trials, seed=args.seed, pushes=args.pushes,
+        data = learning_trials(args.shape, args.trials, seed=args.seed, pushes="mixed",
                                **options)
+    else:
+        from pushrs.plan.learning import planner_trial
+
+        trial = planner_trial if args.pushes == "planner" else None
+        data = sim.collect(args.shape, args.trials, seed=args.seed, trial=trial, **options,
+                           **extra)
     if not sharded:
         data.save(args.out)
     took = time.perf_counter() - start

@@ -29,13 +29,14 @@ from pushrs.data import Dataset, Trial
 from pushrs.plan.push import APPROACH, random_push, yaw_quat
 from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import PhysicsParams
-from pushrs.sim.trials import TrialConfig, settle_object, simulate_push
+from pushrs.sim.trials import TrialConfig, check_trial_settings, settle_object, simulate_push
 from pushrs.sim.world import World
 
 __all__ = [
     "LEARN_PUSHES",
     "PLACE_AZIMUTH_DEG",
     "PLACE_DISTANCE",
+    "PLACE_SETTLE_TIME",
     "PLANNER_SETTLE",
     "PUSH_KINDS",
     "learning_trials",
@@ -52,8 +53,8 @@ PLACE_DISTANCE = (0.24, 0.46)
 PLACE_AZIMUTH_DEG = 35.0
 #: Seconds recorded after a planner trial's push ends, as `pushrs.plan.run` executes a push.
 PLANNER_SETTLE = 1.5
-#: Settling time range (s) of the placed object (the suites' start poses use the same).
-_SETTLE_TIME = (0.5, 2.0)
+#: Settling time range (s) of an object set on the table (the suites' start poses use it too).
+PLACE_SETTLE_TIME = (0.5, 2.0)
 #: Keeps the planner trials' random stream apart from `run_trial`'s for the same seed.
 _STREAM = 0x706C616E
 
@@ -94,10 +95,7 @@ def planner_trial(
     """
     shape = as_shape(shape)
     seed = check_seed(seed)
-    if config is not None and not isinstance(config, TrialConfig):
-        raise ValueError(f"config: expected a pushrs.sim.TrialConfig, got {config!r}")
-    if physics is not None and not isinstance(physics, PhysicsParams):
-        raise ValueError(f"physics: expected a pushrs.sim.PhysicsParams, got {physics!r}")
+    check_trial_settings(config, physics)
     config = config or TrialConfig()
     if pusher is not None and not isinstance(pusher, _pushers.Pusher):
         raise ValueError(f"pusher: expected a pushrs.pushers.Pusher, got {pusher!r}")
@@ -108,7 +106,7 @@ def planner_trial(
     radius = world.pusher.radius
     rng = np.random.default_rng([_STREAM, seed])
     dt = config.sample_dt
-    settle = config.replace(settle_time=_SETTLE_TIME)
+    settle = config.replace(settle_time=PLACE_SETTLE_TIME)
     last: str = "no push touches the object within reach"
     for attempt in range(1, config.max_attempts + 1):
         r = rng.uniform(*PLACE_DISTANCE)

@@ -26,7 +26,8 @@ import numpy as np
 
 from pushrs.plan.goals import FaceGoal, Goal, PlanarGoal, PoseGoal, as_goal
 from pushrs.plan.push import (
-    BOUNDS,
+    BOUNDS_HI,
+    BOUNDS_LO,
     FINGER_RADIUS,
     SETTLE_TIME,
     Push,
@@ -106,8 +107,7 @@ COSTS = ("sum", "max")
 #: Threads of a batched rollout (`predict_trajectories(..., threads=)`), when the model takes it.
 DEFAULT_THREADS: int | None = 2
 
-_LO = np.array([b[0] for b in BOUNDS.values()])
-_HI = np.array([b[1] for b in BOUNDS.values()])
+_LO, _HI = BOUNDS_LO, BOUNDS_HI
 
 
 @dataclass

@@ -24,6 +24,8 @@ from pushrs.sim.world import FINGER_PITCH_DEG
 __all__ = [
     "APPROACH",
     "BOUNDS",
+    "BOUNDS_HI",
+    "BOUNDS_LO",
     "FINGER_RADIUS",
     "HEIGHT_MARGIN",
     "REACH",
@@ -56,6 +58,9 @@ BOUNDS = {
     "speed": (0.05, 0.12),
     "height": (0.0, 1.0),
 }
+#: `BOUNDS` as (5,) arrays of the lower and upper ends, in the order of `Push.to_vector`.
+BOUNDS_LO = np.array([b[0] for b in BOUNDS.values()])
+BOUNDS_HI = np.array([b[1] for b in BOUNDS.values()])
 #: (min, max) horizontal distance (m) of a fingertip target from the arm's base axis that the arm
 #: reaches at pushing heights (docs/world.md: x ~ 0.10-0.50 m at table height).
 REACH = (0.11, 0.49)
@@ -191,9 +196,7 @@ class Push:
         `BOUNDS`, the angle wrapped to [-pi, pi))."""
         v = np.asarray(v, dtype=np.float64)
         angle = (v[0] + math.pi) % (2 * math.pi) - math.pi
-        lo = np.array([b[0] for b in BOUNDS.values()])
-        hi = np.array([b[1] for b in BOUNDS.values()])
-        c = np.clip(v, lo, hi)
+        c = np.clip(v, BOUNDS_LO, BOUNDS_HI)
         return cls(angle, c[1], c[2], c[3], c[4])
 
     def to_vector(self) -> np.ndarray:
@@ -260,10 +263,8 @@ def random_push(shape: Shape | str, object_pose: np.ndarray, rng: np.random.Gene
     None when `max_draws` draws find none. What random pushes (`pushrs.plan.RandomPlanner`) and
     the planner-style learning trials (`pushrs.plan.planner_trial`) execute."""
     shape = as_shape(shape)
-    lo = np.array([b[0] for b in BOUNDS.values()])
-    hi = np.array([b[1] for b in BOUNDS.values()])
     for _ in range(max_draws):
-        push = Push.from_vector(rng.uniform(lo, hi))
+        push = Push.from_vector(rng.uniform(BOUNDS_LO, BOUNDS_HI))
         line = push.finger_line(shape, object_pose, finger_radius)
         if line is not None and reachable(line):
             return push, line

@@ -28,7 +28,7 @@ import numpy as np
 from pushrs._io import atomic_write_text
 from pushrs.geometry import quat_mul
 from pushrs.plan.goals import FaceGoal, Goal, PlanarGoal, goal_from_dict
-from pushrs.plan.learning import LEARN_PUSHES, PUSH_KINDS, learning_trials
+from pushrs.plan.learning import LEARN_PUSHES, PLACE_SETTLE_TIME, PUSH_KINDS, learning_trials
 from pushrs.plan.loop import run
 from pushrs.plan.push import yaw_of, yaw_quat
 from pushrs.shapes import as_shape
@@ -111,7 +111,7 @@ def _task(name: str, index: int, seed: np.random.SeedSequence) -> Task:
         rng.uniform(-START_YAW_DEG, START_YAW_DEG))
     world = World(shape)
     pose, _ = settle_object(world, (dist * math.cos(az), dist * math.sin(az)), yaw_quat(yaw0),
-                            TrialConfig(settle_time=(0.5, 2.0)))
+                            TrialConfig(settle_time=PLACE_SETTLE_TIME))
     if kind == "tip":
         c = math.cos(math.radians(45.0))
         down = (c, 0.0, c) if rng.integers(2) == 0 else (-c, 0.0, c)

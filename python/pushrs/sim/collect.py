@@ -27,7 +27,7 @@ from pushrs.shapes import from_dict as shape_from_dict
 from pushrs.shards import ShardStore
 from pushrs.sim.engines import BACKENDS, Engine, make_engine
 from pushrs.sim.params import PhysicsParams
-from pushrs.sim.trials import TrialConfig, run_trial
+from pushrs.sim.trials import TrialConfig, check_trial_settings, run_trial
 
 __all__ = ["DEFAULT_SHARD_SIZE", "WORKER_RETRIES", "collect", "trial_seeds"]
 
@@ -154,10 +154,7 @@ def collect(
                               or "<" in getattr(trial, "__qualname__", "<")):
         raise ValueError(f"trial: expected a module-level function (worker processes import it "
                          f"by name), got {trial!r}")
-    if config is not None and not isinstance(config, TrialConfig):
-        raise ValueError(f"config: expected a pushrs.sim.TrialConfig, got {config!r}")
-    if physics is not None and not isinstance(physics, PhysicsParams):
-        raise ValueError(f"physics: expected a pushrs.sim.PhysicsParams, got {physics!r}")
+    check_trial_settings(config, physics)
     config = config or TrialConfig()
     physics = physics or PhysicsParams()
     if pusher is None:

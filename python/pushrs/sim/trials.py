@@ -27,8 +27,8 @@ from pushrs.shapes import Shape, as_shape
 from pushrs.sim.params import DictFields, PhysicsParams
 from pushrs.sim.world import World
 
-__all__ = ["CONTROL_DT", "MAX_DURATION", "MAX_SAMPLES", "FingerPath", "TrialConfig", "run_trial",
-           "settle_object", "simulate_push"]
+__all__ = ["CONTROL_DT", "MAX_DURATION", "MAX_SAMPLES", "FingerPath", "TrialConfig",
+           "check_trial_settings", "run_trial", "settle_object", "simulate_push"]
 
 #: Spacing of the IK knots of a finger path in seconds; joint references are interpolated
 #: linearly between them (chord error well under 0.1 mm at the push speeds used).
@@ -186,6 +186,15 @@ class TrialConfig(DictFields):
         if (isinstance(self.max_attempts, bool) or not isinstance(self.max_attempts, int)
                 or self.max_attempts < 1):
             raise ValueError(f"max_attempts: must be >= 1, got {self.max_attempts!r}")
+
+
+def check_trial_settings(config: Any, physics: Any) -> None:
+    """Raises ValueError naming `config` or `physics` when it is given (not None) and is not a
+    `TrialConfig` or a `PhysicsParams`: what a collection checks before its workers start."""
+    if config is not None and not isinstance(config, TrialConfig):
+        raise ValueError(f"config: expected a pushrs.sim.TrialConfig, got {config!r}")
+    if physics is not None and not isinstance(physics, PhysicsParams):
+        raise ValueError(f"physics: expected a pushrs.sim.PhysicsParams, got {physics!r}")
 
 
 def _uniform(rng: np.random.Generator, r: tuple[float, float]) -> float:
