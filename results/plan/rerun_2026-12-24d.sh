@@ -6,7 +6,7 @@
 #   python results/plan/merge_rows.py /work/cache/plan48/box /work/cache/plan48/poly \
 #       /work/cache/plan48/novel /work/cache/plan48/tip
 cd "$(dirname "$0")/../.." && export MUJOCO_GL=osmesa
-OUT=/work/cache/plan48
+OUT=${OUT:-/work/cache/plan48}
 mkdir -p $OUT
 run() { .venv/bin/pushrs plan-suite "$@" --seed 0 --no-progress; }
 date -u +"start %H:%M:%S" >> $OUT.times

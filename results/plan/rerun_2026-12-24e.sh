@@ -1,22 +1,7 @@
 #!/bin/bash
 # The README's suite table after the planner's default cost went from "sum" to "max" (with 48
-# samples a round; 2026-12-24, seed 0, 50 tasks, every model, the planner's defaults; the learnt model from
-# the mixed learning trials, collected by plan-suite into OUT/<suite>/models/), box and
-# polyflap side by side, then novel and polyflap-tip, on this session's machine. Then
+# samples a round; 2026-12-24, seed 0, 50 tasks, every model, the planner's defaults): the runs
+# of rerun_2026-12-24d.sh, on the code of that change, into /work/cache/planmax. Then
 #   python results/plan/merge_rows.py /work/cache/planmax/box /work/cache/planmax/poly \
 #       /work/cache/planmax/novel /work/cache/planmax/tip
-cd "$(dirname "$0")/../.." && export MUJOCO_GL=osmesa
-OUT=/work/cache/planmax
-mkdir -p $OUT
-run() { .venv/bin/pushrs plan-suite "$@" --seed 0 --no-progress; }
-date -u +"start %H:%M:%S" >> $OUT.times
-run --suite box-planar --tasks 50 --chunk 10 --out $OUT/box > $OUT/box.log 2>&1 &
-run --suite polyflap-planar --tasks 50 --chunk 10 --out $OUT/poly > $OUT/poly.log 2>&1 &
-wait
-date -u +"box+poly done %H:%M:%S" >> $OUT.times
-run --suite novel-planar --models learnt oracle random --tasks 50 --chunk 10 --out $OUT/novel \
-    > $OUT/novel.log 2>&1 &
-run --suite polyflap-tip --models learnt oracle random --tasks 12 --chunk 4 --out $OUT/tip \
-    > $OUT/tip.log 2>&1 &
-wait
-date -u +"novel+tip done %H:%M:%S" >> $OUT.times
+OUT=/work/cache/planmax exec bash "$(dirname "$0")/rerun_2026-12-24d.sh"
