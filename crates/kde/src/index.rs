@@ -420,6 +420,15 @@ impl CondIndex {
                 pruned = true;
                 break;
             }
+            // The next leaf's rotated coordinates and rows, fetched while this one is filtered:
+            // at N = 1e5 the leaves are in main memory, and each leaf's loads otherwise wait for
+            // it in turn (the step's selection took 13% less time in an interleaved A/B).
+            if i + 1 < sorted {
+                let next = order[i + 1].1;
+                let (a2, b2) = (self.starts[next], self.starts[next + 1]);
+                prefetch(&self.proj[a2 * m..b2 * m]);
+                prefetch(&self.rows[a2 * self.width..b2 * self.width]);
+            }
             let (a, b) = (self.starts[l], self.starts[l + 1]);
             let len = b - a;
             let lb = &mut lb[..len];
@@ -501,6 +510,23 @@ impl CondIndex {
             z: Some(z),
         })
     }
+}
+
+/// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).
+#[inline(always)]
+fn prefetch(v: &[f64]) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    for line in v.chunks(8) {
+        // SAFETY: `_mm_prefetch` reads nothing and changes no state a program can observe; the
+        // address is inside `v` (x86-64 always has SSE).
+        unsafe {
+            use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            _mm_prefetch::<_MM_HINT_T0>(line.as_ptr().cast());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = v;
 }
 
 /// `row . basis` (the first `m` principal coordinates of a centred scaled row).
