@@ -383,6 +383,37 @@ impl CondIndex {
         }
         let mut lb = [0.0f64; LEAF];
         let mut pos: Vec<usize> = Vec::with_capacity(LEAF);
+        // `(position, rotated distance)` of the filtered samples of the leaf before this one
+        // (`pend`), and of this one (`next_pend`).
+        let mut pend: Vec<(usize, f64)> = Vec::with_capacity(LEAF);
+        let mut next_pend: Vec<(usize, f64)> = Vec::with_capacity(LEAF);
+        // The exact distances of the pending samples that can still enter the cap (`thr` may
+        // have shrunk since they were filtered), taken.
+        let exact_pending = |pend: &mut Vec<(usize, f64)>,
+                             pos: &mut Vec<usize>,
+                             buf: &mut Vec<(usize, f64)>,
+                             take: &mut dyn FnMut(&[(usize, f64)], &mut f64, &mut f64),
+                             tau: &mut f64,
+                             thr: &mut f64,
+                             pruned: &mut bool| {
+            pos.clear();
+            pos.extend(pend.iter().filter(|e| e.1 <= *thr).map(|e| e.0));
+            if pos.len() < pend.len() {
+                *pruned = true;
+            }
+            pend.clear();
+            buf.clear();
+            exact_dispatch(&self.rows, self.width, &exact, pos, d_max, buf);
+            // `(index << 32 | position, d)`: orders as the index (ties of the cap) and keeps
+            // the position for gathering z.
+            if packed {
+                buf.iter_mut()
+                    .for_each(|p| p.0 = (self.perm[p.0] << 32) | p.0);
+            } else {
+                buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
+            }
+            take(buf, tau, thr);
+        };
         let mut i = 0;
         while i < order.len() {
             if i == sorted {
@@ -420,41 +451,51 @@ impl CondIndex {
                 pruned = true;
                 break;
             }
-            // The next leaf's rotated coordinates and rows, fetched while this one is filtered:
-            // at N = 1e5 the leaves are in main memory, and each leaf's loads otherwise wait for
-            // it in turn (the step's selection took 13% less time in an interleaved A/B).
+            // A two-stage pipeline over the leaves: leaf i is filtered (its rotated coordinates
+            // were fetched while leaf i - 1 was), the rows of its samples that pass are fetched,
+            // and meanwhile the exact distances of leaf i - 1's are computed. At N = 1e5 the
+            // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
             if i + 1 < sorted {
                 let next = order[i + 1].1;
                 let (a2, b2) = (self.starts[next], self.starts[next + 1]);
                 prefetch(&self.proj[a2 * m..b2 * m]);
-                prefetch(&self.rows[a2 * self.width..b2 * self.width]);
             }
             let (a, b) = (self.starts[l], self.starts[l + 1]);
             let len = b - a;
             let lb = &mut lb[..len];
             leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py, lb);
-            pos.clear();
+            let before = next_pend.len();
             for (p, v) in lb.iter().enumerate() {
                 if *v <= thr {
-                    pos.push(a + p);
+                    next_pend.push((a + p, *v));
+                    let r = (a + p) * self.width;
+                    prefetch(&self.rows[r..r + k]);
                 }
             }
-            if pos.len() < len {
+            if next_pend.len() - before < len {
                 pruned = true;
             }
-            buf.clear();
-            exact_dispatch(&self.rows, self.width, &exact, &pos, d_max, &mut buf);
-            // `(index << 32 | position, d)`: orders as the index (ties of the cap) and keeps
-            // the position for gathering z.
-            if packed {
-                buf.iter_mut()
-                    .for_each(|p| p.0 = (self.perm[p.0] << 32) | p.0);
-            } else {
-                buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
-            }
-            take(&buf, &mut tau, &mut thr);
+            exact_pending(
+                &mut pend,
+                &mut pos,
+                &mut buf,
+                &mut take,
+                &mut tau,
+                &mut thr,
+                &mut pruned,
+            );
+            std::mem::swap(&mut pend, &mut next_pend);
             i += 1;
         }
+        exact_pending(
+            &mut pend,
+            &mut pos,
+            &mut buf,
+            &mut take,
+            &mut tau,
+            &mut thr,
+            &mut pruned,
+        );
         if kept.is_empty() {
             return None;
         }
