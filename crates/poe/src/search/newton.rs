@@ -79,14 +79,12 @@ const PASS_LANES: usize = 8;
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MultiStartNewton;
 
-/// One expert's contribution at `x`: log density, gradient, Hessian and EM matrix in the common
-/// frame.
+/// One expert's contribution at `x`: log density, gradient and Hessian in the common frame.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Pass {
     pub logp: f64,
     pub grad: Vector6<f64>,
     pub hess: Matrix6<f64>,
-    pub em: Matrix6<f64>,
 }
 
 impl Pass {
@@ -95,7 +93,6 @@ impl Pass {
             logp: 0.0,
             grad: Vector6::zeros(),
             hess: Matrix6::zeros(),
-            em: Matrix6::zeros(),
         }
     }
 
@@ -103,7 +100,6 @@ impl Pass {
         self.logp += o.logp;
         self.grad += o.grad;
         self.hess += o.hess;
-        self.em += o.em;
     }
 }
 
@@ -262,7 +258,7 @@ fn moments_dispatch(
     moments(s, u, half)
 }
 
-/// One expert's log density, gradient, Hessian and EM matrix at `x` (common frame).
+/// One expert's log density, gradient and Hessian at `x` (common frame).
 pub(crate) fn expert_pass(s: &ExpertScorer, x: &Motion) -> Pass {
     let (u, half) = s.query(x);
     let (lse, mean, second) = moments_dispatch(s, &u, half);
@@ -279,20 +275,43 @@ pub(crate) fn expert_pass(s: &ExpertScorer, x: &Motion) -> Pass {
         }
         h_u[(j, j)] -= 1.0;
     }
-    // u = diag(1 / h) f(x) - centre: A = du/dx.
-    let jac = if s.offset_is_identity() {
-        Matrix6::identity()
-    } else {
-        frame_jacobian(&s.rot_t, &s.t_l, x)
-    };
-    let a = Matrix6::from_diagonal(&Vector6::from_column_slice(&s.inv_h)) * jac;
+    if s.offset_is_identity() {
+        // A = du/dx = diag(1 / h): the products below with the zeros left out (the same bits).
+        let d = &s.inv_h;
+        return Pass {
+            logp: lse + s.norm,
+            grad: Vector6::from_fn(|j, _| d[j] * g_u[j]),
+            hess: Matrix6::from_fn(|j, l| (d[j] * h_u[(j, l)]) * d[l]),
+        };
+    }
+    let a = scaled_jacobian(s, x);
     let at = a.transpose();
     Pass {
         logp: lse + s.norm,
         grad: at * g_u,
         hess: at * h_u * a,
-        em: at * a,
     }
+}
+
+/// `A = du/dx = diag(1 / h) J` of an expert at `x` (`u = diag(1 / h) f(x) - centre`).
+fn scaled_jacobian(s: &ExpertScorer, x: &Motion) -> Matrix6<f64> {
+    let jac = if s.offset_is_identity() {
+        Matrix6::identity()
+    } else {
+        frame_jacobian(&s.rot_t, &s.t_l, x)
+    };
+    Matrix6::from_diagonal(&Vector6::from_column_slice(&s.inv_h)) * jac
+}
+
+/// The EM / mean-shift matrix `sum_e A_e^T A_e` at `x`, for the steps where `-H` is not
+/// positive definite (about 5% of them; computed only then).
+fn em_matrix(scorers: &[&ExpertScorer], x: &Motion) -> Matrix6<f64> {
+    let mut em = Matrix6::zeros();
+    for s in scorers {
+        let a = scaled_jacobian(s, x);
+        em += a.transpose() * a;
+    }
+    em
 }
 
 /// The product's pass at `x`: the experts' passes summed.
@@ -304,12 +323,12 @@ fn pass(scorers: &[&ExpertScorer], x: &Motion) -> Pass {
     p
 }
 
-/// The ascent step at a pass: Newton's where `-H` is positive definite, else EM's.
-fn ascent_step(p: &Pass) -> Vector6<f64> {
+/// The ascent step at a pass at `x`: Newton's where `-H` is positive definite, else EM's.
+fn ascent_step(p: &Pass, scorers: &[&ExpertScorer], x: &Motion) -> Vector6<f64> {
     if let Some(ch) = (-p.hess).cholesky() {
         return ch.solve(&p.grad);
     }
-    match p.em.cholesky() {
+    match em_matrix(scorers, x).cholesky() {
         Some(ch) => ch.solve(&p.grad),
         None => p.grad,
     }
@@ -379,7 +398,7 @@ impl Climber {
             self.started = true;
             self.x = self.trial;
             self.logp = p.logp;
-            let d = ascent_step(&p);
+            let d = ascent_step(&p, scorers, &self.trial);
             let mut d: [f64; MOTION_DIM] = std::array::from_fn(|j| d[j]);
             if !d.iter().all(|v| v.is_finite()) {
                 self.active = false;
