@@ -392,7 +392,7 @@ impl CondIndex {
         let exact_pending = |pend: &mut Vec<(usize, f64)>,
                              pos: &mut Vec<usize>,
                              buf: &mut Vec<(usize, f64)>,
-                             take: &mut dyn FnMut(&[(usize, f64)], &mut f64, &mut f64),
+                             take: &mut TakeFn<'_>,
                              tau: &mut f64,
                              thr: &mut f64,
                              pruned: &mut bool| {
@@ -552,6 +552,10 @@ impl CondIndex {
         })
     }
 }
+
+/// What the selection does with a block of `(sample, d)` within `d_max`: counts them and keeps
+/// those within `tau`, shrinking `tau` and its threshold once the cap is full.
+type TakeFn<'a> = dyn FnMut(&[(usize, f64)], &mut f64, &mut f64) + 'a;
 
 /// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).
 #[inline(always)]
