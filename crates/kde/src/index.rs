@@ -387,23 +387,86 @@ impl CondIndex {
         // (`pend`), and of this one (`next_pend`).
         let mut pend: Vec<(usize, f64)> = Vec::with_capacity(LEAF);
         let mut next_pend: Vec<(usize, f64)> = Vec::with_capacity(LEAF);
-        // The exact distances of the pending samples that can still enter the cap (`thr` may
-        // have shrunk since they were filtered), taken.
-        let exact_pending = |pend: &mut Vec<(usize, f64)>,
-                             pos: &mut Vec<usize>,
-                             buf: &mut Vec<(usize, f64)>,
-                             take: &mut TakeFn<'_>,
-                             tau: &mut f64,
-                             thr: &mut f64,
-                             pruned: &mut bool| {
+        let mut i = 0;
+        loop {
+            // The next leaf to visit, if any.
+            let leaf = 'next: {
+                if i >= order.len() {
+                    break 'next None;
+                }
+                if i == sorted {
+                    // The threshold only shrinks: leaves not yet sorted whose bound exceeds it
+                    // now can never be visited, so they leave the selection before it (most of
+                    // them once the cap is full), and the search is as pruned as at a break.
+                    let before = order.len();
+                    let mut w = sorted;
+                    for r in sorted..before {
+                        if order[r].0 <= thr {
+                            order[w] = order[r];
+                            w += 1;
+                        }
+                    }
+                    order.truncate(w);
+                    if w < before {
+                        pruned = true;
+                    }
+                    if sorted == order.len() {
+                        break 'next None;
+                    }
+                    // Sort the next (at least 32, doubling) leaves: the smallest bounds not yet
+                    // taken.
+                    let want = (2 * sorted).max(32).min(order.len());
+                    let rest = &mut order[sorted..];
+                    if want - sorted < rest.len() {
+                        rest.select_nth_unstable_by(want - sorted - 1, by_bound);
+                    }
+                    rest[..want - sorted].sort_unstable_by(by_bound);
+                    sorted = want;
+                }
+                let (bound, l) = order[i];
+                if bound > thr {
+                    // This leaf and every later one might hold samples within d_max; none can
+                    // enter the cap.
+                    pruned = true;
+                    break 'next None;
+                }
+                Some(l)
+            };
+            // A two-stage pipeline over the leaves: leaf i is filtered (its rotated coordinates
+            // were fetched while leaf i - 1 was) and the rows of its samples that pass are
+            // fetched, while the exact distances of leaf i - 1's are computed. At N = 1e5 the
+            // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
+            if let Some(l) = leaf {
+                if i + 1 < sorted {
+                    let next = order[i + 1].1;
+                    let (a2, b2) = (self.starts[next], self.starts[next + 1]);
+                    prefetch(&self.proj[a2 * m..b2 * m]);
+                }
+                let (a, b) = (self.starts[l], self.starts[l + 1]);
+                let len = b - a;
+                let lb = &mut lb[..len];
+                leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py, lb);
+                for (p, v) in lb.iter().enumerate() {
+                    if *v <= thr {
+                        next_pend.push((a + p, *v));
+                        let r = (a + p) * self.width;
+                        prefetch(&self.rows[r..r + k]);
+                    }
+                }
+                if next_pend.len() < len {
+                    pruned = true;
+                }
+            }
+            // The exact distances of the previous leaf's samples that can still enter the cap
+            // (`thr` may have shrunk since they were filtered).
             pos.clear();
-            pos.extend(pend.iter().filter(|e| e.1 <= *thr).map(|e| e.0));
+            pos.extend(pend.iter().filter(|e| e.1 <= thr).map(|e| e.0));
             if pos.len() < pend.len() {
-                *pruned = true;
+                pruned = true;
             }
             pend.clear();
             buf.clear();
-            exact_dispatch(&self.rows, self.width, &exact, pos, d_max, buf);
+            exact_dispatch(&self.rows, self.width, &exact, &pos, d_max, &mut buf);
             // `(index << 32 | position, d)`: orders as the index (ties of the cap) and keeps
             // the position for gathering z.
             if packed {
@@ -412,90 +475,13 @@ impl CondIndex {
             } else {
                 buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
             }
-            take(buf, tau, thr);
-        };
-        let mut i = 0;
-        while i < order.len() {
-            if i == sorted {
-                // The threshold only shrinks: leaves not yet sorted whose bound exceeds it now
-                // can never be visited, so they leave the selection before it (most of them
-                // once the cap is full), and the search is as pruned as at a break.
-                let before = order.len();
-                let mut w = sorted;
-                for r in sorted..before {
-                    if order[r].0 <= thr {
-                        order[w] = order[r];
-                        w += 1;
-                    }
-                }
-                order.truncate(w);
-                if w < before {
-                    pruned = true;
-                }
-                if sorted == order.len() {
-                    break;
-                }
-                // Sort the next (at least 32, doubling) leaves: the smallest bounds not yet taken.
-                let want = (2 * sorted).max(32).min(order.len());
-                let rest = &mut order[sorted..];
-                if want - sorted < rest.len() {
-                    rest.select_nth_unstable_by(want - sorted - 1, by_bound);
-                }
-                rest[..want - sorted].sort_unstable_by(by_bound);
-                sorted = want;
-            }
-            let (bound, l) = order[i];
-            if bound > thr {
-                // This leaf and every later one might hold samples within d_max; none can
-                // enter the cap.
-                pruned = true;
+            take(&buf, &mut tau, &mut thr);
+            std::mem::swap(&mut pend, &mut next_pend);
+            if leaf.is_none() {
                 break;
             }
-            // A two-stage pipeline over the leaves: leaf i is filtered (its rotated coordinates
-            // were fetched while leaf i - 1 was), the rows of its samples that pass are fetched,
-            // and meanwhile the exact distances of leaf i - 1's are computed. At N = 1e5 the
-            // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
-            if i + 1 < sorted {
-                let next = order[i + 1].1;
-                let (a2, b2) = (self.starts[next], self.starts[next + 1]);
-                prefetch(&self.proj[a2 * m..b2 * m]);
-            }
-            let (a, b) = (self.starts[l], self.starts[l + 1]);
-            let len = b - a;
-            let lb = &mut lb[..len];
-            leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py, lb);
-            let before = next_pend.len();
-            for (p, v) in lb.iter().enumerate() {
-                if *v <= thr {
-                    next_pend.push((a + p, *v));
-                    let r = (a + p) * self.width;
-                    prefetch(&self.rows[r..r + k]);
-                }
-            }
-            if next_pend.len() - before < len {
-                pruned = true;
-            }
-            exact_pending(
-                &mut pend,
-                &mut pos,
-                &mut buf,
-                &mut take,
-                &mut tau,
-                &mut thr,
-                &mut pruned,
-            );
-            std::mem::swap(&mut pend, &mut next_pend);
             i += 1;
         }
-        exact_pending(
-            &mut pend,
-            &mut pos,
-            &mut buf,
-            &mut take,
-            &mut tau,
-            &mut thr,
-            &mut pruned,
-        );
         if kept.is_empty() {
             return None;
         }
@@ -552,10 +538,6 @@ impl CondIndex {
         })
     }
 }
-
-/// What the selection does with a block of `(sample, d)` within `d_max`: counts them and keeps
-/// those within `tau`, shrinking `tau` and its threshold once the cap is full.
-type TakeFn<'a> = dyn FnMut(&[(usize, f64)], &mut f64, &mut f64) + 'a;
 
 /// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).
 #[inline(always)]
