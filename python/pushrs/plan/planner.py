@@ -107,9 +107,6 @@ COSTS = ("sum", "max")
 #: Threads of a batched rollout (`predict_trajectories(..., threads=)`), when the model takes it.
 DEFAULT_THREADS: int | None = 2
 
-_LO, _HI = BOUNDS_LO, BOUNDS_HI
-
-
 @dataclass
 class Plan:
     """The pushes a planner chose and what its model predicts they do.
@@ -283,7 +280,7 @@ class Planner:
         self._search, self._threads = search, threads
         self._contact_constraint = contact_constraint
         self.set_model(model)
-        self._hi = _HI.copy()
+        self._hi = BOUNDS_HI.copy()
         self._turn_radius = 0.5 * float(np.max(np.asarray(self.shape.extent)[:2]))
         self.rng = np.random.default_rng(seed)
 
@@ -399,29 +396,30 @@ class Planner:
 
     # ------------------------------------------------------------------ CEM
     def _draw(self, mean: np.ndarray | None, std: np.ndarray | None, n: int) -> np.ndarray:
-        shape = (n, self.horizon, len(_LO))
+        shape = (n, self.horizon, len(BOUNDS_LO))
         hi = self._hi
         if mean is None:
             if self.init == "lhs":
                 # Per parameter and push, one draw in each of n equal strata, in a random order.
                 u = (np.argsort(self.rng.random(size=shape), axis=0)
                      + self.rng.random(size=shape)) / n
-                return _LO + u * (hi - _LO)
-            return self.rng.uniform(_LO, hi, size=shape)
+                return BOUNDS_LO + u * (hi - BOUNDS_LO)
+            return self.rng.uniform(BOUNDS_LO, hi, size=shape)
         x = mean + std * self.rng.standard_normal(size=shape)
         x[..., 0] = (x[..., 0] + math.pi) % (2 * math.pi) - math.pi
-        x[..., 1:] = np.clip(x[..., 1:], _LO[1:], hi[1:])
+        x[..., 1:] = np.clip(x[..., 1:], BOUNDS_LO[1:], hi[1:])
         return x
 
     def _length_bound(self, pose: np.ndarray, goal: Goal) -> float:
         """Longest push searched now (`length_scale`), within `BOUNDS`."""
         if self.length_scale is None or not isinstance(goal, (PlanarGoal, PoseGoal)):
-            return float(_HI[2])
+            return float(BOUNDS_HI[2])
         dt, dr = goal.errors(pose)
         # The distance left to go: the centre's, plus the arc the object's far corners travel to
         # turn to the goal's heading (a turn needs a push as long as that arc).
         d = float(dt[0]) + (float(dr[0]) * self._turn_radius if self.length_turn else 0.0)
-        return float(np.clip(self.length_scale * d + self.length_margin, _LO[2] + 0.005, _HI[2]))
+        return float(np.clip(self.length_scale * d + self.length_margin, BOUNDS_LO[2] + 0.005,
+                             BOUNDS_HI[2]))
 
     def _warm_candidates(self) -> np.ndarray | None:
         """The last plan's valid elites for this plan's first round (`warm_start`): shifted by
@@ -434,8 +432,8 @@ class Planner:
             return None
         if self.horizon > 1:
             w[:, :-1] = w[:, 1:]
-            w[:, -1] = self.rng.uniform(_LO, self._hi, size=(len(w), len(_LO)))
-        w[..., 2] = np.clip(w[..., 2], _LO[2], self._hi[2])
+            w[:, -1] = self.rng.uniform(BOUNDS_LO, self._hi, size=(len(w), len(BOUNDS_LO)))
+        w[..., 2] = np.clip(w[..., 2], BOUNDS_LO[2], self._hi[2])
         return w
 
     def reset(self) -> None:
@@ -464,12 +462,12 @@ class Planner:
         # the same whatever their number.
         extra = [int(x) % 2**31 for x in np.random.SeedSequence(seed).generate_state(
             self.rollout_seeds - 1)] if self.rollout_seeds > 1 else []
-        self._hi = _HI.copy()
+        self._hi = BOUNDS_HI.copy()
         self._hi[2] = self._length_bound(pose, goal)
         mean = std = None
-        span = self._hi - _LO
+        span = self._hi - BOUNDS_LO
         best_x = best_c = None
-        elite_x = np.zeros((0, self.horizon, len(_LO)))
+        elite_x = np.zeros((0, self.horizon, len(BOUNDS_LO)))
         elite_c = np.zeros(0)
         keep: dict[bytes, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         rollouts = 0

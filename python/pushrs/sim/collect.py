@@ -121,9 +121,9 @@ def collect(
         trial: what one trial is: a module-level function `trial(shape, seed, config, physics,
             pusher=)` returning a `Trial`, fully determined by its seed and raising ValueError or
             `SimulationError` for a trial to leave out (default None: `run_trial`, the paper's
-            random pushes; `pushrs.plan.planner_trial`: the planner's random pushes). Worker processes
-            and Ray import it by name. Any other is recorded in a sharded collection's manifest,
-            so `resume` does not mix two kinds.
+            random pushes; `pushrs.plan.planner_trial`: the planner's random pushes). Worker
+            processes and Ray import it by name. Any other is recorded in a sharded collection's
+            manifest, so `resume` does not mix two kinds.
 
     Returns:
         A `Dataset` of the successful trials in seed order; with `out`, the lazily read

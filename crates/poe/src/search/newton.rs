@@ -398,7 +398,7 @@ impl Climber {
             self.started = true;
             self.x = self.trial;
             self.logp = p.logp;
-            let d = ascent_step(&p, scorers, &self.trial);
+            let d = ascent_step(&p, scorers, &self.x);
             let mut d: [f64; MOTION_DIM] = std::array::from_fn(|j| d[j]);
             if !d.iter().all(|v| v.is_finite()) {
                 self.active = false;
