@@ -20,7 +20,8 @@
 //!    coordinate and halved back while the log score falls.
 //! 5. **Lock-step.** Every seed climbs until its step is below [`COARSE_TOL`] bandwidths (the
 //!    coarse experts) or [`FULL_TOL`] (the full ones), or for [`MAX_ITER`] iterations; a seed
-//!    that comes within [`MERGE_DIST`] bandwidths of a better one stops.
+//!    that comes within [`MERGE_DIST`] bandwidths of a better one stops, and so does a seed whose
+//!    next trial point is that close to a better seed's (before its pass is spent on it).
 //! 6. **Refine.** The coarse end points are grouped into distinct modes [`GROUP_DIST`] apart;
 //!    the best [`REFINE`] (or `n_modes`, if more) climb on the full conditionals, the rest are
 //!    rescored on them. The modes are returned best first by their full score.
@@ -387,6 +388,15 @@ impl Climber {
         }
     }
 
+    /// The point this seed is at next: its trial while it climbs, else where it stopped.
+    fn next_point(&self) -> &Motion {
+        if self.active {
+            &self.trial
+        } else {
+            &self.x
+        }
+    }
+
     /// One iteration: a pass at the trial point, then accept it and take the next step, or
     /// halve the step back.
     fn iterate(&mut self, scorers: &[&ExpertScorer], scale: &[f64; MOTION_DIM], tol: f64) {
@@ -433,7 +443,10 @@ impl Climber {
 
 /// Climbs every start in lock-step (seeds in parallel; each seed's arithmetic is its own, so
 /// the result does not depend on the thread count). With `merge`, after each iteration a seed
-/// within [`MERGE_DIST`] bandwidths of a better one (ties: the earlier) stops.
+/// within [`MERGE_DIST`] bandwidths of a better one (ties: the earlier) stops, and so does a seed
+/// whose trial point is within it of the better one's point (its trial while it climbs, its end
+/// once it stopped). Most seeds' first Newton steps land together: the trial rule saves each but
+/// one of them the pass at the common point (a third of the coarse passes on the bench's data).
 fn climb(
     scorers: &[&ExpertScorer],
     starts: &[Motion],
@@ -462,7 +475,8 @@ fn climb(
                     j != i
                         && cs[j].started
                         && (cs[j].logp > cs[i].logp || (cs[j].logp == cs[i].logp && j < i))
-                        && scaled_dist2(&cs[i].x, &cs[j].x, scale) < merge2
+                        && (scaled_dist2(&cs[i].x, &cs[j].x, scale) < merge2
+                            || scaled_dist2(&cs[i].trial, cs[j].next_point(), scale) < merge2)
                 });
                 if worse {
                     cs[i].active = false;
