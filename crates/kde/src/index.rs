@@ -69,9 +69,11 @@ pub struct CondIndex {
     /// (in `dims` order), then the free ones in increasing order (a conditional's `z`).
     rows: Vec<f64>,
     width: usize,
-    /// The rotated coordinates, leaf by leaf: leaf `l` (positions `a .. a + len`) holds
-    /// coordinate `r` of its samples at `proj[a * m + r * len ..][.. len]`.
-    proj: Vec<f64>,
+    /// The rotated coordinates rounded to f32, leaf by leaf: leaf `l` (positions `a .. a +
+    /// len`) holds coordinate `r` of its samples at `proj[a * m + r * len ..][.. len]`. They
+    /// only filter (with a margin over their rounding, [`filter_threshold`]), so half the bytes
+    /// of f64 serve: at N = 1e5 the filter's reads are most of a query's memory traffic.
+    proj: Vec<f32>,
     /// Rotated coordinates kept per sample (`m`).
     n_proj: usize,
     /// The bandwidths of `dims` at the build, the mean of the scaled columns and the rotation
@@ -208,7 +210,7 @@ impl CondIndex {
             inv[i] = p;
         }
         let n_leaves = lens.len();
-        let mut proj = vec![0.0; n * m];
+        let mut proj = vec![0.0f32; n * m];
         let mut lo = vec![0.0; n_leaves * m];
         let mut hi = vec![0.0; n_leaves * m];
         for l in 0..n_leaves {
@@ -216,13 +218,14 @@ impl CondIndex {
             let len = b - a;
             for (t, &i) in perm[a..b].iter().enumerate() {
                 for r in 0..m {
-                    proj[a * m + r * len + t] = prow[i * m + r];
+                    proj[a * m + r * len + t] = prow[i * m + r] as f32;
                 }
             }
+            // The boxes from the f64 coordinates.
             for r in 0..m {
-                let dst = &proj[a * m + r * len..a * m + (r + 1) * len];
-                lo[r * n_leaves + l] = dst.iter().copied().fold(f64::INFINITY, f64::min);
-                hi[r * n_leaves + l] = dst.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let vals = perm[a..b].iter().map(|&i| prow[i * m + r]);
+                lo[r * n_leaves + l] = vals.clone().fold(f64::INFINITY, f64::min);
+                hi[r * n_leaves + l] = vals.fold(f64::NEG_INFINITY, f64::max);
             }
         }
         Self {
@@ -267,7 +270,8 @@ impl CondIndex {
 
     /// Bytes held: the copied and rotated columns, the permutation and the boxes.
     pub fn bytes(&self) -> usize {
-        8 * (self.rows.len() + self.proj.len() + 2 * self.perm.len() + self.starts.len())
+        8 * (self.rows.len() + 2 * self.perm.len() + self.starts.len())
+            + 4 * self.proj.len()
             + 8 * (self.lo.len() + self.hi.len() + self.basis.len())
     }
 
@@ -307,15 +311,18 @@ impl CondIndex {
             .map(|((v, h), c)| v / h - c)
             .collect();
         let py = project(&yc, &self.basis, m);
+        let py32: [f32; PROJ_DIMS] = py.map(|v| v as f32);
         let ynorm = yc.iter().map(|v| v * v).sum::<f64>().sqrt();
         let err = 1e-9 * (self.radius + ynorm) * (k as f64).sqrt() + f64::MIN_POSITIVE;
+        // How far the f32 filter's distance may be from the f64 one, in distance units.
+        let err32 = 8.0 * f64::from(f32::EPSILON) * (self.radius + ynorm) + f64::MIN_POSITIVE;
         let scale = self
             .dims
             .iter()
             .zip(&self.h_build)
             .map(|(&j, hb)| (hb / kde.h[j]).powi(2))
             .fold(f64::INFINITY, f64::min);
-        let usable = scale.is_finite() && scale > 0.0 && err.is_finite();
+        let usable = scale.is_finite() && scale > 0.0 && err.is_finite() && err32.is_finite();
         if !usable {
             return None;
         }
@@ -381,12 +388,12 @@ impl CondIndex {
                 take(&buf, &mut tau, &mut thr);
             }
         }
-        let mut lb = [0.0f64; LEAF];
+        let mut lb = [0.0f32; LEAF];
         let mut pos: Vec<usize> = Vec::with_capacity(LEAF);
         // `(position, rotated distance)` of the filtered samples of the leaf before this one
         // (`pend`), and of this one (`next_pend`).
-        let mut pend: Vec<(usize, f64)> = Vec::with_capacity(LEAF);
-        let mut next_pend: Vec<(usize, f64)> = Vec::with_capacity(LEAF);
+        let mut pend: Vec<(usize, f32)> = Vec::with_capacity(LEAF);
+        let mut next_pend: Vec<(usize, f32)> = Vec::with_capacity(LEAF);
         let mut i = 0;
         loop {
             // The next leaf to visit, if any.
@@ -445,9 +452,10 @@ impl CondIndex {
                 let (a, b) = (self.starts[l], self.starts[l + 1]);
                 let len = b - a;
                 let lb = &mut lb[..len];
-                leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py, lb);
+                leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py32, lb);
+                let thr32 = filter_threshold(thr, err32);
                 for (p, v) in lb.iter().enumerate() {
-                    if *v <= thr {
+                    if *v <= thr32 {
                         next_pend.push((a + p, *v));
                         let r = (a + p) * self.width;
                         prefetch(&self.rows[r..r + k]);
@@ -460,7 +468,8 @@ impl CondIndex {
             // The exact distances of the previous leaf's samples that can still enter the cap
             // (`thr` may have shrunk since they were filtered).
             pos.clear();
-            pos.extend(pend.iter().filter(|e| e.1 <= thr).map(|e| e.0));
+            let thr32 = filter_threshold(thr, err32);
+            pos.extend(pend.iter().filter(|e| e.1 <= thr32).map(|e| e.0));
             if pos.len() < pend.len() {
                 pruned = true;
             }
@@ -486,7 +495,9 @@ impl CondIndex {
             return None;
         }
         keep_closest(&mut kept, cap);
-        kept.sort_unstable_by_key(|p| p.0);
+        // By index (the keys are distinct, so any sort gives this order): a radix sort, half
+        // the comparison sort's time at the cap of 512.
+        radsort::sort_by_key(&mut kept, |p| p.0);
         // The free dimensions of the kept samples, from their (nearby) leaf-ordered rows; the
         // tail's from the density's columns.
         let free = self.width - k;
@@ -541,10 +552,10 @@ impl CondIndex {
 
 /// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).
 #[inline(always)]
-fn prefetch(v: &[f64]) {
+fn prefetch<T>(v: &[T]) {
     #[cfg(target_arch = "x86_64")]
     #[allow(unsafe_code)]
-    for line in v.chunks(8) {
+    for line in v.chunks((64 / std::mem::size_of::<T>()).max(1)) {
         // SAFETY: `_mm_prefetch` reads nothing and changes no state a program can observe; the
         // address is inside `v` (x86-64 always has SSE).
         unsafe {
@@ -567,10 +578,20 @@ fn project(row: &[f64], basis: &[f64], m: usize) -> [f64; PROJ_DIMS] {
     p
 }
 
+/// The f32 filter's threshold: every sample whose rotated squared distance (in f64) is at most
+/// `thr` has an f32 one at most this. Rounding the query's and the sample's coordinates to f32
+/// and subtracting moves their difference by at most `3u (|py| + |p|) <= err32 / 2` in norm (`u
+/// = 2^-24`; a rotation keeps norms, so `|p|` is at most the radius); the f32 sum of squares of
+/// `m <= 8` terms errs by at most `9u` relative, far inside the `1e-5` added.
+fn filter_threshold(thr: f64, err32: f64) -> f32 {
+    let t = thr.max(0.0).sqrt() + err32;
+    (t * t * (1.0 + 1e-5)) as f32
+}
+
 /// The rotated squared distances to `py` of one leaf's samples, from its block `proj`
-/// (`m` coordinates of `out.len()` samples, coordinate by coordinate).
+/// (`m` coordinates of `out.len()` samples, coordinate by coordinate), in f32.
 #[inline(always)]
-fn leaf_filter(proj: &[f64], m: usize, py: &[f64; PROJ_DIMS], out: &mut [f64]) {
+fn leaf_filter(proj: &[f32], m: usize, py: &[f32; PROJ_DIMS], out: &mut [f32]) {
     out.iter_mut().for_each(|v| *v = 0.0);
     let len = out.len();
     for (c, &q) in proj.chunks_exact(len.max(1)).zip(&py[..m]) {
@@ -623,12 +644,12 @@ fn exact(
     }
 }
 
-fn leaf_filter_dispatch(proj: &[f64], m: usize, py: &[f64; PROJ_DIMS], out: &mut [f64]) {
+fn leaf_filter_dispatch(proj: &[f32], m: usize, py: &[f32; PROJ_DIMS], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     #[allow(unsafe_code)]
     {
         #[target_feature(enable = "avx2")]
-        fn avx2(proj: &[f64], m: usize, py: &[f64; PROJ_DIMS], out: &mut [f64]) {
+        fn avx2(proj: &[f32], m: usize, py: &[f32; PROJ_DIMS], out: &mut [f32]) {
             leaf_filter(proj, m, py, out);
         }
         if crate::scan::simd::has_avx2() {

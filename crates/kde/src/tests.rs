@@ -332,6 +332,54 @@ mod inner {
     /// grid, so many distances are equal and the cap cuts through them), with fewer
     /// conditioning columns than principal coordinates (2) and more (18, a 4-D latent like the
     /// benchmark's), and the k-nearest fallback.
+    /// The leaves' filter runs in f32: far from the data's mean (3e4 bandwidths here) a
+    /// rotated coordinate's f32 rounding (~2e-3) is a large part of the distances that decide
+    /// the cap, and its margin must still keep every sample the scan keeps.
+    #[test]
+    fn index_filter_in_f32_keeps_what_the_scan_keeps_far_from_the_mean() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let n = 2 * MIN_INDEXED + 11;
+        let mut rows = Vec::with_capacity(n * 8);
+        for i in 0..n {
+            let off = if i % 2 == 0 { 0.0 } else { 3e4 };
+            let u = standard_normal(&mut rng);
+            for j in 0..6 {
+                rows.push(off + 2.0 * u * (1.0 + 0.1 * j as f64) + standard_normal(&mut rng));
+            }
+            rows.push(u);
+            rows.push(standard_normal(&mut rng));
+        }
+        let k = KernelDensity::new(&rows, 8, BandwidthRule::Fixed(vec![1.0; 8])).expect("kde");
+        let dims = [0, 1, 2, 3, 4, 5];
+        for q in 0..16 {
+            let base = 262 * q + 1; // an odd sample: the far cluster
+            let y: Vec<f64> = dims
+                .iter()
+                .map(|&j| k.column(j)[base] + 0.3 * standard_normal(&mut rng))
+                .collect();
+            for (d_max, cap) in [(36.0, Some(500)), (9.0, Some(64)), (9.0, None)] {
+                let a = k
+                    .conditional_capped(&y, &dims, d_max, Fallback::Empty, cap)
+                    .expect("scan");
+                let b = k
+                    .conditional_indexed(&y, &dims, d_max, Fallback::Empty, cap)
+                    .expect("index");
+                assert!(
+                    a.len() > 1,
+                    "query {q}: the test needs samples within d_max"
+                );
+                assert_eq!(
+                    a.indices(),
+                    b.indices(),
+                    "query {q}, d_max {d_max}, cap {cap:?}"
+                );
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(a.sq_distances()), bits(b.sq_distances()));
+                assert_eq!(bits(a.log_weights()), bits(b.log_weights()));
+            }
+        }
+    }
+
     #[test]
     fn index_matches_the_scan_on_ties_and_dimensions() {
         for (k_cond, grid, seed) in [(2usize, true, 31u64), (18, true, 32), (18, false, 33)] {
