@@ -229,6 +229,101 @@ fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6]
     )
 }
 
+/// [`moments`] with the block's sums accumulated one [`PASS_LANES`]-kernel chunk at a time, all
+/// 28 sums' lanes side by side (27 vectors: they fit AVX-512's 32 registers). [`moments`] runs
+/// each sum over the block in turn, one chain of dependent multiply-adds each, so it waits on
+/// their latency; here the chains are independent. Every lane sums the same terms in the same
+/// order, and the tail past the last full chunk is summed apart and added as [`sum`] and [`dot`]
+/// add theirs, so the bits are [`moments`]'. Measured on 128 and 512 kernels: 1.8x faster with
+/// AVX-512, slower with AVX2 (16 registers spill), where [`moments`] stays.
+#[inline(always)]
+fn moments_lanes(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+    const L: usize = PASS_LANES;
+    let n = s.a.len();
+    let mut m = f64::NEG_INFINITY;
+    let mut s0 = 0.0f64;
+    let mut s1 = [0.0f64; MOTION_DIM];
+    let mut s2 = [0.0f64; 21];
+    let mut t = [0.0f64; PASS_BLOCK];
+    let mut start = 0;
+    while start < n {
+        if s.log_w[start] < (m - half) - KERNEL_CUTOFF {
+            break;
+        }
+        let end = (start + PASS_BLOCK).min(n);
+        let len = end - start;
+        let a = &s.a[start..end];
+        let c: [&[f64]; MOTION_DIM] = std::array::from_fn(|j| &s.cols[j][start..end]);
+        let t = &mut t[..len];
+        for k in 0..len {
+            let mut v = a[k];
+            for j in 0..MOTION_DIM {
+                v = u[j].mul_add(c[j][k], v);
+            }
+            t[k] = v;
+        }
+        let bm = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if bm > m {
+            if m > f64::NEG_INFINITY {
+                let f = exp_nonpositive(m - bm);
+                s0 *= f;
+                s1.iter_mut().for_each(|v| *v *= f);
+                s2.iter_mut().for_each(|v| *v *= f);
+            }
+            m = bm;
+        }
+        for v in t.iter_mut() {
+            *v = exp_nonpositive(*v - m);
+        }
+        let mut a0 = [0.0f64; L];
+        let mut a1 = [[0.0f64; L]; MOTION_DIM];
+        let mut a2 = [[0.0f64; L]; 21];
+        let full = len / L * L;
+        for k in (0..full).step_by(L) {
+            let w: [f64; L] = std::array::from_fn(|l| t[k + l]);
+            let cc: [[f64; L]; MOTION_DIM] =
+                std::array::from_fn(|j| std::array::from_fn(|l| c[j][k + l]));
+            for l in 0..L {
+                a0[l] += w[l];
+            }
+            let mut p = 0;
+            for j in 0..MOTION_DIM {
+                let wc: [f64; L] = std::array::from_fn(|l| w[l] * cc[j][l]);
+                for l in 0..L {
+                    a1[j][l] += wc[l];
+                }
+                for ci in &cc[j..] {
+                    for l in 0..L {
+                        a2[p][l] = wc[l].mul_add(ci[l], a2[p][l]);
+                    }
+                    p += 1;
+                }
+            }
+        }
+        // The tail as `sum` and `dot` add theirs.
+        s0 += a0.iter().sum::<f64>() + t[full..].iter().sum::<f64>();
+        let mut p = 0;
+        for j in 0..MOTION_DIM {
+            s1[j] += a1[j].iter().sum::<f64>() + (full..len).map(|k| t[k] * c[j][k]).sum::<f64>();
+            for cl in &c[j..] {
+                let mut tail = 0.0;
+                for k in full..len {
+                    tail = (t[k] * c[j][k]).mul_add(cl[k], tail);
+                }
+                s2[p] += a2[p].iter().sum::<f64>() + tail;
+                p += 1;
+            }
+        }
+        start = end;
+    }
+    let inv = 1.0 / s0;
+    (
+        (m + s0.ln()) - half,
+        s1.map(|v| v * inv),
+        s2.map(|v| v * inv),
+    )
+}
+
 /// The scaled moments with AVX-512F or AVX2+FMA where the CPU has them (the same operations in
 /// the same order, every multiply-add exactly rounded, so the same bits on every path).
 fn moments_dispatch(
@@ -241,7 +336,7 @@ fn moments_dispatch(
     {
         #[target_feature(enable = "avx512f,avx2,fma")]
         fn avx512(s: &ExpertScorer, u: &[f64; MOTION_DIM], h: f64) -> (f64, [f64; 6], [f64; 21]) {
-            moments(s, u, h)
+            moments_lanes(s, u, h)
         }
         #[target_feature(enable = "avx2,fma")]
         fn avx2(s: &ExpertScorer, u: &[f64; MOTION_DIM], h: f64) -> (f64, [f64; 6], [f64; 21]) {
@@ -701,6 +796,49 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn chunked_moments_are_the_moments_bit_for_bit() {
+        use kde::{Fallback, KernelDensity};
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // Conditionals with tails past the last full chunk, and of several blocks.
+        let mut lens = Vec::new();
+        for (n, d_max, seed) in [
+            (60, 50.0, 1),
+            (400, 50.0, 2),
+            (2500, 50.0, 3),
+            (2500, 4.0, 4),
+        ] {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let rows: Vec<f64> = (0..7 * n)
+                .map(|i| kde::standard_normal(&mut rng) * (0.05 + 0.05 * (i % 7) as f64))
+                .collect();
+            let k = KernelDensity::new(&rows, 7, kde::BandwidthRule::Silverman).expect("kde");
+            let c = k
+                .conditional(&[0.0], &[0], d_max, Fallback::Empty)
+                .expect("cond");
+            let s = ExpertScorer::new(&c, &se3::exp(&[0.1, -0.2, 0.3, 0.4, -0.5, 0.6]));
+            for q in 0..8 {
+                let x: Motion = std::array::from_fn(|j| 0.05 * (q as f64 - 3.5) * (j as f64 - 2.0));
+                let (u, half) = s.query(&x);
+                let (l0, m0, c0) = moments(&s, &u, half);
+                for (l1, m1, c1) in [moments_lanes(&s, &u, half), moments_dispatch(&s, &u, half)] {
+                    assert_eq!(l0.to_bits(), l1.to_bits(), "n {n}, query {q}");
+                    assert_eq!(bits(&m0), bits(&m1), "n {n}, query {q}");
+                    assert_eq!(bits(&c0), bits(&c1), "n {n}, query {q}");
+                }
+            }
+            lens.push(s.a.len());
+        }
+        assert!(
+            lens.iter().any(|l| l % PASS_LANES != 0),
+            "no tail in {lens:?}"
+        );
+        assert!(
+            lens.iter().any(|l| *l > PASS_BLOCK),
+            "one block only in {lens:?}"
+        );
     }
 
     #[test]
