@@ -1,12 +1,15 @@
-"""Rollouts bit for bit as the code before issue 10's rollout speed-ups predicted them.
+"""Rollouts bit for bit as the fixture's code predicted them.
 
-``tests/fixtures/rollouts-expected.npz`` holds the poses that commit f60aaa9 (the merged main
-before the speed work: Newton and push-out the defaults; ``lcv-rescore``: 1bfd08b; ``cap512*``: the
-commit that lowered the conditional's cap to 512) predicted from the learning trials of
+``tests/fixtures/rollouts-expected.npz`` holds the poses predicted from the learning trials of
 ``tests/fixtures/rollouts-learn.npz``, for several settings, one trial at a time and batched
-(``tests/fixtures/make_rollouts.py`` made both files with that code). Every speed-up of a step
-(running it on the calling thread, reusing the step's conditionals for push-out's scores, the
-faster scorer build, the Python fast paths) must leave them unchanged.
+(``tests/fixtures/make_rollouts.py`` makes both files). Commit f60aaa9 (the merged main before
+the speed work of issue 10; ``lcv-rescore``: 1bfd08b; ``cap512*``: the commit that lowered the
+conditional's cap to 512) made them, and every speed-up of a step since (running it on the
+calling thread, reusing the step's conditionals for push-out's scores, the faster scorer build,
+the Python fast paths, the index's prefetches) left them unchanged. They were remade once, when
+the Newton search's seeds began to merge on their trial points (22a0770): a change of the search
+itself, which moved the rollouts by at most 0.3 micrometres (0.7 mm on one batched trial of
+``indexed``). Every speed-up must leave them unchanged.
 """
 
 from __future__ import annotations
