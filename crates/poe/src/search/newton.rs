@@ -162,18 +162,34 @@ fn sum(a: &[f64]) -> f64 {
     acc.iter().sum::<f64>() + c.remainder().iter().sum::<f64>()
 }
 
+/// A pass's running sums over the kernels: the responsibilities' total, and their first and
+/// second moments (upper triangle), all relative to the largest term so far.
+struct Sums {
+    s0: f64,
+    s1: [f64; MOTION_DIM],
+    s2: [f64; 21],
+}
+
 /// The scaled moments of one expert's kernels at the centred scaled query `u`: `log sum_i
 /// exp(log w_i - |u - Y_i|^2 / 2)`, the responsibilities' mean of `Y` (6) and their second
-/// moments (upper triangle, 21), all relative to the responsibilities' sum.
+/// moments (upper triangle, 21), all relative to the responsibilities' sum. Block by block: the
+/// block's terms and their exponentials relative to the running maximum (the sums rescaled when
+/// it grows), then `add` accumulates the block's weights `t` and columns `c` into the sums.
 #[inline(always)]
-fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+fn moments_by_block(
+    s: &ExpertScorer,
+    u: &[f64; MOTION_DIM],
+    half: f64,
+    mut add: impl FnMut(&[f64], &[&[f64]; MOTION_DIM], &mut Sums),
+) -> (f64, [f64; 6], [f64; 21]) {
     let n = s.a.len();
     let mut m = f64::NEG_INFINITY;
-    let mut s0 = 0.0f64;
-    let mut s1 = [0.0f64; MOTION_DIM];
-    let mut s2 = [0.0f64; 21];
+    let mut acc = Sums {
+        s0: 0.0,
+        s1: [0.0; MOTION_DIM],
+        s2: [0.0; 21],
+    };
     let mut t = [0.0f64; PASS_BLOCK];
-    let mut wc = [0.0f64; PASS_BLOCK];
     let mut start = 0;
     while start < n {
         // Weights decrease along the kernels: once a block's largest weight is KERNEL_CUTOFF
@@ -197,36 +213,46 @@ fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6]
         if bm > m {
             if m > f64::NEG_INFINITY {
                 let f = exp_nonpositive(m - bm);
-                s0 *= f;
-                s1.iter_mut().for_each(|v| *v *= f);
-                s2.iter_mut().for_each(|v| *v *= f);
+                acc.s0 *= f;
+                acc.s1.iter_mut().for_each(|v| *v *= f);
+                acc.s2.iter_mut().for_each(|v| *v *= f);
             }
             m = bm;
         }
         for v in t.iter_mut() {
             *v = exp_nonpositive(*v - m);
         }
-        s0 += sum(t);
+        add(t, &c, &mut acc);
+        start = end;
+    }
+    let inv = 1.0 / acc.s0;
+    (
+        (m + acc.s0.ln()) - half,
+        acc.s1.map(|v| v * inv),
+        acc.s2.map(|v| v * inv),
+    )
+}
+
+/// The scaled moments ([`moments_by_block`]), each of a block's 28 sums in turn.
+#[inline(always)]
+fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+    let mut wc = [0.0f64; PASS_BLOCK];
+    moments_by_block(s, u, half, |t, c, acc| {
+        let len = t.len();
+        acc.s0 += sum(t);
         let wc = &mut wc[..len];
         let mut p = 0;
         for j in 0..MOTION_DIM {
             for k in 0..len {
                 wc[k] = t[k] * c[j][k];
             }
-            s1[j] += sum(wc);
+            acc.s1[j] += sum(wc);
             for cl in &c[j..] {
-                s2[p] += dot(wc, cl);
+                acc.s2[p] += dot(wc, cl);
                 p += 1;
             }
         }
-        start = end;
-    }
-    let inv = 1.0 / s0;
-    (
-        (m + s0.ln()) - half,
-        s1.map(|v| v * inv),
-        s2.map(|v| v * inv),
-    )
+    })
 }
 
 /// [`moments`] with the block's sums accumulated one [`PASS_LANES`]-kernel chunk at a time, all
@@ -239,42 +265,8 @@ fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6]
 #[inline(always)]
 fn moments_lanes(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
     const L: usize = PASS_LANES;
-    let n = s.a.len();
-    let mut m = f64::NEG_INFINITY;
-    let mut s0 = 0.0f64;
-    let mut s1 = [0.0f64; MOTION_DIM];
-    let mut s2 = [0.0f64; 21];
-    let mut t = [0.0f64; PASS_BLOCK];
-    let mut start = 0;
-    while start < n {
-        if s.log_w[start] < (m - half) - KERNEL_CUTOFF {
-            break;
-        }
-        let end = (start + PASS_BLOCK).min(n);
-        let len = end - start;
-        let a = &s.a[start..end];
-        let c: [&[f64]; MOTION_DIM] = std::array::from_fn(|j| &s.cols[j][start..end]);
-        let t = &mut t[..len];
-        for k in 0..len {
-            let mut v = a[k];
-            for j in 0..MOTION_DIM {
-                v = u[j].mul_add(c[j][k], v);
-            }
-            t[k] = v;
-        }
-        let bm = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        if bm > m {
-            if m > f64::NEG_INFINITY {
-                let f = exp_nonpositive(m - bm);
-                s0 *= f;
-                s1.iter_mut().for_each(|v| *v *= f);
-                s2.iter_mut().for_each(|v| *v *= f);
-            }
-            m = bm;
-        }
-        for v in t.iter_mut() {
-            *v = exp_nonpositive(*v - m);
-        }
+    moments_by_block(s, u, half, |t, c, acc| {
+        let len = t.len();
         let mut a0 = [0.0f64; L];
         let mut a1 = [[0.0f64; L]; MOTION_DIM];
         let mut a2 = [[0.0f64; L]; 21];
@@ -301,27 +293,21 @@ fn moments_lanes(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f
             }
         }
         // The tail as `sum` and `dot` add theirs.
-        s0 += a0.iter().sum::<f64>() + t[full..].iter().sum::<f64>();
+        acc.s0 += a0.iter().sum::<f64>() + t[full..].iter().sum::<f64>();
         let mut p = 0;
         for j in 0..MOTION_DIM {
-            s1[j] += a1[j].iter().sum::<f64>() + (full..len).map(|k| t[k] * c[j][k]).sum::<f64>();
+            acc.s1[j] +=
+                a1[j].iter().sum::<f64>() + (full..len).map(|k| t[k] * c[j][k]).sum::<f64>();
             for cl in &c[j..] {
                 let mut tail = 0.0;
                 for k in full..len {
                     tail = (t[k] * c[j][k]).mul_add(cl[k], tail);
                 }
-                s2[p] += a2[p].iter().sum::<f64>() + tail;
+                acc.s2[p] += a2[p].iter().sum::<f64>() + tail;
                 p += 1;
             }
         }
-        start = end;
-    }
-    let inv = 1.0 / s0;
-    (
-        (m + s0.ln()) - half,
-        s1.map(|v| v * inv),
-        s2.map(|v| v * inv),
-    )
+    })
 }
 
 /// The scaled moments with AVX-512F or AVX2+FMA where the CPU has them (the same operations in
