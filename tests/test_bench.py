@@ -25,5 +25,7 @@ def test_bench_small_run_writes_consistent_json(tmp_path):
     # 1 and 2 threads give the same predictions.
     assert size["rust_1t"]["t_err_mm"] == rust["t_err_mm"]
     assert result["mujoco"]["mj_steps"] > 0
+    one = result["mujoco_nstep"]
+    assert one["nstep"] and one["mj_steps"] == result["mujoco"]["mj_steps"] and one["median_s"] > 0
     push = result["mujoco_push"]
     assert push["blocks_in_contact"] > 0 and push["median_s"] > 0

@@ -30,7 +30,9 @@ Rows:
 - ``rust 2 thr., no index``: the same step with the conditionals scanned instead of selected
   through the k-d index (same answers); the index's build time and size are reported apart;
 - ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``), the
-  arm at rest; ``mujoco_push``: the same 0.1 s while the finger pushes the polyflap (every
+  arm at rest, one call a physics step as a Python loop makes them (the issue's bar);
+  ``mujoco_nstep``: the same 0.1 s in one ``mj_step(m, d, nstep)`` call, without the loop's
+  per-call overhead (information: MuJoCo at its fastest from Python); ``mujoco_push``: the same 0.1 s while the finger pushes the polyflap (every
   physics step of 6 random trials timed, the blocks in contact; :func:`bench_mujoco_push`);
 - ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor, with
   each search, and ``predict_trajectories`` over 64 trials on 1 and 2 threads;
@@ -290,8 +292,9 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     return out
 
 
-def bench_mujoco(repeats: int = 30) -> dict:
-    """``mj_step`` for 0.1 s of the full arm scene, from rest with the arm at home."""
+def bench_mujoco(repeats: int = 30, nstep: bool = False) -> dict:
+    """``mj_step`` for 0.1 s of the full arm scene, from rest with the arm at home: one call a
+    physics step, or with ``nstep`` all of them in one call."""
     import mujoco
 
     from pushrs import shapes
@@ -305,10 +308,13 @@ def bench_mujoco(repeats: int = 30) -> dict:
         mujoco.mj_resetData(m, d)
         world.set_arm(d.qpos[world.arm_qpos].copy())
         t0 = time.perf_counter()
-        for _ in range(steps):
-            mujoco.mj_step(m, d)
+        if nstep:
+            mujoco.mj_step(m, d, nstep=steps)
+        else:
+            for _ in range(steps):
+                mujoco.mj_step(m, d)
         ts.append(time.perf_counter() - t0)
-    return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep)}
+    return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep), "nstep": nstep}
 
 
 def bench_mujoco_push(shape: str = "polyflap", trials: int = 6, seed: int = 100) -> dict:
@@ -420,6 +426,8 @@ def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max:
     }
     res["mujoco"] = bench_mujoco()
     log(f"mujoco 0.1 s: {res['mujoco']['median_s'] * 1e3:.3f} ms")
+    res["mujoco_nstep"] = bench_mujoco(nstep=True)
+    log(f"mujoco 0.1 s in one call: {res['mujoco_nstep']['median_s'] * 1e3:.3f} ms")
     res["mujoco_push"] = bench_mujoco_push()
     log(f"mujoco 0.1 s pushing: {res['mujoco_push']['median_s'] * 1e3:.3f} ms "
         f"({res['mujoco_push']['blocks_in_contact']} blocks in contact)")
@@ -475,6 +483,10 @@ def format_table(res: dict) -> str:
     lines.append("")
     lines.append(f"mujoco: 0.1 s of the arm scene ({res['mujoco']['mj_steps']} mj_step): "
                  f"median {mj * 1e3:.3f} ms, p90 {res['mujoco']['p90_s'] * 1e3:.3f} ms")
+    if "mujoco_nstep" in res:
+        ns = res["mujoco_nstep"]
+        lines.append(f"mujoco: the same in one mj_step(nstep={ns['mj_steps']}) call: median "
+                     f"{ns['median_s'] * 1e3:.3f} ms, p90 {ns['p90_s'] * 1e3:.3f} ms")
     for r in res["sizes"]:
         if "reference_uncapped" in r:
             u = r["reference_uncapped"]["median_s"] / r["rust_2t"]["median_s"]
@@ -606,6 +618,12 @@ def newton_target_lines(res: dict) -> list[str]:
             out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs MuJoCo "
                        f"0.1 s {mj * 1e3:.3f} ms (target: at most): "
                        + ("met" if nw["median_s"] <= mj else "NOT met"))
+            one = res.get("mujoco_nstep", {}).get("median_s")
+            if one:
+                out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs "
+                           f"MuJoCo 0.1 s in one call {one * 1e3:.3f} ms (information: without "
+                           "the Python loop, stricter than the issue's bar): "
+                           + ("below" if nw["median_s"] <= one else "above"))
             push = res.get("mujoco_push", {}).get("median_s")
             if push:
                 out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs "
