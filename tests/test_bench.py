@@ -29,3 +29,17 @@ def test_bench_small_run_writes_consistent_json(tmp_path):
     assert one["nstep"] and one["mj_steps"] == result["mujoco"]["mj_steps"] and one["median_s"] > 0
     push = result["mujoco_push"]
     assert push["blocks_in_contact"] > 0 and push["median_s"] > 0
+
+
+def test_newton_targets_report_the_bar_and_each_mujoco_timing_beside_it(monkeypatch):
+    from pushrs import bench
+
+    monkeypatch.setattr(bench, "score_comparison", lambda a, b: (True, "scores"))
+    monkeypatch.setattr(bench, "error_comparison", lambda a, b: (True, "errors"))
+    res = {"mujoco": {"median_s": 1.5e-4}, "mujoco_nstep": {"median_s": 1.4e-4},
+           "mujoco_push": {"median_s": 3e-4},
+           "sizes": [{"n": 100_000, "newton_1t": {"median_s": 2e-4}, "rust_1t": {"median_s": 1e-3}}]}
+    bar, one, push = bench.newton_target_lines(res)[:3]
+    assert "0.200 ms vs MuJoCo 0.1 s 0.150 ms (target: at most): NOT met" in bar
+    assert "in one call 0.140 ms" in one and one.endswith("above")
+    assert "pushing 0.300 ms" in push and push.endswith("below")

@@ -605,6 +605,13 @@ def score_comparison(newton: dict, de: dict) -> tuple[bool, str]:
                 f"median {np.median(d):+.4f}")
 
 
+MUJOCO_INFORMATION = (
+    ("mujoco_nstep", "in one call", "without the Python loop, stricter than the issue's bar"),
+    ("mujoco_push", "pushing", "the push in contact, not the issue's bar"),
+)
+"""The MuJoCo timings reported beside the bar: the result's key, what it times, and why."""
+
+
 def newton_target_lines(res: dict) -> list[str]:
     """Issue 10's targets: below the physics, as good a maximiser, against NumPy, rollouts."""
     out = []
@@ -618,18 +625,12 @@ def newton_target_lines(res: dict) -> list[str]:
             out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs MuJoCo "
                        f"0.1 s {mj * 1e3:.3f} ms (target: at most): "
                        + ("met" if nw["median_s"] <= mj else "NOT met"))
-            one = res.get("mujoco_nstep", {}).get("median_s")
-            if one:
-                out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs "
-                           f"MuJoCo 0.1 s in one call {one * 1e3:.3f} ms (information: without "
-                           "the Python loop, stricter than the issue's bar): "
-                           + ("below" if nw["median_s"] <= one else "above"))
-            push = res.get("mujoco_push", {}).get("median_s")
-            if push:
-                out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs "
-                           f"MuJoCo 0.1 s pushing {push * 1e3:.3f} ms (information: the push "
-                           "in contact, not the issue's bar): "
-                           + ("below" if nw["median_s"] <= push else "above"))
+            for key, what, why in MUJOCO_INFORMATION:
+                other = res.get(key, {}).get("median_s")
+                if other:
+                    out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms "
+                               f"vs MuJoCo 0.1 s {what} {other * 1e3:.3f} ms (information: "
+                               f"{why}): " + ("below" if nw["median_s"] <= other else "above"))
         ok, text = score_comparison(nw, de)
         out.append(f"  {tag}: newton log score {text}: " + ("met" if ok else "NOT met"))
         equal, err = error_comparison(nw, de)
