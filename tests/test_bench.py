@@ -38,7 +38,8 @@ def test_newton_targets_report_the_bar_and_each_mujoco_timing_beside_it(monkeypa
     monkeypatch.setattr(bench, "error_comparison", lambda a, b: (True, "errors"))
     res = {"mujoco": {"median_s": 1.5e-4}, "mujoco_nstep": {"median_s": 1.4e-4},
            "mujoco_push": {"median_s": 3e-4},
-           "sizes": [{"n": 100_000, "newton_1t": {"median_s": 2e-4}, "rust_1t": {"median_s": 1e-3}}]}
+           "sizes": [{"n": 100_000, "newton_1t": {"median_s": 2e-4},
+                      "rust_1t": {"median_s": 1e-3}}]}
     bar, one, push = bench.newton_target_lines(res)[:3]
     assert "0.200 ms vs MuJoCo 0.1 s 0.150 ms (target: at most): NOT met" in bar
     assert "in one call 0.140 ms" in one and one.endswith("above")

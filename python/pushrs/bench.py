@@ -32,8 +32,9 @@ Rows:
 - ``mujoco``: ``mj_step`` for 0.1 s of the full arm scene (``World(preset("polyflap"))``), the
   arm at rest, one call a physics step as a Python loop makes them (the issue's bar);
   ``mujoco_nstep``: the same 0.1 s in one ``mj_step(m, d, nstep)`` call, without the loop's
-  per-call overhead (information: MuJoCo at its fastest from Python); ``mujoco_push``: the same 0.1 s while the finger pushes the polyflap (every
-  physics step of 6 random trials timed, the blocks in contact; :func:`bench_mujoco_push`);
+  per-call overhead (information: MuJoCo at its fastest from Python); ``mujoco_push``: the
+  same 0.1 s while the finger pushes the polyflap (every physics step of 6 random trials
+  timed, the blocks in contact; :func:`bench_mujoco_push`);
 - ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor, with
   each search, and ``predict_trajectories`` over 64 trials on 1 and 2 threads;
 - memory per stored joint sample (both experts);
