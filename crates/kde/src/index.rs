@@ -322,7 +322,8 @@ impl CondIndex {
             .zip(&self.h_build)
             .map(|(&j, hb)| (hb / kde.h[j]).powi(2))
             .fold(f64::INFINITY, f64::min);
-        let usable = scale.is_finite() && scale > 0.0 && err.is_finite() && err32.is_finite();
+        // (`err32` is finite where `err` is: both scale `radius + ynorm`.)
+        let usable = scale.is_finite() && scale > 0.0 && err.is_finite();
         if !usable {
             return None;
         }
@@ -443,6 +444,8 @@ impl CondIndex {
             // were fetched while leaf i - 1 was) and the rows of its samples that pass are
             // fetched, while the exact distances of leaf i - 1's are computed. At N = 1e5 the
             // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
+            // `thr` changes only in `take`, after both of its uses below.
+            let thr32 = filter_threshold(thr, err32);
             if let Some(l) = leaf {
                 if i + 1 < sorted {
                     let next = order[i + 1].1;
@@ -453,7 +456,6 @@ impl CondIndex {
                 let len = b - a;
                 let lb = &mut lb[..len];
                 leaf_filter_dispatch(&self.proj[a * m..b * m], m, &py32, lb);
-                let thr32 = filter_threshold(thr, err32);
                 for (p, v) in lb.iter().enumerate() {
                     if *v <= thr32 {
                         next_pend.push((a + p, *v));
@@ -468,7 +470,6 @@ impl CondIndex {
             // The exact distances of the previous leaf's samples that can still enter the cap
             // (`thr` may have shrunk since they were filtered).
             pos.clear();
-            let thr32 = filter_threshold(thr, err32);
             pos.extend(pend.iter().filter(|e| e.1 <= thr32).map(|e| e.0));
             if pos.len() < pend.len() {
                 pruned = true;

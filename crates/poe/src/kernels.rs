@@ -170,6 +170,8 @@ pub(crate) struct ExpertScorer {
     /// `R_L^T` and `t_L` of the frame offset (the Jacobian of the map, [`crate::search::newton`]).
     pub(crate) rot_t: Matrix3<f64>,
     pub(crate) t_l: Vector3<f64>,
+    /// Whether the frame offset is the identity (set once: every Newton pass asks).
+    identity: bool,
     /// Centred scaled samples `Y_i`, one column per motion dimension (struct of arrays), sorted
     /// by decreasing log weight.
     pub(crate) cols: [Vec<f64>; MOTION_DIM],
@@ -228,10 +230,13 @@ impl ExpertScorer {
                 log_w[k] - 0.5 * q
             })
             .collect();
+        let rot_t = l.rotation.to_rotation_matrix().into_inner().transpose();
+        let t_l = l.translation.vector;
         Self {
             offset: FrameOffset::new(l),
-            rot_t: l.rotation.to_rotation_matrix().into_inner().transpose(),
-            t_l: l.translation.vector,
+            rot_t,
+            t_l,
+            identity: rot_t == Matrix3::identity() && t_l == Vector3::zeros(),
             f32: OnceLock::new(),
             cols,
             a,
@@ -253,7 +258,7 @@ impl ExpertScorer {
 
     /// Whether the frame offset is the identity (its Jacobian is then the identity too).
     pub(crate) fn offset_is_identity(&self) -> bool {
-        self.rot_t == Matrix3::identity() && self.t_l == Vector3::zeros()
+        self.identity
     }
 
     /// The centred scaled query `u` of `x` (common frame) and `|u|^2 / 2`.

@@ -264,8 +264,9 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
     `LEARN_SEED`, of kind `learn_pushes`: `pushrs.plan.learning_trials`; by default half the
     paper's random trials, half the planner's random pushes), saved to / loaded from `cache_dir`
     when given (``<shape>-<trials>-<seed>[-<kind>]``, the kind named unless "random"); "oracle"
-    and the mis-specified ones are `pushrs.baselines.PhysicsPredictor`s (`pushrs.baselines.physics_baseline`:
-    friction x 0.5 and x 2 scale the table's and the finger's, mass x 2 the density);
+    and the mis-specified ones are `pushrs.baselines.PhysicsPredictor`s
+    (`pushrs.baselines.physics_baseline`: friction x 0.5 and x 2 scale the table's and the
+    finger's, mass x 2 the density);
     "follow" is `pushrs.baselines.FollowPredictor` fitted on the same trials; "random" is the
     string "random" (`pushrs.plan.run` draws random pushes). ``bandwidth`` (a
     `pushrs.predictor.BANDWIDTH_RULES` name) fits the learnt model with that bandwidth rule
