@@ -8,7 +8,8 @@
 //! over them is a tight lower bound of the full one. The samples are split recursively at the
 //! median of the rotated coordinate with the largest spread, down to leaves of at most
 //! [`LEAF`] samples, and the columns (original and rotated) are copied in leaf order with each
-//! leaf's bounding box in the rotated coordinates.
+//! leaf's bounding box in the rotated coordinates. The rotated coordinates and the boxes are
+//! stored in f32 (they only filter; see [`filter_threshold`] and [`leaf_bounds`]).
 //!
 //! A query rotates `y` the same way, computes a lower bound of every leaf's squared distance
 //! (the distance to its box), visits the leaves in increasing bound and keeps the
@@ -84,9 +85,11 @@ pub struct CondIndex {
     /// Largest norm of a centred scaled sample (sets the margin of the bounds).
     radius: f64,
     /// Bounding boxes in the rotated coordinates, `lo[r * n_leaves + l] ..= hi[r * n_leaves +
-    /// l]` (one column per coordinate, so the bounds of all leaves are one vectorised pass).
-    lo: Vec<f64>,
-    hi: Vec<f64>,
+    /// l]` (one column per coordinate, so the bounds of all leaves are one vectorised pass),
+    /// rounded outwards to f32: each holds its samples' f32 coordinates, which is all the filter
+    /// reads, and every query reads all of them (at N = 1e5 half the bytes is 3 us a query).
+    lo: Vec<f32>,
+    hi: Vec<f32>,
 }
 
 /// The principal axes of the rows `x` (`n x k`, row-major), largest variance first: at most
@@ -211,8 +214,8 @@ impl CondIndex {
         }
         let n_leaves = lens.len();
         let mut proj = vec![0.0f32; n * m];
-        let mut lo = vec![0.0; n_leaves * m];
-        let mut hi = vec![0.0; n_leaves * m];
+        let mut lo = vec![0.0f32; n_leaves * m];
+        let mut hi = vec![0.0f32; n_leaves * m];
         for l in 0..n_leaves {
             let (a, b) = (starts[l], starts[l + 1]);
             let len = b - a;
@@ -221,11 +224,11 @@ impl CondIndex {
                     proj[a * m + r * len + t] = prow[i * m + r] as f32;
                 }
             }
-            // The boxes from the f64 coordinates.
+            // The boxes of the f32 coordinates.
             for r in 0..m {
-                let vals = perm[a..b].iter().map(|&i| prow[i * m + r]);
-                lo[r * n_leaves + l] = vals.clone().fold(f64::INFINITY, f64::min);
-                hi[r * n_leaves + l] = vals.fold(f64::NEG_INFINITY, f64::max);
+                let (l32, h32) = f32_box(perm[a..b].iter().map(|&i| prow[i * m + r]));
+                lo[r * n_leaves + l] = l32;
+                hi[r * n_leaves + l] = h32;
             }
         }
         Self {
@@ -271,8 +274,8 @@ impl CondIndex {
     /// Bytes held: the copied and rotated columns, the permutation and the boxes.
     pub fn bytes(&self) -> usize {
         8 * (self.rows.len() + 2 * self.perm.len() + self.starts.len())
-            + 4 * self.proj.len()
-            + 8 * (self.lo.len() + self.hi.len() + self.basis.len())
+            + 4 * (self.proj.len() + self.lo.len() + self.hi.len())
+            + 8 * self.basis.len()
     }
 
     /// The largest rotated squared distance `b` (of a sample, or of a leaf's box) for which the
@@ -327,20 +330,20 @@ impl CondIndex {
         if !usable {
             return None;
         }
-        let bscaled: Vec<(&[f64], f64, f64)> = (0..m).map(|r| (&[][..], py[r], 1.0)).collect();
         let nl = self.n_leaves();
-        let mut lbs = vec![0.0f64; nl];
-        crate::scan::leaf_bounds_dispatch(&bscaled, &self.lo, &self.hi, &mut lbs);
+        let mut lbs = vec![0.0f32; nl];
+        leaf_bounds_dispatch(&py32[..m], &self.lo, &self.hi, &mut lbs);
         let thr_max = self.threshold(d_max, scale, err);
         // Leaves that may hold a sample within d_max, sorted lazily by bound (ties by leaf):
         // a step needs the first few dozen, so sorting all of them would cost more.
-        let mut order: Vec<(f64, usize)> = lbs
+        let thr32_max = filter_threshold(thr_max, err32);
+        let mut order: Vec<(f32, usize)> = lbs
             .iter()
             .enumerate()
-            .filter(|(_, b)| **b <= thr_max)
+            .filter(|(_, b)| **b <= thr32_max)
             .map(|(l, b)| (*b, l))
             .collect();
-        let by_bound = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let by_bound = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         let mut sorted = 0usize;
         let cap = cap.unwrap_or(usize::MAX);
         let mut tau = d_max;
@@ -397,6 +400,9 @@ impl CondIndex {
         let mut next_pend: Vec<(usize, f32)> = Vec::with_capacity(LEAF);
         let mut i = 0;
         loop {
+            // The filter's threshold, the boxes' too ([`leaf_bounds`]): `thr` changes only in
+            // `take`, after all of its uses below.
+            let thr32 = filter_threshold(thr, err32);
             // The next leaf to visit, if any.
             let leaf = 'next: {
                 if i >= order.len() {
@@ -409,7 +415,7 @@ impl CondIndex {
                     let before = order.len();
                     let mut w = sorted;
                     for r in sorted..before {
-                        if order[r].0 <= thr {
+                        if order[r].0 <= thr32 {
                             order[w] = order[r];
                             w += 1;
                         }
@@ -432,7 +438,7 @@ impl CondIndex {
                     sorted = want;
                 }
                 let (bound, l) = order[i];
-                if bound > thr {
+                if bound > thr32 {
                     // This leaf and every later one might hold samples within d_max; none can
                     // enter the cap.
                     pruned = true;
@@ -444,8 +450,6 @@ impl CondIndex {
             // were fetched while leaf i - 1 was) and the rows of its samples that pass are
             // fetched, while the exact distances of leaf i - 1's are computed. At N = 1e5 the
             // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
-            // `thr` changes only in `take`, after both of its uses below.
-            let thr32 = filter_threshold(thr, err32);
             if let Some(l) = leaf {
                 if i + 1 < sorted {
                     let next = order[i + 1].1;
@@ -593,6 +597,59 @@ fn filter_threshold(thr: f64, err32: f64) -> f32 {
     (t * t * (1.0 + 1e-5)) as f32
 }
 
+/// The interval of `vals` in f32: it holds each of them rounded to f32 (the rounding is
+/// monotone, so the rounded extremes are the extremes of the rounded values).
+pub(crate) fn f32_box(vals: impl Iterator<Item = f64> + Clone) -> (f32, f32) {
+    (
+        vals.clone().fold(f64::INFINITY, f64::min) as f32,
+        vals.fold(f64::NEG_INFINITY, f64::max) as f32,
+    )
+}
+
+/// Lower bounds of the leaves' f32 squared distances to `py`: per leaf, the distance to its box
+/// (`lo` / `hi` hold one column of `out.len()` leaves per coordinate). Bit for bit at most the
+/// [`leaf_filter`] distance of each of its samples: the box holds their f32 coordinates, so each
+/// coordinate's difference is at most theirs in magnitude, and rounding, squaring and adding in
+/// the same order (no fused operations) are monotone. So the filter's threshold prunes the boxes
+/// with no margin of their own.
+#[inline(always)]
+fn leaf_bounds(py: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) {
+    let nl = out.len();
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for (r, &q) in py.iter().enumerate() {
+        let (l, h) = (&lo[r * nl..(r + 1) * nl], &hi[r * nl..(r + 1) * nl]);
+        for ((a, &lv), &hv) in out.iter_mut().zip(l).zip(h) {
+            let u = (lv - q).max(0.0) + (q - hv).max(0.0);
+            *a += u * u;
+        }
+    }
+}
+
+/// [`leaf_bounds`] on the widest vectors this CPU has.
+pub(crate) fn leaf_bounds_dispatch(py: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    {
+        #[target_feature(enable = "avx512f,avx2")]
+        fn avx512(py: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) {
+            leaf_bounds(py, lo, hi, out);
+        }
+        #[target_feature(enable = "avx2")]
+        fn avx2(py: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) {
+            leaf_bounds(py, lo, hi, out);
+        }
+        if std::is_x86_feature_detected!("avx512f") && crate::scan::simd::has_avx2() {
+            // SAFETY: the CPU has AVX-512F and AVX2 (checked on the line above).
+            return unsafe { avx512(py, lo, hi, out) };
+        }
+        if crate::scan::simd::has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            return unsafe { avx2(py, lo, hi, out) };
+        }
+    }
+    leaf_bounds(py, lo, hi, out);
+}
+
 /// The rotated squared distances to `py` of one leaf's samples, from its block `proj`
 /// (`m` coordinates of `out.len()` samples, coordinate by coordinate), in f32.
 #[inline(always)]
@@ -649,7 +706,7 @@ fn exact(
     }
 }
 
-fn leaf_filter_dispatch(proj: &[f32], m: usize, py: &[f32; PROJ_DIMS], out: &mut [f32]) {
+pub(crate) fn leaf_filter_dispatch(proj: &[f32], m: usize, py: &[f32; PROJ_DIMS], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     #[allow(unsafe_code)]
     {

@@ -61,43 +61,6 @@ pub(crate) fn scan_block_dispatch(
     scan_block(scaled, start, len, d_max, out);
 }
 
-/// Lower bounds of the leaves' squared distances: per leaf, the scan's arithmetic
-/// (`u = (y_j - v) * (1 / h_j)`, `acc += u * u`, dims in order) on the box's nearest point
-/// `v = clamp(y_j, lo, hi)`; `lo` / `hi` hold one column of `out.len()` leaves per dimension.
-#[inline(always)]
-pub(crate) fn leaf_bounds(scaled: &[(&[f64], f64, f64)], lo: &[f64], hi: &[f64], out: &mut [f64]) {
-    let nl = out.len();
-    out.iter_mut().for_each(|v| *v = 0.0);
-    for (kk, &(_, yj, ih)) in scaled.iter().enumerate() {
-        let (l, h) = (&lo[kk * nl..(kk + 1) * nl], &hi[kk * nl..(kk + 1) * nl]);
-        for ((a, &lv), &hv) in out.iter_mut().zip(l).zip(h) {
-            let v = if yj < lv {
-                lv
-            } else if yj > hv {
-                hv
-            } else {
-                yj
-            };
-            let u = (yj - v) * ih;
-            *a += u * u;
-        }
-    }
-}
-
-/// [`leaf_bounds`] on the fastest path this CPU has (same bits).
-pub(crate) fn leaf_bounds_dispatch(
-    scaled: &[(&[f64], f64, f64)],
-    lo: &[f64],
-    hi: &[f64],
-    out: &mut [f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if simd::has_avx2() {
-        return simd::leaf_bounds(scaled, lo, hi, out);
-    }
-    leaf_bounds(scaled, lo, hi, out);
-}
-
 /// The scan compiled for AVX2 / AVX-512F and chosen at run time: the same IEEE operations in the
 /// same order (no contraction), so the distances are bit-identical to the portable path.
 #[cfg(target_arch = "x86_64")]
@@ -109,28 +72,6 @@ pub(crate) mod simd {
     #[inline]
     pub(crate) fn has_avx2() -> bool {
         std::is_x86_feature_detected!("avx2")
-    }
-
-    #[target_feature(enable = "avx2")]
-    pub(crate) fn bounds_avx2(s: &Scaled<'_>, lo: &[f64], hi: &[f64], out: &mut [f64]) {
-        super::leaf_bounds(s, lo, hi, out);
-    }
-
-    #[target_feature(enable = "avx512f,avx2")]
-    pub(crate) fn bounds_avx512(s: &Scaled<'_>, lo: &[f64], hi: &[f64], out: &mut [f64]) {
-        super::leaf_bounds(s, lo, hi, out);
-    }
-
-    /// [`super::leaf_bounds`] with AVX-512F or AVX2; call only when [`has_avx2`] is true.
-    pub(crate) fn leaf_bounds(s: &Scaled<'_>, lo: &[f64], hi: &[f64], out: &mut [f64]) {
-        debug_assert!(has_avx2());
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: a `target_feature` function only requires that the CPU has the features:
-            // AVX-512F checked on the line above, AVX2 by every caller (`has_avx2`).
-            return unsafe { bounds_avx512(s, lo, hi, out) };
-        }
-        // SAFETY: as above; every caller checks `has_avx2()` first.
-        unsafe { bounds_avx2(s, lo, hi, out) }
     }
 
     /// True when the CPU has AVX2 and FMA.

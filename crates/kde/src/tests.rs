@@ -380,6 +380,48 @@ mod inner {
         }
     }
 
+    proptest! {
+        /// The leaves' f32 boxes prune with the filter's threshold and no margin of their own:
+        /// that needs each box's bound to be at most, bit for bit, the filter's distance of every
+        /// sample in it. Coordinates of mixed magnitudes, so that rounding to f32 matters, and
+        /// queries inside, at the edge of and outside the box.
+        #[test]
+        fn leaf_box_bound_is_at_most_each_samples_filter_distance(
+            m in 1usize..=crate::index::PROJ_DIMS,
+            len in 1usize..=crate::index::LEAF,
+            seed in 0u64..u64::MAX,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let scales: Vec<f64> = (0..m).map(|_| 10f64.powf(6.0 * uniform01(&mut rng) - 3.0)).collect();
+            // Coordinate by coordinate, as the index stores a leaf.
+            let vals: Vec<Vec<f64>> = scales
+                .iter()
+                .map(|s| (0..len).map(|_| s * (standard_normal(&mut rng) + 1e4 * (uniform01(&mut rng) < 0.1) as u8 as f64)).collect())
+                .collect();
+            let (mut lo, mut hi) = (vec![0f32; m], vec![0f32; m]);
+            for r in 0..m {
+                (lo[r], hi[r]) = crate::index::f32_box(vals[r].iter().copied());
+            }
+            let proj: Vec<f32> = vals.iter().flatten().map(|&v| v as f32).collect();
+            let mut py = [0f32; crate::index::PROJ_DIMS];
+            for (r, q) in py.iter_mut().take(m).enumerate() {
+                let v = &vals[r];
+                *q = match rng.random_range(0..3) {
+                    0 => v[rng.random_range(0..len)] as f32,
+                    1 => (v[rng.random_range(0..len)] * (1.0 + 1e-7 * standard_normal(&mut rng))) as f32,
+                    _ => (scales[r] * 3.0 * standard_normal(&mut rng)) as f32,
+                };
+            }
+            let mut bound = [0f32; 1];
+            crate::index::leaf_bounds_dispatch(&py[..m], &lo, &hi, &mut bound);
+            let mut dist = vec![0f32; len];
+            crate::index::leaf_filter_dispatch(&proj, m, &py, &mut dist);
+            for (t, d) in dist.iter().enumerate() {
+                prop_assert!(bound[0] <= *d, "sample {}: bound {} > distance {}", t, bound[0], d);
+            }
+        }
+    }
+
     #[test]
     fn index_matches_the_scan_on_ties_and_dimensions() {
         for (k_cond, grid, seed) in [(2usize, true, 31u64), (18, true, 32), (18, false, 33)] {
