@@ -4,7 +4,7 @@
 ``tests/fixtures/rollouts-learn.npz``, for several settings, one trial at a time and batched
 (``tests/fixtures/make_rollouts.py`` makes both files). Commit f60aaa9 (the merged main before
 the speed work of issue 10; ``lcv-rescore``: 1bfd08b; ``cap512*``: the commit that lowered the
-conditional's cap to 512) made them, and every speed-up of a step since (running it on the
+conditional's cap to 512; ``cap256*``: 2026-12-24, the cap of 256) made them, and every speed-up of a step since (running it on the
 calling thread, reusing the step's conditionals for push-out's scores, the faster scorer build,
 the Python fast paths, the index's prefetches) left them unchanged. They were remade once, when
 the Newton search's seeds began to merge on their trial points (22a0770): a change of the search
@@ -56,10 +56,14 @@ CONFIGS = {
     # Today's defaults (lcv bandwidths, the rescoring contact constraint), as 1bfd08b, the
     # commit that made them the defaults, predicted them before the speed-ups were merged.
     "lcv-rescore": ({"max_samples": 1024, **GRAVITY}, 1),
-    # Today's defaults (the cap of 512), as the commit that made it the default predicted them,
+    # The defaults with the cap of 512, as the commit that made it the default predicted them,
     # with few samples and through the index.
-    "cap512": (GRAVITY, 1),
-    "cap512-indexed": (GRAVITY, 5),
+    "cap512": ({"max_samples": 512, **GRAVITY}, 1),
+    "cap512-indexed": ({"max_samples": 512, **GRAVITY}, 5),
+    # The defaults with the cap of 256 (the default since 2026-12-24), as they were first
+    # predicted.
+    "cap256": (GRAVITY, 1),
+    "cap256-indexed": (GRAVITY, 5),
 }
 """Name -> (settings, how many times the learning trials are stored)."""
 

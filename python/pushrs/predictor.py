@@ -65,7 +65,7 @@ PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "
                 "local_linear": None, "balloon": None}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper rows were
-measured with before the default fell to 512 (the paper itself has no cap; ``None``)."""
+measured with before the default fell to 512, then 256 (the paper itself has no cap; ``None``)."""
 
 LEGACY_CONFIG = {"contact_constraint": "off", "penetration_fallback": "least", "search": "de",
                  "local_linear": None, "balloon": None}
@@ -191,8 +191,8 @@ class PredictorConfig:
             multiple of the number of conditioning dimensions (so one value suits both experts).
         k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
         max_samples: at most this many samples (the nearest) in each expert's conditional, or
-            None for all within ``d_max`` (the paper); see docs/core.md. 512 by default (1024
-            until 2026-12-21; docs/predictor.md, "The conditional's cap").
+            None for all within ``d_max`` (the paper); see docs/core.md. 256 by default (1024
+            until 2026-12-21, 512 until 2026-12-24; docs/predictor.md, "The conditional's cap").
         popsize: differential evolution population.
         max_generations: differential evolution generations.
         tol: absolute tolerance on the spread of the population's scores that stops DE early.

@@ -80,7 +80,7 @@ DEFAULT_K_NEAREST = 32
 # (an adaptive d_max). It bounds the cost of a step whatever N, and on the benchmark's synthetic
 # data the prediction error is no worse than with every sample (docs/benchmarks.md). Equal to the
 # Rust core's poe::DEFAULT_MAX_SAMPLES.
-DEFAULT_MAX_SAMPLES = 512
+DEFAULT_MAX_SAMPLES = 256
 
 # Default absolute tolerance on the spread (standard deviation) of the population's log scores at
 # which differential evolution stops early: 0.01 nats is a 1% density difference.
