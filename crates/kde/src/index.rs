@@ -60,15 +60,16 @@ pub struct CondIndex {
     /// Samples `0..n_indexed` are in the leaves; later ones (added since) form a tail that every
     /// query scans.
     n_indexed: usize,
-    /// Sample index of each position in leaf order.
-    perm: Vec<usize>,
     /// Leaf `l` holds positions `starts[l] .. starts[l + 1]`.
     starts: Vec<usize>,
-    /// Position of each sample index (the inverse of `perm`).
+    /// Position of each sample index in leaf order.
     inv: Vec<usize>,
-    /// The samples in leaf order, row-major, `width` values each: the conditioning dimensions
-    /// (in `dims` order), then the free ones in increasing order (a conditional's `z`).
+    /// The samples in leaf order, row-major, `width + 1` values each: the conditioning
+    /// dimensions (in `dims` order), the sample's index (exact in f64 below 2^53), then the free
+    /// dimensions in increasing order (a conditional's `z`). The index sits in the cache line
+    /// that the exact distance has just read, where a separate array cost a miss per leaf.
     rows: Vec<f64>,
+    /// Dimensions of the density (conditioning and free).
     width: usize,
     /// The rotated coordinates rounded to f32, leaf by leaf: leaf `l` (positions `a .. a +
     /// len`) holds coordinate `r` of its samples at `proj[a * m + r * len ..][.. len]`. They
@@ -196,9 +197,12 @@ impl CondIndex {
                 }
             }
         }
-        let mut out_rows = vec![0.0; n * width];
-        for (row, &i) in out_rows.chunks_exact_mut(w).zip(&perm) {
-            row.copy_from_slice(&full[i * w..(i + 1) * w]);
+        let mut out_rows = vec![0.0; n * (width + 1)];
+        for (row, &i) in out_rows.chunks_exact_mut(width + 1).zip(&perm) {
+            let src = &full[i * w..i * w + width];
+            row[..k].copy_from_slice(&src[..k]);
+            row[k] = i as f64;
+            row[k + 1..].copy_from_slice(&src[k..]);
         }
         drop(full);
         // The rotated coordinates row-major too (one cache line per sample for m = 8).
@@ -234,7 +238,6 @@ impl CondIndex {
         Self {
             dims: dims.to_vec(),
             n_indexed: n,
-            perm,
             inv,
             starts,
             rows: out_rows,
@@ -248,6 +251,12 @@ impl CondIndex {
             lo,
             hi,
         }
+    }
+
+    /// The sample index at position `p` in leaf order (`stride = width + 1`).
+    #[inline(always)]
+    fn index_at(&self, p: usize, stride: usize) -> usize {
+        self.rows[p * stride + self.dims.len()] as usize
     }
 
     /// The conditioning dimensions the index covers.
@@ -271,9 +280,9 @@ impl CondIndex {
         self.starts.len() - 1
     }
 
-    /// Bytes held: the copied and rotated columns, the permutation and the boxes.
+    /// Bytes held: the copied and rotated columns (with the indices), the positions and the boxes.
     pub fn bytes(&self) -> usize {
-        8 * (self.rows.len() + 2 * self.perm.len() + self.starts.len())
+        8 * (self.rows.len() + self.inv.len() + self.starts.len())
             + 4 * (self.proj.len() + self.lo.len() + self.hi.len())
             + 8 * self.basis.len()
     }
@@ -299,6 +308,7 @@ impl CondIndex {
     ) -> Option<Selection> {
         let k = self.dims.len();
         let m = self.n_proj;
+        let stride = self.width + 1;
         // The exact distance's terms, as the scan computes them.
         let exact: Vec<(f64, f64)> = self
             .dims
@@ -463,8 +473,8 @@ impl CondIndex {
                 for (p, v) in lb.iter().enumerate() {
                     if *v <= thr32 {
                         next_pend.push((a + p, *v));
-                        let r = (a + p) * self.width;
-                        prefetch(&self.rows[r..r + k]);
+                        let r = (a + p) * stride;
+                        prefetch(&self.rows[r..r + k + 1]);
                     }
                 }
                 if next_pend.len() < len {
@@ -480,14 +490,15 @@ impl CondIndex {
             }
             pend.clear();
             buf.clear();
-            exact_dispatch(&self.rows, self.width, &exact, &pos, d_max, &mut buf);
+            exact_dispatch(&self.rows, stride, &exact, &pos, d_max, &mut buf);
             // `(index << 32 | position, d)`: orders as the index (ties of the cap) and keeps
             // the position for gathering z.
             if packed {
                 buf.iter_mut()
-                    .for_each(|p| p.0 = (self.perm[p.0] << 32) | p.0);
+                    .for_each(|p| p.0 = (self.index_at(p.0, stride) << 32) | p.0);
             } else {
-                buf.iter_mut().for_each(|p| p.0 = self.perm[p.0]);
+                buf.iter_mut()
+                    .for_each(|p| p.0 = self.index_at(p.0, stride));
             }
             take(&buf, &mut tau, &mut thr);
             std::mem::swap(&mut pend, &mut next_pend);
@@ -530,8 +541,8 @@ impl CondIndex {
             };
             e.0 = i;
             if p != TAIL {
-                let r = p * self.width;
-                z.extend_from_slice(&self.rows[r + k..r + self.width]);
+                let r = p * stride;
+                z.extend_from_slice(&self.rows[r + k + 1..r + stride]);
             } else {
                 z.extend(
                     (0..kde.dim)
