@@ -7,7 +7,8 @@ import os
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-BEFORE = os.path.join(HERE, "..")
+# The README's tables then; results/paper/ holds later ones since the cap of 256.
+BEFORE = os.path.join(HERE, "..", "cap256-2026-12-24", "before")
 
 for t in ["table1", "table2", "table3", "fig6"]:
     with open(os.path.join(BEFORE, f"{t}.json")) as f:
