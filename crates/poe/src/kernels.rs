@@ -179,6 +179,8 @@ pub(crate) struct ExpertScorer {
     pub(crate) a: Vec<f64>,
     /// `log w_i`, same order (for the cutoff).
     pub(crate) log_w: Vec<f64>,
+    /// The rows' indices in that order (decreasing weight, ties by index).
+    pub(crate) order: Vec<usize>,
     /// `cols` and `a` rounded to f32 (the [`Precision::F32`] path), made on first use: the
     /// Newton search and the reported scores never need them.
     f32: OnceLock<F32Columns>,
@@ -206,6 +208,19 @@ impl ExpertScorer {
             .collect();
         radsort::sort_by_key(&mut keyed, |p| p.0);
         let order: Vec<usize> = keyed.into_iter().map(|p| p.1).collect();
+        Self::from_rows_in_order(s, lw, h, l, order)
+    }
+
+    /// [`Self::from_rows`] with the rows' order (decreasing weight, ties by index) already
+    /// known.
+    pub(crate) fn from_rows_in_order(
+        s: &[f64],
+        lw: &[f64],
+        h: &[f64],
+        l: &Isometry3<f64>,
+        order: Vec<usize>,
+    ) -> Self {
+        debug_assert_eq!(order.len(), lw.len());
         let mut inv_h = [0.0; MOTION_DIM];
         for (a, b) in inv_h.iter_mut().zip(h) {
             *a = 1.0 / b;
@@ -241,6 +256,7 @@ impl ExpertScorer {
             cols,
             a,
             log_w,
+            order,
             inv_h,
             center,
             norm: -h.iter().map(|v| v.ln()).sum::<f64>() - 0.5 * MOTION_DIM as f64 * LN_2PI,

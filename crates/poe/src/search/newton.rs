@@ -596,12 +596,18 @@ fn coarse_expert(
         }
     }
     let u0 = kde::uniform01(rng);
-    // Systematic draw of k kernels: positions (i + u0) / k of the cumulative weight.
+    // Systematic draw of k kernels: positions (i + u0) / k of the cumulative weight, each the
+    // first kernel whose cumulative weight exceeds it (`partition_point`'s answer); the
+    // positions increase, so one walk along `cdf` finds them all.
     let draw = |k: usize| -> Vec<usize> {
+        let mut j = 0;
         (0..k)
             .map(|i| {
                 let pos = (i as f64 + u0) / k as f64 * acc;
-                cdf.partition_point(|v| *v <= pos).min(n - 1)
+                while j < n && cdf[j] <= pos {
+                    j += 1;
+                }
+                j.min(n - 1)
             })
             .collect()
     };
@@ -614,15 +620,10 @@ fn coarse_expert(
     if !c.is_empty() {
         seeds.push(to_common(&mean)); // c.mean(), bit for bit
     }
-    // The heaviest kernels (ties by index), without sorting them all.
-    let heavier = |a: &usize, b: &usize| lw[*b].total_cmp(&lw[*a]).then(a.cmp(b));
-    let mut order: Vec<usize> = (0..n).collect();
-    if n > SEED_HEAVIEST {
-        order.select_nth_unstable_by(SEED_HEAVIEST - 1, heavier);
-        order.truncate(SEED_HEAVIEST);
-    }
-    order.sort_unstable_by(heavier);
-    for &i in order.iter().take(SEED_HEAVIEST) {
+    // The heaviest kernels (ties by index): the first of the full scorer's order, which is
+    // `c`'s kernels by decreasing weight, ties by index.
+    debug_assert_eq!(full.order.len(), n);
+    for &i in full.order.iter().take(SEED_HEAVIEST) {
         seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
     }
     if n <= COARSE_KERNELS {
@@ -632,6 +633,7 @@ fn coarse_expert(
     let idx = draw(COARSE_KERNELS);
     let mut rows = Vec::with_capacity(idx.len() * MOTION_DIM);
     let mut w = Vec::with_capacity(idx.len());
+    let mut counts = Vec::with_capacity(idx.len());
     let mut k = 0;
     while k < idx.len() {
         let mut r = k + 1;
@@ -640,11 +642,22 @@ fn coarse_expert(
         }
         rows.extend_from_slice(&zs[idx[k] * MOTION_DIM..(idx[k] + 1) * MOTION_DIM]);
         w.push(((r - k) as f64 / COARSE_KERNELS as f64).ln());
+        counts.push(r - k);
         k = r;
     }
-    let _ = full;
+    // Decreasing weight, ties by index: the weights are ln(count / COARSE_KERNELS), distinct for
+    // distinct counts, so a stable sort on the counts (most of them 1) gives the scorer's order
+    // without its radix sort.
+    let mut order: Vec<usize> = (0..counts.len()).collect();
+    order.sort_by_key(|&j| std::cmp::Reverse(counts[j]));
     (
-        Some(ExpertScorer::from_rows(&rows, &w, c.bandwidth(), l)),
+        Some(ExpertScorer::from_rows_in_order(
+            &rows,
+            &w,
+            c.bandwidth(),
+            l,
+            order,
+        )),
         seeds,
     )
 }
