@@ -174,13 +174,17 @@ struct Sums {
 /// exp(log w_i - |u - Y_i|^2 / 2)`, the responsibilities' mean of `Y` (6) and their second
 /// moments (upper triangle, 21), all relative to the responsibilities' sum. Block by block: the
 /// block's terms and their exponentials relative to the running maximum (the sums rescaled when
-/// it grows), then `add` accumulates the block's weights `t` and columns `c` into the sums.
+/// it grows), then [`add_block_lanes`] (`LANES`) or [`add_block`] accumulates the block's
+/// weights `t` and columns `c` into the sums. Called directly, not through a closure or a
+/// function value: a closure, and the shim that calls a function value, are compiled for the
+/// crate's baseline target whatever calls them, where each `mul_add` is a call to the software
+/// `fma` (the AVX2 path ran so: 64% of a step's instructions); inlined, they are compiled into
+/// the dispatcher's AVX2 + FMA or AVX-512 code.
 #[inline(always)]
-fn moments_by_block(
+fn moments_by_block<const LANES: bool>(
     s: &ExpertScorer,
     u: &[f64; MOTION_DIM],
     half: f64,
-    mut add: impl FnMut(&[f64], &[&[f64]; MOTION_DIM], &mut Sums),
 ) -> (f64, [f64; 6], [f64; 21]) {
     let n = s.a.len();
     let mut m = f64::NEG_INFINITY;
@@ -222,7 +226,11 @@ fn moments_by_block(
         for v in t.iter_mut() {
             *v = exp_nonpositive(*v - m);
         }
-        add(t, &c, &mut acc);
+        if LANES {
+            add_block_lanes(t, &c, &mut acc);
+        } else {
+            add_block(t, &c, &mut acc);
+        }
         start = end;
     }
     let inv = 1.0 / acc.s0;
@@ -236,23 +244,27 @@ fn moments_by_block(
 /// The scaled moments ([`moments_by_block`]), each of a block's 28 sums in turn.
 #[inline(always)]
 fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+    moments_by_block::<false>(s, u, half)
+}
+
+/// [`moments`]' sums of one block (see [`moments_by_block`] for why it is called directly).
+#[inline(always)]
+fn add_block(t: &[f64], c: &[&[f64]; MOTION_DIM], acc: &mut Sums) {
+    let len = t.len();
+    acc.s0 += sum(t);
     let mut wc = [0.0f64; PASS_BLOCK];
-    moments_by_block(s, u, half, |t, c, acc| {
-        let len = t.len();
-        acc.s0 += sum(t);
-        let wc = &mut wc[..len];
-        let mut p = 0;
-        for j in 0..MOTION_DIM {
-            for k in 0..len {
-                wc[k] = t[k] * c[j][k];
-            }
-            acc.s1[j] += sum(wc);
-            for cl in &c[j..] {
-                acc.s2[p] += dot(wc, cl);
-                p += 1;
-            }
+    let wc = &mut wc[..len];
+    let mut p = 0;
+    for j in 0..MOTION_DIM {
+        for k in 0..len {
+            wc[k] = t[k] * c[j][k];
         }
-    })
+        acc.s1[j] += sum(wc);
+        for cl in &c[j..] {
+            acc.s2[p] += dot(wc, cl);
+            p += 1;
+        }
+    }
 }
 
 /// [`moments`] with the block's sums accumulated one [`PASS_LANES`]-kernel chunk at a time, all
@@ -264,8 +276,14 @@ fn moments(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6]
 /// AVX-512, slower with AVX2 (16 registers spill), where [`moments`] stays.
 #[inline(always)]
 fn moments_lanes(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+    moments_by_block::<true>(s, u, half)
+}
+
+/// [`moments_lanes`]' sums of one block.
+#[inline(always)]
+fn add_block_lanes(t: &[f64], c: &[&[f64]; MOTION_DIM], acc: &mut Sums) {
     const L: usize = PASS_LANES;
-    moments_by_block(s, u, half, |t, c, acc| {
+    {
         let len = t.len();
         let mut a0 = [0.0f64; L];
         let mut a1 = [[0.0f64; L]; MOTION_DIM];
@@ -307,7 +325,7 @@ fn moments_lanes(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f
                 p += 1;
             }
         }
-    })
+    }
 }
 
 /// The scaled moments with AVX-512F or AVX2+FMA where the CPU has them (the same operations in
