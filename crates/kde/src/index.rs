@@ -336,7 +336,11 @@ impl CondIndex {
             .map(|(&j, hb)| (hb / kde.h[j]).powi(2))
             .fold(f64::INFINITY, f64::min);
         // (`err32` is finite where `err` is: both scale `radius + ynorm`.)
-        let usable = scale.is_finite() && scale > 0.0 && err.is_finite();
+        // (Leaf numbers are u32 below: more leaves than that would be 2^38 samples.)
+        let usable = scale.is_finite()
+            && scale > 0.0
+            && err.is_finite()
+            && u32::try_from(self.n_leaves()).is_ok();
         if !usable {
             return None;
         }
@@ -347,13 +351,16 @@ impl CondIndex {
         // Leaves that may hold a sample within d_max, sorted lazily by bound (ties by leaf):
         // a step needs the first few dozen, so sorting all of them would cost more.
         let thr32_max = filter_threshold(thr_max, err32);
-        let mut order: Vec<(f32, usize)> = lbs
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| **b <= thr32_max)
-            .map(|(l, b)| (*b, l))
-            .collect();
-        let by_bound = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        // (Without a branch: about 60% of the leaves pass, at random, so a branch would miss
+        // about every other time; leaf numbers fit in 32 bits, `starts` being indexed by them.)
+        let mut order: Vec<(f32, u32)> = vec![(0.0, 0); nl];
+        let mut kept_leaves = 0;
+        for (l, &b) in lbs.iter().enumerate() {
+            order[kept_leaves] = (b, l as u32);
+            kept_leaves += usize::from(b <= thr32_max);
+        }
+        order.truncate(kept_leaves);
+        let by_bound = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         let mut sorted = 0usize;
         let cap = cap.unwrap_or(usize::MAX);
         let mut tau = d_max;
@@ -448,6 +455,7 @@ impl CondIndex {
                     sorted = want;
                 }
                 let (bound, l) = order[i];
+                let l = l as usize;
                 if bound > thr32 {
                     // This leaf and every later one might hold samples within d_max; none can
                     // enter the cap.
@@ -462,7 +470,7 @@ impl CondIndex {
             // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
             if let Some(l) = leaf {
                 if i + 1 < sorted {
-                    let next = order[i + 1].1;
+                    let next = order[i + 1].1 as usize;
                     let (a2, b2) = (self.starts[next], self.starts[next + 1]);
                     prefetch(&self.proj[a2 * m..b2 * m]);
                 }
