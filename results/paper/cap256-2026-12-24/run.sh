@@ -1,15 +1,7 @@
 #!/bin/bash
-# The paper's experiments at paper scale, seed 0, after the conditional's default cap went from
-# 512 to 256 (2026-12-24): every method that uses a learnt predictor, and follow, two at a time
-# into run/ (the physics rows do not use the predictor; merge.py takes them from the previous
-# tables). Then python results/paper/cap256-2026-12-24/merge.py and
-# python results/paper/cap256-2026-12-24/paired.py.
-cd "$(dirname "$0")/../../.." && export MUJOCO_GL=osmesa
-OUT=results/paper/cap256-2026-12-24/run
-M="poe poe-paper global local regression static follow"
-run() { .venv/bin/pushrs experiment $1 --scale paper --seed 0 --out $OUT --methods $M \
-        --workers 1 --no-progress > $OUT/$1.log 2>&1; }
-mkdir -p $OUT
-run table1 & run table2 & wait
-run table3 & run fig6 & wait
-run rod
+# The paper's experiments after the conditional's default cap went from 512 to 256
+# (2026-12-24): the learnt methods and follow into run/, then merge.py (the physics rows from
+# the previous tables, kept in before/) and
+#   python results/paper/paired.py results/paper/cap256-2026-12-24/before \
+#       results/paper/cap256-2026-12-24/run > results/paper/cap256-2026-12-24/paired.txt
+exec bash "$(dirname "$0")/../rerun_learnt.sh" results/paper/cap256-2026-12-24/run
