@@ -351,16 +351,20 @@ impl CondIndex {
         // Leaves that may hold a sample within d_max, sorted lazily by bound (ties by leaf):
         // a step needs the first few dozen, so sorting all of them would cost more.
         let thr32_max = filter_threshold(thr_max, err32);
-        // (Without a branch: about 60% of the leaves pass, at random, so a branch would miss
-        // about every other time; leaf numbers fit in 32 bits, `starts` being indexed by them.)
-        let mut order: Vec<(f32, u32)> = vec![(0.0, 0); nl];
+        // Each as one key, the bound's bits above the leaf's number: the bounds are sums of
+        // squares from +0.0, never negative or NaN, so their bits order as their values and
+        // the keys as (bound, leaf); integer keys select and sort faster than pairs compared
+        // by a closure. Collected without a branch: about 60% of the leaves pass, at random, so
+        // a branch would miss about every other time.
+        let key = |b: f32, l: usize| (u64::from(b.to_bits()) << 32) | l as u64;
+        let bound_of = |k: u64| f32::from_bits((k >> 32) as u32);
+        let mut order: Vec<u64> = vec![0; nl];
         let mut kept_leaves = 0;
         for (l, &b) in lbs.iter().enumerate() {
-            order[kept_leaves] = (b, l as u32);
+            order[kept_leaves] = key(b, l);
             kept_leaves += usize::from(b <= thr32_max);
         }
         order.truncate(kept_leaves);
-        let by_bound = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         let mut sorted = 0usize;
         let cap = cap.unwrap_or(usize::MAX);
         let mut tau = d_max;
@@ -432,7 +436,7 @@ impl CondIndex {
                     let before = order.len();
                     let mut w = sorted;
                     for r in sorted..before {
-                        if order[r].0 <= thr32 {
+                        if bound_of(order[r]) <= thr32 {
                             order[w] = order[r];
                             w += 1;
                         }
@@ -449,13 +453,12 @@ impl CondIndex {
                     let want = (2 * sorted).max(32).min(order.len());
                     let rest = &mut order[sorted..];
                     if want - sorted < rest.len() {
-                        rest.select_nth_unstable_by(want - sorted - 1, by_bound);
+                        rest.select_nth_unstable(want - sorted - 1);
                     }
-                    rest[..want - sorted].sort_unstable_by(by_bound);
+                    rest[..want - sorted].sort_unstable();
                     sorted = want;
                 }
-                let (bound, l) = order[i];
-                let l = l as usize;
+                let (bound, l) = (bound_of(order[i]), (order[i] & 0xffff_ffff) as usize);
                 if bound > thr32 {
                     // This leaf and every later one might hold samples within d_max; none can
                     // enter the cap.
@@ -470,7 +473,7 @@ impl CondIndex {
             // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
             if let Some(l) = leaf {
                 if i + 1 < sorted {
-                    let next = order[i + 1].1 as usize;
+                    let next = (order[i + 1] & 0xffff_ffff) as usize;
                     let (a2, b2) = (self.starts[next], self.starts[next + 1]);
                     prefetch(&self.proj[a2 * m..b2 * m]);
                 }
