@@ -192,7 +192,7 @@ class PredictorConfig:
         k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
         max_samples: at most this many samples (the nearest) in each expert's conditional, or
             None for all within ``d_max`` (the paper); see docs/core.md. 256 by default (1024
-            until 2026-12-21, 512 until 2026-12-24; docs/predictor.md, "The conditional's cap").
+            until 2026-12-21, 512 until 2026-12-24; docs/predictor.md, "The caps of 256 and 192").
         popsize: differential evolution population.
         max_generations: differential evolution generations.
         tol: absolute tolerance on the spread of the population's scores that stops DE early.

@@ -87,8 +87,8 @@ pub struct CondIndex {
     radius: f64,
     /// Bounding boxes in the rotated coordinates, `lo[r * n_leaves + l] ..= hi[r * n_leaves +
     /// l]` (one column per coordinate, so the bounds of all leaves are one vectorised pass),
-    /// rounded outwards to f32: each holds its samples' f32 coordinates, which is all the filter
-    /// reads, and every query reads all of them (at N = 1e5 half the bytes is 3 us a query).
+    /// the extremes of their samples' f32 coordinates ([`f32_box`]), which is all the filter
+    /// reads; every query reads all of them.
     lo: Vec<f32>,
     hi: Vec<f32>,
 }
@@ -253,10 +253,10 @@ impl CondIndex {
         }
     }
 
-    /// The sample index at position `p` in leaf order (`stride = width + 1`).
+    /// The sample index at position `p` in leaf order.
     #[inline(always)]
-    fn index_at(&self, p: usize, stride: usize) -> usize {
-        self.rows[p * stride + self.dims.len()] as usize
+    fn index_at(&self, p: usize) -> usize {
+        self.rows[p * (self.width + 1) + self.dims.len()] as usize
     }
 
     /// The conditioning dimensions the index covers.
@@ -358,6 +358,7 @@ impl CondIndex {
         // a branch would miss about every other time.
         let key = |b: f32, l: usize| (u64::from(b.to_bits()) << 32) | l as u64;
         let bound_of = |k: u64| f32::from_bits((k >> 32) as u32);
+        let leaf_of = |k: u64| (k & 0xffff_ffff) as usize;
         let mut order: Vec<u64> = vec![0; nl];
         let mut kept_leaves = 0;
         for (l, &b) in lbs.iter().enumerate() {
@@ -458,7 +459,7 @@ impl CondIndex {
                     rest[..want - sorted].sort_unstable();
                     sorted = want;
                 }
-                let (bound, l) = (bound_of(order[i]), (order[i] & 0xffff_ffff) as usize);
+                let (bound, l) = (bound_of(order[i]), leaf_of(order[i]));
                 if bound > thr32 {
                     // This leaf and every later one might hold samples within d_max; none can
                     // enter the cap.
@@ -473,7 +474,7 @@ impl CondIndex {
             // leaves are in main memory; without the prefetches each leaf's loads waited in turn.
             if let Some(l) = leaf {
                 if i + 1 < sorted {
-                    let next = (order[i + 1] & 0xffff_ffff) as usize;
+                    let next = leaf_of(order[i + 1]);
                     let (a2, b2) = (self.starts[next], self.starts[next + 1]);
                     prefetch(&self.proj[a2 * m..b2 * m]);
                 }
@@ -506,10 +507,9 @@ impl CondIndex {
             // the position for gathering z.
             if packed {
                 buf.iter_mut()
-                    .for_each(|p| p.0 = (self.index_at(p.0, stride) << 32) | p.0);
+                    .for_each(|p| p.0 = (self.index_at(p.0) << 32) | p.0);
             } else {
-                buf.iter_mut()
-                    .for_each(|p| p.0 = self.index_at(p.0, stride));
+                buf.iter_mut().for_each(|p| p.0 = self.index_at(p.0));
             }
             take(&buf, &mut tau, &mut thr);
             std::mem::swap(&mut pend, &mut next_pend);

@@ -328,10 +328,6 @@ mod inner {
         }
     }
 
-    /// The index against the scan on ties (every row three times, coordinates on a coarse
-    /// grid, so many distances are equal and the cap cuts through them), with fewer
-    /// conditioning columns than principal coordinates (2) and more (18, a 4-D latent like the
-    /// benchmark's), and the k-nearest fallback.
     /// The leaves' filter runs in f32: far from the data's mean (3e4 bandwidths here) a
     /// rotated coordinate's f32 rounding (~2e-3) is a large part of the distances that decide
     /// the cap, and its margin must still keep every sample the scan keeps.
@@ -422,6 +418,10 @@ mod inner {
         }
     }
 
+    /// The index against the scan on ties (every row three times, coordinates on a coarse
+    /// grid, so many distances are equal and the cap cuts through them), with fewer
+    /// conditioning columns than principal coordinates (2) and more (18, a 4-D latent like the
+    /// benchmark's), and the k-nearest fallback.
     #[test]
     fn index_matches_the_scan_on_ties_and_dimensions() {
         for (k_cond, grid, seed) in [(2usize, true, 31u64), (18, true, 32), (18, false, 33)] {

@@ -17,7 +17,7 @@ pub const DEFAULT_TOL: f64 = 1e-2;
 /// the validation pushes and on the benchmark's data, at about 0.6x the step's cost. It was 512
 /// until 2026-12-24: 256 predicts better on 11 of 12 validation pairs (three sets), at about
 /// 0.7x the step's cost; 192 and 128 no better (docs/benchmarks.md, docs/predictor.md "The
-/// conditional's cap").
+/// caps of 256 and 192").
 pub const DEFAULT_MAX_SAMPLES: usize = 256;
 
 /// Default margin of the search box beyond the selected samples, in bandwidths.

@@ -283,47 +283,44 @@ fn moments_lanes(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f
 #[inline(always)]
 fn add_block_lanes(t: &[f64], c: &[&[f64]; MOTION_DIM], acc: &mut Sums) {
     const L: usize = PASS_LANES;
-    {
-        let len = t.len();
-        let mut a0 = [0.0f64; L];
-        let mut a1 = [[0.0f64; L]; MOTION_DIM];
-        let mut a2 = [[0.0f64; L]; 21];
-        let full = len / L * L;
-        for k in (0..full).step_by(L) {
-            let w: [f64; L] = std::array::from_fn(|l| t[k + l]);
-            let cc: [[f64; L]; MOTION_DIM] =
-                std::array::from_fn(|j| std::array::from_fn(|l| c[j][k + l]));
-            for l in 0..L {
-                a0[l] += w[l];
-            }
-            let mut p = 0;
-            for j in 0..MOTION_DIM {
-                let wc: [f64; L] = std::array::from_fn(|l| w[l] * cc[j][l]);
-                for l in 0..L {
-                    a1[j][l] += wc[l];
-                }
-                for ci in &cc[j..] {
-                    for l in 0..L {
-                        a2[p][l] = wc[l].mul_add(ci[l], a2[p][l]);
-                    }
-                    p += 1;
-                }
-            }
+    let len = t.len();
+    let mut a0 = [0.0f64; L];
+    let mut a1 = [[0.0f64; L]; MOTION_DIM];
+    let mut a2 = [[0.0f64; L]; 21];
+    let full = len / L * L;
+    for k in (0..full).step_by(L) {
+        let w: [f64; L] = std::array::from_fn(|l| t[k + l]);
+        let cc: [[f64; L]; MOTION_DIM] =
+            std::array::from_fn(|j| std::array::from_fn(|l| c[j][k + l]));
+        for l in 0..L {
+            a0[l] += w[l];
         }
-        // The tail as `sum` and `dot` add theirs.
-        acc.s0 += a0.iter().sum::<f64>() + t[full..].iter().sum::<f64>();
         let mut p = 0;
         for j in 0..MOTION_DIM {
-            acc.s1[j] +=
-                a1[j].iter().sum::<f64>() + (full..len).map(|k| t[k] * c[j][k]).sum::<f64>();
-            for cl in &c[j..] {
-                let mut tail = 0.0;
-                for k in full..len {
-                    tail = (t[k] * c[j][k]).mul_add(cl[k], tail);
+            let wc: [f64; L] = std::array::from_fn(|l| w[l] * cc[j][l]);
+            for l in 0..L {
+                a1[j][l] += wc[l];
+            }
+            for ci in &cc[j..] {
+                for l in 0..L {
+                    a2[p][l] = wc[l].mul_add(ci[l], a2[p][l]);
                 }
-                acc.s2[p] += a2[p].iter().sum::<f64>() + tail;
                 p += 1;
             }
+        }
+    }
+    // The tail as `sum` and `dot` add theirs.
+    acc.s0 += a0.iter().sum::<f64>() + t[full..].iter().sum::<f64>();
+    let mut p = 0;
+    for j in 0..MOTION_DIM {
+        acc.s1[j] += a1[j].iter().sum::<f64>() + (full..len).map(|k| t[k] * c[j][k]).sum::<f64>();
+        for cl in &c[j..] {
+            let mut tail = 0.0;
+            for k in full..len {
+                tail = (t[k] * c[j][k]).mul_add(cl[k], tail);
+            }
+            acc.s2[p] += a2[p].iter().sum::<f64>() + tail;
+            p += 1;
         }
     }
 }
