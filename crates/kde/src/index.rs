@@ -582,16 +582,29 @@ impl CondIndex {
 }
 
 /// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).
+/// The lines are those of `v`'s bytes wherever it starts in its first line: a row of the index
+/// starts anywhere in a line (its stride is not a multiple of 64 bytes), and stepping 64 bytes
+/// from its first element missed the last line of up to half the rows, which the exact distance
+/// then waited for.
 #[inline(always)]
 fn prefetch<T>(v: &[T]) {
     #[cfg(target_arch = "x86_64")]
     #[allow(unsafe_code)]
-    for line in v.chunks((64 / std::mem::size_of::<T>()).max(1)) {
-        // SAFETY: `_mm_prefetch` reads nothing and changes no state a program can observe; the
-        // address is inside `v` (x86-64 always has SSE).
-        unsafe {
-            use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            _mm_prefetch::<_MM_HINT_T0>(line.as_ptr().cast());
+    {
+        use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let bytes = std::mem::size_of_val(v);
+        if bytes == 0 {
+            return;
+        }
+        let base = v.as_ptr().cast::<i8>();
+        // From the start of the first line (at or before `base`) to the last byte's line.
+        let lead = (base as usize % 64) as isize;
+        let mut off = -lead;
+        while off < bytes as isize {
+            // SAFETY: `_mm_prefetch` reads nothing and changes no state a program can observe
+            // (any address is allowed; this one is in a line of `v`); x86-64 always has SSE.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(base.wrapping_offset(off)) };
+            off += 64;
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
