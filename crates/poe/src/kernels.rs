@@ -141,9 +141,9 @@ pub fn exp_f32_one_pass(x: f32) -> f32 {
 
 /// [`ExpertScorer`]'s columns in f32.
 #[derive(Debug, Clone)]
-struct F32Columns {
-    cols: [Vec<f32>; MOTION_DIM],
-    a: Vec<f32>,
+pub(crate) struct F32Columns {
+    pub(crate) cols: [Vec<f32>; MOTION_DIM],
+    pub(crate) a: Vec<f32>,
     /// `a_i - log w_0` (the one-pass f32 path).
     a_s: Vec<f32>,
 }
@@ -264,7 +264,7 @@ impl ExpertScorer {
     }
 
     /// The f32 columns, made on first use.
-    fn f32_columns(&self) -> &F32Columns {
+    pub(crate) fn f32_columns(&self) -> &F32Columns {
         self.f32.get_or_init(|| F32Columns {
             cols: std::array::from_fn(|j| self.cols[j].iter().map(|&v| v as f32).collect()),
             a: self.a.iter().map(|&v| v as f32).collect(),

@@ -19,7 +19,8 @@
 //!    EM / mean-shift step `(sum J^T D J)^-1 g` otherwise; capped at one bandwidth per
 //!    coordinate and halved back while the log score falls.
 //! 5. **Lock-step.** Every seed climbs until its step is below [`COARSE_TOL`] bandwidths (the
-//!    coarse experts) or [`FULL_TOL`] (the full ones), or for [`MAX_ITER`] iterations; a seed
+//!    coarse experts, whose passes sum their kernels in f32: [`moments_f32`]) or [`FULL_TOL`]
+//!    (the full ones, in f64), or for [`MAX_ITER`] iterations; a seed
 //!    that comes within [`MERGE_DIST`] bandwidths of a better one stops, and so does a seed whose
 //!    next trial point is that close to a better seed's (before its pass is spent on it).
 //! 6. **Refine.** The coarse end points are grouped into distinct modes [`GROUP_DIST`] apart;
@@ -32,9 +33,9 @@
 
 use super::{Found, ModeSearch};
 use crate::conditioning::Prepared;
-use crate::kernels::{ExpertScorer, KERNEL_CUTOFF};
+use crate::kernels::{exp_nonpositive_f32, ExpertScorer, KERNEL_CUTOFF};
 use crate::modes::pick_modes;
-use crate::{PoeError, PredictOptions, MOTION_DIM};
+use crate::{PoeError, Precision, PredictOptions, MOTION_DIM};
 use kde::{exp_nonpositive, Conditional};
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3, Vector6};
 use rand::SeedableRng;
@@ -75,6 +76,10 @@ const PASS_BLOCK: usize = 256;
 
 /// Lanes of the pass's sums (vectorise for f64 on AVX2 and AVX-512).
 const PASS_LANES: usize = 8;
+
+/// Lanes of the f32 pass's sums: one 256-bit vector, which Zen 4 issues two a cycle against one
+/// 512-bit one, with half the lanes to add up at the end of a block.
+const PASS_LANES_F32: usize = 8;
 
 /// Multi-start Newton search ([`crate::Search::Newton`]).
 #[derive(Debug, Clone, Copy, Default)]
@@ -355,10 +360,176 @@ fn moments_dispatch(
     moments(s, u, half)
 }
 
-/// One expert's log density, gradient and Hessian at `x` (common frame).
-pub(crate) fn expert_pass(s: &ExpertScorer, x: &Motion) -> Pass {
+/// One chunk of [`moments_f32`]'s sums: the weights `w` and columns `c` of
+/// [`PASS_LANES_F32`] kernels added into the lanes.
+#[inline(always)]
+fn add_chunk_f32(
+    w: &[f32; PASS_LANES_F32],
+    c: &[[f32; PASS_LANES_F32]; MOTION_DIM],
+    a0: &mut [f32; PASS_LANES_F32],
+    a1: &mut [[f32; PASS_LANES_F32]; MOTION_DIM],
+    a2: &mut [[f32; PASS_LANES_F32]; 21],
+) {
+    const L: usize = PASS_LANES_F32;
+    for l in 0..L {
+        a0[l] += w[l];
+    }
+    let mut p = 0;
+    for j in 0..MOTION_DIM {
+        let wc: [f32; L] = std::array::from_fn(|l| w[l] * c[j][l]);
+        for l in 0..L {
+            a1[j][l] += wc[l];
+        }
+        for ci in &c[j..] {
+            for l in 0..L {
+                a2[p][l] = wc[l].mul_add(ci[l], a2[p][l]);
+            }
+            p += 1;
+        }
+    }
+}
+
+/// The sum of an f32 pass's lanes, in f64.
+#[inline(always)]
+fn lane_sum(v: &[f32; PASS_LANES_F32]) -> f64 {
+    f64::from(v.iter().sum::<f32>())
+}
+
+/// [`moments_by_block`] in f32 (the coarse climb's passes): the terms, their exponentials and
+/// each block's sums in f32 lanes relative to the block's largest term, the blocks' sums
+/// combined in f64. Twice the kernels per vector instruction of f64, and a shorter
+/// exponential; the log density errs by about 1e-5 nats and the moments by about 1e-6
+/// relative, which moves where a coarse seed stops by far less than its tolerance
+/// ([`COARSE_TOL`]); the refinement is in f64. The same operations in the same order on every
+/// path, so the same bits.
+#[inline(always)]
+fn moments_f32(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
+    const L: usize = PASS_LANES_F32;
+    let f = s.f32_columns();
+    let n = f.a.len();
+    let uf: [f32; MOTION_DIM] = u.map(|v| v as f32);
+    let mut m = f64::NEG_INFINITY;
+    let mut acc = Sums {
+        s0: 0.0,
+        s1: [0.0; MOTION_DIM],
+        s2: [0.0; 21],
+    };
+    let mut t = [0.0f32; PASS_BLOCK];
+    let mut start = 0;
+    while start < n {
+        if s.log_w[start] < (m - half) - KERNEL_CUTOFF {
+            break;
+        }
+        let end = (start + PASS_BLOCK).min(n);
+        let len = end - start;
+        let a = &f.a[start..end];
+        let c: [&[f32]; MOTION_DIM] = std::array::from_fn(|j| &f.cols[j][start..end]);
+        let t = &mut t[..len];
+        for k in 0..len {
+            let mut v = a[k];
+            for j in 0..MOTION_DIM {
+                v = uf[j].mul_add(c[j][k], v);
+            }
+            t[k] = v;
+        }
+        let bm = t.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        for v in t.iter_mut() {
+            *v = exp_nonpositive_f32(*v - bm);
+        }
+        let mut a0 = [0.0f32; L];
+        let mut a1 = [[0.0f32; L]; MOTION_DIM];
+        let mut a2 = [[0.0f32; L]; 21];
+        let full = len / L * L;
+        // (Copied with `copy_from_slice`, not `array::from_fn`: that was compiled apart, for the
+        // baseline target, and called for every chunk.)
+        let mut w = [0.0f32; L];
+        let mut cc = [[0.0f32; L]; MOTION_DIM];
+        for k in (0..full).step_by(L) {
+            w.copy_from_slice(&t[k..k + L]);
+            for j in 0..MOTION_DIM {
+                cc[j].copy_from_slice(&c[j][k..k + L]);
+            }
+            add_chunk_f32(&w, &cc, &mut a0, &mut a1, &mut a2);
+        }
+        if full < len {
+            // The tail as one chunk padded with zero weights.
+            let r = len - full;
+            w = [0.0; L];
+            w[..r].copy_from_slice(&t[full..]);
+            for j in 0..MOTION_DIM {
+                cc[j] = [0.0; L];
+                cc[j][..r].copy_from_slice(&c[j][full..]);
+            }
+            add_chunk_f32(&w, &cc, &mut a0, &mut a1, &mut a2);
+        }
+        let bm = f64::from(bm);
+        let r = if bm > m {
+            if m > f64::NEG_INFINITY {
+                let g = exp_nonpositive(m - bm);
+                acc.s0 *= g;
+                acc.s1.iter_mut().for_each(|v| *v *= g);
+                acc.s2.iter_mut().for_each(|v| *v *= g);
+            }
+            m = bm;
+            1.0
+        } else {
+            exp_nonpositive(bm - m)
+        };
+        acc.s0 += r * lane_sum(&a0);
+        for (v, a) in acc.s1.iter_mut().zip(&a1) {
+            *v += r * lane_sum(a);
+        }
+        for (v, a) in acc.s2.iter_mut().zip(&a2) {
+            *v += r * lane_sum(a);
+        }
+        start = end;
+    }
+    let inv = 1.0 / acc.s0;
+    (
+        (m + acc.s0.ln()) - half,
+        acc.s1.map(|v| v * inv),
+        acc.s2.map(|v| v * inv),
+    )
+}
+
+/// [`moments_f32`] with AVX-512F or AVX2+FMA where the CPU has them (the same bits).
+fn moments_f32_dispatch(
+    s: &ExpertScorer,
+    u: &[f64; MOTION_DIM],
+    half: f64,
+) -> (f64, [f64; 6], [f64; 21]) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    {
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        fn avx512(s: &ExpertScorer, u: &[f64; MOTION_DIM], h: f64) -> (f64, [f64; 6], [f64; 21]) {
+            moments_f32(s, u, h)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2(s: &ExpertScorer, u: &[f64; MOTION_DIM], h: f64) -> (f64, [f64; 6], [f64; 21]) {
+            moments_f32(s, u, h)
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl")
+            {
+                // SAFETY: the CPU has AVX-512F and VL, AVX2 and FMA (checked above).
+                return unsafe { avx512(s, u, half) };
+            }
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { avx2(s, u, half) };
+        }
+    }
+    moments_f32(s, u, half)
+}
+
+/// One expert's log density, gradient and Hessian at `x` (common frame), its kernel moments in
+/// `precision`.
+pub(crate) fn expert_pass(s: &ExpertScorer, x: &Motion, precision: Precision) -> Pass {
     let (u, half) = s.query(x);
-    let (lse, mean, second) = moments_dispatch(s, &u, half);
+    let (lse, mean, second) = match precision {
+        Precision::F64 => moments_dispatch(s, &u, half),
+        Precision::F32 => moments_f32_dispatch(s, &u, half),
+    };
     // In the scaled coordinates u: gradient mean - u, Hessian -I + C.
     let g_u = Vector6::from_fn(|j, _| mean[j] - u[j]);
     let mut h_u = Matrix6::zeros();
@@ -412,10 +583,10 @@ fn em_matrix(scorers: &[&ExpertScorer], x: &Motion) -> Matrix6<f64> {
 }
 
 /// The product's pass at `x`: the experts' passes summed.
-fn pass(scorers: &[&ExpertScorer], x: &Motion) -> Pass {
+fn pass(scorers: &[&ExpertScorer], x: &Motion, precision: Precision) -> Pass {
     let mut p = Pass::zero();
     for s in scorers {
-        p.add(&expert_pass(s, x));
+        p.add(&expert_pass(s, x, precision));
     }
     p
 }
@@ -495,8 +666,14 @@ impl Climber {
 
     /// One iteration: a pass at the trial point, then accept it and take the next step, or
     /// halve the step back.
-    fn iterate(&mut self, scorers: &[&ExpertScorer], scale: &[f64; MOTION_DIM], tol: f64) {
-        let p = pass(scorers, &self.trial);
+    fn iterate(
+        &mut self,
+        scorers: &[&ExpertScorer],
+        scale: &[f64; MOTION_DIM],
+        tol: f64,
+        precision: Precision,
+    ) {
+        let p = pass(scorers, &self.trial, precision);
         self.passes += 1;
         self.iters += 1;
         let ok = p.logp.is_finite();
@@ -549,6 +726,7 @@ fn climb(
     scale: &[f64; MOTION_DIM],
     tol: f64,
     merge: bool,
+    precision: Precision,
 ) -> Vec<Climber> {
     let mut cs: Vec<Climber> = starts.iter().map(|x| Climber::new(*x)).collect();
     let merge2 = MERGE_DIST * MERGE_DIST;
@@ -556,11 +734,11 @@ fn climb(
         if crate::par::is_serial() {
             cs.iter_mut()
                 .filter(|c| c.active)
-                .for_each(|c| c.iterate(scorers, scale, tol));
+                .for_each(|c| c.iterate(scorers, scale, tol, precision));
         } else {
             cs.par_iter_mut()
                 .filter(|c| c.active)
-                .for_each(|c| c.iterate(scorers, scale, tol));
+                .for_each(|c| c.iterate(scorers, scale, tol, precision));
         }
         if merge {
             for i in 0..cs.len() {
@@ -719,7 +897,7 @@ impl ModeSearch for MultiStartNewton {
             .flat_map(|(_, s)| s.iter().copied())
             .chain(opts.warm_seeds.iter().copied())
             .collect();
-        let climbed = climb(&coarse, &starts, &scale, COARSE_TOL, true);
+        let climbed = climb(&coarse, &starts, &scale, COARSE_TOL, true, Precision::F32);
         let mut nfev: usize = climbed.iter().map(|c| c.passes).sum();
         let nit_coarse = climbed.iter().map(|c| c.iters).max().unwrap_or(0);
 
@@ -733,7 +911,14 @@ impl ModeSearch for MultiStartNewton {
         let (groups, _) = pick_modes(&ends, &scores, &idx, &scale, GROUP_DIST, idx.len());
         let full: Vec<&ExpertScorer> = prep.scorers.iter().collect();
         let n_refine = want.min(groups.len());
-        let refined = climb(&full, &groups[..n_refine], &scale, FULL_TOL, false);
+        let refined = climb(
+            &full,
+            &groups[..n_refine],
+            &scale,
+            FULL_TOL,
+            false,
+            Precision::F64,
+        );
         nfev += refined.iter().map(|c| c.passes).sum::<usize>();
         let nit_full = refined.iter().map(|c| c.iters).max().unwrap_or(0);
         let mut cand: Vec<f64> = refined.iter().flat_map(|c| c.x).collect();
@@ -856,6 +1041,56 @@ mod tests {
     }
 
     #[test]
+    fn f32_moments_are_the_f64_ones_to_single_precision() {
+        use kde::{Fallback, KernelDensity};
+        // Tails past the last chunk, one block and several, and kernels far from the query.
+        for (n, seed) in [(37, 1), (128, 2), (700, 3)] {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let rows: Vec<f64> = (0..7 * n)
+                .map(|i| kde::standard_normal(&mut rng) * (0.05 + 0.05 * (i % 7) as f64))
+                .collect();
+            let k = KernelDensity::new(&rows, 7, kde::BandwidthRule::Silverman).expect("kde");
+            let c = k
+                .conditional(&[0.0], &[0], 500.0, Fallback::Empty)
+                .expect("cond");
+            let s = ExpertScorer::new(&c, &se3::exp(&[0.1, -0.2, 0.3, 0.4, -0.5, 0.6]));
+            for q in 0..8 {
+                let x: Motion = std::array::from_fn(|j| 0.04 * (q as f64 - 3.5) * (j as f64 - 2.0));
+                let (u, half) = s.query(&x);
+                let (l64, m64, c64) = moments(&s, &u, half);
+                let (l32, m32, c32) = moments_f32(&s, &u, half);
+                // The same bits on every path.
+                let (ld, md, cd) = moments_f32_dispatch(&s, &u, half);
+                assert_eq!(l32.to_bits(), ld.to_bits(), "n {n}, query {q}");
+                assert_eq!(m32, md, "n {n}, query {q}");
+                assert_eq!(c32, cd, "n {n}, query {q}");
+                assert!(
+                    (l32 - l64).abs() < 1e-4 * l64.abs().max(1.0),
+                    "n {n}, q {q}: {l32} {l64}"
+                );
+                // The covariance of the responsibilities, which the Hessian uses.
+                let scale = c64.iter().fold(1.0f64, |a, v| a.max(v.abs()));
+                let mut p = 0;
+                for j in 0..MOTION_DIM {
+                    assert!(
+                        (m32[j] - m64[j]).abs() < 1e-4 * scale,
+                        "mean {j}: {m32:?} {m64:?}"
+                    );
+                    for l in j..MOTION_DIM {
+                        let cov = |m: &[f64; 6], c: &[f64; 21]| c[p] - m[j] * m[l];
+                        let (a, b) = (cov(&m32, &c32), cov(&m64, &c64));
+                        assert!(
+                            (a - b).abs() < 1e-4 * scale,
+                            "cov ({j},{l}), n {n}: {a} {b}"
+                        );
+                        p += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn pass_matches_finite_differences_of_the_score() {
         use kde::{Fallback, KernelDensity};
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -869,7 +1104,7 @@ mod tests {
         let l = se3::exp(&[0.1, -0.2, 0.3, 0.4, -0.5, 0.6]);
         let s = ExpertScorer::new(&c, &l);
         let x: Motion = [0.02, -0.03, 0.01, 0.05, 0.1, -0.08];
-        let p = expert_pass(&s, &x);
+        let p = expert_pass(&s, &x, Precision::F64);
         assert!((p.logp - s.score(&x)).abs() < 1e-9);
         let eps = 1e-5;
         let mut hess_fd = Matrix6::zeros();
@@ -883,7 +1118,9 @@ mod tests {
                 "{c}: {fd} vs {}",
                 p.grad[c]
             );
-            let g = (expert_pass(&s, &xp).grad - expert_pass(&s, &xm).grad) / (2.0 * eps);
+            let g = (expert_pass(&s, &xp, Precision::F64).grad
+                - expert_pass(&s, &xm, Precision::F64).grad)
+                / (2.0 * eps);
             hess_fd.set_column(c, &g);
         }
         // The pass's Hessian leaves out the second derivative of the frame map, which is
