@@ -97,6 +97,27 @@ def test_product_picks_the_feasible_mode_and_beats_the_mean(step, search):
         assert 0 < p.nfev < 1000 and p.bounds.shape == (0, 2)
 
 
+@pytest.mark.parametrize("search", ["de", "newton"])
+def test_prediction_arrays_are_made_once_with_their_shapes(step, search):
+    """A Prediction's arrays are made on first read (most callers read one or two): each read
+    gives the same array object, with the documented shape and dtype."""
+    poe, _, _, ys, offsets = step
+    p = poe.predict(ys, offsets, seed=3, n_modes=2, search=search)
+    fields = {"motion": ((6,), np.float64), "modes": ((len(p.mode_scores), 6), np.float64),
+              "mode_scores": ((len(p.mode_scores),), np.float64), "empty": ((2,), np.bool_),
+              "n_selected": ((2,), np.int64), "n_within": ((2,), np.int64),
+              "dropped_mass": ((2,), np.float64), "stats_exact": ((2,), np.bool_),
+              "bounds": (((6 if search == "de" else 0), 2), np.float64)}
+    for name, (shape, dtype) in fields.items():
+        a = getattr(p, name)
+        assert a is getattr(p, name), name
+        assert a.shape == shape and a.dtype == dtype, (name, a.shape, a.dtype)
+    # An array changed in place stays changed (it is the field's object, not a copy).
+    p.motion[0] = 123.0
+    assert p.motion[0] == 123.0
+    assert 1 <= len(p.mode_scores) <= 2 and p.n_selected.sum() > 0
+
+
 def test_newton_scores_at_least_de(step):
     poe, _, _, ys, offsets = step
     for seed in range(4):
