@@ -1,19 +1,22 @@
-"""Make results/paper/<experiment>.json and .csv (the README's tables) from this folder's rerun
-of every learnt method and `follow` (`run.sh`, into `run/`) and the physics rows of the previous
-tables, kept in `before/` (the engine replays do not use the predictor: the same seeds, trials
-and code give the same rows), and their plots.
+"""Make results/paper/<experiment>.json and .csv (the README's tables) from a change's folder:
+its rerun of every learnt method and `follow` (`FOLDER/run.sh`, into `FOLDER/run/`) and the
+physics rows of the previous tables, kept in `FOLDER/before/` (copied there from
+results/paper/ on the first call; the engine replays do not use the predictor: the same seeds,
+trials and code give the same rows), and their plots.
 
-    python results/paper/cap256-2026-12-24/merge.py
+    python results/paper/merge.py results/paper/cap256-2026-12-24
 """
 
 import json
 import os
 import shutil
+import sys
 
 from pushrs import experiments, plots
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-PAPER = os.path.join(HERE, "..")
+PAPER = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.abspath(sys.argv[1]) if len(sys.argv) == 2 else sys.exit(
+    "usage: python results/paper/merge.py FOLDER")
 BEFORE = os.path.join(HERE, "before")
 
 for t in ["table1", "table2", "table3", "fig6", "rod"]:
@@ -31,7 +34,9 @@ for t in ["table1", "table2", "table3", "fig6", "rod"]:
     with open(os.path.join(HERE, "run", f"{t}.json")) as f:
         meta = json.load(f)["meta"]
     with open(os.path.join(BEFORE, f"{t}.json")) as f:
-        meta["physics_rows_from"] = json.load(f)["meta"].get("date")
+        old_meta = json.load(f)["meta"]
+    # The date of the run that made the physics rows (the previous tables may be a merge too).
+    meta["physics_rows_from"] = old_meta.get("physics_rows_from", old_meta.get("date"))
     experiments.save_rows(new, PAPER, t, meta=meta)
     if t == "fig6":
         experiments.plot_fig6(new, os.path.join(PAPER, "fig6.png"))
