@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from ablation_cap import SHAPES, dataset  # noqa: E402
+from ablation_cap import SHAPES, dataset
 
 
 def run(args: argparse.Namespace) -> None:
