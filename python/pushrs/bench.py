@@ -35,6 +35,11 @@ Rows:
   per-call overhead (information: MuJoCo at its fastest from Python); ``mujoco_push``: the
   same 0.1 s while the finger pushes the polyflap (every physics step of 6 random trials
   timed, the blocks in contact; :func:`bench_mujoco_push`);
+- ``newton_vs_mujoco`` (each size and generator): the Newton step and MuJoCo's 0.1 s at rest
+  timed in turn, one of each per query with their order swapped every query
+  (:func:`time_in_turn`): both see the shared machine in the same state, where the rows above
+  are timed minutes apart and its speed moves by up to 2x between minutes; the median of the
+  per-pair ratios is reported beside the bar;
 - ``rollout``: a 100-step ``PushPredictor.predict_trajectory`` with the real predictor, with
   each search, and ``predict_trajectories`` over 64 trials on 1 and 2 threads;
 - memory per stored joint sample (both experts);
@@ -225,13 +230,15 @@ def _time_steps(step, truth: np.ndarray, queries: int, warmup: bool = True) -> d
 
 def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
                max_samples: int | None, seed: int = 0, generator: str = "synthetic",
-               de_rows: bool = True) -> dict:
+               de_rows: bool = True, physics=None) -> dict:
     """One row group: the Rust and reference steps at N = n joint samples per expert.
 
     The Rust step runs with both searches: ``rust_*`` rows are DE, ``newton_*`` rows the
     multi-start Newton search, on the same queries and seeds (with ``de_rows`` False, only DE's
     1-thread row, the comparison's baseline). With ``uncapped``, also both implementations
     without the ``max_samples`` cap (the paper's algorithm as written), on at most 4 queries.
+    With ``physics`` (a timer of MuJoCo's 0.1 s, :func:`mujoco_at_rest`), also the 1-thread
+    Newton step and it timed in turn (:func:`time_in_turn`).
     """
     synth = GENERATORS[generator]()
     g, lo = synth.samples(n, seed + 1)
@@ -265,6 +272,9 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     out["rust_1t"] = _time_steps(rust(1, max_samples), truth, queries)
     out["newton_1t"] = _time_steps(rust(1, max_samples, search="newton"), truth, queries)
     out["newton_2t"] = _time_steps(rust(2, max_samples, search="newton"), truth, queries)
+    if physics is not None:
+        out["newton_vs_mujoco"] = time_in_turn(rust(1, max_samples, search="newton"), physics,
+                                               queries)
     if de_rows:
         out["rust_2t"] = _time_steps(rust(2, max_samples), truth, queries)
     if max_samples is not None and de_rows:
@@ -293,9 +303,10 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     return out
 
 
-def bench_mujoco(repeats: int = 30, nstep: bool = False) -> dict:
-    """``mj_step`` for 0.1 s of the full arm scene, from rest with the arm at home: one call a
-    physics step, or with ``nstep`` all of them in one call."""
+def mujoco_at_rest(nstep: bool = False):
+    """A function timing one 0.1 s of the full arm scene from rest with the arm at home, in
+    seconds: one ``mj_step`` call a physics step, or with ``nstep`` all of them in one call; and
+    the physics steps it takes, and the timestep."""
     import mujoco
 
     from pushrs import shapes
@@ -304,8 +315,8 @@ def bench_mujoco(repeats: int = 30, nstep: bool = False) -> dict:
     world = World(shapes.preset("polyflap"))
     m, d = world.model, world.data
     steps = round(0.1 / m.opt.timestep)
-    ts = []
-    for _ in range(repeats):
+
+    def once() -> float:
         mujoco.mj_resetData(m, d)
         world.set_arm(d.qpos[world.arm_qpos].copy())
         t0 = time.perf_counter()
@@ -314,8 +325,40 @@ def bench_mujoco(repeats: int = 30, nstep: bool = False) -> dict:
         else:
             for _ in range(steps):
                 mujoco.mj_step(m, d)
+        return time.perf_counter() - t0
+
+    return once, steps, float(m.opt.timestep)
+
+
+def bench_mujoco(repeats: int = 30, nstep: bool = False) -> dict:
+    """``mj_step`` for 0.1 s of the full arm scene, from rest with the arm at home: one call a
+    physics step, or with ``nstep`` all of them in one call (:func:`mujoco_at_rest`)."""
+    once, steps, timestep = mujoco_at_rest(nstep)
+    ts = [once() for _ in range(repeats)]
+    return {**_stats(ts), "mj_steps": steps, "timestep": timestep, "nstep": nstep}
+
+
+def time_in_turn(step, physics, queries: int, rounds: int = 4) -> dict:
+    """``step(i)`` (a prediction step) and ``physics()`` (one 0.1 s of MuJoCo, returning its
+    seconds) timed in turn: for each of ``rounds`` x ``queries`` pairs one of each, the step
+    first on even pairs and the physics first on odd ones, after untimed warm-up. The medians
+    of both and of the per-pair ratios step / physics."""
+    for k in range(WARMUP_STEPS):
+        step(k % queries)
+        physics()
+    ts, tp = [], []
+    for k in range(rounds * queries):
+        i = k % queries
+        if k % 2:
+            tp.append(physics())
+        t0 = time.perf_counter()
+        step(i)
         ts.append(time.perf_counter() - t0)
-    return {**_stats(ts), "mj_steps": steps, "timestep": float(m.opt.timestep), "nstep": nstep}
+        if not k % 2:
+            tp.append(physics())
+    a, b = np.asarray(ts), np.asarray(tp)
+    return {"step_median_s": float(np.median(a)), "mujoco_median_s": float(np.median(b)),
+            "ratio_median": float(np.median(a / b)), "pairs": len(a)}
 
 
 def bench_mujoco_push(shape: str = "polyflap", trials: int = 6, seed: int = 100) -> dict:
@@ -432,9 +475,10 @@ def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max:
     res["mujoco_push"] = bench_mujoco_push()
     log(f"mujoco 0.1 s pushing: {res['mujoco_push']['median_s'] * 1e3:.3f} ms "
         f"({res['mujoco_push']['blocks_in_contact']} blocks in contact)")
+    physics = mujoco_at_rest()[0]
     for n in sizes:
         r = bench_size(n, queries=queries, reference=n <= reference_max,
-                       uncapped=n <= uncapped_max, max_samples=max_samples)
+                       uncapped=n <= uncapped_max, max_samples=max_samples, physics=physics)
         res["sizes"].append(r)
         log(f"N={n}: rust DE {r['rust_2t']['median_s'] * 1e3:.2f} ms, newton 1 thread "
             f"{r['newton_1t']['median_s'] * 1e3:.3f} ms"
@@ -443,7 +487,8 @@ def run(sizes: Sequence[int], *, queries: int, reference_max: int, uncapped_max:
     res["switch"] = []
     for n in [n for n in sizes if n in switch_sizes]:
         r = bench_size(n, queries=queries, reference=n <= reference_max, uncapped=False,
-                       max_samples=max_samples, generator="switch", de_rows=False)
+                       max_samples=max_samples, generator="switch", de_rows=False,
+                       physics=physics)
         res["switch"].append(r)
         log(f"switch N={n}: newton 1 thread {r['newton_1t']['median_s'] * 1e3:.3f} ms")
     if rollout:
@@ -626,6 +671,13 @@ def newton_target_lines(res: dict) -> list[str]:
             out.append(f"  {tag}: newton step, 1 thread, {nw['median_s'] * 1e3:.3f} ms vs MuJoCo "
                        f"0.1 s {mj * 1e3:.3f} ms (target: at most): "
                        + ("met" if nw["median_s"] <= mj else "NOT met"))
+            turn = r.get("newton_vs_mujoco")
+            if turn:
+                out.append(f"  {tag}: newton step, 1 thread, and MuJoCo 0.1 s timed in turn "
+                           f"({turn['pairs']} pairs): {turn['step_median_s'] * 1e3:.3f} vs "
+                           f"{turn['mujoco_median_s'] * 1e3:.3f} ms, median ratio "
+                           f"{turn['ratio_median']:.2f} (target: at most 1): "
+                           + ("met" if turn["ratio_median"] <= 1.0 else "NOT met"))
             for key, what, why in MUJOCO_INFORMATION:
                 other = res.get(key, {}).get("median_s")
                 if other:
