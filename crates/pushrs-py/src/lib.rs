@@ -16,6 +16,16 @@ use pyo3::prelude::*;
 use pyo3::types::PyString;
 use std::sync::{Arc, Mutex};
 
+/// The allocator of everything this extension's Rust code allocates (Python's and NumPy's own
+/// objects keep theirs; an array made from a Rust buffer frees it through Rust). A step makes
+/// and frees a hundred or so buffers, and glibc's malloc spent 4% of a step on them at N = 1e5
+/// (and a fifth of a step on a small memory), largely merging freed chunks before the larger
+/// requests; mimalloc's size-class pages do not: a step 0.93-0.96x in interleaved A/B runs, the
+/// same bits. `local_dynamic_tls`, as its authors advise for a library loaded with `dlopen`
+/// (a Python extension), costs nothing measurable here.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 pyo3::create_exception!(
     _core,
     PushrsError,
