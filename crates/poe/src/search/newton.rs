@@ -397,11 +397,12 @@ fn lane_sum(v: &[f32; PASS_LANES_F32]) -> f64 {
 
 /// [`moments_by_block`] in f32 (the coarse climb's passes): the terms, their exponentials and
 /// each block's sums in f32 lanes relative to the block's largest term, the blocks' sums
-/// combined in f64. Twice the kernels per vector instruction of f64, and a shorter
-/// exponential; the log density errs by about 1e-5 nats and the moments by about 1e-6
-/// relative, which moves where a coarse seed stops by far less than its tolerance
-/// ([`COARSE_TOL`]); the refinement is in f64. The same operations in the same order on every
-/// path, so the same bits.
+/// combined in f64. Twice the kernels a cycle of the f64 pass on Zen 4 (8 f32 lanes in a
+/// 256-bit vector, two issued a cycle, against 8 f64 lanes in one 512-bit vector) and a
+/// shorter exponential: 1.7x on 128 kernels. The log density, mean and covariance agree with
+/// the f64 pass to 1e-4 relative (tested), which moves where a coarse seed stops by far less
+/// than its tolerance ([`COARSE_TOL`]); the refinement is in f64. The same operations in the
+/// same order on every path, so the same bits.
 #[inline(always)]
 fn moments_f32(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64; 6], [f64; 21]) {
     const L: usize = PASS_LANES_F32;
