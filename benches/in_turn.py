@@ -36,18 +36,21 @@ def main(argv: list[str] | None = None) -> None:
     yg, yl, frames, _ = synth.queries(queries, 2)
     settings = B._step_settings(_core.DEFAULT_MAX_SAMPLES)
     offsets = [np.array([B.IDENTITY, frames[i]]) for i in range(queries)]
-    rows = []
-    end = time.time() + args.seconds
-    k = 0
-    while time.time() < end:
-        i = k % queries
-        t_mj = physics()
-        t0 = time.perf_counter()
+    parts = []  # (conditioning, search) seconds of each timed step
+
+    def step(i: int) -> None:
         p = poe.predict([yg[i], yl[i]], offsets[i], seed=i, threads=1, search="newton",
                         **settings)
-        rows.append((t_mj, time.perf_counter() - t0, p.time_conditional, p.time_optimise))
-        k += 1
-    r = np.array(rows)
+        parts.append((p.time_conditional, p.time_optimise))
+
+    # Rounds of the queries enough for about `seconds` (one pair timed first for the estimate).
+    t0 = time.perf_counter()
+    step(0)
+    physics()
+    rounds = max(1, round(args.seconds / ((time.perf_counter() - t0) * queries)))
+    turn = B.time_in_turn(step, physics, queries, rounds)
+    parts = parts[-turn["pairs"]:]  # the timed steps (after the estimate and the warm-up)
+    r = np.column_stack([turn["mujoco_each_s"], turn["step_each_s"], np.array(parts)])
     lo_q, hi_q = np.quantile(r[:, 0], [0.25, 0.75])
     for name, sel in (("fastest quarter", r[:, 0] <= lo_q), ("slowest quarter", r[:, 0] >= hi_q)):
         x = r[sel]

@@ -63,8 +63,8 @@ CONFIGS = {
     # with few samples and through the index.
     "cap512": ({"max_samples": 512, **GRAVITY}, 1),
     "cap512-indexed": ({"max_samples": 512, **GRAVITY}, 5),
-    # The defaults with the cap of 256 (the default since 2026-12-24), as they were first
-    # predicted.
+    # The defaults with the cap of 256 (the default since 2026-12-24), with few samples and
+    # through the index.
     "cap256": (GRAVITY, 1),
     "cap256-indexed": (GRAVITY, 5),
 }

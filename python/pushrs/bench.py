@@ -342,7 +342,7 @@ def time_in_turn(step, physics, queries: int, rounds: int = 4) -> dict:
     """``step(i)`` (a prediction step) and ``physics()`` (one 0.1 s of MuJoCo, returning its
     seconds) timed in turn: for each of ``rounds`` x ``queries`` pairs one of each, the step
     first on even pairs and the physics first on odd ones, after untimed warm-up. The medians
-    of both and of the per-pair ratios step / physics."""
+    of both and of the per-pair ratios step / physics, and each pair's times."""
     for k in range(WARMUP_STEPS):
         step(k % queries)
         physics()
@@ -358,7 +358,8 @@ def time_in_turn(step, physics, queries: int, rounds: int = 4) -> dict:
             tp.append(physics())
     a, b = np.asarray(ts), np.asarray(tp)
     return {"step_median_s": float(np.median(a)), "mujoco_median_s": float(np.median(b)),
-            "ratio_median": float(np.median(a / b)), "pairs": len(a)}
+            "ratio_median": float(np.median(a / b)), "pairs": len(a),
+            "step_each_s": ts, "mujoco_each_s": tp}
 
 
 def bench_mujoco_push(shape: str = "polyflap", trials: int = 6, seed: int = 100) -> dict:

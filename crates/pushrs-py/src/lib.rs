@@ -1258,12 +1258,12 @@ fn read_per_expert(
     Ok(vec![one(v)?; n])
 }
 
-fn py_prediction(_py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<PyPrediction> {
+fn py_prediction(p: Prediction, timings: Timings) -> PyPrediction {
     let modes: Vec<f64> = p.modes.iter().flatten().copied().collect();
     let bounds: Vec<f64> = p.bounds.iter().flat_map(|(a, b)| [*a, *b]).collect();
     let n_sel: Vec<i64> = p.n_selected.iter().map(|&n| n as i64).collect();
     let n_within: Vec<i64> = p.n_within.iter().map(|&n| n as i64).collect();
-    Ok(PyPrediction {
+    PyPrediction {
         motion: LazyArray::new(ArrayData::F64(p.motion.to_vec(), None)),
         log_score: p.log_score,
         nfev: p.nfev,
@@ -1279,7 +1279,7 @@ fn py_prediction(_py: Python<'_>, p: Prediction, timings: Timings) -> PyResult<P
         bounds: LazyArray::new(ArrayData::F64(bounds, Some(2))),
         time_conditional: timings.conditional_s,
         time_optimise: timings.optimise_s,
-    })
+    }
 }
 
 /// One step's result in a batch: the prediction, its timings and its conditionals.
@@ -1329,7 +1329,7 @@ impl PyPendingBatch {
         let results = joined
             .map_err(|_| PushrsError::new_err("predict_batch_start: the batch's thread failed"))??
             .map_err(poe_err)?;
-        self.poe.get().finish_batch(py, &job, results)
+        self.poe.get().finish_batch(&job, results)
     }
 
     /// Whether the batch's thread has finished (`wait` then returns at once).
@@ -1505,17 +1505,12 @@ impl PyPoe {
     }
 
     /// The Predictions of a batch's results, and its conditionals kept when it asked.
-    fn finish_batch(
-        &self,
-        py: Python<'_>,
-        job: &BatchJob,
-        results: BatchResults,
-    ) -> PyResult<Vec<PyPrediction>> {
+    fn finish_batch(&self, job: &BatchJob, results: BatchResults) -> PyResult<Vec<PyPrediction>> {
         let mut out = Vec::with_capacity(results.len());
         let mut kept = Vec::new();
         for (s, r) in results.into_iter().enumerate() {
             let (p, t, prep) = r.map_err(poe_err)?;
-            out.push(py_prediction(py, p, t)?);
+            out.push(py_prediction(p, t));
             if job.keep {
                 kept.push(Kept {
                     kdes: job.kdes.iter().map(Arc::downgrade).collect(),
@@ -1730,7 +1725,7 @@ impl PyPoe {
                 prep: Arc::new(prep),
             }]);
         }
-        py_prediction(py, p, timings)
+        Ok(py_prediction(p, timings))
     }
 
     /// Many independent steps in parallel (rayon over the steps, the GIL released): step k
@@ -1804,7 +1799,7 @@ impl PyPoe {
                 })
             })?
             .map_err(poe_err)?;
-        self.finish_batch(py, &job, results)
+        self.finish_batch(&job, results)
     }
 
     /// As `predict_batch`, started on a thread of its own: returns at once a PendingBatch

@@ -175,6 +175,49 @@ struct Sums {
     s2: [f64; 21],
 }
 
+// (`inline(always)`: called from the dispatchers' AVX2 / AVX-512 code, see
+// [`moments_by_block`].)
+impl Sums {
+    #[inline(always)]
+    fn zero() -> Self {
+        Self {
+            s0: 0.0,
+            s1: [0.0; MOTION_DIM],
+            s2: [0.0; 21],
+        }
+    }
+
+    /// Raises the running maximum `m` to `bm` if it is larger, rescaling the sums to it; true
+    /// when it did.
+    #[inline(always)]
+    fn raise_max(&mut self, m: &mut f64, bm: f64) -> bool {
+        // (`bm > m`, not `bm <= m` negated: a NaN `bm` changes nothing.)
+        let larger = bm > *m;
+        if larger {
+            if *m > f64::NEG_INFINITY {
+                let f = exp_nonpositive(*m - bm);
+                self.s0 *= f;
+                self.s1.iter_mut().for_each(|v| *v *= f);
+                self.s2.iter_mut().for_each(|v| *v *= f);
+            }
+            *m = bm;
+        }
+        larger
+    }
+
+    /// The log of the sum (`m` the running maximum, `half` the query's `|u|^2 / 2`) and the
+    /// moments relative to the sum.
+    #[inline(always)]
+    fn finish(&self, m: f64, half: f64) -> (f64, [f64; 6], [f64; 21]) {
+        let inv = 1.0 / self.s0;
+        (
+            (m + self.s0.ln()) - half,
+            self.s1.map(|v| v * inv),
+            self.s2.map(|v| v * inv),
+        )
+    }
+}
+
 /// The scaled moments of one expert's kernels at the centred scaled query `u`: `log sum_i
 /// exp(log w_i - |u - Y_i|^2 / 2)`, the responsibilities' mean of `Y` (6) and their second
 /// moments (upper triangle, 21), all relative to the responsibilities' sum. Block by block: the
@@ -193,11 +236,7 @@ fn moments_by_block<const LANES: bool>(
 ) -> (f64, [f64; 6], [f64; 21]) {
     let n = s.a.len();
     let mut m = f64::NEG_INFINITY;
-    let mut acc = Sums {
-        s0: 0.0,
-        s1: [0.0; MOTION_DIM],
-        s2: [0.0; 21],
-    };
+    let mut acc = Sums::zero();
     let mut t = [0.0f64; PASS_BLOCK];
     let mut start = 0;
     while start < n {
@@ -218,16 +257,7 @@ fn moments_by_block<const LANES: bool>(
             }
             t[k] = v;
         }
-        let bm = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        if bm > m {
-            if m > f64::NEG_INFINITY {
-                let f = exp_nonpositive(m - bm);
-                acc.s0 *= f;
-                acc.s1.iter_mut().for_each(|v| *v *= f);
-                acc.s2.iter_mut().for_each(|v| *v *= f);
-            }
-            m = bm;
-        }
+        acc.raise_max(&mut m, t.iter().copied().fold(f64::NEG_INFINITY, f64::max));
         for v in t.iter_mut() {
             *v = exp_nonpositive(*v - m);
         }
@@ -238,12 +268,7 @@ fn moments_by_block<const LANES: bool>(
         }
         start = end;
     }
-    let inv = 1.0 / acc.s0;
-    (
-        (m + acc.s0.ln()) - half,
-        acc.s1.map(|v| v * inv),
-        acc.s2.map(|v| v * inv),
-    )
+    acc.finish(m, half)
 }
 
 /// The scaled moments ([`moments_by_block`]), each of a block's 28 sums in turn.
@@ -410,11 +435,7 @@ fn moments_f32(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64
     let n = f.a.len();
     let uf: [f32; MOTION_DIM] = u.map(|v| v as f32);
     let mut m = f64::NEG_INFINITY;
-    let mut acc = Sums {
-        s0: 0.0,
-        s1: [0.0; MOTION_DIM],
-        s2: [0.0; 21],
-    };
+    let mut acc = Sums::zero();
     let mut t = [0.0f32; PASS_BLOCK];
     let mut start = 0;
     while start < n {
@@ -464,14 +485,7 @@ fn moments_f32(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64
             add_chunk_f32(&w, &cc, &mut a0, &mut a1, &mut a2);
         }
         let bm = f64::from(bm);
-        let r = if bm > m {
-            if m > f64::NEG_INFINITY {
-                let g = exp_nonpositive(m - bm);
-                acc.s0 *= g;
-                acc.s1.iter_mut().for_each(|v| *v *= g);
-                acc.s2.iter_mut().for_each(|v| *v *= g);
-            }
-            m = bm;
+        let r = if acc.raise_max(&mut m, bm) {
             1.0
         } else {
             exp_nonpositive(bm - m)
@@ -485,12 +499,7 @@ fn moments_f32(s: &ExpertScorer, u: &[f64; MOTION_DIM], half: f64) -> (f64, [f64
         }
         start = end;
     }
-    let inv = 1.0 / acc.s0;
-    (
-        (m + acc.s0.ln()) - half,
-        acc.s1.map(|v| v * inv),
-        acc.s2.map(|v| v * inv),
-    )
+    acc.finish(m, half)
 }
 
 /// [`moments_f32`] with AVX-512F or AVX2+FMA where the CPU has them (the same bits).
