@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-import numpy as np
+from pushrs.validation import paired
 
 EXPERIMENTS = ("table1", "table2", "table3", "fig6", "rod")
 
@@ -31,12 +31,11 @@ def main(argv: list[str]) -> None:
             rows_b = json.load(f)["rows"]
         for a, b in zip(rows_a, rows_b):
             ra, rb = a["results"]["poe"], b["results"]["poe"]
-            pa, pb = np.array(ra["per_trial_cm"]), np.array(rb["per_trial_cm"])
-            d = pb - pa
-            n = len(d)
+            pa, pb = ra["per_trial_cm"], rb["per_trial_cm"]
+            d = paired(pa, pb)
             print(f"{t:6s} {a['learned']:8s} -> {a['predicted']:22s} {a['n_learning_samples']:6d}: "
-                  f"{pa.mean():.2f} -> {pb.mean():.2f} (paired {d.mean():+.3f} ± "
-                  f"{d.std(ddof=1) / np.sqrt(n):.3f}; trials changed {np.sum(np.abs(d) > 1e-3)}/{n}; "
+                  f"{ra['error_cm']:.2f} -> {rb['error_cm']:.2f} (paired {d.mean:+.3f} ± "
+                  f"{d.sem:.3f}; trials changed {d.better + d.worse}/{d.n}; "
                   f"s.e. {ra['error_sem_cm']:.2f}) agree {ra['outcome_agreement']:.2f} -> "
                   f"{rb['outcome_agreement']:.2f}")
 
