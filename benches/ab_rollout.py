@@ -1,10 +1,11 @@
-"""Rollouts of two builds of pushrs, alternating (docs/benchmarks.md, 2026-12-21).
+"""Rollouts of two builds of pushrs, alternating (docs/benchmarks.md, "Comparing two builds").
 
 Two long-lived worker processes, each importing pushrs from its own folder (a copy of
 ``python/pushrs`` with its own built ``_core`` extension), fit the bench's model (30 simulated
-polyflap trials, ``/work/cache/bench_roll.pkl``, collected on first use) and are asked in turn for
-one 100-step ``predict_trajectory`` each: the load of a shared machine then falls on both alike.
-With ``batch``, each also times ``predict_trajectories`` over 64 trials on 1 and 2 threads:
+polyflap trials, ``bench_roll.pkl`` in ``$PUSHRS_CACHE`` or ``~/.cache/pushrs``, collected on
+first use) and are asked in turn for one 100-step ``predict_trajectory`` each: the load of a
+shared machine then falls on both alike. With ``batch``, each also times
+``predict_trajectories`` over 64 trials on 1 and 2 threads:
 
     python benches/ab_rollout.py OLD_DIR NEW_DIR [ROLLOUTS] [batch]
 """
@@ -16,7 +17,8 @@ import pickle
 import subprocess
 import sys
 
-CACHE = "/work/cache/bench_roll.pkl"
+CACHE = os.path.join(os.environ.get("PUSHRS_CACHE") or os.path.join(
+    os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "pushrs"), "bench_roll.pkl")
 
 WORKER = r'''
 import pickle, sys, time

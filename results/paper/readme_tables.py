@@ -111,8 +111,8 @@ def speed(bench: str) -> str:
     with open(bench, encoding="utf-8") as fh:
         b = json.load(fh)
     mujoco = b["mujoco"]["median_s"] * 1e3
-    lines = ["| samples per expert | Newton, 1 thread | DE, 1 thread | NumPy/SciPy (DE) | "
-             "MuJoCo, 0.1 s | Newton / MuJoCo | translation error, Newton / NumPy |",
+    lines = [("| samples per expert | Newton, 1 thread | DE, 1 thread | NumPy/SciPy (DE) | "
+             "MuJoCo, 0.1 s | Newton / MuJoCo | translation error, Newton / NumPy |"),
              "|---|---|---|---|---|---|---|"]
     for s in b["sizes"]:
         nt, de, ref = s["newton_1t"], s["rust_1t"], s["reference"]
@@ -155,8 +155,8 @@ def compact_plan(folder: str) -> str:
 
 def full_plan(folder: str) -> str:
     """docs/results.md's planning table: every suite and model."""
-    lines = ["| suite | model | tasks | success | mean pushes | final error [cm] | "
-             "final error [deg] | planning [s/push] | planning CPU [s/push] |",
+    lines = [("| suite | model | tasks | success | mean pushes | final error [cm] | "
+             "final error [deg] | planning [s/push] | planning CPU [s/push] |"),
              "|---" * 9 + "|"]
     for suite in SUITES:
         for m, s in plan_summary(folder, suite).items():
