@@ -22,3 +22,28 @@ def test_readme_python_example_runs(tmp_path):
     assert run.returncode == 0, run.stderr
     assert re.search(r"E = \d+\.\d\d cm, outcome (none|slide|tilt|topple)", run.stdout)
     assert (tmp_path / "polyflap-model.npz").exists()
+
+
+def _generated_rows(flag: str) -> list[str]:
+    script = README.parent / "results" / "paper" / "readme_tables.py"
+    run = subprocess.run([sys.executable, str(script), flag], capture_output=True, text=True,
+                         timeout=120, check=True)
+    return [line for line in run.stdout.splitlines() if line.startswith("| ")]
+
+
+def test_readme_tables_are_the_generators():
+    """Every row of results/paper/readme_tables.py's README tables is in the README as printed."""
+    rows = _generated_rows("--readme")
+    assert len(rows) >= 12 + 2 + 4, "the generator lost a table"
+    text = README.read_text()
+    missing = [r for r in rows if r not in text]
+    assert not missing, "README tables differ from the checked-in results; rerun " \
+        "results/paper/readme_tables.py:\n" + "\n".join(missing[:10])
+
+
+def test_results_page_tables_are_the_generators():
+    rows = _generated_rows("--results")
+    text = (README.parent / "docs" / "results.md").read_text()
+    missing = [r for r in rows if r not in text]
+    assert not missing, "docs/results.md's tables differ from the checked-in results:\n" + \
+        "\n".join(missing[:10])
