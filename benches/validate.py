@@ -2,7 +2,8 @@
 
     MUJOCO_GL=osmesa python benches/validate.py --set max_samples=256 --set max_samples=192 \
         [--set local_linear=none,d_max=6] [--baselines follow static] [--learn 100] \
-        [--val 30 50] [--pairs polyflap:polyflap box:box] [--cache DIR] [--json out.json]
+        [--val 30 50] [--pairs polyflap:polyflap box:box] [--cache DIR] [--json out.json] \
+        [--against other.json] [--plan [--plan-tasks 20]]
 
 Each ``--set`` is one setting: comma-separated ``name=value`` changes from the default
 :class:`pushrs.PushPredictor` (``--set default`` or ``--set ''``: no change). Values are read as
@@ -13,6 +14,14 @@ the outcome agreement, and the paired per-trial difference from the first settin
 
 The learning (seed 1001) and validation (seeds 1002, 1003) sets are collected once into
 ``--cache`` (default ``$PUSHRS_CACHE/validation`` or ``~/.cache/pushrs/validation``).
+
+``--json`` keeps every figure and the per-trial errors. A change that is a build rather than a
+setting is validated by running the same command under each build's ``PYTHONPATH``, the second
+with ``--against`` the first's JSON: it prints each setting's paired difference from the same
+setting of the other build. ``--plan`` also runs the planner's validation suites (box-planar and
+polyflap-planar, suite seeds 101-103, ``--plan-tasks`` tasks each) with each setting's model,
+learnt from the planner's mixed learning trials, and prints the tasks reached and those won and
+lost against the first setting.
 """
 
 from __future__ import annotations
@@ -72,6 +81,10 @@ def main(argv: list[str] | None = None) -> None:
                     help="folder of the collected sets (default: the per-user cache)")
     ap.add_argument("--workers", type=int, default=None, help="collection processes")
     ap.add_argument("--json", default=None, help="also write the figures here")
+    ap.add_argument("--against", default=None,
+                    help="the --json of another build's run: pair each setting with it")
+    ap.add_argument("--plan", action="store_true", help="also run the planning suites")
+    ap.add_argument("--plan-tasks", type=int, default=validation.PLAN_TASKS)
     a = ap.parse_args(argv)
     try:
         settings = [parse_setting(s) for s in (a.settings or ["default"])]
@@ -113,11 +126,51 @@ def main(argv: list[str] | None = None) -> None:
                           "per_set": {str(s): r.error_cm for s, r in
                                       zip(sets.seeds, cmp.results[pair][name])},
                           "paired": None if d is None else {"mean": d.mean, "sem": d.sem,
-                                                            "n": d.n}}
+                                                            "n": d.n},
+                          "per_trial": cmp.per_trial(pair, name).tolist()}
         print()
+    if a.against:
+        against(out, a.against)
+    if a.plan:
+        plan(settings, a)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)
+
+
+def against(out: dict, path: str) -> None:
+    """Print each (pair, setting) of this run minus the same of the run saved in ``path``."""
+    with open(path) as f:
+        other = json.load(f)
+    print(f"this build minus {path}, paired per trial:")
+    for pair, rows in out.items():
+        for name, row in rows.items():
+            o = other.get(pair, {}).get(name)
+            if o is None or len(o.get("per_trial", [])) != len(row["per_trial"]):
+                print(f"  {pair} {name}: not in {path} (or other trials)")
+                continue
+            d = validation.paired(o["per_trial"], row["per_trial"])
+            print(f"  {pair} {name}: {o['E']:.3f} -> {row['E']:.3f}  {d}  agreement "
+                  f"{100 * o['agreement']:.0f}% -> {100 * row['agreement']:.0f}%")
+    print()
+
+
+def plan(settings: list[dict], a: argparse.Namespace) -> None:
+    """The planner's validation suites with each setting."""
+    shapes = [shape for _, shape in validation.PLAN_SUITES]
+    learn = validation.plan_learning_sets(a.cache, shapes=shapes, learn_trials=a.learn,
+                                          workers=a.workers)
+    cmp = validation.plan_compare(
+        settings, learn, tasks=a.plan_tasks,
+        progress=lambda suite, name, ok: print(f"  plan {suite} {name}: {sum(ok)} of {len(ok)}",
+                                               flush=True))
+    print()
+    for suite, _ in validation.PLAN_SUITES:
+        for name in cmp.names:
+            ok = cmp.success[(suite, name)]
+            won, lost = cmp.won_lost(suite, name)
+            vs = "" if name == cmp.names[0] else f" (won {won}, lost {lost})"
+            print(f"plan {suite} {name}: {sum(ok)} of {len(ok)} tasks{vs}")
 
 
 if __name__ == "__main__":

@@ -112,3 +112,28 @@ def test_compare_scores_like_a_fresh_fit(tiny):
     by = cmp.by_outcome(pair, "default")
     assert list(by) == ["none", "slide", "tilt", "topple"]
     assert 0.0 <= cmp.agreement(pair, "default") <= 1.0
+
+
+def test_won_lost_counts_tasks_each_way():
+    c = validation.PlanComparison(names=["a", "b"], success={
+        ("s", "a"): [True, True, False, False, True],
+        ("s", "b"): [True, False, True, True, True]})
+    assert c.won_lost("s", "b") == (2, 1)
+    assert c.won_lost("s", "a", base="b") == (1, 2)
+
+
+def test_plan_compare_runs_the_suite_as_run_suite_does(tmp_path):
+    from pushrs.plan.suites import run_suite
+
+    with pytest.raises(ValueError, match="seed 0"):
+        validation.plan_compare([{}], {"box": None}, seeds=(0,))
+    with pytest.raises(ValueError, match="no learning set"):
+        validation.plan_compare([{}], {}, suites=[("box-planar", "box")])
+    learn = validation.plan_learning_sets(tmp_path, shapes=["box"], learn_trials=6)
+    assert (tmp_path / "box-mixed6-s1001.npz").exists()
+    cmp = validation.plan_compare([{}], learn, suites=[("box-planar", "box")], tasks=1,
+                                  seeds=(101,))
+    model = pushrs.PushPredictor().fit(learn["box"])
+    want = [bool(r["success"]) for r in run_suite("box-planar", model, model_name="x", n=1,
+                                                   seed=101)]
+    assert cmp.success[("box-planar", "default")] == want

@@ -315,3 +315,108 @@ def compare(settings: Sequence[Mapping[str, object]] | Mapping[str, Mapping[str,
             if progress is not None:
                 progress((learnt, predicted), name, row[name])
     return out
+
+
+PLAN_SUITES: tuple[tuple[str, str], ...] = (("box-planar", "box"), ("polyflap-planar", "polyflap"))
+"""The planning suites validated and the object each one's learnt model learns."""
+PLAN_TASKS = 20
+"""Tasks of each suite per seed of :data:`PLAN_SEEDS`."""
+
+
+def plan_learning_sets(cache: str | os.PathLike[str] | None = None, *,
+                       shapes: Sequence[str] = SHAPES, learn_trials: int = LEARN_TRIALS,
+                       workers: int | None = 1) -> dict[str, object]:
+    """The planner's learning sets: ``learn_trials`` trials of each object, seed
+    :data:`LEARN_SEED`, half the paper's random trials and half the planner's own pushes
+    (``pushrs.plan.learning_trials(..., pushes="mixed")``, what the suites learn from), kept in
+    ``cache`` as ``{shape}-mixed{n}-s1001.npz`` (``cache`` as in :func:`validation_sets`)."""
+    from pushrs.data import Dataset
+    from pushrs.plan import learning_trials
+
+    if learn_trials < 2:
+        raise ValueError(f"learn_trials: expected at least 2 (half of each kind), got "
+                         f"{learn_trials}")
+    folder = default_cache() if cache is None else (Path(cache) if str(cache) else None)
+    out = {}
+    for shape in shapes:
+        path = folder / f"{shape}-mixed{learn_trials}-s{LEARN_SEED}.npz" if folder else None
+        if path is not None and path.exists():
+            out[shape] = Dataset.load(path)
+            continue
+        out[shape] = learning_trials(shape, learn_trials, seed=LEARN_SEED, pushes="mixed",
+                                     workers=workers, progress=False)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            out[shape].save(path)
+    return out
+
+
+@dataclass
+class PlanComparison:
+    """Successes of settings on the planner's validation suites.
+
+    Attributes:
+        names: the settings' names; the first is the reference of :meth:`paired`.
+        success: (suite, name) -> one bool per task, the tasks of every seed in order.
+    """
+
+    names: list[str]
+    success: dict[tuple[str, str], list[bool]] = field(default_factory=dict)
+
+    def won_lost(self, suite: str, name: str, base: str | None = None) -> tuple[int, int]:
+        """Tasks ``name`` reached and ``base`` (default the first name) did not, and the
+        reverse."""
+        a = self.success[(suite, base or self.names[0])]
+        b = self.success[(suite, name)]
+        return (sum(y and not x for x, y in zip(a, b)), sum(x and not y for x, y in zip(a, b)))
+
+
+def plan_compare(settings: Sequence[Mapping[str, object]] | Mapping[str, Mapping[str, object]],
+                 learn: Mapping[str, object], *,
+                 suites: Sequence[tuple[str, str]] = PLAN_SUITES, tasks: int = PLAN_TASKS,
+                 seeds: Sequence[int] = PLAN_SEEDS, progress=None) -> PlanComparison:
+    """Run each setting's learnt model on the planner's validation suites.
+
+    The planner's own defaults apply (``pushrs.plan.run``; its ``search`` option, Newton, is
+    what the rollouts use whatever a setting's ``search``).
+
+    Args:
+        settings: as for :func:`compare`.
+        learn: object name -> learning set (:func:`plan_learning_sets`).
+        suites: (suite, learnt object) pairs.
+        tasks: the first ``tasks`` tasks of each suite for each seed.
+        seeds: the suites' seeds (never 0, the reported one).
+        progress: a callable given (suite, name, successes) as each is done.
+
+    Raises:
+        ValueError: as :func:`compare`, a seed 0, or a suite's object missing from ``learn``.
+    """
+    from pushrs.plan.suites import run_suite
+    from pushrs.predictor import PushPredictor
+
+    if isinstance(settings, Mapping):
+        named = [(str(k), _check_setting(v)) for k, v in settings.items()]
+    else:
+        named = [(setting_name(s), _check_setting(s)) for s in settings]
+    if not named or len({n for n, _ in named}) != len(named):
+        raise ValueError("settings: expected at least one setting, each named once")
+    if 0 in seeds:
+        raise ValueError("seeds: seed 0 is the reported suites' seed, not a validation seed")
+    missing = [shape for _, shape in suites if shape not in learn]
+    if missing:
+        raise ValueError(f"learn: no learning set for {missing[0]!r}")
+    out = PlanComparison(names=[n for n, _ in named])
+    fitted: dict[tuple, object] = {}
+    for suite, shape in suites:
+        for name, setting in named:
+            key = (shape, *(repr(setting.get(k)) for k in _FIT_SETTINGS))
+            if key not in fitted:
+                fitted[key] = PushPredictor(**{k: setting[k] for k in _FIT_SETTINGS
+                                               if k in setting}).fit(learn[shape])
+            model = fitted[key].with_config(**setting)
+            ok = [bool(r["success"]) for s in seeds
+                  for r in run_suite(suite, model, model_name=name, n=tasks, seed=s)]
+            out.success[(suite, name)] = ok
+            if progress is not None:
+                progress(suite, name, ok)
+    return out
