@@ -84,13 +84,13 @@ class ValidationSets:
 
 
 def _dataset(cache: Path | None, shape: str, n: int, seed: int, tag: str, workers):
-    from pushrs import sim
     from pushrs.data import Dataset
+    from pushrs.sim import collect
 
     path = cache / f"{shape}-{tag}{n}-s{seed}.npz" if cache is not None else None
     if path is not None and path.exists():
         return Dataset.load(path)
-    data = sim.collect(shape, n, seed=seed, workers=workers, progress=False)
+    data = collect(shape, n, seed=seed, workers=workers, progress=False)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         data.save(path)
