@@ -1,4 +1,4 @@
-"""Parametric rigid objects for the push world: polyflaps, boxes, convex meshes and primitives.
+"""Parametric rigid objects for the push world: polyflaps, boxes, prisms, convex meshes, primitives.
 
 A `Shape` is a union of convex pieces (boxes, convex polyhedra, cylinders, spheres) given in the
 object frame. It knows its MJCF (`mjcf_assets`, `mjcf_geoms`), samples points uniformly in its
@@ -30,6 +30,7 @@ __all__ = [
     "mesh",
     "polyflap",
     "preset",
+    "prism",
     "sphere",
 ]
 
@@ -246,12 +247,12 @@ def _axis_rotations() -> np.ndarray:
 class Shape:
     """A rigid object: a union of convex pieces in the object frame.
 
-    Build shapes with `polyflap`, `box`, `mesh`, `cylinder`, `sphere` or `preset`; do not call the
-    constructor directly.
+    Build shapes with `polyflap`, `box`, `prism`, `mesh`, `cylinder`, `sphere` or `preset`; do not
+    call the constructor directly.
 
     Attributes:
         name: the preset name, or a descriptive name.
-        kind: "polyflap", "box", "mesh", "cylinder" or "sphere".
+        kind: "polyflap", "box", "prism", "mesh", "cylinder" or "sphere".
         params: the construction parameters (JSON-able), as `to_dict()["params"]`.
     """
 
@@ -608,6 +609,45 @@ def _mesh_from_vertices(verts: np.ndarray, name: str, source: str | None = None)
     return Shape("mesh", name, params, [piece])
 
 
+def prism(outline: Any, height: float, *, name: str | None = None) -> Shape:
+    """A flat object: a 2-D outline in the object's x-y plane extruded `height` along z.
+
+    The object frame is the outline's own frame (its origin need not be the centroid), with z up
+    and the prism centred on z = 0, as every shape's frame is centred on its height.
+
+    Args:
+        outline: (M, 2) vertices in metres, in order round the outline (a closing vertex equal
+            to the first is dropped); the outline must be convex (collinear and repeated points
+            are allowed: the prism is their convex hull).
+        height: the prism's height in metres (> 0).
+        name: shape name (default "prism").
+
+    Raises:
+        ValueError: naming the argument, for an outline that is not (M >= 3, 2) finite numbers,
+            has no area, or is not convex (its area differs from its convex hull's by more
+            than 1e-6 of it), or a non-positive height.
+    """
+    height = _positive("height", height)
+    pts = np.asarray(outline, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"outline: expected (M >= 3, 2) finite vertices, got shape {pts.shape}")
+    if np.allclose(pts[0], pts[-1]):
+        pts = pts[:-1]
+    x, y = pts[:, 0], pts[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    try:
+        hull_area = float(ConvexHull(pts).volume)
+    except Exception as exc:  # qhull: collinear outlines
+        raise ValueError(f"outline: has no area ({exc.__class__.__name__})") from exc
+    if not area > 0 or abs(hull_area - area) > 1e-6 * hull_area:
+        raise ValueError(f"outline: not convex (area {area:.6g} m^2, its convex hull's "
+                         f"{hull_area:.6g}); only convex outlines make a prism")
+    piece = _ConvexPiece(np.concatenate([np.c_[pts, np.full(len(pts), -height / 2)],
+                                         np.c_[pts, np.full(len(pts), height / 2)]]))
+    params = {"outline": pts.tolist(), "height": height}
+    return Shape("prism", name or "prism", params, [piece])
+
+
 def from_dict(d: dict[str, Any]) -> Shape:
     """Rebuild a shape from `Shape.to_dict()`.
 
@@ -626,6 +666,8 @@ def from_dict(d: dict[str, Any]) -> Shape:
         return cylinder(**params, name=name)
     if kind == "sphere":
         return sphere(**params, name=name)
+    if kind == "prism":
+        return prism(params["outline"], params["height"], name=name)
     if kind == "mesh":
         return _mesh_from_vertices(np.asarray(params["vertices"], float), name,
                                    params.get("source"))

@@ -1,0 +1,467 @@
+"""Readers of published real-robot push data, each push a `pushrs.Trial`.
+
+`mit_push_eval(path)` reads J. Zhou's evaluation records of the MIT push dataset (Yu, Bauza,
+Fazeli, Rodriguez, IROS 2016): MATLAB `.mat` files, one per surface, shape, limit-surface model
+and speed, each holding the measured start and end pose of every push, the probe's start and end
+point, and the end pose his quasi-static simulator predicted (docs/real-data.md says where to get
+them: they are GPL-2.0 and not part of this project).
+
+Conventions (docs/frames.md): a planar pose (x, y, theta) becomes the 7-vector
+`[x, y, h / 2, cos(theta / 2), 0, 0, sin(theta / 2)]`, the object frame at mid-height of a prism
+of height h standing on the table (z = 0), as every shape's frame is centred on its height. The
+probe is a sphere of `PROBE_RADIUS` whose centre moves at the same height along the recorded
+straight line, so each push is a `Trial` of two poses (start and end). The object's outline comes
+from the dataset's own `get_shape.m`, read at run time, in the dataset's object frame (a
+triangle's origin is a corner of the rectangle it was cut from, not its centroid).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from typing import Any
+
+import numpy as np
+
+from pushrs import pushers, shapes
+from pushrs.data import Dataset, Trial
+from pushrs.errors import DatasetFormatError
+
+__all__ = [
+    "OBJECT_HEIGHT",
+    "PROBE_RADIUS",
+    "SHAPES_FILE",
+    "mit_push_eval",
+    "mit_shape",
+    "model_end_poses",
+    "planar_pose",
+    "read_outline",
+]
+
+#: Radius of the MIT rig's steel probe (m), as in Zhou's evaluation scripts (`tip_radius`).
+PROBE_RADIUS = 0.00475
+#: Height of the MIT dataset's stainless-steel objects (m): the prisms' height.
+OBJECT_HEIGHT = 0.013
+#: The MATLAB function that holds the dataset's outlines (PlanarManipulationToolBox).
+SHAPES_FILE = "get_shape.m"
+#: Points `linspace(a, b)` makes when MATLAB is not told how many.
+_LINSPACE_DEFAULT = 100
+#: Record fields every push of an evaluation file must hold.
+_RECORD_FIELDS = ("init_pose_gt", "final_pose_gt", "final_pose_sim", "init_tip_pt",
+                  "final_tip_pt")
+
+
+# ---------------------------------------------------------------------------- poses
+
+
+def planar_pose(xy_theta: Any, height: float = OBJECT_HEIGHT) -> np.ndarray:
+    """(N, 7) poses from (N, 3) planar poses [x, y, theta] (m, rad), at mid-height `height / 2`."""
+    p = np.atleast_2d(np.asarray(xy_theta, dtype=np.float64))
+    out = np.zeros((len(p), 7))
+    out[:, :2] = p[:, :2]
+    out[:, 2] = height / 2
+    out[:, 3] = np.cos(p[:, 2] / 2)
+    out[:, 6] = np.sin(p[:, 2] / 2)
+    return out
+
+
+# ---------------------------------------------------------------------------- get_shape.m
+
+
+class _Matlab:
+    """Evaluates the MATLAB subset that get_shape.m's outlines use: numbers, scalars, + - * / ^,
+    unary minus, matrix literals with , and ;, transposes, 1-based indexing, pi, cos, sin,
+    linspace. Everything is a 2-D float array, as in MATLAB."""
+
+    _TOKEN = re.compile(r"\s*(?:(\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?)|"
+                        r"([A-Za-z_]\w*)|(.))")
+
+    def __init__(self, env: dict[str, np.ndarray]) -> None:
+        self.env = env
+
+    def evaluate(self, text: str) -> np.ndarray:
+        self.toks: list[tuple[str, str]] = []
+        for num, name, op in self._TOKEN.findall(text):
+            if num:
+                self.toks.append(("num", num))
+            elif name:
+                self.toks.append(("name", name))
+            elif op.strip():
+                # ' after a value is a transpose; anywhere else it would start a string.
+                after_value = bool(self.toks) and (self.toks[-1][0] != "op"
+                                                   or self.toks[-1][1] in ")]'")
+                if op == "'" and not after_value:
+                    raise ValueError("strings are not supported")
+                self.toks.append(("op", op))
+        self.i = 0
+        value = self._expr()
+        if self.i != len(self.toks):
+            raise ValueError(f"unexpected {self.toks[self.i][1]!r}")
+        return value
+
+    def _peek(self) -> str | None:
+        return self.toks[self.i][1] if self.i < len(self.toks) else None
+
+    def _take(self, want: str) -> None:
+        if self._peek() != want:
+            raise ValueError(f"expected {want!r}, got {self._peek()!r}")
+        self.i += 1
+
+    def _expr(self) -> np.ndarray:
+        v = self._term()
+        while self._peek() in ("+", "-"):
+            op = self.toks[self.i][1]
+            self.i += 1
+            w = self._term()
+            v = v + w if op == "+" else v - w
+        return v
+
+    def _term(self) -> np.ndarray:
+        v = self._unary()
+        while self._peek() in ("*", "/", "^"):
+            op = self.toks[self.i][1]
+            self.i += 1
+            w = self._unary()
+            if op == "^":
+                v = v ** w
+            elif op == "/":
+                v = v / w
+            elif v.size == 1 or w.size == 1:
+                v = v * w
+            else:
+                v = v @ w
+        return np.atleast_2d(v)
+
+    def _unary(self) -> np.ndarray:
+        if self._peek() == "-":
+            self.i += 1
+            return -self._unary()
+        if self._peek() == "+":
+            self.i += 1
+            return self._unary()
+        return self._postfix()
+
+    def _postfix(self) -> np.ndarray:
+        kind, tok = self.toks[self.i] if self.i < len(self.toks) else ("end", "")
+        self.i += 1
+        if kind == "num":
+            v = np.array([[float(tok)]])
+        elif kind == "name":
+            args = self._args() if self._peek() == "(" else None
+            v = self._call(tok, args)
+        elif tok == "(":
+            v = self._expr()
+            self._take(")")
+        elif tok == "[":
+            v = self._matrix()
+        else:
+            raise ValueError(f"unexpected {tok!r}" if tok else "unexpected end")
+        while self._peek() == "'":
+            self.i += 1
+            v = v.T
+        return v
+
+    def _args(self) -> list[np.ndarray]:
+        self._take("(")
+        args = [self._expr()]
+        while self._peek() == ",":
+            self.i += 1
+            args.append(self._expr())
+        self._take(")")
+        return args
+
+    def _call(self, name: str, args: list[np.ndarray] | None) -> np.ndarray:
+        if name in self.env:
+            v = self.env[name]
+            if args is None:
+                return v
+            if len(args) != 1 or args[0].size != 1:
+                raise ValueError(f"indexing {name} supports one scalar index only")
+            k = int(args[0].item())
+            flat = v.ravel(order="F")
+            if not 1 <= k <= flat.size or k != args[0].item():
+                raise ValueError(f"index {args[0].item()} out of range for {name}")
+            return np.array([[flat[k - 1]]])
+        if name == "pi" and args is None:
+            return np.array([[math.pi]])
+        if name in ("cos", "sin", "sqrt") and args is not None and len(args) == 1:
+            return getattr(np, name)(args[0])
+        if name == "linspace" and args is not None and len(args) in (2, 3):
+            n = _LINSPACE_DEFAULT if len(args) == 2 else int(args[2].item())
+            return np.linspace(args[0].item(), args[1].item(), n)[None, :]
+        raise ValueError(f"unknown name {name!r}")
+
+    def _matrix(self) -> np.ndarray:
+        rows: list[np.ndarray] = []
+        row: list[np.ndarray] = []
+        while self._peek() != "]":
+            if self._peek() is None:
+                raise ValueError("unclosed [")
+            row.append(self._expr())
+            if self._peek() == ",":
+                self.i += 1
+            elif self._peek() == ";":
+                self.i += 1
+                rows.append(np.hstack(row))
+                row = []
+        self._take("]")
+        if row:
+            rows.append(np.hstack(row))
+        rows = [r for r in rows if r.size]
+        return np.vstack(rows) if rows else np.zeros((0, 0))
+
+
+def _statements(body: str) -> list[tuple[str, str]]:
+    """`(name, expression)` of each `name = expression;` of a block, brackets respected."""
+    out, buf, depth = [], [], 0
+    for ch in body + "\n":
+        if ch in "([":
+            depth += 1
+        elif ch in ")]":
+            depth -= 1
+        if depth == 0 and ch in ";\n":
+            text = "".join(buf).strip()
+            buf = []
+            if text:
+                name, eq, expr = text.partition("=")
+                if not eq or not re.fullmatch(r"[A-Za-z_]\w*", name.strip()):
+                    raise ValueError(f"cannot read the statement {text[:60]!r}")
+                out.append((name.strip(), expr.strip()))
+            continue
+        buf.append(ch)
+    return out
+
+
+def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
+    """The outline of `shape_id` from a `get_shape.m` file: (M, 2) vertices in metres, in the
+    dataset's object frame, the closing vertex (equal to the first) dropped.
+
+    Raises:
+        FileNotFoundError: if `path` does not exist.
+        DatasetFormatError: naming the file, if it does not define `shape_id`, or defines it with
+            MATLAB this reader does not evaluate (loops, strings), or not as M x 2 vertices.
+    """
+    path = os.fspath(path)
+    with open(path, encoding="utf-8", errors="replace") as f:
+        text = re.sub(r"%[^\n]*", "", f.read())
+    heads = list(re.finditer(r"\b(?:else)?if\s+strcmp\s*\(\s*shape_id\s*,\s*'([^']*)'\s*\)",
+                             text))
+    known = [h.group(1) for h in heads]
+    if shape_id not in known:
+        raise DatasetFormatError(f"{path!r}: no shape {shape_id!r} (it defines "
+                                 f"{', '.join(known) or 'none'})")
+    k = known.index(shape_id)
+    end = heads[k + 1].start() if k + 1 < len(heads) else len(text)
+    body = text[heads[k].end():end]
+    body = re.split(r"\belse\b|\bend\b", body)[0]
+    env: dict[str, np.ndarray] = {}
+    try:
+        if re.search(r"\b(for|while)\b", body):
+            raise ValueError("loops are not supported")
+        for name, expr in _statements(body):
+            env[name] = _Matlab(env).evaluate(expr)
+        outline = env["shape"]
+    except (ValueError, KeyError, IndexError) as exc:
+        raise DatasetFormatError(f"{path!r}: cannot read shape {shape_id!r} ({exc})") from None
+    if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(
+            np.isfinite(outline)):
+        raise DatasetFormatError(f"{path!r}: shape {shape_id!r} is not M x 2 vertices "
+                                 f"(got {outline.shape})")
+    if np.allclose(outline[0], outline[-1]):
+        outline = outline[:-1]
+    return np.array(outline, dtype=np.float64)
+
+
+def mit_shape(shape_id: str, shapes_file: str | os.PathLike[str],
+              height: float = OBJECT_HEIGHT) -> shapes.Shape:
+    """The MIT dataset's object `shape_id` as a prism of `height` from `shapes_file`
+    (`get_shape.m`), in the dataset's object frame.
+
+    Raises:
+        FileNotFoundError: if `shapes_file` does not exist.
+        DatasetFormatError: naming the file, for a shape it does not define or this library
+            cannot build (only convex outlines make a prism).
+    """
+    outline = read_outline(shapes_file, shape_id)
+    try:
+        return shapes.prism(outline, height, name=shape_id)
+    except ValueError as exc:
+        raise DatasetFormatError(f"{os.fspath(shapes_file)!r}: shape {shape_id!r}: {exc}") from None
+
+
+def _find_shapes_file(mat_path: str) -> str:
+    here = os.path.dirname(os.path.abspath(mat_path))
+    for folder in (here, os.path.dirname(here)):
+        candidate = os.path.join(folder, SHAPES_FILE)
+        if os.path.isfile(candidate):
+            return candidate
+    raise FileNotFoundError(f"{mat_path!r}: no {SHAPES_FILE} in its folder or the folder above; "
+                            "pass shapes_file=")
+
+
+# ---------------------------------------------------------------------------- .mat records
+
+
+def _field(path: str, m: dict, name: str) -> Any:
+    if name not in m:
+        raise DatasetFormatError(f"{path!r}: not an evaluation record of the MIT push dataset "
+                                 f"(no {name!r}; it holds {sorted(k for k in m if k[0] != '_')})")
+    return m[name]
+
+
+def _vector(path: str, i: int, record: Any, name: str, n: int) -> np.ndarray:
+    try:
+        v = np.asarray(getattr(record, name), dtype=np.float64).ravel()
+    except AttributeError:
+        raise DatasetFormatError(f"{path!r}: record {i} has no field {name!r}") from None
+    except (TypeError, ValueError):
+        raise DatasetFormatError(f"{path!r}: record {i}: {name} is not numeric") from None
+    if v.shape != (n,):
+        raise DatasetFormatError(f"{path!r}: record {i}: {name} has {v.size} values, "
+                                 f"expected {n}")
+    if not np.all(np.isfinite(v)):
+        raise DatasetFormatError(f"{path!r}: record {i}: {name} holds NaN or infinite values")
+    return v
+
+
+def _text(path: str, m: dict, name: str) -> str:
+    v = _field(path, m, name)
+    if isinstance(v, np.ndarray) and v.size == 1:
+        v = v.item()
+    if not isinstance(v, str):
+        raise DatasetFormatError(f"{path!r}: {name} is not text ({type(v).__name__})")
+    return v
+
+
+def _number(path: str, m: dict, name: str) -> float:
+    v = _field(path, m, name)
+    try:
+        x = float(np.asarray(v, dtype=np.float64).ravel()[0])
+    except (TypeError, ValueError, IndexError):
+        raise DatasetFormatError(f"{path!r}: {name} is not a number ({v!r})") from None
+    if not math.isfinite(x):
+        raise DatasetFormatError(f"{path!r}: {name} is not finite ({x})")
+    return x
+
+
+def _read_file(path: str, shapes_file: str | None, height: float,
+               shape_cache: dict[str, shapes.Shape]) -> Dataset:
+    from scipy import io as sio
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path!r}: no such file")
+    try:
+        m = sio.loadmat(path, squeeze_me=True, struct_as_record=False)
+    except Exception as exc:  # noqa: BLE001  (scipy raises many kinds on a foreign file)
+        raise DatasetFormatError(f"{path!r}: not a MATLAB .mat file "
+                                 f"({exc.__class__.__name__}: {exc})") from None
+    surface = _text(path, m, "surface_type")
+    shape_id = _text(path, m, "shape_id")
+    ls_type = _text(path, m, "ls_type")
+    vel = _number(path, m, "vel")
+    mu = _number(path, m, "mu")
+    if not vel > 0:
+        raise DatasetFormatError(f"{path!r}: vel must be a positive speed in mm/s, got {vel}")
+    records = np.atleast_1d(_field(path, m, "record_all"))
+    if records.size == 0:
+        raise DatasetFormatError(f"{path!r}: record_all holds no pushes")
+    sfile = shapes_file if shapes_file is not None else _find_shapes_file(path)
+    key = f"{os.path.abspath(sfile)}:{shape_id}"
+    if key not in shape_cache:
+        shape_cache[key] = mit_shape(shape_id, sfile, height)
+    shape = shape_cache[key]
+    probe = pushers.sphere(PROBE_RADIUS)
+    name = os.path.basename(path)
+    trials = []
+    for i, r in enumerate(records):
+        start = _vector(path, i, r, "init_pose_gt", 3)
+        end = _vector(path, i, r, "final_pose_gt", 3)
+        sim = _vector(path, i, r, "final_pose_sim", 3)
+        tips = np.stack([_vector(path, i, r, "init_tip_pt", 2),
+                         _vector(path, i, r, "final_tip_pt", 2)])
+        travel = float(np.linalg.norm(tips[1] - tips[0]))
+        if not travel > 0:
+            raise DatasetFormatError(f"{path!r}: record {i}: the probe does not move")
+        finger = np.zeros((2, 7))
+        finger[:, :2] = tips
+        finger[:, 2] = height / 2
+        finger[:, 3] = 1.0
+        meta = {"source": name, "record": i, "model": ls_type,
+                "model_end_pose": planar_pose(sim, height)[0].tolist()}
+        trials.append(Trial(shape, finger, planar_pose(np.stack([start, end]), height),
+                            dt=travel / (vel * 1e-3), meta=meta, pusher=probe))
+    config = {"source": "mit-push-eval", "file": name, "surface": surface, "shape": shape_id,
+              "model": ls_type, "velocity": vel, "mu": mu, "height": height}
+    return Dataset(trials, shape=shape, config=config)
+
+
+def mit_push_eval(path: str | os.PathLike[str], *, shapes_file: str | os.PathLike[str] | None
+                  = None, velocity: float | None = None, model: str | None = None,
+                  height: float = OBJECT_HEIGHT) -> Dataset | dict[str, Dataset]:
+    """Read Zhou's evaluation records of the MIT push dataset.
+
+    Each push becomes a `Trial` of two samples (start, end): the probe's centre (a sphere of
+    `PROBE_RADIUS`) and the object's measured pose; its meta holds the source file, the record's
+    index, and the analytic model's end pose (`"model_end_pose"`, 7 numbers; `model_end_poses`).
+    The dataset's `config` holds the file's surface, shape, limit-surface model ("poly4" or
+    "quadratic"), probe speed (mm/s) and the pusher friction the model used (`mu`).
+
+    Args:
+        path: one `.mat` file, or a folder of them.
+        shapes_file: the dataset's `get_shape.m` (default: found in the file's folder or the
+            folder above, where the toolbox keeps it).
+        velocity: for a folder, read only the files of this probe speed (mm/s), e.g. 10.
+        model: for a folder, read only the files of this model, "poly4" or "quadratic".
+        height: the objects' height (m).
+
+    Returns:
+        For a file, its `Dataset`; for a folder, a dict from each file's stem to its `Dataset`,
+        sorted by name.
+
+    Raises:
+        FileNotFoundError: if `path` (or the shapes file) does not exist.
+        DatasetFormatError: one line naming the file and the problem, for a file that is not a
+            .mat, lacks the records' fields, holds NaN poses, names a shape `get_shape.m` does
+            not define (or not as a convex outline), or a folder with no file to read.
+    """
+    path = os.fspath(path)
+    height = float(height)
+    if not (math.isfinite(height) and height > 0):
+        raise ValueError(f"height: must be a positive number of metres, got {height}")
+    if model is not None and model not in ("poly4", "quadratic"):
+        raise ValueError(f"model: expected 'poly4', 'quadratic' or None, got {model!r}")
+    sfile = None if shapes_file is None else os.fspath(shapes_file)
+    cache: dict[str, shapes.Shape] = {}
+    if not os.path.isdir(path):
+        return _read_file(path, sfile, height, cache)
+    out: dict[str, Dataset] = {}
+    for name in sorted(os.listdir(path)):
+        if not name.endswith(".mat"):
+            continue
+        data = _read_file(os.path.join(path, name), sfile, height, cache)
+        if velocity is not None and data.config["velocity"] != velocity:
+            continue
+        if model is not None and data.config["model"] != model:
+            continue
+        out[name[:-4]] = data
+    if not out:
+        raise DatasetFormatError(f"{path!r}: no .mat evaluation record to read"
+                                 + ("" if velocity is None and model is None else
+                                    f" (velocity {velocity}, model {model})"))
+    return out
+
+
+def model_end_poses(dataset: Any) -> np.ndarray:
+    """(N, 7) the analytic model's end pose of each trial of a `mit_push_eval` dataset.
+
+    Raises:
+        ValueError: if a trial does not hold one (`meta["model_end_pose"]`).
+    """
+    out = []
+    for i, t in enumerate(dataset):
+        pose = t.meta.get("model_end_pose")
+        if pose is None or len(pose) != 7:
+            raise ValueError(f"dataset: trial {i} holds no model_end_pose")
+        out.append(pose)
+    return np.asarray(out, dtype=np.float64)

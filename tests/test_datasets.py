@@ -1,0 +1,200 @@
+"""pushrs.datasets: the MIT push evaluation records, on files the tests write and on the real ones."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import io as sio
+
+from pushrs import datasets, shapes
+from pushrs.errors import DatasetFormatError
+
+#: The real records (GPL-2.0, not in the tree): PUSHRS_DATA, else ../shared/data next to the
+#: repository (docs/real-data.md says where to get them).
+DATA = Path(os.environ.get("PUSHRS_DATA", Path(__file__).resolve().parents[2] / "shared"
+                           / "data")) / "mit-push-eval"
+needs_data = pytest.mark.skipif(not (DATA / "get_shape.m").is_file(),
+                                reason=f"the MIT push evaluation records are not at {DATA} "
+                                       "(set PUSHRS_DATA; docs/real-data.md)")
+
+SHAPES_M = """function shape = get_shape(shape_id)
+% outlines for the tests
+if strcmp(shape_id,'sq')
+        a = 0.08/2.0;
+        b = 0.06/2.0;
+        shape = [[a,b];[-a,b];[-a,-b];[a,-b]; [a,b]];
+elseif strcmp(shape_id,'tri')
+        a = 0.1;
+        d = 0.090/2.0;  % a corner frame
+        shape = [[d, d]; [d-a,d]; [d,d-a]; [d,d]];
+elseif strcmp(shape_id,'disc')
+        gamma = linspace(0,2*pi);
+        shape = [0.05/2, 0.03/2];
+        shape = [shape(1)*cos(gamma'), shape(2)*sin(gamma')];
+elseif strcmp(shape_id,'vee')
+        shape = [[0, 0]; [0.05, 0.05]; [0, 0.02]; [-0.05, 0.05]; [0, 0]];
+elseif strcmp(shape_id,'hex')
+        shape = [];
+        for i = 1:6
+            shape = [shape; 0.06*[cos(i), sin(i)]];
+        end
+end
+"""
+
+
+def _record(start, end, sim, tip0, tip1):
+    return {"init_pose_gt": np.array(start, float), "final_pose_gt": np.array(end, float),
+            "final_pose_sim": np.array(sim, float), "init_tip_pt": np.array(tip0, float),
+            "final_tip_pt": np.array(tip1, float)}
+
+
+def _write(folder: Path, name="abs_sq_poly4_v10.mat", shape_id="sq", records=None, **over):
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "get_shape.m").write_text(SHAPES_M)
+    if records is None:
+        records = [_record([0.3, 0.0, 0.0], [0.32, 0.001, 0.1], [0.321, 0.0, 0.09],
+                           [0.3 - 0.04 - 0.00475, 0.0], [0.3 + 0.006, 0.0]),
+                   _record([0.1, 0.2, -3.0], [0.1, 0.23, -2.9], [0.1, 0.22, -2.95],
+                           [0.1, 0.2 - 0.03 - 0.00475], [0.1, 0.2 + 0.02])]
+    fields = {"surface_type": "abs", "shape_id": shape_id, "ls_type": "poly4", "vel": 10.0,
+              "mu": 0.25, "record_all": np.array(records, dtype=object)}
+    fields.update(over)
+    sio.savemat(folder / name, fields)
+    return folder / name
+
+
+def test_outlines_from_get_shape(tmp_path):
+    _write(tmp_path)
+    sq = datasets.read_outline(tmp_path / "get_shape.m", "sq")
+    np.testing.assert_allclose(sq, [[0.04, 0.03], [-0.04, 0.03], [-0.04, -0.03], [0.04, -0.03]])
+    tri = datasets.read_outline(tmp_path / "get_shape.m", "tri")
+    np.testing.assert_allclose(tri, [[0.045, 0.045], [-0.055, 0.045], [0.045, -0.055]])
+    disc = datasets.read_outline(tmp_path / "get_shape.m", "disc")
+    assert disc.shape == (99, 2)  # linspace's 100 points, the closing one dropped
+    np.testing.assert_allclose((disc[:, 0] / 0.025) ** 2 + (disc[:, 1] / 0.015) ** 2, 1.0)
+
+
+def test_shape_errors_name_the_file_and_shape(tmp_path):
+    _write(tmp_path)
+    f = tmp_path / "get_shape.m"
+    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*no shape 'star'.*sq, tri"):
+        datasets.read_outline(f, "star")
+    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*'hex'.*loops"):
+        datasets.read_outline(f, "hex")
+    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*'vee'.*not convex"):
+        datasets.mit_shape("vee", f)
+    with pytest.raises(FileNotFoundError):
+        datasets.read_outline(tmp_path / "nope.m", "sq")
+
+
+def test_reads_pushes_as_two_pose_trials(tmp_path):
+    path = _write(tmp_path)
+    data = datasets.mit_push_eval(path)
+    assert len(data) == 2 and data.shape.kind == "prism" and data.shape.name == "sq"
+    assert data.config["surface"] == "abs" and data.config["model"] == "poly4"
+    assert data.config["mu"] == 0.25 and data.config["velocity"] == 10.0
+    t = data[0]
+    assert t.n_steps == 2 and t.pusher.kind == "sphere"
+    assert t.pusher.radius == datasets.PROBE_RADIUS
+    h = datasets.OBJECT_HEIGHT / 2
+    np.testing.assert_allclose(t.object_pose[0], [0.3, 0.0, h, 1, 0, 0, 0])
+    np.testing.assert_allclose(t.object_pose[1], [0.32, 0.001, h, math.cos(0.05), 0, 0,
+                                                  math.sin(0.05)])
+    np.testing.assert_allclose(t.finger_pose[:, :3], [[0.3 - 0.04475, 0.0, h], [0.306, 0, h]])
+    assert t.dt == pytest.approx(0.05075 / 0.010)  # 50.75 mm at 10 mm/s
+    # The probe starts touching the square's -x face.
+    assert abs(t.proximity.distance[0]) < 1e-6
+    model = datasets.model_end_poses(data)
+    np.testing.assert_allclose(model[1], datasets.planar_pose([0.1, 0.22, -2.95])[0])
+    # The shape's extent is the outline's, the prism centred on its height.
+    np.testing.assert_allclose(data.shape.extent, [0.08, 0.06, datasets.OBJECT_HEIGHT])
+
+
+def test_folder_filters_and_errors(tmp_path):
+    _write(tmp_path, "abs_sq_poly4_v10.mat")
+    _write(tmp_path, "abs_sq_quadratic_v10.mat", ls_type="quadratic")
+    _write(tmp_path, "abs_sq_poly4_v20.mat", vel=20.0)
+    both = datasets.mit_push_eval(tmp_path, velocity=10)
+    assert list(both) == ["abs_sq_poly4_v10", "abs_sq_quadratic_v10"]
+    assert list(datasets.mit_push_eval(tmp_path, model="quadratic", velocity=10)) == [
+        "abs_sq_quadratic_v10"]
+    with pytest.raises(DatasetFormatError, match="no .mat evaluation record"):
+        datasets.mit_push_eval(tmp_path, velocity=50)
+    with pytest.raises(ValueError, match="model"):
+        datasets.mit_push_eval(tmp_path, model="poly5")
+
+
+@pytest.mark.parametrize("case, match", [
+    ("nan", r"bad.mat.*record 1: final_pose_gt holds NaN"),
+    ("no_records", r"bad.mat.*no 'record_all'"),
+    ("short", r"bad.mat.*record 0: init_pose_gt has 2 values, expected 3"),
+    ("missing_field", r"bad.mat.*record 0 has no field 'final_pose_sim'"),
+    ("unknown_shape", r"get_shape.m.*no shape 'star'"),
+    ("not_mat", r"bad.mat.*not a MATLAB .mat file"),
+])
+def test_bad_files_give_one_clear_error(tmp_path, case, match):
+    good = _record([0.3, 0.0, 0.1], [0.32, 0.0, 0.2], [0.32, 0.0, 0.2], [0.25, 0.0], [0.3, 0.0])
+    if case == "nan":
+        bad = dict(good, final_pose_gt=np.array([0.3, np.nan, 0.1]))
+        _write(tmp_path, "bad.mat", records=[good, bad])
+    elif case == "no_records":
+        _write(tmp_path, "bad.mat")
+        m = sio.loadmat(tmp_path / "bad.mat")
+        del m["record_all"]
+        sio.savemat(tmp_path / "bad.mat", {k: v for k, v in m.items() if k[0] != "_"})
+    elif case == "short":
+        _write(tmp_path, "bad.mat", records=[dict(good, init_pose_gt=np.array([0.3, 0.0]))] * 2)
+    elif case == "missing_field":
+        rec = {k: v for k, v in good.items() if k != "final_pose_sim"}
+        _write(tmp_path, "bad.mat", records=[rec, rec])
+    elif case == "unknown_shape":
+        _write(tmp_path, "bad.mat", shape_id="star")
+    else:
+        _write(tmp_path, "x.mat")
+        (tmp_path / "bad.mat").write_bytes(b"not a mat file at all" * 10)
+    with pytest.raises(DatasetFormatError, match=match):
+        datasets.mit_push_eval(tmp_path / "bad.mat")
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.mat"):
+        datasets.mit_push_eval(tmp_path / "nope.mat")
+
+
+def test_prism_round_trips_and_refuses_bad_outlines():
+    p = shapes.prism([[0, 0], [0.1, 0], [0, 0.05]], 0.02, name="t")
+    assert shapes.from_dict(p.to_dict()) == p
+    np.testing.assert_allclose(p.extent, [0.1, 0.05, 0.02])
+    assert p.volume == pytest.approx(0.5 * 0.1 * 0.05 * 0.02)
+    with pytest.raises(ValueError, match="outline"):
+        shapes.prism([[0, 0], [1, 1], [2, 2]], 0.01)
+    with pytest.raises(ValueError, match="height"):
+        shapes.prism([[0, 0], [0.1, 0], [0, 0.05]], 0.0)
+
+
+@needs_data
+def test_real_records():
+    folder = DATA / "motion_model_eval_logs"
+    data = datasets.mit_push_eval(folder / "abs_tri1_poly4_v10.mat")
+    assert len(data) == 297 and data.config["mu"] == 0.25
+    # The triangle's frame is a corner of its rectangle: its outline is not centred.
+    assert np.abs(data.shape.hull_points[:, :2].mean(axis=0)).min() > 0.002
+    quad = datasets.mit_push_eval(folder / "abs_tri1_quadratic_v10.mat")
+    np.testing.assert_array_equal(
+        np.stack([t.object_pose for t in data]), np.stack([t.object_pose for t in quad]))
+    # Each push starts with the probe touching the object (within the tracking's few mm).
+    gaps = np.array([t.proximity.distance[0] for t in data])
+    assert np.median(np.abs(gaps)) < 1e-3 and np.abs(gaps).max() < 0.01
+    # The files' own summary: the model's mean end-position error.
+    from scipy import io as sio2
+    m = sio2.loadmat(folder / "abs_tri1_poly4_v10.mat", squeeze_me=True)
+    model = datasets.model_end_poses(data)
+    ends = np.stack([t.object_pose[-1] for t in data])
+    assert np.linalg.norm(model[:, :2] - ends[:, :2], axis=1).mean() == pytest.approx(
+        float(m["avg_diff_disp"]), rel=1e-6)
+    every = datasets.mit_push_eval(folder, velocity=10)
+    assert len(every) == 36 and sum(len(d) for k, d in every.items() if "poly4" in k) == 6318
