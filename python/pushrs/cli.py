@@ -211,7 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_backend(p)
     _add_common(p)
 
-    p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper")
+    p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper "
+                       "('pushrs experiment mit --help': the real MIT pushes)")
     p.add_argument("name", choices=("fig6", "table1", "table2", "table3", "rod"),
                    help="rod: learn the box pushed by a vertical rod, predict box and "
                         "box-narrowed-40 (docs/world.md)")
@@ -678,6 +679,11 @@ COMMANDS = {
 def main(argv=None) -> int:
     """Entry point of the ``pushrs`` command."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["experiment", "mit"]:
+        # The real-data experiment has its own parser (pushrs.real): `--data PATH` and splits.
+        from pushrs import real
+
+        return real.main(argv[2:])
     if argv[:1] == ["bench"]:
         # The benchmark has its own parser (pushrs.bench); hand it every argument unparsed.
         from pushrs import bench

@@ -306,6 +306,23 @@ class LimitSurfacePredictor:
             out[idx] = _rollout(fp, b0, fingers, radius, mu)[:, -1]
         return out
 
+    def end_poses(self, trials) -> np.ndarray:
+        """(N, 7) the end pose of each trial's pusher path rolled out from its first object
+        pose, each with its own shape (a `pushrs.Dataset` or trials of any shapes).
+
+        Raises:
+            RuntimeError: if not fitted.
+        """
+        self._require_fitted()
+        trials = list(trials)
+        out = np.empty((len(trials), 7))
+        groups: dict[str, list[int]] = {}
+        for i, t in enumerate(trials):
+            groups.setdefault(str(t.shape.to_dict()), []).append(i)
+        for idx in groups.values():
+            out[idx] = self._ends([trials[i] for i in idx], float(self.mu))
+        return out
+
     def _require_fitted(self) -> None:
         if self.pusher is None or self.mu is None:
             raise RuntimeError("LimitSurfacePredictor is not fitted: call fit(dataset) first")

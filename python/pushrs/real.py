@@ -1,0 +1,366 @@
+"""The real-data experiment: predict the MIT push dataset's real pushes (docs/real-data.md).
+
+For each surface and shape of Zhou's evaluation records (`pushrs.datasets.mit_push_eval`, the
+files of one probe speed, v10 by default), the pushes are split into learning and test pushes and
+every method predicts each test push's end pose from its start pose and the probe's path:
+
+- splits: ``random`` (a seeded permutation of the file's pushes, the first half learnt),
+  ``order`` (the first half in record order learnt, the second predicted: the records walk round
+  the object, so the test pushes touch sides no learning push touched), ``shape`` (per surface,
+  learn on the other shapes' pushes and predict every push of the held-out one);
+- methods (`METHODS`): ``poe`` (`pushrs.PushPredictor` with its defaults, each push a `Trial`
+  of two poses), the learner on top of physics (``poe+LS residual``, ``poe+ellipsoid residual``:
+  `residual_trials`), our `LimitSurfacePredictor` (``limit surface``, its pusher friction fitted
+  on the learning pushes), ``follow``, ``static``, and the files' own analytic predictions
+  (``poly4``, ``ellipsoid``: Zhou's limit surfaces, fitted on each object's force-torque data).
+
+Per row: the end pose's position error (mm, in the table plane) and angle error (deg, wrapped),
+mean, standard error of the mean and median over the test pushes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pushrs import se3
+from pushrs._io import atomic_write_text
+from pushrs.data import Trial
+from pushrs.datasets import OBJECT_HEIGHT, mit_push_eval, model_end_poses
+from pushrs.limit_surface import LimitSurfacePredictor, planar_error
+
+__all__ = [
+    "LEARNT",
+    "METHODS",
+    "RESIDUAL_CONFIG",
+    "SPLITS",
+    "Case",
+    "load_cases",
+    "main",
+    "markdown",
+    "recompose",
+    "residual_trials",
+    "run",
+    "split_indices",
+]
+
+METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual",
+                            "limit surface", "follow", "static", "poly4", "ellipsoid")
+#: The rows that learn from the learning pushes (beside the limit surface's one friction).
+LEARNT: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual")
+SPLITS: tuple[str, ...] = ("random", "order", "shape")
+#: The residual learner's settings that differ from `PushPredictor`'s defaults: its "object"
+#: is the physics prediction's correction, not a body the probe touches, so the switches that
+#: keep the predicted body out of the probe (and the shortcut that keeps a resting body still)
+#: would undo the correction.
+RESIDUAL_CONFIG = {"non_penetration": False, "contact_constraint": "off", "rest_shortcut": False}
+#: At most this many learning pushes (a seeded subsample) fit the limit surface's one friction
+#: coefficient: the leave-one-shape-out split learns from about 2,800, and the fitted value
+#: settles well before that.
+LS_FIT_MAX = 600
+#: The folder of the records inside the data folder (docs/real-data.md).
+RECORDS = os.path.join("mit-push-eval", "motion_model_eval_logs")
+
+
+@dataclass
+class Case:
+    """One surface and shape: its pushes, and both analytic models' end poses.
+
+    Attributes:
+        surface, shape: the file's surface and shape names.
+        trials: the pushes (from the poly4 file; the quadratic file holds the same ones).
+        poly4, ellipsoid: (N, 7) the files' poly4 and quadratic end poses.
+        mu: the pusher friction the files' models used.
+    """
+
+    surface: str
+    shape: str
+    trials: list[Trial]
+    poly4: np.ndarray
+    ellipsoid: np.ndarray
+    mu: float
+
+
+def _records_folder(path: str) -> str:
+    inner = os.path.join(path, RECORDS)
+    return inner if os.path.isdir(inner) else path
+
+
+def load_cases(path: str | os.PathLike[str], *, velocity: float = 10) -> list[Case]:
+    """The cases of a records folder (or a data folder holding `RECORDS`), sorted by surface and
+    shape, each pairing its poly4 and quadratic file.
+
+    Raises:
+        FileNotFoundError: if `path` does not exist.
+        DatasetFormatError: for an unreadable file (`pushrs.datasets.mit_push_eval`).
+        ValueError: if a shape's poly4 and quadratic files do not hold the same pushes, or a
+            file has no partner.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--data: {path!r} does not exist")
+    every = mit_push_eval(_records_folder(path), velocity=velocity)
+    pairs: dict[tuple[str, str], dict[str, object]] = {}
+    for data in every.values():
+        c = data.config
+        pairs.setdefault((c["surface"], c["shape"]), {})[c["model"]] = data
+    cases = []
+    for (surface, shape), models in sorted(pairs.items()):
+        if set(models) != {"poly4", "quadratic"}:
+            raise ValueError(f"--data: {surface}/{shape} has only a {', '.join(models)} file")
+        poly, quad = models["poly4"], models["quadratic"]
+        a = np.stack([t.object_pose for t in poly])
+        b = np.stack([t.object_pose for t in quad])
+        if a.shape != b.shape or not np.allclose(a, b, atol=1e-9):
+            raise ValueError(f"--data: {surface}/{shape}: the poly4 and quadratic files hold "
+                             "different pushes")
+        cases.append(Case(surface, shape, list(poly), model_end_poses(poly),
+                          model_end_poses(quad), float(poly.config["mu"])))
+    return cases
+
+
+def split_indices(n: int, split: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Learning and test indices of `n` pushes: ``random`` halves of a permutation seeded by
+    `seed`, or ``order`` (the first half in record order learnt)."""
+    if split == "random":
+        perm = np.random.default_rng(seed).permutation(n)
+    elif split == "order":
+        perm = np.arange(n)
+    else:
+        raise ValueError(f"split: expected 'random' or 'order', got {split!r}")
+    return perm[: n // 2], perm[n // 2:]
+
+
+def residual_trials(trials, physics_ends: np.ndarray) -> list[Trial]:
+    """Trials whose end pose is replaced by ``start (physics_end^-1 true_end)``: the object-frame
+    motion a `PushPredictor` learns from each (``start^-1 end``) is then the truth's correction
+    of the physics prediction, in the frame of the predicted end pose."""
+    out = []
+    for t, phys in zip(trials, physics_ends):
+        b = t.object_pose
+        end = se3.compose(b[0], se3.relative(phys, b[-1]))
+        out.append(Trial(t.shape, t.finger_pose, np.stack([b[0], end]), t.dt, meta=t.meta,
+                         pusher=t.pusher))
+    return out
+
+
+def recompose(starts: np.ndarray, physics_ends: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """(N, 7) end poses ``physics_end (start^-1 predicted)``: a residual learner's predictions
+    (`residual_trials`) put back on the physics prediction."""
+    return se3.compose(physics_ends, se3.relative(starts, predicted))
+
+
+def _ends(model, shape, trials, seed: int) -> np.ndarray:
+    b = np.stack([t.object_pose[0] for t in trials])
+    f = np.stack([t.finger_pose for t in trials])
+    if hasattr(model, "predict_trajectories"):
+        return np.asarray(model.predict_trajectories(shape, b, f, seed=seed))[:, -1]
+    return np.stack([model.predict_trajectory(shape, bi, fi, seed=seed)[-1]
+                     for bi, fi in zip(b, f)])
+
+
+def predict(learn: list[Trial], learn_models: dict[str, np.ndarray], test: list[Trial],
+            test_models: dict[str, np.ndarray], methods=METHODS, seed: int = 0,
+            ) -> tuple[dict[str, np.ndarray], dict]:
+    """Each method's (N_test, 7) predicted end poses of `test` (one shape) after learning on
+    `learn` (any shapes); `learn_models` / `test_models` hold the files' ``poly4`` and
+    ``ellipsoid`` end poses of each set. Returns the predictions and the fitted settings."""
+    from pushrs.baselines import FollowPredictor
+    from pushrs.predictor import PushPredictor
+
+    shape = test[0].shape
+    starts = np.stack([t.object_pose[0] for t in test])
+    out: dict[str, np.ndarray] = {}
+    info: dict = {}
+    ls = None
+    if "limit surface" in methods or "poe+LS residual" in methods:
+        fit_on = learn
+        if len(learn) > LS_FIT_MAX:
+            pick = np.sort(np.random.default_rng(seed).choice(len(learn), LS_FIT_MAX, False))
+            fit_on = [learn[i] for i in pick]
+        ls = LimitSurfacePredictor().fit(fit_on)
+        info["ls_mu"] = ls.mu
+        test_models = {**test_models, "limit surface": ls.end_poses(test)}
+    for m in methods:
+        if m == "poe":
+            out[m] = _ends(PushPredictor(seed=seed).fit(learn), shape, test, seed)
+        elif m in ("poe+LS residual", "poe+ellipsoid residual"):
+            phys = "limit surface" if m == "poe+LS residual" else "ellipsoid"
+            learn_phys = ls.end_poses(learn) if phys == "limit surface" else learn_models[phys]
+            model = PushPredictor(seed=seed, **RESIDUAL_CONFIG).fit(
+                residual_trials(learn, learn_phys))
+            out[m] = recompose(starts, test_models[phys], _ends(model, shape, test, seed))
+        elif m == "limit surface":
+            out[m] = test_models[m]
+        elif m == "follow":
+            out[m] = _ends(FollowPredictor().fit(learn), shape, test, seed)
+        elif m == "static":
+            out[m] = starts.copy()
+        elif m in ("poly4", "ellipsoid"):
+            out[m] = test_models[m]
+        else:
+            raise ValueError(f"methods: unknown method {m!r}; expected some of {METHODS}")
+    return out, info
+
+
+def _summary(d: np.ndarray, a: np.ndarray) -> dict:
+    n = len(d)
+    se = (lambda x: float(np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan"))
+    dm, ad = d * 1e3, np.degrees(a)
+    return {"n": n, "pos_mm": float(dm.mean()), "pos_se_mm": se(dm),
+            "pos_median_mm": float(np.median(dm)), "angle_deg": float(ad.mean()),
+            "angle_se_deg": se(ad), "angle_median_deg": float(np.median(ad))}
+
+
+def _jobs(cases: list[Case], split: str, seed: int):
+    """(surface, shape, learn trials, learn models, test trials, test models) of a split."""
+    for c in cases:
+        if split == "shape":
+            others = [o for o in cases if o.surface == c.surface and o.shape != c.shape]
+            learn = [t for o in others for t in o.trials]
+            lm = {k: np.concatenate([getattr(o, k) for o in others])
+                  for k in ("poly4", "ellipsoid")}
+            yield c, learn, lm, c.trials, {"poly4": c.poly4, "ellipsoid": c.ellipsoid}
+            continue
+        li, ti = split_indices(len(c.trials), split, seed)
+        yield (c, [c.trials[i] for i in li], {"poly4": c.poly4[li], "ellipsoid": c.ellipsoid[li]},
+               [c.trials[i] for i in ti], {"poly4": c.poly4[ti], "ellipsoid": c.ellipsoid[ti]})
+
+
+def run(path, *, split: str = "random", seed: int = 0, methods=METHODS, velocity: float = 10,
+        progress: bool = True) -> dict:
+    """Run one split on the records under `path`; returns {"rows", "beats_poly4", "seconds",
+    "meta"}: a row per file and method (and pooled over the files, shape "all"), and for each
+    learnt method the number of files on which it is below poly4 in both mean errors."""
+    if split not in SPLITS:
+        raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ValueError(f"methods: unknown {bad[0]!r}; expected some of {METHODS}")
+    t0 = time.perf_counter()
+    cases = load_cases(path, velocity=velocity)
+    rows: list[dict] = []
+    errors: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {m: [] for m in methods}
+    for c, learn, lm, test, tm in _jobs(cases, split, seed):
+        t1 = time.perf_counter()
+        pred, info = predict(learn, lm, test, tm, methods, seed)
+        truth = np.stack([t.object_pose[-1] for t in test])
+        for m in methods:
+            d, a = planar_error(pred[m], truth)
+            errors[m].append((d, a))
+            rows.append({"split": split, "surface": c.surface, "shape": c.shape, "method": m,
+                         "n_learn": len(learn), **_summary(d, a), **info})
+        if progress:
+            best = {m: f"{rows[-len(methods) + i]['pos_mm']:.2f}" for i, m in enumerate(methods)}
+            print(f"{split} {c.surface}/{c.shape}: {best} ({time.perf_counter() - t1:.1f} s)",
+                  file=sys.stderr)
+    for m in methods:
+        d = np.concatenate([e[0] for e in errors[m]])
+        a = np.concatenate([e[1] for e in errors[m]])
+        rows.append({"split": split, "surface": "all", "shape": "all", "method": m,
+                     "n_learn": None, **_summary(d, a)})
+    beats = {}
+    if "poly4" in methods:
+        ref = {(r["surface"], r["shape"]): r for r in rows if r["method"] == "poly4"}
+        for m in methods:
+            if m in LEARNT or m == "limit surface":
+                beats[m] = sum(1 for r in rows if r["method"] == m and r["shape"] != "all"
+                               and r["pos_mm"] < ref[(r["surface"], r["shape"])]["pos_mm"]
+                               and r["angle_deg"] < ref[(r["surface"], r["shape"])]["angle_deg"])
+    meta = {"split": split, "seed": seed, "velocity": velocity, "methods": list(methods),
+            "files": len(cases), "object_height": OBJECT_HEIGHT,
+            "residual_config": RESIDUAL_CONFIG, "ls_fit_max": LS_FIT_MAX}
+    return {"rows": rows, "beats_poly4": beats, "seconds": time.perf_counter() - t0,
+            "meta": meta}
+
+
+def markdown(result: dict) -> str:
+    """A Markdown table of a `run`: per file, position then angle error (mean ± s.e.) of each
+    method, the pooled row last; then the files each learnt method beats poly4 on."""
+    rows = result["rows"]
+    methods = result["meta"]["methods"]
+    keys = list(dict.fromkeys((r["surface"], r["shape"]) for r in rows))
+    by = {(r["surface"], r["shape"], r["method"]): r for r in rows}
+    lines = ["| surface | shape | " + " | ".join(methods) + " |",
+             "|---|---|" + "---|" * len(methods)]
+    for s, sh in keys:
+        cells = []
+        for m in methods:
+            r = by[(s, sh, m)]
+            cells.append(f"{r['pos_mm']:.2f} ± {r['pos_se_mm']:.2f} mm, "
+                         f"{r['angle_deg']:.2f} ± {r['angle_se_deg']:.2f}°")
+        name = ("**pooled**", f"**{rows[-1]['n']} pushes**") if s == "all" else (s, sh)
+        lines.append(f"| {name[0]} | {name[1]} | " + " | ".join(cells) + " |")
+    med = {m: by[("all", "all", m)] for m in methods}
+    lines.append("| pooled | median | " + " | ".join(
+        f"{med[m]['pos_median_mm']:.2f} mm, {med[m]['angle_median_deg']:.2f}°" for m in methods)
+        + " |")
+    n_files = len(keys) - 1
+    beats = ", ".join(f"{m} {k}/{n_files}" for m, k in result["beats_poly4"].items())
+    return "\n".join(lines) + f"\n\nFiles below poly4 in both mean errors: {beats}.\n"
+
+
+def _csv(rows: list[dict]) -> str:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
+
+
+def save(result: dict, out_dir) -> dict[str, str]:
+    """Write `mit_{split}.json`, `.csv` and `.md` into `out_dir` (created), atomically."""
+    os.makedirs(out_dir, exist_ok=True)
+    stem = os.path.join(os.fspath(out_dir), f"mit_{result['meta']['split']}")
+    files = {"json": stem + ".json", "csv": stem + ".csv", "md": stem + ".md"}
+    atomic_write_text(files["json"], json.dumps(result, indent=1, allow_nan=True))
+    atomic_write_text(files["csv"], _csv(result["rows"]))
+    atomic_write_text(files["md"], markdown(result))
+    return files
+
+
+def main(argv=None) -> int:
+    """``pushrs experiment mit --data PATH [--split ...] [--seed N] [--out DIR]``."""
+    p = argparse.ArgumentParser(
+        prog="pushrs experiment mit",
+        description="Predict the MIT push dataset's real pushes from Zhou's evaluation records "
+                    "(docs/real-data.md): per surface and shape, learn on some pushes and "
+                    "predict the others' end poses.")
+    p.add_argument("--data", required=True,
+                   help="the data folder (holding mit-push-eval/motion_model_eval_logs) or the "
+                        "records folder itself")
+    p.add_argument("--split", choices=SPLITS + ("all",), default="random",
+                   help="random halves, record order, leave-one-shape-out, or all three "
+                        "(default: random)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random halves and the "
+                   "predictors (default: 0)")
+    p.add_argument("--velocity", type=float, default=10, help="probe speed of the files in "
+                   "mm/s (default: 10)")
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    p.add_argument("--out", default="out", help="folder for JSON, CSV and Markdown "
+                   "(default: out)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        for split in SPLITS if args.split == "all" else (args.split,):
+            result = run(args.data, split=split, seed=args.seed, methods=args.methods,
+                         velocity=args.velocity, progress=not args.no_progress)
+            files = save(result, args.out)
+            print(f"mit, split {split}, seed {args.seed}: end-pose error, mean ± s.e.")
+            print(markdown(result))
+            print(f"wall time {result['seconds']:.0f} s; wrote " + ", ".join(files.values()))
+    except (ValueError, OSError) as exc:
+        print(f"pushrs: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
