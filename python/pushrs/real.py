@@ -9,10 +9,11 @@ every method predicts each test push's end pose from its start pose and the prob
   the object, so the test pushes touch sides no learning push touched), ``shape`` (per surface,
   learn on the other shapes' pushes and predict every push of the held-out one);
 - methods (`METHODS`): ``poe`` (`pushrs.PushPredictor` with its defaults, each push a `Trial`
-  of two poses), the learner on top of physics (``poe+LS residual``, ``poe+ellipsoid residual``:
-  `residual_trials`), our `LimitSurfacePredictor` (``limit surface``, its pusher friction fitted
-  on the learning pushes), ``follow``, ``static``, and the files' own analytic predictions
-  (``poly4``, ``ellipsoid``: Zhou's limit surfaces, fitted on each object's force-torque data).
+  of two poses), the learner on top of physics (``poe+LS residual``, ``poe+ellipsoid residual``,
+  ``poe+poly4 residual``: `residual_trials`), our `LimitSurfacePredictor` (``limit surface``,
+  its pusher friction fitted on the learning pushes), ``follow``, ``static``, and the files' own
+  analytic predictions (``poly4``, ``ellipsoid``: Zhou's limit surfaces, fitted on each
+  object's force-torque data).
 
 Per row: the end pose's position error (mm, in the table plane) and angle error (deg, wrapped),
 mean, standard error of the mean and median over the test pushes.
@@ -41,6 +42,7 @@ from pushrs.limit_surface import LimitSurfacePredictor, planar_error
 __all__ = [
     "LEARNT",
     "METHODS",
+    "RESIDUALS",
     "RESIDUAL_CONFIG",
     "SPLITS",
     "Case",
@@ -54,9 +56,14 @@ __all__ = [
 ]
 
 METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual",
-                            "limit surface", "follow", "static", "poly4", "ellipsoid")
+                            "poe+poly4 residual", "limit surface", "follow", "static", "poly4",
+                            "ellipsoid")
+#: The residual rows and the physics prediction each learns the correction of.
+RESIDUALS: dict[str, str] = {"poe+LS residual": "limit surface",
+                             "poe+ellipsoid residual": "ellipsoid",
+                             "poe+poly4 residual": "poly4"}
 #: The rows that learn from the learning pushes (beside the limit surface's one friction).
-LEARNT: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual")
+LEARNT: tuple[str, ...] = ("poe", *RESIDUALS)
 SPLITS: tuple[str, ...] = ("random", "order", "shape")
 #: The residual learner's settings that differ from `PushPredictor`'s defaults: its "object"
 #: is the physics prediction's correction, not a body the probe touches, so the switches that
@@ -193,8 +200,8 @@ def predict(learn: list[Trial], learn_models: dict[str, np.ndarray], test: list[
     for m in methods:
         if m == "poe":
             out[m] = _ends(PushPredictor(seed=seed).fit(learn), shape, test, seed)
-        elif m in ("poe+LS residual", "poe+ellipsoid residual"):
-            phys = "limit surface" if m == "poe+LS residual" else "ellipsoid"
+        elif m in RESIDUALS:
+            phys = RESIDUALS[m]
             learn_phys = ls.end_poses(learn) if phys == "limit surface" else learn_models[phys]
             model = PushPredictor(seed=seed, **RESIDUAL_CONFIG).fit(
                 residual_trials(learn, learn_phys))
