@@ -169,3 +169,15 @@ def test_real_file_residual_beats_both_parts(tmp_path):
     for m in ("poe", "limit surface"):
         assert rows["poe+LS residual"]["pos_mm"] < rows[m]["pos_mm"] + rows[m]["pos_se_mm"]
     assert rows["poe"]["pos_mm"] < 6 and rows["limit surface"]["pos_mm"] < 6
+
+
+def test_validation_never_sees_the_test_pushes(records, capsys):
+    scores = real.validate(records, methods=("limit surface", "static"), seeds=(1001,))
+    # 24 pushes a file: 12 learnt in the split, 6 of them learnt and 6 scored in validation.
+    assert scores["static"]["n"] == 2 * 6
+    assert scores["limit surface"]["pos_mm"] < 0.2 < scores["static"]["pos_mm"]
+    assert cli.main(["experiment", "mit", "--data", str(records), "--validate", "--methods",
+                     "static", "--split", "order"]) == 0
+    assert "validation halves of the order split" in capsys.readouterr().out
+    assert cli.main(["experiment", "mit", "--data", str(records), "--validate",
+                     "--split", "shape"]) == 2

@@ -45,6 +45,7 @@ __all__ = [
     "RESIDUALS",
     "RESIDUAL_CONFIG",
     "SPLITS",
+    "VALIDATION_SEEDS",
     "Case",
     "load_cases",
     "main",
@@ -53,6 +54,7 @@ __all__ = [
     "residual_trials",
     "run",
     "split_indices",
+    "validate",
 ]
 
 METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual",
@@ -290,6 +292,39 @@ def run(path, *, split: str = "random", seed: int = 0, methods=METHODS, velocity
             "meta": meta}
 
 
+#: Seeds of the validation splits inside each learning set (the brief's validation seeds).
+VALIDATION_SEEDS = (1001, 1002, 1003)
+
+
+def validate(path, *, split: str = "random", seed: int = 0, methods=tuple(RESIDUALS),
+             seeds=VALIDATION_SEEDS, velocity: float = 10) -> dict[str, dict]:
+    """Score `methods` without touching a test push: each file's learning pushes of `split`
+    (``random`` or ``order``, seeded by `seed`) are split again into random halves, one per
+    seed of `seeds`, learnt on one and scored on the other. Returns, per method, the pooled
+    mean errors ({"pos_mm", "angle_deg", "n"}) over every file and seed."""
+    cases = load_cases(path, velocity=velocity)
+    errs: dict[str, list] = {m: [] for m in methods}
+    for c in cases:
+        li, _ = split_indices(len(c.trials), split, seed)
+        for vs in seeds:
+            perm = np.random.default_rng(vs).permutation(len(li))
+            a, b = li[perm[: len(li) // 2]], li[perm[len(li) // 2:]]
+            pred, _ = predict([c.trials[i] for i in a],
+                              {"poly4": c.poly4[a], "ellipsoid": c.ellipsoid[a]},
+                              [c.trials[i] for i in b],
+                              {"poly4": c.poly4[b], "ellipsoid": c.ellipsoid[b]}, methods, seed)
+            truth = np.stack([c.trials[i].object_pose[-1] for i in b])
+            for m in methods:
+                errs[m].append(planar_error(pred[m], truth))
+    out = {}
+    for m in methods:
+        d = np.concatenate([e[0] for e in errs[m]])
+        a = np.concatenate([e[1] for e in errs[m]])
+        out[m] = {"n": len(d), "pos_mm": float(d.mean() * 1e3),
+                  "angle_deg": float(np.degrees(a.mean()))}
+    return out
+
+
 def markdown(result: dict) -> str:
     """A Markdown table of a `run`: per file, position then angle error (mean ± s.e.) of each
     method, the pooled row last; then the files each learnt method beats poly4 on."""
@@ -358,8 +393,22 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out", help="folder for JSON, CSV and Markdown "
                    "(default: out)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--validate", action="store_true",
+                   help="instead, score the methods on validation halves of each file's "
+                        "learning pushes (seeds 1001-1003; random or order split)")
     args = p.parse_args(argv)
     try:
+        if args.validate:
+            split = "random" if args.split == "all" else args.split
+            if split == "shape":
+                raise ValueError("--validate: with --split random or order")
+            scores = validate(args.data, split=split, seed=args.seed, methods=args.methods,
+                              velocity=args.velocity)
+            print(f"mit, validation halves of the {split} split's learning pushes "
+                  f"(seeds {', '.join(map(str, VALIDATION_SEEDS))}), pooled mean errors:")
+            for m, r in scores.items():
+                print(f"  {m}: {r['pos_mm']:.2f} mm, {r['angle_deg']:.2f} deg ({r['n']} pushes)")
+            return 0
         for split in SPLITS if args.split == "all" else (args.split,):
             result = run(args.data, split=split, seed=args.seed, methods=args.methods,
                          velocity=args.velocity, progress=not args.no_progress)
