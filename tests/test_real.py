@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -181,3 +182,19 @@ def test_validation_never_sees_the_test_pushes(records, capsys):
     assert "validation halves of the order split" in capsys.readouterr().out
     assert cli.main(["experiment", "mit", "--data", str(records), "--validate",
                      "--split", "shape"]) == 2
+
+
+def test_learning_curve(records, tmp_path):
+    res = real.curve(records, sizes=(4, None), methods=("limit surface", "static", "poly4"),
+                     progress=False)
+    by = {(r["learning_pushes"], r["method"]): r for r in res["rows"]}
+    assert set(by) == {(n, m) for n in (4, 12) for m in ("limit surface", "static", "poly4")}
+    # The test halves are the same whatever the learning set: static and poly4 do not change.
+    assert by[(4, "static")]["pos_mm"] == by[(12, "static")]["pos_mm"]
+    assert by[(12, "limit surface")]["pos_mm"] < 0.2
+    png = real.plot_curve(res, tmp_path / "c.png")
+    assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = tmp_path / "o"
+    assert cli.main(["experiment", "mit", "--data", str(records), "--curve", "--out", str(out),
+                     "--methods", "static", "poly4", "--no-progress"]) == 0
+    assert (out / "mit_curve.png").is_file() and "| 12 |" in (out / "mit_curve.md").read_text()

@@ -40,6 +40,8 @@ from pushrs.datasets import OBJECT_HEIGHT, mit_push_eval, model_end_poses
 from pushrs.limit_surface import LimitSurfacePredictor, planar_error
 
 __all__ = [
+    "CURVE_METHODS",
+    "CURVE_SIZES",
     "LEARNT",
     "METHODS",
     "RESIDUALS",
@@ -47,9 +49,11 @@ __all__ = [
     "SPLITS",
     "VALIDATION_SEEDS",
     "Case",
+    "curve",
     "load_cases",
     "main",
     "markdown",
+    "plot_curve",
     "recompose",
     "residual_trials",
     "run",
@@ -325,6 +329,69 @@ def validate(path, *, split: str = "random", seed: int = 0, methods=tuple(RESIDU
     return out
 
 
+#: Learning pushes per file of the learning curve (`curve`); None: the whole learning half.
+CURVE_SIZES = (10, 20, 40, 80, None)
+#: The methods of the learning curve by default.
+CURVE_METHODS = ("poe", "poe+poly4 residual", "poe+LS residual", "limit surface", "poly4")
+
+
+def curve(path, *, sizes=CURVE_SIZES, seed: int = 0, methods=CURVE_METHODS,
+          velocity: float = 10, progress: bool = True) -> dict:
+    """The pooled errors against the number of learning pushes: per file, the random split's
+    test half is predicted after learning on the first k pushes of its (randomly ordered)
+    learning half, for each k of `sizes`. Returns {"sizes": [...], "rows": [...], "meta"}."""
+    cases = load_cases(path, velocity=velocity)
+    rows = []
+    for k in sizes:
+        errs: dict[str, list] = {m: [] for m in methods}
+        for c in cases:
+            li, ti = split_indices(len(c.trials), "random", seed)
+            li = li if k is None else li[:k]
+            pred, _ = predict([c.trials[i] for i in li],
+                              {"poly4": c.poly4[li], "ellipsoid": c.ellipsoid[li]},
+                              [c.trials[i] for i in ti],
+                              {"poly4": c.poly4[ti], "ellipsoid": c.ellipsoid[ti]}, methods, seed)
+            truth = np.stack([c.trials[i].object_pose[-1] for i in ti])
+            for m in methods:
+                errs[m].append(planar_error(pred[m], truth))
+        n_learn = int(np.mean([len(c.trials) // 2 if k is None else min(k, len(c.trials) // 2)
+                               for c in cases]))
+        for m in methods:
+            d = np.concatenate([e[0] for e in errs[m]])
+            a = np.concatenate([e[1] for e in errs[m]])
+            rows.append({"learning_pushes": n_learn, "all": k is None, "method": m,
+                         **_summary(d, a)})
+        if progress:
+            print(f"curve: {n_learn} learning pushes a file done", file=sys.stderr)
+    return {"rows": rows, "meta": {"seed": seed, "velocity": velocity, "methods": list(methods),
+                                   "sizes": [k for k in sizes]}}
+
+
+def plot_curve(result: dict, path) -> str:
+    """Position and angle error against learning pushes, one line per method; returns path."""
+    from pushrs.plots import _pyplot, _save
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=120)
+    for ax, (key, se, unit) in zip(axes, (("pos_mm", "pos_se_mm", "position error [mm]"),
+                                          ("angle_deg", "angle_se_deg", "angle error [deg]"))):
+        for m in result["meta"]["methods"]:
+            rs = [r for r in result["rows"] if r["method"] == m]
+            x = [r["learning_pushes"] for r in rs]
+            style = {"linestyle": "--", "color": "k"} if m == "poly4" else {"marker": "o"}
+            ax.errorbar(x, [r[key] for r in rs], yerr=[r[se] for r in rs], capsize=3,
+                        label=m if m != "poly4" else "poly4 (the files' model)", **style)
+        ax.set_xscale("log")
+        ax.set_xlabel("learning pushes per file")
+        ax.set_ylabel(f"end pose {unit}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("MIT pushes, random halves: error against the number of learning pushes",
+                 fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def markdown(result: dict) -> str:
     """A Markdown table of a `run`: per file, position then angle error (mean ± s.e.) of each
     method, the pooled row last; then the files each learnt method beats poly4 on."""
@@ -389,28 +456,52 @@ def main(argv=None) -> int:
                    "predictors (default: 0)")
     p.add_argument("--velocity", type=float, default=10, help="probe speed of the files in "
                    "mm/s (default: 10)")
-    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=None,
+                   help="default: all; with --validate the residual rows; with --curve "
+                        + ", ".join(CURVE_METHODS))
     p.add_argument("--out", default="out", help="folder for JSON, CSV and Markdown "
                    "(default: out)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--validate", action="store_true",
                    help="instead, score the methods on validation halves of each file's "
                         "learning pushes (seeds 1001-1003; random or order split)")
+    p.add_argument("--curve", action="store_true",
+                   help="instead, the pooled errors against the number of learning pushes "
+                        "(random halves; writes mit_curve.json, .md and .png)")
     args = p.parse_args(argv)
     try:
+        if args.curve:
+            methods = args.methods or CURVE_METHODS
+            res = curve(args.data, seed=args.seed, methods=methods, velocity=args.velocity,
+                        progress=not args.no_progress)
+            os.makedirs(args.out, exist_ok=True)
+            stem = os.path.join(args.out, "mit_curve")
+            lines = ["| learning pushes | " + " | ".join(methods) + " |",
+                     "|---|" + "---|" * len(methods)]
+            for n in dict.fromkeys(r["learning_pushes"] for r in res["rows"]):
+                by = {r["method"]: r for r in res["rows"] if r["learning_pushes"] == n}
+                lines.append(f"| {n} | " + " | ".join(
+                    f"{by[m]['pos_mm']:.2f} mm, {by[m]['angle_deg']:.2f}°" for m in methods)
+                    + " |")
+            atomic_write_text(stem + ".json", json.dumps(res, indent=1))
+            atomic_write_text(stem + ".md", "\n".join(lines) + "\n")
+            plot_curve(res, stem + ".png")
+            print("\n".join(lines))
+            print(f"wrote {stem}.json, {stem}.md, {stem}.png")
+            return 0
         if args.validate:
             split = "random" if args.split == "all" else args.split
             if split == "shape":
                 raise ValueError("--validate: with --split random or order")
-            scores = validate(args.data, split=split, seed=args.seed, methods=args.methods,
-                              velocity=args.velocity)
+            scores = validate(args.data, split=split, seed=args.seed,
+                              methods=args.methods or tuple(RESIDUALS), velocity=args.velocity)
             print(f"mit, validation halves of the {split} split's learning pushes "
                   f"(seeds {', '.join(map(str, VALIDATION_SEEDS))}), pooled mean errors:")
             for m, r in scores.items():
                 print(f"  {m}: {r['pos_mm']:.2f} mm, {r['angle_deg']:.2f} deg ({r['n']} pushes)")
             return 0
         for split in SPLITS if args.split == "all" else (args.split,):
-            result = run(args.data, split=split, seed=args.seed, methods=args.methods,
+            result = run(args.data, split=split, seed=args.seed, methods=args.methods or METHODS,
                          velocity=args.velocity, progress=not args.no_progress)
             files = save(result, args.out)
             print(f"mit, split {split}, seed {args.seed}: end-pose error, mean ± s.e.")
