@@ -373,34 +373,3 @@ def test_predict_batch_start_gives_predict_batch(step):
     failing = poe.predict_batch_start([ysb[0] + 1e6, ysb[1]], offb, fallback="error")
     with pytest.raises(PushrsError):
         failing.wait()
-
-
-def test_warm_start_seeds_the_newton_search(step):
-    poe, _, _, ys, offsets = step
-    base = poe.predict(ys, offsets, seed=3)
-    # Fewer drawn seeds, fewer passes; the warm start is one more seed that climbs.
-    cold = poe.predict(ys, offsets, seed=3, seed_draws=0)
-    warm = poe.predict(ys, offsets, seed=3, seed_draws=0, warm_start=base.motion)
-    assert cold.nfev < base.nfev and warm.nfev > cold.nfev
-    assert scaled(warm.motion) < 2.0, warm.motion
-    # The default arguments are the search without a warm start.
-    same = poe.predict(ys, offsets, seed=3, seed_draws=8, warm_start=None)
-    np.testing.assert_array_equal(same.motion, base.motion)
-    assert same.nfev == base.nfev
-    # A batch's warm starts are per step, as one step at a time.
-    starts = np.array([base.motion, SLIDE])
-    batch = poe.predict_batch([np.array([y, y]) for y in ys], np.array([offsets, offsets]),
-                              seeds=[3, 4], seed_draws=1, warm_starts=starts)
-    for k, seed in enumerate([3, 4]):
-        one = poe.predict(ys, offsets, seed=seed, seed_draws=1, warm_start=starts[k])
-        np.testing.assert_array_equal(batch[k].motion, one.motion)
-        assert batch[k].nfev == one.nfev
-    with pytest.raises(ValueError, match="warm_start"):
-        poe.predict(ys, offsets, warm_start=np.zeros(5))
-    with pytest.raises(ValueError, match="warm_start"):
-        poe.predict(ys, offsets, warm_start=np.full(6, np.nan))
-    with pytest.raises(ValueError, match="warm_starts"):
-        poe.predict_batch([np.array([y, y]) for y in ys], np.array([offsets, offsets]),
-                          warm_starts=np.zeros((3, 6)))
-    with pytest.raises(ValueError, match="seed_draws"):
-        poe.predict(ys, offsets, seed_draws=10**6)

@@ -220,16 +220,16 @@ class ProductOfExperts:
         cond_dims: Sequence[Sequence[int]],
         *,
         local_linear: float | Sequence[float | None] | None = None,
-        balloon: float | Sequence[float | None] | None = None,
-    ) -> None: ...
+        balloon: Sequence[None] | None = None,
+    ) -> None:
+        """balloon: transitional, accepted only as None or one None per expert (balloon
+        bandwidths were retired)."""
     @property
     def n_experts(self) -> int: ...
     @property
     def cond_dims(self) -> list[list[int]]: ...
     @property
     def local_linear(self) -> list[float | None]: ...
-    @property
-    def balloon(self) -> list[float | None]: ...
     def predict(
         self,
         ys: Sequence[ArrayLike],
@@ -252,8 +252,6 @@ class ProductOfExperts:
         use_index: bool = True,
         search: str = "newton",
         keep: bool = False,
-        warm_start: ArrayLike | None = None,
-        seed_draws: int = 8,
     ) -> Prediction:
         """search: "newton" (coarse-to-fine multi-start Newton, default) or "de" (differential
         evolution, the paper's; popsize, max_generations, tol, strategy, mutation,
@@ -269,10 +267,7 @@ class ProductOfExperts:
         ``log_score`` of the same step (the
         same ys, offsets, d_max, fallback, k_nearest, max_samples and use_index) scores with
         them instead of conditioning again: the same numbers, without the conditioning's
-        cost. warm_start: (6,) one more Newton seed in the common frame (a rollout's previous
-        motion), climbed after the experts' own; seed_draws: weighted kernel centres drawn per
-        expert as Newton seeds (default 8). predict_batch takes ``warm_starts`` (K, 6), one
-        per step. DE ignores both."""
+        cost."""
     def predict_batch(
         self,
         ys: Sequence[ArrayLike],
@@ -295,8 +290,6 @@ class ProductOfExperts:
         use_index: bool = True,
         search: str = "newton",
         keep: bool = False,
-        warm_starts: ArrayLike | None = None,
-        seed_draws: int = 8,
     ) -> list[Prediction]:
         """K independent steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7), seeds
         (K,) (default 0..K-1). Step k equals ``predict([y[k] for y in ys], offsets[k],
@@ -323,8 +316,6 @@ class ProductOfExperts:
         use_index: bool = True,
         search: str = "newton",
         keep: bool = False,
-        warm_starts: ArrayLike | None = None,
-        seed_draws: int = 8,
     ) -> PendingBatch:
         """``predict_batch`` started on a thread of its own (the inputs are read now, the steps
         run without the GIL): ``.wait()`` gives its Predictions, the same ones."""

@@ -37,8 +37,6 @@ pub enum KdeError {
     EmptyConditional,
     #[error("local_linear: expected a positive finite prior weight, got {0}")]
     BadPrior(f64),
-    #[error("balloon: expected a finite range of at least 1, got {0}")]
-    BadBalloon(f64),
 }
 
 /// How the bandwidth is chosen.

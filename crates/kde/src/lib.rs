@@ -22,15 +22,12 @@
 //!   [`Conditional`] they make (density, sampling, mean);
 //! - [`local_linear`]: the conditional's samples moved along its local linear trend to the query
 //!   ([`Conditional::shift_local_linear`]);
-//! - [`balloon`]: the conditional's free bandwidths from its own samples' spread
-//!   ([`Conditional::balloon_bandwidth`]);
 //! - [`scan`]: the hot loops of the selection (blockwise distances with an early exit, the index's
 //!   leaf bounds) and their AVX2 / AVX-512 paths;
 //! - `index`: the k-d index over the conditioning columns;
 //! - [`math`]: log-sum-exp, the libm-free `exp`, fixed-lane sums, random draws;
 //! - `error`: [`KdeError`], [`BandwidthRule`], [`Fallback`] and the input checks.
 
-pub mod balloon;
 pub mod conditional;
 pub mod density;
 mod error;

@@ -173,10 +173,6 @@ impl ProductOfExperts {
                 c.shift_local_linear(&ex.kde, y, &ex.cond_dims, lambda, crate::is_moving)
                     .map_err(|source| PoeError::Kde { expert: i, source })?;
             }
-            if let Some(range) = self.balloon[i] {
-                c.balloon_bandwidth(range)
-                    .map_err(|source| PoeError::Kde { expert: i, source })?;
-            }
             let scorer = (!c.is_empty()).then(|| ExpertScorer::new(&c, l));
             Ok((c, scorer))
         };

@@ -154,9 +154,6 @@ pub struct ProductOfExperts {
     /// Per expert, the prior weight of its local linear conditionals
     /// ([`ProductOfExperts::with_local_linear`]); `None`: the paper's local constant one.
     local_linear: Vec<Option<f64>>,
-    /// Per expert, the range of its balloon bandwidths ([`ProductOfExperts::with_balloon`]);
-    /// `None`: the density's own.
-    balloon: Vec<Option<f64>>,
 }
 
 impl ProductOfExperts {
@@ -167,11 +164,9 @@ impl ProductOfExperts {
             return Err(PoeError::NoExperts);
         }
         let local_linear = vec![None; experts.len()];
-        let balloon = vec![None; experts.len()];
         Ok(Self {
             experts,
             local_linear,
-            balloon,
         })
     }
 
@@ -196,24 +191,6 @@ impl ProductOfExperts {
     /// Per expert, the prior weight of its local linear conditionals (`None`: local constant).
     pub fn local_linear(&self) -> &[Option<f64>] {
         &self.local_linear
-    }
-
-    /// The same product with balloon bandwidths: expert `e`'s conditionals take their motion
-    /// bandwidths from their own samples' spread, within a factor `ranges[e]` of the density's
-    /// ([`kde::Conditional::balloon_bandwidth`]; after the local linear shift), or keep the
-    /// density's (`None`).
-    ///
-    /// # Errors
-    /// [`PoeError::CountMismatch`] unless there is one range per expert; [`PoeError::Option`]
-    /// for a range that is not finite and at least 1.
-    pub fn with_balloon(mut self, ranges: Vec<Option<f64>>) -> Result<Self, PoeError> {
-        self.balloon = self.per_expert(
-            ranges,
-            "balloon",
-            |v| v >= 1.0,
-            "finite ranges of at least 1",
-        )?;
-        Ok(self)
     }
 
     /// `values` checked as one setting per expert, each `None` or finite and `ok`.
@@ -241,11 +218,6 @@ impl ProductOfExperts {
             )));
         }
         Ok(values)
-    }
-
-    /// Per expert, the range of its balloon bandwidths (`None`: the density's bandwidths).
-    pub fn balloon(&self) -> &[Option<f64>] {
-        &self.balloon
     }
 
     /// Builds the experts from densities and conditioning dims.
@@ -447,20 +419,6 @@ mod tests {
             .with_local_linear(vec![Some(0.05), None])
             .expect("ridges");
         assert_eq!(q.local_linear(), &[Some(0.05), None]);
-        assert!(matches!(
-            p.clone().with_balloon(vec![Some(0.5), None]),
-            Err(PoeError::Option(_))
-        ));
-        assert!(matches!(
-            p.clone().with_balloon(vec![None]),
-            Err(PoeError::CountMismatch { .. })
-        ));
-        assert_eq!(
-            p.with_balloon(vec![None, Some(3.0)])
-                .expect("ranges")
-                .balloon(),
-            &[None, Some(3.0)]
-        );
         assert!(!is_moving(&[0.0; 6]));
         assert!(!is_moving(&[4e-4, 0.0, 0.0, 0.0, 0.0, 4e-3]));
         assert!(is_moving(&[0.0, 6e-4, 0.0, 0.0, 0.0, 0.0]));

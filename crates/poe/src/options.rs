@@ -212,12 +212,6 @@ pub struct PredictOptions {
     pub precision: Precision,
     /// How the product is maximised (DE's settings above apply to [`Search::De`] only).
     pub search: Search,
-    /// Extra starting points of the Newton search, in the common frame (a rollout's previous
-    /// motion: a warm start), climbed after the experts' own seeds; DE ignores them.
-    pub warm_seeds: Vec<se3::Motion>,
-    /// Weighted kernel centres drawn per expert as Newton seeds
-    /// ([`crate::search::newton::SEED_DRAWS`] by default; fewer with a warm start).
-    pub seed_draws: usize,
 }
 
 impl PredictOptions {
@@ -251,8 +245,6 @@ impl Default for PredictOptions {
             mode_separation: DEFAULT_MODE_SEPARATION,
             precision: DEFAULT_PRECISION,
             search: DEFAULT_SEARCH,
-            warm_seeds: Vec::new(),
-            seed_draws: crate::search::newton::SEED_DRAWS,
         }
     }
 }

@@ -57,31 +57,6 @@ const MAX_THREADS: usize = 1024;
 /// Largest array one call returns, in bytes (draws of `Conditional.sample`).
 const MAX_OUTPUT_BYTES: usize = 1 << 32;
 
-/// Largest `seed_draws` of the Newton search (kernel centres drawn per expert as seeds).
-const MAX_SEED_DRAWS: usize = 4096;
-
-/// Warm starts of the Newton search: a (6,) motion when `rows` is None, else (rows, 6) (one
-/// per step of a batch); finite values, else a ValueError naming `name`.
-fn read_warm(a: &AnyArray, name: &str, rows: Option<usize>) -> PyResult<Vec<se3::Motion>> {
-    let r = read_rows(a, name, Some(poe::MOTION_DIM), rows.is_none())?;
-    let want = rows.unwrap_or(1);
-    if r.rows != want || (rows.is_none() && !r.one_d) {
-        let shape = if rows.is_some() {
-            format!("({want}, 6) (one per step)")
-        } else {
-            "(6,)".to_string()
-        };
-        return Err(value_err(format!(
-            "{name}: expected shape {shape}, got shape {}",
-            shape_str(a.shape())
-        )));
-    }
-    Ok(r.data
-        .chunks_exact(poe::MOTION_DIM)
-        .map(|c| std::array::from_fn(|j| c[j]))
-        .collect())
-}
-
 /// `value` if `1 <= value <= max`, else a ValueError naming `name`.
 fn check_count(name: &str, value: usize, max: usize) -> PyResult<usize> {
     if value == 0 || value > max {
@@ -872,15 +847,12 @@ fn differential_evolution(
 /// expert, or None for the paper's local constant conditionals): the expert's conditional moves
 /// its samples of a moving object along their weighted linear trend to the step's conditioning
 /// vector, the trend's slopes under a prior worth that many effective samples per coefficient
-/// (docs/predictor.md, "Local linear conditionals"). `balloon` (a range of at least 1, per expert
-/// or for all, or None): the expert's conditionals take their motion bandwidths from their own
-/// samples' spread, within that factor of the density's.
+/// (docs/predictor.md, "Local linear conditionals").
 #[pyclass(name = "ProductOfExperts", module = "pushrs._core", frozen)]
 struct PyPoe {
     experts: Vec<Py<PyKde>>,
     cond_dims: Vec<Vec<usize>>,
     local_linear: Vec<Option<f64>>,
-    balloon: Vec<Option<f64>>,
     /// The conditionals of the last [`KEPT_CALLS`] `predict` / `predict_batch` calls made with
     /// `keep=True`, the newest last.
     kept: Mutex<std::collections::VecDeque<Vec<Kept>>>,
@@ -1218,8 +1190,9 @@ fn read_options(
     })
 }
 
-/// `local_linear` or `balloon` (`what`) of `ProductOfExperts(...)`: None, one positive value for
-/// all `n` experts, or a list of `n` values or Nones (the product checks the values' ranges).
+/// `local_linear` (or the retired `balloon`, `what`) of `ProductOfExperts(...)`: None, one
+/// positive value for all `n` experts, or a list of `n` values or Nones (the product checks the
+/// values' ranges).
 fn read_per_expert(
     v: Option<&Bound<'_, PyAny>>,
     n: usize,
@@ -1365,7 +1338,6 @@ impl PyPoe {
     fn product(&self, kdes: Vec<Arc<KernelDensity>>) -> PyResult<ProductOfExperts> {
         ProductOfExperts::from_parts(kdes, self.cond_dims.clone())
             .and_then(|p| p.with_local_linear(self.local_linear.clone()))
-            .and_then(|p| p.with_balloon(self.balloon.clone()))
             .map_err(poe_err)
     }
 
@@ -1393,8 +1365,6 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
-        warm_starts: Option<AnyArray>,
-        seed_draws: usize,
     ) -> PyResult<BatchJob> {
         let e = self.experts.len();
         if ys.len() != e {
@@ -1473,21 +1443,10 @@ impl PyPoe {
             use_index,
             search,
         )?;
-        check_at_most("seed_draws", seed_draws, MAX_SEED_DRAWS)?;
-        let warm: Vec<Vec<se3::Motion>> = match &warm_starts {
-            Some(w) => read_warm(w, "warm_starts", Some(k))?
-                .into_iter()
-                .map(|m| vec![m])
-                .collect(),
-            None => vec![Vec::new(); k],
-        };
         let opts: Vec<PredictOptions> = seeds
             .iter()
-            .zip(warm)
-            .map(|(&seed, warm_seeds)| PredictOptions {
+            .map(|&seed| PredictOptions {
                 seed,
-                warm_seeds,
-                seed_draws,
                 ..base.clone()
             })
             .collect();
@@ -1607,12 +1566,20 @@ impl PyPoe {
             .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
             .collect::<PyResult<Vec<_>>>()?;
         let local_linear = read_per_expert(local_linear.as_ref(), experts.len(), "local_linear")?;
-        let balloon = read_per_expert(balloon.as_ref(), experts.len(), "balloon")?;
+        // Transitional: `balloon` (retired) is accepted only as None or one None per expert,
+        // for callers written before it was retired; removed with the keyword wrappers.
+        if read_per_expert(balloon.as_ref(), experts.len(), "balloon")?
+            .iter()
+            .any(Option::is_some)
+        {
+            return Err(value_err(
+                "balloon: balloon bandwidths were retired (measured and left off); expected None",
+            ));
+        }
         let s = Self {
             experts: experts.into_iter().map(Bound::unbind).collect(),
             cond_dims,
             local_linear,
-            balloon,
             kept: Mutex::new(std::collections::VecDeque::new()),
         };
         s.build(py)?;
@@ -1636,12 +1603,6 @@ impl PyPoe {
         self.local_linear.clone()
     }
 
-    /// Per expert, the range of its balloon bandwidths (None: the density's bandwidths).
-    #[getter]
-    fn balloon(&self) -> Vec<Option<f64>> {
-        self.balloon.clone()
-    }
-
     /// Predicts the motion (6,) in the common frame maximising the product of the experts'
     /// conditionals; expert e scores log p_e(log(L_e^-1 exp(x) L_e) | y_e).
     #[pyo3(signature = (ys, offsets, *, seed=None, popsize=90, max_generations=100,
@@ -1649,8 +1610,7 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin", mutation=None,
                         recombination=0.7, threads=None, precision="f32", use_index=true,
-                        search="newton", keep=false, warm_start=None,
-                        seed_draws=poe::search::newton::SEED_DRAWS))]
+                        search="newton", keep=false))]
     #[allow(clippy::too_many_arguments)]
     fn predict(
         &self,
@@ -1674,22 +1634,13 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
-        warm_start: Option<AnyArray>,
-        seed_draws: usize,
     ) -> PyResult<PyPrediction> {
         let (ys, offsets) = self.read_step(ys, offsets)?;
-        check_at_most("seed_draws", seed_draws, MAX_SEED_DRAWS)?;
-        let warm_seeds = match &warm_start {
-            Some(w) => read_warm(w, "warm_start", None)?,
-            None => Vec::new(),
-        };
         let opts = PredictOptions {
             seed: match &seed {
                 Some(s) => read_seed(s)?,
                 None => 0,
             },
-            warm_seeds,
-            seed_draws,
             ..read_options(
                 self.experts.len(),
                 popsize,
@@ -1738,8 +1689,7 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
                         mutation=None, recombination=0.7, threads=None, precision="f32",
-                        use_index=true, search="newton", keep=false, warm_starts=None,
-                        seed_draws=poe::search::newton::SEED_DRAWS))]
+                        use_index=true, search="newton", keep=false))]
     #[allow(clippy::too_many_arguments)]
     fn predict_batch(
         &self,
@@ -1763,8 +1713,6 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
-        warm_starts: Option<AnyArray>,
-        seed_draws: usize,
     ) -> PyResult<Vec<PyPrediction>> {
         let job = self.batch_job(
             py,
@@ -1787,8 +1735,6 @@ impl PyPoe {
             use_index,
             search,
             keep,
-            warm_starts,
-            seed_draws,
         )?;
         let (poe, step_ys, step_offsets, opts) =
             (job.poe.clone(), &job.ys, &job.offsets, &job.opts);
@@ -1811,8 +1757,7 @@ impl PyPoe {
                         fallback="nearest", k_nearest=kde::DEFAULT_K_NEAREST,
                         max_samples=Some(poe::DEFAULT_MAX_SAMPLES), strategy="rand1bin",
                         mutation=None, recombination=0.7, threads=None, precision="f32",
-                        use_index=true, search="newton", keep=false, warm_starts=None,
-                        seed_draws=poe::search::newton::SEED_DRAWS))]
+                        use_index=true, search="newton", keep=false))]
     #[allow(clippy::too_many_arguments)]
     fn predict_batch_start(
         slf: &Bound<'_, Self>,
@@ -1835,8 +1780,6 @@ impl PyPoe {
         use_index: bool,
         search: &str,
         keep: bool,
-        warm_starts: Option<AnyArray>,
-        seed_draws: usize,
     ) -> PyResult<PyPendingBatch> {
         let py = slf.py();
         let job = slf.get().batch_job(
@@ -1860,8 +1803,6 @@ impl PyPoe {
             use_index,
             search,
             keep,
-            warm_starts,
-            seed_draws,
         )?;
         let (poe, step_ys, step_offsets, opts, threads) = (
             job.poe.clone(),

@@ -240,10 +240,9 @@ for ll in FLOATS + [None, True, "x", [], [None], [0.1, 0.1], [BIG], [float("nan"
     call(m.ProductOfExperts, [kde], [[0, 1]], local_linear=ll)
     call(m.ProductOfExperts, [kde, kde], [[0, 1], [0, 1]], local_linear=ll)
     call(m.ProductOfExperts, [kde], [[0, 1]], balloon=ll)
-    call(m.ProductOfExperts, [kde], [[0, 1]], local_linear=ll, balloon=ll)
 # Local linear conditionals on degenerate steps: far queries (the nearest fallback), huge ridges.
 for ll in [1e-300, 0.05, BIG]:
-    q = m.ProductOfExperts([kde], [[0, 1]], local_linear=ll, balloon=max(ll, 1.0))
+    q = m.ProductOfExperts([kde], [[0, 1]], local_linear=ll)
     for y in [np.zeros(2), np.full(2, 1e6), np.full(2, 1e154)]:
         for search in ["newton", "de"]:
             call(q.predict, [y], POSE, popsize=8, max_generations=1, search=search)
@@ -263,11 +262,6 @@ for c in COUNTS:
                  "threads"]:
         p(**{name: c})
     p(seed=c)
-    p(seed_draws=c)
-    p(seed_draws=c, warm_start=np.zeros(6))
-for a in ARRAYS + [np.full(6, BIG), np.full(6, -BIG), np.full(6, 1e300)]:
-    p(warm_start=a)
-    p(warm_start=a, search="de")
 for v in FLOATS:
     for name in ["tol", "d_max", "recombination", "mutation"]:
         p(**{name: v})
@@ -295,9 +289,6 @@ for c in COUNTS:
                  "threads"]:
         b(**{name: c})
     b(seeds=[c, c])
-    b(seed_draws=c, warm_starts=np.zeros((2, 6)))
-for a in ARRAYS + [np.full((2, 6), 1e300), np.full((2, 6), -BIG), np.zeros((3, 6))]:
-    b(warm_starts=a)
 for v in FLOATS:
     for name in ["tol", "d_max", "recombination", "mutation"]:
         b(**{name: v})
@@ -329,9 +320,6 @@ for c in COUNTS:
     for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
                  "threads"]:
         bs(YB, OB, **{"popsize": 8, "max_generations": 1, name: c})
-    bs(YB, OB, seed_draws=c, warm_starts=np.zeros((2, 6)))
-for a in ARRAYS + [np.full((2, 6), 1e300), np.zeros((3, 6))]:
-    bs(YB, OB, warm_starts=a)
 for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"search": ""}, {"fallback": "error"},
            {"fallback": "skip"}, {"keep": True}, {"d_max": float("nan")}]:
     bs([np.full((2, 2), 1e6)], OB, **{"popsize": 8, "max_generations": 1, **kw})
@@ -396,7 +384,6 @@ call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="skip")
     ("ProductOfExperts.n_experts", "poe.n_experts"),
     ("ProductOfExperts.cond_dims", "poe.cond_dims"),
     ("ProductOfExperts.local_linear", "poe.local_linear"),
-    ("ProductOfExperts.balloon", "poe.balloon"),
     ("ProductOfExperts.__repr__", "repr(poe)"),
     ("Prediction.motion", "pred.motion"),
     ("Prediction.log_score", "pred.log_score"),

@@ -778,7 +778,6 @@ fn coarse_expert(
     full: &ExpertScorer,
     l: &Isometry3<f64>,
     rng: &mut ChaCha8Rng,
-    seed_draws: usize,
 ) -> (Option<ExpertScorer>, Vec<Motion>) {
     let back = FrameOffset::new(&l.inverse());
     let to_common = |z: &[f64]| back.express_motion(&std::array::from_fn(|j| z[j]));
@@ -814,8 +813,8 @@ fn coarse_expert(
             })
             .collect()
     };
-    let mut seeds: Vec<Motion> = Vec::with_capacity(seed_draws + 1 + SEED_HEAVIEST);
-    let mut drawn = draw(seed_draws);
+    let mut seeds: Vec<Motion> = Vec::with_capacity(SEED_DRAWS + 1 + SEED_HEAVIEST);
+    let mut drawn = draw(SEED_DRAWS);
     drawn.dedup();
     for i in drawn {
         seeds.push(to_common(&zs[i * MOTION_DIM..(i + 1) * MOTION_DIM]));
@@ -873,13 +872,7 @@ impl ModeSearch for MultiStartNewton {
         let one = |(k, (&i, full)): (usize, (&usize, &ExpertScorer))| {
             let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
             rng.set_stream(k as u64);
-            coarse_expert(
-                &prep.conds[i],
-                full,
-                &prep.offsets[i],
-                &mut rng,
-                opts.seed_draws,
-            )
+            coarse_expert(&prep.conds[i], full, &prep.offsets[i], &mut rng)
         };
         let parts: Vec<(Option<ExpertScorer>, Vec<Motion>)> = if crate::par::is_serial() {
             active
@@ -901,12 +894,7 @@ impl ModeSearch for MultiStartNewton {
             .zip(&prep.scorers)
             .map(|((c, _), full)| c.as_ref().unwrap_or(full))
             .collect();
-        // The experts' seeds, then the caller's warm starts (none by default: the same starts).
-        let starts: Vec<Motion> = parts
-            .iter()
-            .flat_map(|(_, s)| s.iter().copied())
-            .chain(opts.warm_seeds.iter().copied())
-            .collect();
+        let starts: Vec<Motion> = parts.iter().flat_map(|(_, s)| s.iter().copied()).collect();
         let climbed = climb(&coarse, &starts, &scale, COARSE_TOL, true, Precision::F32);
         let mut nfev: usize = climbed.iter().map(|c| c.passes).sum();
         let nit_coarse = climbed.iter().map(|c| c.iters).max().unwrap_or(0);
