@@ -1,10 +1,11 @@
 //! Binding of the `rollout` crate: whole rollouts of a product of experts for a spherical
 //! finger and an object made of boxes (`PushPredictor.predict_trajectories`' fast path).
 
-use super::{
-    check_count, out_rows, read_options, read_rows, to_poses, value_err, with_threads, AnyArray,
-    PushrsError, PyPoe, MAX_OUTPUT_BYTES,
+use crate::args::{
+    check_count, out_rows, read_rows, to_poses, with_threads, AnyArray, MAX_OUTPUT_BYTES,
 };
+use crate::errors::{value_err, PushrsError};
+use crate::poe::{read_options, PyPoe};
 use crate::step_features::read_symmetries;
 use features::Representation;
 use nalgebra::Matrix3;

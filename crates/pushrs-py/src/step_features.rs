@@ -1,6 +1,7 @@
 //! Binding of the `features` crate: the experts' inputs of K prediction steps in one call.
 
-use super::{out_rows, read_rows, value_err, AnyArray};
+use crate::args::{out_rows, read_rows, AnyArray};
+use crate::errors::value_err;
 use features::{Contact, Representation};
 use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
