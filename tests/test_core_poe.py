@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pushrs import KernelDensity, ProductOfExperts, PushrsError
+from pushrs import KernelDensity, ProductOfExperts, PushrsError, _core
 from pushrs import reference as ref
 
 LN2PI = np.log(2 * np.pi)
@@ -373,3 +373,148 @@ def test_predict_batch_start_gives_predict_batch(step):
     failing = poe.predict_batch_start([ysb[0] + 1e6, ysb[1]], offb, fallback="error")
     with pytest.raises(PushrsError):
         failing.wait()
+
+
+# ---------------------------------------------------------------------------------------------
+# Options as objects and the conditioned step (condition -> Step.search / Step.log_score).
+
+def assert_same_prediction(p, q):
+    for name in ("motion", "modes", "mode_scores", "empty", "n_selected", "n_within",
+                 "dropped_mass", "stats_exact", "bounds"):
+        np.testing.assert_array_equal(getattr(p, name), getattr(q, name), err_msg=name)
+    assert (p.log_score, p.nfev, p.nit, p.converged) == (q.log_score, q.nfev, q.nit, q.converged)
+
+
+SEARCHES = [({"search": "newton"}, _core.Newton()),
+            ({"search": "de"}, _core.DE()),
+            ({"search": "de", "popsize": 40, "max_generations": 30, "tol": 1e-3,
+              "strategy": "best1bin", "mutation": 0.6, "recombination": 0.9, "precision": "f64"},
+             _core.DE(popsize=40, max_generations=30, tol=1e-3, strategy="best1bin",
+                      mutation=0.6, recombination=0.9, precision="f64"))]
+
+
+@pytest.mark.parametrize(("keywords", "search"), SEARCHES)
+def test_a_conditioned_step_searches_as_the_keyword_predict(step, keywords, search):
+    poe, _, _, ys, offsets = step
+    cond_kw = {"d_max": [40.0, 30.0], "fallback": "nearest", "k_nearest": 20, "max_samples": 200}
+    cond = _core.CondOptions(**cond_kw)
+    want = poe.predict(ys, offsets, seed=5, n_modes=2, **cond_kw, **keywords)
+    s = poe.condition(ys, offsets, cond)
+    got = s.search(search, 5, n_modes=2)
+    assert_same_prediction(got, want)
+    assert_same_prediction(s.search(search, 5, n_modes=2, threads=1), want)  # searched again
+    x = np.array([want.motion, SLIDE, TOPPLE])
+    np.testing.assert_array_equal(s.log_score(x), poe.log_score(ys, offsets, x, **cond_kw))
+    np.testing.assert_array_equal(s.log_score(x[0]), s.log_score(x)[:1])
+    np.testing.assert_array_equal(s.empty, want.empty)
+    np.testing.assert_array_equal(s.n_selected, want.n_selected)
+    assert s.time_conditional >= 0
+
+
+def test_default_objects_are_the_keyword_defaults(step):
+    poe, _, _, ys, offsets = step
+    assert_same_prediction(poe.condition(ys, offsets).search(seed=2),
+                           poe.predict(ys, offsets, seed=2))
+    assert_same_prediction(poe.condition(ys, offsets, None).search(None, 2),
+                           poe.predict(ys, offsets, seed=2))
+    c = _core.CondOptions()
+    assert (c.d_max, c.fallback, c.k_nearest, c.max_samples, c.use_index) == (
+        50.0, "nearest", 32, 256, True)
+    assert c == _core.CondOptions(d_max=50.0) and c != _core.CondOptions(use_index=False)
+    d = _core.DE()
+    assert (d.popsize, d.max_generations, d.tol, d.strategy, d.mutation, d.recombination,
+            d.precision) == (90, 100, 0.01, "rand1bin", (0.5, 1.0), 0.7, "f32")
+    assert _core.Newton() == _core.Newton() and repr(_core.Newton()) == "Newton()"
+    assert "max_samples=256" in repr(c) and "popsize=90" in repr(d)
+    with pytest.raises(AttributeError):
+        c.d_max = 3.0  # frozen
+
+
+def test_batches_of_conditioned_steps_equal_one_at_a_time(step):
+    poe, _, _, ys, offsets = step
+    k = 4
+    ysb = [np.array([y + 0.05 * i for i in range(k)]) for y in ys]
+    offb = np.repeat(offsets[None], k, axis=0)
+    cond = _core.CondOptions(max_samples=150)
+    steps = poe.condition_batch(ysb, offb, cond, threads=2)
+    assert len(steps) == k
+    for search, kw in ((_core.Newton(), {"search": "newton"}), (_core.DE(), {"search": "de"})):
+        want = poe.predict_batch(ysb, offb, seeds=[5, 6, 7, 8], n_modes=2, max_samples=150,
+                                 **kw)
+        got = poe.search_batch(steps, search, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
+        job = poe.search_batch_start(steps, search, seeds=[5, 6, 7, 8], n_modes=2)
+        late = job.wait()
+        assert job.done
+        for i in range(k):
+            assert_same_prediction(got[i], want[i])
+            assert_same_prediction(late[i], want[i])
+            one = poe.condition([y[i] for y in ysb], offb[i], cond).search(search, 5 + i,
+                                                                          n_modes=2)
+            assert_same_prediction(one, want[i])
+        with pytest.raises(PushrsError, match="already waited"):
+            job.wait()
+    assert [p.motion.shape for p in poe.search_batch(steps)] == [(6,)] * k  # seeds 0..K-1
+
+
+@pytest.mark.parametrize(("make", "match"), [
+    (lambda: _core.CondOptions(d_max=0.0), "d_max"),
+    (lambda: _core.CondOptions(d_max=[1.0, float("nan")]), "d_max"),
+    (lambda: _core.CondOptions(d_max=[]), "d_max"),
+    (lambda: _core.CondOptions(d_max="x"), "d_max"),
+    (lambda: _core.CondOptions(fallback="closest"), "fallback"),
+    (lambda: _core.CondOptions(k_nearest=0), "k_nearest"),
+    (lambda: _core.CondOptions(max_samples=0), "max_samples"),
+    (lambda: _core.DE(popsize=0), "popsize"),
+    (lambda: _core.DE(popsize=3, strategy="rand2bin"), "popsize"),
+    (lambda: _core.DE(max_generations=10**9), "max_generations"),
+    (lambda: _core.DE(tol=-1.0), "tol"),
+    (lambda: _core.DE(tol=float("nan")), "tol"),
+    (lambda: _core.DE(strategy="best9"), "strategy"),
+    (lambda: _core.DE(mutation=3.0), "mutation"),
+    (lambda: _core.DE(mutation=(1.0, 0.5)), "mutation"),
+    (lambda: _core.DE(mutation="x"), "mutation"),
+    (lambda: _core.DE(recombination=1.5), "recombination"),
+    (lambda: _core.DE(precision="f16"), "precision"),
+])
+def test_bad_options_are_value_errors_naming_the_argument(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_bad_step_arguments_are_value_errors_naming_them(step):
+    poe, _, _, ys, offsets = step
+    with pytest.raises(ValueError, match="cond: d_max has 3 values"):
+        poe.condition(ys, offsets, _core.CondOptions(d_max=[1.0, 2.0, 3.0]))
+    with pytest.raises(ValueError, match="cond: expected CondOptions"):
+        poe.condition(ys, offsets, {"d_max": 3.0})
+    with pytest.raises(ValueError, match="ys"):
+        poe.condition(ys[:1], offsets)
+    with pytest.raises(ValueError, match="offsets"):
+        poe.condition(ys, offsets[:1])
+    with pytest.raises(ValueError, match="offsets: expected shape"):
+        poe.condition_batch([y[None] for y in ys], offsets)
+    s = poe.condition(ys, offsets)
+    with pytest.raises(ValueError, match="search: expected Newton"):
+        s.search("newton")
+    with pytest.raises(ValueError, match="search: expected Newton"):
+        s.search(_core.CondOptions())
+    with pytest.raises(ValueError, match="seed"):
+        s.search(seed=-1)
+    with pytest.raises(ValueError, match="n_modes"):
+        s.search(n_modes=0)
+    with pytest.raises(ValueError, match="threads"):
+        s.search(threads=0)
+    with pytest.raises(ValueError, match="motions"):
+        s.log_score(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="motions"):
+        s.log_score(np.full(6, np.nan))
+    with pytest.raises(ValueError, match="seeds"):
+        poe.search_batch([s, s], seeds=[1])
+    with pytest.raises(ValueError, match="seed"):
+        poe.search_batch_start([s], seeds=[-1])
+    with pytest.raises(TypeError):
+        poe.search_batch([s, "step"])
+    empty = poe.condition([ys[0] + 1e6, ys[1]], offsets, _core.CondOptions(fallback="skip"))
+    assert list(empty.empty) == [True, False]
+    with pytest.raises(PushrsError):
+        poe.condition([ys[0] + 1e6, ys[1]], offsets, _core.CondOptions(fallback="error"))

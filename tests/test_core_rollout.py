@@ -169,3 +169,76 @@ def test_core_rollouts_reject_bad_arguments(fitted, change, match):
     good = _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
                           **{**kw, "threads": 1})
     assert good.shape == (1, 3, 7)
+
+
+ROLLOUT_KEYWORDS = {"d_max": [40.0, 48.0], "n_modes": 8, "popsize": 90, "max_generations": 100,
+                    "tol": 1e-4, "k_nearest": 32, "max_samples": 512, "search": "newton",
+                    "rest_shortcut": True, "rest_threshold": 0.02, "rest_translation": 5e-4,
+                    "rest_rotation": 0.004, "contact_depth": 0.001, "contact_tolerance": 1e-6,
+                    "contact_max_iterations": 8, "contact_min_horizontal": 0.1}
+
+
+def rollout_config(representation, **change):
+    kw = {**ROLLOUT_KEYWORDS, **change}
+    search = _core.DE(popsize=kw["popsize"], max_generations=kw["max_generations"],
+                      tol=kw["tol"]) if kw["search"] == "de" else _core.Newton()
+    cond = _core.CondOptions(d_max=kw["d_max"], k_nearest=kw["k_nearest"],
+                             max_samples=kw["max_samples"])
+    return _core.RolloutConfig(
+        cond=cond, search=search, n_modes=kw["n_modes"], representation=representation,
+        rest_shortcut=kw["rest_shortcut"], rest_threshold=kw["rest_threshold"],
+        rest_translation=kw["rest_translation"], rest_rotation=kw["rest_rotation"],
+        contact_depth=kw["contact_depth"], contact_tolerance=kw["contact_tolerance"],
+        contact_max_iterations=kw["contact_max_iterations"],
+        contact_min_horizontal=kw["contact_min_horizontal"])
+
+
+@pytest.mark.parametrize("search", ["newton", "de"])
+def test_a_rollout_config_rolls_out_as_the_keywords(fitted, search):
+    model, _ = fitted
+    shape = shapes.preset("box")
+    pieces, pose, fingers = core_args(model, shape)
+    rep = model.config.representation
+    kw = {**ROLLOUT_KEYWORDS, "search": search, "popsize": 30, "max_generations": 20}
+    want = _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
+                          representation=rep, symmetries=model.symmetries, **kw)
+    config = rollout_config(rep, search=search, popsize=30, max_generations=20)
+    got = _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
+                         config, symmetries=model.symmetries, threads=1)
+    np.testing.assert_array_equal(got, want)
+    assert config.n_modes == 8 and config.representation == rep
+    assert search in repr(config)
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"d_max": [1.0]}, "d_max"),
+    ({"n_modes": 0}, "n_modes"),
+    ({"representation": "polar"}, "representation"),
+    ({"contact_depth": -1.0}, "contact_depth"),
+    ({"contact_tolerance": float("nan")}, "contact_tolerance"),
+    ({"contact_max_iterations": 0}, "contact_max_iterations"),
+    ({"rest_rotation": -1.0}, "rest_rotation"),
+])
+def test_a_bad_rollout_config_is_a_value_error_naming_the_setting(change, match):
+    change = dict(change)
+    rep = change.pop("representation", "paper")
+    with pytest.raises(ValueError, match=match):
+        rollout_config(rep, **change)
+
+
+def test_rollouts_take_a_config_or_the_keywords_not_both(fitted):
+    model, _ = fitted
+    shape = shapes.preset("box")
+    pieces, pose, fingers = core_args(model, shape)
+    config = rollout_config("paper")
+    with pytest.raises(ValueError, match="n_modes: pass either config"):
+        _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
+                       config, n_modes=2)
+    with pytest.raises(ValueError, match="contact_depth: expected config"):
+        _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
+                       **{k: v for k, v in ROLLOUT_KEYWORDS.items() if k != "contact_depth"},
+                       representation="paper")
+    with pytest.raises(ValueError, match="cond: expected CondOptions"):
+        _core.RolloutConfig(cond={"d_max": 1.0}, rest_threshold=0.0, contact_depth=0.0,
+                            contact_tolerance=0.0, contact_max_iterations=1,
+                            contact_min_horizontal=0.0)

@@ -62,31 +62,20 @@ def rollouts(
     initial: ArrayLike,
     fingers: ArrayLike,
     seeds: Sequence[Sequence[int]],
+    config: RolloutConfig | None = None,
     *,
-    d_max: Sequence[float],
-    n_modes: int,
-    popsize: int,
-    max_generations: int,
-    tol: float,
-    k_nearest: int,
-    max_samples: int | None,
-    search: str,
-    representation: str,
-    rest_shortcut: bool,
-    rest_threshold: float,
-    rest_translation: float,
-    rest_rotation: float,
-    contact_depth: float,
-    contact_tolerance: float,
-    contact_max_iterations: int,
-    contact_min_horizontal: float,
-    threads: int | None = ...,
+    threads: int | None = None,
+    symmetries: ArrayLike | None = None,
+    **keywords: object,
 ) -> NDArray[np.float64]:
     """K rollouts whole in the core (the rollout crate; pushrs.predictor.CORE_ROLLOUTS): a
     sphere of `radius` pushing the object of box `pieces` (P, 15: half sizes, centre, row-major
     rotation), from `initial` (K, 7) along `fingers` (K, T, 7), step t of trial k seeded by
-    `seeds[k][t]`, every step PushPredictor._step with the "rescore" contact constraint.
-    Returns the (K, T, 7) poses, the same whatever `threads`."""
+    `seeds[k][t]`, every step as `config` says. Returns the (K, T, 7) poses, the same whatever
+    `threads`. Transitional: without `config`, the keywords d_max, n_modes, popsize,
+    max_generations, tol, k_nearest, max_samples, search, representation, rest_shortcut,
+    rest_threshold, rest_translation, rest_rotation, contact_depth, contact_tolerance,
+    contact_max_iterations and contact_min_horizontal make it."""
 
 def box_proximity(
     pieces: ArrayLike, radius: float, finger: ArrayLike, object: ArrayLike
@@ -193,6 +182,121 @@ def differential_evolution(
     recombination: float = 0.7,
 ) -> DEResult: ...
 
+class CondOptions:
+    """How each expert's conditional is built for a step (frozen; checked when made).
+
+    d_max: one float for every expert or a sequence of one per expert; fallback: "nearest"
+    (its ``k_nearest`` nearest samples), "skip" or "error" for an expert with no sample within
+    d_max; max_samples: cap on each conditional (its closest samples), None for no cap;
+    use_index: select through the expert's k-d index (the scan's samples and weights).
+    """
+
+    def __init__(
+        self,
+        d_max: float | Sequence[float] | None = 50.0,
+        fallback: str = "nearest",
+        k_nearest: int = 32,
+        max_samples: int | None = 256,
+        use_index: bool = True,
+    ) -> None: ...
+    @property
+    def d_max(self) -> float | list[float]: ...
+    @property
+    def fallback(self) -> str: ...
+    @property
+    def k_nearest(self) -> int: ...
+    @property
+    def max_samples(self) -> int | None: ...
+    @property
+    def use_index(self) -> bool: ...
+
+class Newton:
+    """The coarse-to-fine multi-start Newton search (the default); it takes no settings."""
+
+    def __init__(self) -> None: ...
+
+class DE:
+    """Differential evolution over the box of the selected samples (the paper's search).
+
+    precision: the arithmetic of its objective, "f32" (faster; log-score error ~1e-5 nats) or
+    "f64"; the reported log_score and mode_scores are always f64.
+    """
+
+    def __init__(
+        self,
+        popsize: int = 90,
+        max_generations: int = 100,
+        tol: float = 0.01,
+        strategy: str = "rand1bin",
+        mutation: float | tuple[float, float] | None = (0.5, 1.0),
+        recombination: float = 0.7,
+        precision: str = "f32",
+    ) -> None: ...
+    @property
+    def popsize(self) -> int: ...
+    @property
+    def max_generations(self) -> int: ...
+    @property
+    def tol(self) -> float: ...
+    @property
+    def strategy(self) -> str: ...
+    @property
+    def mutation(self) -> float | tuple[float, float]: ...
+    @property
+    def recombination(self) -> float: ...
+    @property
+    def precision(self) -> str: ...
+
+SearchOptions: TypeAlias = Newton | DE
+
+class Step:
+    """A conditioned step (``ProductOfExperts.condition``): searched and scored without
+    conditioning again."""
+
+    def search(
+        self,
+        search: SearchOptions | None = None,
+        seed: Seed = None,
+        *,
+        n_modes: int = 1,
+        threads: int | None = None,
+    ) -> Prediction:
+        """The motion maximising the product of the step's conditionals (the keyword
+        ``predict``'s Prediction); results are identical whatever ``threads``."""
+    def log_score(self, motions: ArrayLike, *, threads: int | None = None) -> NDArray[np.float64]:
+        """Log scores (M,) of the motions (M, 6) under the step's conditionals."""
+    @property
+    def empty(self) -> list[bool]: ...
+    @property
+    def n_selected(self) -> list[int]: ...
+    @property
+    def time_conditional(self) -> float: ...
+
+class RolloutConfig:
+    """The settings of every step of ``rollouts`` (``PushPredictor._step`` with the contact
+    constraint "rescore"): cond's d_max has one value per expert (global, local)."""
+
+    def __init__(
+        self,
+        *,
+        cond: CondOptions,
+        rest_threshold: float,
+        contact_depth: float,
+        contact_tolerance: float,
+        contact_max_iterations: int,
+        contact_min_horizontal: float,
+        search: SearchOptions | None = None,
+        n_modes: int = 1,
+        representation: str = "paper",
+        rest_shortcut: bool = True,
+        rest_translation: float = ...,
+        rest_rotation: float = ...,
+    ) -> None: ...
+    @property
+    def n_modes(self) -> int: ...
+    @property
+    def representation(self) -> str: ...
+
 class Prediction:
     motion: NDArray[np.float64]
     log_score: float
@@ -230,6 +334,47 @@ class ProductOfExperts:
     def cond_dims(self) -> list[list[int]]: ...
     @property
     def local_linear(self) -> list[float | None]: ...
+    def condition(
+        self,
+        ys: Sequence[ArrayLike],
+        offsets: ArrayLike,
+        cond: CondOptions | None = None,
+        *,
+        threads: int | None = None,
+    ) -> Step:
+        """Conditions one step: ys one (k_e,) per expert, offsets (n_experts, 7)."""
+    def condition_batch(
+        self,
+        ys: Sequence[ArrayLike],
+        offsets: ArrayLike,
+        cond: CondOptions | None = None,
+        *,
+        threads: int | None = None,
+    ) -> list[Step]:
+        """K steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7)."""
+    def search_batch(
+        self,
+        steps: Sequence[Step],
+        search: SearchOptions | None = None,
+        *,
+        seeds: Sequence[Seed] | None = None,
+        n_modes: int = 1,
+        threads: int | None = None,
+    ) -> list[Prediction]:
+        """K steps searched in parallel, seeds (K,) (default 0..K-1); step k equals
+        ``steps[k].search(search, seeds[k], n_modes=n_modes)`` whatever ``threads``."""
+    def search_batch_start(
+        self,
+        steps: Sequence[Step],
+        search: SearchOptions | None = None,
+        *,
+        seeds: Sequence[Seed] | None = None,
+        n_modes: int = 1,
+        threads: int | None = None,
+    ) -> PendingBatch:
+        """``search_batch`` started on a thread of its own: ``.wait()`` gives its Predictions."""
+    # Transitional: the keyword methods below wrap condition / Step.search / Step.log_score
+    # for callers written before them, and go once those callers have moved.
     def predict(
         self,
         ys: Sequence[ArrayLike],
@@ -336,7 +481,7 @@ class ProductOfExperts:
         ``keep=True`` prediction of the same step when there are (the same numbers)."""
 
 class PendingBatch:
-    """A batch started by ``ProductOfExperts.predict_batch_start``."""
+    """A batch started by ``ProductOfExperts.search_batch_start`` (or ``predict_batch_start``)."""
     @property
     def done(self) -> bool:
         """Whether its thread has finished."""

@@ -84,8 +84,11 @@ fn predict(c: &mut Criterion) {
         let poe = experts(n);
         let (ys, offsets) = inputs();
         let opts = PredictOptions {
-            d_max: DMax::PerExpert(vec![72.0, 48.0]),
-            search: Search::De,
+            cond: CondOptions {
+                d_max: DMax::PerExpert(vec![72.0, 48.0]),
+                ..CondOptions::default()
+            },
+            search: Search::De.into(),
             ..PredictOptions::default()
         };
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
@@ -103,8 +106,11 @@ fn predict_newton(c: &mut Criterion) {
         let poe = experts(n);
         let (ys, offsets) = inputs();
         let opts = PredictOptions {
-            d_max: DMax::PerExpert(vec![72.0, 48.0]),
-            search: Search::Newton,
+            cond: CondOptions {
+                d_max: DMax::PerExpert(vec![72.0, 48.0]),
+                ..CondOptions::default()
+            },
+            search: Search::Newton.into(),
             ..PredictOptions::default()
         };
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {

@@ -9,7 +9,8 @@
 //!
 //! How the parts fit, one idea per module:
 //!
-//! - [`options`]: what a step is asked to do ([`CondOptions`], [`PredictOptions`], [`Search`]);
+//! - [`options`]: what a step is asked to do ([`PredictOptions`]: a [`CondOptions`] and a
+//!   [`SearchOptions`], each search with its own settings);
 //! - [`conditioning`]: each expert's conditional `p_e(z | y_e)` for the step (k-d index, cap)
 //!   and its scorer, gathered in a [`Prepared`] step;
 //! - [`kernels`]: the hot loop, the log kernel sums of a scorer (struct-of-arrays columns
@@ -38,8 +39,9 @@ pub use kernels::{
     exp_f32_one_pass, exp_nonpositive, exp_nonpositive_f32, KERNEL_CUTOFF, SCORE_GROUP,
 };
 pub use options::{
-    CondOptions, DMax, EmptyPolicy, Precision, PredictOptions, Search, DEFAULT_BOUNDS_MARGIN,
-    DEFAULT_MAX_SAMPLES, DEFAULT_MODE_SEPARATION, DEFAULT_PRECISION, DEFAULT_SEARCH, DEFAULT_TOL,
+    CondOptions, DMax, DeSettings, EmptyPolicy, NewtonSettings, Precision, PredictOptions, Search,
+    SearchOptions, DEFAULT_BOUNDS_MARGIN, DEFAULT_MAX_SAMPLES, DEFAULT_MODE_SEPARATION,
+    DEFAULT_PRECISION, DEFAULT_SEARCH, DEFAULT_TOL,
 };
 pub use search::{de::DifferentialEvolution, newton::MultiStartNewton, Found, ModeSearch};
 
@@ -145,6 +147,20 @@ pub const REST_ROTATION: f64 = 0.25 * std::f64::consts::PI / 180.0;
 pub fn is_moving(z: &[f64]) -> bool {
     let n = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
     z.len() != MOTION_DIM || n(&z[..3]) >= REST_TRANSLATION || n(&z[3..]) >= REST_ROTATION
+}
+
+/// `v` if it is finite and at least 0.
+///
+/// # Errors
+/// [`PoeError::Option`] naming `name`.
+pub(crate) fn check_at_least_zero(name: &str, v: f64) -> Result<f64, PoeError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(PoeError::Option(format!(
+            "{name}: expected a finite number >= 0, got {v}"
+        )))
+    }
 }
 
 /// A product of experts.
@@ -292,49 +308,10 @@ impl ProductOfExperts {
         opts: &PredictOptions,
     ) -> Result<(Prediction, Timings, Prepared), PoeError> {
         let t0 = Instant::now();
-        if opts.n_modes == 0 {
-            return Err(PoeError::Option(
-                "n_modes: expected at least 1, got 0".into(),
-            ));
-        }
-        for (name, v) in [
-            ("bounds_margin", opts.bounds_margin),
-            ("mode_separation", opts.mode_separation),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(PoeError::Option(format!(
-                    "{name}: expected a finite number >= 0, got {v}"
-                )));
-            }
-        }
-        search::de::check_options(opts)?;
-        let prep = self.prepare(ys, offsets, &opts.cond())?;
-        let t1 = Instant::now();
-        let found = match opts.search {
-            Search::De => DifferentialEvolution.find(&prep, opts),
-            Search::Newton => MultiStartNewton.find(&prep, opts),
-        }?;
-        let t2 = Instant::now();
-        let prediction = Prediction {
-            motion: found.modes[0],
-            log_score: found.mode_scores[0],
-            nfev: found.nfev,
-            nit: found.nit,
-            converged: found.converged,
-            modes: found.modes,
-            mode_scores: found.mode_scores,
-            empty: prep.empty(),
-            n_selected: prep.n_selected(),
-            n_within: prep.conds.iter().map(Conditional::n_within).collect(),
-            dropped_mass: prep.conds.iter().map(Conditional::dropped_mass).collect(),
-            stats_exact: prep.conds.iter().map(Conditional::stats_exact).collect(),
-            bounds: found.bounds,
-        };
-        let cond_s = (t1 - t0).as_secs_f64() + found.setup_s;
-        let timings = Timings {
-            conditional_s: cond_s,
-            optimise_s: ((t2 - t0).as_secs_f64() - cond_s).max(0.0),
-        };
+        check_search(opts)?;
+        let prep = self.prepare(ys, offsets, &opts.cond)?;
+        let cond_s = t0.elapsed().as_secs_f64();
+        let (prediction, timings) = search_checked(&prep, opts, cond_s)?;
         Ok((prediction, timings, prep))
     }
 
@@ -388,6 +365,72 @@ impl ProductOfExperts {
                 self.predict_kept(&ys[i], &offsets[i], o)
             })
             .collect())
+    }
+}
+
+/// Checks the options a search reads: `n_modes`, `mode_separation` and the search's own.
+///
+/// # Errors
+/// [`PoeError::Option`]; [`PoeError::De`] for DE's settings.
+fn check_search(opts: &PredictOptions) -> Result<(), PoeError> {
+    if opts.n_modes == 0 {
+        return Err(PoeError::Option(
+            "n_modes: expected at least 1, got 0".into(),
+        ));
+    }
+    check_at_least_zero("mode_separation", opts.mode_separation)?;
+    if let SearchOptions::De(de) = &opts.search {
+        search::de::check_options(de)?;
+    }
+    Ok(())
+}
+
+/// The prediction of the prepared step `prep` under the checked `opts`, `cond_s` seconds having
+/// gone into conditioning it.
+fn search_checked(
+    prep: &Prepared,
+    opts: &PredictOptions,
+    cond_s: f64,
+) -> Result<(Prediction, Timings), PoeError> {
+    let t1 = Instant::now();
+    let found = match &opts.search {
+        SearchOptions::De(_) => DifferentialEvolution.find(prep, opts),
+        SearchOptions::Newton(_) => MultiStartNewton.find(prep, opts),
+    }?;
+    let search_s = t1.elapsed().as_secs_f64();
+    let prediction = Prediction {
+        motion: found.modes[0],
+        log_score: found.mode_scores[0],
+        nfev: found.nfev,
+        nit: found.nit,
+        converged: found.converged,
+        modes: found.modes,
+        mode_scores: found.mode_scores,
+        empty: prep.empty(),
+        n_selected: prep.n_selected(),
+        n_within: prep.conds.iter().map(Conditional::n_within).collect(),
+        dropped_mass: prep.conds.iter().map(Conditional::dropped_mass).collect(),
+        stats_exact: prep.conds.iter().map(Conditional::stats_exact).collect(),
+        bounds: found.bounds,
+    };
+    let timings = Timings {
+        conditional_s: cond_s + found.setup_s,
+        optimise_s: (search_s - found.setup_s).max(0.0),
+    };
+    Ok((prediction, timings))
+}
+
+impl Prepared {
+    /// Searches this conditioned step ([`ProductOfExperts::prepare`]): the same prediction as
+    /// [`ProductOfExperts::predict_timed`] of the step with `opts` (whose `cond` is not read:
+    /// the step is already conditioned), so that one step can be searched, and scored, more
+    /// than once without conditioning again. The timings' conditioning is the search's setup.
+    ///
+    /// # Errors
+    /// [`PoeError::Option`] for bad options; [`PoeError::De`].
+    pub fn search(&self, opts: &PredictOptions) -> Result<(Prediction, Timings), PoeError> {
+        check_search(opts)?;
+        search_checked(self, opts, 0.0)
     }
 }
 

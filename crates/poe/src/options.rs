@@ -1,5 +1,5 @@
 //! The options of a prediction step: how the conditionals are built ([`CondOptions`]) and how
-//! their product is maximised ([`PredictOptions`], [`Search`]).
+//! their product is maximised ([`SearchOptions`]), together a step's [`PredictOptions`].
 
 use crate::PoeError;
 use de_opt::{Mutation, Strategy};
@@ -186,65 +186,108 @@ impl Default for CondOptions {
     }
 }
 
-/// Options of [`ProductOfExperts::predict`].
+/// Settings of differential evolution ([`SearchOptions::De`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct PredictOptions {
-    pub seed: u64,
+pub struct DeSettings {
     pub popsize: usize,
     pub max_generations: usize,
     /// Absolute tolerance on the std of the population's log scores.
     pub tol: f64,
-    pub n_modes: usize,
-    pub d_max: DMax,
-    pub fallback: EmptyPolicy,
-    /// See [`CondOptions::max_samples`].
-    pub max_samples: Option<usize>,
-    /// See [`CondOptions::use_index`].
-    pub use_index: bool,
     pub strategy: Strategy,
     pub mutation: Mutation,
     pub recombination: f64,
     /// Margin of the search box beyond the selected samples, in bandwidths.
     pub bounds_margin: f64,
-    /// Minimum scaled distance between reported modes, in bandwidths.
-    pub mode_separation: f64,
     /// Arithmetic of the DE objective; the reported scores are recomputed in f64.
     pub precision: Precision,
-    /// How the product is maximised (DE's settings above apply to [`Search::De`] only).
-    pub search: Search,
 }
 
-impl PredictOptions {
-    /// The conditional part of the options.
-    pub fn cond(&self) -> CondOptions {
-        CondOptions {
-            d_max: self.d_max.clone(),
-            fallback: self.fallback,
-            max_samples: self.max_samples,
-            use_index: self.use_index,
+impl Default for DeSettings {
+    fn default() -> Self {
+        Self {
+            popsize: 90,
+            max_generations: 100,
+            tol: DEFAULT_TOL,
+            strategy: Strategy::Rand1Bin,
+            mutation: Mutation::Dither(0.5, 1.0),
+            recombination: 0.7,
+            bounds_margin: DEFAULT_BOUNDS_MARGIN,
+            precision: DEFAULT_PRECISION,
         }
     }
+}
+
+/// Settings of the multi-start Newton search ([`SearchOptions::Newton`]): none to choose, its
+/// constants are [`crate::search::newton`]'s.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NewtonSettings;
+
+/// How [`crate::ProductOfExperts::predict`] maximises the product, with that search's own
+/// settings.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SearchOptions {
+    De(DeSettings),
+    Newton(NewtonSettings),
+}
+
+impl SearchOptions {
+    /// Which search these are the settings of.
+    pub fn kind(&self) -> Search {
+        match self {
+            Self::De(_) => Search::De,
+            Self::Newton(_) => Search::Newton,
+        }
+    }
+}
+
+impl From<Search> for SearchOptions {
+    /// That search with its default settings.
+    fn from(search: Search) -> Self {
+        match search {
+            Search::De => Self::De(DeSettings::default()),
+            Search::Newton => Self::Newton(NewtonSettings),
+        }
+    }
+}
+
+impl Default for SearchOptions {
+    /// [`DEFAULT_SEARCH`] with its default settings.
+    fn default() -> Self {
+        DEFAULT_SEARCH.into()
+    }
+}
+
+/// Options of [`ProductOfExperts::predict`]: the step's seed and modes, how its conditionals
+/// are built and how their product is maximised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictOptions {
+    pub seed: u64,
+    /// Modes asked for, at least 1.
+    pub n_modes: usize,
+    /// Minimum scaled distance between reported modes, in bandwidths.
+    pub mode_separation: f64,
+    pub cond: CondOptions,
+    pub search: SearchOptions,
 }
 
 impl Default for PredictOptions {
     fn default() -> Self {
         Self {
             seed: 0,
-            popsize: 90,
-            max_generations: 100,
-            tol: DEFAULT_TOL,
             n_modes: 1,
-            d_max: DMax::All(kde::DEFAULT_D_MAX),
-            fallback: EmptyPolicy::Nearest(kde::DEFAULT_K_NEAREST),
-            max_samples: Some(DEFAULT_MAX_SAMPLES),
-            use_index: true,
-            strategy: Strategy::Rand1Bin,
-            mutation: Mutation::Dither(0.5, 1.0),
-            recombination: 0.7,
-            bounds_margin: DEFAULT_BOUNDS_MARGIN,
             mode_separation: DEFAULT_MODE_SEPARATION,
-            precision: DEFAULT_PRECISION,
-            search: DEFAULT_SEARCH,
+            cond: CondOptions::default(),
+            search: SearchOptions::default(),
+        }
+    }
+}
+
+impl PredictOptions {
+    /// The default options with `search`.
+    pub fn with_search(search: SearchOptions) -> Self {
+        Self {
+            search,
+            ..Self::default()
         }
     }
 }

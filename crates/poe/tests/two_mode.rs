@@ -3,7 +3,10 @@
 //! the first expert's weighted mean (kernel regression) lands between slide and topple.
 
 use kde::{standard_normal, BandwidthRule, Fallback, KernelDensity};
-use poe::{DMax, EmptyPolicy, PoeError, Precision, PredictOptions, ProductOfExperts, Search};
+use poe::{
+    CondOptions, DMax, DeSettings, EmptyPolicy, PoeError, Precision, PredictOptions,
+    ProductOfExperts, Search, SearchOptions,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use se3::Motion;
@@ -79,7 +82,7 @@ fn product_picks_the_feasible_mode_and_beats_the_mean() {
     // Kernel regression on the first expert averages slide and topple.
     let c = poe.experts()[0]
         .kde()
-        .conditional(&ys[0], &[0, 1], opts.d_max.get(0), Fallback::Empty)
+        .conditional(&ys[0], &[0, 1], opts.cond.d_max.get(0), Fallback::Empty)
         .expect("cond");
     let mean: Vec<f64> = c.mean().expect("mean");
     let mean: Motion = std::array::from_fn(|j| mean[j]);
@@ -93,28 +96,28 @@ fn product_picks_the_feasible_mode_and_beats_the_mean() {
 fn empty_policies() {
     let (poe, offsets) = setup();
     let far = vec![vec![100.0, 100.0], vec![100.0]];
-    let opts = PredictOptions {
+    let opts = with_cond(CondOptions {
         fallback: EmptyPolicy::Skip,
-        ..PredictOptions::default()
-    };
+        ..CondOptions::default()
+    });
     assert_eq!(
         poe.predict(&far, &offsets, &opts),
         Err(PoeError::AllExpertsEmpty)
     );
-    let opts = PredictOptions {
+    let opts = with_cond(CondOptions {
         fallback: EmptyPolicy::Error,
-        ..PredictOptions::default()
-    };
+        ..CondOptions::default()
+    });
     assert_eq!(
         poe.predict(&far, &offsets, &opts),
         Err(PoeError::EmptyConditional { expert: 0 })
     );
     // One expert far away, skipped: the other alone decides (topple or spin).
     let half = vec![vec![100.0, 100.0], vec![0.0]];
-    let opts = PredictOptions {
+    let opts = with_cond(CondOptions {
         fallback: EmptyPolicy::Skip,
-        ..PredictOptions::default()
-    };
+        ..CondOptions::default()
+    });
     let p = poe.predict(&half, &offsets, &opts).expect("predict");
     assert_eq!(p.empty, vec![true, false]);
     assert_eq!(p.n_selected[0], 0);
@@ -131,11 +134,11 @@ fn empty_policies() {
 fn per_expert_d_max_and_cap() {
     let (poe, offsets) = setup();
     let ys = vec![vec![0.1, -0.2], vec![0.3]];
-    let tight = PredictOptions {
+    let tight = with_cond(CondOptions {
         d_max: DMax::PerExpert(vec![2.0, 1.0]),
         max_samples: None,
-        ..PredictOptions::default()
-    };
+        ..CondOptions::default()
+    });
     let p = poe.predict(&ys, &offsets, &tight).expect("predict");
     // Each expert's conditional used its own cut-off.
     for (e, dm) in [(0usize, 2.0), (1, 1.0)] {
@@ -147,18 +150,18 @@ fn per_expert_d_max_and_cap() {
         assert_eq!(p.n_within[e], c.len());
     }
     assert_eq!(p.dropped_mass, vec![0.0, 0.0]);
-    let capped = PredictOptions {
+    let capped = with_cond(CondOptions {
         max_samples: Some(50),
-        ..tight.clone()
-    };
+        ..tight.cond.clone()
+    });
     let q = poe.predict(&ys, &offsets, &capped).expect("predict");
     assert_eq!(q.n_selected, vec![50, 50]);
     assert!(q.dropped_mass.iter().all(|&m| m > 0.0 && m < 1.0));
     assert!(dist(&q.motion, &TOPPLE) < 3.0, "{:?}", q.motion);
-    let bad = PredictOptions {
+    let bad = with_cond(CondOptions {
         d_max: DMax::PerExpert(vec![2.0]),
-        ..PredictOptions::default()
-    };
+        ..CondOptions::default()
+    });
     assert!(matches!(
         poe.predict(&ys, &offsets, &bad),
         Err(PoeError::CountMismatch { what: "d_max", .. })
@@ -202,16 +205,34 @@ fn setup_both() -> (ProductOfExperts, Vec<nalgebra::Isometry3<f64>>) {
 /// The conditionals' cap in the search comparison (keeps the debug-build test short).
 const SMALL_CAP: usize = 300;
 
+/// The default options with the conditionals' options `cond`.
+fn with_cond(cond: CondOptions) -> PredictOptions {
+    PredictOptions {
+        cond,
+        ..PredictOptions::default()
+    }
+}
+
+/// The default conditionals capped at [`SMALL_CAP`].
+fn small_cap() -> CondOptions {
+    CondOptions {
+        max_samples: Some(SMALL_CAP),
+        ..CondOptions::default()
+    }
+}
+
 /// A thorough DE (f64 scores, large population, tight tolerance) as the reference maximum.
 fn thorough_de(seed: u64) -> PredictOptions {
     PredictOptions {
         seed,
-        search: Search::De,
-        precision: Precision::F64,
-        popsize: 100,
-        max_generations: 150,
-        tol: 1e-8,
-        max_samples: Some(SMALL_CAP),
+        search: SearchOptions::De(DeSettings {
+            precision: Precision::F64,
+            popsize: 100,
+            max_generations: 150,
+            tol: 1e-8,
+            ..DeSettings::default()
+        }),
+        cond: small_cap(),
         ..PredictOptions::default()
     }
 }
@@ -226,15 +247,15 @@ fn newton_reaches_the_maximum_of_two_mode_products() {
             let ys = vec![vec![1.5 * t, -0.7 * t], vec![1.2 * t + 0.1]];
             let newton = PredictOptions {
                 seed: q,
-                search: Search::Newton,
-                max_samples: Some(SMALL_CAP),
+                search: Search::Newton.into(),
+                cond: small_cap(),
                 ..PredictOptions::default()
             };
             let n = poe.predict(&ys, &offsets, &newton).expect("newton");
             let d = poe.predict(&ys, &offsets, &thorough_de(q)).expect("de");
             // The reported score is the product's log score at the reported motion.
             let s = poe
-                .log_score(&ys, &offsets, &[n.motion], &newton.cond())
+                .log_score(&ys, &offsets, &[n.motion], &newton.cond)
                 .expect("score")[0];
             assert!((s - n.log_score).abs() < 1e-9, "{s} vs {}", n.log_score);
             worst = worst.min(n.log_score - d.log_score);
@@ -261,7 +282,7 @@ fn identical_across_thread_counts_for_both_searches() {
         let opts = PredictOptions {
             seed: 5,
             n_modes: 3,
-            search,
+            search: search.into(),
             ..PredictOptions::default()
         };
         let run = |threads: usize| {
@@ -282,12 +303,10 @@ fn identical_across_thread_counts_for_both_searches() {
             poe.predict(&ys, &offsets, &opts).expect("predict")
         });
         assert_eq!(a, inline, "{search:?}, serial");
-        let cond = opts.cond();
-        let pooled = poe
-            .log_score(&ys, &offsets, &a.modes, &cond)
-            .expect("score");
+        let cond = &opts.cond;
+        let pooled = poe.log_score(&ys, &offsets, &a.modes, cond).expect("score");
         let serial =
-            poe::par::serial(|| poe.log_score(&ys, &offsets, &a.modes, &cond)).expect("score");
+            poe::par::serial(|| poe.log_score(&ys, &offsets, &a.modes, cond)).expect("score");
         assert_eq!(pooled, serial, "{search:?}, log_score serial");
         match search {
             // DE's mode scores are the scorer's own (score_batch): the same bits.
@@ -327,7 +346,8 @@ fn predict_batch_equals_one_at_a_time() {
                 Search::Newton
             } else {
                 Search::De
-            },
+            }
+            .into(),
             ..PredictOptions::default()
         })
         .collect();
@@ -351,4 +371,30 @@ fn predict_batch_equals_one_at_a_time() {
             ..
         })
     ));
+}
+
+#[test]
+fn a_prepared_step_searches_as_predict() {
+    let (poe, offsets) = setup_both();
+    let ys = vec![vec![0.1, -0.2], vec![0.3]];
+    for search in [Search::Newton, Search::De] {
+        let opts = PredictOptions {
+            seed: 4,
+            n_modes: 2,
+            search: search.into(),
+            ..PredictOptions::default()
+        };
+        let want = poe.predict(&ys, &offsets, &opts).expect("predict");
+        let prep = poe.prepare(&ys, &offsets, &opts.cond).expect("prepare");
+        let (got, _) = prep.search(&opts).expect("search");
+        assert_eq!(want, got, "{search:?}");
+        let again = prep.search(&opts).expect("search again").0;
+        assert_eq!(want, again, "{search:?}, searched twice");
+    }
+    let none = PredictOptions {
+        n_modes: 0,
+        ..PredictOptions::default()
+    };
+    let prep = poe.prepare(&ys, &offsets, &none.cond).expect("prepare");
+    assert!(matches!(prep.search(&none), Err(PoeError::Option(_))));
 }

@@ -201,8 +201,9 @@ pub(crate) fn check_max_samples(max_samples: Option<usize>) -> PyResult<()> {
     Ok(())
 }
 
-/// `d_max`: one positive float for every expert, or a sequence of one per expert.
-pub(crate) fn read_d_max(d_max: &Bound<'_, PyAny>, n_experts: usize) -> PyResult<DMax> {
+/// `d_max`: one positive float for every expert, or a sequence of one per expert (of
+/// `n_experts` values when given, else of any length >= 1, checked against the product later).
+pub(crate) fn read_d_max(d_max: &Bound<'_, PyAny>, n_experts: Option<usize>) -> PyResult<DMax> {
     let bad = |v: f64, what: &str| {
         value_err(format!(
             "d_max: expected a positive finite number{what}, got {v}"
@@ -214,15 +215,17 @@ pub(crate) fn read_d_max(d_max: &Bound<'_, PyAny>, n_experts: usize) -> PyResult
         }
         return Ok(DMax::All(v));
     }
+    let count = n_experts.map_or(String::new(), |n| format!("{n} "));
     let Ok(vals) = d_max.extract::<Vec<f64>>() else {
         return Err(value_err(format!(
-            "d_max: expected a float or a sequence of {n_experts} floats (one per expert), got {}",
+            "d_max: expected a float or a sequence of {count}floats (one per expert), got {}",
             d_max.get_type().name()?
         )));
     };
-    if vals.len() != n_experts {
+    if n_experts.map_or(vals.is_empty(), |n| vals.len() != n) {
+        let want = n_experts.map_or("at least one value".to_string(), |n| format!("{n} values"));
         return Err(value_err(format!(
-            "d_max: expected {n_experts} values (one per expert), got {}",
+            "d_max: expected {want} (one per expert), got {}",
             vals.len()
         )));
     }

@@ -5,13 +5,14 @@
 //! this crate unwraps: a panic would reach Python as `PanicException`.
 //!
 //! One module per domain: `args` (argument readers, size ceilings, thread pools), `errors`,
-//! `se3`, `kde`, `de`, `poe` and `prediction`, `rollout` and `step_features`; this file only
-//! registers them.
+//! `se3`, `kde`, `de`, `options` (a step's options as objects), `poe` and `prediction`, `rollout`
+//! and `step_features`; this file only registers them.
 
 mod args;
 mod de;
 mod errors;
 mod kde;
+mod options;
 mod poe;
 mod prediction;
 mod rollout;
@@ -58,6 +59,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<poe::PyPoe>()?;
     m.add_class::<prediction::PyPrediction>()?;
     m.add_class::<poe::PyPendingBatch>()?;
+    m.add_class::<poe::PyStep>()?;
+    m.add_class::<options::PyCondOptions>()?;
+    m.add_class::<options::PyNewton>()?;
+    m.add_class::<options::PyDe>()?;
+    m.add_class::<rollout::PyRolloutConfig>()?;
     m.add_function(wrap_pyfunction!(de::differential_evolution, m)?)?;
     for f in [
         wrap_pyfunction!(se3::se3_exp, m)?,

@@ -16,7 +16,8 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// Fixtures and helpers every case can use: `m` (the module), `np`, degenerate `ARRAYS`,
 /// `COUNTS` (0, 1, 2^31, 2^63 - 1, 2^64 - 1), `FLOATS`, and fitted objects `kde`, `cond`,
-/// `empty_cond`, `poe`, `pred`, `de`. `call(f, ...)` swallows ordinary exceptions only.
+/// `empty_cond`, `poe`, `pred`, `de`, `copts`, `de_opts`, `step`, `rcfg`. `call(f, ...)` swallows
+/// ordinary exceptions only.
 const PRELUDE: &std::ffi::CStr = c_str!(
     r#"
 import warnings
@@ -49,6 +50,12 @@ Y = [np.zeros(2)]
 pred = poe.predict(Y, POSE, popsize=8, max_generations=2)
 de = m.differential_evolution(lambda x: float(x @ x), [[-1.0, 1.0]], popsize=8,
                               max_generations=2)
+copts = m.CondOptions()
+de_opts = m.DE()
+step = poe.condition(Y, POSE)
+rcfg = m.RolloutConfig(cond=m.CondOptions(d_max=[1.0, 2.0]), rest_threshold=0.0,
+                       contact_depth=0.0, contact_tolerance=0.0, contact_max_iterations=1,
+                       contact_min_horizontal=0.0)
 "#
 );
 
@@ -105,6 +112,12 @@ for c in COUNTS:
     call(m.rollouts, poe2, BOX, 0.01, POSE[None], F, [[c, c, c]], **KW)
 call(m.rollouts, poe, BOX, 0.01, POSE[None], F, [[1, 2, 3]], **KW)
 call(m.rollouts, *good[:5], [[-1, 2, 3]], **KW)
+call(m.rollouts, *good, rcfg)
+call(m.rollouts, *good, rcfg, n_modes=2)
+call(m.rollouts, *good, rcfg, threads=1, symmetries=np.eye(3))
+call(m.rollouts, *good, 1)
+call(m.rollouts, *good)
+call(m.rollouts, *good, **{k: v for k, v in KW.items() if k != "tol"})
 "#,
     ),
     (
@@ -381,6 +394,185 @@ call(poe.predict, [np.full(2, 1e6)], POSE, fallback="skip", keep=True)
 call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="skip")
 "#,
     ),
+    (
+        "CondOptions.__new__",
+        r#"
+for v in FLOATS + [None, [], [1.0], [1.0, 2.0], [float("nan")], "x", 2**64]:
+    call(m.CondOptions, d_max=v)
+for c in COUNTS + [None]:
+    call(m.CondOptions, k_nearest=c)
+    call(m.CondOptions, max_samples=c)
+    call(m.CondOptions, fallback="skip", k_nearest=c)
+for f in ["", "nearest", "skip", "error", None]:
+    call(m.CondOptions, fallback=f)
+call(m.CondOptions, use_index=None)
+"#,
+    ),
+    ("CondOptions.__repr__", "repr(copts); repr(m.CondOptions(d_max=[1.0, 2.0]))"),
+    ("CondOptions.d_max", "copts.d_max"),
+    ("CondOptions.fallback", "copts.fallback"),
+    ("CondOptions.k_nearest", "copts.k_nearest"),
+    ("CondOptions.max_samples", "copts.max_samples"),
+    ("CondOptions.use_index", "copts.use_index"),
+    ("CondOptions.__eq__", "copts == copts; copts == 1"),
+    ("CondOptions.__ne__", "copts != copts"),
+    ("CondOptions.__lt__", "call(lambda: copts < copts)"),
+    ("CondOptions.__le__", "call(lambda: copts <= copts)"),
+    ("CondOptions.__gt__", "call(lambda: copts > copts)"),
+    ("CondOptions.__ge__", "call(lambda: copts >= copts)"),
+    ("CondOptions.__hash__", "call(hash, copts)"),
+    ("Newton.__new__", "m.Newton(); call(m.Newton, 1)"),
+    ("Newton.__repr__", "repr(m.Newton())"),
+    ("Newton.__eq__", "m.Newton() == m.Newton(); m.Newton() == copts"),
+    ("Newton.__ne__", "m.Newton() != m.Newton()"),
+    ("Newton.__lt__", "call(lambda: m.Newton() < m.Newton())"),
+    ("Newton.__le__", "call(lambda: m.Newton() <= m.Newton())"),
+    ("Newton.__gt__", "call(lambda: m.Newton() > m.Newton())"),
+    ("Newton.__ge__", "call(lambda: m.Newton() >= m.Newton())"),
+    ("Newton.__hash__", "call(hash, m.Newton())"),
+    (
+        "DE.__new__",
+        r#"
+for c in COUNTS:
+    for name in ["popsize", "max_generations"]:
+        call(m.DE, **{name: c})
+    call(m.DE, popsize=c, strategy="best2bin")
+for v in FLOATS:
+    for name in ["tol", "recombination", "mutation"]:
+        call(m.DE, **{name: v})
+    call(m.DE, mutation=(v, v))
+for kw in [{"strategy": ""}, {"precision": ""}, {"mutation": "x"}, {"mutation": (2.0, 0.0)},
+           {"precision": "f64"}, {"strategy": "best1exp"}]:
+    call(m.DE, **kw)
+"#,
+    ),
+    ("DE.__repr__", "repr(de_opts); repr(m.DE(mutation=0.5))"),
+    ("DE.popsize", "de_opts.popsize"),
+    ("DE.max_generations", "de_opts.max_generations"),
+    ("DE.tol", "de_opts.tol"),
+    ("DE.strategy", "de_opts.strategy"),
+    ("DE.mutation", "de_opts.mutation; m.DE(mutation=0.5).mutation"),
+    ("DE.recombination", "de_opts.recombination"),
+    ("DE.precision", "de_opts.precision"),
+    ("DE.__eq__", "de_opts == de_opts; de_opts == 1"),
+    ("DE.__ne__", "de_opts != de_opts"),
+    ("DE.__lt__", "call(lambda: de_opts < de_opts)"),
+    ("DE.__le__", "call(lambda: de_opts <= de_opts)"),
+    ("DE.__gt__", "call(lambda: de_opts > de_opts)"),
+    ("DE.__ge__", "call(lambda: de_opts >= de_opts)"),
+    ("DE.__hash__", "call(hash, de_opts)"),
+    (
+        "ProductOfExperts.condition",
+        r#"
+for ys in [[], Y, Y * 2] + [[a] for a in ARRAYS]:
+    for off in ARRAYS + [POSE]:
+        call(poe.condition, ys, off)
+for c in [None, copts, 1, "x", m.CondOptions(d_max=[1.0, 2.0]), m.CondOptions(fallback="skip"),
+          m.CondOptions(fallback="error"), m.CondOptions(use_index=False, max_samples=None)]:
+    call(poe.condition, Y, POSE, c)
+    call(poe.condition, [np.full(2, 1e6)], POSE, c)
+for t in COUNTS:
+    call(poe.condition, Y, POSE, threads=t)
+"#,
+    ),
+    (
+        "ProductOfExperts.condition_batch",
+        r#"
+YB = [np.zeros((2, 2))]
+OB = np.tile(POSE, (2, 1, 1))
+for ys in [[], YB, YB * 2, [np.zeros((3, 2))]] + [[a] for a in ARRAYS]:
+    for off in ARRAYS + [OB, POSE, np.tile(POSE, (3, 1, 1))]:
+        call(poe.condition_batch, ys, off)
+for c in [None, copts, 1, m.CondOptions(fallback="error")]:
+    call(poe.condition_batch, [np.full((2, 2), 1e6)], OB, c)
+for t in COUNTS:
+    call(poe.condition_batch, YB, OB, threads=t)
+"#,
+    ),
+    (
+        "ProductOfExperts.search_batch",
+        r#"
+far = poe.condition([np.full(2, 1e6)], POSE)
+for steps in [[], [step], [step, far], [step, 1], [None], "x"]:
+    for search in [None, m.Newton(), m.DE(popsize=8, max_generations=1), "de", 1]:
+        call(poe.search_batch, steps, search)
+for c in COUNTS:
+    call(poe.search_batch, [step], seeds=[c])
+    call(poe.search_batch, [step], n_modes=c)
+    call(poe.search_batch, [step], threads=c)
+call(poe.search_batch, [step], seeds=[])
+call(poe.search_batch, [step], seeds=[1.5])
+"#,
+    ),
+    (
+        "ProductOfExperts.search_batch_start",
+        r#"
+def sbs(*args, **kw):
+    try:
+        job = poe.search_batch_start(*args, **kw)
+    except MemoryError:
+        raise
+    except Exception:
+        return
+    call(job.wait)
+    call(job.wait)
+for steps in [[], [step], [step, step], [step, 1]]:
+    for search in [None, m.Newton(), m.DE(popsize=8, max_generations=1), "de"]:
+        sbs(steps, search)
+for c in COUNTS:
+    sbs([step], seeds=[c])
+    sbs([step], n_modes=c)
+    sbs([step], threads=c)
+"#,
+    ),
+    (
+        "Step.search",
+        r#"
+for s in [step, poe.condition([np.full(2, 1e6)], POSE)]:
+    for search in [None, m.Newton(), m.DE(popsize=8, max_generations=1),
+                   m.DE(popsize=8, max_generations=1, precision="f64"), "newton", 1, copts]:
+        call(s.search, search)
+    for c in COUNTS + [-1, 1.5, None, rng]:
+        call(s.search, seed=c)
+    for c in COUNTS:
+        call(s.search, n_modes=c)
+        call(s.search, threads=c)
+"#,
+    ),
+    (
+        "Step.log_score",
+        r#"
+for a in ARRAYS + [np.full(6, 1e300), np.full((3, 6), -BIG)]:
+    call(step.log_score, a)
+for c in COUNTS:
+    call(step.log_score, np.zeros(6), threads=c)
+"#,
+    ),
+    ("Step.empty", "step.empty"),
+    ("Step.n_selected", "step.n_selected"),
+    ("Step.time_conditional", "step.time_conditional"),
+    ("Step.__repr__", "repr(step)"),
+    (
+        "RolloutConfig.__new__",
+        r#"
+good = dict(cond=m.CondOptions(d_max=[1.0, 2.0]), rest_threshold=0.0, contact_depth=0.0,
+            contact_tolerance=0.0, contact_max_iterations=1, contact_min_horizontal=0.0)
+call(m.RolloutConfig, **good)
+for key in ["rest_threshold", "contact_depth", "contact_tolerance", "contact_min_horizontal",
+            "rest_translation", "rest_rotation"]:
+    for v in FLOATS:
+        call(m.RolloutConfig, **{**good, key: v})
+for c in COUNTS:
+    call(m.RolloutConfig, **{**good, "contact_max_iterations": c})
+    call(m.RolloutConfig, **{**good, "n_modes": c})
+for kw in [{"cond": None}, {"cond": copts}, {"cond": 1}, {"search": "x"}, {"search": m.DE()},
+           {"representation": ""}, {"representation": "heading"}]:
+    call(m.RolloutConfig, **{**good, **kw})
+"#,
+    ),
+    ("RolloutConfig.n_modes", "rcfg.n_modes"),
+    ("RolloutConfig.representation", "rcfg.representation"),
+    ("RolloutConfig.__repr__", "repr(rcfg)"),
     ("ProductOfExperts.n_experts", "poe.n_experts"),
     ("ProductOfExperts.cond_dims", "poe.cond_dims"),
     ("ProductOfExperts.local_linear", "poe.local_linear"),

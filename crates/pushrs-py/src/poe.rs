@@ -2,22 +2,22 @@
 //! batches and in the background (`PendingBatch`), and its log scores.
 
 use crate::args::{
-    check_at_most, check_count, check_max_samples, read_d_max, read_dims, read_policy, read_rows,
-    read_seed, read_vec, shape_str, to_poses, with_threads, with_threads_inline, AnyArray, Rows,
-    MAX_GENERATIONS, MAX_MODES, MAX_POPSIZE,
+    check_count, read_dims, read_rows, read_seed, read_vec, shape_str, to_poses, with_threads,
+    with_threads_inline, AnyArray, Rows, MAX_MODES,
 };
-use crate::de::{read_mutation, read_strategy};
 use crate::errors::{poe_err, value_err, PushrsError};
 use crate::kde::PyKde;
+use crate::options::{read_cond, read_search, PyCondOptions, PyDe};
 use crate::prediction::{py_prediction, PyPrediction};
-use de_opt::Mutation;
 use kde::KernelDensity;
 use nalgebra::Isometry3;
 use numpy::{IntoPyArray, PyArray1, PyUntypedArrayMethods};
-use poe::{CondOptions, DMax, PoeError, PredictOptions, Prediction, ProductOfExperts};
-use poe::{Search, Timings};
+use poe::{CondOptions, NewtonSettings, PoeError, PredictOptions, Prediction, Prepared};
+use poe::{ProductOfExperts, Search, SearchOptions, Timings};
 use pyo3::prelude::*;
+use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 /// Product of experts over 6-D motions; expert e is a KernelDensity over [y_e, z_e].
 ///
@@ -75,8 +75,9 @@ impl Kept {
     }
 }
 
-/// The checked options of a prediction, shared by `predict` and `predict_batch` (the seed
-/// is the caller's).
+/// Transitional: the checked options of the keyword methods (`predict`, `predict_batch`,
+/// `predict_batch_start`), read through the same checks as `CondOptions` and `DE` (the seed is
+/// the caller's).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn read_options(
     n_experts: usize,
@@ -95,41 +96,34 @@ pub(crate) fn read_options(
     use_index: bool,
     search: &str,
 ) -> PyResult<PredictOptions> {
-    let precision = poe::Precision::parse(precision).map_err(|e| value_err(e.to_string()))?;
+    let cond = PyCondOptions::read(
+        d_max,
+        Some(n_experts),
+        fallback,
+        k_nearest,
+        max_samples,
+        use_index,
+    )?;
     let search = Search::parse(search).map_err(|e| value_err(e.to_string()))?;
-    let d_max = match d_max {
-        Some(d) => read_d_max(d, n_experts)?,
-        None => DMax::All(kde::DEFAULT_D_MAX),
-    };
-    check_max_samples(max_samples)?;
-    let strategy = read_strategy(strategy)?;
-    if popsize < strategy.min_popsize() {
-        return Err(value_err(format!(
-            "popsize: strategy {} needs at least {} individuals, got {popsize}",
-            strategy.name(),
-            strategy.min_popsize()
-        )));
-    }
-    check_count("popsize", popsize, MAX_POPSIZE)?;
-    check_at_most("max_generations", max_generations, MAX_GENERATIONS)?;
-    check_count("n_modes", n_modes, MAX_MODES)?;
-    Ok(PredictOptions {
+    // DE's settings are read, and checked, whichever search runs, so that a bad one is named
+    // the same way under either.
+    let de = PyDe::read(
         popsize,
         max_generations,
         tol,
-        n_modes,
-        d_max,
-        fallback: read_policy(fallback, k_nearest)?,
-        max_samples,
-        use_index,
         strategy,
-        mutation: match mutation {
-            Some(m) => read_mutation(m)?,
-            None => Mutation::Dither(0.5, 1.0),
-        },
+        mutation,
         recombination,
         precision,
-        search,
+    )?;
+    check_count("n_modes", n_modes, MAX_MODES)?;
+    Ok(PredictOptions {
+        n_modes,
+        cond: cond.inner,
+        search: match search {
+            Search::De => SearchOptions::De(de.inner),
+            Search::Newton => SearchOptions::Newton(NewtonSettings),
+        },
         ..PredictOptions::default()
     })
 }
@@ -175,8 +169,39 @@ pub(crate) fn read_per_expert(
     Ok(vec![one(v)?; n])
 }
 
-/// One step's result in a batch: the prediction, its timings and its conditionals.
-pub(crate) type BatchResults = Vec<Result<(Prediction, Timings, poe::Prepared), PoeError>>;
+/// `seeds` of a batch of `k` steps: one each (default `0..k`).
+fn read_seeds(seeds: Option<&[Bound<'_, PyAny>]>, k: usize) -> PyResult<Vec<u64>> {
+    match seeds {
+        Some(v) if v.len() != k => Err(value_err(format!(
+            "seeds: expected {k} seeds (one per step), got {}",
+            v.len()
+        ))),
+        Some(v) => v.iter().map(read_seed).collect(),
+        None => Ok((0..k as u64).collect()),
+    }
+}
+
+/// One step's result in a batch: the prediction, its timings and its conditionals (those of a
+/// keyword batch; a batch of conditioned steps has them already).
+pub(crate) type BatchResults = Vec<Result<(Prediction, Timings, Option<poe::Prepared>), PoeError>>;
+
+/// `ProductOfExperts::predict_batch_kept` with each step's conditionals as a [`BatchResults`].
+fn batch_kept(
+    poe: &ProductOfExperts,
+    ys: &[Vec<Vec<f64>>],
+    offsets: &[Vec<Isometry3<f64>>],
+    opts: &[PredictOptions],
+) -> Result<BatchResults, PoeError> {
+    Ok(poe
+        .predict_batch_kept(ys, offsets, opts)?
+        .into_iter()
+        .map(|r| r.map(|(p, t, prep)| (p, t, Some(prep))))
+        .collect())
+}
+
+/// What turns a finished batch's results into its Predictions (and keeps its conditionals
+/// where a keyword batch asked).
+type Finish = Box<dyn FnOnce(Python<'_>, BatchResults) -> PyResult<Vec<PyPrediction>> + Send>;
 
 /// `predict_batch`'s checked inputs.
 pub(crate) struct BatchJob {
@@ -189,18 +214,36 @@ pub(crate) struct BatchJob {
     keep: bool,
 }
 
-/// A batch started by `ProductOfExperts.predict_batch_start`.
+/// A batch started on a thread of its own (`ProductOfExperts.search_batch_start`, or the
+/// transitional `predict_batch_start`).
 #[pyclass(name = "PendingBatch", module = "pushrs._core", frozen)]
 pub(crate) struct PyPendingBatch {
-    poe: Py<PyPoe>,
-    /// The job and its thread until `wait` takes them.
+    /// The batch's finishing step and its thread until `wait` takes them.
     #[allow(clippy::type_complexity)]
     state: Mutex<
         Option<(
-            BatchJob,
+            Finish,
             std::thread::JoinHandle<PyResult<Result<BatchResults, PoeError>>>,
         )>,
     >,
+}
+
+impl PyPendingBatch {
+    /// Runs `work` on a thread of its own (on a pool of `threads`), its results finished by
+    /// `finish` in `wait`.
+    fn start(
+        threads: Option<usize>,
+        work: impl FnOnce() -> Result<BatchResults, PoeError> + Send + 'static,
+        finish: Finish,
+    ) -> PyResult<Self> {
+        let handle = std::thread::Builder::new()
+            .name("pushrs-batch".into())
+            .spawn(move || with_threads(threads, work))
+            .map_err(|e| PushrsError::new_err(format!("batch start: no thread: {e}")))?;
+        Ok(Self {
+            state: Mutex::new(Some((finish, handle))),
+        })
+    }
 }
 
 #[pymethods]
@@ -213,16 +256,16 @@ impl PyPendingBatch {
             .lock()
             .map_err(|_| PushrsError::new_err("PendingBatch: lock poisoned"))?
             .take();
-        let Some((job, handle)) = taken else {
+        let Some((finish, handle)) = taken else {
             return Err(PushrsError::new_err(
                 "PendingBatch.wait: already waited for (a batch gives its predictions once)",
             ));
         };
         let joined = py.detach(|| handle.join());
         let results = joined
-            .map_err(|_| PushrsError::new_err("predict_batch_start: the batch's thread failed"))??
+            .map_err(|_| PushrsError::new_err("PendingBatch: the batch's thread failed"))??
             .map_err(poe_err)?;
-        self.poe.get().finish_batch(&job, results)
+        finish(py, results)
     }
 
     /// Whether the batch's thread has finished (`wait` then returns at once).
@@ -237,6 +280,156 @@ impl PyPendingBatch {
     fn __repr__(&self) -> String {
         format!("PendingBatch(done={})", self.done())
     }
+}
+
+/// A conditioned step (`ProductOfExperts.condition`): every expert's conditional and scorer for
+/// one step's conditioning vectors and offsets, searched (`search`) and scored (`log_score`)
+/// without conditioning again.
+#[pyclass(name = "Step", module = "pushrs._core", frozen)]
+pub(crate) struct PyStep {
+    prep: Arc<Prepared>,
+    /// Whether its conditionals came through the experts' k-d indices (then a one-thread
+    /// search or score runs on the calling thread, see `with_threads_inline`).
+    use_index: bool,
+    time_conditional: f64,
+}
+
+impl PyStep {
+    fn new(prep: Prepared, use_index: bool, time_conditional: f64) -> Self {
+        Self {
+            prep: Arc::new(prep),
+            use_index,
+            time_conditional,
+        }
+    }
+
+    /// The options of a search of a conditioned step.
+    fn options(search: SearchOptions, seed: u64, n_modes: usize) -> PyResult<PredictOptions> {
+        check_count("n_modes", n_modes, MAX_MODES)?;
+        Ok(PredictOptions {
+            seed,
+            n_modes,
+            search,
+            ..PredictOptions::default()
+        })
+    }
+
+    fn inline(&self, opts: &PredictOptions) -> bool {
+        matches!(opts.search, SearchOptions::Newton(_)) && self.use_index
+    }
+}
+
+#[pymethods]
+impl PyStep {
+    /// The motion (6,) maximising the product of this step's conditionals, found by `search`
+    /// (`Newton()`, the default, or `DE(...)`) from `seed`, with `n_modes` distinct modes; the
+    /// same Prediction as the keyword `predict` of the step. `time_conditional` is the search's
+    /// own setup (the conditioning's is this step's `time_conditional`).
+    #[pyo3(signature = (search=None, seed=None, *, n_modes=1, threads=None))]
+    fn search(
+        &self,
+        py: Python<'_>,
+        search: Option<Bound<'_, PyAny>>,
+        seed: Option<Bound<'_, PyAny>>,
+        n_modes: usize,
+        threads: Option<usize>,
+    ) -> PyResult<PyPrediction> {
+        let search = read_search(search.as_ref())?;
+        let seed = match &seed {
+            Some(s) => read_seed(s)?,
+            None => 0,
+        };
+        let opts = Self::options(search, seed, n_modes)?;
+        let prep = &self.prep;
+        let (p, t) = py
+            .detach(|| with_threads_inline(threads, self.inline(&opts), || prep.search(&opts)))?
+            .map_err(poe_err)?;
+        Ok(py_prediction(p, t))
+    }
+
+    /// Log scores (M,) of the motions (M, 6) (or one (6,)) under this step's conditionals.
+    #[pyo3(signature = (motions, *, threads=None))]
+    fn log_score<'py>(
+        &self,
+        py: Python<'py>,
+        motions: AnyArray,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let xs = read_motions(&motions, "motions")?;
+        let prep = &self.prep;
+        let out = py.detach(|| with_threads_inline(threads, true, || prep.log_score(&xs)))?;
+        Ok(out.into_pyarray(py))
+    }
+
+    /// Per expert: True when no sample lay within d_max.
+    #[getter]
+    fn empty(&self) -> Vec<bool> {
+        self.prep.empty()
+    }
+
+    /// Per expert: the samples its conditional kept.
+    #[getter]
+    fn n_selected(&self) -> Vec<usize> {
+        self.prep.n_selected()
+    }
+
+    /// Seconds spent conditioning the step.
+    #[getter]
+    fn time_conditional(&self) -> f64 {
+        self.time_conditional
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Step(n_selected={:?})", self.prep.n_selected())
+    }
+}
+
+/// Motions (M, 6) or one (6,), finite.
+fn read_motions(x: &AnyArray, name: &str) -> PyResult<Vec<se3::Motion>> {
+    let xr = read_rows(x, name, Some(6), true)?;
+    Ok(xr
+        .data
+        .chunks_exact(6)
+        .map(|c| std::array::from_fn(|j| c[j]))
+        .collect())
+}
+
+/// The steps' searches, in parallel: step k with `opts[k]`.
+fn search_steps(preps: &[Arc<Prepared>], opts: &[PredictOptions]) -> BatchResults {
+    preps
+        .par_iter()
+        .zip(opts)
+        .map(|(p, o)| p.search(o).map(|(p, t)| (p, t, None)))
+        .collect()
+}
+
+/// The conditioned steps of a search batch and their options (`search`, one seed each,
+/// `n_modes`).
+#[allow(clippy::type_complexity)]
+fn read_search_batch(
+    steps: &[Py<PyStep>],
+    search: Option<Bound<'_, PyAny>>,
+    seeds: Option<Vec<Bound<'_, PyAny>>>,
+    n_modes: usize,
+) -> PyResult<(Vec<Arc<Prepared>>, Vec<PredictOptions>)> {
+    let search = read_search(search.as_ref())?;
+    let seeds = read_seeds(seeds.as_deref(), steps.len())?;
+    let opts = seeds
+        .iter()
+        .map(|&seed| PyStep::options(search.clone(), seed, n_modes))
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok((steps.iter().map(|s| s.get().prep.clone()).collect(), opts))
+}
+
+/// The Predictions of a search batch's results.
+fn finish_search(results: BatchResults) -> PyResult<Vec<PyPrediction>> {
+    results
+        .into_iter()
+        .map(|r| {
+            let (p, t, _) = r.map_err(poe_err)?;
+            Ok(py_prediction(p, t))
+        })
+        .collect()
 }
 
 /// One step's checked inputs: the experts' conditioning vectors and frame offsets.
@@ -286,6 +479,102 @@ impl PyPoe {
         search: &str,
         keep: bool,
     ) -> PyResult<BatchJob> {
+        let (step_ys, step_offsets) = self.read_batch(ys, offsets)?;
+        let seeds = read_seeds(seeds.as_deref(), step_ys.len())?;
+        let base = read_options(
+            self.experts.len(),
+            popsize,
+            max_generations,
+            tol,
+            n_modes,
+            d_max.as_ref(),
+            fallback,
+            k_nearest,
+            max_samples,
+            strategy,
+            mutation.as_ref(),
+            recombination,
+            precision,
+            use_index,
+            search,
+        )?;
+        let opts: Vec<PredictOptions> = seeds
+            .iter()
+            .map(|&seed| PredictOptions {
+                seed,
+                ..base.clone()
+            })
+            .collect();
+        let kdes = self.kdes(py);
+        let poe = self.product(kdes.clone())?;
+        Ok(BatchJob {
+            poe,
+            kdes,
+            ys: step_ys,
+            offsets: step_offsets,
+            opts,
+            threads,
+            keep,
+        })
+    }
+
+    /// The Predictions of a batch's results, and its conditionals kept when it asked.
+    fn finish_batch(&self, job: &BatchJob, results: BatchResults) -> PyResult<Vec<PyPrediction>> {
+        let mut out = Vec::with_capacity(results.len());
+        let mut kept = Vec::new();
+        for (s, r) in results.into_iter().enumerate() {
+            let (p, t, prep) = r.map_err(poe_err)?;
+            out.push(py_prediction(p, t));
+            if let (true, Some(prep)) = (job.keep, prep) {
+                kept.push(Kept {
+                    kdes: job.kdes.iter().map(Arc::downgrade).collect(),
+                    ys: job.ys[s].clone(),
+                    offsets: job.offsets[s].clone(),
+                    cond: job.opts[s].cond.clone(),
+                    prep: Arc::new(prep),
+                });
+            }
+        }
+        if job.keep {
+            self.keep(kept);
+        }
+        Ok(out)
+    }
+
+    /// Keeps the conditionals `entries` of one call, dropping the oldest call's beyond
+    /// [`KEPT_CALLS`] (a poisoned lock only loses the cache).
+    fn keep(&self, entries: Vec<Kept>) {
+        if let Ok(mut k) = self.kept.lock() {
+            if k.len() >= KEPT_CALLS {
+                k.pop_front();
+            }
+            k.push_back(entries);
+        }
+    }
+
+    /// The kept conditionals of this step, if a `keep=True` prediction made them.
+    fn find_kept(
+        &self,
+        kdes: &[Arc<KernelDensity>],
+        ys: &[Vec<f64>],
+        offsets: &[Isometry3<f64>],
+        cond: &CondOptions,
+    ) -> Option<Arc<poe::Prepared>> {
+        let k = self.kept.lock().ok()?;
+        k.iter()
+            .rev()
+            .flatten()
+            .find(|e| e.matches(kdes, ys, offsets, cond))
+            .map(|e| e.prep.clone())
+    }
+
+    /// The steps of a batch: `ys[e]` (K, k_e) and `offsets` (K, n_experts, 7), step by step.
+    #[allow(clippy::type_complexity)]
+    fn read_batch(
+        &self,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+    ) -> PyResult<(Vec<Vec<Vec<f64>>>, Vec<Vec<Isometry3<f64>>>)> {
         let e = self.experts.len();
         if ys.len() != e {
             return Err(value_err(format!(
@@ -336,101 +625,7 @@ impl PyPoe {
             .chunks(e.max(1))
             .map(<[Isometry3<f64>]>::to_vec)
             .collect();
-        let seeds: Vec<u64> = match &seeds {
-            Some(v) if v.len() != k => {
-                return Err(value_err(format!(
-                    "seeds: expected {k} seeds (one per step), got {}",
-                    v.len()
-                )))
-            }
-            Some(v) => v.iter().map(read_seed).collect::<PyResult<_>>()?,
-            None => (0..k as u64).collect(),
-        };
-        let base = read_options(
-            e,
-            popsize,
-            max_generations,
-            tol,
-            n_modes,
-            d_max.as_ref(),
-            fallback,
-            k_nearest,
-            max_samples,
-            strategy,
-            mutation.as_ref(),
-            recombination,
-            precision,
-            use_index,
-            search,
-        )?;
-        let opts: Vec<PredictOptions> = seeds
-            .iter()
-            .map(|&seed| PredictOptions {
-                seed,
-                ..base.clone()
-            })
-            .collect();
-        let kdes = self.kdes(py);
-        let poe = self.product(kdes.clone())?;
-        Ok(BatchJob {
-            poe,
-            kdes,
-            ys: step_ys,
-            offsets: step_offsets,
-            opts,
-            threads,
-            keep,
-        })
-    }
-
-    /// The Predictions of a batch's results, and its conditionals kept when it asked.
-    fn finish_batch(&self, job: &BatchJob, results: BatchResults) -> PyResult<Vec<PyPrediction>> {
-        let mut out = Vec::with_capacity(results.len());
-        let mut kept = Vec::new();
-        for (s, r) in results.into_iter().enumerate() {
-            let (p, t, prep) = r.map_err(poe_err)?;
-            out.push(py_prediction(p, t));
-            if job.keep {
-                kept.push(Kept {
-                    kdes: job.kdes.iter().map(Arc::downgrade).collect(),
-                    ys: job.ys[s].clone(),
-                    offsets: job.offsets[s].clone(),
-                    cond: job.opts[s].cond(),
-                    prep: Arc::new(prep),
-                });
-            }
-        }
-        if job.keep {
-            self.keep(kept);
-        }
-        Ok(out)
-    }
-
-    /// Keeps the conditionals `entries` of one call, dropping the oldest call's beyond
-    /// [`KEPT_CALLS`] (a poisoned lock only loses the cache).
-    fn keep(&self, entries: Vec<Kept>) {
-        if let Ok(mut k) = self.kept.lock() {
-            if k.len() >= KEPT_CALLS {
-                k.pop_front();
-            }
-            k.push_back(entries);
-        }
-    }
-
-    /// The kept conditionals of this step, if a `keep=True` prediction made them.
-    fn find_kept(
-        &self,
-        kdes: &[Arc<KernelDensity>],
-        ys: &[Vec<f64>],
-        offsets: &[Isometry3<f64>],
-        cond: &CondOptions,
-    ) -> Option<Arc<poe::Prepared>> {
-        let k = self.kept.lock().ok()?;
-        k.iter()
-            .rev()
-            .flatten()
-            .find(|e| e.matches(kdes, ys, offsets, cond))
-            .map(|e| e.prep.clone())
+        Ok((step_ys, step_offsets))
     }
 
     fn read_step(&self, ys: Vec<AnyArray>, offsets: AnyArray) -> PyResult<Step> {
@@ -523,6 +718,116 @@ impl PyPoe {
         self.local_linear.clone()
     }
 
+    /// Conditions one step: every expert e's conditional p_e(z | y_e) for the conditioning
+    /// vectors `ys` (one (k_e,) per expert) and frame offsets `offsets` (n_experts, 7), built as
+    /// `cond` says (None: `CondOptions()`). The Step is then searched and scored.
+    #[pyo3(signature = (ys, offsets, cond=None, *, threads=None))]
+    fn condition(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        cond: Option<Bound<'_, PyAny>>,
+        threads: Option<usize>,
+    ) -> PyResult<PyStep> {
+        let (ys, offsets) = self.read_step(ys, offsets)?;
+        let cond = read_cond(cond.as_ref(), self.experts.len())?;
+        let poe = self.build(py)?;
+        let t0 = Instant::now();
+        let prep = py
+            .detach(|| {
+                with_threads_inline(threads, cond.use_index, || {
+                    poe.prepare(&ys, &offsets, &cond)
+                })
+            })?
+            .map_err(poe_err)?;
+        Ok(PyStep::new(
+            prep,
+            cond.use_index,
+            t0.elapsed().as_secs_f64(),
+        ))
+    }
+
+    /// Conditions K steps in parallel (the GIL released): step k has the conditioning vectors
+    /// `ys[e][k]` (each `ys[e]` is (K, k_e)) and the offsets `offsets[k]` (K, n_experts, 7);
+    /// each Step equals `condition` of that step alone, whatever the thread count.
+    #[pyo3(signature = (ys, offsets, cond=None, *, threads=None))]
+    fn condition_batch(
+        &self,
+        py: Python<'_>,
+        ys: Vec<AnyArray>,
+        offsets: AnyArray,
+        cond: Option<Bound<'_, PyAny>>,
+        threads: Option<usize>,
+    ) -> PyResult<Vec<PyStep>> {
+        let (step_ys, step_offsets) = self.read_batch(ys, offsets)?;
+        let cond = read_cond(cond.as_ref(), self.experts.len())?;
+        let poe = self.build(py)?;
+        let preps = py.detach(|| {
+            with_threads(threads, || {
+                step_ys
+                    .par_iter()
+                    .zip(&step_offsets)
+                    .map(|(y, o)| {
+                        let t0 = Instant::now();
+                        poe.prepare(y, o, &cond)
+                            .map(|p| (p, t0.elapsed().as_secs_f64()))
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })?;
+        preps
+            .into_iter()
+            .map(|r| {
+                let (p, t) = r.map_err(poe_err)?;
+                Ok(PyStep::new(p, cond.use_index, t))
+            })
+            .collect()
+    }
+
+    /// Searches K conditioned steps in parallel (the GIL released): step k from `seeds[k]`
+    /// (default k), each with `search` and `n_modes`; each Prediction equals `steps[k].search`
+    /// alone, whatever the thread count.
+    #[pyo3(signature = (steps, search=None, *, seeds=None, n_modes=1, threads=None))]
+    fn search_batch(
+        &self,
+        py: Python<'_>,
+        steps: Vec<Py<PyStep>>,
+        search: Option<Bound<'_, PyAny>>,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        n_modes: usize,
+        threads: Option<usize>,
+    ) -> PyResult<Vec<PyPrediction>> {
+        let (preps, opts) = read_search_batch(&steps, search, seeds, n_modes)?;
+        let results = py.detach(|| with_threads(threads, || search_steps(&preps, &opts)))?;
+        finish_search(results)
+    }
+
+    /// As `search_batch`, started on a thread of its own: returns at once a PendingBatch whose
+    /// `wait()` gives the Predictions (the same ones), the steps searched without the GIL while
+    /// the caller's Python runs.
+    #[pyo3(signature = (steps, search=None, *, seeds=None, n_modes=1, threads=None))]
+    fn search_batch_start(
+        &self,
+        steps: Vec<Py<PyStep>>,
+        search: Option<Bound<'_, PyAny>>,
+        seeds: Option<Vec<Bound<'_, PyAny>>>,
+        n_modes: usize,
+        threads: Option<usize>,
+    ) -> PyResult<PyPendingBatch> {
+        let (preps, opts) = read_search_batch(&steps, search, seeds, n_modes)?;
+        PyPendingBatch::start(
+            threads,
+            move || Ok(search_steps(&preps, &opts)),
+            Box::new(|_, results| finish_search(results)),
+        )
+    }
+
+    // Transitional: the keyword methods below (`predict`, `predict_batch`,
+    // `predict_batch_start`, `log_score` and their `keep=` cache, `Kept`) are thin wrappers
+    // over the same options and steps, for callers written before `condition` / `Step`; they
+    // go once those callers have moved.
+
     /// Predicts the motion (6,) in the common frame maximising the product of the experts'
     /// conditionals; expert e scores log p_e(log(L_e^-1 exp(x) L_e) | y_e).
     #[pyo3(signature = (ys, offsets, *, seed=None, popsize=90, max_generations=100,
@@ -581,7 +886,7 @@ impl PyPoe {
         };
         let kdes = self.kdes(py);
         let poe = self.product(kdes.clone())?;
-        let inline = opts.search == Search::Newton && opts.use_index;
+        let inline = matches!(opts.search, SearchOptions::Newton(_)) && opts.cond.use_index;
         let (p, timings, prep) = py
             .detach(|| {
                 with_threads_inline(threads, inline, || poe.predict_kept(&ys, &offsets, &opts))
@@ -590,7 +895,7 @@ impl PyPoe {
         if keep {
             self.keep(vec![Kept {
                 kdes: kdes.iter().map(Arc::downgrade).collect(),
-                cond: opts.cond(),
+                cond: opts.cond.clone(),
                 ys,
                 offsets,
                 prep: Arc::new(prep),
@@ -661,7 +966,7 @@ impl PyPoe {
         let results = py
             .detach(|| {
                 with_threads(job.threads, || {
-                    poe.predict_batch_kept(step_ys, step_offsets, opts)
+                    batch_kept(&poe, step_ys, step_offsets, opts)
                 })
             })?
             .map_err(poe_err)?;
@@ -731,18 +1036,12 @@ impl PyPoe {
             job.opts.clone(),
             job.threads,
         );
-        let handle = std::thread::Builder::new()
-            .name("pushrs-batch".into())
-            .spawn(move || {
-                with_threads(threads, || {
-                    poe.predict_batch_kept(&step_ys, &step_offsets, &opts)
-                })
-            })
-            .map_err(|e| PushrsError::new_err(format!("predict_batch_start: no thread: {e}")))?;
-        Ok(PyPendingBatch {
-            poe: slf.clone().unbind(),
-            state: Mutex::new(Some((job, handle))),
-        })
+        let owner = slf.clone().unbind();
+        PyPendingBatch::start(
+            threads,
+            move || batch_kept(&poe, &step_ys, &step_offsets, &opts),
+            Box::new(move |py, results| owner.bind(py).get().finish_batch(&job, results)),
+        )
     }
 
     /// Log score (sum of the experts' conditional log densities) of motions x (M, 6) -> (M,).
@@ -765,17 +1064,15 @@ impl PyPoe {
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (ys, offsets) = self.read_step(ys, offsets)?;
         let xr = read_rows(&x, "x", Some(6), true)?;
-        let d_max = match &d_max {
-            Some(d) => read_d_max(d, self.experts.len())?,
-            None => DMax::All(kde::DEFAULT_D_MAX),
-        };
-        check_max_samples(max_samples)?;
-        let cond = CondOptions {
-            d_max,
-            fallback: read_policy(fallback, k_nearest)?,
+        let cond = PyCondOptions::read(
+            d_max.as_ref(),
+            Some(self.experts.len()),
+            fallback,
+            k_nearest,
             max_samples,
             use_index,
-        };
+        )?
+        .inner;
         let xs: Vec<se3::Motion> = xr
             .data
             .chunks_exact(6)

@@ -2,15 +2,17 @@
 //! finger and an object made of boxes (`PushPredictor.predict_trajectories`' fast path).
 
 use crate::args::{
-    check_count, out_rows, read_rows, to_poses, with_threads, AnyArray, MAX_OUTPUT_BYTES,
+    check_count, out_rows, read_rows, to_poses, with_threads, AnyArray, MAX_MODES, MAX_OUTPUT_BYTES,
 };
 use crate::errors::{value_err, PushrsError};
+use crate::options::{read_cond, read_search};
 use crate::poe::{read_options, PyPoe};
 use crate::step_features::read_symmetries;
 use features::Representation;
 use nalgebra::Matrix3;
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyUntypedArrayMethods};
+use poe::PredictOptions;
 use pyo3::prelude::*;
 use rollout::{BoxPiece, BoxShape, ContactConstraint, RolloutConfig};
 
@@ -75,21 +77,171 @@ fn finite_at_least(name: &str, v: f64, min: f64) -> PyResult<f64> {
     }
 }
 
+/// The settings of every step of a core rollout (`PushPredictor._step` with the contact
+/// constraint "rescore", see `pushrs.predictor`): how its conditionals are built (`cond`, its
+/// `d_max` one per expert), the search and its `n_modes` candidate modes, the global expert's
+/// `representation`, the rest shortcut and its thresholds, and the contact constraint's depth,
+/// tolerance, iterations and least horizontal push-out.
+#[pyclass(name = "RolloutConfig", module = "pushrs._core", frozen)]
+pub(crate) struct PyRolloutConfig {
+    opts: PredictOptions,
+    representation: String,
+    rest_shortcut: bool,
+    rest_threshold: f64,
+    rest_translation: f64,
+    rest_rotation: f64,
+    constraint: ContactConstraint,
+}
+
+impl PyRolloutConfig {
+    /// The checked settings.
+    #[allow(clippy::too_many_arguments)]
+    fn read(
+        opts: PredictOptions,
+        representation: &str,
+        rest_shortcut: bool,
+        rest_threshold: f64,
+        rest_translation: f64,
+        rest_rotation: f64,
+        contact_depth: f64,
+        contact_tolerance: f64,
+        contact_max_iterations: usize,
+        contact_min_horizontal: f64,
+    ) -> PyResult<Self> {
+        if !matches!(representation, "paper" | "gravity" | "heading") {
+            return Err(value_err(format!(
+                "representation: expected 'paper', 'gravity' or 'heading', got {representation:?}"
+            )));
+        }
+        check_count("contact_max_iterations", contact_max_iterations, 1000)?;
+        Ok(Self {
+            opts,
+            representation: representation.to_string(),
+            rest_shortcut,
+            rest_threshold: finite_at_least("rest_threshold", rest_threshold, f64::MIN)?,
+            rest_translation: finite_at_least("rest_translation", rest_translation, 0.0)?,
+            rest_rotation: finite_at_least("rest_rotation", rest_rotation, 0.0)?,
+            constraint: ContactConstraint {
+                depth: finite_at_least("contact_depth", contact_depth, 0.0)?,
+                tolerance: finite_at_least("contact_tolerance", contact_tolerance, 0.0)?,
+                max_iterations: contact_max_iterations,
+                min_horizontal: finite_at_least(
+                    "contact_min_horizontal",
+                    contact_min_horizontal,
+                    0.0,
+                )?,
+            },
+        })
+    }
+
+    /// The rollout crate's config for a finger of `radius` and the object's `symmetries`.
+    fn config(&self, radius: f64, symmetries: Option<&AnyArray>) -> PyResult<RolloutConfig> {
+        let representation = match self.representation.as_str() {
+            "paper" => Representation::Paper,
+            "gravity" => Representation::Gravity { axes: Vec::new() },
+            _ => Representation::Heading {
+                axes: Vec::new(),
+                symmetries: read_symmetries(symmetries)?,
+            },
+        };
+        Ok(RolloutConfig {
+            opts: self.opts.clone(),
+            representation,
+            radius,
+            rest_shortcut: self.rest_shortcut,
+            rest_threshold: self.rest_threshold,
+            rest_translation: self.rest_translation,
+            rest_rotation: self.rest_rotation,
+            constraint: self.constraint,
+        })
+    }
+}
+
+#[pymethods]
+impl PyRolloutConfig {
+    #[new]
+    #[pyo3(signature = (*, cond, rest_threshold, contact_depth, contact_tolerance,
+                        contact_max_iterations, contact_min_horizontal, search=None, n_modes=1,
+                        representation="paper", rest_shortcut=true,
+                        rest_translation=poe::REST_TRANSLATION,
+                        rest_rotation=poe::REST_ROTATION))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        cond: Bound<'_, PyAny>,
+        rest_threshold: f64,
+        contact_depth: f64,
+        contact_tolerance: f64,
+        contact_max_iterations: usize,
+        contact_min_horizontal: f64,
+        search: Option<Bound<'_, PyAny>>,
+        n_modes: usize,
+        representation: &str,
+        rest_shortcut: bool,
+        rest_translation: f64,
+        rest_rotation: f64,
+    ) -> PyResult<Self> {
+        let cond = read_cond(Some(&cond), 2)?;
+        check_count("n_modes", n_modes, MAX_MODES)?;
+        let opts = PredictOptions {
+            n_modes,
+            cond,
+            search: read_search(search.as_ref())?,
+            ..PredictOptions::default()
+        };
+        Self::read(
+            opts,
+            representation,
+            rest_shortcut,
+            rest_threshold,
+            rest_translation,
+            rest_rotation,
+            contact_depth,
+            contact_tolerance,
+            contact_max_iterations,
+            contact_min_horizontal,
+        )
+    }
+
+    #[getter]
+    fn n_modes(&self) -> usize {
+        self.opts.n_modes
+    }
+
+    #[getter]
+    fn representation(&self) -> &str {
+        &self.representation
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "RolloutConfig(search={:?}, n_modes={}, representation={:?})",
+            self.opts.search.kind().name(),
+            self.opts.n_modes,
+            self.representation
+        )
+    }
+}
+
 /// Rolls out K trials of a spherical finger of `radius` pushing the object made of the boxes
 /// `pieces` (P, 15: half sizes, centre, row-major rotation, in the object frame): trial k
 /// starts at `initial[k]` (K, 7), its finger follows `fingers[k]` (K, T, 7), and step t is
-/// seeded by `seeds[k][t]` (K lists of at least T - 1 ints). Every step is
-/// `PushPredictor._step` with the contact constraint "rescore" (the other keywords are its
-/// settings, see `pushrs.predictor`). Trials run in parallel on `threads` (default: all), each
-/// trial's steps in order on one thread: the result is the same whatever the thread count.
+/// seeded by `seeds[k][t]` (K lists of at least T - 1 ints). Every step is as `config`
+/// (a RolloutConfig) says. Trials run in parallel on `threads` (default: all), each trial's
+/// steps in order on one thread: the result is the same whatever the thread count.
 /// `symmetries`: the object's (G, 3, 3) rotation symmetries of the "heading" representation.
 /// Returns the (K, T, 7) poses.
+///
+/// Transitional: without `config`, the keyword settings (`d_max` ... `contact_min_horizontal`)
+/// make it, for callers written before RolloutConfig; they go once those callers have moved.
 #[pyfunction]
-#[pyo3(signature = (poe, pieces, radius, initial, fingers, seeds, *, d_max, n_modes,
-                    popsize, max_generations, tol, k_nearest, max_samples, search,
-                    representation, rest_shortcut, rest_threshold, rest_translation,
-                    rest_rotation, contact_depth, contact_tolerance, contact_max_iterations,
-                    contact_min_horizontal, threads=None, symmetries=None))]
+#[pyo3(signature = (poe, pieces, radius, initial, fingers, seeds, config=None, *,
+                    threads=None, symmetries=None, d_max=None, n_modes=None, popsize=None,
+                    max_generations=None, tol=None, k_nearest=None,
+                    max_samples=Some(poe::DEFAULT_MAX_SAMPLES), search=None,
+                    representation=None, rest_shortcut=None, rest_threshold=None,
+                    rest_translation=None, rest_rotation=None, contact_depth=None,
+                    contact_tolerance=None, contact_max_iterations=None,
+                    contact_min_horizontal=None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rollouts<'py>(
     py: Python<'py>,
@@ -99,26 +251,62 @@ pub(crate) fn rollouts<'py>(
     initial: AnyArray<'py>,
     fingers: AnyArray<'py>,
     seeds: Vec<Vec<u64>>,
-    d_max: Bound<'py, PyAny>,
-    n_modes: usize,
-    popsize: usize,
-    max_generations: usize,
-    tol: f64,
-    k_nearest: usize,
-    max_samples: Option<usize>,
-    search: &str,
-    representation: &str,
-    rest_shortcut: bool,
-    rest_threshold: f64,
-    rest_translation: f64,
-    rest_rotation: f64,
-    contact_depth: f64,
-    contact_tolerance: f64,
-    contact_max_iterations: usize,
-    contact_min_horizontal: f64,
+    config: Option<Bound<'py, PyRolloutConfig>>,
     threads: Option<usize>,
     symmetries: Option<AnyArray<'py>>,
+    d_max: Option<Bound<'py, PyAny>>,
+    n_modes: Option<usize>,
+    popsize: Option<usize>,
+    max_generations: Option<usize>,
+    tol: Option<f64>,
+    k_nearest: Option<usize>,
+    max_samples: Option<usize>,
+    search: Option<&str>,
+    representation: Option<&str>,
+    rest_shortcut: Option<bool>,
+    rest_threshold: Option<f64>,
+    rest_translation: Option<f64>,
+    rest_rotation: Option<f64>,
+    contact_depth: Option<f64>,
+    contact_tolerance: Option<f64>,
+    contact_max_iterations: Option<usize>,
+    contact_min_horizontal: Option<f64>,
 ) -> PyResult<Py<PyAny>> {
+    let keywords = Keywords {
+        d_max,
+        n_modes,
+        popsize,
+        max_generations,
+        tol,
+        k_nearest,
+        max_samples,
+        search,
+        representation,
+        rest_shortcut,
+        rest_threshold,
+        rest_translation,
+        rest_rotation,
+        contact_depth,
+        contact_tolerance,
+        contact_max_iterations,
+        contact_min_horizontal,
+    };
+    let made;
+    let config = match &config {
+        Some(c) => {
+            if let Some(name) = keywords.first_given() {
+                return Err(value_err(format!(
+                    "{name}: pass either config=RolloutConfig(...) or the keyword settings, \
+                     not both"
+                )));
+            }
+            c.get()
+        }
+        None => {
+            made = keywords.config()?;
+            &made
+        }
+    };
     let poe_ref = poe.get();
     if poe_ref.n_experts() != 2 {
         return Err(value_err(format!(
@@ -168,52 +356,7 @@ pub(crate) fn rollouts<'py>(
             seeds[i].len()
         )));
     }
-    let rep = match representation {
-        "paper" => Representation::Paper,
-        "gravity" => Representation::Gravity { axes: Vec::new() },
-        "heading" => Representation::Heading {
-            axes: Vec::new(),
-            symmetries: read_symmetries(symmetries.as_ref())?,
-        },
-        other => {
-            return Err(value_err(format!(
-                "representation: expected 'paper', 'gravity' or 'heading', got {other:?}"
-            )))
-        }
-    };
-    check_count("contact_max_iterations", contact_max_iterations, 1000)?;
-    let opts = read_options(
-        2,
-        popsize,
-        max_generations,
-        tol,
-        n_modes,
-        Some(&d_max),
-        "nearest",
-        k_nearest,
-        max_samples,
-        "rand1bin",
-        None,
-        0.7,
-        "f32",
-        true,
-        search,
-    )?;
-    let cfg = RolloutConfig {
-        opts,
-        representation: rep,
-        radius,
-        rest_shortcut,
-        rest_threshold: finite_at_least("rest_threshold", rest_threshold, f64::MIN)?,
-        rest_translation: finite_at_least("rest_translation", rest_translation, 0.0)?,
-        rest_rotation: finite_at_least("rest_rotation", rest_rotation, 0.0)?,
-        constraint: ContactConstraint {
-            depth: finite_at_least("contact_depth", contact_depth, 0.0)?,
-            tolerance: finite_at_least("contact_tolerance", contact_tolerance, 0.0)?,
-            max_iterations: contact_max_iterations,
-            min_horizontal: finite_at_least("contact_min_horizontal", contact_min_horizontal, 0.0)?,
-        },
-    };
+    let cfg = config.config(radius, symmetries.as_ref())?;
     let product = poe_ref.build(py)?;
     let out = py
         .detach(|| {
@@ -226,6 +369,101 @@ pub(crate) fn rollouts<'py>(
     let arr = Array3::from_shape_vec((k, t_len, 7), data)
         .map_err(|e| PushrsError::new_err(format!("rollouts: {e}")))?;
     Ok(arr.into_pyarray(py).into_any().unbind())
+}
+
+/// Transitional: the keyword settings of `rollouts` (all given, or none with a `config`).
+struct Keywords<'py, 'a> {
+    d_max: Option<Bound<'py, PyAny>>,
+    n_modes: Option<usize>,
+    popsize: Option<usize>,
+    max_generations: Option<usize>,
+    tol: Option<f64>,
+    k_nearest: Option<usize>,
+    max_samples: Option<usize>,
+    search: Option<&'a str>,
+    representation: Option<&'a str>,
+    rest_shortcut: Option<bool>,
+    rest_threshold: Option<f64>,
+    rest_translation: Option<f64>,
+    rest_rotation: Option<f64>,
+    contact_depth: Option<f64>,
+    contact_tolerance: Option<f64>,
+    contact_max_iterations: Option<usize>,
+    contact_min_horizontal: Option<f64>,
+}
+
+impl Keywords<'_, '_> {
+    /// The name of each setting and whether it was given (`max_samples` has a default).
+    fn given(&self) -> [(&'static str, bool); 16] {
+        [
+            ("d_max", self.d_max.is_some()),
+            ("n_modes", self.n_modes.is_some()),
+            ("popsize", self.popsize.is_some()),
+            ("max_generations", self.max_generations.is_some()),
+            ("tol", self.tol.is_some()),
+            ("k_nearest", self.k_nearest.is_some()),
+            ("search", self.search.is_some()),
+            ("representation", self.representation.is_some()),
+            ("rest_shortcut", self.rest_shortcut.is_some()),
+            ("rest_threshold", self.rest_threshold.is_some()),
+            ("rest_translation", self.rest_translation.is_some()),
+            ("rest_rotation", self.rest_rotation.is_some()),
+            ("contact_depth", self.contact_depth.is_some()),
+            ("contact_tolerance", self.contact_tolerance.is_some()),
+            (
+                "contact_max_iterations",
+                self.contact_max_iterations.is_some(),
+            ),
+            (
+                "contact_min_horizontal",
+                self.contact_min_horizontal.is_some(),
+            ),
+        ]
+    }
+
+    fn first_given(&self) -> Option<&'static str> {
+        self.given().iter().find(|(_, g)| *g).map(|(n, _)| *n)
+    }
+
+    /// The config the keywords make (a missing one is a ValueError naming it).
+    fn config(&self) -> PyResult<PyRolloutConfig> {
+        if let Some((name, _)) = self.given().iter().find(|(_, g)| !*g) {
+            return Err(value_err(format!(
+                "{name}: expected config=RolloutConfig(...) or every keyword setting, got no \
+                 {name}"
+            )));
+        }
+        let need = |v: Option<f64>| v.unwrap_or(f64::NAN);
+        let opts = read_options(
+            2,
+            self.popsize.unwrap_or(0),
+            self.max_generations.unwrap_or(0),
+            need(self.tol),
+            self.n_modes.unwrap_or(0),
+            self.d_max.as_ref(),
+            "nearest",
+            self.k_nearest.unwrap_or(0),
+            self.max_samples,
+            "rand1bin",
+            None,
+            0.7,
+            "f32",
+            true,
+            self.search.unwrap_or(""),
+        )?;
+        PyRolloutConfig::read(
+            opts,
+            self.representation.unwrap_or(""),
+            self.rest_shortcut.unwrap_or(false),
+            need(self.rest_threshold),
+            need(self.rest_translation),
+            need(self.rest_rotation),
+            need(self.contact_depth),
+            need(self.contact_tolerance),
+            self.contact_max_iterations.unwrap_or(0),
+            need(self.contact_min_horizontal),
+        )
+    }
 }
 
 /// The closest points of a sphere of `radius` at the finger poses `finger` (N, 7) and the object

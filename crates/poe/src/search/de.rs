@@ -2,7 +2,7 @@
 //!
 //! The population is seeded by sampling each expert's conditional and mapping the draws back to
 //! the common frame (`x = log(L_e exp(z) L_e^-1)`), and the box bounds come from the selected
-//! samples (mapped the same way) plus a margin of [`crate::PredictOptions::bounds_margin`]
+//! samples (mapped the same way) plus a margin of [`crate::DeSettings::bounds_margin`]
 //! bandwidths. The objective is [`Prepared::score_serial`] in the chosen precision; distinct
 //! modes come from the final population and the seeds ([`crate::modes`]).
 
@@ -10,7 +10,7 @@ use super::{Found, ModeSearch};
 use crate::conditioning::Prepared;
 use crate::kernels::SCORE_GROUP;
 use crate::modes::{modes_rescored, pick_modes};
-use crate::{PoeError, Precision, PredictOptions, MOTION_DIM};
+use crate::{DeSettings, PoeError, Precision, PredictOptions, SearchOptions, MOTION_DIM};
 use de_opt::{DeError, DeOptions, Mutation};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -32,24 +32,24 @@ fn de_chunk(popsize: usize) -> usize {
     popsize.div_ceil(tasks).div_ceil(SCORE_GROUP).max(1) * SCORE_GROUP
 }
 
-/// Checks DE's own settings (population for the strategy, mutation, recombination, tolerance)
-/// with DE's messages, whichever search runs, so that a bad setting is named the same way
-/// under either.
+/// Checks DE's own settings (population for the strategy, mutation, recombination, tolerance,
+/// box margin) with DE's messages.
 ///
 /// # Errors
-/// [`PoeError::De`].
-pub fn check_options(opts: &PredictOptions) -> Result<(), PoeError> {
-    let min = opts.strategy.min_popsize();
-    if opts.popsize < min {
+/// [`PoeError::De`]; [`PoeError::Option`] naming `bounds_margin`.
+pub fn check_options(de: &DeSettings) -> Result<(), PoeError> {
+    crate::check_at_least_zero("bounds_margin", de.bounds_margin)?;
+    let min = de.strategy.min_popsize();
+    if de.popsize < min {
         return Err(DeError::PopulationTooSmall {
-            strategy: opts.strategy.name(),
+            strategy: de.strategy.name(),
             min,
-            got: opts.popsize,
+            got: de.popsize,
         }
         .into());
     }
     let f_ok = |f: f64| f.is_finite() && (0.0..=2.0).contains(&f);
-    match opts.mutation {
+    match de.mutation {
         Mutation::Constant(f) if !f_ok(f) => {
             return Err(DeError::BadMutation(format!("{f}")).into())
         }
@@ -58,25 +58,34 @@ pub fn check_options(opts: &PredictOptions) -> Result<(), PoeError> {
         }
         _ => {}
     }
-    if !(opts.recombination.is_finite() && (0.0..=1.0).contains(&opts.recombination)) {
-        return Err(DeError::BadRecombination(opts.recombination).into());
+    if !(de.recombination.is_finite() && (0.0..=1.0).contains(&de.recombination)) {
+        return Err(DeError::BadRecombination(de.recombination).into());
     }
-    if !(opts.tol.is_finite() && opts.tol >= 0.0) {
-        return Err(DeError::BadTol(opts.tol).into());
+    if !(de.tol.is_finite() && de.tol >= 0.0) {
+        return Err(DeError::BadTol(de.tol).into());
     }
     Ok(())
 }
 
 impl ModeSearch for DifferentialEvolution {
+    /// With DE's settings from `opts.search` (the defaults when it holds another search's).
     fn find(&self, prep: &Prepared, opts: &PredictOptions) -> Result<Found, PoeError> {
         let t0 = Instant::now();
+        let default;
+        let de = match &opts.search {
+            SearchOptions::De(de) => de,
+            SearchOptions::Newton(_) => {
+                default = DeSettings::default();
+                &default
+            }
+        };
         let scale = prep.scale();
         // Seeds and bounds from the selected samples, mapped to the common frame.
         let active: Vec<usize> = (0..prep.conds.len())
             .filter(|&i| !prep.conds[i].is_empty())
             .collect();
-        let per = opts.popsize / active.len();
-        let extra = opts.popsize % active.len();
+        let per = de.popsize / active.len();
+        let extra = de.popsize % active.len();
         // Per expert, in parallel: the box of its selected samples in the common frame (itself
         // in parallel over blocks; min / max merge in any order) and its seeds (the heaviest
         // sample, then draws from its own ChaCha stream, so the seeds do not depend on the
@@ -136,7 +145,7 @@ impl ModeSearch for DifferentialEvolution {
             })
             .collect();
         let mut bx = empty_box;
-        let mut seeds: Vec<f64> = Vec::with_capacity(opts.popsize * MOTION_DIM);
+        let mut seeds: Vec<f64> = Vec::with_capacity(de.popsize * MOTION_DIM);
         for part in parts {
             let (b, s) = part?;
             bx = merge(bx, b);
@@ -145,7 +154,7 @@ impl ModeSearch for DifferentialEvolution {
         let (lo, hi) = bx;
         let bounds: Vec<(f64, f64)> = (0..MOTION_DIM)
             .map(|j| {
-                let m = opts.bounds_margin * scale[j];
+                let m = de.bounds_margin * scale[j];
                 let (mut a, mut b) = (lo[j] - m, hi[j] + m);
                 if j >= 3 {
                     a = a.max(-PI);
@@ -157,19 +166,19 @@ impl ModeSearch for DifferentialEvolution {
 
         let setup_s = t0.elapsed().as_secs_f64();
         let de_opts = DeOptions {
-            popsize: opts.popsize,
-            max_generations: opts.max_generations,
-            tol: opts.tol,
+            popsize: de.popsize,
+            max_generations: de.max_generations,
+            tol: de.tol,
             seed: opts.seed ^ 0x9E37_79B9_7F4A_7C15,
-            strategy: opts.strategy,
-            mutation: opts.mutation,
-            recombination: opts.recombination,
+            strategy: de.strategy,
+            mutation: de.mutation,
+            recombination: de.recombination,
             init: Some(seeds),
         };
         // Trials are built and scored in parallel, a group of candidates per task.
         let res = de_opt::minimize_par(
             |xs: &[f64], out: &mut [f64]| {
-                prep.score_serial(xs, out, opts.precision);
+                prep.score_serial(xs, out, de.precision);
                 for v in out.iter_mut() {
                     *v = -*v;
                 }
@@ -177,7 +186,7 @@ impl ModeSearch for DifferentialEvolution {
             },
             &bounds,
             &de_opts,
-            de_chunk(opts.popsize),
+            de_chunk(de.popsize),
         )?;
 
         // Distinct modes from the final population and the seeds, best first.
@@ -193,7 +202,7 @@ impl ModeSearch for DifferentialEvolution {
             .chain(&res.init_fun)
             .map(|f| -f)
             .collect();
-        let (modes, mode_scores) = if opts.precision == Precision::F64 {
+        let (modes, mode_scores) = if de.precision == Precision::F64 {
             pick_modes(
                 &all,
                 &fun,
