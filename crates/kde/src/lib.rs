@@ -25,12 +25,14 @@
 //! - [`scan`]: the hot loops of the selection (blockwise distances with an early exit, the index's
 //!   leaf bounds) and their AVX2 / AVX-512 paths;
 //! - `index`: the k-d index over the conditioning columns;
-//! - [`math`]: log-sum-exp, the libm-free `exp`, fixed-lane sums, random draws;
+//! - [`math`]: log-sum-exp and the random draws;
+//! - [`exp`], at the bottom: the libm-free `exp` (f64 and f32) and its fixed-lane sums;
 //! - `error`: [`KdeError`], [`BandwidthRule`], [`Fallback`] and the input checks.
 
 pub mod conditional;
 pub mod density;
 mod error;
+pub mod exp;
 mod index;
 pub mod local_linear;
 pub mod math;
@@ -41,11 +43,10 @@ mod tests;
 pub use conditional::Conditional;
 pub use density::KernelDensity;
 pub use error::{BandwidthRule, Fallback, KdeError};
+pub use exp::{exp_nonpositive, exp_nonpositive_f32, lanes_exp_sum, sum_exp_below, LANES};
 pub use index::{CondIndex, LEAF as INDEX_LEAF, MIN_INDEXED};
 pub use local_linear::LocalLinear;
-pub use math::{
-    exp_nonpositive, lanes_exp_sum, logsumexp, standard_normal, sum_exp_below, uniform01, LANES,
-};
+pub use math::{logsumexp, standard_normal, uniform01};
 
 /// Smallest bandwidth a rule of thumb may produce. Constant columns (planar motion: z, roll,
 /// pitch all zero) have zero variance and would give h = 0 and an infinite density; a micrometre

@@ -74,34 +74,6 @@ pub(crate) mod simd {
         std::is_x86_feature_detected!("avx2")
     }
 
-    /// True when the CPU has AVX2 and FMA.
-    #[inline]
-    pub(crate) fn has_fma() -> bool {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub(crate) fn sum_exp_avx2(v: &[f64], m: f64) -> f64 {
-        crate::math::lanes_exp_sum(v, m)
-    }
-
-    #[target_feature(enable = "avx512f,avx2,fma")]
-    pub(crate) fn sum_exp_avx512(v: &[f64], m: f64) -> f64 {
-        crate::math::lanes_exp_sum(v, m)
-    }
-
-    /// [`super::lanes_exp_sum`] with AVX-512F or AVX2+FMA; call only when [`has_fma`] is true.
-    pub(crate) fn sum_exp_below(v: &[f64], m: f64) -> f64 {
-        debug_assert!(has_fma());
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: a `target_feature` function only requires that the CPU has the features:
-            // AVX-512F checked on the line above, AVX2 and FMA by every caller (`has_fma`).
-            return unsafe { sum_exp_avx512(v, m) };
-        }
-        // SAFETY: as above; every caller checks `has_fma()` first.
-        unsafe { sum_exp_avx2(v, m) }
-    }
-
     #[target_feature(enable = "avx2")]
     pub(crate) fn scan_avx2(
         s: &Scaled<'_>,

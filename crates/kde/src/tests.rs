@@ -1,7 +1,7 @@
 //! Tests of the crate.
 
 #[allow(unused_imports)]
-use crate::{conditional::*, density::*, error::*, math::*, scan::*, *};
+use crate::{conditional::*, density::*, error::*, exp::*, math::*, scan::*, *};
 #[allow(unused_imports)]
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

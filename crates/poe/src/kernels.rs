@@ -2,6 +2,7 @@
 
 use crate::{Precision, MOTION_DIM};
 pub use kde::exp_nonpositive;
+pub use kde::exp_nonpositive_f32;
 use kde::{lanes_exp_sum, Conditional, LANES};
 use nalgebra::{Isometry3, Matrix3, Vector3};
 use se3::{FrameOffset, Motion};
@@ -19,9 +20,9 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// group) stay in L1, the block's loops vectorise, and the per-block reductions are amortised.
 const SCORE_BLOCK: usize = 512;
 
-/// Candidates scored together by [`Prepared::score_batch`]: each block of kernel columns is
+/// Candidates scored together by [`crate::Prepared::score_batch`]: each block of kernel columns is
 /// loaded once for the group. A candidate's arithmetic does not depend on its group (each keeps
-/// its own maximum, sum and cutoff), so a batch gives the same bits as [`Prepared::score`].
+/// its own maximum, sum and cutoff), so a batch gives the same bits as [`crate::Prepared::score`].
 pub const SCORE_GROUP: usize = 4;
 
 /// Largest value of `t` (`lowest` for an empty slice), in `L` fixed lanes (a power of two)
@@ -47,36 +48,6 @@ fn lanes_max<T: Copy + PartialOrd, const L: usize>(t: &[T], lowest: T) -> T {
         out = if v > out { v } else { out };
     }
     out
-}
-
-/// `exp(x)` in f32 for `x <= 0` (clamped below at -87, where f32 `exp` leaves the normal range):
-/// `x = k ln 2 + r`, `|r| <= ln2 / 2`, degree-7 Taylor polynomial (truncation `|r|^8 / 8! < 5e-9`)
-/// in fused multiply-adds; relative error below 3e-7 (tested).
-#[inline(always)]
-pub fn exp_nonpositive_f32(x: f32) -> f32 {
-    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    // ln 2 split in two (cephes): LN2_HI has 9 significant bits, so k * LN2_HI is exact.
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    let x = x.clamp(-87.0, 0.0);
-    let t = x.mul_add(LOG2E, MAGIC);
-    let k = t - MAGIC;
-    let n = t.to_bits().wrapping_sub(MAGIC.to_bits()) as i32;
-    let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, x));
-    let mut p: f32 = 1.0 / 5_040.0;
-    for c in [
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
-        p = p.mul_add(r, c);
-    }
-    p * f32::from_bits(((n + 127) as u32) << 23)
 }
 
 /// Lanes of the f32 reductions.

@@ -8,7 +8,7 @@ use de_opt::{Mutation, Strategy};
 /// is a 1% density difference, a fraction of a bandwidth from the mode.
 pub const DEFAULT_TOL: f64 = 1e-2;
 
-/// Default cap on each expert's conditional ([`PredictOptions::max_samples`]): the 256 samples
+/// Default cap on each expert's conditional ([`CondOptions::max_samples`]): the 256 samples
 /// closest to `y_e` in Mahalanobis distance. The bandwidth of a 24-D rule of thumb shrinks only as
 /// `N^(-1/28)`, so without a cap the selected set, and the cost of every score, grows linearly
 /// with N. On the benchmark's synthetic data (docs/benchmarks.md) the capped prediction is as
@@ -26,9 +26,9 @@ pub const DEFAULT_BOUNDS_MARGIN: f64 = 3.0;
 /// Default separation of distinct modes, in bandwidths (scaled Euclidean distance).
 pub const DEFAULT_MODE_SEPARATION: f64 = 3.0;
 
-/// Arithmetic of the scores inside differential evolution ([`PredictOptions::precision`]).
-/// Reported scores ([`Prediction::log_score`], [`Prediction::mode_scores`],
-/// [`ProductOfExperts::log_score`]) are always f64.
+/// Arithmetic of the scores inside differential evolution ([`DeSettings::precision`]).
+/// Reported scores ([`crate::Prediction::log_score`], [`crate::Prediction::mode_scores`],
+/// [`crate::ProductOfExperts::log_score`]) are always f64.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
     /// Terms and exponentials in f64 (relative error of a score ~1e-14).
@@ -257,7 +257,7 @@ impl Default for SearchOptions {
     }
 }
 
-/// Options of [`ProductOfExperts::predict`]: the step's seed and modes, how its conditionals
+/// Options of [`crate::ProductOfExperts::predict`]: the step's seed and modes, how its conditionals
 /// are built and how their product is maximised.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PredictOptions {
