@@ -315,7 +315,7 @@ class Prediction:
     time_conditional: float
     """Seconds spent building the conditionals, seeds and bounds."""
     time_optimise: float
-    """Seconds spent in differential evolution."""
+    """Seconds spent in the search."""
 
 class ProductOfExperts:
     def __init__(

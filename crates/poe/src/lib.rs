@@ -131,7 +131,7 @@ pub struct Prediction {
 pub struct Timings {
     /// Building the conditionals, seeds and bounds.
     pub conditional_s: f64,
-    /// Differential evolution.
+    /// The search (less its setup, counted in `conditional_s`).
     pub optimise_s: f64,
 }
 

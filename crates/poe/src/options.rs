@@ -11,13 +11,9 @@ pub const DEFAULT_TOL: f64 = 1e-2;
 /// Default cap on each expert's conditional ([`CondOptions::max_samples`]): the 256 samples
 /// closest to `y_e` in Mahalanobis distance. The bandwidth of a 24-D rule of thumb shrinks only as
 /// `N^(-1/28)`, so without a cap the selected set, and the cost of every score, grows linearly
-/// with N. On the benchmark's synthetic data (docs/benchmarks.md) the capped prediction is as
-/// accurate as the uncapped one at N = 10,000 and more accurate at 100,000 (its conditional is
-/// more local), at a bounded cost. The cap was 1024 until 2026-12-21: 512 predicts as well on
-/// the validation pushes and on the benchmark's data, at about 0.6x the step's cost. It was 512
-/// until 2026-12-24: 256 predicts better on 11 of 12 validation pairs (three sets), at about
-/// 0.7x the step's cost; 192 and 128 no better (docs/benchmarks.md, docs/predictor.md "The
-/// caps of 256 and 192").
+/// with N. 256 predicted better than larger caps on the validation pushes at a fraction of the
+/// step's cost, and smaller caps no better (the figures: docs/predictor.md, "The caps of 256 and
+/// 192", and docs/benchmarks.md).
 pub const DEFAULT_MAX_SAMPLES: usize = 256;
 
 /// Default margin of the search box beyond the selected samples, in bandwidths.

@@ -312,8 +312,8 @@ fn identical_across_thread_counts_for_both_searches() {
             // DE's mode scores are the scorer's own (score_batch): the same bits.
             Search::De => assert_eq!(pooled, a.mode_scores, "{search:?}, log_score of the modes"),
             // Newton's refined modes carry the log density of its last moment pass (blocks
-            // with a running maximum), the same sum in another order: equal to rounding (with
-            // the cap of 1024 these happened to be the same bits; at 512 they differ by 1 ulp).
+            // with a running maximum), the same sum in another order: equal to rounding, not
+            // always to the bit.
             Search::Newton => {
                 assert_eq!(pooled.len(), a.mode_scores.len());
                 for (p, m) in pooled.iter().zip(&a.mode_scores) {

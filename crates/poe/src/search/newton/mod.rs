@@ -55,7 +55,8 @@ use se3::Motion;
 use step::{advance, ascent_step, pass, scaled_dist2, step_size};
 
 /// Kernels of each coarse expert: enough that the coarse product has the full one's modes (the
-/// kernels are a weighted draw from it) at an eighth of the work of the default 1,024.
+/// kernels are a weighted draw from it) at half the work of a conditional at the default cap
+/// ([`crate::DEFAULT_MAX_SAMPLES`]).
 pub const COARSE_KERNELS: usize = 128;
 
 /// Weighted kernel centres drawn per expert as seeds.
