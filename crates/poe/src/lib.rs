@@ -9,7 +9,8 @@
 //!
 //! How the parts fit, one idea per module:
 //!
-//! - [`options`]: what a step is asked to do ([`CondOptions`], [`PredictOptions`], [`Search`]);
+//! - [`options`]: what a step is asked to do ([`PredictOptions`]: a [`CondOptions`] and a
+//!   [`SearchOptions`], each search with its own settings);
 //! - [`conditioning`]: each expert's conditional `p_e(z | y_e)` for the step (k-d index, cap)
 //!   and its scorer, gathered in a [`Prepared`] step;
 //! - [`kernels`]: the hot loop, the log kernel sums of a scorer (struct-of-arrays columns
@@ -38,8 +39,9 @@ pub use kernels::{
     exp_f32_one_pass, exp_nonpositive, exp_nonpositive_f32, KERNEL_CUTOFF, SCORE_GROUP,
 };
 pub use options::{
-    CondOptions, DMax, EmptyPolicy, Precision, PredictOptions, Search, DEFAULT_BOUNDS_MARGIN,
-    DEFAULT_MAX_SAMPLES, DEFAULT_MODE_SEPARATION, DEFAULT_PRECISION, DEFAULT_SEARCH, DEFAULT_TOL,
+    CondOptions, DMax, DeSettings, EmptyPolicy, NewtonSettings, Precision, PredictOptions, Search,
+    SearchOptions, DEFAULT_BOUNDS_MARGIN, DEFAULT_MAX_SAMPLES, DEFAULT_MODE_SEPARATION,
+    DEFAULT_PRECISION, DEFAULT_SEARCH, DEFAULT_TOL,
 };
 pub use search::{de::DifferentialEvolution, newton::MultiStartNewton, Found, ModeSearch};
 
@@ -129,7 +131,7 @@ pub struct Prediction {
 pub struct Timings {
     /// Building the conditionals, seeds and bounds.
     pub conditional_s: f64,
-    /// Differential evolution.
+    /// The search (less its setup, counted in `conditional_s`).
     pub optimise_s: f64,
 }
 
@@ -147,6 +149,20 @@ pub fn is_moving(z: &[f64]) -> bool {
     z.len() != MOTION_DIM || n(&z[..3]) >= REST_TRANSLATION || n(&z[3..]) >= REST_ROTATION
 }
 
+/// `v` if it is finite and at least 0.
+///
+/// # Errors
+/// [`PoeError::Option`] naming `name`.
+pub(crate) fn check_at_least_zero(name: &str, v: f64) -> Result<f64, PoeError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(PoeError::Option(format!(
+            "{name}: expected a finite number >= 0, got {v}"
+        )))
+    }
+}
+
 /// A product of experts.
 #[derive(Debug, Clone)]
 pub struct ProductOfExperts {
@@ -154,9 +170,6 @@ pub struct ProductOfExperts {
     /// Per expert, the prior weight of its local linear conditionals
     /// ([`ProductOfExperts::with_local_linear`]); `None`: the paper's local constant one.
     local_linear: Vec<Option<f64>>,
-    /// Per expert, the range of its balloon bandwidths ([`ProductOfExperts::with_balloon`]);
-    /// `None`: the density's own.
-    balloon: Vec<Option<f64>>,
 }
 
 impl ProductOfExperts {
@@ -167,11 +180,9 @@ impl ProductOfExperts {
             return Err(PoeError::NoExperts);
         }
         let local_linear = vec![None; experts.len()];
-        let balloon = vec![None; experts.len()];
         Ok(Self {
             experts,
             local_linear,
-            balloon,
         })
     }
 
@@ -196,24 +207,6 @@ impl ProductOfExperts {
     /// Per expert, the prior weight of its local linear conditionals (`None`: local constant).
     pub fn local_linear(&self) -> &[Option<f64>] {
         &self.local_linear
-    }
-
-    /// The same product with balloon bandwidths: expert `e`'s conditionals take their motion
-    /// bandwidths from their own samples' spread, within a factor `ranges[e]` of the density's
-    /// ([`kde::Conditional::balloon_bandwidth`]; after the local linear shift), or keep the
-    /// density's (`None`).
-    ///
-    /// # Errors
-    /// [`PoeError::CountMismatch`] unless there is one range per expert; [`PoeError::Option`]
-    /// for a range that is not finite and at least 1.
-    pub fn with_balloon(mut self, ranges: Vec<Option<f64>>) -> Result<Self, PoeError> {
-        self.balloon = self.per_expert(
-            ranges,
-            "balloon",
-            |v| v >= 1.0,
-            "finite ranges of at least 1",
-        )?;
-        Ok(self)
     }
 
     /// `values` checked as one setting per expert, each `None` or finite and `ok`.
@@ -241,11 +234,6 @@ impl ProductOfExperts {
             )));
         }
         Ok(values)
-    }
-
-    /// Per expert, the range of its balloon bandwidths (`None`: the density's bandwidths).
-    pub fn balloon(&self) -> &[Option<f64>] {
-        &self.balloon
     }
 
     /// Builds the experts from densities and conditioning dims.
@@ -320,49 +308,10 @@ impl ProductOfExperts {
         opts: &PredictOptions,
     ) -> Result<(Prediction, Timings, Prepared), PoeError> {
         let t0 = Instant::now();
-        if opts.n_modes == 0 {
-            return Err(PoeError::Option(
-                "n_modes: expected at least 1, got 0".into(),
-            ));
-        }
-        for (name, v) in [
-            ("bounds_margin", opts.bounds_margin),
-            ("mode_separation", opts.mode_separation),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(PoeError::Option(format!(
-                    "{name}: expected a finite number >= 0, got {v}"
-                )));
-            }
-        }
-        search::de::check_options(opts)?;
-        let prep = self.prepare(ys, offsets, &opts.cond())?;
-        let t1 = Instant::now();
-        let found = match opts.search {
-            Search::De => DifferentialEvolution.find(&prep, opts),
-            Search::Newton => MultiStartNewton.find(&prep, opts),
-        }?;
-        let t2 = Instant::now();
-        let prediction = Prediction {
-            motion: found.modes[0],
-            log_score: found.mode_scores[0],
-            nfev: found.nfev,
-            nit: found.nit,
-            converged: found.converged,
-            modes: found.modes,
-            mode_scores: found.mode_scores,
-            empty: prep.empty(),
-            n_selected: prep.n_selected(),
-            n_within: prep.conds.iter().map(Conditional::n_within).collect(),
-            dropped_mass: prep.conds.iter().map(Conditional::dropped_mass).collect(),
-            stats_exact: prep.conds.iter().map(Conditional::stats_exact).collect(),
-            bounds: found.bounds,
-        };
-        let cond_s = (t1 - t0).as_secs_f64() + found.setup_s;
-        let timings = Timings {
-            conditional_s: cond_s,
-            optimise_s: ((t2 - t0).as_secs_f64() - cond_s).max(0.0),
-        };
+        check_search(opts)?;
+        let prep = self.prepare(ys, offsets, &opts.cond)?;
+        let cond_s = t0.elapsed().as_secs_f64();
+        let (prediction, timings) = search_checked(&prep, opts, cond_s)?;
         Ok((prediction, timings, prep))
     }
 
@@ -419,6 +368,72 @@ impl ProductOfExperts {
     }
 }
 
+/// Checks the options a search reads: `n_modes`, `mode_separation` and the search's own.
+///
+/// # Errors
+/// [`PoeError::Option`]; [`PoeError::De`] for DE's settings.
+fn check_search(opts: &PredictOptions) -> Result<(), PoeError> {
+    if opts.n_modes == 0 {
+        return Err(PoeError::Option(
+            "n_modes: expected at least 1, got 0".into(),
+        ));
+    }
+    check_at_least_zero("mode_separation", opts.mode_separation)?;
+    if let SearchOptions::De(de) = &opts.search {
+        search::de::check_options(de)?;
+    }
+    Ok(())
+}
+
+/// The prediction of the prepared step `prep` under the checked `opts`, `cond_s` seconds having
+/// gone into conditioning it.
+fn search_checked(
+    prep: &Prepared,
+    opts: &PredictOptions,
+    cond_s: f64,
+) -> Result<(Prediction, Timings), PoeError> {
+    let t1 = Instant::now();
+    let found = match &opts.search {
+        SearchOptions::De(_) => DifferentialEvolution.find(prep, opts),
+        SearchOptions::Newton(_) => MultiStartNewton.find(prep, opts),
+    }?;
+    let search_s = t1.elapsed().as_secs_f64();
+    let prediction = Prediction {
+        motion: found.modes[0],
+        log_score: found.mode_scores[0],
+        nfev: found.nfev,
+        nit: found.nit,
+        converged: found.converged,
+        modes: found.modes,
+        mode_scores: found.mode_scores,
+        empty: prep.empty(),
+        n_selected: prep.n_selected(),
+        n_within: prep.conds.iter().map(Conditional::n_within).collect(),
+        dropped_mass: prep.conds.iter().map(Conditional::dropped_mass).collect(),
+        stats_exact: prep.conds.iter().map(Conditional::stats_exact).collect(),
+        bounds: found.bounds,
+    };
+    let timings = Timings {
+        conditional_s: cond_s + found.setup_s,
+        optimise_s: (search_s - found.setup_s).max(0.0),
+    };
+    Ok((prediction, timings))
+}
+
+impl Prepared {
+    /// Searches this conditioned step ([`ProductOfExperts::prepare`]): the same prediction as
+    /// [`ProductOfExperts::predict_timed`] of the step with `opts` (whose `cond` is not read:
+    /// the step is already conditioned), so that one step can be searched, and scored, more
+    /// than once without conditioning again. The timings' conditioning is the search's setup.
+    ///
+    /// # Errors
+    /// [`PoeError::Option`] for bad options; [`PoeError::De`].
+    pub fn search(&self, opts: &PredictOptions) -> Result<(Prediction, Timings), PoeError> {
+        check_search(opts)?;
+        search_checked(self, opts, 0.0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -447,20 +462,6 @@ mod tests {
             .with_local_linear(vec![Some(0.05), None])
             .expect("ridges");
         assert_eq!(q.local_linear(), &[Some(0.05), None]);
-        assert!(matches!(
-            p.clone().with_balloon(vec![Some(0.5), None]),
-            Err(PoeError::Option(_))
-        ));
-        assert!(matches!(
-            p.clone().with_balloon(vec![None]),
-            Err(PoeError::CountMismatch { .. })
-        ));
-        assert_eq!(
-            p.with_balloon(vec![None, Some(3.0)])
-                .expect("ranges")
-                .balloon(),
-            &[None, Some(3.0)]
-        );
         assert!(!is_moving(&[0.0; 6]));
         assert!(!is_moving(&[4e-4, 0.0, 0.0, 0.0, 0.0, 4e-3]));
         assert!(is_moving(&[0.0, 6e-4, 0.0, 0.0, 0.0, 0.0]));
