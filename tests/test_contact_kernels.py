@@ -81,16 +81,15 @@ def learn():
 
 
 def test_contact_constraint_keeps_the_finger_within_the_learned_depth(learn):
-    base = PushPredictor(popsize=20, max_generations=15, non_penetration=False).fit(learn)
+    base = PushPredictor(popsize=20, max_generations=15).fit(learn)
     trials = list(learn)[:3]
     worst = {}
-    for cc in ("off", "correct", "rescore"):
+    for cc in ("off", "rescore"):
         model = base.with_config(contact_constraint=cc)
         depths = [experiments.penetration_depth(learn.shape, t, model.predict_trajectory(
             learn.shape, t.object_pose[0], t.finger_pose, seed=k)) for k, t in enumerate(trials)]
         worst[cc] = max(depths)
     limit = base.contact_depth + 1e-4
-    assert worst["correct"] <= limit
     assert worst["rescore"] <= limit
     assert worst["off"] > limit  # without it the finger sinks into the predicted object
 

@@ -103,8 +103,8 @@ def test_steps_and_other_settings_take_the_python_loop(fitted):
     assert model._core_pieces(box_shape).shape == (1, 15)
     assert model._core_pieces(shapes.preset("polyflap-skewed-15")) is None  # convex pieces
     assert model._core_pieces(shapes.cylinder(0.03, 0.05)) is None
-    for change in ({"contact_constraint": "off"}, {"contact_constraint": "correct"},
-                   {"method": "global"}, {"warm_start": "seed"}):
+    for change in ({"contact_constraint": "off"}, {"contact_constraint": "least"},
+                   {"method": "global"}):
         assert model.with_config(**change)._core_pieces(box_shape) is None, change
     rod = pushrs.PushPredictor().fit(load_learning()[0])
     rod.pusher = pushers.rod(0.01, 0.05)

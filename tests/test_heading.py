@@ -168,8 +168,7 @@ def test_a_heading_model_round_trips_with_its_symmetries(heading_model, box_data
     with np.load(path) as f:
         meta = json.loads(bytes(f["meta"]).decode())
         arrays = {k: f[k] for k in f.files}
-    # Version 5: the default's global expert has a local linear conditional; 4 without one.
-    assert meta["format_version"] == 5
+    assert meta["format_version"] == 6  # the one version written
     for bad in ([[1, 0, 0]], [np.diag([1.0, 1.0, -1.0]).tolist()], "x", None):
         meta2 = {**meta, "symmetries": bad}
         arrays["meta"] = np.frombuffer(json.dumps(meta2).encode(), dtype=np.uint8)

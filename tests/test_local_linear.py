@@ -146,35 +146,3 @@ def test_a_damaged_prior_in_a_model_file_is_one_clear_error(tmp_path):
         np.savez(tmp_path / "bad.npz", **arrays)
         with pytest.raises(ModelFormatError, match="local_linear"):
             PushPredictor.load(tmp_path / "bad.npz")
-
-
-@pytest.mark.parametrize("bad", [0.5, 0.0, -1.0, float("nan"), float("inf"), True, "x"])
-def test_bad_balloon_ranges_are_refused(bad):
-    kde = _expert(n=200)
-    with pytest.raises(ValueError, match="balloon"):
-        _core.ProductOfExperts([kde], [[0, 1]], balloon=bad)
-    with pytest.raises(ValueError, match="balloon"):
-        PushPredictor(balloon=bad)
-
-
-def test_balloon_bandwidths_sharpen_an_agreeing_neighbourhood(tmp_path):
-    """Where the neighbours' motions agree, the balloon conditional's kernels are narrower than
-    the fitted ones, so its log density at the shared motion is higher; the switch reaches the
-    predictor's global expert only and survives a model file."""
-    kde = _expert(n=4000)
-    y = np.array([0.2, 0.3])
-    at = _motion(y)
-    fixed = _core.ProductOfExperts([kde], [[0, 1]])
-    balloon = _core.ProductOfExperts([kde], [[0, 1]], balloon=3.0)
-    assert balloon.balloon == [3.0] and fixed.balloon == [None]
-    a = fixed.log_score([y], IDENTITY, at, d_max=30.0)[0]
-    b = balloon.log_score([y], IDENTITY, at, d_max=30.0)[0]
-    assert b > a + 1.0, (a, b)
-    model = PushPredictor(popsize=30, max_generations=30, balloon=3.0)
-    data = pushrs.sim.collect("box", 3, seed=13, progress=False, workers=1)
-    model.fit(data)
-    assert model._product("poe").balloon == [3.0, None]
-    assert PushPredictor(popsize=30, max_generations=30).fit(data)._product("poe").balloon \
-        == [None, None]
-    model.save(tmp_path / "b.npz")
-    assert PushPredictor.load(tmp_path / "b.npz").config.balloon == 3.0

@@ -5,7 +5,7 @@ import pytest
 
 import pushrs
 from pushrs import metrics
-from pushrs.predictor import PAPER_CONFIG, PushPredictor, moving_bandwidth, trial_seeds
+from pushrs.predictor import PAPER_CONFIG, PushPredictor, trial_seeds
 
 LEARN_TRIALS = 30
 TEST_TRIALS = 6
@@ -93,22 +93,6 @@ def test_fit_all_equals_fit_then_add(learn):
     np.testing.assert_array_equal(a, b)
 
 
-def test_moving_bandwidth_widens_only_motion_columns():
-    rng = np.random.default_rng(0)
-    n = 2000
-    samples = rng.normal(size=(n, 9))
-    moving = np.zeros(n, dtype=bool)
-    moving[:200] = True
-    samples[~moving, 3:] = 0.0  # resting samples: a point mass at zero motion
-    samples[moving, 3:] *= 0.01
-    silverman = np.asarray(pushrs.KernelDensity(samples).bandwidth)
-    bw = moving_bandwidth(samples, moving)
-    np.testing.assert_array_equal(bw[:3], silverman[:3])
-    factor = (4.0 / (11 * n)) ** (1.0 / 13)
-    np.testing.assert_allclose(bw[3:], samples[moving, 3:].std(axis=0, ddof=1) * factor)
-    assert np.all(bw[3:] > 2 * silverman[3:])
-
-
 def test_paper_config_predicts(learn):
     model = PushPredictor(**PAPER_CONFIG, popsize=20, max_generations=15).fit(list(learn)[:6])
     assert model._global.dim == 24 and model._local.dim == 18
@@ -138,8 +122,10 @@ def test_predict_before_fit_is_an_error():
         ({"bandwidth": "wide"}, "bandwidth"),
         ({"colour": 1}, "colour"),
         ({"search": "grid"}, "search"),
-        ({"penetration_fallback": "up"}, "penetration_fallback"),
-        ({"warm_start": "on"}, "warm_start"),
+        ({"contact_constraint": "correct"}, "contact_constraint"),
+        ({"bandwidth": "silverman-moving"}, "bandwidth"),
+        ({"memory": "expert"}, "memory"),
+        ({"warm_start": "few"}, "warm_start"),
     ],
 )
 def test_bad_config_is_named(kwargs, match):
@@ -196,68 +182,6 @@ def test_predict_trajectories_equals_one_trial_at_a_time(model, learn, search):
         predictor.predict_trajectories(learn.shape, init, fingers, seeds=[1])
 
 
-def test_warm_start_rollouts_batch_as_one_at_a_time(model, learn):
-    predictor = model.with_config(warm_start="few")
-    assert model.config.warm_start == "off"
-    trials = list(learn)[:2]
-    t = min(len(tr.finger_pose) for tr in trials)
-    init = np.array([tr.object_pose[0] for tr in trials])
-    fingers = np.array([tr.finger_pose[:t] for tr in trials])
-    batch = predictor.predict_trajectories(learn.shape, init, fingers, seed=9, threads=2)
-    for k, s in enumerate(trial_seeds(9, 2)):
-        one, steps = predictor.predict_trajectory(learn.shape, init[k], fingers[k], seed=s,
-                                                  return_steps=True)
-        np.testing.assert_array_equal(batch[k], one)
-        # Fewer seeds than the cold search: fewer passes over the kernels on some step.
-        _, cold = model.predict_trajectory(learn.shape, init[k], fingers[k], seed=s,
-                                           return_steps=True)
-        assert sum(st.nfev for st in steps) != sum(st.nfev for st in cold)
-
-
 def test_paper_config_keeps_de():
     assert PAPER_CONFIG["search"] == "de"
     assert PushPredictor().config.search == "newton"
-    assert PushPredictor().config.penetration_fallback == "push-out"
-
-
-def _pushing_step(model, learn):
-    """A learning step in which the object moves and staying put would let the finger sink
-    into it: its plan, and the proximity query."""
-    from pushrs.geometry import proximity_query
-    from pushrs.predictor import _Pending
-
-    query = proximity_query(learn.shape, model.pusher)
-    for trial in learn:
-        b, a = trial.object_pose, trial.finger_pose
-        stay = query.query(a[1:], b[:-1]).distance
-        for t in np.flatnonzero(stay < -(model.contact_depth + 0.004)):
-            prox = query.query(a[t], b[t])
-            plan = model._step_plan(b[t], a[t], a[t + 1], False, prox, 0)
-            if isinstance(plan, _Pending):
-                return plan, query
-    raise AssertionError("no pushing step in the learning trials")
-
-
-def test_push_out_lifts_a_penetrating_mode_out_of_the_finger(model, learn):
-    from pushrs import se3
-    from pushrs.predictor import PENETRATION_MARGIN
-
-    plan, query = _pushing_step(model, learn)
-    m = model.with_config(penetration_fallback="push-out")
-    stay = np.zeros((1, 6))
-    modes, scores, _ = m._push_out_modes(query, plan, stay, np.array([0.0]))
-    pose = se3.compose(plan.b, se3.exp(modes[0]))
-    depth = -query.query(plan.a1, pose).distance[0]
-    assert depth <= model.contact_depth + PENETRATION_MARGIN
-    assert np.linalg.norm(modes[0][:3]) > 1e-3  # it moved
-    np.testing.assert_array_equal(modes[1], stay[0])  # the product's own mode follows
-    assert np.isfinite(scores[0])
-    # The previous rule keeps the only mode, penetrating.
-    best, _ = model.with_config(penetration_fallback="least")._least_penetrating(
-        query, plan.b, plan.a1, stay)
-    assert best == 0
-
-
-def test_penetration_fallback_is_checked():
-    with pytest.raises(ValueError, match="penetration_fallback"):
-        PushPredictor(penetration_fallback="sideways")

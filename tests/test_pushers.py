@@ -354,7 +354,7 @@ def test_predictor_records_the_pusher_and_refuses_other_pushers(rod_trials, v1, 
     with np.load(tmp_path / "rod-model.npz") as f:
         meta = json.loads(bytes(f["meta"]))
     # "heading" with the local linear conditional
-    assert meta["format_version"] == 5 and meta["pusher"] == ROD.to_dict()
+    assert meta["format_version"] == 6 and meta["pusher"] == ROD.to_dict()
     back = pushrs.PushPredictor.load(tmp_path / "rod-model.npz")
     assert back.pusher == ROD and back.with_config(method="static").pusher == ROD
     assert np.array_equal(back.predict_trajectory("box", t.object_pose[0], t.finger_pose[:30]),

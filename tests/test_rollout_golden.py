@@ -2,17 +2,9 @@
 
 ``tests/fixtures/rollouts-expected.npz`` holds the poses predicted from the learning trials of
 ``tests/fixtures/rollouts-learn.npz``, for several settings, one trial at a time and batched
-(``tests/fixtures/make_rollouts.py`` makes both files). Commit f60aaa9 (the merged main before
-the speed work of issue 10; ``lcv-rescore``: 1bfd08b; ``cap512*``: the commit that lowered the
-conditional's cap to 512; ``cap256*``: 2026-12-24, the cap of 256) made them, and every speed-up
-of a step since (running it on the calling thread, reusing the step's conditionals for push-out's
-scores, the faster scorer build, the Python fast paths, the index's prefetches) left them
-unchanged. They were remade twice: when
-the Newton search's seeds began to merge on their trial points (22a0770): a change of the search
-itself, which moved the rollouts by at most 0.3 micrometres (0.7 mm on one batched trial of
-``indexed``); and when the coarse climb's kernel moments became f32 (2026-12-24), which moved
-them by at most 0.07 micrometres (the refinement is in f64). Every other speed-up must leave them
-unchanged.
+(``tests/fixtures/make_rollouts.py`` makes both files; their git history records by which
+code). Every speed-up and refactor of a step must leave them unchanged; the fixture was remade
+only for changes of the search itself, which moved the rollouts by micrometres.
 """
 
 from __future__ import annotations
@@ -33,38 +25,34 @@ N_LEARN = 9
 STEPS = 60
 """Poses of each test path (59 steps)."""
 
-BEFORE = {"bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
-          "representation": "gravity", "local_linear": None}
-"""The defaults of f60aaa9 that changed after it (1bfd08b; the cap and the representation on
-2026-12-21, the local linear conditional on 2026-12-24): the fixture's settings spell them
-out."""
+BEFORE = {"bandwidth": "silverman", "max_samples": 1024, "representation": "gravity",
+          "local_linear": None}
+"""The fixture's first defaults that have changed since (the bandwidth rule, the cap, the
+representation and the conditional): the fixture's settings spell them out."""
 
 GRAVITY = {"representation": "gravity", "local_linear": None}
 """The representation and the conditional of every default below until "heading" and the local
 linear conditional became the defaults."""
 
+DE = {"search": "de", "popsize": 20, "max_generations": 15}
+
 CONFIGS = {
-    "default": (BEFORE, 1),
-    "de": ({**BEFORE, "search": "de", "popsize": 20, "max_generations": 15}, 1),
-    "least": ({**BEFORE, "penetration_fallback": "least"}, 1),
+    "least": ({**BEFORE, "contact_constraint": "least"}, 1),
+    "de-least": ({**BEFORE, **DE, "contact_constraint": "least"}, 1),
     "rescore": ({**BEFORE, "contact_constraint": "rescore"}, 1),
-    "correct": ({**BEFORE, "contact_constraint": "correct"}, 1),
-    "global": ({**BEFORE, "method": "global"}, 1),
-    "local": ({**BEFORE, "method": "local"}, 1),
-    "no-penetration": ({**BEFORE, "non_penetration": False}, 1),
-    "paper": ({**BEFORE, "representation": "paper"}, 1),
-    "memory": ({**BEFORE, "memory": "expert"}, 1),
+    "de-rescore": ({**BEFORE, **DE, "contact_constraint": "rescore"}, 1),
+    "global-rescore": ({**BEFORE, "method": "global"}, 1),
+    "local-rescore": ({**BEFORE, "method": "local"}, 1),
+    "no-penetration": ({**BEFORE, "contact_constraint": "off"}, 1),
+    "paper-off": ({**BEFORE, "representation": "paper", "contact_constraint": "off"}, 1),
     # The learning trials five times over: N >= 4096, so the conditionals go through the index.
-    "indexed": (BEFORE, 5),
-    # Today's defaults (lcv bandwidths, the rescoring contact constraint), as 1bfd08b, the
-    # commit that made them the defaults, predicted them before the speed-ups were merged.
+    "indexed-least": ({**BEFORE, "contact_constraint": "least"}, 5),
+    # The defaults of lcv bandwidths and the rescoring contact constraint, with the cap of 1024.
     "lcv-rescore": ({"max_samples": 1024, **GRAVITY}, 1),
-    # The defaults with the cap of 512, as the commit that made it the default predicted them,
-    # with few samples and through the index.
+    # The defaults with the cap of 512, with few samples and through the index.
     "cap512": ({"max_samples": 512, **GRAVITY}, 1),
     "cap512-indexed": ({"max_samples": 512, **GRAVITY}, 5),
-    # The defaults with the cap of 256 (the default since 2026-12-24), with few samples and
-    # through the index.
+    # The defaults with today's cap of 256, with few samples and through the index.
     "cap256": (GRAVITY, 1),
     "cap256-indexed": (GRAVITY, 5),
 }
@@ -104,8 +92,8 @@ LCV_TOLERANCE = 2e-5
 """Largest pose difference from the fixture of a model whose bandwidths are fitted by likelihood
 cross-validation (``bandwidth="lcv"``, the default), instead of bit for bit: the fit's float32
 sums and matrix products round differently on other CPUs (NumPy's and the BLAS's SIMD paths), so
-its bandwidths differ in the last digits and its rollouts by up to 5.2 micrometres (measured
-2026-12-24 on an AVX-512 AMD EPYC against the fixture, which was bit for bit where it was made).
+its bandwidths differ in the last digits and its rollouts by up to 5.2 micrometres (measured on
+an AVX-512 AMD EPYC against the fixture, which was bit for bit where it was made).
 Rules of thumb (``"silverman"``) are plain sums and stay bit for bit."""
 
 
@@ -138,7 +126,7 @@ differ from the Python loop's, at rounding level (tests/test_core_rollout.py).""
 
 @pytest.mark.parametrize("name", sorted(n for n, (c, _) in CONFIGS.items()
                                         if c.get("contact_constraint", "rescore") == "rescore"
-                                        and "method" not in c and "memory" not in c))
+                                        and "method" not in c))
 def test_core_rollouts_as_before_to_rounding(fixture_data, name):
     """The settings whose rollouts run whole in the core (``CORE_ROLLOUTS``): the fixture's
     poses to rounding, one trial at a time and batched."""

@@ -37,22 +37,16 @@ METHODS = ("poe", "global", "local", "regression", "static")
 
 SEARCHES = ("de", "newton")
 """How the product of experts is maximised: ``"newton"`` (default), coarse-to-fine multi-start
-Newton ascent, or ``"de"``, differential evolution (the paper's). With the ``"least"``
-non-penetration fallback Newton's predictor was far worse than DE's (paper-scale Table III, and
-on validation data 3.11 against 2.31 cm box -> box): Newton returns the product's few distinct
-maxima, DE many points of its final population, and when the best mode penetrates, one of
-those points often does not. With the ``"push-out"`` fallback (the default) Newton is at least
-as accurate as DE with ``"least"`` on all four validation pairs, at a tenth of the time
+Newton ascent, or ``"de"``, differential evolution (the paper's). With the contact constraint
+Newton is at least as accurate as DE on all four validation pairs at a tenth of the time
 (docs/predictor.md, "Newton and non-penetration")."""
 
-BANDWIDTH_RULES = ("silverman", "scott", "silverman-moving", "lcv")
+BANDWIDTH_RULES = ("silverman", "scott", "lcv")
 """Bandwidth rules: ``"silverman"`` (the paper) / ``"scott"`` apply the rule of thumb to
-every dimension; ``"silverman-moving"`` takes the spread of the motion dimensions from the samples
-in which the object moves (see :func:`moving_bandwidth`; measured worse than ``"silverman"`` once
-``non_penetration`` is on, docs/predictor.md); ``"lcv"`` fits every dimension's bandwidth of each
-expert by likelihood cross-validation of its conditional on the learning samples
-(:func:`cv_bandwidth`), the default: better than ``"silverman"`` on all four validation pairs
-(docs/predictor.md, "Cross-validated bandwidths")."""
+every dimension; ``"lcv"`` fits every dimension's bandwidth of each expert by likelihood
+cross-validation of its conditional on the learning samples (:func:`cv_bandwidth`), the default:
+better than ``"silverman"`` on all four validation pairs (docs/predictor.md, "Cross-validated
+bandwidths")."""
 
 LOCAL_LINEAR_PRIOR = 1.0
 """Default weight of the prior on the slopes of the global expert's local linear conditional
@@ -60,38 +54,18 @@ LOCAL_LINEAR_PRIOR = 1.0
 ``local_linear (k + 1) / n_eff``; chosen among 0.5-2 (and fixed ridges) on the validation seeds
 (docs/predictor.md, "Local linear conditionals")."""
 
-PAPER_CONFIG = {"representation": "paper", "non_penetration": False, "search": "de",
-                "bandwidth": "silverman", "contact_constraint": "off", "max_samples": 1024,
-                "local_linear": None, "balloon": None}
+PAPER_CONFIG = {"representation": "paper", "search": "de", "bandwidth": "silverman",
+                "contact_constraint": "off", "max_samples": 1024, "local_linear": None}
 """Settings that make :class:`PushPredictor` the paper's predictor, without this library's
 improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper rows were
-measured with before the default fell to 512, then 256 (the paper itself has no cap; ``None``)."""
-
-LEGACY_CONFIG = {"contact_constraint": "off", "penetration_fallback": "least", "search": "de",
-                 "local_linear": None, "balloon": None}
-"""Values of the settings added since model format 1, for files that do not record them: the
-values those files predicted with (DE was the only search of format 1, ``"least"`` the only
-non-penetration rule before ``penetration_fallback``), so an old file predicts as it did
-whatever today's defaults are."""
+measured with (the paper itself has no cap; ``None``)."""
 
 MODEL_FORMAT = "pushrs-model"
-MODEL_FORMAT_VERSION = 5
-"""Version 5 is a model with a ``local_linear`` conditional or ``balloon`` bandwidths (its config
-records them; a version-4 reader would reject the settings); a model with neither is written as
-before. Version 4 is a model with ``representation="heading"``: its metadata holds the object
-``symmetries`` its global features pool (:meth:`pushrs.shapes.Shape.symmetries`); a version-3
-reader would reject the representation. Version 3 is a model with ``memory`` or
-``table_expert`` on: it may hold the samples of the ``memory="expert"`` and ``table_expert``
-experts, and ``memory="global"`` gives the global expert six more columns. A model with both off is still written as version 2 (without the two
-settings in its config), which a version-2 reader loads. Version 2 records the pusher; version
-1 files (sphere fingers) load as a sphere of their ``finger_radius``."""
+MODEL_FORMAT_VERSION = 6
+"""The version :meth:`PushPredictor.save` writes; older versions load through
+:func:`legacy_config` (the versions' differences: docs/data-format.md)."""
 
 _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-
-MEMORIES = (None, "global", "expert")
-"""Where the object's previous motion ``T^{B_t-1,B_t}`` enters (issue 12, docs/predictor.md):
-``None`` (default, the paper: nowhere), ``"global"`` (six more conditioning numbers of the global
-expert) or ``"expert"`` (a third expert of the next motion given the previous one)."""
 
 REST_TRANSLATION: float = _core.REST_TRANSLATION
 """An object whose step moves it less than 0.5 mm ..."""
@@ -100,35 +74,18 @@ REST_ROTATION: float = _core.REST_ROTATION
 below both; the core's local linear conditionals use the same thresholds)."""
 
 PENETRATION_MARGIN = 0.002
-"""Metres of interpenetration allowed beyond the deepest seen in the learning data before
-``non_penetration`` rejects a predicted mode."""
+"""Metres of interpenetration allowed beyond the deepest seen in the learning data before the
+``"least"`` contact rule passes over a predicted mode."""
 
-PENETRATION_FALLBACKS = ("least", "push-out")
-"""What ``non_penetration`` does when the best mode penetrates: ``"push-out"`` (default) also
-pushes each better-scoring (penetrating) mode's object out of the finger, horizontally along the
-contact normal as :class:`pushrs.baselines.FollowPredictor` does, else along the finger's
-horizontal motion, by no more than the finger moved plus :data:`PENETRATION_MARGIN`, and takes
-whichever of those and the first non-penetrating mode the product scores best (the least
-penetrating mode when none qualifies); ``"least"`` (the previous rule) takes the first mode that
-does not penetrate, else the one that penetrates least. Measured on validation data in
-docs/predictor.md ("Newton and non-penetration")."""
-
-PUSH_OUT_ITERATIONS = 8
-"""Push-out steps at most: first-order steps along the normal (a corner between two pieces can
-need more than one), or bisections along the finger's motion (to 1/256 of its reach)."""
-
-PUSH_OUT_MIN_HORIZONTAL = 0.5
-"""Below this horizontal part of the contact normal the finger presses (almost) straight down:
-the table holds the object and it is not pushed out."""
-
-CONTACT_CONSTRAINTS = ("off", "correct", "rescore")
-"""Modes of the hard contact constraint (``PredictorConfig.contact_constraint``): ``"off"``
-(the paper's); ``"correct"``, the chosen mode, if it leaves the finger's next position deeper inside
-the object than the learning data saw, is pushed out geometrically (:func:`push_out`);
-``"rescore"`` (default), every candidate mode is pushed out so, rescored under the product, and
-the best corrected mode taken. With ``bandwidth="lcv"`` it is as accurate as ``"off"`` on the
-validation pairs, with the finger at most 1.5 mm inside the predicted object against 3.5-8.6 mm
-(docs/predictor.md)."""
+CONTACT_CONSTRAINTS = ("off", "least", "rescore")
+"""Contact rules (``PredictorConfig.contact_constraint``): ``"off"`` (the paper's: the best
+mode); ``"rescore"`` (default), every candidate mode is pushed out of the finger's next position
+to the learned contact depth (:func:`push_out`), rescored under the product, and the best
+corrected mode taken; ``"least"``, the first candidate mode that does not push the object into
+the finger deeper than :data:`PENETRATION_MARGIN` beyond the learned depth, else the least
+penetrating one: the rule that model files of format 1 predict with. With ``bandwidth="lcv"``
+``"rescore"`` is as accurate as ``"off"`` on the validation pairs, with the finger at most 1.5 mm
+inside the predicted object against 3.5-8.6 mm (docs/predictor.md)."""
 
 CONTACT_TOLERANCE = 1e-6
 """Metres of penetration beyond the learned contact depth that the contact constraint tolerates
@@ -144,27 +101,18 @@ it is. A horizontal push-out moves ``e / |n_h|`` for a penetration ``e``: with `
 polyflap-learnt model predicting the box threw one validation trial's box metres away (E 12.9
 against 2.3 cm with 0.1; docs/predictor.md)."""
 
-WARM_STARTS = ("off", "seed", "few")
-"""Values of :attr:`PredictorConfig.warm_start`: ``"off"`` (default), ``"seed"`` (the object's
-previous motion is one more Newton seed), ``"few"`` (that seed, and each expert draws only
-:data:`WARM_SEED_DRAWS` kernel centres as seeds instead of the search's 8)."""
-
-WARM_SEED_DRAWS = 2
-"""Kernel centres drawn per expert as Newton seeds with ``warm_start="few"``."""
-
 REST_DISTANCE_MARGIN = 0.01
 """Metres added to the largest finger distance at which a resting object was seen to start moving
 in the learning data, before the rest shortcut trusts that the finger is out of reach."""
 
 CORE_ROLLOUTS = True
 """Whether rollouts run whole in the core (``_core.rollouts``, the ``rollout`` crate) where it
-applies: ``method="poe"`` with the ``"rescore"`` contact constraint, no ``memory``, table expert
-or warm start, a sphere pusher, and an object made of boxes (the box and polyflap presets and
-their resized variants). Every step is the Python loop's, operation for operation, except the
-closest points: a closed form there instead of MuJoCo's ``mj_geomDistance``, equal to rounding
-(docs/benchmarks.md, "Rollouts in the core"). False runs the Python loop everywhere (the
-reference that ``tests/test_rollout_golden.py`` pins bit for bit)."""
-
+applies: ``method="poe"`` with the ``"rescore"`` contact constraint, a sphere pusher, and an
+object made of boxes (the box and polyflap presets and their resized variants). Every step is the
+Python loop's, operation for operation, except the closest points: a closed form there instead
+of MuJoCo's ``mj_geomDistance``, equal to rounding (docs/benchmarks.md, "Rollouts in the core").
+False runs the Python loop everywhere (the reference that ``tests/test_rollout_golden.py`` pins
+bit for bit)."""
 
 CONFIG_CEILINGS = {
     "popsize": _core.MAX_POPSIZE,
@@ -176,23 +124,64 @@ CONFIG_CEILINGS = {
 """Largest value of each size setting of :class:`PredictorConfig` (the core's own ceilings)."""
 
 
+def _positive_int(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= 1
+
+
+def _positive_number(v) -> bool:
+    return (not isinstance(v, bool) and isinstance(v, (int, float, np.number))
+            and bool(np.isfinite(v)) and v > 0)
+
+
+def _non_negative_number(v) -> bool:
+    return (not isinstance(v, bool) and isinstance(v, (int, float, np.number))
+            and bool(np.isfinite(v)) and v >= 0)
+
+
+def _bandwidth(v) -> bool:
+    return v in BANDWIDTH_RULES if isinstance(v, str) else True  # arrays: checked when fitting
+
+
+CONSTRAINTS = {
+    "method": (lambda v: v in METHODS, f"one of {METHODS}"),
+    "representation": (lambda v: v in features.REPRESENTATIONS,
+                       f"one of {features.REPRESENTATIONS}"),
+    "bandwidth": (_bandwidth, f"one of {BANDWIDTH_RULES} or an array"),
+    "d_max": (_positive_number, "a positive number"),
+    "k_nearest": (_positive_int, "a positive integer"),
+    "max_samples": (lambda v: v is None or _positive_int(v), "a positive integer or None"),
+    "popsize": (_positive_int, "a positive integer"),
+    "max_generations": (_positive_int, "a positive integer"),
+    "tol": (_non_negative_number, "a non-negative number"),
+    "n_modes": (_positive_int, "a positive integer"),
+    "rest_shortcut": (lambda v: v in (True, False), "True or False"),
+    "candidate_modes": (_positive_int, "a positive integer"),
+    "contact_constraint": (lambda v: v in CONTACT_CONSTRAINTS, f"one of {CONTACT_CONSTRAINTS}"),
+    "seed": (lambda v: True, "a seed"),  # check_seed names it
+    "search": (lambda v: v in SEARCHES, f"one of {SEARCHES}"),
+    "local_linear": (lambda v: v is None or _positive_number(v), "a positive prior weight or None"),
+}
+"""Each setting of :class:`PredictorConfig`: ``(accepts(value), what it expects)``; sizes are
+also capped by :data:`CONFIG_CEILINGS`."""
+
+
 @dataclass
 class PredictorConfig:
     """Settings of a :class:`PushPredictor`.
 
     Attributes:
         method: one of :data:`METHODS`.
-        representation: the global expert's representation: ``"heading"`` (default since
-            2026-12-21: the object's symmetries pooled, in a frame whose z axis is world up;
-            :mod:`pushrs.features`), ``"gravity"`` (the default before) or ``"paper"``.
+        representation: the global expert's representation: ``"heading"`` (default: the
+            object's symmetries pooled, in a frame whose z axis is world up;
+            :mod:`pushrs.features`), ``"gravity"`` or ``"paper"``.
         bandwidth: one of :data:`BANDWIDTH_RULES`, or a list of per-dimension kernel standard
             deviations for the global expert followed by those of the local expert.
         d_max: largest squared Mahalanobis distance of a sample in a conditional (eq. 11), as a
             multiple of the number of conditioning dimensions (so one value suits both experts).
         k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
         max_samples: at most this many samples (the nearest) in each expert's conditional, or
-            None for all within ``d_max`` (the paper); see docs/core.md. 256 by default (1024
-            until 2026-12-21, 512 until 2026-12-24; docs/predictor.md, "The caps of 256 and 192").
+            None for all within ``d_max`` (the paper); see docs/core.md and docs/predictor.md,
+            "The caps of 256 and 192".
         popsize: differential evolution population.
         max_generations: differential evolution generations.
         tol: absolute tolerance on the spread of the population's scores that stops DE early.
@@ -200,49 +189,22 @@ class PredictorConfig:
         rest_shortcut: skip the optimisation while the object is at rest and the finger is
             farther away than any distance at which the learning data saw a resting object start
             to move; the step is then the identity, as those data say.
-        non_penetration: among the ``candidate_modes`` best distinct modes of the product, take
-            the best-scoring one that does not push the object into the finger's next position
-            deeper than the learning data ever saw (rigid bodies do not interpenetrate); when the
-            best does, see ``penetration_fallback``. Off, the best mode is taken (the paper).
-        candidate_modes: distinct modes examined by ``non_penetration`` (and by the contact
-            constraint's ``"rescore"``).
-        penetration_fallback: one of :data:`PENETRATION_FALLBACKS`, what ``non_penetration``
-            does when the best mode penetrates.
-        contact_constraint: one of :data:`CONTACT_CONSTRAINTS`: a hard constraint that the
-            chosen motion never leaves the finger's next position deeper inside the object than
-            the learning data saw, by the smallest horizontal translation of the predicted pose
-            (:func:`push_out`); ``"correct"`` corrects the chosen mode, ``"rescore"`` corrects
-            every candidate mode and takes the best under the product. Applies to the methods
-            the product maximises (``poe``, ``global``, ``local``). When it is on, it replaces
-            ``penetration_fallback``.
+        candidate_modes: distinct modes the contact rule examines (``"rescore"``, ``"least"``).
+        contact_constraint: one of :data:`CONTACT_CONSTRAINTS`: ``"rescore"`` is a hard
+            constraint that the chosen motion never leaves the finger's next position deeper
+            inside the object than the learning data saw, by the smallest horizontal translation
+            of each candidate pose (:func:`push_out`), the best under the product taken.
+            Applies to the methods the product maximises (``poe``, ``global``, ``local``).
         seed: default seed of predictions.
         search: one of :data:`SEARCHES`; ``popsize``, ``max_generations`` and ``tol`` apply to
             ``"de"`` only.
-        memory: one of :data:`MEMORIES`: condition on the object's previous motion in the
-            object frame (in a rollout the predicted previous step, in learning the recorded one;
-            zero at ``t = 0``), in the global expert or as a third expert.
-        table_expert: add the table-contact expert (:func:`pushrs.features.table_condition`):
-            a frame at the object's lowest points on the table, conditioned on the support, the
-            centre of mass and the finger's push seen from it, scoring the object's motion in
-            that frame (``poe`` only).
-        warm_start: one of :data:`WARM_STARTS`: start the Newton search (``search="newton"``)
-            also from the object's previous motion (in a rollout the previous step's prediction;
-            ``predict_step``'s ``previous_motion``, zero by default), and with ``"few"`` from
-            fewer kernel centres. Off by default (the searches' own seeds).
         local_linear: the global expert's conditional is local linear: its selected samples of
             a moving object are moved along their weighted linear trend to the step's
             conditioning vector (``kde::Conditional::shift_local_linear`` in the core;
             docs/predictor.md, "Local linear conditionals"), with a prior on the trend's slopes
             worth this many effective samples per coefficient (a sparse neighbourhood keeps
-            little of its trend); None: the paper's local constant conditional.
-            :data:`LOCAL_LINEAR_PRIOR` by default since 2026-12-24. The local expert's stays
-            local constant (measured worse local linear).
-        balloon: the global expert's conditionals take their motion bandwidths from their own
-            selected samples' weighted spread (Silverman's factor with their effective sample
-            size), within this factor of the fitted bandwidths (``kde::Conditional::
-            balloon_bandwidth``; docs/predictor.md, "Balloon bandwidths"); None (default): the
-            fitted bandwidths for every query. Off: measured level on E, fewer box planning
-            tasks.
+            little of its trend); None: the paper's local constant conditional. The local
+            expert's stays local constant (measured worse local linear).
     """
 
     method: str = "poe"
@@ -256,69 +218,25 @@ class PredictorConfig:
     tol: float = 1e-4
     n_modes: int = 1
     rest_shortcut: bool = True
-    non_penetration: bool = True
     candidate_modes: int = 8
     contact_constraint: str = "rescore"
     seed: int = 0
     search: str = "newton"
-    penetration_fallback: str = "push-out"
-    memory: str | None = None
-    table_expert: bool = False
-    warm_start: str = "off"
     local_linear: float | None = LOCAL_LINEAR_PRIOR
-    balloon: float | None = None
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad setting."""
-        for name, ok, expected in (("balloon", lambda v: v >= 1, "a range of at least 1"),
-                                   ("local_linear", lambda v: v > 0, "a positive prior weight")):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.number))
-                                  or not (np.isfinite(v) and ok(v))):
-                raise ValueError(f"{name}: expected {expected} or None, got {v!r}")
-        if self.warm_start not in WARM_STARTS:
-            raise ValueError(f"warm_start: expected one of {WARM_STARTS}, "
-                             f"got {self.warm_start!r}")
-        if self.method not in METHODS:
-            raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
-        if self.memory not in MEMORIES:
-            raise ValueError(f"memory: expected one of {MEMORIES}, got {self.memory!r}")
-        if self.table_expert not in (True, False) or not isinstance(
-                self.table_expert, (bool, np.bool_)):
-            raise ValueError(f"table_expert: expected True or False, got {self.table_expert!r}")
-        if self.search not in SEARCHES:
-            raise ValueError(f"search: expected one of {SEARCHES}, got {self.search!r}")
-        if self.penetration_fallback not in PENETRATION_FALLBACKS:
-            raise ValueError(f"penetration_fallback: expected one of {PENETRATION_FALLBACKS}, "
-                             f"got {self.penetration_fallback!r}")
-        if self.representation not in features.REPRESENTATIONS:
-            raise ValueError(
-                f"representation: expected one of {features.REPRESENTATIONS}, "
-                f"got {self.representation!r}"
-            )
-        if isinstance(self.bandwidth, str) and self.bandwidth not in BANDWIDTH_RULES:
-            raise ValueError(
-                f"bandwidth: expected one of {BANDWIDTH_RULES} or an array, got {self.bandwidth!r}"
-            )
-        if self.contact_constraint not in CONTACT_CONSTRAINTS:
-            raise ValueError(f"contact_constraint: expected one of {CONTACT_CONSTRAINTS}, "
-                             f"got {self.contact_constraint!r}")
-        if not (np.isfinite(self.d_max) and self.d_max > 0):
-            raise ValueError(f"d_max: expected a positive number, got {self.d_max!r}")
-        for name in ("k_nearest", "popsize", "max_generations", "n_modes", "candidate_modes"):
+        """Raise ValueError naming the first bad setting (:data:`CONSTRAINTS`)."""
+        for name, (accepts, expected) in CONSTRAINTS.items():
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-            check_count(name, value, CONFIG_CEILINGS[name])
-        if self.max_samples is not None and (
-            isinstance(self.max_samples, bool) or not isinstance(self.max_samples, (int, np.integer))
-            or self.max_samples < 1
-        ):
-            raise ValueError(f"max_samples: expected a positive integer or None, "
-                             f"got {self.max_samples!r}")
+            try:
+                ok = bool(accepts(value))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError(f"{name}: expected {expected}, got {value!r}")
+            if name in CONFIG_CEILINGS:
+                check_count(name, value, CONFIG_CEILINGS[name])
         check_seed(self.seed)
-        if not (np.isfinite(self.tol) and self.tol >= 0):
-            raise ValueError(f"tol: expected a non-negative number, got {self.tol!r}")
 
 
 @dataclass
@@ -388,8 +306,6 @@ class PushPredictor:
         self.config.validate()
         self._global: KernelDensity | None = None
         self._local: KernelDensity | None = None
-        self._memory: KernelDensity | None = None
-        self._table: KernelDensity | None = None
         self._poe: dict[str, ProductOfExperts] = {}
         self.pusher: pushers.Pusher | None = None
         self.rest_distance: float = 0.0
@@ -427,9 +343,6 @@ class PushPredictor:
         """Bandwidths of both experts for the joint samples ``g`` and ``lo``."""
         bw = self.config.bandwidth
         if isinstance(bw, str):
-            if bw == "silverman-moving":
-                moving = ~_rest_rows(g[:, -features.MOTION_DIM:])
-                return (moving_bandwidth(g, moving), moving_bandwidth(lo, moving))
             if bw == "lcv":
                 return (cv_bandwidth(g, g.shape[1] - features.MOTION_DIM),
                         cv_bandwidth(lo, features.LOCAL_COND_DIM))
@@ -442,7 +355,7 @@ class PushPredictor:
 
     def fit(self, dataset) -> PushPredictor:
         """Forget everything and learn from ``dataset`` (a :class:`pushrs.Dataset` or trials)."""
-        self._global = self._local = self._memory = self._table = None
+        self._global = self._local = None
         self._poe = {}
         self.training_shapes = []
         self.symmetries = None
@@ -488,34 +401,20 @@ class PushPredictor:
         if rep == "heading" and self.symmetries is None:
             self.symmetries = common_symmetries([t.shape for t in trials])
         g, lo = features.dataset_features(trials, rep, self.symmetries)
-        extra = self._extra_features(trials)
-        if self.config.memory == "global":
-            g = np.hstack([g[:, :-features.MOTION_DIM], extra.pop("memory_prev"),
-                           g[:, -features.MOTION_DIM:]])
         if self._global is None:
             bw_g, bw_l = self._bandwidths(g, lo)
             self._global = KernelDensity(g, bandwidth=bw_g)
             self._local = KernelDensity(lo, bandwidth=bw_l)
-            for name, samples in extra.items():
-                setattr(self, f"_{name}", KernelDensity(samples, bandwidth=self._extra_bw(
-                    samples)))
-        elif self.config.bandwidth in ("silverman-moving", "lcv"):
-            # The rule depends on all samples (which move; the fit): recompute it on the grown
-            # memory.
+        elif self.config.bandwidth == "lcv":
+            # The rule depends on all samples (the fit): recompute it on the grown memory.
             g = np.vstack([np.asarray(self._global.samples), g])
             lo = np.vstack([np.asarray(self._local.samples), lo])
             bw_g, bw_l = self._bandwidths(g, lo)
             self._global = KernelDensity(g, bandwidth=bw_g)
             self._local = KernelDensity(lo, bandwidth=bw_l)
-            for name, samples in extra.items():
-                samples = np.vstack([np.asarray(getattr(self, f"_{name}").samples), samples])
-                setattr(self, f"_{name}", KernelDensity(samples, bandwidth=self._extra_bw(
-                    samples)))
         else:
             self._global.add(g)
             self._local.add(lo)
-            for name, samples in extra.items():
-                getattr(self, f"_{name}").add(samples)
         if self.config.max_samples is not None:
             # The k-d indexes of the conditioning columns, now rather than in the first
             # prediction (an index grown by add is rebuilt once a quarter of it is new).
@@ -531,42 +430,9 @@ class PushPredictor:
                 self.training_shapes.append(d)
         return self
 
-    def _extra_features(self, trials) -> dict:
-        """Learning samples of the switches' extra columns and experts: ``memory_prev`` (the
-        previous motions, for ``memory="global"``), ``memory`` and ``table`` (joint samples of
-        the third and fourth experts)."""
-        out = {}
-        if self.config.memory is not None:
-            prev = np.vstack([features.previous_motion(t.object_pose)[:-1] for t in trials])
-            if self.config.memory == "global":
-                out["memory_prev"] = prev
-            else:
-                x = np.vstack([features.object_motion(t.object_pose[:-1], t.object_pose[1:])
-                               for t in trials])
-                out["memory"] = np.hstack([prev, x])
-        if self.config.table_expert:
-            out["table"] = np.vstack([features.table_features(t) for t in trials])
-        return out
-
-    def _extra_bw(self, samples: np.ndarray):
-        """Bandwidth of an extra expert: the config's rule (an array of bandwidths covers the
-        global and local experts only; the extra experts then take Silverman's rule)."""
-        bw = self.config.bandwidth
-        if bw == "silverman-moving":
-            return moving_bandwidth(samples, ~_rest_rows(samples[:, -features.MOTION_DIM:]))
-        if bw == "lcv":
-            return cv_bandwidth(samples, samples.shape[1] - features.MOTION_DIM)
-        return bw if isinstance(bw, str) else "silverman"
-
     def _experts(self) -> list:
-        """The fitted experts of the product: global, local, then the switches' extra ones."""
-        return [k for k in (self._global, self._local, self._memory, self._table)
-                if k is not None]
-
-    def _wants(self, name: str) -> bool:
-        """Whether the config has the extra expert ``name`` of :data:`_EXTRA_EXPERTS`."""
-        return {"memory": self.config.memory == "expert",
-                "table": bool(self.config.table_expert)}[name]
+        """The fitted experts of the product: global, local."""
+        return [self._global, self._local]
 
     def _require_fitted(self) -> None:
         if self._global is None:
@@ -575,19 +441,14 @@ class PushPredictor:
     def _product(self, method: str) -> ProductOfExperts:
         if method not in self._poe:
             kg = self._global.dim - 6
-            kdes = self._experts()
-            experts = {"poe": list(range(len(kdes))), "global": [0], "local": [1]}[method]
-            dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))] + [
-                list(range(k.dim - features.MOTION_DIM)) for k in kdes[2:]]
-            # The global expert's conditional is local linear (``local_linear``) and has the
-            # balloon bandwidths (``balloon``), the others neither (docs/predictor.md).
-            def global_only(v):
-                return [None if v is None or e != 0 else float(v) for e in experts]
-
+            experts = {"poe": [0, 1], "global": [0], "local": [1]}[method]
+            dims = [list(range(kg)), list(range(features.LOCAL_COND_DIM))]
+            # The global expert's conditional is local linear (``local_linear``), the local
+            # expert's not (docs/predictor.md).
+            ll = self.config.local_linear
             self._poe[method] = ProductOfExperts(
-                [kdes[e] for e in experts], [dims[e] for e in experts],
-                local_linear=global_only(self.config.local_linear),
-                balloon=global_only(self.config.balloon))
+                [self._experts()[e] for e in experts], [dims[e] for e in experts],
+                local_linear=[None if ll is None or e != 0 else float(ll) for e in experts])
         return self._poe[method]
 
     # ------------------------------------------------------------------ prediction
@@ -600,7 +461,6 @@ class PushPredictor:
         *,
         seed=None,
         at_rest: bool = False,
-        previous_motion=None,
     ) -> StepPrediction:
         """Predict the object's pose after the finger moves from ``finger_pose`` to the next.
 
@@ -612,8 +472,6 @@ class PushPredictor:
             seed: seed of the optimisation (default: the config's).
             at_rest: whether the object was at rest in the previous step (enables the rest
                 shortcut, see :class:`PredictorConfig`).
-            previous_motion: (6,) the object's previous motion ``log(B_{t-1}^-1 B_t)``, what
-                ``memory`` conditions on (default zero: the object was at rest).
 
         Returns:
             A :class:`StepPrediction`.
@@ -628,37 +486,23 @@ class PushPredictor:
         a = _as_pose(finger_pose, "finger_pose")
         a1 = _as_pose(next_finger_pose, "next_finger_pose")
         seed = self.config.seed if seed is None else check_seed(seed)
-        if previous_motion is None:
-            prev = np.zeros(features.MOTION_DIM)
-        else:
-            prev = np.asarray(previous_motion, dtype=np.float64)
-            if prev.shape != (features.MOTION_DIM,) or not np.all(np.isfinite(prev)):
-                raise ValueError(f"previous_motion: expected 6 finite numbers [tx, ty, tz, rx, "
-                                 f"ry, rz], got shape {prev.shape}")
-        return self._step(shape, b, a, a1, int(seed), at_rest, prev=prev)[0]
+        return self._step(shape, b, a, a1, int(seed), at_rest)[0]
 
-    def _step(self, shape, b, a, a1, seed: int, at_rest: bool, query=None, prox=None,
-              prev=None):
+    def _step(self, shape, b, a, a1, seed: int, at_rest: bool, query=None, prox=None):
         """One step; ``query``: the shape's proximity query (default: looked up), ``prox``: its
-        answer for ``a`` and ``b`` when the caller has it; ``prev``: the object's previous motion
-        (``memory``; default zero). Returns the step and, when it is known, the proximity of
-        ``a1`` and the predicted pose (the next step's ``prox``)."""
+        answer for ``a`` and ``b`` when the caller has it. Returns the step and, when it is
+        known, the proximity of ``a1`` and the predicted pose (the next step's ``prox``)."""
         if query is None:
             query = proximity_query(shape, self.pusher)
         if prox is None:
             prox = query.query(a[None], b[None])
-        extra = self._extra_inputs(shape, b[None], a[None], a1[None],
-                                   np.zeros((1, 6)) if prev is None else prev[None])
-        plan = self._step_plan(b, a, a1, at_rest, prox, 0, extra=extra[0])
+        plan = self._step_plan(b, a, a1, at_rest, prox, 0)
         if not isinstance(plan, _Pending):
             return plan, None
         # One thread: a single step gains nothing from the pool (the answer is the same
         # whatever the thread count) and handing it over costs more than it saves.
-        kw = self._predict_kwargs(plan)
-        if self._warm():
-            kw["warm_start"] = np.zeros(features.MOTION_DIM) if prev is None else prev
         res = self._product(self.config.method).predict(
-            plan.ys, plan.offsets, seed=seed, threads=1, **kw)
+            plan.ys, plan.offsets, seed=seed, threads=1, **self._predict_kwargs(plan))
         return self._step_finish(shape, plan, res, query)
 
     def _core_pieces(self, shape) -> np.ndarray | None:
@@ -666,8 +510,7 @@ class PushPredictor:
         (:data:`CORE_ROLLOUTS`), else None."""
         cfg = self.config
         if not (CORE_ROLLOUTS and cfg.method == "poe" and cfg.contact_constraint == "rescore"
-                and cfg.memory is None and not cfg.table_expert and not self._warm()
-                and self.pusher.kind == "sphere" and len(self._experts()) == 2):
+                and self.pusher.kind == "sphere"):
             return None
         return shape.box_pieces()
 
@@ -691,46 +534,19 @@ class PushPredictor:
             contact_min_horizontal=CONTACT_MIN_HORIZONTAL, threads=threads,
             symmetries=self.symmetries)
 
-    def _warm(self) -> bool:
-        """Whether the Newton search starts also from the previous motion (``warm_start``)."""
-        return self.config.warm_start != "off" and self.config.search == "newton"
-
     def _predict_kwargs(self, plan) -> dict:
         cfg = self.config
-        # Keep the step's conditionals where _score may score more motions of it (push-out, the
-        # contact constraint): log_score then reuses them (the same numbers).
-        keep = cfg.contact_constraint != "off" or (
-            cfg.non_penetration and cfg.penetration_fallback == "push-out")
+        # Keep the step's conditionals where _score may score more motions of it (the contact
+        # constraint's push-out): log_score then reuses them (the same numbers).
         return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
                 "n_modes": plan.n_modes, "d_max": list(plan.d_max), "fallback": "nearest",
                 "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
-                "search": cfg.search, "keep": bool(keep),
-                **({"seed_draws": WARM_SEED_DRAWS}
-                   if self._warm() and cfg.warm_start == "few" else {})}
+                "search": cfg.search, "keep": cfg.contact_constraint == "rescore"}
 
-    def _extra_inputs(self, shape, b, a, a1, prev) -> list:
-        """Per row of the (K, 7) poses and (K, 6) previous motions: the global expert's extra
-        conditioning and the extra experts' ``(y, offset)``, as :meth:`_step_plan` takes them."""
-        k = len(b)
-        out = [{"global": [], "experts": []} for _ in range(k)]
-        if self.config.memory == "global":
-            for i in range(k):
-                out[i]["global"] = prev[i]
-        elif self.config.memory == "expert":
-            for i in range(k):
-                out[i]["experts"].append((prev[i], _IDENTITY_POSE))
-        if self.config.table_expert and self.config.method == "poe":
-            frames, cond = features.table_condition(shape, b, a, a1)
-            offsets = se3.relative(b, frames)
-            for i in range(k):
-                out[i]["experts"].append((cond[i], offsets[i]))
-        return out
-
-    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int, inputs=None, extra=None):
+    def _step_plan(self, b, a, a1, at_rest: bool, prox, row: int, inputs=None):
         """Row ``row`` of the proximity ``prox`` (finger ``a``, object ``b``): the step decided
         without the product (a :class:`StepPrediction`), or what to ask of it (``_Pending``).
-        ``inputs``: the step's features when the caller computed them (in a batch); ``extra``:
-        the row of :meth:`_extra_inputs`."""
+        ``inputs``: the step's features when the caller computed them (in a batch)."""
         cfg = self.config
         distance = float(prox.distance[row])
         identity = np.zeros(6)
@@ -744,9 +560,7 @@ class PushPredictor:
                                                 cfg.representation, self.pusher,
                                                 self.symmetries)[0]
         kg = self._global.dim - 6
-        extra = extra or {"global": [], "experts": []}
-        gy = (np.concatenate([inputs.global_y, extra["global"]]) if len(extra["global"])
-              else inputs.global_y)
+        gy = inputs.global_y
         if cfg.method == "regression":
             cond = self._global.conditional(
                 gy, list(range(kg)), d_max=cfg.d_max * kg,
@@ -759,9 +573,8 @@ class PushPredictor:
                 mean = se3.log(se3.express(se3.exp(mean), se3.inverse(offset)))
             return _done(b, distance, _wrap_motion(mean), empty=np.array([cond.empty]))
         if cfg.method == "poe":
-            more = extra["experts"]
-            ys = [gy, inputs.local_y] + [y for y, _ in more]
-            offsets = [inputs.global_offset, inputs.local_offset] + [o for _, o in more]
+            ys = [gy, inputs.local_y]
+            offsets = [inputs.global_offset, inputs.local_offset]
         elif cfg.method == "global":
             ys, offsets = [gy], [inputs.global_offset]
         else:  # local
@@ -769,16 +582,15 @@ class PushPredictor:
         # One d_max for both experts, scaled by each one's conditioning dimension: the mean
         # squared Mahalanobis distance grows linearly with it.
         d_max = cfg.d_max * np.array([len(y) for y in ys], dtype=np.float64)
-        wide = cfg.non_penetration or cfg.contact_constraint == "rescore"
+        wide = cfg.contact_constraint != "off"
         n_modes = max(cfg.n_modes, cfg.candidate_modes) if wide else cfg.n_modes
         return _Pending(b=b, a1=a1, a=a, distance=distance, ys=ys, offsets=np.asarray(offsets),
                         d_max=d_max, n_modes=n_modes)
 
-    def _step_finish(self, shape, plan, res, query=None, first=None):
-        """The step from the product's answer ``res``, the modes ordered by ``non_penetration``;
+    def _step_finish(self, shape, plan, res, query=None):
+        """The step from the product's answer ``res``, the modes ordered by the contact rule;
         and the proximity of the finger ``plan.a1`` and the predicted pose when it was queried
-        on the way (else None). ``first``: the proximity of ``plan.a1`` and the best mode's pose
-        when the caller has queried it (in a batch)."""
+        on the way (else None)."""
         cfg = self.config
         modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
         if query is None:
@@ -786,20 +598,12 @@ class PushPredictor:
         after = None
         if cfg.contact_constraint == "rescore":
             modes, scores, after = self._rescored(query, plan, modes)
-        elif cfg.non_penetration and cfg.penetration_fallback == "push-out":
-            modes, scores, after = self._push_out_modes(query, plan, modes, scores, first)
-        elif cfg.non_penetration and len(modes) > 1:
-            best, after = self._least_penetrating(query, plan.b, plan.a1, modes, first)
+        elif cfg.contact_constraint == "least" and len(modes) > 1:
+            best, after = self._least_penetrating(query, plan.b, plan.a1, modes)
             if best:
                 order = np.r_[best, np.delete(np.arange(len(modes)), best)]
                 modes, scores = modes[order], scores[order]
         modes, scores = modes[: cfg.n_modes].copy(), scores[: cfg.n_modes].copy()
-        if cfg.contact_constraint == "correct":
-            fixed, moved = self._push_out_motions(query, plan.b, plan.a1, modes[:1])
-            if moved[0]:
-                modes[0] = fixed[0]
-                scores[0] = self._score(plan, fixed)[0]
-                after = None  # another pose: the next step queries its proximity anew
         step = _done(plan.b, plan.distance, modes[0].copy(), float(scores[0]), modes, scores,
                      int(res.nfev), empty=np.asarray(res.empty))
         return step, after
@@ -859,113 +663,6 @@ class PushPredictor:
         else:
             after = _row(first, best)
         return fixed[order], scores[order], after
-
-    def _push_out_modes(self, query, plan, modes: np.ndarray, scores: np.ndarray,
-                        first=None):
-        """``non_penetration`` with ``penetration_fallback="push-out"``: the first mode (best
-        first) that keeps the finger outside the object within the learned contact depth goes
-        first; when there is none, the modes pushed out of the finger (see
-        :data:`PENETRATION_FALLBACKS`) are scored by the product and the best that could be
-        pushed out goes first; when none could, the one that penetrates least."""
-        b, a1 = plan.b, plan.a1
-        limit = -(self.contact_depth + PENETRATION_MARGIN)
-        if first is None:
-            # The best mode's pose alone (row 0 of the poses below, the same numbers).
-            first = query.query(a1[None], se3.compose(b[None], se3.exp(modes[:1])))
-        if first.distance[0] >= limit:  # the best mode (the same as querying all of them)
-            return modes, scores, first
-        poses = se3.compose(np.repeat(b[None], len(modes), axis=0), se3.exp(modes))
-        fingers = np.repeat(a1[None], len(modes), axis=0)
-        prox = _concat_proximity([first, query.query(fingers[1:], poses[1:])]) \
-            if len(modes) > 1 else first
-        ok = np.flatnonzero(prox.distance >= limit)
-        n_push = int(ok[0]) if len(ok) else len(modes)
-        pushed = []
-        u = np.array([a1[0] - plan.a[0], a1[1] - plan.a[1], 0.0])
-        reach = float(np.linalg.norm(u)) + PENETRATION_MARGIN
-        u /= max(reach - PENETRATION_MARGIN, 1e-12)
-        for i in range(n_push):
-            pose = self._push_normal(query, a1, poses[i], -float(prox.distance[i]),
-                                     prox.normal[i], reach)
-            if pose is None and float(u @ u) > 0.5:
-                pose = self._push_along(query, a1, poses[i], u, reach)
-            if pose is not None:
-                pushed.append(se3.log(se3.relative(b, pose)))
-        if not pushed and len(ok):
-            order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]
-            return modes[order], scores[order], _row(prox, int(ok[0]))
-        if not pushed:
-            best = int(np.argmax(prox.distance))
-            order = np.r_[best, np.delete(np.arange(len(modes)), best)]
-            return modes[order], scores[order], _row(prox, best)
-        pushed = np.array(pushed)
-        ps = self._score(plan, pushed)
-        j = int(np.argmax(ps))
-        if len(ok) and scores[ok[0]] >= ps[j]:
-            order = np.r_[ok[0], np.delete(np.arange(len(modes)), ok[0])]
-            return modes[order], scores[order], _row(prox, int(ok[0]))
-        return np.vstack([pushed[j], modes]), np.r_[float(ps[j]), scores], None
-
-    def _push_normal(self, query, a1, pose, depth, normal, reach):
-        """``pose`` translated horizontally out of the finger ``a1`` along the contact normal,
-        as :class:`pushrs.baselines.FollowPredictor` does, until the finger is no deeper than
-        the learned contact depth; None when that takes more than ``reach`` or fails."""
-        start = pose[:3].copy()
-        pose = pose.copy()
-        for _ in range(PUSH_OUT_ITERATIONS):
-            excess = depth - self.contact_depth
-            if excess <= 0:
-                break
-            n_h = np.array([normal[0], normal[1], 0.0])
-            h2 = float(n_h @ n_h)
-            if h2 < PUSH_OUT_MIN_HORIZONTAL ** 2:
-                return None
-            pose[:3] -= excess / h2 * n_h
-            p = query.query(a1, pose)
-            depth, normal = -float(p.distance[0]), p.normal[0]
-        if depth > self.contact_depth + PENETRATION_MARGIN:
-            return None
-        if np.linalg.norm(pose[:3] - start) > reach:
-            return None
-        return pose
-
-    def _push_along(self, query, a1, pose, u, reach):
-        """``pose`` translated along the horizontal unit vector ``u`` by the least distance in
-        ``[0, reach]`` (to :data:`PUSH_OUT_ITERATIONS` bisections) that brings the finger ``a1``
-        no deeper than the learned contact depth; None when even ``reach`` does not."""
-        def moved(s):
-            p = pose.copy()
-            p[:3] += s * u
-            return p
-        if -float(query.query(a1, moved(reach)).distance[0]) > self.contact_depth:
-            return None
-        lo, hi = 0.0, reach
-        for _ in range(PUSH_OUT_ITERATIONS):
-            mid = 0.5 * (lo + hi)
-            if -float(query.query(a1, moved(mid)).distance[0]) > self.contact_depth:
-                lo = mid
-            else:
-                hi = mid
-        return moved(hi)
-
-    def _best_mode_proximity(self, query, plans, results) -> list:
-        """For a batch of steps, the proximity of each finger ``a1`` and its best mode's pose
-        where non-penetration will look at it (else None), in one query: row for row what
-        :meth:`_step_finish` would query one step at a time."""
-        cfg = self.config
-        if not cfg.non_penetration:
-            return [None] * len(plans)
-        need = [j for j, r in enumerate(results)
-                if cfg.penetration_fallback == "push-out" or len(r.modes) > 1]
-        out = [None] * len(plans)
-        if need:
-            b = np.array([plans[j].b for j in need])
-            a1 = np.array([plans[j].a1 for j in need])
-            best = np.array([np.asarray(results[j].modes)[0] for j in need])
-            prox = query.query(a1, se3.compose(b, se3.exp(best)))
-            for row, j in enumerate(need):
-                out[j] = _row(prox, row)
-        return out
 
     def _least_penetrating(self, query, b, a1, modes: np.ndarray, first=None):
         """Index of the first mode (best first) whose pose keeps the finger ``a1`` outside the
@@ -1031,14 +728,11 @@ class PushPredictor:
         at_rest = True
         query = proximity_query(shape, self.pusher)
         prox = None
-        prev = np.zeros(features.MOTION_DIM)
         for t in range(len(fingers) - 1):
             step, prox = self._step(shape, poses[t], fingers[t], fingers[t + 1],
-                                    step_seeds[t], at_rest, query, prox,
-                                    prev)
+                                    step_seeds[t], at_rest, query, prox)
             poses[t + 1] = step.object_pose
             at_rest = _motion_at_rest(step.motion)
-            prev = step.motion
             steps.append(step)
         return (poses, steps) if return_steps else poses
 
@@ -1095,7 +789,6 @@ class PushPredictor:
         poses = np.empty((k, t_len, 7))
         poses[:, 0] = init
         at_rest = np.ones(k, dtype=bool)
-        prev = np.zeros((k, features.MOTION_DIM))
         query = proximity_query(shape, self.pusher)
         known = [None] * k  # each trial's proximity for its next step, when already queried
         cfg = self.config
@@ -1110,10 +803,8 @@ class PushPredictor:
             batch = features.step_inputs_batch(fing[idx, t], fing[idx, t + 1], poses[idx, t],
                                                prox, cfg.representation, self.pusher,
                                                self.symmetries)
-            extra = self._extra_inputs(shape, poses[idx, t], fing[idx, t], fing[idx, t + 1],
-                                       prev[idx])
             plans = [self._step_plan(poses[i, t], fing[i, t], fing[i, t + 1], bool(at_rest[i]),
-                                     prox, r, batch[r], extra[r]) for r, i in enumerate(idx)]
+                                     prox, r, batch[r]) for r, i in enumerate(idx)]
             return plans, [r for r, p in enumerate(plans) if isinstance(p, _Pending)]
 
         def start(idx, t, plans, pending, background):
@@ -1125,21 +816,17 @@ class PushPredictor:
             offsets = np.array([plans[r].offsets for r in pending])
             kw = {"seeds": [int(step_seeds[idx[r], t]) for r in pending], "threads": threads,
                   **self._predict_kwargs(first)}
-            if self._warm():
-                kw["warm_starts"] = prev[[idx[r] for r in pending]]
             if background:
                 return product.predict_batch_start(ys, offsets, **kw).wait
             return lambda: product.predict_batch(ys, offsets, **kw)
 
         def finish(idx, t, plans, pending, results):
             """The steps ``t`` of the trials ``idx`` from the product's results."""
-            firsts = self._best_mode_proximity(query, [plans[r] for r in pending], results)
-            for r, res, fst in zip(pending, results, firsts):
-                plans[r], known[idx[r]] = self._step_finish(shape, plans[r], res, query, fst)
+            for r, res in zip(pending, results):
+                plans[r], known[idx[r]] = self._step_finish(shape, plans[r], res, query)
             for r, i in enumerate(idx):
                 poses[i, t + 1] = plans[r].object_pose
                 at_rest[i] = _motion_at_rest(plans[r].motion)
-                prev[i] = plans[r].motion
 
         # With more than one thread the trials form two groups, and one group's batch runs
         # (predict_batch_start, no GIL) while the other group's steps are finished and its next
@@ -1172,20 +859,9 @@ class PushPredictor:
         """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
         self._require_fitted()
         config = dataclasses.asdict(self.config)
-        if config["local_linear"] is not None or config["balloon"] is not None:
-            version = MODEL_FORMAT_VERSION
-        else:
-            del config["local_linear"], config["balloon"]  # what a version-4 reader knows
-            if config["representation"] == "heading":
-                version = 4
-            elif config["memory"] is None and not config["table_expert"]:
-                del config["memory"], config["table_expert"]  # what a version-2 reader knows
-                version = 2
-            else:
-                version = 3
         meta = {
             "format": MODEL_FORMAT,
-            "format_version": version,
+            "format_version": MODEL_FORMAT_VERSION,
             "pushrs_version": pushrs.__version__,
             "config": config,
             "finger_radius": self.finger_radius,
@@ -1198,18 +874,11 @@ class PushPredictor:
         }
         if self.symmetries is not None:
             meta["symmetries"] = np.asarray(self.symmetries).tolist()
-        arrays = {}
-        for name in _EXTRA_EXPERTS:
-            kde = getattr(self, f"_{name}")
-            if kde is not None:
-                meta[f"{name}_bandwidth"] = np.asarray(kde.bandwidth).tolist()
-                arrays[f"{name}_samples"] = np.asarray(kde.samples)
         atomic_savez(
             path,
             meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
             global_samples=np.asarray(self._global.samples),
             local_samples=np.asarray(self._local.samples),
-            **arrays,
         )
 
     @classmethod
@@ -1229,21 +898,22 @@ class PushPredictor:
         """
         with Archive(path, ModelFormatError, "pushrs model file") as ar:
             meta = ar.json("meta")
-            check_format(ar, meta, MODEL_FORMAT, MODEL_FORMAT_VERSION, pushrs.__version__)
+            version = check_format(ar, meta, MODEL_FORMAT, MODEL_FORMAT_VERSION,
+                                   pushrs.__version__)
             config = meta.get("config")
             if not isinstance(config, dict):
                 ar.damaged("metadata 'config' is not an object")
-            # Settings added after a file was written take the value that reproduces its
-            # predictions, whatever today's default.
-            config = {**LEGACY_CONFIG, **config}
+            if version < MODEL_FORMAT_VERSION:
+                try:
+                    config = legacy_config(config)
+                except RetiredSetting as exc:
+                    raise ModelFormatError(f"{ar.path!r} was written with {exc}; refit") from None
             try:
                 model = cls(**config)
             except (TypeError, ValueError) as exc:
                 raise ModelFormatError(f"{ar.path!r} holds an invalid config: {exc}") from exc
-            extras = [n for n in _EXTRA_EXPERTS if model._wants(n)]
             bws = []
-            for name in ("global_bandwidth", "local_bandwidth",
-                         *(f"{n}_bandwidth" for n in extras)):
+            for name in ("global_bandwidth", "local_bandwidth"):
                 bw = meta.get(name)
                 if not (isinstance(bw, list) and bw and all(
                         isinstance(v, (int, float)) and not isinstance(v, bool) for v in bw)):
@@ -1261,20 +931,14 @@ class PushPredictor:
                     ar.damaged(f"metadata 'finger_radius' is {radius!r}, expected a positive "
                                "number")
                 pusher = as_pusher(float(radius))
-            memory_cols = features.MEMORY_DIM if model.config.memory == "global" else 0
             dims = (features.global_cond_dim(model.config.representation, pusher)
-                    + memory_cols + features.MOTION_DIM,
-                    features.LOCAL_COND_DIM + features.MOTION_DIM,
-                    *(_EXTRA_EXPERTS[n] + features.MOTION_DIM for n in extras))
-            for name, bw, dim in zip(("global_bandwidth", "local_bandwidth",
-                                      *(f"{n}_bandwidth" for n in extras)), bws, dims):
+                    + features.MOTION_DIM, features.LOCAL_COND_DIM + features.MOTION_DIM)
+            for name, bw, dim in zip(("global_bandwidth", "local_bandwidth"), bws, dims):
                 if len(bw) != dim:
                     ar.damaged(f"{name} has {len(bw)} values, expected "
                                f"{dim} for representation {model.config.representation!r}")
             g = ar.array("global_samples", "<f8", (None, dims[0]))
             lo = ar.array("local_samples", "<f8", (len(g), dims[1]))
-            more = [ar.array(f"{n}_samples", "<f8", (len(g), dim))
-                    for n, dim in zip(extras, dims[2:])]
             scalars = {}
             for name, default in (("rest_distance", None), ("contact_depth", 0.0)):
                 v = meta.get(name, default)
@@ -1294,8 +958,6 @@ class PushPredictor:
         try:
             model._global = KernelDensity(g, bandwidth=bws[0])
             model._local = KernelDensity(lo, bandwidth=bws[1])
-            for n, samples, bw in zip(extras, more, bws[2:]):
-                setattr(model, f"_{n}", KernelDensity(samples, bandwidth=bw))
         except ValueError as exc:
             raise ModelFormatError(f"{ar.path!r} is a damaged pushrs model file: {exc}") from exc
         model.pusher = pusher
@@ -1310,14 +972,12 @@ class PushPredictor:
 
         Useful to compare methods on one memory: ``model.with_config(method="regression")``.
         """
-        fixed = [k for k in ("memory", "table_expert", "representation")
-                 if k in changes and changes[k] != getattr(self.config, k)]
-        if fixed and self.fitted:
-            raise ValueError(f"{fixed[0]}: changes what the experts store; fit a new predictor "
+        if ("representation" in changes and changes["representation"] != self.config.representation
+                and self.fitted):
+            raise ValueError("representation: changes what the experts store; fit a new predictor "
                              "with it instead")
         other = PushPredictor(**{**dataclasses.asdict(self.config), **changes})
         other._global, other._local = self._global, self._local
-        other._memory, other._table = self._memory, self._table
         other.pusher, other.rest_distance = self.pusher, self.rest_distance
         other.contact_depth = self.contact_depth
         other.training_shapes = self.training_shapes
@@ -1328,9 +988,54 @@ class PushPredictor:
         return f"PushPredictor(method={self.config.method!r}, n_samples={self.n_samples})"
 
 
-_EXTRA_EXPERTS = {"memory": features.MEMORY_DIM, "table": features.TABLE_COND_DIM}
-"""The switches' extra experts (attribute ``_name``, file arrays ``name_samples`` and metadata
-``name_bandwidth``) and their numbers of conditioning columns."""
+class RetiredSetting(ValueError):
+    """A model file's setting that this version no longer has (its message names it)."""
+
+
+RETIRED = (
+    (lambda c: c.get("memory") is not None, "the retired 'memory' expert"),
+    (lambda c: bool(c.get("table_expert", False)), "the retired table-contact expert"),
+    (lambda c: c.get("balloon") is not None, "the retired balloon bandwidths"),
+    (lambda c: c.get("warm_start", "off") != "off" and c.get("search", "de") == "newton",
+     "the retired Newton warm start"),
+    (lambda c: c.get("bandwidth") == "silverman-moving",
+     "the retired 'silverman-moving' bandwidth rule"),
+    (lambda c: c.get("contact_constraint") == "correct",
+     "the retired 'correct' contact constraint"),
+    (lambda c: (c.get("contact_constraint", "off") == "off" and c.get("non_penetration", True)
+                and c.get("penetration_fallback", "least") == "push-out"),
+     "the retired 'push-out' non-penetration fallback"),
+)
+"""The settings of model files of formats 1-5 that no longer exist: ``(used(config), what)``
+(their measurements: docs/predictor-retired.md)."""
+
+LEGACY_CONFIG = {"contact_constraint": "off", "search": "de", "local_linear": None}
+"""Values of the settings added since model format 1, for files that do not record them: the
+values those files predicted with (DE was the only search of format 1, the conditionals local
+constant), so an old file predicts as it did whatever today's defaults are."""
+
+
+def legacy_config(config: dict) -> dict:
+    """The config of a model file of format 1-5 in today's settings.
+
+    A file's ``non_penetration`` (on unless recorded off) with the ``"off"`` contact
+    constraint and the ``"least"`` fallback is the ``"least"`` contact rule; under
+    ``"rescore"`` non-penetration had no effect. Settings added since the file was written take
+    :data:`LEGACY_CONFIG`'s values.
+
+    Raises:
+        RetiredSetting: naming the first of :data:`RETIRED` that the file used.
+    """
+    for used, what in RETIRED:
+        if used(config):
+            raise RetiredSetting(what)
+    out = {**LEGACY_CONFIG, **config}
+    if out["contact_constraint"] == "off" and out.pop("non_penetration", True):
+        out["contact_constraint"] = "least"
+    for name in ("non_penetration", "penetration_fallback", "memory", "table_expert",
+                 "warm_start", "balloon"):
+        out.pop(name, None)
+    return out
 
 
 def common_symmetries(shapes) -> np.ndarray:
@@ -1370,35 +1075,6 @@ def _rest_rows(motion: np.ndarray) -> np.ndarray:
     return (np.linalg.norm(motion[:, :3], axis=1) < REST_TRANSLATION) & (
         np.linalg.norm(motion[:, 3:], axis=1) < REST_ROTATION
     )
-
-
-def moving_bandwidth(samples: np.ndarray, moving: np.ndarray) -> np.ndarray:
-    """Silverman's rule with the motion dimensions' spread taken from the moving samples.
-
-    Most learning samples are of an object at rest (the finger approaching, or parked against it):
-    their motions are a point mass at zero. The rule of thumb assumes one Gaussian, so the spread
-    of that mixture makes the kernels of the motion dimensions far narrower than the spread of the
-    motions that actually happen; the density's maximum then lands on the point mass at zero
-    whenever a few resting samples are in the conditional, and a pushed object is predicted to stay
-    put. This rule keeps Silverman's factor ``(4 / ((D + 2) N))^(1 / (D + 4))`` over all N samples
-    but takes ``sigma_j`` of the last six (motion) columns from the moving samples only (when at
-    least ``D + 1`` move; otherwise it is plain Silverman). Conditioning columns are unchanged.
-
-    Args:
-        samples: (N, D) joint samples, the object's motion in the last six columns.
-        moving: (N,) mask of the samples in which the object moves.
-
-    Returns:
-        (D,) kernel standard deviations.
-    """
-    samples = np.asarray(samples, dtype=np.float64)
-    n, d = samples.shape
-    bw = np.asarray(KernelDensity(samples, bandwidth="silverman").bandwidth, dtype=np.float64)
-    if int(np.sum(moving)) > d:
-        factor = (4.0 / ((d + 2) * n)) ** (1.0 / (d + 4))
-        sigma = samples[moving, -features.MOTION_DIM:].std(axis=0, ddof=1)
-        bw[-features.MOTION_DIM:] = np.maximum(sigma * factor, bw[-features.MOTION_DIM:])
-    return bw
 
 
 LCV_HELD_OUT = 400

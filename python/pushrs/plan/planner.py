@@ -201,7 +201,7 @@ class Planner:
             lucky sample of a stochastic model. Costs that many times the rollouts.
         contact_constraint: for a model with ``with_config`` and a
             ``config.contact_constraint`` (`PushPredictor`), the hard contact constraint its
-            rollouts use here ("off", "correct", "rescore"; a copy sharing the samples, as
+            rollouts use here ("off", "least", "rescore"; a copy sharing the samples, as
             ``search``); None: the model's own.
         warm_start: the first CEM round of a plan re-scores the elites of this planner's last
             plan (their lengths clipped to the bound now; with ``horizon`` > 1 shifted by the
