@@ -1,4 +1,4 @@
-"""Rollouts whole in the core (``_core.rollouts``, ``pushrs.predictor.CORE_ROLLOUTS``): the same
+"""Rollouts whole in the core (``_core.rollouts``, ``backend="core"``): the same
 poses as the Python step loop to rounding, the same whatever the batch and thread count, the
 closed-form proximity equal to MuJoCo's, the Python loop wherever the core does not apply, and
 a clear error for bad arguments."""
@@ -10,7 +10,6 @@ import pytest
 from test_rollout_golden import STEPS, load_learning
 
 import pushrs
-import pushrs.predictor as predictor_mod
 from pushrs import _core, pushers, shapes
 from pushrs.geometry import proximity_query
 
@@ -54,9 +53,7 @@ def fitted():
 
 
 def python_loop(monkeypatch, f):
-    with monkeypatch.context() as m:
-        m.setattr(predictor_mod, "CORE_ROLLOUTS", False)
-        return f()
+    return f("python")
 
 
 @pytest.mark.parametrize("config", [{}, {"representation": "paper"},
@@ -72,14 +69,14 @@ def test_core_rollouts_equal_the_python_loop(fitted, monkeypatch, config):
     start = np.array([t.object_pose[0] for t in tests])
     finger = np.array([t.finger_pose[:STEPS] for t in tests])
     core = model.predict_trajectories(shape, start, finger, seed=3)
-    ref = python_loop(monkeypatch,
-                      lambda: model.predict_trajectories(shape, start, finger, seed=3))
+    ref = python_loop(monkeypatch, lambda b: model.predict_trajectories(shape, start, finger,
+                                                                        seed=3, backend=b))
     moved = np.linalg.norm(ref[:, -1, :3] - ref[:, 0, :3], axis=1)
     assert moved.max() > 0.01
     assert np.abs(core - ref).max() < TOLERANCE
     one = model.predict_trajectory(shape, start[1], finger[1], seed=5)
-    ref_one = python_loop(monkeypatch,
-                          lambda: model.predict_trajectory(shape, start[1], finger[1], seed=5))
+    ref_one = python_loop(monkeypatch, lambda b: model.predict_trajectory(
+        shape, start[1], finger[1], seed=5, backend=b))
     assert np.abs(one - ref_one).max() < TOLERANCE
 
 

@@ -179,14 +179,12 @@ def test_a_heading_model_round_trips_with_its_symmetries(heading_model, box_data
 
 def test_heading_rollouts_in_the_core_equal_the_python_loop(heading_model, box_data,
                                                             monkeypatch):
-    import pushrs.predictor as predictor_mod
-
     _, test = box_data
     init = np.array([t.object_pose[0] for t in test])
     fingers = np.array([t.finger_pose for t in test])
     core = heading_model.predict_trajectories(test.shape, init, fingers, seed=2)
-    monkeypatch.setattr(predictor_mod, "CORE_ROLLOUTS", False)
-    loop = heading_model.predict_trajectories(test.shape, init, fingers, seed=2)
+    loop = heading_model.predict_trajectories(test.shape, init, fingers, seed=2,
+                                              backend="python")
     np.testing.assert_allclose(core, loop, rtol=0, atol=1e-8)
 
 

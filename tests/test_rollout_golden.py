@@ -65,18 +65,20 @@ def load_learning():
     return trials[:N_LEARN], trials[N_LEARN:]
 
 
-def rollouts(name: str, learn, tests):
+def rollouts(name: str, learn, tests, backend: str = "core"):
     """``(single, batch)``: the (3, STEPS, 7) poses of the test paths rolled out one at a time
-    (seed k for trial k) and in one ``predict_trajectories`` batch (seed 0)."""
+    (seed k for trial k) and in one ``predict_trajectories`` batch (seed 0), with ``backend``."""
     config, repeats = CONFIGS[name]
     model = pushrs.PushPredictor(**config).fit(learn)
     for _ in range(repeats - 1):
         model.add(learn)
     shape = tests[0].shape
     single = np.array([model.predict_trajectory(shape, t.object_pose[0], t.finger_pose[:STEPS],
-                                                seed=k) for k, t in enumerate(tests)])
+                                                seed=k, backend=backend)
+                       for k, t in enumerate(tests)])
     batch = model.predict_trajectories(shape, np.array([t.object_pose[0] for t in tests]),
-                                       np.array([t.finger_pose[:STEPS] for t in tests]), seed=0)
+                                       np.array([t.finger_pose[:STEPS] for t in tests]), seed=0,
+                                       backend=backend)
     return single, batch
 
 
@@ -103,12 +105,11 @@ def lcv_fitted(name: str) -> bool:
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
-def test_rollouts_bit_for_bit_as_before(fixture_data, name, monkeypatch):
-    """The Python step loop (``CORE_ROLLOUTS`` off: the reference) gives the fixture's poses
+def test_rollouts_bit_for_bit_as_before(fixture_data, name):
+    """The Python step loop (``backend="python"``: the reference) gives the fixture's poses
     (to :data:`LCV_TOLERANCE` with cross-validated bandwidths)."""
-    monkeypatch.setattr(pushrs.predictor, "CORE_ROLLOUTS", False)
     learn, tests, expected = fixture_data
-    single, batch = rollouts(name, learn, tests)
+    single, batch = rollouts(name, learn, tests, backend="python")
     moved = np.linalg.norm(single[:, -1, :3] - single[:, 0, :3], axis=1)
     assert np.max(moved) > 0.01, "the fixture's pushes should move the object"
     if lcv_fitted(name):
@@ -128,7 +129,7 @@ differ from the Python loop's, at rounding level (tests/test_core_rollout.py).""
                                         if c.get("contact_constraint", "rescore") == "rescore"
                                         and "method" not in c))
 def test_core_rollouts_as_before_to_rounding(fixture_data, name):
-    """The settings whose rollouts run whole in the core (``CORE_ROLLOUTS``): the fixture's
+    """The settings whose rollouts run whole in the core (``backend="core"``): the fixture's
     poses to rounding, one trial at a time and batched."""
     learn, tests, expected = fixture_data
     config, _ = CONFIGS[name]

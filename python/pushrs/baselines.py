@@ -30,6 +30,7 @@ from scipy import optimize
 from pushrs import metrics, pushers, shapes
 from pushrs.data import validate_poses
 from pushrs.geometry import proximity_query
+from pushrs.model.contact import push_out_pose
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.replay import REPLAYS, ReplayWorld, arm_can_follow, arm_replay, replay
 from pushrs.sim.world import World
@@ -219,17 +220,10 @@ def _sweep(a0: np.ndarray, a1: np.ndarray, step: float) -> np.ndarray:
 
 
 def _push_out(query, finger: np.ndarray, pose: np.ndarray) -> None:
-    """Translate ``pose`` (in place) horizontally out of the finger at ``finger`` (7,)."""
-    for _ in range(FOLLOW_MAX_ITERATIONS):
-        prox = query.query(finger, pose)
-        depth = -float(prox.distance[0])
-        if depth <= FOLLOW_TOLERANCE:
-            return
-        n_h = np.array([prox.normal[0, 0], prox.normal[0, 1], 0.0])
-        h2 = float(n_h @ n_h)
-        if h2 < FOLLOW_MIN_HORIZONTAL**2:
-            return
-        pose[:3] -= depth / h2 * n_h
+    """Translate ``pose`` (in place) horizontally out of the finger at ``finger`` (7,): the
+    predictor's push-out with ``follow``'s tolerance, iterations and threshold."""
+    push_out_pose(query, finger, pose, 0.0, FOLLOW_TOLERANCE, FOLLOW_MAX_ITERATIONS,
+                  FOLLOW_MIN_HORIZONTAL)
 
 
 def longest_axis(shape) -> np.ndarray:

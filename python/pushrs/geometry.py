@@ -12,6 +12,7 @@ Poses are `(T, 7)` float64 `[x, y, z, qw, qx, qy, qz]` (MuJoCo order).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -67,6 +68,17 @@ class Proximity:
 
     def __len__(self) -> int:
         return int(self.distance.shape[0])
+
+    def row(self, i: int) -> Proximity:
+        """Row ``i`` as a result of one row."""
+        return Proximity(self.distance[i:i + 1], self.finger_point[i:i + 1],
+                         self.object_point[i:i + 1], self.normal[i:i + 1])
+
+    @staticmethod
+    def concat(parts) -> Proximity:
+        """One result of the rows of ``parts`` (results), in order."""
+        return Proximity(*(np.concatenate([getattr(p, f.name) for p in parts])
+                           for f in dataclasses.fields(Proximity)))
 
 
 def _check_poses(name: str, pose: np.ndarray) -> np.ndarray:
