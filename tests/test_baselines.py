@@ -5,6 +5,7 @@ import pytest
 
 from pushrs import baselines, metrics, pushers, sim
 from pushrs.baselines import FollowPredictor, PhysicsPredictor, identify_friction
+from pushrs.baselines.identify import _replay_error as replay_error
 from pushrs.data import Trial
 from pushrs.shapes import box, preset
 from pushrs.sim import PhysicsParams
@@ -325,7 +326,7 @@ def test_the_friction_race_finds_the_full_grids_best_cell_with_fewer_replays(fam
     data = family_trials["box"]
     grid = (0.1, 0.4, 1.6)
     base = PhysicsParams()
-    full = {(a, b): np.mean([baselines._replay_error(data[:5], base, "arm", a, b, k)
+    full = {(a, b): np.mean([replay_error(data[:5], base, "arm", a, b, k)
                              for k in range(5)]) for a in grid for b in grid}
     want = min((e, a, b) for (a, b), e in full.items())
     records = [identify_friction(data, max_trials=5, grid=grid, maxfev=2, return_record=True,
@@ -337,3 +338,20 @@ def test_the_friction_race_finds_the_full_grids_best_cell_with_fewer_replays(fam
     # Not every cell was replayed on all five trials (the given values' five, two Nelder-Mead
     # evaluations' ten, at most 45 of the grid's: 47 in all when this was written).
     assert record["replays"] < 5 + 10 + 45, record
+
+
+@pytest.mark.parametrize("cls, method", [("RegressionPredictor", "regression"),
+                                         ("StaticPredictor", "static")])
+def test_regression_and_static_classes_predict_as_the_method(cls, method):
+    from pushrs import Dataset, PushPredictor
+
+    data = Dataset.load(str(__import__("pathlib").Path(__file__).parent / "fixtures"
+                            / "dataset-v1.npz"))
+    model = getattr(baselines, cls)(popsize=12, max_generations=5).fit(data)
+    same = PushPredictor(method=method, popsize=12, max_generations=5).fit(data)
+    t = data[1]
+    np.testing.assert_array_equal(
+        model.predict_trajectory(data.shape, t.object_pose[0], t.finger_pose, seed=3),
+        same.predict_trajectory(data.shape, t.object_pose[0], t.finger_pose, seed=3))
+    shared = getattr(baselines, cls).sharing(same)
+    assert shared.n_samples == same.n_samples and shared.model.config.method == method
