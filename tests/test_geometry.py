@@ -154,3 +154,34 @@ def test_local_frames_fall_back_on_the_motion_direction_when_the_normal_is_verti
     np.testing.assert_allclose(x[3], [1, 0, 0], atol=1e-12)  # no motion: world x
     with pytest.raises(ValueError, match=r"finger_motion_dir: expected shape \(4, 3\)"):
         local_frames(prox, np.zeros((3, 3)))
+
+
+def test_proximity_rows_and_concatenation_round_trip():
+    q = ProximityQuery(shapes.preset("box"), 0.01)
+    fingers = np.array([[0.12, 0.0, 0.05, 1, 0, 0, 0], [0.0, 0.1, 0.06, 1, 0, 0, 0],
+                        [0.05, 0.05, 0.2, 1, 0, 0, 0]], dtype=float)
+    obj = np.tile([0.0, 0.0, 0.06, 1, 0, 0, 0], (3, 1))
+    prox = q.query(fingers, obj)
+    rows = [prox.row(i) for i in range(3)]
+    assert all(len(r) == 1 for r in rows)
+    np.testing.assert_array_equal(rows[1].normal, prox.normal[1:2])
+    back = Proximity.concat(rows)
+    for name in ("distance", "finger_point", "object_point", "normal"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(prox, name))
+
+
+def test_push_out_is_parametrised_by_tolerance_and_threshold():
+    from pushrs.model.contact import push_out
+
+    q = ProximityQuery(shapes.preset("box"), 0.01)
+    finger = np.array([0.075, 0.0, 0.06, 1, 0, 0, 0])  # the 1 cm sphere 1.5 cm into the box
+    obj = np.array([[0.0, 0.0, 0.06, 1, 0, 0, 0]])
+    assert abs(q.query(finger, obj[0]).distance[0] + 0.015) < 1e-9
+    fixed, moved = push_out(q, finger, obj)
+    assert moved[0] and abs(q.query(finger, fixed[0]).distance[0]) < 1e-6
+    np.testing.assert_array_equal(fixed[0, 2:], obj[0, 2:])  # height and orientation kept
+    # Allowed 2 cm: nothing to do; a threshold above any horizontal normal: never moved.
+    assert not push_out(q, finger, obj, 0.02)[1][0]
+    assert not push_out(q, finger, obj, min_horizontal=1.01)[1][0]
+    loose, _ = push_out(q, finger, obj, tolerance=1e-3)
+    assert q.query(finger, loose[0]).distance[0] >= -1e-3 - 1e-9

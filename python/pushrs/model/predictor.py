@@ -19,13 +19,12 @@ import numpy as np
 from pushrs import features, shapes
 from pushrs._check import check_seed
 from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
-from pushrs.data import Trial, validate_poses
+from pushrs.data import validate_poses
 from pushrs.geometry import proximity_query
 from pushrs.model import format as model_format
 from pushrs.model import rollout, step
-from pushrs.model.bandwidth import bandwidths
 from pushrs.model.config import PredictorConfig, make_config
-from pushrs.model.state import ModelState, common_symmetries, contact_depth, rest_distance
+from pushrs.model.state import ModelState, check_trials, learn
 from pushrs.model.step import StepPrediction
 
 
@@ -153,59 +152,8 @@ class PushPredictor:
                 pushers, or with a pusher (kind or size; a sphere's is its finger radius) other
                 than the model's.
         """
-        try:
-            trials = list(dataset)
-        except TypeError:
-            raise ValueError(f"dataset: expected a pushrs.Dataset or a sequence of Trials, got "
-                             f"{type(dataset).__name__}") from None
-        if not trials:
-            raise ValueError("dataset: expected at least one trial, got none")
-        bad = [i for i, t in enumerate(trials) if not isinstance(t, Trial)]
-        if bad:
-            i, t = bad[0], trials[bad[0]]
-            raise ValueError(f"dataset: item {i} is a {type(t).__name__}, expected a Trial "
-                             "(or pass a pushrs.Dataset)")
-        pusher = trials[0].pusher
-        other = next((t.pusher for t in trials if t.pusher != pusher), None)
-        if other is not None:
-            raise ValueError(f"dataset: expected one pusher for all trials, got {pusher} and "
-                             f"{other}")
-        if self.state is not None and pusher != self.state.pusher:
-            raise ValueError(f"dataset: pushed with {pusher}, but the model was learnt with "
-                             f"{self.state.pusher}")
-        cfg, state = self.config, self.state
-        symmetries = state.symmetries if state is not None else None
-        if cfg.representation == "heading" and symmetries is None:
-            symmetries = common_symmetries([t.shape for t in trials])
-        g, lo = features.dataset_features(trials, cfg.representation, symmetries)
-        if state is None or (isinstance(cfg.bandwidth, str) and cfg.bandwidth == "lcv"):
-            # The cross-validated rule depends on all samples (the fit): recompute it on the
-            # grown memory.
-            if state is not None:
-                g = np.vstack([np.asarray(state.global_expert.samples), g])
-                lo = np.vstack([np.asarray(state.local_expert.samples), lo])
-            bw_g, bw_l = bandwidths(cfg.bandwidth, g, lo)
-            experts = (KernelDensity(g, bandwidth=bw_g), KernelDensity(lo, bandwidth=bw_l))
-            if state is None:
-                state = ModelState(*experts, pusher, symmetries=symmetries)
-            else:
-                state.global_expert, state.local_expert = experts
-        else:
-            state.global_expert.add(g)
-            state.local_expert.add(lo)
-        if cfg.max_samples is not None:
-            # The k-d indexes of the conditioning columns, now rather than in the first
-            # prediction (an index grown by add is rebuilt once a quarter of it is new).
-            for kde in (state.global_expert, state.local_expert):
-                kde.build_index(list(range(kde.dim - features.MOTION_DIM)))
+        self.state = learn(self.config, self.state, check_trials(dataset, self.pusher))
         self._poe = {}
-        state.rest_distance = max(state.rest_distance, rest_distance(trials))
-        state.contact_depth = max(state.contact_depth, contact_depth(trials))
-        for t in trials:
-            d = t.shape.to_dict()
-            if d not in state.training_shapes:
-                state.training_shapes.append(d)
-        self.state = state
         return self
 
     # ------------------------------------------------------------------ prediction

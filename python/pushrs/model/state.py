@@ -1,5 +1,6 @@
-"""What a fitted predictor has learnt, in one place: :class:`ModelState`, and the statistics of the
-learning trials it keeps beside the samples."""
+"""What a fitted predictor has learnt, in one place (:class:`ModelState`), and how it learns it
+from trials (:func:`learn`): the two experts' joint samples, and the statistics of the learning
+trials it keeps beside them."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import numpy as np
 
 from pushrs import features, pushers
 from pushrs._core import KernelDensity
+from pushrs.data import Trial
+from pushrs.model.bandwidth import bandwidths
 from pushrs.model.config import REST_ROTATION, REST_TRANSLATION
 
 
@@ -92,3 +95,73 @@ def rest_distance(trials) -> float:
         if np.any(starts):
             worst = max(worst, float(np.max(trial.proximity.distance[:-1][starts])))
     return worst
+
+
+def check_trials(dataset, pusher=None) -> list:
+    """The trials of ``dataset`` (a :class:`pushrs.Dataset` or a sequence of
+    :class:`pushrs.Trial`), checked to be trials of one pusher, ``pusher`` when given.
+
+    Raises:
+        ValueError: naming ``dataset`` if it is not trials, the trials are empty, pushed with
+            several pushers, or with a pusher (kind or size; a sphere's is its finger radius)
+            other than ``pusher``.
+    """
+    try:
+        trials = list(dataset)
+    except TypeError:
+        raise ValueError(f"dataset: expected a pushrs.Dataset or a sequence of Trials, got "
+                         f"{type(dataset).__name__}") from None
+    if not trials:
+        raise ValueError("dataset: expected at least one trial, got none")
+    bad = [i for i, t in enumerate(trials) if not isinstance(t, Trial)]
+    if bad:
+        i, t = bad[0], trials[bad[0]]
+        raise ValueError(f"dataset: item {i} is a {type(t).__name__}, expected a Trial "
+                         "(or pass a pushrs.Dataset)")
+    first = trials[0].pusher
+    other = next((t.pusher for t in trials if t.pusher != first), None)
+    if other is not None:
+        raise ValueError(f"dataset: expected one pusher for all trials, got {first} and {other}")
+    if pusher is not None and first != pusher:
+        raise ValueError(f"dataset: pushed with {first}, but the model was learnt with {pusher}")
+    return trials
+
+
+def learn(cfg, state: ModelState | None, trials: list) -> ModelState:
+    """``state`` (None: nothing learnt yet) grown by the samples of ``trials`` (checked by
+    :func:`check_trials`) under the settings ``cfg``; an existing state is changed in place.
+
+    The bandwidth rule ``"lcv"`` depends on all samples, so it is fitted again on the grown
+    memory; a rule of thumb's bandwidths follow the samples in the core. With a cap on the
+    conditionals (``max_samples``) the k-d indexes of the conditioning columns are built now
+    rather than in the first prediction (an index grown by ``add`` is rebuilt once a quarter of
+    it is new).
+    """
+    symmetries = state.symmetries if state is not None else None
+    if cfg.representation == "heading" and symmetries is None:
+        symmetries = common_symmetries([t.shape for t in trials])
+    g, lo = features.dataset_features(trials, cfg.representation, symmetries)
+    if state is None or (isinstance(cfg.bandwidth, str) and cfg.bandwidth == "lcv"):
+        if state is not None:
+            g = np.vstack([np.asarray(state.global_expert.samples), g])
+            lo = np.vstack([np.asarray(state.local_expert.samples), lo])
+        bw_g, bw_l = bandwidths(cfg.bandwidth, g, lo)
+        experts = (KernelDensity(g, bandwidth=bw_g), KernelDensity(lo, bandwidth=bw_l))
+        if state is None:
+            state = ModelState(*experts, trials[0].pusher, symmetries=symmetries)
+        else:
+            state.global_expert, state.local_expert = experts
+    else:
+        state.global_expert.add(g)
+        state.local_expert.add(lo)
+    if cfg.max_samples is not None:
+        for kde in (state.global_expert, state.local_expert):
+            kde.build_index(list(range(kde.dim - features.MOTION_DIM)))
+    state.rest_distance = max(state.rest_distance, rest_distance(trials))
+    state.contact_depth = max(state.contact_depth, contact_depth(trials))
+    for t in trials:
+        d = t.shape.to_dict()
+        if d not in state.training_shapes:
+            state.training_shapes.append(d)
+    return state
+
