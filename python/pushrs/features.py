@@ -39,7 +39,7 @@ the world's up direction in the object frame (4 numbers), and drops the finger's
 ``T^{A_t,B_t}`` and the rotation from its motion (a sphere tip has no orientation that matters; the
 arm's wrist turns it in ways unrelated to the push): 3 + 4 + 3 = 10 conditioning numbers.
 
-The ``"heading"`` representation (the default since 2026-12-21; docs/predictor.md, "The heading
+The ``"heading"`` representation (the default; docs/predictor.md, "The heading
 representation") keeps what ``"gravity"`` sees but describes it in the object's *canonical
 heading frame*. First the object frame becomes ``B' = B_t Σ``, ``Σ`` one of the shape's rotation
 symmetries (:meth:`pushrs.shapes.Shape.symmetries`; :func:`canonical_symmetry` picks it from the
@@ -58,7 +58,7 @@ for each axis in ``Pusher.feature_axes``, that axis of the pusher frame ``A_t`` 
 object frame (3 numbers each): for a plate its face normal (13 numbers), which carries the
 plate's yaw relative to the object. A vertical rod adds nothing (its axis is world down, already
 there as world up, and its spin about that axis changes nothing it touches), and neither does a
-sphere, whose vectors stay bit-identical to those before pushers existed. ``"heading"`` appends
+sphere, whose vectors are those of the representation without pusher axes. ``"heading"`` appends
 the same axes in ``G_t``. The ``"paper"`` representation already holds the finger's full
 orientation in ``T^{A_t,B_t}``.
 """

@@ -93,7 +93,7 @@ def _check_poses(name: str, pose: np.ndarray) -> np.ndarray:
 
 
 def as_pusher(finger: _pushers.Pusher | float) -> _pushers.Pusher:
-    """A `Pusher` from a pusher or a sphere's radius in metres (what `finger_radius` used to be).
+    """A `Pusher` from a pusher or a sphere's radius in metres (a `finger_radius`).
 
     Raises:
         ValueError: naming `finger_radius` for a radius that is not a positive finite number.

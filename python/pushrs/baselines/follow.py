@@ -69,7 +69,7 @@ class FollowPredictor:
         self.n_samples = 0
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # Predictors pickled before the sweep existed took one step per sample.
+        # A pickle without a sweep takes one step per sample.
         self.__dict__.update({"sweep": False, **state})
 
     @property

@@ -119,7 +119,7 @@ class PhysicsPredictor:
         return {**self.__dict__, "_worlds": {}, "_arm_worlds": {}}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # Predictors pickled before the arm replay existed replayed kinematically.
+        # A pickle without these fields is of a kinematic replay.
         self.__dict__.update({"replay": "kinematic", "passes": 1, "kinematic_fallbacks": 0,
                               "_arm_worlds": {}, **state})
 

@@ -15,6 +15,12 @@ from pushrs import _core, features
 from pushrs._check import check_count, check_seed
 
 METHODS = ("poe", "global", "local", "regression", "static")
+"""What a predictor maximises: ``"poe"`` (default), the product of both experts (the paper's
+predictor); ``"global"`` / ``"local"``, one expert alone, maximised the same way. ``"regression"``
+(the kernel-weighted mean of the global expert's neighbours' motions) and ``"static"`` (the object
+never moves) are the baselines :class:`pushrs.baselines.RegressionPredictor` and
+:class:`pushrs.baselines.StaticPredictor`, kept as methods for the callers that ask for them so
+(``PushPredictor(method="regression")``, ``model.with_config(method="static")``)."""
 
 SEARCHES = ("de", "newton")
 """How the product of experts is maximised: ``"newton"`` (default), coarse-to-fine multi-start
@@ -24,10 +30,10 @@ Newton is at least as accurate as DE on all four validation pairs at a tenth of 
 
 BANDWIDTH_RULES = ("silverman", "scott", "lcv")
 """Bandwidth rules: ``"silverman"`` (the paper) / ``"scott"`` apply the rule of thumb to
-every dimension; ``"lcv"`` fits every dimension's bandwidth of each expert by likelihood
-cross-validation of its conditional on the learning samples (:func:`pushrs.model.bandwidth.cv_bandwidth`), the default:
-better than ``"silverman"`` on all four validation pairs (docs/predictor.md, "Cross-validated
-bandwidths")."""
+every dimension; ``"lcv"`` (the default) fits every dimension's bandwidth of each expert by
+likelihood cross-validation of its conditional on the learning samples
+(:func:`pushrs.model.bandwidth.cv_bandwidth`): better than ``"silverman"`` on all four
+validation pairs (docs/predictor.md, "Cross-validated bandwidths")."""
 
 LOCAL_LINEAR_PRIOR = 1.0
 """Default weight of the prior on the slopes of the global expert's local linear conditional
@@ -37,9 +43,9 @@ LOCAL_LINEAR_PRIOR = 1.0
 
 PAPER_CONFIG = {"representation": "paper", "search": "de", "bandwidth": "silverman",
                 "contact_constraint": "off", "max_samples": 1024, "local_linear": None}
-"""Settings that make :class:`pushrs.model.PushPredictor` the paper's predictor, without this library's
-improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper rows were
-measured with (the paper itself has no cap; ``None``)."""
+"""Settings that make :class:`pushrs.model.PushPredictor` the paper's predictor, without this
+library's improvements (see docs/predictor.md). ``max_samples`` stays at 1024, the cap the paper
+rows were measured with (the paper itself has no cap; ``None``)."""
 
 REST_TRANSLATION: float = _core.REST_TRANSLATION
 """An object whose step moves it less than 0.5 mm ..."""
@@ -54,12 +60,12 @@ PENETRATION_MARGIN = 0.002
 CONTACT_CONSTRAINTS = ("off", "least", "rescore")
 """Contact rules (``PredictorConfig.contact_constraint``): ``"off"`` (the paper's: the best
 mode); ``"rescore"`` (default), every candidate mode is pushed out of the finger's next position
-to the learned contact depth (:func:`pushrs.model.contact.push_out`), rescored under the product, and the best
-corrected mode taken; ``"least"``, the first candidate mode that does not push the object into
-the finger deeper than :data:`PENETRATION_MARGIN` beyond the learned depth, else the least
-penetrating one: the rule that model files of format 1 predict with. With ``bandwidth="lcv"``
-``"rescore"`` is as accurate as ``"off"`` on the validation pairs, with the finger at most 1.5 mm
-inside the predicted object against 3.5-8.6 mm (docs/predictor.md)."""
+to the learned contact depth (:func:`pushrs.model.contact.push_out`), rescored under the
+product, and the best corrected mode taken; ``"least"``, the first candidate mode that does not
+push the object into the finger deeper than :data:`PENETRATION_MARGIN` beyond the learned depth,
+else the least penetrating one: the rule that model files of format 1 predict with. With
+``bandwidth="lcv"`` ``"rescore"`` is as accurate as ``"off"`` on the validation pairs, with the
+finger at most 1.5 mm inside the predicted object against 3.5-8.6 mm (docs/predictor.md)."""
 
 CONTACT_TOLERANCE = 1e-6
 """Metres of penetration beyond the learned contact depth that the contact constraint tolerates
@@ -158,7 +164,8 @@ class PredictorConfig:
         contact_constraint: one of :data:`CONTACT_CONSTRAINTS`: ``"rescore"`` is a hard
             constraint that the chosen motion never leaves the finger's next position deeper
             inside the object than the learning data saw, by the smallest horizontal translation
-            of each candidate pose (:func:`pushrs.model.contact.push_out`), the best under the product taken.
+            of each candidate pose (:func:`pushrs.model.contact.push_out`), the best under the
+            product taken.
             Applies to the methods the product maximises (``poe``, ``global``, ``local``).
         seed: default seed of predictions.
         search: one of :data:`SEARCHES`; ``popsize``, ``max_generations`` and ``tol`` apply to

@@ -1,11 +1,11 @@
 """Contact between the finger and a predicted object: the horizontal push-out, and the contact
 rules that choose a step's motion among the product's modes with it.
 
-One push-out serves the predictor's ``"rescore"`` rule and :class:`pushrs.baselines.FollowPredictor`:
-while the finger is more than ``depth + tolerance`` inside the object, translate the object by the
-smallest horizontal translation whose component along the contact normal removes the excess, at
-most ``max_iterations`` times, and not where the normal is (nearly) vertical (the finger presses
-down and the table holds the object).
+One push-out serves the predictor's ``"rescore"`` rule and
+:class:`pushrs.baselines.FollowPredictor`: while the finger is more than ``depth + tolerance``
+inside the object, translate the object by the smallest horizontal translation whose component
+along the contact normal removes the excess, at most ``max_iterations`` times, and not where the
+normal is (nearly) vertical (the finger presses down and the table holds the object).
 """
 
 from __future__ import annotations
