@@ -75,7 +75,7 @@ SPLITS: tuple[str, ...] = ("random", "order", "shape")
 #: is the physics prediction's correction, not a body the probe touches, so the switches that
 #: keep the predicted body out of the probe (and the shortcut that keeps a resting body still)
 #: would undo the correction.
-RESIDUAL_CONFIG = {"non_penetration": False, "contact_constraint": "off", "rest_shortcut": False}
+RESIDUAL_CONFIG = {"contact_constraint": "off", "rest_shortcut": False}
 #: At most this many learning pushes (a seeded subsample) fit the limit surface's one friction
 #: coefficient: the leave-one-shape-out split learns from about 2,800, and the fitted value
 #: settles well before that.
