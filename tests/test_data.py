@@ -141,6 +141,22 @@ def test_save_load_round_trip_is_exact(tmp_path, dataset):
         assert np.array_equal(a[k], b[k]), k
 
 
+def test_open_dataset_reads_a_file_and_keeps_the_old_names(tmp_path, dataset):
+    path = tmp_path / "d.npz"
+    dataset.save(path)
+    for opened in (pushrs.io.open_dataset(path), Dataset.open(path)):
+        assert len(opened) == len(dataset)
+        for a, b in zip(dataset, opened):
+            assert a.object_pose.tobytes() == b.object_pose.tobytes()
+    # The names kept on pushrs.data are the functions of the modules above it.
+    assert Dataset.open is pushrs.io.open_dataset
+    assert pushrs.data.from_log is pushrs.io.from_log is pushrs.logs.from_log
+    with pytest.raises(FileNotFoundError):
+        pushrs.io.open_dataset(tmp_path / "missing.npz")
+    with pytest.raises(DatasetFormatError, match="without collection.json"):
+        pushrs.io.open_dataset(tmp_path)
+
+
 def test_simulated_dataset_round_trip_is_exact(tmp_path):
     data = pushrs.sim.collect("polyflap-skewed-30", 2, seed=5, workers=1, progress=False)
     data.save(tmp_path / "sim.npz")

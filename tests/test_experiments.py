@@ -77,7 +77,7 @@ def test_baselines_are_methods_of_every_table_with_per_class_errors_and_fitted_v
     by_hand = [metrics.trajectory_error(test.shape, t.object_pose, models["follow"]
                                         .predict_trajectory(test.shape, t.object_pose[0],
                                                             t.finger_pose),
-                                        seed=experiments._seed_for(0, "points", str(k))) * 100
+                                        seed=experiments.seed_for(0, "points", str(k))) * 100
                for k, t in enumerate(test)]
     assert follow.per_trial_cm == pytest.approx(by_hand)
     classes = [experiments.outcomes.classify(t.object_pose) for t in test]

@@ -262,78 +262,36 @@ def test_planner_search_is_planner_side(model, box_pose):
     assert p.plan(box_pose, goal).cost < plan.planner.INVALID_COST
 
 
-def test_planner_contact_constraint_is_planner_side(model, box_pose):
-    assert model.config.contact_constraint == "rescore"
-    p = plan.Planner(model, "box", samples=4, iterations=1, contact_constraint="off")
-    # Both planner-side settings on one copy sharing the samples; the model is left alone.
-    assert p.model.config.contact_constraint == "off" and p.model.config.search == "newton"
-    assert model.config.contact_constraint == "rescore" and model.config.search == "de"
-    assert p.model.n_samples == model.n_samples
-    assert plan.Planner(model, "box", search="de", contact_constraint="rescore").model is model
-    assert plan.Planner(model, "box", search=None).model.config.contact_constraint == "rescore"
-    assert plan.Planner(LoopOnly(model), "box", contact_constraint="off").model.model is model
+def test_planner_config_is_shared_and_checked(model, box_pose):
+    cfg = plan.PlannerConfig(samples=6, iterations=2, seed=4, cost="sum")
+    by_config = plan.Planner(model, "box", cfg)
+    by_keywords = plan.Planner(model, "box", samples=6, iterations=2, seed=4, cost="sum")
+    assert by_config.config == by_keywords.config == cfg
+    assert (by_config.samples, by_config.iterations, by_config.cost) == (6, 2, "sum")
+    assert by_config.horizon == 1 and by_config.n_elite == 2
     goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.0, float(plan.yaw_of(box_pose)))
-    assert p.plan(box_pose, goal).cost < plan.planner.INVALID_COST
-    with pytest.raises(ValueError, match="contact_constraint"):
-        plan.Planner(model, "box", contact_constraint="hard")
-
-
-def test_planner_warm_start_rescores_the_last_elites(model, box_pose):
-    goal = plan.PlanarGoal(box_pose[0] + 0.10, 0.03, float(plan.yaw_of(box_pose)) + 0.3)
-    kw = {"samples": 6, "iterations": 2, "seed": 4}
-    cold = plan.Planner(model, "box", **kw)
-    warm = plan.Planner(model, "box", warm_start=True, **kw)
-    assert not cold.warm_start and plan.planner.DEFAULT_WARM_START is False
-    # A first plan has nothing to start from: the same as without.
-    a, b = cold.plan(box_pose, goal), warm.plan(box_pose, goal)
-    assert a.pushes == b.pushes and a.cost == b.cost
-    elites = warm._warm.copy()
-    assert 2 <= len(elites) <= warm.n_elite
-    seen = []
-    rollout = warm.rollout
-
-    def spy(pose, x, seed, g):
-        seen.append(x.copy())
-        return rollout(pose, x, seed, g)
-
-    warm.rollout = spy
-    moved = b.predicted[0][-1]
-    c = warm.plan(moved, goal)
-    # The second plan's first round re-scores the last plan's elites (lengths clipped to the
-    # bound now) in place of as many fresh draws, and as many rollouts in all.
-    first = seen[0]
-    assert first.shape == (6, 1, 5)
-    expect = elites.copy()
-    expect[..., 2] = np.clip(expect[..., 2], push.BOUNDS["length"][0], warm._hi[2])
-    np.testing.assert_array_equal(first[: len(elites)], expect)
-    assert c.rollouts <= 12
-    # Deterministic: the same seed, the same two plans.
-    again = plan.Planner(model, "box", warm_start=True, **kw)
-    again.plan(box_pose, goal)
-    d = again.plan(moved, goal)
-    assert d.pushes == c.pushes and d.cost == c.cost
-    again.reset()
-    assert again._warm is None
-    with pytest.raises(ValueError, match="warm_start"):
-        plan.Planner(model, "box", warm_start=1)
-
-
-def test_planner_lhs_init_covers_every_stratum(model, box_pose):
-    p = plan.Planner(model, "box", samples=8, iterations=1, seed=3, init="lhs")
-    x = p._draw(None, None, 8)
-    lo = np.array([b[0] for b in push.BOUNDS.values()])
-    hi = p._hi
-    assert x.shape == (8, 1, 5) and np.all(x >= lo) and np.all(x <= hi)
-    # One draw in each eighth of every parameter's range.
-    strata = np.floor((x[:, 0] - lo) / (hi - lo) * 8).astype(int)
-    for j in range(5):
-        assert sorted(strata[:, j]) == list(range(8))
-    goal = plan.PlanarGoal(box_pose[0] + 0.08, 0.0, float(plan.yaw_of(box_pose)))
-    a = plan.Planner(model, "box", samples=6, iterations=2, seed=3, init="lhs").plan(box_pose, goal)
-    b = plan.Planner(model, "box", samples=6, iterations=2, seed=3, init="lhs").plan(box_pose, goal)
+    a, b = by_config.plan(box_pose, goal), by_keywords.plan(box_pose, goal)
     assert a.pushes == b.pushes and a.cost == b.cost < plan.planner.INVALID_COST
-    with pytest.raises(ValueError, match="init"):
-        plan.Planner(model, "box", init="sobol")
+    # Keywords apply over a config; the config itself is left alone.
+    over = plan.Planner(model, "box", cfg, samples=8)
+    assert over.samples == 8 and cfg.samples == 6 and over.config == cfg.replace(samples=8)
+    # RandomPlanner takes the same settings and uses dt, finger_radius and seed.
+    r = plan.RandomPlanner("box", cfg, dt=0.05)
+    assert (r.dt, r.finger_radius, r.horizon) == (0.05, cfg.finger_radius, 1)
+    s = plan.RandomPlanner("box", seed=4, dt=0.05).plan(box_pose, goal)
+    assert s.pushes == r.plan(box_pose, goal).pushes
+    # Checked when built, the same for both planners; the retired switches are unknown.
+    with pytest.raises(ValueError, match="samples"):
+        plan.PlannerConfig(samples=0)
+    with pytest.raises(ValueError, match="cost"):
+        plan.RandomPlanner("box", cost="min")
+    for retired in ("warm_start", "init", "contact_constraint"):
+        with pytest.raises(TypeError, match=retired):
+            plan.Planner(model, "box", **{retired: None})
+    with pytest.raises(ValueError, match="config"):
+        plan.Planner(model, "box", {"samples": 6})
+    with pytest.raises(AttributeError, match="nope"):
+        _ = by_config.nope
 
 
 def test_length_groups_cover_every_candidate_once():

@@ -66,22 +66,29 @@ def test_plan_bad_goal_is_a_clear_error(tmp_path):
 
 
 def test_plan_options_reach_the_planner():
+    import dataclasses
+
     from pushrs.cli import build_parser
+    from pushrs.plan import PlannerConfig
     from pushrs.plan.cli import planner_kwargs
 
     parser = build_parser()
     base = ["plan-suite", "--suite", "box-planar"]
     kw = planner_kwargs(parser.parse_args(base), user_error=ValueError)
-    assert kw["contact_constraint"] is None and kw["warm_start"] is False
-    assert kw["init"] == "uniform"
-    kw = planner_kwargs(parser.parse_args([*base, "--contact-constraint", "off", "--warm-start",
-                                           "--init", "lhs"]), user_error=ValueError)
-    assert kw["contact_constraint"] == "off" and kw["warm_start"] is True and kw["init"] == "lhs"
-    kw = planner_kwargs(parser.parse_args([*base, "--no-warm-start"]), user_error=ValueError)
-    assert kw["warm_start"] is False
-    for opt, bad in (("--contact-constraint", "hard"), ("--init", "sobol")):
+    # Every planner setting but the per-run ones (dt, finger radius, seed, elite) has an option,
+    # and the defaults are the planner's.
+    fields = {f.name for f in dataclasses.fields(PlannerConfig)}
+    assert set(kw) == fields - {"dt", "finger_radius", "seed", "elite"}
+    assert PlannerConfig(**kw) == PlannerConfig()
+    kw = planner_kwargs(parser.parse_args([*base, "--samples", "12", "--cost", "sum",
+                                           "--rollout-seeds", "2", "--length-turn"]),
+                        user_error=ValueError)
+    assert (kw["samples"], kw["cost"], kw["rollout_seeds"], kw["length_turn"]) == \
+        (12, "sum", 2, True)
+    # The retired switches are no options any more.
+    for retired in (["--contact-constraint", "off"], ["--warm-start"], ["--init", "lhs"]):
         with pytest.raises(SystemExit) as exc:
-            parser.parse_args([*base, opt, bad])
+            parser.parse_args([*base, *retired])
         assert exc.value.code == 2
 
 

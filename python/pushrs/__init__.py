@@ -1,6 +1,6 @@
 """pushrs: learn from pushes to predict how a rigid object moves (Kopicki et al.), with a Rust core."""
 
-from pushrs import features, geometry, metrics, outcomes, pushers, se3, shapes, sim
+from pushrs import features, geometry, io, metrics, outcomes, pushers, se3, shapes, sim
 from pushrs._core import (
     Conditional,
     KernelDensity,
@@ -28,6 +28,7 @@ __all__ = [
     "differential_evolution",
     "features",
     "geometry",
+    "io",
     "metrics",
     "outcomes",
     "pushers",

@@ -152,7 +152,8 @@ def _de_config(args) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``pushrs`` (exposed for documentation and tests)."""
-    from pushrs import __version__, experiments
+    from pushrs import experiments
+    from pushrs._core import __version__
     from pushrs.experiments import SCALES
     from pushrs.features import REPRESENTATIONS
     from pushrs.predictor import BANDWIDTH_RULES, METHODS, PredictorConfig
@@ -313,9 +314,10 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_fit(args) -> int:
-    from pushrs import Dataset, PushPredictor
+    from pushrs.io import open_dataset
+    from pushrs.predictor import PushPredictor
 
-    data = _load(Dataset.open, args.dataset, "dataset")
+    data = _load(open_dataset, args.dataset, "dataset")
     _out_folder(args.out)
     model = PushPredictor(method=args.method, representation=args.representation,
                           bandwidth=args.bandwidth, **_de_config(args)).fit(data)
@@ -325,14 +327,15 @@ def _cmd_fit(args) -> int:
 
 
 def _cmd_predict(args) -> int:
-    from pushrs import PushPredictor, outcomes, sim
-    from pushrs.experiments import Row, evaluate_on, format_table
+    from pushrs import outcomes, sim
+    from pushrs.experiments import Row, format_table
+    from pushrs.predictor import PushPredictor
 
     model = _load(PushPredictor.load, args.model, "model")
     if args.data is not None:
-        from pushrs import Dataset
+        from pushrs.io import open_dataset
 
-        test = _load(Dataset.open, args.data, "dataset")
+        test = _load(open_dataset, args.data, "dataset")
         if args.shape is not None and _shape_label(args.shape) != test.shape.name:
             raise UserError(f"--shape: {_shape_label(args.shape)!r} differs from the dataset's "
                             f"shape {test.shape.name!r}; leave --shape out with --data")
@@ -347,9 +350,17 @@ def _cmd_predict(args) -> int:
     label = test.shape.name
     if args.address is not None and args.backend != "ray":
         raise UserError("--address: only with --backend ray")
-    results = evaluate_on(args.backend, model, test, address=args.address,
-                          workers=args.workers, methods=args.methods, seed=args.seed,
-                          progress=not args.no_progress, label=label)
+    options = {"methods": args.methods, "seed": args.seed, "progress": not args.no_progress,
+               "label": label}
+    if args.backend == "ray":
+        from pushrs.distributed import evaluate_ray
+
+        results = evaluate_ray(model, test, address=args.address, workers=args.workers,
+                               **options)
+    else:
+        from pushrs.evaluation import evaluate
+
+        results = evaluate(model, test, workers=args.workers, **options)
     row = Row("/".join(s.get("name", "?") for s in model.training_shapes), label,
               model.n_samples, len(test), None, results, outcomes.outcome_counts(test))
     print(format_table([row], args.methods))
@@ -384,8 +395,9 @@ def _align(rows: list[list[str]]) -> str:
 def _cmd_render(args) -> int:
     import os
 
-    from pushrs import PushPredictor, metrics
-    from pushrs.experiments import _seed_for
+    from pushrs import metrics
+    from pushrs.evaluation import seed_for
+    from pushrs.predictor import PushPredictor
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
 
     for path in args.out:
@@ -409,9 +421,9 @@ def _cmd_render(args) -> int:
     pred = None
     if model is not None:
         pred = model.predict_trajectory(trial.shape, trial.object_pose[0], trial.finger_pose,
-                                        seed=_seed_for(args.seed, "predict", str(args.trial)))
+                                        seed=seed_for(args.seed, "predict", str(args.trial)))
         err = metrics.trajectory_error(trial.shape, trial.object_pose, pred,
-                                       seed=_seed_for(args.seed, "points", str(args.trial)))
+                                       seed=seed_for(args.seed, "points", str(args.trial)))
         print(f"trial {args.trial} (seed {args.seed}) of {_shape_label(args.shape)}: "
               f"{args.method} "
               f"E = {err * 100:.2f} cm")
@@ -425,7 +437,8 @@ def _cmd_render(args) -> int:
 def _test_trial(shape, seed: int, index: int, pusher=None):
     """Trial `index` of ``sim.collect(shape, n, seed=seed)`` for any n > index (what 'pushrs
     predict --seed' predicts): collections draw prefix-stable seeds and leave failed trials out."""
-    from pushrs import SimulationError, sim
+    from pushrs import sim
+    from pushrs.errors import SimulationError
     from pushrs.sim.collect import trial_seeds
 
     found = -1

@@ -7,20 +7,25 @@ local contact frames come from the shape's geometry (`pushrs.geometry`).
 
 A `Dataset` is a sequence of trials of one shape with the physics parameters, seed and failures of
 the collection; `Dataset.save` / `Dataset.load` use the format of docs/data-format.md.
+
+This module sits below the formats built on it (`pushrs.shards`, `pushrs.logs`) and imports
+neither; `pushrs.io` above them opens any of them. `Dataset.open` and `from_log` are kept here
+for their callers: `pushrs.io` binds them (`open_dataset`, `pushrs.logs.from_log`) when the
+package is imported.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator, Sequence
-from typing import Any, overload
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, ClassVar, overload
 
 import numpy as np
 
-import pushrs
 from pushrs import pushers as _pushers
 from pushrs import shapes as _shapes
+from pushrs._core import __version__
 from pushrs._io import atomic_savez
 from pushrs._load import Archive, check_format
 from pushrs.errors import DatasetFormatError
@@ -286,7 +291,7 @@ class Dataset(Sequence[Trial]):
         return {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
-            "library_version": pushrs.__version__,
+            "library_version": __version__,
             "shape": self.shape.to_dict(),
             "physics": self.physics,
             "config": self.config,
@@ -325,26 +330,9 @@ class Dataset(Sequence[Trial]):
         }
         return arrays
 
-    @classmethod
-    def open(cls, path: str | os.PathLike[str]) -> Dataset:
-        """Read a dataset file (as `load`) or a sharded dataset folder, lazily.
-
-        A folder written by `pushrs.sim.collect(..., out=DIR)` gives a `pushrs.shards.
-        ShardedDataset`: its trials in collection order, each shard's poses loaded only when
-        asked for (docs/data-format.md, "Sharded datasets").
-
-        Raises:
-            FileNotFoundError: if `path` does not exist.
-            DatasetFormatError: for a file or folder that is not a pushrs dataset, or is damaged.
-        """
-        from pushrs.shards import MANIFEST, open_sharded
-
-        if os.path.isdir(path):
-            if not os.path.isfile(os.path.join(path, MANIFEST)):
-                raise DatasetFormatError(f"{os.fspath(path)!r} is a folder without {MANIFEST}, "
-                                         "not a sharded pushrs dataset")
-            return open_sharded(path)
-        return cls.load(path)
+    #: Reads a dataset file (as `load`) or a sharded dataset folder, lazily: the same function
+    #: as `pushrs.io.open_dataset`, which binds it here (this module sits below the shard format).
+    open: ClassVar[Callable[[str | os.PathLike[str]], Dataset]]
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Dataset:
@@ -362,7 +350,7 @@ class Dataset(Sequence[Trial]):
         """
         with Archive(path, DatasetFormatError, "pushrs dataset") as ar:
             meta = ar.json("metadata")
-            check_format(ar, meta, FORMAT_NAME, FORMAT_VERSION, pushrs.__version__)
+            check_format(ar, meta, FORMAT_NAME, FORMAT_VERSION, __version__)
             tmeta = meta.get("trials")
             if not isinstance(tmeta, list) or not all(isinstance(t, dict) for t in tmeta):
                 ar.damaged("metadata 'trials' is not a list of objects")
@@ -405,8 +393,6 @@ def _trial_pusher(tm: dict[str, Any]) -> _pushers.Pusher:
     return as_pusher(tm.get("finger_radius", DEFAULT_FINGER_RADIUS))
 
 
-def from_log(*args: Any, **kwargs: Any) -> Dataset:
-    """Import a tracking log (CSV/TSV or HDF5) as trials: `pushrs.logs.from_log`."""
-    from pushrs.logs import from_log as _from_log
-
-    return _from_log(*args, **kwargs)
+#: Imports a tracking log (CSV/TSV or HDF5) as trials: `pushrs.logs.from_log`, which
+#: `pushrs.io` binds here (this module sits below the log importer).
+from_log: Callable[..., Dataset]

@@ -1,6 +1,6 @@
 """Predicting test trials on Ray: each (method, trial) is one task (`pip install pushrs[ray]`).
 
-`evaluate_ray` gives the same `MethodResult`s as `pushrs.experiments.evaluate` (the same
+`evaluate_ray` gives the same `MethodResult`s as `pushrs.evaluation.evaluate` (the same
 per-trial seeds, the same scores, bit for bit); only `seconds` differs: the sum of the tasks'
 times instead of the wall time. Models travel as the bytes of `PushPredictor.save`, put into
 Ray's object store once per method.
@@ -15,10 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from pushrs import metrics
+from pushrs import metrics, pushers
 from pushrs.data import Dataset, Trial
+from pushrs.evaluation import OVER_TIME_TRIALS, MethodResult, penetration_depth, seed_for
 from pushrs.predictor import PushPredictor
-from pushrs.sim.engines import _import_ray
+from pushrs.shapes import from_dict
+from pushrs.sim.engines import import_ray
 
 __all__ = ["evaluate_ray", "model_bytes", "model_from_bytes"]
 
@@ -43,14 +45,12 @@ def model_from_bytes(raw: bytes, method: str) -> PushPredictor:
 
 def score_trial(predictor: PushPredictor, trial: Trial, k: int, seed: int,
                 keep_over_time: bool) -> dict[str, Any]:
-    """Predict test trial `k` and score it as `pushrs.experiments.evaluate` does."""
-    from pushrs.experiments import _seed_for
-
+    """Predict test trial `k` and score it as `pushrs.evaluation.evaluate` does."""
     start = time.perf_counter()
     shape = trial.shape
     pred = predictor.predict_trajectory(shape, trial.object_pose[0], trial.finger_pose,
-                                        seed=_seed_for(seed, "predict", str(k)))
-    point_seed = _seed_for(seed, "points", str(k))
+                                        seed=seed_for(seed, "predict", str(k)))
+    point_seed = seed_for(seed, "points", str(k))
     out = {
         "error": metrics.trajectory_error(shape, trial.object_pose, pred, seed=point_seed),
         "final": metrics.final_error(shape, trial.object_pose, pred, seed=point_seed),
@@ -67,9 +67,6 @@ def score_trial(predictor: PushPredictor, trial: Trial, k: int, seed: int,
 def _remote_score(raw: Any, method: str, trial_arrays: tuple, k: int, seed: int,
                   keep_over_time: bool) -> dict[str, Any]:
     shape_d, fp, op, dt, pusher_d = trial_arrays
-    from pushrs import pushers
-    from pushrs.shapes import from_dict
-
     trial = Trial(from_dict(shape_d), fp, op, dt, pusher=pushers.from_dict(pusher_d))
     # A PushPredictor travels as the bytes of its file; a baseline (pure Python) as itself.
     model = model_from_bytes(raw, method) if isinstance(raw, bytes) else raw
@@ -79,7 +76,7 @@ def _remote_score(raw: Any, method: str, trial_arrays: tuple, k: int, seed: int,
 def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
                  address: str | None = None, workers: int | None = None,
                  progress: bool = True, label: str = "") -> dict[str, Any]:
-    """`pushrs.experiments.evaluate` with every (method, test trial) a Ray task.
+    """`pushrs.evaluation.evaluate` with every (method, test trial) a Ray task.
 
     Uses the Ray already initialised in this process, else starts a local Ray with `workers`
     CPUs (`address` None) or joins the cluster at `address`, and shuts down what it started.
@@ -89,9 +86,7 @@ def evaluate_ray(models: Any, test: Dataset, *, methods=None, seed: int = 0,
     """
     from tqdm.auto import tqdm
 
-    from pushrs.experiments import OVER_TIME_TRIALS, MethodResult, penetration_depth
-
-    ray = _import_ray()
+    ray = import_ray()
     started = False
     if not ray.is_initialized():
         opts = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}

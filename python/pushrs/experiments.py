@@ -9,22 +9,33 @@ a PNG for Fig. 6).
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import os
 import time
-import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
-import numpy as np
-
-import pushrs
-from pushrs import baselines, metrics, outcomes, pushers, sim
+from pushrs import baselines, outcomes, pushers, sim
+from pushrs._core import __version__
 from pushrs._io import atomic_write_text
-from pushrs.paper import PAPER_POLYFLAP_CM  # noqa: F401  (re-exported)
+from pushrs.distributed import evaluate_ray
+from pushrs.evaluation import (  # noqa: F401  (re-exported: the experiments' scoring)
+    OVER_TIME_TRIALS,
+    MethodResult,
+    evaluate,
+    penetration_depth,
+    seed_for,
+)
+from pushrs.paper import (  # noqa: F401  (re-exported: the paper's figures)
+    PAPER_FIG6_NOTE,
+    PAPER_POLYFLAP_CM,
+    PAPER_TABLES,
+)
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
+
+#: Former name of `seed_for`, kept for callers outside the package.
+_seed_for = seed_for
 
 METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static",
                             "follow", *baselines.PHYSICS_BASELINES)
@@ -41,35 +52,6 @@ METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression",
 
 docs/predictor.md (Baselines) defines ``follow`` and the physics rows.
 """
-
-PAPER_TABLES: dict[str, list[tuple[str, str, float]]] = {
-    "table1": [
-        ("polyflap", "polyflap", 0.76),
-        ("polyflap", "polyflap-narrowed-50", 0.72),
-        ("polyflap", "polyflap-widened-40", 1.3),
-        ("polyflap", "polyflap-skewed-15", 1.16),
-        ("polyflap", "polyflap-skewed-30", 1.26),
-        ("polyflap", "polyflap-skewed-40", 1.35),
-    ],
-    "table2": [
-        ("box", "box", 1.68),
-        ("box", "box-narrowed-40", 1.72),
-        ("box", "box-widened-30", 2.15),
-        ("box", "box-enlarged-30", 2.75),
-    ],
-    "table3": [
-        ("box", "polyflap", 2.38),
-        ("polyflap", "box", 3.13),
-    ],
-}
-"""(learned shape, predicted shape, the paper's E in cm) for each row of Tables I-III."""
-
-PAPER_FIG6_NOTE = (
-    "The paper's Fig. 6 gives no numbers in its text; the one figure it prints for the learned "
-    "polyflap is Table I's 0.76 cm, drawn as a reference line."
-)
-# PAPER_POLYFLAP_CM lives in pushrs.paper (plots draws it too) and is re-exported here.
-
 
 @dataclass(frozen=True)
 class Scale:
@@ -93,39 +75,6 @@ SCALES = {
 }
 
 
-OVER_TIME_TRIALS = 3
-"""Test trials whose per-step errors :func:`evaluate` keeps (the first ones of the test set)."""
-
-
-@dataclass
-class MethodResult:
-    """Scores of one method on one predicted object (E and final error in cm)."""
-
-    method: str
-    error_cm: float
-    error_sem_cm: float
-    final_error_cm: float
-    outcome_agreement: float
-    seconds: float
-    per_trial_cm: list[float] = field(default_factory=list)
-    over_time_cm: list[list[float]] = field(default_factory=list)
-    """Mean point distance (cm) at every step of the first :data:`OVER_TIME_TRIALS` test trials
-    (what the error-over-time plot draws)."""
-    error_by_outcome_cm: dict[str, float | None] = field(default_factory=dict)
-    """E (cm) over the test trials of each true outcome class (none/slide/tilt/topple; None
-    where the test set has no trial of that class)."""
-    params: dict = field(default_factory=dict)
-    """Fitted parameters of the method where it fits some (``physics-identified``: the
-    identified frictions and the fit's record)."""
-    penetration_max_mm: float | None = None
-    """Deepest penetration (mm) of the finger into the *predicted* object over every step of
-    every test trial (signed distance of :func:`pushrs.geometry.proximity_query`; 0 when it never
-    penetrates; None in results written before it was measured)."""
-    penetration_mean_mm: float | None = None
-    """Mean over the test trials of each trial's deepest penetration (mm) into the predicted
-    object."""
-
-
 @dataclass
 class Row:
     """One row of a table: a learned object, a predicted object and every method's scores."""
@@ -139,12 +88,6 @@ class Row:
     true_outcomes: dict[str, int]
     dt: float | None = None
     """Seconds between the test trials' samples."""
-
-
-def _seed_for(seed: int, *words: str) -> int:
-    """A seed for a named part of an experiment, stable across runs and Python versions."""
-    return int(np.random.SeedSequence([seed, *(zlib.crc32(w.encode()) for w in words)])
-               .generate_state(1)[0])
 
 
 def predictors(learn, methods=METHODS, config: dict | None = None, *,
@@ -179,116 +122,6 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
     return out
 
 
-def _rollouts(predictor, shape, trials, seed: int, executor=None) -> list[np.ndarray]:
-    """Every trial's predicted poses, the trials of one length rolled out side by side
-    (:meth:`PushPredictor.predict_trajectories`, the same poses as one trial at a time; a
-    `PhysicsPredictor`'s replays in the processes of ``executor`` when one is given)."""
-    if not hasattr(predictor, "predict_trajectories"):  # a model without batched rollouts
-        return [predictor.predict_trajectory(shape, t.object_pose[0], t.finger_pose,
-                                             seed=_seed_for(seed, "predict", str(k)))
-                for k, t in enumerate(trials)]
-    extra = ({"executor": executor}
-             if isinstance(predictor, baselines.PhysicsPredictor) and executor else {})
-    out: list = [None] * len(trials)
-    by_len: dict[int, list[int]] = {}
-    for k, trial in enumerate(trials):
-        by_len.setdefault(len(trial.finger_pose), []).append(k)
-    for ks in by_len.values():
-        poses = predictor.predict_trajectories(
-            shape, np.array([trials[k].object_pose[0] for k in ks]),
-            np.array([trials[k].finger_pose for k in ks]),
-            seeds=[_seed_for(seed, "predict", str(k)) for k in ks], **extra)
-        for k, p in zip(ks, poses):
-            out[k] = p
-    return out
-
-
-def penetration_depth(shape, trial, poses) -> float:
-    """Deepest penetration (metres, >= 0) of ``trial``'s finger into the object at ``poses``
-    (T, 7) over the trial's steps, from the shape's geometry (``mj_geomDistance``)."""
-    query = pushrs.geometry.proximity_query(shape, trial.pusher)
-    dist = query.query(np.asarray(trial.finger_pose), np.asarray(poses)).distance
-    return max(0.0, float(-np.min(dist)))
-
-
-def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
-             label: str = "", workers: int | None = 1) -> dict[str, MethodResult]:
-    """Predict every test trial with every method and score them on the same attached points.
-
-    Args:
-        models: method name -> fitted predictor (see :func:`predictors`), or one fitted
-            predictor, which is then run with each of ``methods`` through ``with_config``.
-        test: a :class:`pushrs.Dataset` of test trials.
-        methods: with a single predictor, the methods of :data:`pushrs.predictor.METHODS` to
-            compare (default ``poe`` and ``static``).
-        seed: seed of predictions and of the attached points.
-        progress: show a progress bar.
-        label: text in the progress bar.
-        workers: processes that replay the physics baselines' trials (`PhysicsPredictor`; one
-            pool for all of them, :func:`pushrs.baselines.replay_pool`); 1 (default): this
-            process; None: one per CPU. The results are the same whatever the count.
-
-    Returns:
-        method name -> :class:`MethodResult`.
-    """
-    from tqdm.auto import tqdm
-
-    if isinstance(models, PushPredictor):
-        models = {m: models.with_config(method=m) for m in (methods or ("poe", "static"))}
-    shape = test.shape
-    trials = list(test)
-    bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
-               unit="trial", disable=not progress, leave=False)
-    results = {}
-    n_workers = baselines._check_workers(workers, allow_none=True)
-    physics = any(isinstance(p, baselines.PhysicsPredictor) for p in models.values())
-    with contextlib.ExitStack() as stack:
-        pool = None
-        if physics and n_workers > 1 and len(trials) > 1:
-            pool = baselines.replay_pool(min(n_workers, len(trials)))
-            # On an error or a Ctrl-C the queued replays are dropped, not run to the end.
-            stack.callback(pool.shutdown, cancel_futures=True)
-        for method, predictor in models.items():
-            results[method] = _evaluate_method(method, predictor, shape, trials, seed, pool, bar)
-    bar.close()
-    return results
-
-
-def _evaluate_method(method, predictor, shape, trials, seed, pool, bar) -> MethodResult:
-    """:func:`evaluate` of one method."""
-    errors, finals, preds, over_time, depths = [], [], [], [], []
-    start = time.perf_counter()
-    rollouts = _rollouts(predictor, shape, trials, seed, pool)
-    for k, trial in enumerate(trials):
-        pred = rollouts[k]
-        point_seed = _seed_for(seed, "points", str(k))
-        errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
-                                               seed=point_seed))
-        finals.append(metrics.final_error(shape, trial.object_pose, pred, seed=point_seed))
-        if k < OVER_TIME_TRIALS:
-            d = metrics.point_distances(shape, trial.object_pose, pred, seed=point_seed)
-            over_time.append((d * 100).tolist())
-        preds.append(pred)
-        depths.append(penetration_depth(shape, trial, pred))
-        bar.update()
-    seconds = time.perf_counter() - start
-    e = np.asarray(errors) * 100
-    return MethodResult(
-        method=method,
-        error_cm=float(e.mean()),
-        error_sem_cm=float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else 0.0,
-        final_error_cm=float(np.mean(finals) * 100),
-        outcome_agreement=metrics.outcome_agreement([t.object_pose for t in trials], preds),
-        seconds=seconds,
-        per_trial_cm=e.tolist(),
-        over_time_cm=over_time,
-        error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
-        penetration_max_mm=float(np.max(depths) * 1000),
-        penetration_mean_mm=float(np.mean(depths) * 1000),
-        params=dict(getattr(predictor, "identification", {}) or {}),
-    )
-
-
 def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
               progress: bool = True, config: dict | None = None, backend: str = "local",
               address: str | None = None) -> list[Row]:
@@ -313,10 +146,10 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
     rows = []
     for learned, predicted, paper in PAPER_TABLES[name]:
         if learned not in models:
-            learn = sim.collect(learned, sizes.learn_trials, seed=_seed_for(seed, "learn", learned),
+            learn = sim.collect(learned, sizes.learn_trials, seed=seed_for(seed, "learn", learned),
                                 workers=workers, progress=progress)
             models[learned] = predictors(learn, methods, config, workers=workers)
-        test = sim.collect(predicted, sizes.test_trials, seed=_seed_for(seed, "test", predicted),
+        test = sim.collect(predicted, sizes.test_trials, seed=seed_for(seed, "test", predicted),
                            workers=workers, progress=progress)
         results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
                               seed=seed, progress=progress, label=predicted)
@@ -335,9 +168,9 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=No
     """
     sizes = _scale(scale)
     largest = max(sizes.fig6_trials)
-    learn = sim.collect("polyflap", largest, seed=_seed_for(seed, "learn", "polyflap"),
+    learn = sim.collect("polyflap", largest, seed=seed_for(seed, "learn", "polyflap"),
                         workers=workers, progress=progress)
-    test = sim.collect("polyflap", sizes.test_trials, seed=_seed_for(seed, "test", "polyflap"),
+    test = sim.collect("polyflap", sizes.test_trials, seed=seed_for(seed, "test", "polyflap"),
                        workers=workers, progress=progress)
     trials = list(learn)
     rows = []
@@ -386,11 +219,11 @@ def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers
     for learned, predicted in ROD_TABLE:
         if learned not in models:
             learn = sim.collect(learned, sizes.learn_trials,
-                                seed=_seed_for(seed, "learn", learned, "rod"), workers=workers,
+                                seed=seed_for(seed, "learn", learned, "rod"), workers=workers,
                                 progress=progress, pusher=pusher)
             models[learned] = predictors(learn, methods, config, workers=workers)
         test = sim.collect(predicted, sizes.test_trials,
-                           seed=_seed_for(seed, "test", predicted, "rod"), workers=workers,
+                           seed=seed_for(seed, "test", predicted, "rod"), workers=workers,
                            progress=progress, pusher=pusher)
         for model in models[learned].values():  # the same pusher in learning and test trials
             if getattr(model, "pusher", pusher) != test.pusher:
@@ -408,6 +241,7 @@ def _scale(scale: str) -> Scale:
     if scale not in SCALES:
         raise ValueError(f"scale: expected one of {sorted(SCALES)}, got {scale!r}")
     return SCALES[scale]
+
 
 
 def format_table(rows: list[Row], methods=METHODS) -> str:
@@ -518,7 +352,7 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
                          progress=progress, config=config, **where)
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
-            "pushrs_version": pushrs.__version__, "config": config or {},
+            "pushrs_version": __version__, "config": config or {},
             "pusher": (ROD_PUSHER if name == "rod" else pushers.DEFAULT).to_dict(),
             "date": time.strftime("%Y-%m-%d")}
     files = save_rows(rows, out_dir, name, meta=meta)
@@ -598,6 +432,4 @@ def evaluate_on(backend: str, models, test, *, address: str | None = None,
         return evaluate(models, test, workers=workers, **kwargs)
     if backend != "ray":
         raise ValueError(f"backend: expected 'local' or 'ray', got {backend!r}")
-    from pushrs.distributed import evaluate_ray
-
     return evaluate_ray(models, test, address=address, workers=workers, **kwargs)

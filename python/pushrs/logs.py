@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
 from pushrs import shapes as _shapes
@@ -113,6 +112,8 @@ def _valid_rows(v: np.ndarray, sentinel: float | None) -> np.ndarray:
 
 def _smooth(v: np.ndarray, window: int, angle_cols: Sequence[int]) -> np.ndarray:
     """Running median of `window` samples per column (angles unwrapped first)."""
+    from scipy.ndimage import median_filter  # here: scipy.ndimage costs `import pushrs` ~50 ms
+
     out = v.copy()
     for c in angle_cols:
         out[:, c] = np.unwrap(out[:, c])

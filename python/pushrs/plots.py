@@ -21,14 +21,15 @@ import numpy as np
 from pushrs._io import atomic_write
 from pushrs.paper import PAPER_POLYFLAP_CM
 
-__all__ = ["error_over_time", "experiment_plots", "fig6", "per_trial_errors"]
+__all__ = ["error_over_time", "experiment_plots", "fig6", "per_trial_errors", "pyplot", "save"]
 
 #: One colour per method, the same in every plot.
 COLOURS = {"poe": "C0", "poe-paper": "C1", "global": "C2", "local": "C3", "regression": "C4",
            "static": "C7"}
 
 
-def _pyplot():
+def pyplot():
+    """`matplotlib.pyplot` on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,10 +38,11 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path) -> str:
+def save(fig, path) -> str:
+    """Write `fig` to `path` as PNG, atomically, and close it; returns the path."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    _pyplot().close(fig)
+    pyplot().close(fig)
     atomic_write(path, lambda f: f.write(buf.getvalue()))
     return os.fspath(path)
 
@@ -52,7 +54,7 @@ def fig6(rows, path) -> str:
         rows: :class:`pushrs.experiments.Row` list from :func:`pushrs.experiments.run_fig6`.
         path: PNG file to write.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     n = [r.n_learning_samples for r in rows]
     for m in rows[0].results:
@@ -68,7 +70,7 @@ def fig6(rows, path) -> str:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def error_over_time(distances: Mapping[str, np.ndarray], dt: float, path, *,
@@ -83,7 +85,7 @@ def error_over_time(distances: Mapping[str, np.ndarray], dt: float, path, *,
         path: PNG file to write.
         title: the plot's title.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for method, d in distances.items():
         d = np.atleast_2d(np.asarray(d, dtype=np.float64)) * 100
@@ -100,7 +102,7 @@ def error_over_time(distances: Mapping[str, np.ndarray], dt: float, path, *,
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def per_trial_errors(rows: Sequence, path, *, methods: Sequence[str] | None = None,
@@ -113,7 +115,7 @@ def per_trial_errors(rows: Sequence, path, *, methods: Sequence[str] | None = No
         methods: methods to show, in order (default those of the first row).
         title: the figure's title.
     """
-    plt = _pyplot()
+    plt = pyplot()
     methods = list(methods or rows[0].results)
     cols = min(len(rows), 3)
     n_rows = -(-len(rows) // cols)
@@ -143,7 +145,7 @@ def per_trial_errors(rows: Sequence, path, *, methods: Sequence[str] | None = No
         ax.set_ylabel("E per trial [cm]")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def experiment_plots(name: str, rows: Sequence, out_dir, *,

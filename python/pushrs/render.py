@@ -29,7 +29,7 @@ from pushrs import metrics
 from pushrs._io import atomic_write
 from pushrs.data import Trial, validate_poses
 from pushrs.sim.params import PhysicsParams
-from pushrs.sim.render import _check_gl, default_camera
+from pushrs.sim.render import check_gl, default_camera
 from pushrs.sim.world import GHOST_GROUP, World
 
 __all__ = ["frame_camera", "project", "save", "trial"]
@@ -126,7 +126,7 @@ class _Scene:
         if not (0 < width <= MAX_WIDTH and 0 < height <= MAX_HEIGHT):
             raise ValueError(f"width, height: expected at most {MAX_WIDTH} x {MAX_HEIGHT} "
                              f"pixels, got {width} x {height}")
-        _check_gl()
+        check_gl()
         self.trial = trial
         self.predicted = predicted
         physics = physics or PhysicsParams()

@@ -154,7 +154,7 @@ class ShardStore:
 class ShardedDataset(Dataset):
     """A sharded dataset read lazily: its trials, in collection order, across all shards.
 
-    Built by `pushrs.Dataset.open(folder)`. Lengths and sample counts come from the shards'
+    Built by `pushrs.io.open_dataset(folder)` (or `open_sharded`). Lengths and sample counts come from the shards'
     headers; a shard's poses are loaded the first time one of its trials is asked for (the last
     few shards stay cached). Everything else behaves like a `Dataset` (`save` writes one file).
 

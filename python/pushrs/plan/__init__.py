@@ -5,7 +5,8 @@
 - Goals: `PlanarGoal` (x, y, yaw), `PoseGoal` (a full pose), `FaceGoal` (resting on a face),
   `RegionGoal` (a rectangle of the table); `as_goal`.
 - `Planner(model, shape, horizon=, samples=, iterations=, seed=).plan(object_pose, goal)`: the
-  cross-entropy method over push parameters, scored with the model's rollouts; `RandomPlanner`.
+  cross-entropy method over push parameters, scored with the model's rollouts; `RandomPlanner`;
+  both take their settings as a `PlannerConfig` or by keyword.
 - `run(shape, model, start_pose, goal, max_pushes=, seed=)`: plan, execute in MuJoCo, replan.
 - `planner_trial(shape, seed)`, `learning_trials(shape, n, seed=, pushes=)`: learning trials
   of the planner's own push space (alone or mixed with the paper's), what the suites learn from.
@@ -18,7 +19,7 @@ See docs/plan.md.
 from pushrs.plan.goals import FaceGoal, PlanarGoal, PoseGoal, RegionGoal, as_goal, goal_from_dict
 from pushrs.plan.learning import LEARN_PUSHES, learning_trials, planner_trial
 from pushrs.plan.loop import RunResult, run
-from pushrs.plan.planner import Plan, Planner, RandomPlanner
+from pushrs.plan.planner import Plan, Planner, PlannerConfig, RandomPlanner
 from pushrs.plan.push import Push, yaw_of
 from pushrs.plan.suites import SUITES, Task, run_suite, suite, summarise
 
@@ -29,6 +30,7 @@ __all__ = [
     "Plan",
     "PlanarGoal",
     "Planner",
+    "PlannerConfig",
     "PoseGoal",
     "Push",
     "RandomPlanner",

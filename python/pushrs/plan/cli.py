@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -57,16 +56,6 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
         p.add_argument("--rollout-seeds", type=positive_int, default=pl.DEFAULT_ROLLOUT_SEEDS,
                        help="rollouts per candidate, its cost their mean (default: "
                             "%(default)s)")
-        p.add_argument("--contact-constraint", choices=(*pl.CONTACT_CONSTRAINTS, "model"),
-                       default=pl.DEFAULT_CONTACT_CONSTRAINT or "model",
-                       help="the learnt model's contact constraint in planning rollouts; "
-                            "'model': the model's own (default: %(default)s)")
-        p.add_argument("--warm-start", action=argparse.BooleanOptionalAction,
-                       default=pl.DEFAULT_WARM_START,
-                       help="start each plan's first CEM round from the last plan's elites "
-                            "(default: %(default)s)")
-        p.add_argument("--init", choices=pl.INITS, default=pl.DEFAULT_INIT,
-                       help="the first CEM round's draws (default: %(default)s)")
 
     p = sub.add_parser(
         "plan", help="push an object to a goal with a model, closed loop in MuJoCo",
@@ -117,17 +106,10 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
     p.add_argument("--no-progress", action="store_true", help="no line per task")
 
 
-class _NoModel:
-    """Stands in for a model while the planner's settings are checked."""
-
-    def predict_trajectory(self, *args, **kwargs):  # pragma: no cover - never called
-        raise NotImplementedError
-
-
 def planner_kwargs(args, *, user_error) -> dict:
     """The `pushrs.plan.run` planner settings of parsed arguments, checked (a bad one raises
     ``user_error`` naming its option)."""
-    from pushrs.plan.planner import Planner
+    from pushrs.plan.planner import PlannerConfig
 
     kw = {"horizon": args.horizon, "samples": args.samples, "iterations": args.iterations,
           "search": None if args.search == "model" else args.search, "threads": args.threads,
@@ -135,11 +117,9 @@ def planner_kwargs(args, *, user_error) -> dict:
           "length_margin": args.length_margin, "length_turn": args.length_turn,
           "motion_weight": args.motion_weight,
           "early_stop": args.early_stop, "cost": args.cost,
-          "rotation_weight": args.rotation_weight, "rollout_seeds": args.rollout_seeds,
-          "contact_constraint": None if args.contact_constraint == "model"
-          else args.contact_constraint, "warm_start": args.warm_start, "init": args.init}
+          "rotation_weight": args.rotation_weight, "rollout_seeds": args.rollout_seeds}
     try:
-        Planner(_NoModel(), "box", **kw)
+        PlannerConfig(**kw)
     except ValueError as exc:
         name, _, rest = str(exc).partition(":")
         raise user_error(f"--{name.replace('_', '-')}:{rest}") from None
@@ -157,7 +137,8 @@ def _start_pose(shape, x: float, y: float, yaw_deg: float) -> np.ndarray:
 
 
 def cmd_plan(args, *, load, user_error, out_folder) -> int:
-    from pushrs import PushPredictor, plan, shapes
+    from pushrs import plan, shapes
+    from pushrs.predictor import PushPredictor
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
 
     for path in args.render:
@@ -244,9 +225,9 @@ def markdown(rows) -> str:
 
 def bar_plot(rows, path) -> str:
     """Bar plot of the success rates per model."""
-    from pushrs.plots import _pyplot, _save
+    from pushrs.plots import pyplot, save
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(rows), 3.2))
     names = [r["model"] for r in rows]
     ax.bar(names, [100 * r["success_rate"] for r in rows], color="#3a7dc9")
@@ -258,7 +239,7 @@ def bar_plot(rows, path) -> str:
     ax.set_title(f"{rows[0]['suite']}: {rows[0]['tasks']} tasks" if rows else "")
     plt.setp(ax.get_xticklabels(), rotation=30, ha="right")
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def cmd_plan_suite(args, *, user_error, out_folder) -> int:

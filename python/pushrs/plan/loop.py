@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from pushrs._check import check_pose, check_positive_int
 from pushrs.data import Trial
 from pushrs.plan.goals import Goal, as_goal
 from pushrs.plan.planner import (
@@ -24,8 +25,6 @@ from pushrs.plan.planner import (
     Plan,
     Planner,
     RandomPlanner,
-    _check_pose,
-    _positive_int,
 )
 from pushrs.plan.push import APPROACH, REACH, Push
 from pushrs.shapes import Shape, as_shape
@@ -135,8 +134,7 @@ def run(
         world: a `World` of this shape to reuse.
         **planner_options: the `Planner`'s other settings (search, threads, rollout_settle,
             length_scale, length_margin, length_turn, motion_weight, early_stop, cost,
-            rotation_weight, rollout_seeds, contact_constraint, warm_start, init); ignored for
-            random pushes.
+            rotation_weight, rollout_seeds: `PlannerConfig`); ignored for random pushes.
 
     Returns:
         A `RunResult`; `success` False with the best pose reached when `max_pushes` run out.
@@ -147,10 +145,10 @@ def run(
         SimulationError: if the simulation diverges.
     """
     shape = as_shape(shape)
-    pose = _check_pose("start_pose", start_pose)
+    pose = check_pose("start_pose", start_pose)
     goal = as_goal(goal)
     goal.check(shape)
-    max_pushes = _positive_int("max_pushes", max_pushes)
+    max_pushes = check_positive_int("max_pushes", max_pushes)
     r = float(np.hypot(*pose[:2]))
     if not REACH[0] <= r <= REACH[1]:
         raise ValueError(f"start_pose: the object is {r:.3f} m from the arm's base, out of its "

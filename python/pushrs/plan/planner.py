@@ -16,6 +16,7 @@ the longest, each candidate's final pose read at the end of its own path).
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import time
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from pushrs._check import check_pose, check_positive_int
 from pushrs.plan.goals import FaceGoal, Goal, PlanarGoal, PoseGoal, as_goal
 from pushrs.plan.push import (
     BOUNDS_HI,
@@ -35,15 +37,12 @@ from pushrs.plan.push import (
     random_push,
     reachable,
 )
-from pushrs.predictor import CONTACT_CONSTRAINTS
 from pushrs.shapes import Shape, as_shape
 
 __all__ = [
     "COSTS",
-    "DEFAULT_CONTACT_CONSTRAINT",
     "DEFAULT_COST",
     "DEFAULT_EARLY_STOP",
-    "DEFAULT_INIT",
     "DEFAULT_ITERATIONS",
     "DEFAULT_LENGTH_MARGIN",
     "DEFAULT_LENGTH_SCALE",
@@ -54,11 +53,10 @@ __all__ = [
     "DEFAULT_SAMPLES",
     "DEFAULT_SEARCH",
     "DEFAULT_THREADS",
-    "DEFAULT_WARM_START",
-    "INITS",
     "INVALID_COST",
     "Plan",
     "Planner",
+    "PlannerConfig",
     "RandomPlanner",
 ]
 
@@ -78,26 +76,16 @@ DEFAULT_DT = 0.1
 #: The learnt model's search in planning rollouts (a planner-side setting: the model's own
 #: default is left alone); None keeps the model's. docs/plan.md: Newton is ~10x cheaper a step.
 DEFAULT_SEARCH: str | None = "newton"
-#: The learnt model's hard contact constraint in planning rollouts (``config.contact_constraint``
-#: of a `PushPredictor`, set planner-side as `DEFAULT_SEARCH`); None keeps the model's.
-DEFAULT_CONTACT_CONSTRAINT: str | None = None
-#: Whether a plan's first CEM round starts from the last plan's elites (`Planner`'s
-#: ``warm_start``).
-DEFAULT_WARM_START = False
-#: How the first CEM round draws its candidates: "uniform" (independent uniform draws) or "lhs"
-#: (a Latin hypercube: every parameter's range, the contact angle's included, covered evenly).
-DEFAULT_INIT = "uniform"
-INITS = ("uniform", "lhs")
 #: Defaults of the `Planner`'s closed-loop settings (docs/plan.md: what they were chosen on).
 DEFAULT_ROLLOUT_SETTLE = 0.1
 DEFAULT_LENGTH_SCALE: float | None = 1.5
 DEFAULT_LENGTH_MARGIN = 0.02
 DEFAULT_MOTION_WEIGHT = 0.3
 DEFAULT_EARLY_STOP: float | None = None
-#: "max" since 2026-12-24 (docs/plan.md, "Learning trials for planning"): over 120 validation
+#: "max" (docs/plan.md, "Learning trials for planning"): over 120 validation
 #: tasks each, box 110 -> 113, polyflap 108 -> 117, novel 109 -> 108 with 48 samples.
 DEFAULT_COST = "max"
-#: docs/plan.md (Results, 2026-12-16 21:40-22:27 UTC): with twice the goal's heading weight the
+#: docs/plan.md ("Results"): with twice the goal's heading weight the
 #: learnt model turns the object while it still has room to; 64 of 80 validation tasks against
 #: 52 (lcv bandwidths).
 DEFAULT_ROTATION_WEIGHT = 2.0
@@ -106,6 +94,7 @@ DEFAULT_ROLLOUT_SEEDS = 1
 COSTS = ("sum", "max")
 #: Threads of a batched rollout (`predict_trajectories(..., threads=)`), when the model takes it.
 DEFAULT_THREADS: int | None = 2
+
 
 @dataclass
 class Plan:
@@ -136,32 +125,12 @@ class Plan:
                 "cpu_seconds": self.cpu_seconds}
 
 
-def _check_pose(name: str, pose: Any) -> np.ndarray:
-    p = np.asarray(pose, dtype=np.float64)
-    if p.shape != (7,) or not np.all(np.isfinite(p)):
-        raise ValueError(f"{name}: expected 7 finite numbers [x, y, z, qw, qx, qy, qz], got "
-                         f"shape {p.shape}")
-    n = float(np.linalg.norm(p[3:]))
-    if abs(n - 1.0) > 1e-3:
-        raise ValueError(f"{name}: expected a unit quaternion, got norm {n:.6g}")
-    p = p.copy()
-    p[3:] /= n
-    return p
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of a `Planner`, checked when built; `RandomPlanner` takes the same and uses its
+    `dt`, `finger_radius` and `seed`.
 
-
-def _positive_int(name: str, v: Any) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {v!r}")
-    return int(v)
-
-
-class Planner:
-    """Cross-entropy-method push planner over a forward model (see the module's docstring).
-
-    Args:
-        model: a fitted model with `predict_trajectory` (e.g. `pushrs.PushPredictor`, the
-            baselines of `pushrs.baselines`).
-        shape: the object (or a preset name).
+    Attributes:
         horizon: pushes per plan.
         samples: candidates per CEM round.
         iterations: CEM rounds.
@@ -180,8 +149,8 @@ class Planner:
             shrink as the goal nears (planar and pose goals only). The distance is the centre's;
             with ``length_turn``, plus the heading (or rotation) error times half the object's
             larger horizontal extent: the arc its far end travels to turn to the goal.
-        length_turn: see ``length_scale``.
         length_margin: see ``length_scale``.
+        length_turn: see ``length_scale``.
         motion_weight: adds this times the predicted centre displacement over the goal's
             tolerance (2 cm for goals without one) to each candidate's cost: a model's error grows
             with the motion it predicts, so of two equally good predicted outcomes the one
@@ -199,98 +168,123 @@ class Planner:
         rollout_seeds: rollouts of each candidate, on as many seeds (the first the plan's, the
             others derived from it); its cost is their mean, so a push is not chosen for one
             lucky sample of a stochastic model. Costs that many times the rollouts.
-        contact_constraint: for a model with ``with_config`` and a
-            ``config.contact_constraint`` (`PushPredictor`), the hard contact constraint its
-            rollouts use here ("off", "correct", "rescore"; a copy sharing the samples, as
-            ``search``); None: the model's own.
-        warm_start: the first CEM round of a plan re-scores the elites of this planner's last
-            plan (their lengths clipped to the bound now; with ``horizon`` > 1 shifted by the
-            push executed since, a uniform draw appended) in place of as many fresh draws, so a
-            replan starts from what was best a push ago. The same number of rollouts.
-        init: how the first round (and a round redrawn for want of valid elites) draws:
-            "uniform" or "lhs" (a Latin hypercube over the push parameters).
 
     Raises:
-        ValueError: naming the bad argument; TypeError for a model without `predict_trajectory`.
+        ValueError: naming the bad setting.
     """
 
-    def __init__(self, model: Any, shape: Shape | str, *, horizon: int = 1,
-                 samples: int = DEFAULT_SAMPLES, iterations: int = DEFAULT_ITERATIONS,
-                 elite: float = ELITE_FRACTION, dt: float = DEFAULT_DT,
-                 finger_radius: float = FINGER_RADIUS, seed: int = 0,
-                 search: str | None = DEFAULT_SEARCH, threads: int | None = DEFAULT_THREADS,
-                 rollout_settle: float = DEFAULT_ROLLOUT_SETTLE,
-                 length_scale: float | None = DEFAULT_LENGTH_SCALE,
-                 length_margin: float = DEFAULT_LENGTH_MARGIN, length_turn: bool = False,
-                 motion_weight: float = DEFAULT_MOTION_WEIGHT,
-                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST,
-                 rotation_weight: float = DEFAULT_ROTATION_WEIGHT,
-                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS,
-                 contact_constraint: str | None = DEFAULT_CONTACT_CONSTRAINT,
-                 warm_start: bool = DEFAULT_WARM_START, init: str = DEFAULT_INIT) -> None:
+    horizon: int = 1
+    samples: int = DEFAULT_SAMPLES
+    iterations: int = DEFAULT_ITERATIONS
+    elite: float = ELITE_FRACTION
+    dt: float = DEFAULT_DT
+    finger_radius: float = FINGER_RADIUS
+    seed: int = 0
+    search: str | None = DEFAULT_SEARCH
+    threads: int | None = DEFAULT_THREADS
+    rollout_settle: float = DEFAULT_ROLLOUT_SETTLE
+    length_scale: float | None = DEFAULT_LENGTH_SCALE
+    length_margin: float = DEFAULT_LENGTH_MARGIN
+    length_turn: bool = False
+    motion_weight: float = DEFAULT_MOTION_WEIGHT
+    early_stop: float | None = DEFAULT_EARLY_STOP
+    cost: str = DEFAULT_COST
+    rotation_weight: float = DEFAULT_ROTATION_WEIGHT
+    rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS
+
+    def __post_init__(self) -> None:
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        for name in ("horizon", "samples", "iterations"):
+            put(name, check_positive_int(name, getattr(self, name)))
+        if not (isinstance(self.elite, float) and 0 < self.elite <= 1):
+            raise ValueError(f"elite: expected a fraction in (0, 1], got {self.elite!r}")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt: must be positive, got {self.dt!r}")
+        put("dt", float(self.dt))
+        put("finger_radius", float(self.finger_radius))
+        settle = self.rollout_settle
+        if not (isinstance(settle, (int, float)) and 0 <= settle <= SETTLE_TIME):
+            raise ValueError(f"rollout_settle: expected seconds in [0, {SETTLE_TIME}], got "
+                             f"{settle!r}")
+        put("rollout_settle", float(settle))
+        for name in ("length_scale", "early_stop"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a positive number or None, got {v!r}")
+            put(name, None if v is None else float(v))
+        for name in ("length_margin", "motion_weight", "rotation_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
+            put(name, float(v))
+        if self.length_turn is not True and self.length_turn is not False:
+            raise ValueError(f"length_turn: expected True or False, got {self.length_turn!r}")
+        put("rollout_seeds", check_positive_int("rollout_seeds", self.rollout_seeds))
+        if self.cost not in COSTS:
+            raise ValueError(f"cost: expected one of {COSTS}, got {self.cost!r}")
+        if self.threads is not None:
+            put("threads", check_positive_int("threads", self.threads))
+
+    def replace(self, **settings: Any) -> PlannerConfig:
+        """A copy with some settings changed (checked as on construction)."""
+        return dataclasses.replace(self, **settings)
+
+
+def _config(config: PlannerConfig | None, settings: dict[str, Any]) -> PlannerConfig:
+    """`config` (default `PlannerConfig()`) with the keyword `settings` applied over it."""
+    if config is not None and not isinstance(config, PlannerConfig):
+        raise ValueError(f"config: expected a PlannerConfig or None, got {type(config).__name__}")
+    unknown = sorted(set(settings) - {f.name for f in dataclasses.fields(PlannerConfig)})
+    if unknown:
+        raise TypeError(f"unexpected planner setting {unknown[0]!r}")
+    return (config or PlannerConfig()).replace(**settings)
+
+
+class Planner:
+    """Cross-entropy-method push planner over a forward model (see the module's docstring).
+
+    Args:
+        model: a fitted model with `predict_trajectory` (e.g. `pushrs.PushPredictor`, the
+            baselines of `pushrs.baselines`).
+        shape: the object (or a preset name).
+        config: the settings (`PlannerConfig`; default its defaults).
+        **settings: settings of `PlannerConfig` by name, over `config` (``horizon=2``, ...).
+
+    The settings are also attributes of the planner (``planner.samples``, ...); ``n_elite`` is
+    the number of elites a round keeps.
+
+    Raises:
+        ValueError: naming the bad argument; TypeError for a model without `predict_trajectory`
+            or an unknown setting.
+    """
+
+    def __init__(self, model: Any, shape: Shape | str, config: PlannerConfig | None = None,
+                 **settings: Any) -> None:
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
+        self.config = cfg = _config(config, settings)
         self.shape = as_shape(shape)
-        self.horizon = _positive_int("horizon", horizon)
-        self.samples = _positive_int("samples", samples)
-        self.iterations = _positive_int("iterations", iterations)
-        if not (isinstance(elite, float) and 0 < elite <= 1):
-            raise ValueError(f"elite: expected a fraction in (0, 1], got {elite!r}")
-        self.n_elite = max(2, min(self.samples, round(elite * self.samples)))
-        if not (math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: must be positive, got {dt!r}")
-        self.dt = float(dt)
-        self.finger_radius = float(finger_radius)
-        if not (isinstance(rollout_settle, (int, float)) and 0 <= rollout_settle <= SETTLE_TIME):
-            raise ValueError(f"rollout_settle: expected seconds in [0, {SETTLE_TIME}], got "
-                             f"{rollout_settle!r}")
-        self.rollout_settle = float(rollout_settle)
-        for name, v in (("length_scale", length_scale), ("early_stop", early_stop)):
-            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: expected a positive number or None, got {v!r}")
-        for name, v in (("length_margin", length_margin), ("motion_weight", motion_weight),
-                        ("rotation_weight", rotation_weight)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
-        self.length_scale = None if length_scale is None else float(length_scale)
-        self.length_margin = float(length_margin)
-        if length_turn is not True and length_turn is not False:
-            raise ValueError(f"length_turn: expected True or False, got {length_turn!r}")
-        self.length_turn = length_turn
-        self.motion_weight = float(motion_weight)
-        self.rotation_weight = float(rotation_weight)
-        self.rollout_seeds = _positive_int("rollout_seeds", rollout_seeds)
-        self.early_stop = None if early_stop is None else float(early_stop)
-        if cost not in COSTS:
-            raise ValueError(f"cost: expected one of {COSTS}, got {cost!r}")
-        self.cost = cost
-        if threads is not None:
-            threads = _positive_int("threads", threads)
-        if contact_constraint is not None and contact_constraint not in CONTACT_CONSTRAINTS:
-            raise ValueError(f"contact_constraint: expected one of {CONTACT_CONSTRAINTS} or "
-                             f"None, got {contact_constraint!r}")
-        if warm_start is not True and warm_start is not False:
-            raise ValueError(f"warm_start: expected True or False, got {warm_start!r}")
-        self.warm_start = warm_start
-        if init not in INITS:
-            raise ValueError(f"init: expected one of {INITS}, got {init!r}")
-        self.init = init
-        self._warm: np.ndarray | None = None
-        self._search, self._threads = search, threads
-        self._contact_constraint = contact_constraint
+        self.n_elite = max(2, min(cfg.samples, round(cfg.elite * cfg.samples)))
         self.set_model(model)
         self._hi = BOUNDS_HI.copy()
         self._turn_radius = 0.5 * float(np.max(np.asarray(self.shape.extent)[:2]))
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(cfg.seed)
+
+    def __getattr__(self, name: str) -> Any:
+        # The settings read as attributes (``self.samples``): the config's.
+        if name != "config" and "config" in self.__dict__ and name in _SETTINGS:
+            return getattr(self.__dict__["config"], name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def set_model(self, model: Any) -> None:
         """Plan with ``model`` from now on (the same settings; e.g. a model refitted online)."""
         if not callable(getattr(model, "predict_trajectory", None)):
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
-        self.model = model = _with_config(model, search=self._search,
-                                          contact_constraint=self._contact_constraint)
+        self.model = model = _with_config(model, search=self.config.search)
         # Candidates are batched with their paths padded (the finger at rest), which only a
         # model whose poses up to t do not depend on the path after t may take: a model says
         # otherwise with ``causal_rollouts = False`` (`PhysicsPredictor`: the arm replay's
@@ -301,8 +295,8 @@ class Planner:
         # Every candidate of a plan is rolled out on the same seed; a batched call that takes
         # per-trial seeds (PushPredictor's) is given that seed for each.
         self._per_trial_seeds = "seeds" in params
-        self._batch_kw = {"threads": self._threads} \
-            if self._threads is not None and "threads" in params else {}
+        threads = self.config.threads
+        self._batch_kw = {"threads": threads} if threads is not None and "threads" in params else {}
 
     # ------------------------------------------------------------------ rollouts
     def _paths(self, poses: np.ndarray, vectors: np.ndarray) -> list[np.ndarray | None]:
@@ -399,11 +393,6 @@ class Planner:
         shape = (n, self.horizon, len(BOUNDS_LO))
         hi = self._hi
         if mean is None:
-            if self.init == "lhs":
-                # Per parameter and push, one draw in each of n equal strata, in a random order.
-                u = (np.argsort(self.rng.random(size=shape), axis=0)
-                     + self.rng.random(size=shape)) / n
-                return BOUNDS_LO + u * (hi - BOUNDS_LO)
             return self.rng.uniform(BOUNDS_LO, hi, size=shape)
         x = mean + std * self.rng.standard_normal(size=shape)
         x[..., 0] = (x[..., 0] + math.pi) % (2 * math.pi) - math.pi
@@ -421,25 +410,6 @@ class Planner:
         return float(np.clip(self.length_scale * d + self.length_margin, BOUNDS_LO[2] + 0.005,
                              BOUNDS_HI[2]))
 
-    def _warm_candidates(self) -> np.ndarray | None:
-        """The last plan's valid elites for this plan's first round (`warm_start`): shifted by
-        the push executed since (horizon > 1: a uniform draw appended), lengths within the
-        current bound; at most ``samples`` - 1 of them, so at least one fresh draw."""
-        if self._warm is None:
-            return None
-        w = self._warm[: self.samples - 1].copy()
-        if len(w) == 0:
-            return None
-        if self.horizon > 1:
-            w[:, :-1] = w[:, 1:]
-            w[:, -1] = self.rng.uniform(BOUNDS_LO, self._hi, size=(len(w), len(BOUNDS_LO)))
-        w[..., 2] = np.clip(w[..., 2], BOUNDS_LO[2], self._hi[2])
-        return w
-
-    def reset(self) -> None:
-        """Forget the last plan (`warm_start`): the next plan starts from fresh draws only."""
-        self._warm = None
-
     def plan(self, object_pose: Any, goal: Any) -> Plan:
         """The best push sequence found for moving the object from `object_pose` to `goal`.
 
@@ -454,7 +424,7 @@ class Planner:
             ValueError: for a malformed pose or goal, or a goal out of reach.
         """
         t0, c0 = time.perf_counter(), time.process_time()
-        pose = _check_pose("object_pose", object_pose)
+        pose = check_pose("object_pose", object_pose)
         goal = as_goal(goal)
         goal.check(self.shape)
         seed = int(self.rng.integers(2**31))
@@ -471,12 +441,8 @@ class Planner:
         elite_c = np.zeros(0)
         keep: dict[bytes, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         rollouts = 0
-        warm = self._warm_candidates() if self.warm_start else None
         for it in range(self.iterations):
             x = self._draw(mean, std, self.samples)
-            if it == 0 and warm is not None:
-                # The last plan's elites in place of the first fresh draws.
-                x[:len(warm)] = warm
             c, preds, fingers, n = self.rollout(pose, x, seed, goal)
             rollouts += n
             for s_extra in extra:  # the mean cost over several rollout seeds
@@ -506,7 +472,6 @@ class Planner:
             dev[..., 0] = (dev[..., 0] + math.pi) % (2 * math.pi) - math.pi
             std = np.maximum(np.sqrt((dev**2).mean(axis=0)), MIN_STD_FRACTION * span)
         assert best_x is not None and best_c is not None
-        self._warm = elite_x[elite_c < INVALID_COST].copy()
         preds, fingers = keep[best_x.tobytes()]
         return Plan([Push.from_vector(v) for v in best_x], best_c, list(preds), list(fingers),
                     rollouts, time.perf_counter() - t0, time.process_time() - c0)
@@ -518,35 +483,28 @@ class RandomPlanner:
 
     Args:
         shape: the object (or a preset name).
-        dt: sampling interval of the finger paths (s).
-        seed: seeds the draws.
+        config: the settings (`PlannerConfig`, shared with `Planner`): `dt`, the sampling
+            interval of the finger paths (s), `finger_radius` and `seed`, which seeds the draws,
+            are used; the others concern a model's rollouts and are ignored.
+        **settings: settings of `PlannerConfig` by name, over `config`.
     """
 
     #: Draws tried before giving up on finding a push that touches the object in reach.
     MAX_DRAWS = 200
 
-    def __init__(self, shape: Shape | str, *, dt: float = DEFAULT_DT,
-                 finger_radius: float = FINGER_RADIUS, seed: int = 0,
-                 search: str | None = DEFAULT_SEARCH, threads: int | None = DEFAULT_THREADS,
-                 rollout_settle: float = DEFAULT_ROLLOUT_SETTLE,
-                 length_scale: float | None = DEFAULT_LENGTH_SCALE,
-                 length_margin: float = DEFAULT_LENGTH_MARGIN, length_turn: bool = False,
-                 motion_weight: float = DEFAULT_MOTION_WEIGHT,
-                 early_stop: float | None = DEFAULT_EARLY_STOP, cost: str = DEFAULT_COST,
-                 rotation_weight: float = DEFAULT_ROTATION_WEIGHT,
-                 rollout_seeds: int = DEFAULT_ROLLOUT_SEEDS,
-                 contact_constraint: str | None = DEFAULT_CONTACT_CONSTRAINT,
-                 warm_start: bool = DEFAULT_WARM_START, init: str = DEFAULT_INIT) -> None:
+    def __init__(self, shape: Shape | str, config: PlannerConfig | None = None,
+                 **settings: Any) -> None:
+        cfg = _config(config, settings)
         self.shape = as_shape(shape)
-        self.dt = float(dt)
-        self.finger_radius = float(finger_radius)
+        self.dt = cfg.dt
+        self.finger_radius = cfg.finger_radius
         self.horizon = 1
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(cfg.seed)
 
     def plan(self, object_pose: Any, goal: Any) -> Plan:
         """One random push valid at `object_pose` (see the class); `goal` is only checked."""
         t0, c0 = time.perf_counter(), time.process_time()
-        pose = _check_pose("object_pose", object_pose)
+        pose = check_pose("object_pose", object_pose)
         goal = as_goal(goal)
         goal.check(self.shape)
         drawn = random_push(self.shape, pose, self.rng, finger_radius=self.finger_radius,
@@ -562,9 +520,9 @@ class RandomPlanner:
 
 def _with_config(model: Any, **settings: str | None) -> Any:
     """``model`` with some predictor settings changed for planning (``search``: its
-    product-of-experts search, ``contact_constraint``: its hard contact constraint; a copy that
-    shares its samples, `with_config`), or ``model`` itself when it has no such settings or
-    they are already so. A setting given as None keeps the model's."""
+    product-of-experts search; a copy that shares its samples, `with_config`), or ``model``
+    itself when it has no such settings or they are already so. A setting given as None keeps
+    the model's."""
     cfg = getattr(model, "config", None)
     if cfg is None or not callable(getattr(model, "with_config", None)):
         return model
@@ -572,6 +530,10 @@ def _with_config(model: Any, **settings: str | None) -> Any:
                if v is not None and hasattr(cfg, k) and getattr(cfg, k) != v}
     return model.with_config(**changes) if changes else model
 
+
+
+#: The names of `PlannerConfig`'s settings (read as a `Planner`'s attributes).
+_SETTINGS = frozenset(f.name for f in dataclasses.fields(PlannerConfig))
 
 
 def _length_groups(lengths: list[int], max_groups: int = 3) -> list[list[int]]:

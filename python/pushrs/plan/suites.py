@@ -289,7 +289,7 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
                              f"{bandwidth!r}")
     if name == "random":
         return "random"
-    from pushrs import PushPredictor
+    from pushrs.predictor import PushPredictor
 
     cache = None
     if cache_dir is not None:
@@ -303,7 +303,7 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
         nonlocal data
         if data is None:
             if cache and os.path.exists(cache + ".data.npz"):
-                from pushrs import Dataset
+                from pushrs.data import Dataset
 
                 data = Dataset.load(cache + ".data.npz")
             else:

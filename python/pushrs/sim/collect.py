@@ -24,7 +24,7 @@ from pushrs.data import Dataset, Trial
 from pushrs.errors import SimulationError
 from pushrs.shapes import Shape, as_shape
 from pushrs.shapes import from_dict as shape_from_dict
-from pushrs.shards import ShardStore
+from pushrs.shards import ShardStore, open_sharded
 from pushrs.sim.engines import BACKENDS, Engine, make_engine
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.trials import TrialConfig, check_trial_settings, run_trial
@@ -127,7 +127,7 @@ def collect(
 
     Returns:
         A `Dataset` of the successful trials in seed order; with `out`, the lazily read
-        `Dataset.open(out)`.
+        `pushrs.io.open_dataset(out)`.
 
     Raises:
         ValueError: for a negative `n_trials`, `workers` or `shard_size` < 1, an unknown preset
@@ -231,7 +231,7 @@ def collect(
         bar.close()
         restore()
     batch.flush()
-    data = batch.dataset() if store is None else Dataset.open(store.folder)
+    data = batch.dataset() if store is None else open_sharded(store.folder)
     final = [f for f in data.failures if not f.get("retried")]
     if final:
         warnings.warn(

@@ -26,7 +26,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["BACKENDS", "Engine", "make_engine"]
+__all__ = ["BACKENDS", "Engine", "context", "import_ray", "make_engine", "worker_setup"]
 
 #: The backends `pushrs.sim.collect` accepts.
 BACKENDS = ("local", "ray")
@@ -84,7 +84,7 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker_setup() -> None:
+def worker_setup() -> None:
     """What every worker process does first: ignore SIGINT (the parent decides what a Ctrl-C
     means) and die with its parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -93,7 +93,7 @@ def _worker_setup() -> None:
 
 def _worker_main(conn: multiprocessing.connection.Connection, fn: Callable[..., Any],
                  kwargs: dict[str, Any]) -> None:
-    _worker_setup()
+    worker_setup()
     while True:
         try:
             msg = conn.recv()
@@ -105,7 +105,9 @@ def _worker_main(conn: multiprocessing.connection.Connection, fn: Callable[..., 
         conn.send((i, fn(seed=seed, **kwargs)))
 
 
-def _context() -> multiprocessing.context.BaseContext:
+def context() -> multiprocessing.context.BaseContext:
+    """The multiprocessing context of worker processes: forkserver where the platform has it,
+    else spawn."""
     methods = multiprocessing.get_all_start_methods()
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
@@ -140,7 +142,7 @@ class PoolEngine(Engine):
 
     def __init__(self, fn: Callable[..., Any], kwargs: dict[str, Any], workers: int) -> None:
         self._fn, self._kwargs = fn, kwargs
-        self._ctx = _context()
+        self._ctx = context()
         self._queue: deque[tuple[int, int]] = deque()
         self._seeds: dict[int, int] = {}
         self._workers = [_Worker(self._ctx, fn, kwargs) for _ in range(workers)]
@@ -213,7 +215,8 @@ class PoolEngine(Engine):
         self._workers = []
 
 
-def _import_ray() -> Any:
+def import_ray() -> Any:
+    """The `ray` module, else a ValueError saying how to install it."""
     try:
         import ray
     except ImportError:
@@ -233,7 +236,7 @@ class RayEngine(Engine):
 
     def __init__(self, fn: Callable[..., Any], kwargs: dict[str, Any], workers: int | None,
                  address: str | None) -> None:
-        ray = self._ray = _import_ray()
+        ray = self._ray = import_ray()
         self._started = False
         if not ray.is_initialized():
             opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
@@ -286,3 +289,8 @@ def make_engine(backend: str, fn: Callable[..., Any], kwargs: dict[str, Any], *,
     if workers == 1:
         return SerialEngine(fn, kwargs)
     return PoolEngine(fn, kwargs, workers)
+
+
+# Former names, used by pushrs.baselines until it imports the public ones.
+_context = context
+_worker_setup = worker_setup

@@ -17,7 +17,7 @@ from pushrs.shapes import PRESET_NAMES, Shape, as_shape
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.world import World
 
-__all__ = ["default_camera", "render_presets", "render_scene", "render_trial", "save_png"]
+__all__ = ["check_gl", "default_camera", "render_presets", "render_scene", "render_trial", "save_png"]
 
 
 def render_scene(
@@ -64,15 +64,16 @@ def render_scene(
         world.set_arm(arm_qpos if arm_qpos is not None else np.zeros(5))
     if camera is None:
         camera = default_camera()
-    _check_gl()
+    check_gl()
     with mujoco.Renderer(world.model, height=height, width=width) as renderer:
         renderer.update_scene(world.data, camera=camera)
         return renderer.render().copy()
 
 
-def _check_gl() -> None:
-    # Without a display MuJoCo's default GLFW backend aborts the whole process on the second try;
-    # refuse early with the fix instead.
+def check_gl() -> None:
+    """Raise a RuntimeError saying how to render offscreen when there is no display and no
+    MUJOCO_GL: without one, MuJoCo's default GLFW backend aborts the whole process on the
+    second try."""
     if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY") and os.name == "posix":
         raise RuntimeError("no display: set MUJOCO_GL=osmesa (Debian: libosmesa6) or MUJOCO_GL=egl "
                            "before importing mujoco to render offscreen")
