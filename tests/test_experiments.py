@@ -38,6 +38,27 @@ def test_saved_rows_round_trip_to_tables(tmp_path):
     assert "1.23±0.10" in text and "4.50±0.20" in text
 
 
+def test_paper_scale_keeps_the_paper_protocol_and_small_scale_is_cheaper():
+    from pushrs.baselines import PHYSICS_BASELINES
+
+    # The paper scale: the sizes it always had, every method (the rod experiment's too).
+    assert experiments.SCALES["paper"] == experiments.Scale(
+        learn_trials=100, test_trials=50, fig6_trials=(3, 10, 30, 100, 200), methods=None)
+    assert experiments.scale_methods("paper") == experiments.METHODS
+    assert experiments.scale_methods("paper", None, experiments.ROD_METHODS) == \
+        experiments.ROD_METHODS
+    # The small scale: poe beside follow and at least one engine, without the friction fit.
+    small = experiments.scale_methods("small")
+    assert small == experiments.SMALL_METHODS and set(small) <= set(experiments.METHODS)
+    assert {"poe", "follow"} <= set(small) and "physics-identified" not in small
+    assert any(m in PHYSICS_BASELINES for m in small)
+    # Named methods win over the scale's.
+    assert experiments.scale_methods("small", ["poe", "physics-identified"]) == \
+        ("poe", "physics-identified")
+    with pytest.raises(ValueError, match="scale"):
+        experiments.scale_methods("huge")
+
+
 def test_unknown_experiment_names_are_errors():
     with pytest.raises(ValueError, match="name"):
         experiments.run_table("table9")
@@ -70,6 +91,18 @@ def test_baselines_are_methods_of_every_table_with_per_class_errors_and_fitted_v
     pooled = experiments.evaluate(models, test, seed=0, progress=False, workers=2)
     for m in methods:
         assert {**asdict(pooled[m]), "seconds": 0} == {**asdict(results[m]), "seconds": 0}, m
+    # One pool shared by the rows of an experiment (its workers keep the replayers of the last
+    # row): the same results again, on another test set too.
+    other = sim.collect("box-narrowed-40", 2, seed=7, workers=1, progress=False)
+    alone = experiments.evaluate(models, other, seed=0, progress=False)
+    with experiments._replay_pool("local", methods, 2, len(test)) as pool:
+        assert pool is not None
+        for data, want in ((test, results), (other, alone), (test, results)):
+            shared = experiments.evaluate(models, data, seed=0, progress=False, executor=pool)
+            for m in methods:
+                assert {**asdict(shared[m]), "seconds": 0} == {**asdict(want[m]), "seconds": 0}
+    with experiments._replay_pool("local", ["poe", "follow"], 2, len(test)) as pool:
+        assert pool is None  # no engine row: nothing to replay
     for bad in (0, 1.5, "2"):
         with pytest.raises(ValueError, match="workers"):
             experiments.evaluate(models, test, progress=False, workers=bad)

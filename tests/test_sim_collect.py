@@ -144,3 +144,15 @@ def test_timing_the_physics_steps_leaves_the_trial_as_it_was():
     assert len(times) == 50 * (len(plain.object_pose) - 1)
     assert all(t >= 0 for t, _ in times)
     assert any(c for _, c in times) and not all(c for _, c in times)
+
+
+def test_auto_workers_runs_few_trials_in_this_process():
+    import os
+
+    from pushrs.sim.engines import MIN_PARALLEL_TASKS, auto_workers
+
+    assert auto_workers(None, MIN_PARALLEL_TASKS - 1) == 1
+    assert auto_workers(None, MIN_PARALLEL_TASKS) == min(os.cpu_count() or 1, MIN_PARALLEL_TASKS)
+    # A count given is kept, within the tasks (at least one).
+    assert auto_workers(2, MIN_PARALLEL_TASKS - 1) == 2
+    assert auto_workers(3, 2) == 2 and auto_workers(2, 0) == 1 and auto_workers(1, 100) == 1

@@ -97,8 +97,11 @@ def _shape_label(shape) -> str:
 def _add_common(p: argparse.ArgumentParser, *, workers=True) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
     if workers:
+        from pushrs.sim.engines import MIN_PARALLEL_TASKS
+
         p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=None,
-                       help="simulation worker processes (default: all cores)")
+                       help="simulation worker processes (default: all cores; this process "
+                            f"alone for fewer than {MIN_PARALLEL_TASKS} trials)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -219,10 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", choices=sorted(SCALES), default="small",
                    help="small: minutes; paper: the paper's sample counts (default: small)")
     p.add_argument("--out", default="out", help="folder for CSV, JSON and PNG (default: out)")
-    p.add_argument("--methods", nargs="+", choices=experiments.METHODS,
-                   default=list(experiments.METHODS),
+    p.add_argument("--methods", nargs="+", choices=experiments.METHODS, default=None,
                    help="poe: this library's predictor; poe-paper: the paper's; the rest: "
-                        "baselines (default: all)")
+                        "baselines (default: all; at --scale small all but poe-paper and "
+                        "four of the five physics-engine rows)")
     _add_de(p)
     _add_backend(p)
     _add_common(p)

@@ -20,6 +20,7 @@ from pushrs import baselines, metrics
 from pushrs._check import check_workers
 from pushrs.geometry import proximity_query
 from pushrs.predictor import PushPredictor
+from pushrs.sim.engines import auto_workers
 
 __all__ = ["OVER_TIME_TRIALS", "MethodResult", "evaluate", "penetration_depth", "seed_for"]
 
@@ -96,7 +97,7 @@ def penetration_depth(shape, trial, poses) -> float:
 
 
 def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
-             label: str = "", workers: int | None = 1) -> dict[str, MethodResult]:
+             label: str = "", workers: int | None = 1, executor=None) -> dict[str, MethodResult]:
     """Predict every test trial with every method and score them on the same attached points.
 
     Args:
@@ -110,7 +111,12 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
         label: text in the progress bar.
         workers: processes that replay the physics baselines' trials (`PhysicsPredictor`; one
             pool for all of them, :func:`pushrs.baselines.replay_pool`); 1 (default): this
-            process; None: one per CPU. The results are the same whatever the count.
+            process; None: one per CPU, or this process for fewer test trials than
+            :data:`pushrs.sim.engines.MIN_PARALLEL_TASKS`. The results are the same whatever
+            the count.
+        executor: a pool of :func:`pushrs.baselines.replay_pool` to replay them in instead
+            (``workers`` is then unused; the caller shuts it down), so that several calls share
+            one pool's workers.
 
     Returns:
         method name -> :class:`MethodResult`.
@@ -124,11 +130,12 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
     bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
                unit="trial", disable=not progress, leave=False)
     results = {}
-    n_workers = check_workers(workers, allow_none=True)
+    check_workers(workers, allow_none=True)
+    n_workers = auto_workers(workers, len(trials))
     physics = any(isinstance(p, baselines.PhysicsPredictor) for p in models.values())
     with contextlib.ExitStack() as stack:
-        pool = None
-        if physics and n_workers > 1 and len(trials) > 1:
+        pool = executor if physics else None
+        if pool is None and physics and n_workers > 1 and len(trials) > 1:
             pool = baselines.replay_pool(min(n_workers, len(trials)))
             # On an error or a Ctrl-C the queued replays are dropped, not run to the end.
             stack.callback(pool.shutdown, cancel_futures=True)

@@ -9,6 +9,7 @@ a PNG for Fig. 6).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -17,6 +18,7 @@ import time
 from dataclasses import asdict, dataclass
 
 from pushrs import baselines, outcomes, pushers, sim
+from pushrs._check import check_workers
 from pushrs._core import __version__
 from pushrs._io import atomic_write_text
 from pushrs.distributed import evaluate_ray
@@ -33,6 +35,7 @@ from pushrs.paper import (  # noqa: F401  (re-exported: the paper's figures)
     PAPER_TABLES,
 )
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
+from pushrs.sim.engines import auto_workers
 
 #: Former name of `seed_for`, kept for callers outside the package.
 _seed_for = seed_for
@@ -61,16 +64,26 @@ class Scale:
         learn_trials: learning trials per learned object (about 100 samples each).
         test_trials: test trials per predicted object.
         fig6_trials: learning-set sizes, in trials, of the points of Fig. 6.
+        methods: the methods compared when none are named; None: every method of
+            :data:`METHODS` (of :data:`ROD_METHODS` in the rod experiment).
     """
 
     learn_trials: int
     test_trials: int
     fig6_trials: tuple[int, ...]
+    methods: tuple[str, ...] | None = None
 
+
+SMALL_METHODS: tuple[str, ...] = ("poe", "global", "local", "regression", "static", "follow",
+                                  "physics-friction-x2")
+"""The methods of the small scale: every method but ``poe-paper`` (its differential evolution
+search) and four of the five physics-engine rows (``physics-identified`` fits the frictions by
+replaying the learning trials), so that the README's main command stays within a minute on two
+cores (docs/small-scale.md)."""
 
 SCALES = {
     "tiny": Scale(learn_trials=6, test_trials=2, fig6_trials=(2, 6)),
-    "small": Scale(learn_trials=30, test_trials=8, fig6_trials=(5, 15, 30)),
+    "small": Scale(learn_trials=30, test_trials=8, fig6_trials=(5, 15, 30), methods=SMALL_METHODS),
     "paper": Scale(learn_trials=100, test_trials=50, fig6_trials=(3, 10, 30, 100, 200)),
 }
 
@@ -122,7 +135,7 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
     return out
 
 
-def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
+def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, workers=None,
               progress: bool = True, config: dict | None = None, backend: str = "local",
               address: str | None = None) -> list[Row]:
     """Run Table I, II or III.
@@ -131,7 +144,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
         name: ``"table1"``, ``"table2"`` or ``"table3"``.
         scale: a key of :data:`SCALES`.
         seed: the experiment's seed (learning and test trials, predictions, points).
-        methods: methods compared.
+        methods: methods compared (None: the scale's, :attr:`Scale.methods`).
         workers: simulation worker processes.
         progress: show progress bars.
         config: predictor settings (see :class:`pushrs.predictor.PredictorConfig`).
@@ -142,31 +155,38 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
     if name not in PAPER_TABLES:
         raise ValueError(f"name: expected one of {sorted(PAPER_TABLES)}, got {name!r}")
     sizes = _scale(scale)
+    methods = scale_methods(scale, methods)
     models: dict[str, dict[str, PushPredictor]] = {}
     rows = []
-    for learned, predicted, paper in PAPER_TABLES[name]:
-        if learned not in models:
-            learn = sim.collect(learned, sizes.learn_trials, seed=seed_for(seed, "learn", learned),
-                                workers=workers, progress=progress)
-            models[learned] = predictors(learn, methods, config, workers=workers)
-        test = sim.collect(predicted, sizes.test_trials, seed=seed_for(seed, "test", predicted),
-                           workers=workers, progress=progress)
-        results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
-                              seed=seed, progress=progress, label=predicted)
-        n = next(iter(models[learned].values())).n_samples
-        rows.append(Row(learned, predicted, n, len(test), paper, results,
-                        outcomes.outcome_counts(test), dt=test[0].dt))
+    with _replay_pool(backend, methods, workers, sizes.test_trials) as pool:
+        for learned, predicted, paper in PAPER_TABLES[name]:
+            if learned not in models:
+                learn = sim.collect(learned, sizes.learn_trials,
+                                    seed=seed_for(seed, "learn", learned), workers=workers,
+                                    progress=progress)
+                models[learned] = predictors(learn, methods, config, workers=workers)
+            test = sim.collect(predicted, sizes.test_trials,
+                               seed=seed_for(seed, "test", predicted), workers=workers,
+                               progress=progress)
+            results = evaluate_on(backend, models[learned], test, address=address,
+                                  workers=workers, seed=seed, progress=progress,
+                                  label=predicted, executor=pool)
+            n = next(iter(models[learned].values())).n_samples
+            rows.append(Row(learned, predicted, n, len(test), paper, results,
+                            outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
 
 
-def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
+def run_fig6(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
              progress: bool = True, config: dict | None = None, backend: str = "local",
              address: str | None = None) -> list[Row]:
     """Fig. 6: polyflap prediction error against the number of learning samples.
 
     The learning sets are nested prefixes of one collection, predicted on the same test trials.
+    The arguments are those of :func:`run_table`.
     """
     sizes = _scale(scale)
+    methods = scale_methods(scale, methods)
     largest = max(sizes.fig6_trials)
     learn = sim.collect("polyflap", largest, seed=seed_for(seed, "learn", "polyflap"),
                         workers=workers, progress=progress)
@@ -174,15 +194,17 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=No
                        workers=workers, progress=progress)
     trials = list(learn)
     rows = []
-    for n in sorted(sizes.fig6_trials):
-        # Each point is a fresh fit on the first n trials (the same as adding trials online:
-        # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
-        models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers)
-        n_samples = next(iter(models.values())).n_samples
-        results = evaluate_on(backend, models, test, address=address, workers=workers,
-                              seed=seed, progress=progress, label=f"{n_samples} samples")
-        rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
-                        outcomes.outcome_counts(test), dt=test[0].dt))
+    with _replay_pool(backend, methods, workers, len(test)) as pool:
+        for n in sorted(sizes.fig6_trials):
+            # Each point is a fresh fit on the first n trials (the same as adding trials online:
+            # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
+            models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers)
+            n_samples = next(iter(models.values())).n_samples
+            results = evaluate_on(backend, models, test, address=address, workers=workers,
+                                  seed=seed, progress=progress, label=f"{n_samples} samples",
+                                  executor=pool)
+            rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
+                            outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
 
 
@@ -199,7 +221,7 @@ rod pushes to E 0.46 mm on the box and 0.40 mm on the polyflap, 30 trials each,
 docs/predictor.md)."""
 
 
-def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers=None,
+def run_rod(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
             progress: bool = True, config: dict | None = None,
             pusher: pushers.Pusher = ROD_PUSHER, backend: str = "local",
             address: str | None = None) -> list[Row]:
@@ -214,27 +236,48 @@ def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers
         One :class:`Row` per predicted object (``paper_cm`` None).
     """
     sizes = _scale(scale)
+    methods = scale_methods(scale, methods, ROD_METHODS)
     models: dict[str, dict[str, PushPredictor]] = {}
     rows = []
-    for learned, predicted in ROD_TABLE:
-        if learned not in models:
-            learn = sim.collect(learned, sizes.learn_trials,
-                                seed=seed_for(seed, "learn", learned, "rod"), workers=workers,
-                                progress=progress, pusher=pusher)
-            models[learned] = predictors(learn, methods, config, workers=workers)
-        test = sim.collect(predicted, sizes.test_trials,
-                           seed=seed_for(seed, "test", predicted, "rod"), workers=workers,
-                           progress=progress, pusher=pusher)
-        for model in models[learned].values():  # the same pusher in learning and test trials
-            if getattr(model, "pusher", pusher) != test.pusher:
-                raise ValueError(f"pusher: test trials pushed with {test.pusher}, the model "
-                                 f"learnt with {model.pusher}")
-        results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
-                              seed=seed, progress=progress, label=predicted)
-        n = next(iter(models[learned].values())).n_samples
-        rows.append(Row(learned, predicted, n, len(test), None, results,
-                        outcomes.outcome_counts(test), dt=test[0].dt))
+    with _replay_pool(backend, methods, workers, sizes.test_trials) as pool:
+        for learned, predicted in ROD_TABLE:
+            if learned not in models:
+                learn = sim.collect(learned, sizes.learn_trials,
+                                    seed=seed_for(seed, "learn", learned, "rod"),
+                                    workers=workers, progress=progress, pusher=pusher)
+                models[learned] = predictors(learn, methods, config, workers=workers)
+            test = sim.collect(predicted, sizes.test_trials,
+                               seed=seed_for(seed, "test", predicted, "rod"), workers=workers,
+                               progress=progress, pusher=pusher)
+            for model in models[learned].values():  # the same pusher in learning and tests
+                if getattr(model, "pusher", pusher) != test.pusher:
+                    raise ValueError(f"pusher: test trials pushed with {test.pusher}, the "
+                                     f"model learnt with {model.pusher}")
+            results = evaluate_on(backend, models[learned], test, address=address,
+                                  workers=workers, seed=seed, progress=progress,
+                                  label=predicted, executor=pool)
+            n = next(iter(models[learned].values())).n_samples
+            rows.append(Row(learned, predicted, n, len(test), None, results,
+                            outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
+
+
+@contextlib.contextmanager
+def _replay_pool(backend: str, methods, workers, n_trials: int):
+    """One pool of replay processes for the physics-engine rows of every row of an experiment,
+    so that its workers start once rather than once a row (None where :func:`evaluate` would
+    replay in this process, or on Ray). The results are the same as without."""
+    check_workers(workers, allow_none=True)
+    n_workers = auto_workers(workers, n_trials)
+    if (backend != "local" or n_workers <= 1 or n_trials <= 1
+            or not any(m in baselines.PHYSICS_BASELINES for m in methods)):
+        yield None
+        return
+    pool = baselines.replay_pool(n_workers)
+    try:
+        yield pool
+    finally:  # on an error or a Ctrl-C the queued replays are dropped, not run to the end
+        pool.shutdown(cancel_futures=True)
 
 
 def _scale(scale: str) -> Scale:
@@ -242,6 +285,14 @@ def _scale(scale: str) -> Scale:
         raise ValueError(f"scale: expected one of {sorted(SCALES)}, got {scale!r}")
     return SCALES[scale]
 
+
+def scale_methods(scale: str, methods=None, default: tuple[str, ...] = METHODS) -> tuple[str, ...]:
+    """The methods an experiment at ``scale`` compares: ``methods`` when given, else the
+    scale's (:attr:`Scale.methods`) within ``default``, else ``default``."""
+    if methods is not None:
+        return tuple(methods)
+    chosen = _scale(scale).methods
+    return default if chosen is None else tuple(m for m in chosen if m in default)
 
 
 def format_table(rows: list[Row], methods=METHODS) -> str:
@@ -328,7 +379,7 @@ def plot_fig6(rows: list[Row], path) -> str:
 
 
 def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", workers=None,
-        progress: bool = True, methods=METHODS, config: dict | None = None,
+        progress: bool = True, methods=None, config: dict | None = None,
         backend: str = "local", address: str | None = None) -> dict:
     """Run one experiment end to end, print its table and write its files.
 
@@ -340,6 +391,7 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     """
     start = time.perf_counter()
     where = {"backend": backend, "address": address}
+    methods = scale_methods(scale, methods, ROD_METHODS if name == "rod" else METHODS)
     if name == "fig6":
         rows = run_fig6(scale=scale, seed=seed, methods=methods, workers=workers,
                         progress=progress, config=config, **where)
@@ -421,15 +473,15 @@ def fitted_params(path) -> dict[str, dict]:
 
 
 def evaluate_on(backend: str, models, test, *, address: str | None = None,
-                workers: int | None = None, **kwargs) -> dict[str, MethodResult]:
+                workers: int | None = None, executor=None, **kwargs) -> dict[str, MethodResult]:
     """:func:`evaluate` on a backend: "local" (this process) or "ray" (each method's prediction
     of each test trial a Ray task; :func:`pushrs.distributed.evaluate_ray`; the same results).
 
     ``address`` joins a Ray cluster (default: the Ray of this process, else a local Ray with
-    ``workers`` CPUs); ``kwargs`` are :func:`evaluate`'s.
+    ``workers`` CPUs); ``executor`` is :func:`evaluate`'s (local only), as are ``kwargs``.
     """
     if backend == "local":
-        return evaluate(models, test, workers=workers, **kwargs)
+        return evaluate(models, test, workers=workers, executor=executor, **kwargs)
     if backend != "ray":
         raise ValueError(f"backend: expected 'local' or 'ray', got {backend!r}")
     return evaluate_ray(models, test, address=address, workers=workers, **kwargs)

@@ -25,7 +25,7 @@ from pushrs.errors import SimulationError
 from pushrs.shapes import Shape, as_shape
 from pushrs.shapes import from_dict as shape_from_dict
 from pushrs.shards import ShardStore, open_sharded
-from pushrs.sim.engines import BACKENDS, Engine, make_engine
+from pushrs.sim.engines import BACKENDS, Engine, auto_workers, make_engine
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.trials import TrialConfig, check_trial_settings, run_trial
 
@@ -104,7 +104,9 @@ def collect(
         n_trials: number of trials (>= 0).
         seed: the collection's seed.
         workers: worker processes, or Ray CPUs of a local Ray (default: the CPU count, at most
-            n_trials); with the local backend, 1 runs in this process.
+            n_trials; with the local backend, this process alone for fewer than
+            `pushrs.sim.engines.MIN_PARALLEL_TASKS` trials); with the local backend, 1 runs in
+            this process. The trials are the same whatever the count.
         progress: show a tqdm progress bar.
         config: trial variability (default `TrialConfig()`).
         physics: physics parameters (default `PhysicsParams()`).
@@ -164,7 +166,10 @@ def collect(
     elif pusher.kind == "sphere" and pusher.radius != physics.finger_radius:
         physics = physics.replace(finger_radius=pusher.radius)
     seeds = trial_seeds(seed, n_trials)
-    workers = min(workers or os.cpu_count() or 1, max(n_trials, 1))
+    if backend == "ray":
+        workers = min(workers or os.cpu_count() or 1, max(n_trials, 1))
+    else:
+        workers = auto_workers(workers, n_trials)
     kwargs = {"shape_d": shape.to_dict(), "config_d": config.to_dict(),
               "physics_d": physics.to_dict(), "pusher_d": pusher.to_dict()}
     identity = {"shape": shape.to_dict(), "n_trials": n_trials, "seed": seed,

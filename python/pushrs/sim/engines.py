@@ -26,10 +26,23 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["BACKENDS", "Engine", "context", "import_ray", "make_engine", "worker_setup"]
+__all__ = [
+    "BACKENDS",
+    "MIN_PARALLEL_TASKS",
+    "Engine",
+    "auto_workers",
+    "context",
+    "import_ray",
+    "make_engine",
+    "worker_setup",
+]
 
 #: The backends `pushrs.sim.collect` accepts.
 BACKENDS = ("local", "ray")
+#: Fewer tasks than this run in this process when the caller leaves the number of workers to the
+#: library: starting worker processes (each imports pushrs and MuJoCo) costs about as much as
+#: that many trials on two cores (docs/small-scale.md).
+MIN_PARALLEL_TASKS = 16
 #: Seconds the pool waits for an event before looking at its queue again.
 _POLL_S = 0.2
 #: Seconds `close()` waits for a worker to exit before killing it.
@@ -279,6 +292,15 @@ class RayEngine(Engine):
         if self._started:
             self._ray.shutdown()
             self._started = False
+
+
+def auto_workers(workers: int | None, n_tasks: int) -> int:
+    """The worker processes to run `n_tasks` local tasks in: `workers` when given, else one per
+    CPU, or 1 (this process) for fewer than `MIN_PARALLEL_TASKS` tasks; never more than the
+    tasks (at least 1)."""
+    if workers is None:
+        workers = 1 if n_tasks < MIN_PARALLEL_TASKS else os.cpu_count() or 1
+    return max(1, min(workers, n_tasks))
 
 
 def make_engine(backend: str, fn: Callable[..., Any], kwargs: dict[str, Any], *,
