@@ -15,16 +15,30 @@ import io
 import json
 import os
 import time
-import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
-import numpy as np
-
-import pushrs
-from pushrs import baselines, metrics, outcomes, pushers, sim
+from pushrs import baselines, outcomes, pushers, sim
+from pushrs._check import check_workers
+from pushrs._core import __version__
 from pushrs._io import atomic_write_text
-from pushrs.paper import PAPER_POLYFLAP_CM  # noqa: F401  (re-exported)
+from pushrs.distributed import evaluate_ray
+from pushrs.evaluation import (  # noqa: F401  (re-exported: the experiments' scoring)
+    OVER_TIME_TRIALS,
+    MethodResult,
+    evaluate,
+    penetration_depth,
+    seed_for,
+)
+from pushrs.paper import (  # noqa: F401  (re-exported: the paper's figures)
+    PAPER_FIG6_NOTE,
+    PAPER_POLYFLAP_CM,
+    PAPER_TABLES,
+)
 from pushrs.predictor import PAPER_CONFIG, PushPredictor
+from pushrs.sim.engines import auto_workers
+
+#: Former name of `seed_for`, kept for callers outside the package.
+_seed_for = seed_for
 
 METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression", "static",
                             "follow", *baselines.PHYSICS_BASELINES)
@@ -42,35 +56,6 @@ METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression",
 docs/predictor.md (Baselines) defines ``follow`` and the physics rows.
 """
 
-PAPER_TABLES: dict[str, list[tuple[str, str, float]]] = {
-    "table1": [
-        ("polyflap", "polyflap", 0.76),
-        ("polyflap", "polyflap-narrowed-50", 0.72),
-        ("polyflap", "polyflap-widened-40", 1.3),
-        ("polyflap", "polyflap-skewed-15", 1.16),
-        ("polyflap", "polyflap-skewed-30", 1.26),
-        ("polyflap", "polyflap-skewed-40", 1.35),
-    ],
-    "table2": [
-        ("box", "box", 1.68),
-        ("box", "box-narrowed-40", 1.72),
-        ("box", "box-widened-30", 2.15),
-        ("box", "box-enlarged-30", 2.75),
-    ],
-    "table3": [
-        ("box", "polyflap", 2.38),
-        ("polyflap", "box", 3.13),
-    ],
-}
-"""(learned shape, predicted shape, the paper's E in cm) for each row of Tables I-III."""
-
-PAPER_FIG6_NOTE = (
-    "The paper's Fig. 6 gives no numbers in its text; the one figure it prints for the learned "
-    "polyflap is Table I's 0.76 cm, drawn as a reference line."
-)
-# PAPER_POLYFLAP_CM lives in pushrs.paper (plots draws it too) and is re-exported here.
-
-
 @dataclass(frozen=True)
 class Scale:
     """Sizes of an experiment run.
@@ -79,51 +64,28 @@ class Scale:
         learn_trials: learning trials per learned object (about 100 samples each).
         test_trials: test trials per predicted object.
         fig6_trials: learning-set sizes, in trials, of the points of Fig. 6.
+        methods: the methods compared when none are named; None: every method of
+            :data:`METHODS` (of :data:`ROD_METHODS` in the rod experiment).
     """
 
     learn_trials: int
     test_trials: int
     fig6_trials: tuple[int, ...]
+    methods: tuple[str, ...] | None = None
 
+
+SMALL_METHODS: tuple[str, ...] = ("poe", "global", "local", "regression", "static", "follow",
+                                  "physics-friction-x2")
+"""The methods of the small scale: every method but ``poe-paper`` (its differential evolution
+search) and four of the five physics-engine rows (``physics-identified`` fits the frictions by
+replaying the learning trials), so that the README's main command stays within a minute on two
+cores (docs/small-scale.md)."""
 
 SCALES = {
     "tiny": Scale(learn_trials=6, test_trials=2, fig6_trials=(2, 6)),
-    "small": Scale(learn_trials=30, test_trials=8, fig6_trials=(5, 15, 30)),
+    "small": Scale(learn_trials=30, test_trials=8, fig6_trials=(5, 15, 30), methods=SMALL_METHODS),
     "paper": Scale(learn_trials=100, test_trials=50, fig6_trials=(3, 10, 30, 100, 200)),
 }
-
-
-OVER_TIME_TRIALS = 3
-"""Test trials whose per-step errors :func:`evaluate` keeps (the first ones of the test set)."""
-
-
-@dataclass
-class MethodResult:
-    """Scores of one method on one predicted object (E and final error in cm)."""
-
-    method: str
-    error_cm: float
-    error_sem_cm: float
-    final_error_cm: float
-    outcome_agreement: float
-    seconds: float
-    per_trial_cm: list[float] = field(default_factory=list)
-    over_time_cm: list[list[float]] = field(default_factory=list)
-    """Mean point distance (cm) at every step of the first :data:`OVER_TIME_TRIALS` test trials
-    (what the error-over-time plot draws)."""
-    error_by_outcome_cm: dict[str, float | None] = field(default_factory=dict)
-    """E (cm) over the test trials of each true outcome class (none/slide/tilt/topple; None
-    where the test set has no trial of that class)."""
-    params: dict = field(default_factory=dict)
-    """Fitted parameters of the method where it fits some (``physics-identified``: the
-    identified frictions and the fit's record)."""
-    penetration_max_mm: float | None = None
-    """Deepest penetration (mm) of the finger into the *predicted* object over every step of
-    every test trial (signed distance of :func:`pushrs.geometry.proximity_query`; 0 when it never
-    penetrates; None in results written before it was measured)."""
-    penetration_mean_mm: float | None = None
-    """Mean over the test trials of each trial's deepest penetration (mm) into the predicted
-    object."""
 
 
 @dataclass
@@ -139,12 +101,6 @@ class Row:
     true_outcomes: dict[str, int]
     dt: float | None = None
     """Seconds between the test trials' samples."""
-
-
-def _seed_for(seed: int, *words: str) -> int:
-    """A seed for a named part of an experiment, stable across runs and Python versions."""
-    return int(np.random.SeedSequence([seed, *(zlib.crc32(w.encode()) for w in words)])
-               .generate_state(1)[0])
 
 
 def predictors(learn, methods=METHODS, config: dict | None = None, *,
@@ -179,117 +135,7 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
     return out
 
 
-def _rollouts(predictor, shape, trials, seed: int, executor=None) -> list[np.ndarray]:
-    """Every trial's predicted poses, the trials of one length rolled out side by side
-    (:meth:`PushPredictor.predict_trajectories`, the same poses as one trial at a time; a
-    `PhysicsPredictor`'s replays in the processes of ``executor`` when one is given)."""
-    if not hasattr(predictor, "predict_trajectories"):  # a model without batched rollouts
-        return [predictor.predict_trajectory(shape, t.object_pose[0], t.finger_pose,
-                                             seed=_seed_for(seed, "predict", str(k)))
-                for k, t in enumerate(trials)]
-    extra = ({"executor": executor}
-             if isinstance(predictor, baselines.PhysicsPredictor) and executor else {})
-    out: list = [None] * len(trials)
-    by_len: dict[int, list[int]] = {}
-    for k, trial in enumerate(trials):
-        by_len.setdefault(len(trial.finger_pose), []).append(k)
-    for ks in by_len.values():
-        poses = predictor.predict_trajectories(
-            shape, np.array([trials[k].object_pose[0] for k in ks]),
-            np.array([trials[k].finger_pose for k in ks]),
-            seeds=[_seed_for(seed, "predict", str(k)) for k in ks], **extra)
-        for k, p in zip(ks, poses):
-            out[k] = p
-    return out
-
-
-def penetration_depth(shape, trial, poses) -> float:
-    """Deepest penetration (metres, >= 0) of ``trial``'s finger into the object at ``poses``
-    (T, 7) over the trial's steps, from the shape's geometry (``mj_geomDistance``)."""
-    query = pushrs.geometry.proximity_query(shape, trial.pusher)
-    dist = query.query(np.asarray(trial.finger_pose), np.asarray(poses)).distance
-    return max(0.0, float(-np.min(dist)))
-
-
-def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
-             label: str = "", workers: int | None = 1) -> dict[str, MethodResult]:
-    """Predict every test trial with every method and score them on the same attached points.
-
-    Args:
-        models: method name -> fitted predictor (see :func:`predictors`), or one fitted
-            predictor, which is then run with each of ``methods`` through ``with_config``.
-        test: a :class:`pushrs.Dataset` of test trials.
-        methods: with a single predictor, the methods of :data:`pushrs.predictor.METHODS` to
-            compare (default ``poe`` and ``static``).
-        seed: seed of predictions and of the attached points.
-        progress: show a progress bar.
-        label: text in the progress bar.
-        workers: processes that replay the physics baselines' trials (`PhysicsPredictor`; one
-            pool for all of them, :func:`pushrs.baselines.replay_pool`); 1 (default): this
-            process; None: one per CPU. The results are the same whatever the count.
-
-    Returns:
-        method name -> :class:`MethodResult`.
-    """
-    from tqdm.auto import tqdm
-
-    if isinstance(models, PushPredictor):
-        models = {m: models.with_config(method=m) for m in (methods or ("poe", "static"))}
-    shape = test.shape
-    trials = list(test)
-    bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
-               unit="trial", disable=not progress, leave=False)
-    results = {}
-    n_workers = baselines._check_workers(workers, allow_none=True)
-    physics = any(isinstance(p, baselines.PhysicsPredictor) for p in models.values())
-    with contextlib.ExitStack() as stack:
-        pool = None
-        if physics and n_workers > 1 and len(trials) > 1:
-            pool = baselines.replay_pool(min(n_workers, len(trials)))
-            # On an error or a Ctrl-C the queued replays are dropped, not run to the end.
-            stack.callback(pool.shutdown, cancel_futures=True)
-        for method, predictor in models.items():
-            results[method] = _evaluate_method(method, predictor, shape, trials, seed, pool, bar)
-    bar.close()
-    return results
-
-
-def _evaluate_method(method, predictor, shape, trials, seed, pool, bar) -> MethodResult:
-    """:func:`evaluate` of one method."""
-    errors, finals, preds, over_time, depths = [], [], [], [], []
-    start = time.perf_counter()
-    rollouts = _rollouts(predictor, shape, trials, seed, pool)
-    for k, trial in enumerate(trials):
-        pred = rollouts[k]
-        point_seed = _seed_for(seed, "points", str(k))
-        errors.append(metrics.trajectory_error(shape, trial.object_pose, pred,
-                                               seed=point_seed))
-        finals.append(metrics.final_error(shape, trial.object_pose, pred, seed=point_seed))
-        if k < OVER_TIME_TRIALS:
-            d = metrics.point_distances(shape, trial.object_pose, pred, seed=point_seed)
-            over_time.append((d * 100).tolist())
-        preds.append(pred)
-        depths.append(penetration_depth(shape, trial, pred))
-        bar.update()
-    seconds = time.perf_counter() - start
-    e = np.asarray(errors) * 100
-    return MethodResult(
-        method=method,
-        error_cm=float(e.mean()),
-        error_sem_cm=float(e.std(ddof=1) / np.sqrt(len(e))) if len(e) > 1 else 0.0,
-        final_error_cm=float(np.mean(finals) * 100),
-        outcome_agreement=metrics.outcome_agreement([t.object_pose for t in trials], preds),
-        seconds=seconds,
-        per_trial_cm=e.tolist(),
-        over_time_cm=over_time,
-        error_by_outcome_cm=metrics.errors_by_outcome([t.object_pose for t in trials], e),
-        penetration_max_mm=float(np.max(depths) * 1000),
-        penetration_mean_mm=float(np.mean(depths) * 1000),
-        params=dict(getattr(predictor, "identification", {}) or {}),
-    )
-
-
-def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
+def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, workers=None,
               progress: bool = True, config: dict | None = None, backend: str = "local",
               address: str | None = None) -> list[Row]:
     """Run Table I, II or III.
@@ -298,7 +144,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
         name: ``"table1"``, ``"table2"`` or ``"table3"``.
         scale: a key of :data:`SCALES`.
         seed: the experiment's seed (learning and test trials, predictions, points).
-        methods: methods compared.
+        methods: methods compared (None: the scale's, :attr:`Scale.methods`).
         workers: simulation worker processes.
         progress: show progress bars.
         config: predictor settings (see :class:`pushrs.predictor.PredictorConfig`).
@@ -309,47 +155,56 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=METHODS
     if name not in PAPER_TABLES:
         raise ValueError(f"name: expected one of {sorted(PAPER_TABLES)}, got {name!r}")
     sizes = _scale(scale)
+    methods = scale_methods(scale, methods)
     models: dict[str, dict[str, PushPredictor]] = {}
     rows = []
-    for learned, predicted, paper in PAPER_TABLES[name]:
-        if learned not in models:
-            learn = sim.collect(learned, sizes.learn_trials, seed=_seed_for(seed, "learn", learned),
-                                workers=workers, progress=progress)
-            models[learned] = predictors(learn, methods, config, workers=workers)
-        test = sim.collect(predicted, sizes.test_trials, seed=_seed_for(seed, "test", predicted),
-                           workers=workers, progress=progress)
-        results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
-                              seed=seed, progress=progress, label=predicted)
-        n = next(iter(models[learned].values())).n_samples
-        rows.append(Row(learned, predicted, n, len(test), paper, results,
-                        outcomes.outcome_counts(test), dt=test[0].dt))
+    with _replay_pool(backend, methods, workers, sizes.test_trials) as pool:
+        for learned, predicted, paper in PAPER_TABLES[name]:
+            if learned not in models:
+                learn = sim.collect(learned, sizes.learn_trials,
+                                    seed=seed_for(seed, "learn", learned), workers=workers,
+                                    progress=progress)
+                models[learned] = predictors(learn, methods, config, workers=workers)
+            test = sim.collect(predicted, sizes.test_trials,
+                               seed=seed_for(seed, "test", predicted), workers=workers,
+                               progress=progress)
+            results = evaluate_on(backend, models[learned], test, address=address,
+                                  workers=workers, seed=seed, progress=progress,
+                                  label=predicted, executor=pool)
+            n = next(iter(models[learned].values())).n_samples
+            rows.append(Row(learned, predicted, n, len(test), paper, results,
+                            outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
 
 
-def run_fig6(*, scale: str = "small", seed: int = 0, methods=METHODS, workers=None,
+def run_fig6(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
              progress: bool = True, config: dict | None = None, backend: str = "local",
              address: str | None = None) -> list[Row]:
     """Fig. 6: polyflap prediction error against the number of learning samples.
 
     The learning sets are nested prefixes of one collection, predicted on the same test trials.
+    The arguments are those of :func:`run_table`.
     """
     sizes = _scale(scale)
+    methods = scale_methods(scale, methods)
     largest = max(sizes.fig6_trials)
-    learn = sim.collect("polyflap", largest, seed=_seed_for(seed, "learn", "polyflap"),
+    learn = sim.collect("polyflap", largest, seed=seed_for(seed, "learn", "polyflap"),
                         workers=workers, progress=progress)
-    test = sim.collect("polyflap", sizes.test_trials, seed=_seed_for(seed, "test", "polyflap"),
+    test = sim.collect("polyflap", sizes.test_trials, seed=seed_for(seed, "test", "polyflap"),
                        workers=workers, progress=progress)
     trials = list(learn)
     rows = []
-    for n in sorted(sizes.fig6_trials):
-        # Each point is a fresh fit on the first n trials (the same as adding trials online:
-        # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
-        models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers)
-        n_samples = next(iter(models.values())).n_samples
-        results = evaluate_on(backend, models, test, address=address, workers=workers,
-                              seed=seed, progress=progress, label=f"{n_samples} samples")
-        rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
-                        outcomes.outcome_counts(test), dt=test[0].dt))
+    with _replay_pool(backend, methods, workers, len(test)) as pool:
+        for n in sorted(sizes.fig6_trials):
+            # Each point is a fresh fit on the first n trials (the same as adding trials online:
+            # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
+            models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers)
+            n_samples = next(iter(models.values())).n_samples
+            results = evaluate_on(backend, models, test, address=address, workers=workers,
+                                  seed=seed, progress=progress, label=f"{n_samples} samples",
+                                  executor=pool)
+            rows.append(Row("polyflap", "polyflap", n_samples, len(test), None, results,
+                            outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
 
 
@@ -366,7 +221,7 @@ rod pushes to E 0.46 mm on the box and 0.40 mm on the polyflap, 30 trials each,
 docs/predictor.md)."""
 
 
-def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers=None,
+def run_rod(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
             progress: bool = True, config: dict | None = None,
             pusher: pushers.Pusher = ROD_PUSHER, backend: str = "local",
             address: str | None = None) -> list[Row]:
@@ -381,33 +236,63 @@ def run_rod(*, scale: str = "small", seed: int = 0, methods=ROD_METHODS, workers
         One :class:`Row` per predicted object (``paper_cm`` None).
     """
     sizes = _scale(scale)
+    methods = scale_methods(scale, methods, ROD_METHODS)
     models: dict[str, dict[str, PushPredictor]] = {}
     rows = []
-    for learned, predicted in ROD_TABLE:
-        if learned not in models:
-            learn = sim.collect(learned, sizes.learn_trials,
-                                seed=_seed_for(seed, "learn", learned, "rod"), workers=workers,
-                                progress=progress, pusher=pusher)
-            models[learned] = predictors(learn, methods, config, workers=workers)
-        test = sim.collect(predicted, sizes.test_trials,
-                           seed=_seed_for(seed, "test", predicted, "rod"), workers=workers,
-                           progress=progress, pusher=pusher)
-        for model in models[learned].values():  # the same pusher in learning and test trials
-            if getattr(model, "pusher", pusher) != test.pusher:
-                raise ValueError(f"pusher: test trials pushed with {test.pusher}, the model "
-                                 f"learnt with {model.pusher}")
-        results = evaluate_on(backend, models[learned], test, address=address, workers=workers,
-                              seed=seed, progress=progress, label=predicted)
-        n = next(iter(models[learned].values())).n_samples
-        rows.append(Row(learned, predicted, n, len(test), None, results,
-                        outcomes.outcome_counts(test), dt=test[0].dt))
+    with _replay_pool(backend, methods, workers, sizes.test_trials) as pool:
+        for learned, predicted in ROD_TABLE:
+            if learned not in models:
+                learn = sim.collect(learned, sizes.learn_trials,
+                                    seed=seed_for(seed, "learn", learned, "rod"),
+                                    workers=workers, progress=progress, pusher=pusher)
+                models[learned] = predictors(learn, methods, config, workers=workers)
+            test = sim.collect(predicted, sizes.test_trials,
+                               seed=seed_for(seed, "test", predicted, "rod"), workers=workers,
+                               progress=progress, pusher=pusher)
+            for model in models[learned].values():  # the same pusher in learning and tests
+                if getattr(model, "pusher", pusher) != test.pusher:
+                    raise ValueError(f"pusher: test trials pushed with {test.pusher}, the "
+                                     f"model learnt with {model.pusher}")
+            results = evaluate_on(backend, models[learned], test, address=address,
+                                  workers=workers, seed=seed, progress=progress,
+                                  label=predicted, executor=pool)
+            n = next(iter(models[learned].values())).n_samples
+            rows.append(Row(learned, predicted, n, len(test), None, results,
+                            outcomes.outcome_counts(test), dt=test[0].dt))
     return rows
+
+
+@contextlib.contextmanager
+def _replay_pool(backend: str, methods, workers, n_trials: int):
+    """One pool of replay processes for the physics-engine rows of every row of an experiment,
+    so that its workers start once rather than once a row (None where :func:`evaluate` would
+    replay in this process, or on Ray). The results are the same as without."""
+    check_workers(workers, allow_none=True)
+    n_workers = auto_workers(workers, n_trials)
+    if (backend != "local" or n_workers <= 1 or n_trials <= 1
+            or not any(m in baselines.PHYSICS_BASELINES for m in methods)):
+        yield None
+        return
+    pool = baselines.replay_pool(n_workers)
+    try:
+        yield pool
+    finally:  # on an error or a Ctrl-C the queued replays are dropped, not run to the end
+        pool.shutdown(cancel_futures=True)
 
 
 def _scale(scale: str) -> Scale:
     if scale not in SCALES:
         raise ValueError(f"scale: expected one of {sorted(SCALES)}, got {scale!r}")
     return SCALES[scale]
+
+
+def scale_methods(scale: str, methods=None, default: tuple[str, ...] = METHODS) -> tuple[str, ...]:
+    """The methods an experiment at ``scale`` compares: ``methods`` when given, else the
+    scale's (:attr:`Scale.methods`) within ``default``, else ``default``."""
+    if methods is not None:
+        return tuple(methods)
+    chosen = _scale(scale).methods
+    return default if chosen is None else tuple(m for m in chosen if m in default)
 
 
 def format_table(rows: list[Row], methods=METHODS) -> str:
@@ -494,7 +379,7 @@ def plot_fig6(rows: list[Row], path) -> str:
 
 
 def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", workers=None,
-        progress: bool = True, methods=METHODS, config: dict | None = None,
+        progress: bool = True, methods=None, config: dict | None = None,
         backend: str = "local", address: str | None = None) -> dict:
     """Run one experiment end to end, print its table and write its files.
 
@@ -506,6 +391,7 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     """
     start = time.perf_counter()
     where = {"backend": backend, "address": address}
+    methods = scale_methods(scale, methods, ROD_METHODS if name == "rod" else METHODS)
     if name == "fig6":
         rows = run_fig6(scale=scale, seed=seed, methods=methods, workers=workers,
                         progress=progress, config=config, **where)
@@ -518,7 +404,7 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
                          progress=progress, config=config, **where)
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
-            "pushrs_version": pushrs.__version__, "config": config or {},
+            "pushrs_version": __version__, "config": config or {},
             "pusher": (ROD_PUSHER if name == "rod" else pushers.DEFAULT).to_dict(),
             "date": time.strftime("%Y-%m-%d")}
     files = save_rows(rows, out_dir, name, meta=meta)
@@ -587,17 +473,15 @@ def fitted_params(path) -> dict[str, dict]:
 
 
 def evaluate_on(backend: str, models, test, *, address: str | None = None,
-                workers: int | None = None, **kwargs) -> dict[str, MethodResult]:
+                workers: int | None = None, executor=None, **kwargs) -> dict[str, MethodResult]:
     """:func:`evaluate` on a backend: "local" (this process) or "ray" (each method's prediction
     of each test trial a Ray task; :func:`pushrs.distributed.evaluate_ray`; the same results).
 
     ``address`` joins a Ray cluster (default: the Ray of this process, else a local Ray with
-    ``workers`` CPUs); ``kwargs`` are :func:`evaluate`'s.
+    ``workers`` CPUs); ``executor`` is :func:`evaluate`'s (local only), as are ``kwargs``.
     """
     if backend == "local":
-        return evaluate(models, test, workers=workers, **kwargs)
+        return evaluate(models, test, workers=workers, executor=executor, **kwargs)
     if backend != "ray":
         raise ValueError(f"backend: expected 'local' or 'ray', got {backend!r}")
-    from pushrs.distributed import evaluate_ray
-
     return evaluate_ray(models, test, address=address, workers=workers, **kwargs)

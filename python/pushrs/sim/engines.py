@@ -26,10 +26,23 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["BACKENDS", "Engine", "make_engine"]
+__all__ = [
+    "BACKENDS",
+    "MIN_PARALLEL_TASKS",
+    "Engine",
+    "auto_workers",
+    "context",
+    "import_ray",
+    "make_engine",
+    "worker_setup",
+]
 
 #: The backends `pushrs.sim.collect` accepts.
 BACKENDS = ("local", "ray")
+#: Fewer tasks than this run in this process when the caller leaves the number of workers to the
+#: library: starting worker processes (each imports pushrs and MuJoCo) costs about as much as
+#: that many trials on two cores (docs/small-scale.md).
+MIN_PARALLEL_TASKS = 16
 #: Seconds the pool waits for an event before looking at its queue again.
 _POLL_S = 0.2
 #: Seconds `close()` waits for a worker to exit before killing it.
@@ -84,7 +97,7 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker_setup() -> None:
+def worker_setup() -> None:
     """What every worker process does first: ignore SIGINT (the parent decides what a Ctrl-C
     means) and die with its parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -93,7 +106,7 @@ def _worker_setup() -> None:
 
 def _worker_main(conn: multiprocessing.connection.Connection, fn: Callable[..., Any],
                  kwargs: dict[str, Any]) -> None:
-    _worker_setup()
+    worker_setup()
     while True:
         try:
             msg = conn.recv()
@@ -105,7 +118,9 @@ def _worker_main(conn: multiprocessing.connection.Connection, fn: Callable[..., 
         conn.send((i, fn(seed=seed, **kwargs)))
 
 
-def _context() -> multiprocessing.context.BaseContext:
+def context() -> multiprocessing.context.BaseContext:
+    """The multiprocessing context of worker processes: forkserver where the platform has it,
+    else spawn."""
     methods = multiprocessing.get_all_start_methods()
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
@@ -140,7 +155,7 @@ class PoolEngine(Engine):
 
     def __init__(self, fn: Callable[..., Any], kwargs: dict[str, Any], workers: int) -> None:
         self._fn, self._kwargs = fn, kwargs
-        self._ctx = _context()
+        self._ctx = context()
         self._queue: deque[tuple[int, int]] = deque()
         self._seeds: dict[int, int] = {}
         self._workers = [_Worker(self._ctx, fn, kwargs) for _ in range(workers)]
@@ -213,7 +228,8 @@ class PoolEngine(Engine):
         self._workers = []
 
 
-def _import_ray() -> Any:
+def import_ray() -> Any:
+    """The `ray` module, else a ValueError saying how to install it."""
     try:
         import ray
     except ImportError:
@@ -233,7 +249,7 @@ class RayEngine(Engine):
 
     def __init__(self, fn: Callable[..., Any], kwargs: dict[str, Any], workers: int | None,
                  address: str | None) -> None:
-        ray = self._ray = _import_ray()
+        ray = self._ray = import_ray()
         self._started = False
         if not ray.is_initialized():
             opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
@@ -278,6 +294,15 @@ class RayEngine(Engine):
             self._started = False
 
 
+def auto_workers(workers: int | None, n_tasks: int) -> int:
+    """The worker processes to run `n_tasks` local tasks in: `workers` when given, else one per
+    CPU, or 1 (this process) for fewer than `MIN_PARALLEL_TASKS` tasks; never more than the
+    tasks (at least 1)."""
+    if workers is None:
+        workers = 1 if n_tasks < MIN_PARALLEL_TASKS else os.cpu_count() or 1
+    return max(1, min(workers, n_tasks))
+
+
 def make_engine(backend: str, fn: Callable[..., Any], kwargs: dict[str, Any], *,
                 workers: int, address: str | None) -> Engine:
     """The engine for `backend` ("local": this process when `workers` is 1, else a pool)."""
@@ -286,3 +311,8 @@ def make_engine(backend: str, fn: Callable[..., Any], kwargs: dict[str, Any], *,
     if workers == 1:
         return SerialEngine(fn, kwargs)
     return PoolEngine(fn, kwargs, workers)
+
+
+# Former names, used by pushrs.baselines until it imports the public ones.
+_context = context
+_worker_setup = worker_setup
