@@ -31,13 +31,8 @@ FACE_IMPORTERS = frozenset({"pushrs", "pushrs.__main__"})
 # they are merged. Each entry is (importing module, imported module).
 ALLOWED = frozenset(
     {
-        # python/pushrs/predictor.py: `import pushrs` for __version__ and pushrs.data names.
-        ("pushrs.predictor", "pushrs"),
         # python/pushrs/bench.py: `import pushrs` and `from pushrs import PushPredictor`.
         ("pushrs.bench", "pushrs"),
-        # python/pushrs/baselines.py: `_context`, `_worker_setup` of pushrs.sim.engines (now
-        # public as `context`, `worker_setup`; the private names stay until it uses those).
-        ("pushrs.baselines", "pushrs.sim.engines"),
     }
 )
 

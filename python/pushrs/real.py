@@ -369,9 +369,10 @@ def curve(path, *, sizes=CURVE_SIZES, seed: int = 0, methods=CURVE_METHODS,
 
 def plot_curve(result: dict, path) -> str:
     """Position and angle error against learning pushes, one line per method; returns path."""
-    from pushrs.plots import _pyplot, _save
+    from pushrs.plots import pyplot
+    from pushrs.plots import save as save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=120)
     for ax, (key, se, unit) in zip(axes, (("pos_mm", "pos_se_mm", "position error [mm]"),
                                           ("angle_deg", "angle_se_deg", "angle error [deg]"))):
@@ -389,7 +390,7 @@ def plot_curve(result: dict, path) -> str:
     fig.suptitle("MIT pushes, random halves: error against the number of learning pushes",
                  fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def markdown(result: dict) -> str:

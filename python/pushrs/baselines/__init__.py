@@ -56,8 +56,6 @@ __all__ = [
     "replay_pool",
 ]
 
-_check_workers = check_workers
-"""The name ``pushrs.experiments`` calls (:func:`pushrs.baselines.physics.check_workers`)."""
 
 
 def _scale_friction(physics: PhysicsParams, factor: float) -> PhysicsParams:

@@ -26,9 +26,9 @@ _IDENTIFY: dict[str, Any] = {}
 
 
 def _identify_init(trials, base: PhysicsParams, replay: str) -> None:
-    from pushrs.sim.engines import _worker_setup
+    from pushrs.sim.engines import worker_setup
 
-    _worker_setup()
+    worker_setup()
     _IDENTIFY.update(trials=trials, base=base, replay=replay)
 
 
@@ -126,11 +126,11 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     cache: dict[tuple[float, float], float] = {}
     pool = None
     if n_workers > 1:
-        from pushrs.sim.engines import _context
+        from pushrs.sim.engines import context
 
         # No more workers than replays at once (the grid's first round, the given values').
         pool = ProcessPoolExecutor(min(n_workers, (len(grid) ** 2 + 1) * n),
-                                   mp_context=_context(), initializer=_identify_init,
+                                   mp_context=context(), initializer=_identify_init,
                                    initargs=(used, base, replay))
 
     def key_of(a: float, b: float) -> tuple[float, float]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 import pickle
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
@@ -13,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from pushrs import pushers, shapes
+from pushrs._check import check_workers
 from pushrs.baselines.common import check_inputs, learning_trials, one_dt, one_pusher
 from pushrs.sim.params import PhysicsParams
 from pushrs.sim.replay import REPLAYS, ReplayWorld, arm_can_follow, arm_replay, replay
@@ -246,29 +246,15 @@ class PhysicsPredictor:
         return f"PhysicsPredictor({self.name!r}, replay={self.replay!r})"
 
 
-def check_workers(workers, *, allow_none: bool = False) -> int:
-    """The number of worker processes ``workers`` asks for (None, where allowed: one per CPU).
-
-    Raises:
-        ValueError: naming ``workers`` when it is not a positive integer (or None, if allowed).
-    """
-    if allow_none and workers is None:
-        return os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        what = "a positive integer or None" if allow_none else "a positive integer"
-        raise ValueError(f"workers: expected {what}, got {workers!r}")
-    return workers
-
-
 def replay_pool(workers: int) -> ProcessPoolExecutor:
     """A pool of ``workers`` processes for :meth:`PhysicsPredictor.predict_trajectories`'
     ``executor``. Each worker keeps the predictors it was sent, with their MuJoCo worlds, for
     the next trials of the same predictor (a replay resets its world: the same numbers as a new
     one). The caller shuts it down (``with replay_pool(2) as pool: ...``)."""
-    from pushrs.sim.engines import _context, _worker_setup
+    from pushrs.sim.engines import context, worker_setup
 
-    return ProcessPoolExecutor(check_workers(workers), mp_context=_context(),
-                               initializer=_worker_setup)
+    return ProcessPoolExecutor(check_workers(workers), mp_context=context(),
+                               initializer=worker_setup)
 
 
 _REPLAYERS: dict[bytes, PhysicsPredictor] = {}

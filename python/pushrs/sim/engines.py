@@ -312,7 +312,3 @@ def make_engine(backend: str, fn: Callable[..., Any], kwargs: dict[str, Any], *,
         return SerialEngine(fn, kwargs)
     return PoolEngine(fn, kwargs, workers)
 
-
-# Former names, used by pushrs.baselines until it imports the public ones.
-_context = context
-_worker_setup = worker_setup
