@@ -262,6 +262,55 @@ def test_no_private_name_across_modules(found):
     assert bad == [], "private names used across modules (make them public):\n" + _show(bad)
 
 
+#: The package's floors, as docs/design.md draws them: a module imports only from its own floor
+#: or below (the first name after ``pushrs.`` decides a module's floor).
+FLOORS = {
+    0: ("_core", "errors", "_check", "_io", "_load", "rotations", "se3"),
+    1: ("shapes", "pushers", "paper", "plots"),
+    2: ("geometry", "data", "features", "metrics", "outcomes"),
+    3: ("logs", "shards", "io", "sim", "render"),
+    4: ("model",),
+    5: ("baselines", "limit_surface", "datasets"),
+    6: ("evaluation", "experiments", "distributed", "real", "validation", "plan"),
+    7: ("cli", "bench", "reference", "predictor", "__main__"),
+}
+
+
+def floor_of(module: str) -> int | None:
+    """The floor of ``pushrs.x[.y]`` (None for the package face and for an unknown module)."""
+    parts = module.split(".")
+    if len(parts) < 2:
+        return None
+    return next((f for f, names in FLOORS.items() if parts[1] in names), None)
+
+
+def upward(found: Iterable[Arrow]) -> list[Arrow]:
+    """The imports of a module from a higher floor than its own."""
+    out = []
+    for a in found:
+        fs, ft = floor_of(a.source), floor_of(a.target)
+        if fs is not None and ft is not None and ft > fs:
+            out.append(a)
+    return out
+
+
+def test_floors_name_every_module(found):
+    unknown = sorted({m for a in found for m in (a.source, a.target)
+                      if m != "pushrs" and floor_of(m) is None})
+    assert unknown == [], f"modules on no floor (add them to FLOORS and docs/design.md): {unknown}"
+
+
+def test_upward_finds_an_arrow_up():
+    a = Arrow(source="pushrs.shapes", target="pushrs.model.step", line=1, names=())
+    b = Arrow(source="pushrs.model.step", target="pushrs.shapes", line=1, names=())
+    assert upward([a, b]) == [a]
+
+
+def test_no_import_from_a_higher_floor(found):
+    bad = upward(found)
+    assert bad == [], "imports from a higher floor (docs/design.md):\n" + _show(bad)
+
+
 def test_allow_list_is_still_needed(found):
     present = {(a.source, a.target) for a in found}
     stale = sorted(ALLOWED - present)

@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     from pushrs._core import __version__
     from pushrs.experiments import SCALES
     from pushrs.features import REPRESENTATIONS
-    from pushrs.predictor import BANDWIDTH_RULES, METHODS, PredictorConfig
+    from pushrs.model.config import BANDWIDTH_RULES, METHODS, PredictorConfig
 
     parser = argparse.ArgumentParser(
         prog="pushrs",
@@ -319,7 +319,7 @@ def _cmd_collect(args) -> int:
 
 def _cmd_fit(args) -> int:
     from pushrs.io import open_dataset
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
 
     data = _load(open_dataset, args.dataset, "dataset")
     _out_folder(args.out)
@@ -333,7 +333,7 @@ def _cmd_fit(args) -> int:
 def _cmd_predict(args) -> int:
     from pushrs import outcomes, sim
     from pushrs.experiments import Row, format_table
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
 
     model = _load(PushPredictor.load, args.model, "model")
     if args.data is not None:
@@ -401,7 +401,7 @@ def _cmd_render(args) -> int:
 
     from pushrs import metrics
     from pushrs.evaluation import seed_for
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
 
     for path in args.out:

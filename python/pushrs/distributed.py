@@ -18,7 +18,7 @@ import numpy as np
 from pushrs import metrics, pushers
 from pushrs.data import Dataset, Trial
 from pushrs.evaluation import OVER_TIME_TRIALS, MethodResult, penetration_depth, seed_for
-from pushrs.predictor import PushPredictor
+from pushrs.model import PushPredictor
 from pushrs.shapes import from_dict
 from pushrs.sim.engines import import_ray
 

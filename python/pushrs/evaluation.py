@@ -19,7 +19,7 @@ import numpy as np
 from pushrs import baselines, metrics
 from pushrs._check import check_workers
 from pushrs.geometry import proximity_query
-from pushrs.predictor import PushPredictor
+from pushrs.model import PushPredictor
 from pushrs.sim.engines import auto_workers
 
 __all__ = ["OVER_TIME_TRIALS", "MethodResult", "evaluate", "penetration_depth", "seed_for"]
@@ -104,7 +104,7 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
         models: method name -> fitted predictor (see :func:`predictors`), or one fitted
             predictor, which is then run with each of ``methods`` through ``with_config``.
         test: a :class:`pushrs.Dataset` of test trials.
-        methods: with a single predictor, the methods of :data:`pushrs.predictor.METHODS` to
+        methods: with a single predictor, the methods of :data:`pushrs.model.config.METHODS` to
             compare (default ``poe`` and ``static``).
         seed: seed of predictions and of the attached points.
         progress: show a progress bar.

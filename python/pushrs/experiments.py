@@ -2,7 +2,7 @@
 
 Each experiment learns from random push trials of one object and predicts fresh random test
 trials (same variability, independent seeds) of the same or another object, with the product of
-experts and every baseline of :data:`pushrs.predictor.METHODS`, scored in the same run on the same
+experts and every baseline of :data:`pushrs.model.config.METHODS`, scored in the same run on the same
 trials and the same attached points. Results are returned as rows and written as CSV and JSON (and
 a PNG for Fig. 6).
 """
@@ -29,12 +29,12 @@ from pushrs.evaluation import (  # noqa: F401  (re-exported: the experiments' sc
     penetration_depth,
     seed_for,
 )
+from pushrs.model import PAPER_CONFIG, PushPredictor
 from pushrs.paper import (  # noqa: F401  (re-exported: the paper's figures)
     PAPER_FIG6_NOTE,
     PAPER_POLYFLAP_CM,
     PAPER_TABLES,
 )
-from pushrs.predictor import PAPER_CONFIG, PushPredictor
 from pushrs.sim.engines import auto_workers
 
 #: Former name of `seed_for`, kept for callers outside the package.
@@ -45,7 +45,7 @@ METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression",
 """What the experiments compare, all on the same learning and test trials:
 
 - ``poe``: this library's predictor (default :class:`PushPredictor` settings);
-- ``poe-paper``: the paper's predictor (:data:`pushrs.predictor.PAPER_CONFIG`);
+- ``poe-paper``: the paper's predictor (:data:`pushrs.model.PAPER_CONFIG`);
 - ``global`` / ``local``: one expert alone; ``regression``: the kernel-weighted mean of the
   neighbours' motions; ``static``: the object never moves (all with the default settings);
 - ``follow``: the object is pushed along by the finger without turning
@@ -147,7 +147,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, w
         methods: methods compared (None: the scale's, :attr:`Scale.methods`).
         workers: simulation worker processes.
         progress: show progress bars.
-        config: predictor settings (see :class:`pushrs.predictor.PredictorConfig`).
+        config: predictor settings (see :class:`pushrs.model.PredictorConfig`).
 
     Returns:
         One :class:`Row` per predicted object.

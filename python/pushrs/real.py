@@ -188,7 +188,7 @@ def predict(learn: list[Trial], learn_models: dict[str, np.ndarray], test: list[
     `learn` (any shapes); `learn_models` / `test_models` hold the files' ``poly4`` and
     ``ellipsoid`` end poses of each set. Returns the predictions and the fitted settings."""
     from pushrs.baselines import FollowPredictor
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
 
     shape = test[0].shape
     starts = np.stack([t.object_pose[0] for t in test])

@@ -281,7 +281,7 @@ def compare(settings: Sequence[Mapping[str, object]] | Mapping[str, Mapping[str,
         ValueError: no setting, a name given twice, or a setting outside :data:`SETTINGS`.
     """
     from pushrs import experiments
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
 
     if isinstance(settings, Mapping):
         named = [(str(k), _check_setting(v)) for k, v in settings.items()]
@@ -391,8 +391,8 @@ def plan_compare(settings: Sequence[Mapping[str, object]] | Mapping[str, Mapping
     Raises:
         ValueError: as :func:`compare`, a seed 0, or a suite's object missing from ``learn``.
     """
+    from pushrs.model import PushPredictor
     from pushrs.plan.suites import run_suite
-    from pushrs.predictor import PushPredictor
 
     if isinstance(settings, Mapping):
         named = [(str(k), _check_setting(v)) for k, v in settings.items()]

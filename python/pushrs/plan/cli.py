@@ -96,7 +96,7 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
                         "random trials, the planner's random pushes, or half each (default: "
                         f"{LEARN_PUSHES}; pushrs.plan.learning_trials)")
     p.add_argument("--bandwidth", default=None,
-                   help="the learnt model's bandwidth rule (pushrs.predictor.BANDWIDTH_RULES, "
+                   help="the learnt model's bandwidth rule (pushrs.model.config.BANDWIDTH_RULES, "
                         "e.g. lcv; default: the predictor's default)")
     p.add_argument("--out", default="results/plan", help="folder (default: results/plan)")
     p.add_argument("--chunk", type=positive_int, default=None,
@@ -138,7 +138,7 @@ def _start_pose(shape, x: float, y: float, yaw_deg: float) -> np.ndarray:
 
 def cmd_plan(args, *, load, user_error, out_folder) -> int:
     from pushrs import plan, shapes
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
 
     for path in args.render:
@@ -244,8 +244,8 @@ def bar_plot(rows, path) -> str:
 
 def cmd_plan_suite(args, *, user_error, out_folder) -> int:
     from pushrs._io import atomic_write_text
+    from pushrs.model.config import BANDWIDTH_RULES
     from pushrs.plan.suites import SUITES, build_model, run_suite, summarise
-    from pushrs.predictor import BANDWIDTH_RULES
 
     options = planner_kwargs(args, user_error=user_error)
     if args.bandwidth is not None and args.bandwidth not in BANDWIDTH_RULES:

@@ -269,7 +269,7 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
     finger's, mass x 2 the density);
     "follow" is `pushrs.baselines.FollowPredictor` fitted on the same trials; "random" is the
     string "random" (`pushrs.plan.run` draws random pushes). ``bandwidth`` (a
-    `pushrs.predictor.BANDWIDTH_RULES` name) fits the learnt model with that bandwidth rule
+    `pushrs.model.config.BANDWIDTH_RULES` name) fits the learnt model with that bandwidth rule
     instead of `PushPredictor`'s default; its cached model file is named after it
     (``<shape>-<trials>-<seed>-<bandwidth>.model.npz``), the learning trials are shared.
 
@@ -282,14 +282,14 @@ def build_model(name: str, learned_shape: str, *, learn_trials: int = 100,
     if learn_pushes not in PUSH_KINDS:
         raise ValueError(f"learn_pushes: expected one of {PUSH_KINDS}, got {learn_pushes!r}")
     if bandwidth is not None:
-        from pushrs.predictor import BANDWIDTH_RULES
+        from pushrs.model.config import BANDWIDTH_RULES
 
         if bandwidth not in BANDWIDTH_RULES:
             raise ValueError(f"bandwidth: expected one of {BANDWIDTH_RULES} or None, got "
                              f"{bandwidth!r}")
     if name == "random":
         return "random"
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
 
     cache = None
     if cache_dir is not None:
