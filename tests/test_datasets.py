@@ -198,3 +198,122 @@ def test_real_records():
         float(m["avg_diff_disp"]), rel=1e-6)
     every = datasets.mit_push_eval(folder, velocity=10)
     assert len(every) == 36 and sum(len(d) for k, d in every.items() if "poly4" in k) == 6318
+
+
+# ---------------------------------------------------------------------------- Zhou ISRR 2017
+
+ZHOU = DATA.parent / "zhou-isrr2017"
+needs_zhou = pytest.mark.skipif(not (ZHOU / "robot_exp_logs").is_dir(),
+                                reason=f"the Zhou ISRR 2017 logs are not at {ZHOU} "
+                                       "(set PUSHRS_DATA; docs/real-data.md)")
+
+
+def _zhou_rows(n=60, lag=0.15, dropouts=(20, 21)):
+    """A log of two push actions: the pusher moves along -x at 30 mm/s pushing the block, whose
+    stream lags by `lag`; the second action starts after a gap of 1 s, 10 mm aside."""
+    def px(t):  # mm: an uneven speed, so that the lag shows in the velocities
+        return 40.0 - 30.0 * (t - 1.0) - 6.0 * math.sin(5.0 * t)
+
+    rows = [[0.0, 99.0, 99.0, 9.0, 0.0, 0.0, 0.0, 7]]  # the first row, discarded
+    for k in range(n):
+        t = 1.0 + k / 30
+        action, t = (3, t) if k < n // 2 else (1, t + 1.0)
+        py = -300.0 + (0.0 if action == 3 else 10.0)
+        ox = px(t - lag) - 22.5          # the object seen at t is where it was at t - lag
+        obj = [0.0, 0.0, 0.0] if k in dropouts else [ox, -300.0, 0.5 * math.pi]
+        rows.append([t, *obj, px(t), py, math.pi, action])
+    return rows
+
+
+def _write_log(path: Path, rows, fmt="{:.6f}") -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(",".join(fmt.format(v) for v in r) + "\n" for r in rows))
+    return path
+
+
+def test_zhou_log_resampled_with_lag_and_dropouts(tmp_path):
+    f = _write_log(tmp_path / "bigrect_3pts" / "bigrect_3pts_20_neg30_90" / "a.txt",
+                   _zhou_rows(lag=0.15))
+    data = datasets.zhou_isrr2017(f, lag=0.15)
+    assert len(data) == 1
+    t = data[0]
+    assert t.meta["support"] == "3pts" and t.meta["start"] == "20_neg30_90"
+    assert t.meta["actions"] == [3, 1] and t.meta["dropouts"] == 2
+    assert t.pusher == datasets.rod_plate() and t.pusher.params["width"] == pytest.approx(0.023)
+    assert t.dt == pytest.approx(1 / 30)
+    # With the right lag, the object keeps 22.5 mm ahead of the pusher (up to the linear
+    # interpolation of both streams, and across dropouts), away from the gap between the two
+    # actions (the synthetic pusher keeps moving through it, unseen).
+    a = t.meta["action_starts"][1]
+    gap = t.finger_pose[:, 0] - t.object_pose[:, 0]
+    np.testing.assert_allclose(np.r_[gap[: a - 6], gap[a + 6:]], 0.0225, atol=2e-4)
+    assert t.finger_pose[a, 1] - t.finger_pose[a - 1, 1] == pytest.approx(0.01)
+    # The plate's frame: x the push direction (world -x), z down.
+    from pushrs.rotations import quat_to_mat
+    r = quat_to_mat(t.finger_pose[0, 3:])
+    np.testing.assert_allclose(r[:, 0], [-1, 0, 0], atol=1e-5)
+    np.testing.assert_allclose(r[:, 2], [0, 0, -1], atol=1e-5)
+    np.testing.assert_allclose(t.object_pose[0, 2], datasets.OBJECT_HEIGHT / 2)
+    # Without the lag the gap is off by about 30 mm/s x 0.15 s.
+    t0 = datasets.zhou_isrr2017(f, lag=0.0)[0]
+    off = np.median(t0.finger_pose[:, 0] - t0.object_pose[:, 0]) - 0.0225
+    assert -0.0065 < off < -0.0025
+    assert datasets.estimate_lag(f) == pytest.approx(0.15, abs=1 / 30)  # within a row
+    per = datasets.zhou_isrr2017(f, lag=0.15, unit="action")
+    assert [tr.meta["action"] for tr in per] == [3, 1]
+    assert sum(tr.n_steps for tr in per) == t.n_steps
+
+
+def test_zhou_folder_groups_by_support(tmp_path):
+    for sup in ("3pts", "ridge"):
+        for start in ("20_neg30_90", "30_50_60"):
+            _write_log(tmp_path / f"bigrect_{sup}" / f"bigrect_{sup}_{start}" / "x.txt",
+                       _zhou_rows())
+    out = datasets.zhou_isrr2017(tmp_path)
+    assert sorted(out) == ["3pts", "ridge"]
+    assert [t.meta["start"] for t in out["ridge"]] == ["20_neg30_90", "30_50_60"]
+    assert out["ridge"].config["support"] == "ridge"
+
+
+@pytest.mark.parametrize("rows, match", [
+    ([], "empty log"),
+    ([[0.0] * 8, [1.0] * 7], "line 2 has 7 columns, expected 8"),
+    ([[0.0] * 8, [1.0, float("nan")] + [1.0] * 6, [2.0] * 8], "line 2 holds NaN"),
+    ([[0.0] * 8, [1.0] * 8], "fewer than two rows"),
+])
+def test_zhou_bad_logs_name_the_file(tmp_path, rows, match):
+    f = _write_log(tmp_path / "bad.txt", rows, fmt="{}")
+    with pytest.raises(DatasetFormatError, match=match) as err:
+        datasets.zhou_isrr2017(f)
+    assert "bad.txt" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_zhou_bad_arguments(tmp_path):
+    f = _write_log(tmp_path / "a.txt", _zhou_rows())
+    with pytest.raises(ValueError, match="unit"):
+        datasets.zhou_isrr2017(f, unit="push")
+    with pytest.raises(ValueError, match="spacing"):
+        datasets.zhou_isrr2017(f, spacing=0)
+    with pytest.raises(FileNotFoundError):
+        datasets.zhou_isrr2017(tmp_path / "missing.txt")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetFormatError, match="no .txt log"):
+        datasets.zhou_isrr2017(tmp_path / "empty")
+
+
+@needs_zhou
+def test_zhou_real_logs():
+    out = datasets.zhou_isrr2017(ZHOU)
+    assert sorted(out) == ["3pts", "ridge"]
+    assert len(out["3pts"]) + len(out["ridge"]) == 31
+    starts = {t.meta["start"] for d in out.values() for t in d}
+    assert starts == {"20_neg30_90", "30_50_60", "60_20_150"}
+    for d in out.values():
+        for t in d:
+            # Every log ends near the goal, the table centre (0, -317.5 mm), within 2 cm.
+            assert np.linalg.norm(t.object_pose[-1, :2] - [0.0, -0.3175]) < 0.02
+            assert 250 < t.n_steps < 450
+    lags = [datasets.estimate_lag(ZHOU / "robot_exp_logs" / "bigrect_ridge" / f.parent.name
+                                  / f.name)
+            for f in sorted((ZHOU / "robot_exp_logs" / "bigrect_ridge").glob("*/*.txt"))]
+    assert 0.12 <= float(np.median(lags)) <= 0.22

@@ -13,6 +13,12 @@ probe is a sphere of `PROBE_RADIUS` whose centre moves at the same height along 
 straight line, so each push is a `Trial` of two poses (start and end). The object's outline comes
 from the dataset's own `get_shape.m`, read at run time, in the dataset's object frame (a
 triangle's origin is a corner of the rectangle it was cut from, not its centroid).
+
+`zhou_isrr2017(path)` reads the trajectory logs of Zhou, Hou & Mason's "Pushing revisited"
+(ISRR 2017): headerless CSV logs at about 30 Hz of a 50 x 35 mm block pushed by two round rods.
+Each log becomes one `Trial` (or one per push action): the pusher's path and the object's poses
+resampled on one clock, the object stream shifted by its vision lag (`ZHOU_LAG`), dropouts
+bridged by interpolation, the repositioning between two push actions a jump of one sample.
 """
 
 from __future__ import annotations
@@ -29,14 +35,24 @@ from pushrs.data import Dataset, Trial
 from pushrs.errors import DatasetFormatError
 
 __all__ = [
+    "BIGRECT_SIZE",
     "OBJECT_HEIGHT",
     "PROBE_RADIUS",
+    "ROD_RADIUS",
+    "ROD_SPACING",
     "SHAPES_FILE",
+    "ZHOU_DT",
+    "ZHOU_LAG",
+    "bigrect_shape",
+    "estimate_lag",
     "mit_push_eval",
     "mit_shape",
     "model_end_poses",
     "planar_pose",
     "read_outline",
+    "read_zhou_log",
+    "rod_plate",
+    "zhou_isrr2017",
 ]
 
 #: Radius of the MIT rig's steel probe (m), as in Zhou's evaluation scripts (`tip_radius`).
@@ -465,3 +481,259 @@ def model_end_poses(dataset: Any) -> np.ndarray:
             raise ValueError(f"dataset: trial {i} holds no model_end_pose")
         out.append(pose)
     return np.asarray(out, dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------- Zhou ISRR 2017
+
+#: Tip radius of the two round rods of Zhou's two-finger pusher (m).
+ROD_RADIUS = 0.0025
+#: Distance between the two rods' centres (m): the logs do not record it; the toolbox's planning
+#: graph for `bigrect` (`demo_plangraph_bigrect.m`, the graph the logged runs executed) sets the
+#: gripper to 24 - 6 = 18 mm (its `demo_bigrect_3pts.m` draws 24 mm).
+ROD_SPACING = 0.018
+#: `bigrect`'s sides (m), from the toolbox's `demo_bigrect_3pts.m` (it is not in `get_shape.m`).
+BIGRECT_SIZE = (0.050, 0.035)
+#: The object stream's delay behind the robot's (s): the median over the 31 logs of the shift
+#: that best matches the object's velocity to the pusher's (per log 0.10-0.20 s, quartiles
+#: 0.15 and 0.20; `estimate_lag`).
+ZHOU_LAG = 0.175
+#: The common clock's interval (s): the logs' median row interval, 30 Hz.
+ZHOU_DT = 1.0 / 30.0
+#: Columns of a log row: time (s), object x, y (mm), theta (rad), pusher x, y (mm), theta (rad),
+#: push action id.
+_ZHOU_COLUMNS = 8
+
+
+def bigrect_shape(height: float = OBJECT_HEIGHT) -> shapes.Shape:
+    """Zhou's `bigrect`, a 50 x 35 mm box of `height` (not in the logs; the planar motion does
+    not depend on it), its frame at its centre with x along the long side."""
+    a, b = BIGRECT_SIZE[0] / 2, BIGRECT_SIZE[1] / 2
+    return shapes.prism([[a, b], [-a, b], [-a, -b], [a, -b]], height, name="bigrect")
+
+
+def rod_plate(spacing: float = ROD_SPACING, radius: float = ROD_RADIUS) -> pushers.Pusher:
+    """The plate pusher that spans the two rods: `spacing + 2 radius` wide, `2 radius` thick."""
+    return pushers.plate(spacing + 2 * radius, 2 * radius)
+
+
+def read_zhou_log(path: str | os.PathLike[str]) -> np.ndarray:
+    """The rows of one log as an (R, 8) array in the file's units, its first row discarded (as the
+    toolbox's reader does), dropouts kept.
+
+    Raises:
+        FileNotFoundError: if `path` does not exist.
+        DatasetFormatError: one line naming the file, for an empty file, a row that is not 8
+            numbers, a NaN or infinite value, or fewer than two rows after the first.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path!r}: no such file")
+    rows = []
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for k, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            parts = line.split(",")
+            if len(parts) != _ZHOU_COLUMNS:
+                raise DatasetFormatError(f"{path!r}: line {k} has {len(parts)} columns, expected "
+                                         f"{_ZHOU_COLUMNS} (time, object x y theta, pusher x y "
+                                         "theta, action id)")
+            try:
+                values = [float(p) for p in parts]
+            except ValueError:
+                raise DatasetFormatError(f"{path!r}: line {k} is not numeric: "
+                                         f"{line.strip()[:60]!r}") from None
+            if not all(math.isfinite(v) for v in values):
+                raise DatasetFormatError(f"{path!r}: line {k} holds NaN or infinite values")
+            rows.append(values)
+    if not rows:
+        raise DatasetFormatError(f"{path!r}: empty log")
+    data = np.asarray(rows[1:], dtype=np.float64).reshape(-1, _ZHOU_COLUMNS)
+    if len(data) < 2:
+        raise DatasetFormatError(f"{path!r}: fewer than two rows after the first")
+    if np.any(np.diff(data[:, 0]) < 0):
+        raise DatasetFormatError(f"{path!r}: the time column goes backwards")
+    return data
+
+
+def _object_rows(path: str, data: np.ndarray) -> np.ndarray:
+    """The rows whose object pose is not a vision dropout (0, 0, 0)."""
+    seen = ~np.all(data[:, 1:4] == 0.0, axis=1)
+    if seen.sum() < 2:
+        raise DatasetFormatError(f"{path!r}: fewer than two object poses that are not dropouts")
+    return seen
+
+
+def estimate_lag(path: str | os.PathLike[str], max_lag: float = 0.4,
+                 resolution: float = 0.005) -> float:
+    """The object stream's delay behind the robot's in one log (s): the shift in [0, max_lag]
+    velocities (they are equal while the contact sticks), over the instants within 0.1 s of a
+    row of both streams (not across the repositioning between push actions or a dropout)."""
+    path = os.fspath(path)
+    data = read_zhou_log(path)
+    seen = _object_rows(path, data)
+    t = data[:, 0]
+    grid = np.arange(t[0], t[-1], resolution)
+
+    def near(times):  # grid instants within 0.1 s of a row
+        j = np.clip(np.searchsorted(times, grid), 1, len(times) - 1)
+        return np.minimum(np.abs(times[j] - grid), np.abs(grid - times[j - 1])) < 0.1
+
+    vo = [np.gradient(np.interp(grid, t[seen], data[seen, c])) for c in (1, 2)]
+    vp = [np.gradient(np.interp(grid, t, data[:, c])) for c in (4, 5)]
+    ok_o, ok_p = near(t[seen]), near(t)
+    shifts = np.arange(int(max_lag / resolution) + 1)
+    cost = []
+    for k in shifts:
+        m = ok_p[: len(grid) - k] & ok_o[k:]
+        cost.append(np.mean([(p[: len(p) - k][m] - o[k:][m]) ** 2 for p, o in zip(vp, vo)])
+                    if m.any() else np.inf)
+    return float(shifts[int(np.argmin(cost))] * resolution)
+
+
+def _finger_poses(xy: np.ndarray, theta: np.ndarray, height: float) -> np.ndarray:
+    """(T, 7) plate-pusher frames at the rods' midpoint: x along the logged pusher heading (the
+    push direction), y along the line of the rods, z down."""
+    out = np.zeros((len(xy), 7))
+    out[:, :2] = xy
+    out[:, 2] = height / 2
+    # yaw(theta) composed with a half turn about x: [0, cos(theta/2), sin(theta/2), 0].
+    out[:, 4] = np.cos(theta / 2)
+    out[:, 5] = np.sin(theta / 2)
+    return out
+
+
+def _zhou_trials(path: str, shape: shapes.Shape, pusher: pushers.Pusher, *, lag: float,
+                 dt: float, height: float, unit: str, meta: dict) -> list[Trial]:
+    data = read_zhou_log(path)
+    seen = _object_rows(path, data)
+    t_obj = data[seen, 0] - lag
+    obj = data[seen, 1:4].copy()
+    obj[:, 2] = np.unwrap(obj[:, 2])
+    t = data[:, 0]
+    actions = data[:, 7]
+    cut = np.flatnonzero(np.diff(actions) != 0) + 1
+    segments = np.split(np.arange(len(t)), cut)
+    pieces = []
+    for seg in segments:
+        lo, hi = max(t[seg[0]], t_obj[0]), min(t[seg[-1]], t_obj[-1])
+        if hi - lo < dt:
+            continue
+        clock = lo + dt * np.arange(math.floor((hi - lo) / dt + 1e-9) + 1)
+        pth = np.unwrap(data[seg, 6])
+        px = np.stack([np.interp(clock, t[seg], data[seg, 4]),
+                       np.interp(clock, t[seg], data[seg, 5])], axis=1) * 1e-3
+        pt = np.interp(clock, t[seg], pth)
+        ob = np.stack([np.interp(clock, t_obj, obj[:, c]) for c in range(3)], axis=1)
+        ob[:, :2] *= 1e-3
+        # How far each sample is from a seen object pose (s): the longest dropout bridged.
+        j = np.clip(np.searchsorted(t_obj, clock), 1, len(t_obj) - 1)
+        gap = np.minimum(np.abs(t_obj[j] - clock), np.abs(clock - t_obj[j - 1]))
+        pieces.append({"action": int(actions[seg[0]]), "finger": _finger_poses(px, pt, height),
+                       "object": planar_pose(ob, height), "time": clock,
+                       "bridged": float(gap.max())})
+    if not pieces:
+        raise DatasetFormatError(f"{path!r}: no push action overlaps the object stream "
+                                 f"(lag {lag} s)")
+    base = {**meta, "source": os.path.basename(path), "lag": lag,
+            "rows": len(data), "dropouts": int((~seen).sum())}
+    if unit == "action":
+        return [Trial(shape, p["finger"], p["object"], dt, pusher=pusher,
+                      meta={**base, "action": p["action"], "actions": [p["action"]],
+                            "action_starts": [0], "t0": float(p["time"][0]),
+                            "bridged_s": p["bridged"]})
+                for p in pieces if len(p["time"]) >= 2]
+    starts = np.cumsum([0] + [len(p["time"]) for p in pieces[:-1]]).tolist()
+    return [Trial(shape, np.concatenate([p["finger"] for p in pieces]),
+                  np.concatenate([p["object"] for p in pieces]), dt, pusher=pusher,
+                  meta={**base, "actions": [p["action"] for p in pieces],
+                        "action_starts": [int(s) for s in starts],
+                        "t0": float(pieces[0]["time"][0]),
+                        "bridged_s": max(p["bridged"] for p in pieces)})]
+
+
+_ZHOU_FOLDER = re.compile(r"^(?P<object>[a-z]+)_(?P<support>[A-Za-z0-9]+)_"
+                          r"(?P<start>(?:neg)?\d+_(?:neg)?\d+_(?:neg)?\d+)$")
+
+
+def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: float = ZHOU_DT,
+                  spacing: float = ROD_SPACING, radius: float = ROD_RADIUS,
+                  height: float = OBJECT_HEIGHT, unit: str = "log",
+                  ) -> Dataset | dict[str, Dataset]:
+    """Read the trajectory logs of Zhou, Hou & Mason (ISRR 2017).
+
+    A log is a headerless CSV of rows `time (s), object x, y (mm), theta (rad), pusher x, y (mm),
+    theta (rad), push action id`; its first row is discarded and rows whose object pose is
+    (0, 0, 0) are vision dropouts. On a clock of interval `dt` from each push action's first
+    robot row to its last, the pusher's pose is interpolated from the robot's rows and the
+    object's from the rows seen at `time - lag` (the object stream's delay), both angles
+    unwrapped. The pusher is `rod_plate(spacing, radius)` (the plate spanning the two rods, whose
+    frame `finger_pose` records: x the push direction, y the line of the rods, z down); the
+    object is `bigrect_shape(height)`; both at mid-height of the object.
+
+    Each trial's meta holds the log's name, its support pattern, its start pose's name
+    (`"start"`, e.g. "20_neg30_90": the start relative to the goal in mm, mm, deg, from its
+    folder), the push actions, the sample index where each starts (`"action_starts"`; between two
+    actions the pusher repositions in one sample), the number of dropout rows and the longest
+    dropout bridged (`"bridged_s"`).
+
+    Args:
+        path: one log, a start pose's folder, a support pattern's folder (`bigrect_3pts`) or the
+            folder holding them (`robot_exp_logs` or the data folder above it).
+        lag, dt: the object stream's delay and the clock's interval (s).
+        spacing, radius: the rods' centre distance and tip radius (m).
+        height: the object's height (m).
+        unit: "log" (each log one `Trial`) or "action" (one `Trial` per push action).
+
+    Returns:
+        For a file, its `Dataset`; for a folder, a dict from support pattern ("3pts", "ridge")
+        to the `Dataset` of its logs, sorted by path.
+
+    Raises:
+        FileNotFoundError: if `path` does not exist.
+        ValueError: naming the argument, for a bad `lag`, `dt`, `spacing`, `radius`, `height` or
+            `unit`.
+        DatasetFormatError: one line naming the file and the problem (`read_zhou_log`), or a
+            folder with no log.
+    """
+    path = os.fspath(path)
+    for name, v, lo in (("lag", lag, 0.0), ("dt", dt, None), ("spacing", spacing, None),
+                        ("radius", radius, None), ("height", height, None)):
+        v = float(v)
+        if not math.isfinite(v) or (v < lo if lo is not None else v <= 0):
+            raise ValueError(f"{name}: must be a {'non-negative' if lo is not None else 'positive'}"
+                             f" number, got {v}")
+    if unit not in ("log", "action"):
+        raise ValueError(f"unit: expected 'log' or 'action', got {unit!r}")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path!r}: no such file or folder")
+    shape = bigrect_shape(height)
+    pusher = rod_plate(spacing, radius)
+    config = {"source": "zhou-isrr2017", "lag": float(lag), "dt": float(dt),
+              "rod_spacing": float(spacing), "rod_radius": float(radius), "height": float(height),
+              "unit": unit, "pusher": pusher.to_dict()}
+
+    def meta_of(file: str) -> dict:
+        folder = os.path.basename(os.path.dirname(os.path.abspath(file)))
+        m = _ZHOU_FOLDER.match(folder)
+        return {"folder": folder, "support": m["support"] if m else None,
+                "start": m["start"] if m else None}
+
+    def read(file: str) -> list[Trial]:
+        return _zhou_trials(file, shape, pusher, lag=float(lag), dt=float(dt),
+                            height=float(height), unit=unit, meta=meta_of(file))
+
+    if not os.path.isdir(path):
+        trials = read(path)
+        return Dataset(trials, shape=shape, config={**config, "support": trials[0].meta[
+            "support"]})
+    files = sorted(os.path.join(root, f) for root, _, names in os.walk(path) for f in names
+                   if f.endswith(".txt"))
+    if not files:
+        raise DatasetFormatError(f"{path!r}: no .txt log under it")
+    groups: dict[str, list[Trial]] = {}
+    for f in files:
+        for tr in read(f):
+            groups.setdefault(tr.meta["support"] or "unknown", []).append(tr)
+    return {k: Dataset(v, shape=shape, config={**config, "support": k})
+            for k, v in sorted(groups.items())}
