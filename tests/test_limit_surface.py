@@ -151,3 +151,98 @@ def test_close_to_the_files_ellipsoid_with_their_friction():
     # Zhou's ellipsoid was fitted on the object's force-torque data, ours integrates a uniform
     # pressure: on this ellipse they agree to a fraction of a millimetre (docs/real-data.md).
     assert d.mean() < 1e-3 and np.degrees(a.mean()) < 1.0
+
+
+# ---------------------------------------------------------------------------- two-point pusher
+
+ROD = 0.0025
+SPACING = 0.018
+
+
+def _two_fingers(path, yaw=0.0):
+    """(T, 7) plate-like pusher frames along ``path`` (T, 2): x the push direction at ``yaw``,
+    y the line of the rods."""
+    f = np.zeros((len(path), 7))
+    f[:, :2] = path
+    f[:, 2] = H / 2
+    f[:, 3] = math.cos(yaw / 2)
+    f[:, 6] = math.sin(yaw / 2)
+    return f
+
+
+def _two(mu, spacing=SPACING):
+    trial = Trial(RECT, _two_fingers([[-0.06, 0], [-0.055, 0]]), np.stack([_pose(0, 0, 0)] * 2),
+                  1.0, pusher=pushers.plate(spacing + 2 * ROD, 2 * ROD))
+    return LimitSurfacePredictor(mu=mu, spacing=spacing, radius=ROD).fit([trial])
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3, 1.0])
+def test_symmetric_two_point_push_through_the_centre_translates_without_turning(mu):
+    path = np.linspace([-0.05 - ROD, 0], [-0.01, 0], 30)
+    end = _two(mu).predict_trajectory(RECT, _pose(0, 0, 0), _two_fingers(path))[-1]
+    np.testing.assert_allclose(end[:3], [0.04 + ROD, 0, H / 2], atol=2e-6)
+    assert abs(_yaw(end)) < 1e-9
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3, 5.0])
+def test_off_centre_two_point_push_turns_and_mirrors(mu):
+    # Both rods on the -x face, 2 cm above the centre line: no force through both contacts
+    # passes through the centroid, so the block cannot translate with the pusher, at any
+    # friction; it turns clockwise, and the mirror-image push turns it back by as much.
+    ends = []
+    for side in (1, -1):
+        path = np.linspace([-0.05 - ROD, side * 0.02], [-0.01, side * 0.02], 40)
+        ends.append(_two(mu).predict_trajectory(RECT, _pose(0, 0, 0), _two_fingers(path))[-1])
+    assert _yaw(ends[0]) < -0.05
+    assert _yaw(ends[1]) == pytest.approx(-_yaw(ends[0]), abs=1e-9)
+    np.testing.assert_allclose(ends[1][:2], ends[0][:2] * [1, -1], atol=1e-9)
+
+
+def test_one_rod_on_the_object_is_the_point_pusher():
+    # Rods 14 cm apart: only the lower one touches the 6 cm-wide block.
+    spacing = 0.14
+    path = np.linspace([-0.05 - ROD, 0.01 + spacing / 2], [-0.01, 0.012 + spacing / 2], 30)
+    two = _two(0.4, spacing).predict_trajectory(RECT, _pose(0, 0, 0), _two_fingers(path))
+    lower = path - [0, spacing / 2]
+    point = LimitSurfacePredictor(mu=0.4).fit([Trial(
+        RECT, _fingers(lower[0], lower[-1]), np.stack([_pose(0, 0, 0)] * 2), 1.0,
+        pusher=pushers.rod(ROD, 0.1))])
+    f = np.zeros((len(path), 7))
+    f[:, :2], f[:, 2], f[:, 3] = lower, H / 2, 1.0
+    np.testing.assert_allclose(two, point.predict_trajectory(RECT, _pose(0, 0, 0), f), atol=1e-12)
+
+
+def test_a_repositioning_jump_does_not_touch():
+    # The pusher jumps across the block (through it, were it interpolated).
+    path = np.array([[-0.06, 0.0], [0.06, 0.0], [0.07, 0.0]])
+    ls = _two(0.5)
+    jumps = np.array([[False, True, False]])
+    out = ls.predict_trajectories(RECT, _pose(0, 0, 0)[None], _two_fingers(path)[None],
+                                  jumps=jumps)[0]
+    np.testing.assert_allclose(out[-1], _pose(0, 0, 0), atol=1e-12)
+    moved = ls.predict_trajectory(RECT, _pose(0, 0, 0), _two_fingers(path))
+    assert np.linalg.norm(moved[-1, :2]) > 0.01
+
+
+def test_two_point_fit_recovers_its_own_friction():
+    truth = _two(0.5)
+    trials = []
+    for k, (dy, yaw) in enumerate([(0.015, 0.0), (-0.02, 0.1), (0.01, -0.2)]):
+        path = np.linspace([-0.05 - ROD, dy], [-0.02, dy + 0.01 * (k - 1)], 25)
+        f = _two_fingers(path, yaw)
+        b = truth.predict_trajectory(RECT, _pose(0, 0, 0), f)
+        trials.append(Trial(RECT, f, b, 0.1, pusher=pushers.plate(SPACING + 2 * ROD, 2 * ROD)))
+    fitted = LimitSurfacePredictor(spacing=SPACING, radius=ROD).fit(trials)
+    assert fitted.mu == pytest.approx(0.5, abs=0.05)
+    assert fitted.fit_error < 1e-4
+
+
+def test_two_point_arguments():
+    with pytest.raises(ValueError, match="radius"):
+        LimitSurfacePredictor(spacing=0.018)
+    with pytest.raises(ValueError, match="spacing"):
+        LimitSurfacePredictor(spacing=-1.0, radius=0.0025)
+    with pytest.raises(ValueError, match="jumps"):
+        _fitted(0.3).predict_trajectories(RECT, _pose(0, 0, 0)[None],
+                                          np.zeros((1, 2, 7)) + _fingers([0, 0], [0, 0]),
+                                          jumps=np.zeros((1, 2), bool))
