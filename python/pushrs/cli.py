@@ -684,6 +684,11 @@ def main(argv=None) -> int:
         from pushrs import real
 
         return real.main(argv[2:])
+    if argv[:2] == ["experiment", "zhou"]:
+        # The two-rod trajectories (pushrs.real.zhou_main): `--data PATH`.
+        from pushrs import real
+
+        return real.zhou_main(argv[2:])
     if argv[:1] == ["bench"]:
         # The benchmark has its own parser (pushrs.bench); hand it every argument unparsed.
         from pushrs import bench

@@ -17,6 +17,11 @@ every method predicts each test push's end pose from its start pose and the prob
 
 Per row: the end pose's position error (mm, in the table plane) and angle error (deg, wrapped),
 mean, standard error of the mean and median over the test pushes.
+
+`zhou_run` (``pushrs experiment zhou``) does the same for the trajectories of Zhou, Hou & Mason
+(ISRR 2017, `pushrs.datasets.zhou_isrr2017`): per support pattern, each log one `Trial`, learnt on
+the logs of all start poses but one and predicting the held-out start pose's logs step by step
+along their logged pusher path; E of eq. 15 (cm, `pushrs.metrics.trajectory_error`) per log.
 """
 
 from __future__ import annotations
@@ -36,7 +41,14 @@ import numpy as np
 from pushrs import se3
 from pushrs._io import atomic_write_text
 from pushrs.data import Trial
-from pushrs.datasets import OBJECT_HEIGHT, mit_push_eval, model_end_poses
+from pushrs.datasets import (
+    OBJECT_HEIGHT,
+    ROD_RADIUS,
+    ROD_SPACING,
+    mit_push_eval,
+    model_end_poses,
+    zhou_isrr2017,
+)
 from pushrs.limit_surface import LimitSurfacePredictor, planar_error
 
 __all__ = [
@@ -48,6 +60,8 @@ __all__ = [
     "RESIDUAL_CONFIG",
     "SPLITS",
     "VALIDATION_SEEDS",
+    "ZHOU_LOGS",
+    "ZHOU_METHODS",
     "Case",
     "curve",
     "load_cases",
@@ -59,6 +73,10 @@ __all__ = [
     "run",
     "split_indices",
     "validate",
+    "zhou_folds",
+    "zhou_main",
+    "zhou_markdown",
+    "zhou_run",
 ]
 
 METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual",
@@ -507,6 +525,156 @@ def main(argv=None) -> int:
             print(f"mit, split {split}, seed {args.seed}: end-pose error, mean ± s.e.")
             print(markdown(result))
             print(f"wall time {result['seconds']:.0f} s; wrote " + ", ".join(files.values()))
+    except (ValueError, OSError) as exc:
+        print(f"pushrs: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+# ---------------------------------------------------------------------------- Zhou ISRR 2017
+
+#: The methods of the trajectory experiment: `PushPredictor` on the rods' plate, the two-rod
+#: `LimitSurfacePredictor` (friction fitted on the learning logs), `FollowPredictor`, static.
+ZHOU_METHODS: tuple[str, ...] = ("poe", "limit surface", "follow", "static")
+#: The logs' folder inside the data folder (docs/real-data.md).
+ZHOU_LOGS = os.path.join("zhou-isrr2017", "robot_exp_logs")
+
+
+def zhou_folds(path, **reader) -> list[tuple[str, str, list[Trial], list[Trial]]]:
+    """(support, held-out start pose, learning logs, test logs) per support pattern and start
+    pose: learn on the logs of the other start poses of the same support, predict the held-out
+    one's. `path`: the data folder (holding `ZHOU_LOGS`) or any folder `zhou_isrr2017` reads;
+    `reader`: its keyword arguments.
+
+    Raises:
+        FileNotFoundError: if `path` does not exist.
+        ValueError: if a support pattern has fewer than two start poses.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--data: {path!r} does not exist")
+    inner = os.path.join(path, ZHOU_LOGS)
+    groups = zhou_isrr2017(inner if os.path.isdir(inner) else path, **reader)
+    folds = []
+    for support, data in groups.items():
+        starts = sorted({t.meta["start"] for t in data})
+        if len(starts) < 2:
+            raise ValueError(f"--data: support {support!r} has {len(starts)} start pose(s); "
+                             "the folds need two or more")
+        for held in starts:
+            folds.append((support, held, [t for t in data if t.meta["start"] != held],
+                          [t for t in data if t.meta["start"] == held]))
+    return folds
+
+
+def _zhou_summary(e_cm: np.ndarray) -> dict:
+    n = len(e_cm)
+    return {"n": n, "E_cm": float(e_cm.mean()),
+            "E_se_cm": float(np.std(e_cm, ddof=1) / math.sqrt(n)) if n > 1 else float("nan"),
+            "E_median_cm": float(np.median(e_cm))}
+
+
+def zhou_run(path, *, methods=ZHOU_METHODS, seed: int = 0, spacing: float = ROD_SPACING,
+             radius: float = ROD_RADIUS, progress: bool = True, **reader) -> dict:
+    """Run the trajectory experiment (module doc); returns {"rows", "seconds", "meta"}: a row per
+    fold (support, held-out start) and method with E of eq. 15 (cm) over the held-out logs, and
+    a pooled row per method (support "all")."""
+    from pushrs.baselines import FollowPredictor
+    from pushrs.metrics import trajectory_error
+    from pushrs.predictor import PushPredictor
+
+    bad = [m for m in methods if m not in ZHOU_METHODS]
+    if bad:
+        raise ValueError(f"methods: unknown {bad[0]!r}; expected some of {ZHOU_METHODS}")
+    t0 = time.perf_counter()
+    folds = zhou_folds(path, spacing=spacing, radius=radius, **reader)
+    rows: list[dict] = []
+    pooled: dict[str, list[float]] = {m: [] for m in methods}
+    for support, held, learn, test in folds:
+        t1 = time.perf_counter()
+        info: dict = {}
+        for m in methods:
+            if m == "limit surface":
+                ls = LimitSurfacePredictor(spacing=spacing, radius=radius).fit(learn)
+                info["ls_mu"] = ls.mu
+                preds = ls.trajectories(test)
+            elif m == "static":
+                preds = [np.repeat(t.object_pose[:1], t.n_steps, axis=0) for t in test]
+            else:
+                model = (PushPredictor(seed=seed) if m == "poe" else FollowPredictor()).fit(learn)
+                preds = [model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose,
+                                                  seed=seed) for t in test]
+            e = np.array([trajectory_error(t.shape, t.object_pose, p) * 100
+                          for t, p in zip(test, preds)])
+            pooled[m].extend(e.tolist())
+            rows.append({"support": support, "held_out": held, "method": m,
+                         "n_learn": len(learn), **_zhou_summary(e), "E_per_log_cm": e.tolist()})
+        for r in rows[-len(methods):]:
+            r.update(info)
+        if progress:
+            cells = ", ".join(f"{r['method']} {r['E_cm']:.2f}" for r in rows[-len(methods):])
+            print(f"zhou {support} held out {held}: {cells} cm ({time.perf_counter() - t1:.0f} s)",
+                  file=sys.stderr)
+    for m in methods:
+        rows.append({"support": "all", "held_out": "all", "method": m, "n_learn": None,
+                     **_zhou_summary(np.array(pooled[m]))})
+    meta = {"methods": list(methods), "seed": seed, "rod_spacing": spacing, "rod_radius": radius,
+            "folds": len(folds), "reader": {k: v for k, v in reader.items()}}
+    return {"rows": rows, "seconds": time.perf_counter() - t0, "meta": meta}
+
+
+def zhou_markdown(result: dict) -> str:
+    """A Markdown table of a `zhou_run`: per fold, each method's E (cm) mean ± s.e. and median,
+    the pooled row last; the limit surface's fitted friction per fold."""
+    rows = result["rows"]
+    methods = result["meta"]["methods"]
+    keys = list(dict.fromkeys((r["support"], r["held_out"]) for r in rows))
+    by = {(r["support"], r["held_out"], r["method"]): r for r in rows}
+    ls = "limit surface" in methods
+    lines = ["| support | held-out start | logs | " + " | ".join(methods)
+             + (" | LS mu |" if ls else " |"),
+             "|---|---|---:|" + "---:|" * (len(methods) + ls)]
+    for s, h in keys:
+        first = by[(s, h, methods[0])]
+        cells = [f"{by[(s, h, m)]['E_cm']:.2f} ± {by[(s, h, m)]['E_se_cm']:.2f} "
+                 f"({by[(s, h, m)]['E_median_cm']:.2f})" for m in methods]
+        mu = by[(s, h, "limit surface")].get("ls_mu") if ls else None
+        name = ("**pooled**", "all") if s == "all" else (s, h)
+        lines.append(f"| {name[0]} | {name[1]} | {first['n']} | " + " | ".join(cells)
+                     + (f" | {mu:.3f} |" if mu is not None else (" | - |" if ls else " |")))
+    return ("\n".join(lines) + "\n\nE of eq. 15 in cm over each held-out start pose's logs: "
+            "mean ± s.e. (median).\n")
+
+
+def zhou_main(argv=None) -> int:
+    """``pushrs experiment zhou --data PATH [--out DIR] [--seed N] [--methods ...]``."""
+    p = argparse.ArgumentParser(
+        prog="pushrs experiment zhou",
+        description="Predict Zhou, Hou & Mason's real two-rod pushing trajectories "
+                    "(docs/real-data.md): per support pattern, learn on the logs of all start "
+                    "poses but one and predict the held-out one's, E of eq. 15 in cm.")
+    p.add_argument("--data", required=True, help="the data folder (holding "
+                   "zhou-isrr2017/robot_exp_logs) or the logs' folder itself")
+    p.add_argument("--methods", nargs="+", choices=ZHOU_METHODS, default=list(ZHOU_METHODS))
+    p.add_argument("--seed", type=int, default=0, help="the predictors' seed (default: 0)")
+    p.add_argument("--spacing", type=float, default=ROD_SPACING,
+                   help=f"the rods' centre distance in m (default: {ROD_SPACING})")
+    p.add_argument("--out", default="out", help="folder for JSON, CSV and Markdown "
+                   "(default: out)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        res = zhou_run(args.data, methods=tuple(args.methods), seed=args.seed,
+                       spacing=args.spacing, progress=not args.no_progress)
+        os.makedirs(args.out, exist_ok=True)
+        stem = os.path.join(args.out, "zhou")
+        text = zhou_markdown(res)
+        atomic_write_text(stem + ".json", json.dumps(res, indent=1, allow_nan=True))
+        atomic_write_text(stem + ".csv", _csv([{k: v for k, v in r.items()
+                                                if k != "E_per_log_cm"} for r in res["rows"]]))
+        atomic_write_text(stem + ".md", text)
+        print(text)
+        print(f"wall time {res['seconds']:.0f} s; wrote {stem}.json, {stem}.csv, {stem}.md")
     except (ValueError, OSError) as exc:
         print(f"pushrs: error: {exc}", file=sys.stderr)
         return 2
