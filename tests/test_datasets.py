@@ -208,7 +208,7 @@ needs_zhou = pytest.mark.skipif(not (ZHOU / "robot_exp_logs").is_dir(),
                                        "(set PUSHRS_DATA; docs/real-data.md)")
 
 
-def _zhou_rows(n=60, lag=0.15, dropouts=(20, 21)):
+def _zhou_rows(n=60, lag=0.15, dropouts=(20, 21), ahead=22.5):
     """A log of two push actions: the pusher moves along -x at 30 mm/s pushing the block, whose
     stream lags by `lag`; the second action starts after a gap of 1 s, 10 mm aside."""
     def px(t):  # mm: an uneven speed, so that the lag shows in the velocities
@@ -219,7 +219,7 @@ def _zhou_rows(n=60, lag=0.15, dropouts=(20, 21)):
         t = 1.0 + k / 30
         action, t = (3, t) if k < n // 2 else (1, t + 1.0)
         py = -300.0 + (0.0 if action == 3 else 10.0)
-        ox = px(t - lag) - 22.5          # the object seen at t is where it was at t - lag
+        ox = px(t - lag) - ahead         # the object seen at t is where it was at t - lag
         obj = [0.0, 0.0, 0.0] if k in dropouts else [ox, -300.0, 0.5 * math.pi]
         rows.append([t, *obj, px(t), py, math.pi, action])
     return rows

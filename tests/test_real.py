@@ -198,3 +198,62 @@ def test_learning_curve(records, tmp_path):
     assert cli.main(["experiment", "mit", "--data", str(records), "--curve", "--out", str(out),
                      "--methods", "static", "poly4", "--no-progress"]) == 0
     assert (out / "mit_curve.png").is_file() and "| 12 |" in (out / "mit_curve.md").read_text()
+
+
+# ---------------------------------------------------------------------------- Zhou trajectories
+
+
+def _zhou_logs(root: Path, starts=("20_neg30_90", "30_50_60"), logs=2) -> Path:
+    """Logs of a block pushed through its centre (the rods 19.9 mm behind its centre, its short
+    half-width 17.5 mm plus the rods' 2.5 mm radius: in contact throughout)."""
+    from test_datasets import _write_log
+
+    lag = datasets.ZHOU_LAG
+    for start in starts:
+        for k in range(logs):
+            rows = [[0.0] * 8]
+            for i in range(60):
+                t = 1.0 + i / 30
+                px = 40.0 - 30.0 * (t - 1.0) - 2.0 * k * math.sin(3 * t)
+                ox = 40.0 - 30.0 * (t - lag - 1.0) - 2.0 * k * math.sin(3 * (t - lag)) - 19.9
+                rows.append([t, min(ox, 40.0 - 19.9), -300.0, 0.5 * math.pi, px, -300.0,
+                             math.pi, 1])
+            _write_log(root / "robot_exp_logs" / "bigrect_3pts" / f"bigrect_3pts_{start}"
+                       / f"log{k}.txt", rows)
+    return root
+
+
+def test_zhou_run_folds_and_pooled(tmp_path):
+    root = _zhou_logs(tmp_path)
+    folds = real.zhou_folds(root)
+    assert [(s, h, len(a), len(b)) for s, h, a, b in folds] == [
+        ("3pts", "20_neg30_90", 2, 2), ("3pts", "30_50_60", 2, 2)]
+    res = real.zhou_run(root, methods=("limit surface", "static"), progress=False)
+    by = {(r["held_out"], r["method"]): r for r in res["rows"]}
+    assert by[("all", "static")]["n"] == 4
+    # A centre push: the limit surface is right at any friction (up to the first step, where the
+    # rods' 0.1 mm overlap is pushed out), static is off by the travel.
+    for held in ("20_neg30_90", "30_50_60", "all"):
+        assert by[(held, "limit surface")]["E_cm"] < 0.05
+        assert by[(held, "static")]["E_cm"] > 1.0
+    assert 0.0 <= by[("20_neg30_90", "limit surface")]["ls_mu"] <= 1.0
+    md = real.zhou_markdown(res)
+    assert "| **pooled** | all | 4 |" in md
+
+
+def test_zhou_cli_writes_the_tables(tmp_path, capsys):
+    root = _zhou_logs(tmp_path / "data")
+    out = tmp_path / "out"
+    assert cli.main(["experiment", "zhou", "--data", str(root), "--methods", "static",
+                     "--out", str(out), "--no-progress"]) == 0
+    assert "held-out start" in capsys.readouterr().out
+    rows = json.loads((out / "zhou.json").read_text())["rows"]
+    assert [r["held_out"] for r in rows] == ["20_neg30_90", "30_50_60", "all"]
+    assert (out / "zhou.csv").read_text().startswith("support,held_out,method")
+
+
+def test_zhou_one_start_pose_is_refused(tmp_path, capsys):
+    root = _zhou_logs(tmp_path, starts=("20_neg30_90",))
+    assert cli.main(["experiment", "zhou", "--data", str(root), "--out",
+                     str(tmp_path / "o")]) == 2
+    assert "the folds need two or more" in capsys.readouterr().err
