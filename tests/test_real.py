@@ -250,6 +250,10 @@ def test_zhou_cli_writes_the_tables(tmp_path, capsys):
     rows = json.loads((out / "zhou.json").read_text())["rows"]
     assert [r["held_out"] for r in rows] == ["20_neg30_90", "30_50_60", "all"]
     assert (out / "zhou.csv").read_text().startswith("support,held_out,method")
+    assert cli.main(["experiment", "zhou", "--data", str(root), "--methods", "static",
+                     "--unit", "action", "--out", str(out), "--no-progress"]) == 0
+    assert json.loads((out / "zhou_action.json").read_text())["meta"]["reader"] == {
+        "unit": "action"}
 
 
 def test_zhou_one_start_pose_is_refused(tmp_path, capsys):

@@ -659,15 +659,18 @@ def zhou_main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="the predictors' seed (default: 0)")
     p.add_argument("--spacing", type=float, default=ROD_SPACING,
                    help=f"the rods' centre distance in m (default: {ROD_SPACING})")
+    p.add_argument("--unit", choices=("log", "action"), default="log",
+                   help="log: each log one trial (default); action: each push action one "
+                        "trial, predicted from its own measured start")
     p.add_argument("--out", default="out", help="folder for JSON, CSV and Markdown "
                    "(default: out)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
         res = zhou_run(args.data, methods=tuple(args.methods), seed=args.seed,
-                       spacing=args.spacing, progress=not args.no_progress)
+                       spacing=args.spacing, progress=not args.no_progress, unit=args.unit)
         os.makedirs(args.out, exist_ok=True)
-        stem = os.path.join(args.out, "zhou")
+        stem = os.path.join(args.out, "zhou" if args.unit == "log" else "zhou_action")
         text = zhou_markdown(res)
         atomic_write_text(stem + ".json", json.dumps(res, indent=1, allow_nan=True))
         atomic_write_text(stem + ".csv", _csv([{k: v for k, v in r.items()
