@@ -631,7 +631,7 @@ def zhou_markdown(result: dict) -> str:
     keys = list(dict.fromkeys((r["support"], r["held_out"]) for r in rows))
     by = {(r["support"], r["held_out"], r["method"]): r for r in rows}
     ls = "limit surface" in methods
-    lines = ["| support | held-out start | logs | " + " | ".join(methods)
+    lines = ["| support | held-out start | trials | " + " | ".join(methods)
              + (" | LS mu |" if ls else " |"),
              "|---|---|---:|" + "---:|" * (len(methods) + ls)]
     for s, h in keys:
