@@ -417,6 +417,19 @@ def _pusher_radius(pusher: pushers.Pusher) -> float:
     return float(pusher.radius)
 
 
+def _minimise(loss) -> tuple[float, float]:
+    """(mu, loss) at the minimum of ``loss`` over `MU_RANGE`: a grid of `_MU_GRID` points, then
+    a bounded scalar search between the best point's neighbours."""
+    grid = np.linspace(*MU_RANGE, _MU_GRID)
+    losses = [loss(m) for m in grid]
+    i = int(np.argmin(losses))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = optimize.minimize_scalar(loss, bounds=(lo, hi), method="bounded",
+                                   options={"xatol": 1e-3})
+    best = (float(res.x), float(res.fun)) if res.fun < losses[i] else (grid[i], losses[i])
+    return float(best[0]), float(best[1])
+
+
 class LimitSurfacePredictor:
     """Quasi-static ellipsoidal limit surface, uniform pressure, a point or a two-point pusher
     (module doc).
@@ -502,14 +515,7 @@ class LimitSurfacePredictor:
                 total += float(np.sum(d + fp.rho * a))
             return total / len(trials)
 
-        grid = np.linspace(*MU_RANGE, _MU_GRID)
-        losses = [loss(m) for m in grid]
-        i = int(np.argmin(losses))
-        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-        res = optimize.minimize_scalar(loss, bounds=(lo, hi), method="bounded",
-                                       options={"xatol": 1e-3})
-        best = (float(res.x), float(res.fun)) if res.fun < losses[i] else (grid[i], losses[i])
-        self.mu, self.fit_error = float(best[0]), float(best[1])
+        self.mu, self.fit_error = _minimise(loss)
         return self
 
     def _fit_two(self, trials) -> LimitSurfacePredictor:
@@ -528,14 +534,7 @@ class LimitSurfacePredictor:
                     total += float(np.mean(d + fp.rho * a)) if len(d) else 0.0
             return total / len(trials)
 
-        grid = np.linspace(*MU_RANGE, _MU_GRID)
-        losses = [loss(m) for m in grid]
-        i = int(np.argmin(losses))
-        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-        res = optimize.minimize_scalar(loss, bounds=(lo, hi), method="bounded",
-                                       options={"xatol": 1e-3})
-        best = (float(res.x), float(res.fun)) if res.fun < losses[i] else (grid[i], losses[i])
-        self.mu, self.fit_error = float(best[0]), float(best[1])
+        self.mu, self.fit_error = _minimise(loss)
         return self
 
     def _trajectories(self, trials, mu: float) -> list[np.ndarray]:
