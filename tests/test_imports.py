@@ -270,7 +270,7 @@ FLOORS = {
     2: ("geometry", "data", "features", "metrics", "outcomes"),
     3: ("logs", "shards", "io", "sim", "render"),
     4: ("model",),
-    5: ("baselines", "limit_surface", "datasets"),
+    5: ("baselines", "datasets"),
     6: ("evaluation", "experiments", "distributed", "real", "validation", "plan"),
     7: ("cli", "bench", "reference", "predictor", "__main__"),
 }

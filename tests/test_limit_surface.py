@@ -9,7 +9,7 @@ import pytest
 from test_datasets import DATA, needs_data
 
 from pushrs import Trial, pushers, shapes
-from pushrs.limit_surface import LimitSurfacePredictor, footprint, planar_error
+from pushrs.baselines.limit_surface import LimitSurfacePredictor, footprint, planar_error
 
 R = 0.00475
 H = 0.013

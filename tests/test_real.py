@@ -13,7 +13,7 @@ import pytest
 from test_datasets import DATA, _record, _write, needs_data
 
 from pushrs import Trial, cli, datasets, features, pushers, real, se3
-from pushrs.limit_surface import LimitSurfacePredictor
+from pushrs.baselines.limit_surface import LimitSurfacePredictor
 
 R = datasets.PROBE_RADIUS
 SQ_HALF = (0.04, 0.03)

@@ -40,6 +40,7 @@ import numpy as np
 
 from pushrs import se3
 from pushrs._io import atomic_write_text
+from pushrs.baselines.limit_surface import LimitSurfacePredictor, planar_error
 from pushrs.data import Trial
 from pushrs.datasets import (
     OBJECT_HEIGHT,
@@ -49,7 +50,6 @@ from pushrs.datasets import (
     model_end_poses,
     zhou_isrr2017,
 )
-from pushrs.limit_surface import LimitSurfacePredictor, planar_error
 
 __all__ = [
     "CURVE_METHODS",
@@ -582,7 +582,7 @@ def zhou_run(path, *, methods=ZHOU_METHODS, seed: int = 0, spacing: float = ROD_
     a pooled row per method (support "all")."""
     from pushrs.baselines import FollowPredictor
     from pushrs.metrics import trajectory_error
-    from pushrs.predictor import PushPredictor
+    from pushrs.model import PushPredictor
 
     bad = [m for m in methods if m not in ZHOU_METHODS]
     if bad:

@@ -5,6 +5,8 @@ of `pushrs.PushPredictor`, so the experiments score them the same way. One modul
 - `follow`: `FollowPredictor`, the geometric guess (pushed along, never turning);
 - `physics`: `PhysicsPredictor`, MuJoCo replaying the recorded finger path with given parameters;
 - `identify`: `identify_friction`, the engine's frictions fitted to learning trials;
+- `limit_surface`: `LimitSurfacePredictor`, the quasi-static ellipsoidal limit surface of planar
+  pushing with a point or a two-rod pusher (the field's physics model of real pushes);
 - `regression`, `static`: `RegressionPredictor` (the kernel-weighted mean of the global expert's
   neighbours' motions) and `StaticPredictor` (the object never moves);
 - here: `PHYSICS_BASELINES` and `physics_baseline`, the named mis-specifications the experiments
@@ -24,6 +26,7 @@ from pushrs.baselines.follow import (
     follow_half_width,
 )
 from pushrs.baselines.identify import FRICTION_GRID, RACE_FIRST, RACE_STEP, identify_friction
+from pushrs.baselines.limit_surface import LimitSurfacePredictor
 from pushrs.baselines.physics import (
     PhysicsPredictor,
     check_replay,
@@ -45,6 +48,7 @@ __all__ = [
     "RACE_FIRST",
     "RACE_STEP",
     "FollowPredictor",
+    "LimitSurfacePredictor",
     "PhysicsPredictor",
     "RegressionPredictor",
     "StaticPredictor",
