@@ -112,8 +112,10 @@ def test_collect_killed_twice_and_resumed_equals_the_uninterrupted_collection(tm
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         assert not _wait_gone(below), "workers outlived the killed collection"
-        partial = pushrs.Dataset.open(out)
-        assert not partial.complete and len(partial) < N
+        with pytest.raises(pushrs.errors.DatasetFormatError, match="incomplete collection"):
+            pushrs.Dataset.open(out)
+        partial = pushrs.shards.open_sharded(out, partial=True)
+        assert not partial.complete and len(partial) < N and partial.missing
     proc = subprocess.Popen([sys.executable, str(script), str(out), "10"], env=env)
     assert proc.wait(300) == 0
     data = pushrs.Dataset.open(out)
@@ -240,7 +242,7 @@ def test_ctrl_c_stops_within_two_seconds_and_sigterm_kills_everything(tmp_path):
     assert took < 2.0, took
     assert "interrupted" in err
     assert not _wait_gone(below)
-    kept = pushrs.Dataset.open(out)
+    kept = pushrs.shards.open_sharded(out, partial=True)
     assert len(kept) >= 3 and not kept.complete
     # SIGTERM: everything ends at once, no orphans.
     proc = _start_cli(out)
@@ -262,7 +264,7 @@ def test_ctrl_c_stops_within_two_seconds_and_sigterm_kills_everything(tmp_path):
     _communicate(proc)
     assert proc.returncode in (130, -signal.SIGINT)
     assert not _wait_gone(below)
-    data = pushrs.Dataset.open(out)  # every shard whole, nothing twice
+    data = pushrs.shards.open_sharded(out, partial=True)  # every shard whole, nothing twice
     assert len(set(data.indices)) == len(data) and np.all(np.diff(data.indices) > 0)
     assert all(t.meta["seed"] == trial_seeds(0, 400)[i] for t, i in zip(data, data.indices))
 

@@ -76,7 +76,7 @@ def collect(
     resume: bool = False,
     backend: str = "local",
     address: str | None = None,
-    shard_size: int = DEFAULT_SHARD_SIZE,
+    shard_size: int | None = None,
     trial: Callable[..., Trial] | None = None,
 ) -> Dataset:
     """Run `n_trials` random push trials (`run_trial`) and gather them into a `Dataset`.
@@ -112,12 +112,15 @@ def collect(
             `physics.finger_radius`). A sphere pusher also sets the recorded
             `physics.finger_radius` to its radius.
         out: folder of a sharded dataset to write (default: keep everything in memory).
-        resume: continue the collection in `out` (the same shape, n_trials, seed, config and
-            physics) instead of refusing a folder that holds one.
+        resume: continue the collection in `out` (the same shape, n_trials, seed, config,
+            physics, pusher, trial and shard size: `pushrs.shards.IDENTITY`) instead of refusing
+            a folder that holds one. One collection writes into a folder at a time: a second
+            gets a `pushrs._files.FolderBusyError` naming the first's pid and host.
         backend: "local" (this process or a process pool) or "ray" (`pip install pushrs[ray]`).
         address: with backend "ray", the cluster to join ("HOST:PORT" or "auto"); default: the
             Ray already initialised in this process, else a new local Ray with `workers` CPUs.
-        shard_size: finished trials per shard (>= 1).
+        shard_size: finished trials per shard (>= 1; default: with `resume`, the folder's,
+            else `DEFAULT_SHARD_SIZE`). A resumed collection keeps its shard size.
         trial: what one trial is: a module-level function `trial(shape, seed, config, physics,
             pusher=)` returning a `Trial`, fully determined by its seed and raising ValueError or
             `SimulationError` for a trial to leave out (default None: `run_trial`, the paper's
@@ -148,7 +151,7 @@ def collect(
         raise ValueError("address: only for backend='ray'")
     if resume and out is None:
         raise ValueError("resume: needs out (the folder of the collection to continue)")
-    if shard_size < 1:
+    if shard_size is not None and shard_size < 1:
         raise ValueError(f"shard_size: must be >= 1, got {shard_size}")
     if trial is not None and (not callable(trial)
                               or "<" in getattr(trial, "__qualname__", "<")):
@@ -175,7 +178,22 @@ def collect(
         identity["trial"] = f"{trial.__module__}.{trial.__qualname__}"
     store = None
     if out is not None:
-        store = ShardStore(out, identity, resume=resume)
+        store = ShardStore(out, {**identity, "shard_size": shard_size}, resume=resume,
+                           default_shard_size=DEFAULT_SHARD_SIZE)
+        shard_size = store.shard_size
+    shard_size = shard_size or DEFAULT_SHARD_SIZE
+    try:
+        return _collect(shape, n_trials, seeds, workers, kwargs, store, shard_size, progress,
+                        backend, address, physics, config, seed, pusher)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def _collect(shape: Shape, n_trials: int, seeds: list[int], workers: int, kwargs: dict,
+             store: ShardStore | None, shard_size: int, progress: bool, backend: str,
+             address: str | None, physics: PhysicsParams, config: TrialConfig, seed: int,
+             pusher: _pushers.Pusher) -> Dataset:
     todo = [i for i in range(n_trials) if store is None or i not in store.done]
     batch = _Batch(shape, physics, config, seed, store, shard_size)
     bar = tqdm(total=n_trials, initial=n_trials - len(todo), disable=not progress,
@@ -238,7 +256,7 @@ def collect(
             f"{len(final)} of {n_trials} trials failed (see Dataset.failures); first: "
             f"seed {final[0]['seed']}: {final[0]['error']}",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     return data
 
