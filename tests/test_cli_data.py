@@ -68,8 +68,8 @@ def test_collect_out_folder_and_resume_flags(tmp_path, capsys):
     out = tmp_path / "shards"
     assert main(["collect", "--shape", "box", "--trials", "3", "--out", str(out), "--workers",
                  "1", "--shard-size", "2", "--no-progress"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["collection.json", "shard-0000000.npz",
-                                                     "shard-0000002.npz"]
+    assert sorted(p.name for p in out.iterdir()) == ["collection.json", "collection.lock",
+                                                     "shard-0000000.npz", "shard-0000002.npz"]
     assert main(["collect", "--shape", "box", "--trials", "3", "--out", str(out),
                  "--no-progress"]) == 2
     assert "--resume" in capsys.readouterr().err

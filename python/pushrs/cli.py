@@ -1,7 +1,9 @@
 """The ``pushrs`` command line: collect pushes, fit, predict, run the paper's experiments.
 
-User errors (bad arguments, missing or foreign files) print one line ``pushrs: error: ...`` and
-exit with status 2, without a traceback.
+User errors (bad arguments, missing, foreign or hostile files, errors of the core) print one
+line ``pushrs: error: ...`` naming the argument or file and exit with status 2, without a
+traceback; ``--debug`` (or the environment variable ``PUSHRS_DEBUG=1``) shows the traceback
+instead. No command writes its output over one of its inputs.
 """
 
 from __future__ import annotations
@@ -28,6 +30,28 @@ MAX_STRIDE = 100_000
 
 class UserError(Exception):
     """An error the user can fix; printed as one line."""
+
+
+def _no_overwrite(out, *inputs, name: str = "--out") -> None:
+    """Refuse, before any work, an output that is one of the inputs ((argument, path) pairs;
+    the same file after resolving links, or inside an input folder)."""
+    from pushrs._files import refuse_same_file
+
+    for path in out if isinstance(out, (list, tuple)) else [out]:
+        try:
+            refuse_same_file(path, inputs, name)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+
+
+def _mesh_input(shape):
+    """("--shape", path) of a mesh --shape (read from a file), else ("--shape", None)."""
+    params = getattr(shape, "params", None) or {}
+    return "--shape", params.get("source") if getattr(shape, "kind", None) == "mesh" else None
+
+
+#: Where 'pushrs collect --out FILE' keeps its simulated trials until the file is written.
+CHECKPOINT_SUFFIX = ".collecting"
 
 
 def _int_at_least(minimum: int, expected: str, maximum: int | None = None):
@@ -162,6 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Learn to predict how pushed objects move (Kopicki et al.), in MuJoCo.",
     )
     parser.add_argument("--version", action="version", version=f"pushrs {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an error (also: PUSHRS_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("collect", help="simulate random push trials and save a dataset")
@@ -282,11 +308,17 @@ def _cmd_collect(args) -> int:
     if args.pushes == "mixed" and sharded:
         raise UserError("--pushes mixed: is two collections; give a file --out, or collect "
                         "'random' and 'planner' into two folders")
+    _no_overwrite(args.out, _mesh_input(args.shape))
     _out_folder(args.out, is_folder=sharded)
     start = time.perf_counter()
-    extra = {"out": args.out, "resume": args.resume,
-             "shard_size": args.shard_size or DEFAULT_SHARD_SIZE} \
+    extra = {"out": args.out, "resume": args.resume, "shard_size": args.shard_size} \
         if sharded else {}
+    checkpoint = None
+    if not sharded and args.pushes != "mixed":
+        # Simulated trials go to shards beside the file as they finish (rerunning the same
+        # command resumes them), so a failed final write loses none of them.
+        checkpoint = args.out + CHECKPOINT_SUFFIX
+        extra = {"out": checkpoint, "resume": True, "shard_size": DEFAULT_SHARD_SIZE}
     options = {"workers": args.workers, "progress": not args.no_progress,
                "pusher": args.pusher, "backend": args.backend, "address": args.address}
     if args.pushes == "mixed":  # two collections (a file --out only, checked above)
@@ -300,8 +332,22 @@ def _cmd_collect(args) -> int:
         trial = planner_trial if args.pushes == "planner" else None
         data = sim.collect(args.shape, args.trials, seed=args.seed, trial=trial, **options,
                            **extra)
+    if len(data) == 0:
+        first = data.failures[0]["error"] if data.failures else "no trial ran"
+        raise UserError(f"collect: none of the {args.trials} trials of {_shape_label(args.shape)}"
+                        f" succeeded, nothing written (first failure: {first})")
     if not sharded:
-        data.save(args.out)
+        try:
+            data.save(args.out)
+        except OSError as exc:
+            raise UserError(f"--out: cannot write {args.out} ({exc.strerror or exc}); the "
+                            f"{len(data)} simulated trials are kept in {checkpoint}: rerun the "
+                            "same command to write the file without simulating again, or use "
+                            "that folder as the dataset") from None
+        if checkpoint is not None:
+            import shutil
+
+            shutil.rmtree(checkpoint, ignore_errors=True)
     took = time.perf_counter() - start
     counts = outcomes.outcome_counts(data)
     print(f"wrote {args.out}: {len(data)} trials, {data.n_samples} samples, "
@@ -315,6 +361,7 @@ def _cmd_collect(args) -> int:
 def _cmd_fit(args) -> int:
     from pushrs import Dataset, PushPredictor
 
+    _no_overwrite(args.out, ("dataset", args.dataset))
     data = _load(Dataset.open, args.dataset, "dataset")
     _out_folder(args.out)
     model = PushPredictor(method=args.method, representation=args.representation,
@@ -338,6 +385,9 @@ def _cmd_predict(args) -> int:
                             f"shape {test.shape.name!r}; leave --shape out with --data")
         if len(test) == 0:
             raise UserError(f"--data: {args.data} holds no trials")
+        from pushrs._contract import check_trials_pusher
+
+        check_trials_pusher(model, test, f"--data: {args.data}")
     elif args.shape is None:
         raise UserError("--shape: needed to simulate test trials (or give --data)")
     else:
@@ -388,6 +438,7 @@ def _cmd_render(args) -> int:
     from pushrs.experiments import _seed_for
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
 
+    _no_overwrite(args.out, ("--model", args.model), _mesh_input(args.shape))
     for path in args.out:
         ext = os.path.splitext(path)[1].lower()
         if ext not in IMAGE_EXTS + VIDEO_EXTS:
@@ -547,6 +598,7 @@ def _cmd_import(args) -> int:
 
     if not os.path.exists(args.log):
         raise UserError(f"log file not found: {args.log}")
+    _no_overwrite(args.out, ("log", args.log), _mesh_input(args.shape))
     _out_folder(args.out)
     is_h5 = os.path.splitext(args.log)[1].lower() in (".h5", ".hdf5", ".hdf")
     options = {"dt": args.dt, "max_offset": args.max_offset, "max_gap": args.max_gap,
@@ -685,11 +737,51 @@ def main(argv=None) -> int:
         return bench.main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
+    import os
+
+    debug = args.debug or os.environ.get("PUSHRS_DEBUG", "") not in ("", "0")
     restore = _terminate_as_interrupt()
     try:
+        return _run(args, debug)
+    except KeyboardInterrupt:
+        print("pushrs: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        restore()
+
+
+def _inputs(args) -> str:
+    """The command's input files, for an error that names no argument itself."""
+    names = [getattr(args, k, None) for k in ("dataset", "model", "data", "log")]
+    names.append(_mesh_input(getattr(args, "shape", None))[1])
+    names = [n for n in names if isinstance(n, str) and n not in ("random",)]
+    return f" (input: {', '.join(names)})" if names else ""
+
+
+def _run(args, debug: bool) -> int:
+    """Run the command; every error the product raises becomes one line (not with `debug`)."""
+    from pushrs.errors import PushrsError
+
+    try:
         return COMMANDS[args.command](args)
-    except (UserError, ValueError) as exc:
-        print(f"pushrs: error: {exc}", file=sys.stderr)
+    except (UserError, ValueError, PushrsError) as exc:
+        if debug:
+            raise
+        print(f"pushrs: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        if debug:
+            raise
+        print(f"pushrs: error: {args.command}: out of memory{_inputs(args)}; the input is too "
+              "large for this machine", file=sys.stderr)
+        return 2
+    except (KeyError, IndexError, TypeError, ArithmeticError) as exc:
+        # Raised from deep inside numpy/scipy by input nothing above caught (extreme values).
+        if debug:
+            raise
+        print(f"pushrs: error: {args.command}: cannot process the input{_inputs(args)} "
+              f"({type(exc).__name__}: {_one_line(exc)}); PUSHRS_DEBUG=1 shows where",
+              file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into a command that stopped reading (e.g. head)
         import os
@@ -697,14 +789,16 @@ def main(argv=None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
     except OSError as exc:  # a file that cannot be written: permissions, a full disk
+        if debug:
+            raise
         where = f": {exc.filename}" if exc.filename else ""
-        print(f"pushrs: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        print(f"pushrs: error: {_one_line(exc.strerror or exc)}{where}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("pushrs: interrupted", file=sys.stderr)
-        return 130
-    finally:
-        restore()
+
+
+def _one_line(exc) -> str:
+    text = " ".join(str(exc).split())
+    return text[:2000] + ("..." if len(text) > 2000 else "")
 
 
 if __name__ == "__main__":

@@ -156,6 +156,20 @@ def _start_pose(shape, x: float, y: float, yaw_deg: float) -> np.ndarray:
     return pose
 
 
+def _no_overwrite(args, user_error) -> None:
+    """Refuse a --json or --render output that is the --model file."""
+    from pushrs._files import refuse_same_file
+
+    if args.model == "random":
+        return
+    for name, paths in (("--json", [args.json]), ("--render", args.render)):
+        for path in paths:
+            try:
+                refuse_same_file(path, [("--model", args.model)], name)
+            except ValueError as exc:
+                raise user_error(str(exc)) from None
+
+
 def cmd_plan(args, *, load, user_error, out_folder) -> int:
     from pushrs import PushPredictor, plan, shapes
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
@@ -165,8 +179,14 @@ def cmd_plan(args, *, load, user_error, out_folder) -> int:
             raise user_error(f"--render: expected a .png, .jpg, .gif or .mp4 file, got {path!r}")
         out_folder(path)
     options = planner_kwargs(args, user_error=user_error)
+    _no_overwrite(args, user_error)
     model = "random" if args.model == "random" else load(PushPredictor.load, args.model, "model")
     shape = shapes.preset(args.shape)
+    if model != "random":  # the arm pushes with the push world's sphere
+        from pushrs._contract import check_pusher
+        from pushrs.sim import World
+
+        check_pusher(model, World(shape).pusher, f"--model: {args.model}: the planner's arm")
     x, y, yaw = args.start
     dx, dy, dyaw = args.goal
     goal = plan.PlanarGoal(x + dx, y + dy, math.radians(yaw + dyaw),

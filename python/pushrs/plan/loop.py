@@ -143,7 +143,8 @@ def run(
 
     Raises:
         ValueError: before any simulation, for a malformed pose or goal, a goal off the table or
-            out of the arm's reach, a start out of reach, or bad settings.
+            out of the arm's reach, a start out of reach, bad settings, or a `model` learnt with
+            another pusher than the world's arm pushes with (naming both).
         SimulationError: if the simulation diverges.
     """
     shape = as_shape(shape)
@@ -168,6 +169,10 @@ def run(
                        horizon=horizon, samples=samples, iterations=iterations,
                        **planner_options)
     world = world or World(shape, physics)
+    if not isinstance(model, str):  # the arm pushes with the world's pusher
+        from pushrs._contract import check_pusher
+
+        check_pusher(model, world.pusher, "model: the planner's arm")
     pushes: list[Push] = []
     plans: list[Plan] = []
     trials: list[Trial] = []
