@@ -21,6 +21,7 @@ docs/data-format.md ("Importing logs") describes every option and the file layou
 
 from __future__ import annotations
 
+import array
 import csv
 import os
 from collections.abc import Mapping, Sequence
@@ -31,6 +32,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
+from pushrs import _files
 from pushrs import shapes as _shapes
 from pushrs.data import DEFAULT_FINGER_RADIUS, Dataset, Trial
 
@@ -61,6 +63,22 @@ DEFAULT_COLUMNS = {
 #: Keys a column map may add: full object poses instead of yaw, a pusher height, an action id.
 OPTIONAL_COLUMNS = ("object_z", "object_qw", "object_qx", "object_qy", "object_qz", "pusher_z",
                     "action")
+#: Largest CSV/TSV log read (bytes); it is read row by row, keeping 8 bytes per mapped field.
+MAX_CSV_BYTES = _files.MAX_LOG_BYTES
+#: Largest HDF5 log read (bytes).
+MAX_HDF5_BYTES = _files.MAX_LOG_BYTES
+#: Longest header row read (characters).
+_MAX_HEADER_CHARS = 1 << 20
+#: Ranges of `from_streams`' size arguments: `dt` (s), `max_offset` (s; the offset search tries
+#: 2 * max_offset / OFFSET_STEP offsets), `smooth` (samples), `max_gap` (s).
+DT_RANGE = (1e-4, 10.0)
+MAX_OFFSET = 10.0
+MAX_SMOOTH = 1001
+MAX_GAP = 3600.0
+#: Coordinates (m, after units) and timestamps (s) beyond these are refused: no tracked push is
+#: that far away or that long, and larger finite values overflow the resampling and rotations.
+MAX_COORDINATE = 1e3
+MAX_TIME = 1e10
 #: Object speeds (m/s) above this mark the samples the offset estimate compares.
 MOVING_SPEED = 0.005
 #: Resolution (s) of the offset search before its parabolic refinement.
@@ -102,6 +120,26 @@ def _check_stream(name: str, t: Any, values: Any,
     t, v = t[order], v[order]
     keep = np.concatenate([[True], np.diff(t) > 0])  # repeated timestamps: keep the first
     return Stream(t[keep], v[keep]), order[keep]
+
+
+def _check_magnitudes(obj: Stream, pus: Stream, ok_o: np.ndarray, ok_p: np.ndarray) -> None:
+    """Refuse finite values so large that resampling and rotations overflow (`MAX_COORDINATE`,
+    `MAX_TIME`), in SI units."""
+    for name, stream, ok in (("object", obj, ok_o), ("pusher", pus, ok_p)):
+        if np.any(np.abs(stream.t) > MAX_TIME):
+            raise ValueError(f"{name}_time: timestamps beyond {MAX_TIME:g} s")
+        planar = name == "object" and stream.values.shape[1] == 3
+        coords = stream.values[ok][:, :2 if planar else 3]
+        if coords.size and np.max(np.abs(coords)) > MAX_COORDINATE:
+            raise ValueError(f"{name}_values: coordinates beyond {MAX_COORDINATE:g} m (check "
+                             "--units)")
+        if planar and np.any(np.abs(stream.values[ok][:, 2]) > MAX_TIME):
+            raise ValueError(f"object_yaw: angles beyond {MAX_TIME:g} rad")
+        if name == "object" and stream.values.shape[1] == 7:
+            q = stream.values[ok][:, 3:7]
+            n = np.linalg.norm(q, axis=1) if len(q) else q
+            if len(q) and (np.any(np.abs(q) > MAX_COORDINATE) or np.any(n < 1e-6)):
+                raise ValueError("object_values: quaternions must have a norm in [1e-6, 1e3]")
 
 
 def _valid_rows(v: np.ndarray, sentinel: float | None) -> np.ndarray:
@@ -342,8 +380,14 @@ def from_streams(
                         ("finger_radius", finger_radius)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name}: must be a positive number, got {value!r}")
-    if smooth is not None and (smooth < 3 or smooth % 2 == 0):
-        raise ValueError(f"smooth: expected an odd window of at least 3 samples, got {smooth!r}")
+    for name, value, lo, hi in (("dt", dt, *DT_RANGE), ("max_offset", max_offset, 0, MAX_OFFSET),
+                                ("max_gap", max_gap, 0, MAX_GAP)):
+        if not lo <= value <= hi:
+            raise ValueError(f"{name}: expected seconds in [{lo:g}, {hi:g}], got {value!r}")
+    if smooth is not None and (isinstance(smooth, bool) or not isinstance(smooth, int) or smooth < 3
+                               or smooth % 2 == 0 or smooth > MAX_SMOOTH):
+        raise ValueError(f"smooth: expected an odd window of 3 to {MAX_SMOOTH} samples, got "
+                         f"{smooth!r}")
     if split not in (None, "pauses"):
         raise ValueError(f"split: expected None or 'pauses', got {split!r}")
     if not (offset is None or offset == "estimate" or isinstance(offset, (int, float))):
@@ -369,6 +413,7 @@ def from_streams(
     else:
         obj.values[:, :3] *= ls
     pus.values = pus.values * ls
+    _check_magnitudes(obj, pus, ok_o, ok_p)
     obj = Stream(obj.t[ok_o], obj.values[ok_o])
     pus = Stream(pus.t[ok_p], pus.values[ok_p])
     if act is not None:
@@ -448,9 +493,12 @@ def read_csv(path: str | os.PathLike[str], columns: Mapping[str, str | int] | No
     Returns:
         key -> (N,) array (float64; `action` as read, as strings unless all numeric).
 
+    The file is read row by row (`pushrs._files.open_regular`: a regular file only, at most
+    `MAX_CSV_BYTES`), keeping only the mapped columns.
+
     Raises:
         ValueError: naming the file and column, for a missing column, a non-numeric field or an
-            unknown key.
+            unknown key, a file that is not a regular file, not UTF-8 text or too large.
         FileNotFoundError: if `path` does not exist.
     """
     path = os.fspath(path)
@@ -462,21 +510,35 @@ def read_csv(path: str | os.PathLike[str], columns: Mapping[str, str | int] | No
         cmap[key] = col
     if "object_qw" in cmap and "object_yaw" not in (columns or {}):
         del cmap["object_yaw"]  # full poses replace the yaw column
-    with open(path, newline="", encoding="utf-8") as f:
-        text = f.read()
+    with _files.open_regular(path, "tracking log", MAX_CSV_BYTES) as raw:
+        try:
+            return _read_csv_rows(path, _files.text_lines(raw), cmap, delimiter)
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"path: {path!r} is not UTF-8 text ({exc})") from None
+        except csv.Error as exc:
+            raise ValueError(f"path: {path!r} is not a CSV/TSV log ({exc})") from None
+
+
+def _read_csv_rows(path: str, f: Any, cmap: dict[str, str | int],
+                   delimiter: str | None) -> dict[str, np.ndarray]:
+    """The mapped columns of the open log `f`, read row by row (only those columns are kept:
+    8 bytes per number)."""
+    first = f.readline(_MAX_HEADER_CHARS + 1)
+    if len(first) > _MAX_HEADER_CHARS:
+        raise ValueError(f"path: {path!r}: the header row is longer than {_MAX_HEADER_CHARS} "
+                         "characters")
     if delimiter is None:
         if path.lower().endswith(".tsv"):
             delimiter = "\t"
         else:
             try:
-                delimiter = csv.Sniffer().sniff(text.split("\n", 1)[0], delimiters=",;\t").delimiter
+                delimiter = csv.Sniffer().sniff(first.split("\n", 1)[0],
+                                                delimiters=",;\t").delimiter
             except csv.Error:
                 delimiter = ","
-    rows = list(csv.reader(text.splitlines(), delimiter=delimiter))
-    if len(rows) < 2:
-        raise ValueError(f"path: {path!r} has no data rows")
-    header = [h.strip() for h in rows[0]]
-    out: dict[str, np.ndarray] = {}
+    header_rows = list(csv.reader([first.rstrip("\r\n")], delimiter=delimiter))
+    header = [h.strip() for h in header_rows[0]] if header_rows else []
+    columns: dict[str, int] = {}
     for key, col in cmap.items():
         if isinstance(col, int):
             j = col
@@ -487,33 +549,42 @@ def read_csv(path: str | os.PathLike[str], columns: Mapping[str, str | int] | No
             j = header.index(col)
         else:
             raise ValueError(f"columns: {path!r} has no column {col!r} (for {key}); its header "
-                             f"is {header}")
-        cells = []
-        for n, r in enumerate(rows[1:], start=2):
-            if not r or all(not c.strip() for c in r):
-                continue
-            if len(r) != len(header):
-                raise ValueError(f"path: {path!r} line {n} has {len(r)} fields, the header "
-                                 f"{len(header)}")
-            cells.append(r[j].strip())
-        if key == "action":
-            try:
-                out[key] = np.array([float(c) for c in cells])
-            except ValueError:
-                out[key] = np.array(cells)
+                             f"is {header[:50]}")
+        columns[key] = j
+    numbers = {key: array.array("d") for key in columns if key != "action"}
+    actions: list[str] = []
+    reader = csv.reader(f, delimiter=delimiter)
+    count = 0
+    for r in reader:
+        if not r or all(not c.strip() for c in r):
             continue
-        vals = np.empty(len(cells))
-        for n, c in enumerate(cells):
+        if len(r) != len(header):
+            raise ValueError(f"path: {path!r} line {reader.line_num + 1} has {len(r)} fields, "
+                             f"the header {len(header)}")
+        count += 1
+        for key, j in columns.items():
+            c = r[j].strip()
+            if key == "action":
+                actions.append(c)
+                continue
             if c == "" or c.lower() == "nan":
-                vals[n] = np.nan
+                numbers[key].append(np.nan)
                 continue
             try:
-                vals[n] = float(c)
+                numbers[key].append(float(c))
             except ValueError:
-                raise ValueError(f"path: {path!r} row {n + 1}, column {col!r}: not a number "
-                                 f"({c!r})") from None
-        out[key] = vals
-    return out
+                raise ValueError(f"path: {path!r} row {count}, column {cmap[key]!r}: not a "
+                                 f"number ({c[:40]!r})") from None
+    if count == 0:
+        raise ValueError(f"path: {path!r} has no data rows")
+    out: dict[str, np.ndarray] = {key: np.frombuffer(v, dtype=np.float64).copy()
+                                  for key, v in numbers.items()}
+    if "action" in columns:
+        try:
+            out["action"] = np.array([float(c) for c in actions])
+        except ValueError:
+            out["action"] = np.array(actions)
+    return {key: out[key] for key in cmap}
 
 
 def read_hdf5(path: str | os.PathLike[str]) -> list[dict[str, np.ndarray]]:
@@ -528,9 +599,16 @@ def read_hdf5(path: str | os.PathLike[str]) -> list[dict[str, np.ndarray]]:
         One dict per push, in the file's order of groups: {"object_t", "object_values" (N, 3),
         "pusher_t", "pusher_values" (M, 2), "name"}.
 
+    Only what the file itself stores is read (`pushrs._files`): external storage, external
+    and soft links and virtual datasets are refused, and every dataset's declared size is
+    checked against the bytes stored for it and `pushrs._files.MAX_HDF5_ARRAY_BYTES` before it
+    is read (a gzip bomb is refused).
+
     Raises:
-        ValueError: if h5py is missing (`pip install pushrs[hdf5]`), the file is not HDF5, or a
-            push's arrays are missing or have too few columns.
+        ValueError: if h5py is missing (`pip install pushrs[hdf5]`), the file is not a regular
+            file or not HDF5, is damaged, reads outside itself, declares arrays too large for
+            what it stores, or a push's arrays are missing or have too few columns.
+        FileNotFoundError: if `path` does not exist.
     """
     try:
         import h5py
@@ -538,36 +616,53 @@ def read_hdf5(path: str | os.PathLike[str]) -> list[dict[str, np.ndarray]]:
         raise ValueError("path: reading HDF5 logs needs h5py; install it with "
                          "`pip install pushrs[hdf5]`") from None
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(path)
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise ValueError(f"path: {path!r} is not an HDF5 file ({exc})") from exc
-    pushes = []
-    with f:
-        groups: list[Any] = []
-        f.visititems(lambda name, obj: groups.append(obj)
-                     if isinstance(obj, h5py.Group) else None)
-        for g in [f, *groups]:
-            if "tip_pose" not in g and "object_pose" not in g:
-                continue
-            for key in ("tip_pose", "object_pose"):
-                if key not in g:
-                    raise ValueError(f"path: {path!r} group {g.name!r} has no {key!r} dataset")
-            tip = np.asarray(g["tip_pose"], dtype=np.float64)
-            objp = np.asarray(g["object_pose"], dtype=np.float64)
-            if tip.ndim != 2 or tip.shape[1] < 3:
-                raise ValueError(f"path: {path!r} {g.name}/tip_pose: expected rows [t, x, y, ...]"
-                                 f", got shape {tip.shape}")
-            if objp.ndim != 2 or objp.shape[1] < 4:
-                raise ValueError(f"path: {path!r} {g.name}/object_pose: expected rows "
-                                 f"[t, x, y, yaw, ...], got shape {objp.shape}")
-            pushes.append({"object_t": objp[:, 0], "object_values": objp[:, 1:4],
-                           "pusher_t": tip[:, 0], "pusher_values": tip[:, 1:3],
-                           "name": g.name})
+    with _files.open_regular(path, "HDF5 log", MAX_HDF5_BYTES) as raw:
+        size = os.fstat(raw.fileno()).st_size
+        try:
+            f = h5py.File(raw, "r")
+        except (OSError, ValueError, RuntimeError, KeyError) as exc:
+            raise ValueError(f"path: {path!r} is not an HDF5 file ({exc})") from exc
+        try:
+            with f:
+                pushes = _read_hdf5_pushes(f, path, size)
+        except ValueError:
+            raise
+        except (OSError, RuntimeError, KeyError, TypeError, IndexError) as exc:
+            # h5py's errors for damaged structures and chunks
+            raise ValueError(f"path: {path!r} is a damaged HDF5 file ({type(exc).__name__}: "
+                             f"{exc})") from exc
     if not pushes:
         raise ValueError(f"path: {path!r} holds no tip_pose/object_pose arrays (MIT layout)")
+    return pushes
+
+
+def _read_hdf5_pushes(f: Any, path: str, size: int) -> list[dict[str, Any]]:
+    import h5py
+
+    pushes = []
+    for g in _files.hdf5_groups(f, path):
+        tip_ds = _files.hdf5_member(g, "tip_pose", path)
+        obj_ds = _files.hdf5_member(g, "object_pose", path)
+        if tip_ds is None and obj_ds is None:
+            continue
+        for key, ds in (("tip_pose", tip_ds), ("object_pose", obj_ds)):
+            if ds is None:
+                raise ValueError(f"path: {path!r} group {g.name!r} has no {key!r} dataset")
+            if not isinstance(ds, h5py.Dataset):
+                raise ValueError(  # noqa: TRY004 (a bad file, not a bad argument type)
+                    f"path: {path!r} {g.name}/{key} is not a dataset")
+            _files.check_hdf5_dataset(ds, path, size)
+        tip = np.asarray(tip_ds[()], dtype=np.float64)
+        objp = np.asarray(obj_ds[()], dtype=np.float64)
+        if tip.ndim != 2 or tip.shape[1] < 3:
+            raise ValueError(f"path: {path!r} {g.name}/tip_pose: expected rows [t, x, y, ...]"
+                             f", got shape {tip.shape}")
+        if objp.ndim != 2 or objp.shape[1] < 4:
+            raise ValueError(f"path: {path!r} {g.name}/object_pose: expected rows "
+                             f"[t, x, y, yaw, ...], got shape {objp.shape}")
+        pushes.append({"object_t": objp[:, 0], "object_values": objp[:, 1:4],
+                       "pusher_t": tip[:, 0], "pusher_values": tip[:, 1:3],
+                       "name": g.name})
     return pushes
 
 

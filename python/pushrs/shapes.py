@@ -45,6 +45,25 @@ BOX_SIZE = (0.16, 0.05, 0.12)
 _ROUND_POINTS = 96
 
 
+#: Every object is between these sizes (m) along each axis of its frame, and a mesh or a
+#: polyflap's sheet at least `MIN_THICKNESS` thick: outside them the push world's contacts and
+#: the error measure are meaningless (a 1e-9 m sheet never moves, a 1e300 m box gives E = inf).
+MIN_SIZE = 1e-3
+MAX_SIZE = 10.0
+MIN_THICKNESS = 1e-3
+#: Largest mesh read: faces (binary or ASCII STL triangles, OBJ `f` lines) and vertices.
+MAX_MESH_FACES = 1_000_000
+MAX_MESH_VERTICES = 3_000_000
+
+
+def _check_extent(kind: str, extent: np.ndarray) -> None:
+    ext = np.asarray(extent, dtype=np.float64)
+    if not (np.all(np.isfinite(ext)) and np.all(ext >= MIN_SIZE) and np.all(ext <= MAX_SIZE)):
+        raise ValueError(f"shape: a {kind} of extent {np.array2string(ext, precision=4)} m; "
+                         f"objects must be {MIN_SIZE * 1000:g} mm to {MAX_SIZE:g} m along every "
+                         "axis")
+
+
 def _positive(name: str, value: float) -> float:
     value = float(value)
     if not (math.isfinite(value) and value > 0):
@@ -260,6 +279,7 @@ class Shape:
         self.name = name
         self.params = params
         self._pieces = pieces
+        _check_extent(kind, self.extent)
         vols = np.array([p.volume() for p in pieces])
         self._piece_p = vols / vols.sum()
         self._symmetries: np.ndarray | None = None  # symmetries(), once asked
@@ -464,6 +484,8 @@ def polyflap(
     width = _positive("width", width)
     length = _positive("length", length)
     thickness = _positive("thickness", thickness)
+    if thickness < MIN_THICKNESS:
+        raise ValueError(f"thickness: must be at least {MIN_THICKNESS} m, got {thickness}")
     bend_angle = float(bend_angle)
     skew_angle = float(skew_angle)
     if not (math.isfinite(bend_angle) and 0.0 < bend_angle <= 180.0):
@@ -551,31 +573,49 @@ def _read_mesh_vertices(path: str) -> np.ndarray:
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".obj", ".stl"):
         raise ValueError(f"path: expected an .obj or .stl file, got {path!r}")
-    with open(path, "rb") as f:
-        raw = f.read()
-    if ext == ".obj":
-        verts = []
-        for line in raw.decode("utf-8", errors="replace").splitlines():
+    from pushrs import _files
+
+    raw = _files.read_regular(path, "mesh", _files.MAX_MESH_BYTES)
+    if ext == ".obj" or (raw[:5].lower() == b"solid" and b"facet" in raw[:1000]):
+        key, n_fields = (b"v", 4) if ext == ".obj" else (b"vertex", 4)
+        face = b"f" if ext == ".obj" else b"facet"
+        verts, faces = [], 0
+        for n, line in enumerate(raw.splitlines(), start=1):
             parts = line.split()
-            if len(parts) >= 4 and parts[0] == "v":
-                verts.append([float(p) for p in parts[1:4]])
-        return np.array(verts, dtype=np.float64).reshape(-1, 3)
-    # .stl, ASCII or binary
-    if raw[:5].lower() == b"solid" and b"facet" in raw[:1000]:
-        verts = []
-        for line in raw.decode("utf-8", errors="replace").splitlines():
-            parts = line.split()
-            if len(parts) == 4 and parts[0] == "vertex":
-                verts.append([float(p) for p in parts[1:4]])
-        return np.array(verts, dtype=np.float64).reshape(-1, 3)
-    if len(raw) < 84:
-        raise ValueError(f"path: {path!r} is too short to be a binary STL")
-    (count,) = struct.unpack("<I", raw[80:84])
-    if len(raw) < 84 + 50 * count:
-        raise ValueError(f"path: {path!r} is a truncated binary STL")
-    rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
-                                              ("a", "<u2")]), count=count, offset=84)
-    return rec["v"].reshape(-1, 3).astype(np.float64)
+            if not parts:
+                continue
+            if parts[0] == face:
+                faces += 1
+                if faces > MAX_MESH_FACES:
+                    raise ValueError(f"path: {path!r} has more than {MAX_MESH_FACES} faces")
+            elif parts[0] == key and len(parts) >= n_fields:
+                if ext == ".stl" and len(parts) != n_fields:
+                    continue
+                if len(verts) >= MAX_MESH_VERTICES:
+                    raise ValueError(f"path: {path!r} has more than {MAX_MESH_VERTICES} "
+                                     "vertices")
+                try:
+                    verts.append([float(p) for p in parts[1:4]])
+                except ValueError:
+                    raise ValueError(f"path: {path!r} line {n}: not a vertex "
+                                     f"({line[:60].decode('utf-8', 'replace')!r})") from None
+        out = np.array(verts, dtype=np.float64).reshape(-1, 3)
+    else:  # binary STL: an 80-byte header, a triangle count, 50 bytes per triangle
+        if len(raw) < 84:
+            raise ValueError(f"path: {path!r} is too short to be a binary STL")
+        (count,) = struct.unpack("<I", raw[80:84])
+        if len(raw) != 84 + 50 * count:
+            raise ValueError(f"path: {path!r} is a damaged binary STL: its count field says "
+                             f"{count} triangles, its size {len(raw)} bytes holds "
+                             f"{(len(raw) - 84) / 50:g}")
+        if count > MAX_MESH_FACES:
+            raise ValueError(f"path: {path!r} has {count} faces, more than {MAX_MESH_FACES}")
+        rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
+                                                  ("a", "<u2")]), count=count, offset=84)
+        out = rec["v"].reshape(-1, 3).astype(np.float64)
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"path: {path!r} has non-finite vertex coordinates")
+    return out
 
 
 def mesh(path: str | os.PathLike[str], *, scale: float = 1.0, name: str | None = None) -> Shape:
@@ -603,7 +643,19 @@ def mesh(path: str | os.PathLike[str], *, scale: float = 1.0, name: str | None =
 
 
 def _mesh_from_vertices(verts: np.ndarray, name: str, source: str | None = None) -> Shape:
+    verts = np.asarray(verts, dtype=np.float64)
+    if verts.ndim == 2 and len(verts) and not (np.all(np.isfinite(verts))
+                                               and np.max(np.abs(verts)) <= MAX_SIZE):
+        raise ValueError(f"vertices: coordinates must be finite and within {MAX_SIZE:g} m of the "
+                         "origin (check the scale)")
     piece = _ConvexPiece(verts)
+    # thinnest width over the hull's facet normals (the minimal width of a convex body is
+    # attained at a facet normal or between two edges; the facets bound it from above)
+    proj = piece.vertices @ piece._eq[:, :3].T
+    thickness = float(np.min(proj.max(axis=0) - proj.min(axis=0)))
+    if thickness < MIN_THICKNESS:
+        raise ValueError(f"vertices: the mesh is {thickness:.3g} m thin, less than the "
+                         f"{MIN_THICKNESS} m a pushed object must be")
     params = {"vertices": piece.vertices.tolist(), "source": source}
     return Shape("mesh", name, params, [piece])
 
