@@ -113,6 +113,8 @@ def _check_stream(name: str, t: Any, values: Any,
         raise ValueError(f"{name}: expected shape (N, D) with D in {dims}, got {v.shape}")
     if len(t) != len(v):
         raise ValueError(f"{name}: {len(t)} timestamps for {len(v)} rows")
+    if len(t) < 2:
+        raise ValueError(f"{name}: fewer than 2 valid rows in a stream ({len(t)} rows)")
     if not np.all(np.isfinite(t)):
         raise ValueError(f"{name}: timestamps must be finite (first bad row "
                          f"{int(np.argmax(~np.isfinite(t)))})")
@@ -120,6 +122,22 @@ def _check_stream(name: str, t: Any, values: Any,
     t, v = t[order], v[order]
     keep = np.concatenate([[True], np.diff(t) > 0])  # repeated timestamps: keep the first
     return Stream(t[keep], v[keep]), order[keep]
+
+
+def _check_sizes(dt: Any, max_offset: Any, max_gap: Any, smooth: Any) -> None:
+    """Refuse size arguments outside `DT_RANGE`, `MAX_OFFSET`, `MAX_GAP`, `MAX_SMOOTH`."""
+    for name, value, lo, hi in (("dt", dt, *DT_RANGE), ("max_offset", max_offset, 0, MAX_OFFSET),
+                                ("max_gap", max_gap, 0, MAX_GAP)):
+        try:
+            ok = not isinstance(value, bool) and lo < float(value) <= hi
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"{name}: expected seconds in ({lo:g}, {hi:g}], got {value!r}")
+    if smooth is not None and (isinstance(smooth, bool) or not isinstance(smooth, int) or smooth < 3
+                               or smooth % 2 == 0 or smooth > MAX_SMOOTH):
+        raise ValueError(f"smooth: expected an odd window of 3 to {MAX_SMOOTH} samples, got "
+                         f"{smooth!r}")
 
 
 def _check_magnitudes(obj: Stream, pus: Stream, ok_o: np.ndarray, ok_p: np.ndarray) -> None:
@@ -380,14 +398,7 @@ def from_streams(
                         ("finger_radius", finger_radius)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name}: must be a positive number, got {value!r}")
-    for name, value, lo, hi in (("dt", dt, *DT_RANGE), ("max_offset", max_offset, 0, MAX_OFFSET),
-                                ("max_gap", max_gap, 0, MAX_GAP)):
-        if not lo <= value <= hi:
-            raise ValueError(f"{name}: expected seconds in [{lo:g}, {hi:g}], got {value!r}")
-    if smooth is not None and (isinstance(smooth, bool) or not isinstance(smooth, int) or smooth < 3
-                               or smooth % 2 == 0 or smooth > MAX_SMOOTH):
-        raise ValueError(f"smooth: expected an odd window of 3 to {MAX_SMOOTH} samples, got "
-                         f"{smooth!r}")
+    _check_sizes(dt, max_offset, max_gap, smooth)
     if split not in (None, "pauses"):
         raise ValueError(f"split: expected None or 'pauses', got {split!r}")
     if not (offset is None or offset == "estimate" or isinstance(offset, (int, float))):
@@ -577,7 +588,7 @@ def _read_csv_rows(path: str, f: Any, cmap: dict[str, str | int],
                                  f"number ({c[:40]!r})") from None
     if count == 0:
         raise ValueError(f"path: {path!r} has no data rows")
-    out: dict[str, np.ndarray] = {key: np.frombuffer(v, dtype=np.float64).copy()
+    out: dict[str, np.ndarray] = {key: np.frombuffer(v, dtype=np.float64)
                                   for key, v in numbers.items()}
     if "action" in columns:
         try:
@@ -695,6 +706,8 @@ def from_log(
     ext = os.path.splitext(path)[1].lower()
     if not os.path.exists(path):
         raise FileNotFoundError(path)
+    _check_sizes(options.get("dt", 0.1), options.get("max_offset", 1.0),
+                 options.get("max_gap", 0.25), options.get("smooth"))  # before reading
     if ext in _HDF5_EXTS:
         if columns is not None:
             raise ValueError("columns: only for CSV/TSV logs")

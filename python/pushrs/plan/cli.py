@@ -117,6 +117,17 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
     p.add_argument("--no-progress", action="store_true", help="no line per task")
 
 
+#: Ceilings of 'pushrs plan-suite --tasks' and '--learn-trials' (every learning trial is
+#: simulated, every task planned and pushed).
+MAX_TASKS = 10_000
+MAX_LEARN_TRIALS = 100_000
+
+
+def _ceiling(option: str, value: int, maximum: int, user_error) -> None:
+    if value > maximum:
+        raise user_error(f"{option}: expected a positive integer <= {maximum}, got {value}")
+
+
 class _NoModel:
     """Stands in for a model while the planner's settings are checked."""
 
@@ -179,6 +190,9 @@ def cmd_plan(args, *, load, user_error, out_folder) -> int:
             raise user_error(f"--render: expected a .png, .jpg, .gif or .mp4 file, got {path!r}")
         out_folder(path)
     options = planner_kwargs(args, user_error=user_error)
+    from pushrs.plan.loop import MAX_PUSHES
+
+    _ceiling("--max-pushes", args.max_pushes, MAX_PUSHES, user_error)
     _no_overwrite(args, user_error)
     model = "random" if args.model == "random" else load(PushPredictor.load, args.model, "model")
     shape = shapes.preset(args.shape)
@@ -287,6 +301,8 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
     from pushrs.predictor import BANDWIDTH_RULES
 
     options = planner_kwargs(args, user_error=user_error)
+    _ceiling("--tasks", args.tasks, MAX_TASKS, user_error)
+    _ceiling("--learn-trials", args.learn_trials, MAX_LEARN_TRIALS, user_error)
     if args.bandwidth is not None and args.bandwidth not in BANDWIDTH_RULES:
         raise user_error(f"--bandwidth: expected one of {', '.join(BANDWIDTH_RULES)}, got "
                          f"{args.bandwidth!r}")

@@ -98,6 +98,10 @@ def _planner(model: Any, shape: Shape, seed: int, dt: float, **options: Any):
     return Planner(model, shape, dt=dt, seed=seed, **options)
 
 
+#: Largest `max_pushes` of `run` (each push is a plan and a simulated push).
+MAX_PUSHES = 1_000
+
+
 def run(
     shape: Shape | str,
     model: Any,
@@ -151,7 +155,7 @@ def run(
     pose = _check_pose("start_pose", start_pose)
     goal = as_goal(goal)
     goal.check(shape)
-    max_pushes = _positive_int("max_pushes", max_pushes)
+    max_pushes = _positive_int("max_pushes", max_pushes, MAX_PUSHES)
     r = float(np.hypot(*pose[:2]))
     if not REACH[0] <= r <= REACH[1]:
         raise ValueError(f"start_pose: the object is {r:.3f} m from the arm's base, out of its "

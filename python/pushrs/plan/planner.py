@@ -149,9 +149,19 @@ def _check_pose(name: str, pose: Any) -> np.ndarray:
     return p
 
 
-def _positive_int(name: str, v: Any) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+#: Ceilings of the planner's sizes (each multiplies the predictions one plan makes: samples x
+#: iterations x horizon x rollout_seeds rollouts; the defaults are 48 x 3 x 1 x 1).
+MAX_SAMPLES = 10_000
+MAX_ITERATIONS = 1_000
+MAX_HORIZON = 20
+MAX_ROLLOUT_SEEDS = 100
+
+
+def _positive_int(name: str, v: Any, maximum: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 or (
+            maximum is not None and v > maximum):
+        limit = "" if maximum is None else f" <= {maximum}"
+        raise ValueError(f"{name}: expected a positive integer{limit}, got {v!r}")
     return int(v)
 
 
@@ -232,9 +242,9 @@ class Planner:
             raise TypeError(f"model: expected an object with predict_trajectory, got "
                             f"{type(model).__name__}")
         self.shape = as_shape(shape)
-        self.horizon = _positive_int("horizon", horizon)
-        self.samples = _positive_int("samples", samples)
-        self.iterations = _positive_int("iterations", iterations)
+        self.horizon = _positive_int("horizon", horizon, MAX_HORIZON)
+        self.samples = _positive_int("samples", samples, MAX_SAMPLES)
+        self.iterations = _positive_int("iterations", iterations, MAX_ITERATIONS)
         if not (isinstance(elite, float) and 0 < elite <= 1):
             raise ValueError(f"elite: expected a fraction in (0, 1], got {elite!r}")
         self.n_elite = max(2, min(self.samples, round(elite * self.samples)))
@@ -260,7 +270,7 @@ class Planner:
         self.length_turn = length_turn
         self.motion_weight = float(motion_weight)
         self.rotation_weight = float(rotation_weight)
-        self.rollout_seeds = _positive_int("rollout_seeds", rollout_seeds)
+        self.rollout_seeds = _positive_int("rollout_seeds", rollout_seeds, MAX_ROLLOUT_SEEDS)
         self.early_stop = None if early_stop is None else float(early_stop)
         if cost not in COSTS:
             raise ValueError(f"cost: expected one of {COSTS}, got {cost!r}")

@@ -164,9 +164,17 @@ def goal_pose(goal: Goal, start_pose: np.ndarray) -> np.ndarray | None:
 def _load_rows(path: str) -> list[dict[str, Any]]:
     if not os.path.exists(path):
         return []
-    with open(path, encoding="utf-8") as f:
-        data = json.load(f)
-    return list(data.get("rows", []))
+    from pushrs import _files
+
+    data = _files.read_json(path, "plan-suite results file")
+    rows = data.get("rows", []) if isinstance(data, dict) else None
+    keys = ("suite", "model", "seed", "index")
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and all(k in r for k in keys)
+                                             for r in rows):
+        raise ValueError(f"results: {path!r} is not a plan-suite results file (expected "
+                         f"{{\"rows\": [{{{', '.join(keys)}, ...}}]}}); move it away to start "
+                         "afresh")
+    return list(rows)
 
 
 def run_suite(
