@@ -100,8 +100,9 @@ def test_finite_extremes_in_a_log_are_refused_naming_them(tmp_path):
                                            ("max_gap", 1e9), ("smooth", 10**9 + 1)])
 def test_import_size_arguments_have_ceilings_checked_before_reading(tmp_path, option, value):
     fifo = _special(tmp_path, "fifo", "log.csv")  # would hang if it were read first
-    with pytest.raises(ValueError, match=option):
-        logs.from_log(fifo, "box", **{option: value})
+    r = run_limited(f"import pushrs.logs; pushrs.logs.from_log({str(fifo)!r}, 'box', "
+                    f"{option}={value!r})", timeout=30)
+    assert r.get("error") == "ValueError" and option in r["message"], r
 
 
 def test_the_cli_refuses_absurd_import_sizes_in_one_line(tmp_path, capsys):

@@ -12,6 +12,7 @@ import textwrap
 import time
 
 import pytest
+from test_hostile import run_limited
 
 import pushrs
 from pushrs import pushers
@@ -143,5 +144,6 @@ def test_a_manifest_declaring_absurd_n_trials_is_refused(folder, tmp_path):
     manifest = json.loads((out / "collection.json").read_text())
     manifest["n_trials"] = 10**12
     (out / "collection.json").write_text(json.dumps(manifest))
-    with pytest.raises(DatasetFormatError, match="n_trials must be an int"):
-        pushrs.Dataset.open(out)
+    # in a child under a memory limit: a regression would build a set of 10^12 indices
+    r = run_limited(f"pushrs.Dataset.open({str(out)!r})", timeout=60)
+    assert r.get("error") == "DatasetFormatError" and "n_trials must be an int" in r["message"], r
