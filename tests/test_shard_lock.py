@@ -22,7 +22,9 @@ from pushrs.sim import TrialConfig, collect
 
 SHORT = TrialConfig(duration=0.5, settle_time=(0.1, 0.2))
 ROUNDS = 20
-N = 4
+#: Trials per collection: enough that the winner still holds the lock when the loser starts on
+#: a loaded machine (a few seconds).
+N = 10
 
 RACER = textwrap.dedent("""
     import json, os, sys, time
@@ -33,7 +35,7 @@ RACER = textwrap.dedent("""
         while not os.path.exists(go):
             time.sleep(0.001)
         try:
-            collect("box", n, seed=k, workers=1, progress=False, out=os.path.join(base, f"r{k}"),
+            collect("box", n, seed=0, workers=1, progress=False, out=os.path.join(base, f"r{k}"),
                     config=TrialConfig(duration=0.5, settle_time=(0.1, 0.2)), shard_size=2)
             result = {"ok": True}
         except Exception as exc:
@@ -65,6 +67,7 @@ def test_two_concurrent_collects_into_one_folder_one_wins_twenty_times(tmp_path)
     procs = {name: subprocess.Popen([sys.executable, str(script), str(tmp_path), name,
                                      str(ROUNDS), str(N)], stderr=subprocess.PIPE, text=True)
              for name in ("a", "b")}
+    reference = collect("box", N, seed=0, workers=1, progress=False, config=SHORT)
     try:
         for k in range(ROUNDS):
             (tmp_path / f"go-{k}").touch()
@@ -73,7 +76,6 @@ def test_two_concurrent_collects_into_one_folder_one_wins_twenty_times(tmp_path)
             (loser,) = [r for r in results if not r["ok"]]
             assert loser["error"] == "FolderBusyError", loser
             assert "being written by another collection (pid " in loser["message"]
-            reference = collect("box", N, seed=k, workers=1, progress=False, config=SHORT)
             assert _same(pushrs.Dataset.open(tmp_path / f"r{k}"), reference)
     finally:
         for proc in procs.values():

@@ -27,8 +27,9 @@ import os
 import socket
 import stat
 from collections.abc import Iterable
-from typing import IO, TYPE_CHECKING, Any, NoReturn
+from typing import IO, TYPE_CHECKING, Any
 
+from pushrs._load import _kind, _refuse_constant
 from pushrs.errors import PushrsError
 
 if TYPE_CHECKING:
@@ -71,15 +72,6 @@ MAX_JSON_BYTES = 64 << 20
 
 class FolderBusyError(PushrsError, RuntimeError):
     """Another process holds the folder's write lock (`FolderLock`); the message names it."""
-
-
-def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "directory"), (stat.S_ISFIFO, "FIFO"),
-                       (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device"),
-                       (stat.S_ISSOCK, "socket")):
-        if test(mode):
-            return name
-    return "special file"
 
 
 def open_regular(path: str | os.PathLike[str], what: str, max_bytes: int, *,
@@ -137,10 +129,6 @@ def read_json(path: str | os.PathLike[str], what: str, max_bytes: int = MAX_JSON
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise error(f"{os.fspath(path)!r} is not a valid {what} ({type(exc).__name__}: "
                     f"{exc})") from None
-
-
-def _refuse_constant(name: str) -> NoReturn:
-    raise ValueError(f"non-finite number {name}")
 
 
 def text_lines(f: IO[bytes]) -> io.TextIOWrapper:
