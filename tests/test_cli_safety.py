@@ -194,3 +194,14 @@ def test_a_csv_whose_rows_are_empty_is_one_line_naming_it(tmp_path, capsys):
                    ",,,,,,\n,,,,,,\n")
     assert main(["import", str(log), "--shape", "box", "--out", str(tmp_path / "x.npz")]) == 2
     _one_line(capsys, "empty.csv")
+
+
+def test_scoring_refuses_test_trials_of_another_pusher(files):
+    from pushrs.experiments import evaluate
+
+    model = pushrs.PushPredictor.load(files / "rod-model.npz")
+    with pytest.raises(ValueError, match=r"test: static: pushed with sphere.*learnt with rod"):
+        evaluate(model, pushrs.Dataset.load(files / "d.npz"), methods=["static"],
+                 progress=False)
+    assert "static" in evaluate(model, pushrs.Dataset.load(files / "rod.npz"),
+                                methods=["static"], progress=False)

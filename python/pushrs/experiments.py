@@ -230,6 +230,10 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
 
     Returns:
         method name -> :class:`MethodResult`.
+
+    Raises:
+        ValueError: naming both, when a model was learnt with another pusher than a test trial
+            was pushed with.
     """
     from tqdm.auto import tqdm
 
@@ -237,6 +241,10 @@ def evaluate(models, test, *, methods=None, seed: int = 0, progress=True,
         models = {m: models.with_config(method=m) for m in (methods or ("poe", "static"))}
     shape = test.shape
     trials = list(test)
+    from pushrs._contract import check_trials_pusher
+
+    for name, model in models.items():  # a model scores only its own pusher's pushes
+        check_trials_pusher(model, trials, f"test: {name}")
     bar = tqdm(total=len(models) * len(trials), desc=f"predict {label}".strip(),
                unit="trial", disable=not progress, leave=False)
     results = {}
