@@ -291,5 +291,5 @@ def test_planner_sizes_have_ceilings(tmp_path, capsys, args):
     err = capsys.readouterr().err
     option = next(a for a in args if a.startswith("--") and a not in (
         "--model", "--shape", "--goal", "--suite", "--out"))
-    assert err.count("\n") == 1 and option in err and "<=" in err, err
+    assert err.count("\n") == 1 and option in err and ("<=" in err or "in [1, " in err), err
     assert not (tmp_path / "suite").exists()

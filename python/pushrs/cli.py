@@ -121,8 +121,11 @@ def _shape_label(shape) -> str:
 def _add_common(p: argparse.ArgumentParser, *, workers=True) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
     if workers:
+        from pushrs.sim.engines import MIN_PARALLEL_TASKS
+
         p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=None,
-                       help="simulation worker processes (default: all cores)")
+                       help="simulation worker processes (default: all cores; this process "
+                            f"alone for fewer than {MIN_PARALLEL_TASKS} trials)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -176,7 +179,8 @@ def _de_config(args) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``pushrs`` (exposed for documentation and tests)."""
-    from pushrs import __version__, experiments
+    from pushrs import experiments
+    from pushrs._core import __version__
     from pushrs.experiments import SCALES
     from pushrs.features import REPRESENTATIONS
     from pushrs.predictor import BANDWIDTH_RULES, METHODS, PredictorConfig
@@ -237,17 +241,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_backend(p)
     _add_common(p)
 
-    p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper")
+    p = sub.add_parser("experiment", help="run Fig. 6 or Table I, II or III of the paper "
+                       "('pushrs experiment mit --help': the real MIT pushes)")
     p.add_argument("name", choices=("fig6", "table1", "table2", "table3", "rod"),
                    help="rod: learn the box pushed by a vertical rod, predict box and "
                         "box-narrowed-40 (docs/world.md)")
     p.add_argument("--scale", choices=sorted(SCALES), default="small",
                    help="small: minutes; paper: the paper's sample counts (default: small)")
     p.add_argument("--out", default="out", help="folder for CSV, JSON and PNG (default: out)")
-    p.add_argument("--methods", nargs="+", choices=experiments.METHODS,
-                   default=list(experiments.METHODS),
+    p.add_argument("--methods", nargs="+", choices=experiments.METHODS, default=None,
                    help="poe: this library's predictor; poe-paper: the paper's; the rest: "
-                        "baselines (default: all)")
+                        "baselines (default: all; at --scale small all but poe-paper and "
+                        "four of the five physics-engine rows)")
     _add_de(p)
     _add_backend(p)
     _add_common(p)
@@ -359,10 +364,11 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_fit(args) -> int:
-    from pushrs import Dataset, PushPredictor
+    from pushrs.io import open_dataset
+    from pushrs.predictor import PushPredictor
 
     _no_overwrite(args.out, ("dataset", args.dataset))
-    data = _load(Dataset.open, args.dataset, "dataset")
+    data = _load(open_dataset, args.dataset, "dataset")
     _out_folder(args.out)
     model = PushPredictor(method=args.method, representation=args.representation,
                           bandwidth=args.bandwidth, **_de_config(args)).fit(data)
@@ -372,14 +378,15 @@ def _cmd_fit(args) -> int:
 
 
 def _cmd_predict(args) -> int:
-    from pushrs import PushPredictor, outcomes, sim
-    from pushrs.experiments import Row, evaluate_on, format_table
+    from pushrs import outcomes, sim
+    from pushrs.experiments import Row, format_table
+    from pushrs.predictor import PushPredictor
 
     model = _load(PushPredictor.load, args.model, "model")
     if args.data is not None:
-        from pushrs import Dataset
+        from pushrs.io import open_dataset
 
-        test = _load(Dataset.open, args.data, "dataset")
+        test = _load(open_dataset, args.data, "dataset")
         if args.shape is not None and _shape_label(args.shape) != test.shape.name:
             raise UserError(f"--shape: {_shape_label(args.shape)!r} differs from the dataset's "
                             f"shape {test.shape.name!r}; leave --shape out with --data")
@@ -397,9 +404,17 @@ def _cmd_predict(args) -> int:
     label = test.shape.name
     if args.address is not None and args.backend != "ray":
         raise UserError("--address: only with --backend ray")
-    results = evaluate_on(args.backend, model, test, address=args.address,
-                          workers=args.workers, methods=args.methods, seed=args.seed,
-                          progress=not args.no_progress, label=label)
+    options = {"methods": args.methods, "seed": args.seed, "progress": not args.no_progress,
+               "label": label}
+    if args.backend == "ray":
+        from pushrs.distributed import evaluate_ray
+
+        results = evaluate_ray(model, test, address=args.address, workers=args.workers,
+                               **options)
+    else:
+        from pushrs.evaluation import evaluate
+
+        results = evaluate(model, test, workers=args.workers, **options)
     row = Row("/".join(s.get("name", "?") for s in model.training_shapes), label,
               model.n_samples, len(test), None, results, outcomes.outcome_counts(test))
     print(format_table([row], args.methods))
@@ -434,8 +449,9 @@ def _align(rows: list[list[str]]) -> str:
 def _cmd_render(args) -> int:
     import os
 
-    from pushrs import PushPredictor, metrics
-    from pushrs.experiments import _seed_for
+    from pushrs import metrics
+    from pushrs.evaluation import seed_for
+    from pushrs.predictor import PushPredictor
     from pushrs.render import IMAGE_EXTS, VIDEO_EXTS
 
     _no_overwrite(args.out, ("--model", args.model), _mesh_input(args.shape))
@@ -460,9 +476,9 @@ def _cmd_render(args) -> int:
     pred = None
     if model is not None:
         pred = model.predict_trajectory(trial.shape, trial.object_pose[0], trial.finger_pose,
-                                        seed=_seed_for(args.seed, "predict", str(args.trial)))
+                                        seed=seed_for(args.seed, "predict", str(args.trial)))
         err = metrics.trajectory_error(trial.shape, trial.object_pose, pred,
-                                       seed=_seed_for(args.seed, "points", str(args.trial)))
+                                       seed=seed_for(args.seed, "points", str(args.trial)))
         print(f"trial {args.trial} (seed {args.seed}) of {_shape_label(args.shape)}: "
               f"{args.method} "
               f"E = {err * 100:.2f} cm")
@@ -476,7 +492,8 @@ def _cmd_render(args) -> int:
 def _test_trial(shape, seed: int, index: int, pusher=None):
     """Trial `index` of ``sim.collect(shape, n, seed=seed)`` for any n > index (what 'pushrs
     predict --seed' predicts): collections draw prefix-stable seeds and leave failed trials out."""
-    from pushrs import SimulationError, sim
+    from pushrs import sim
+    from pushrs.errors import SimulationError
     from pushrs.sim.collect import trial_seeds
 
     found = -1
@@ -730,6 +747,11 @@ COMMANDS = {
 def main(argv=None) -> int:
     """Entry point of the ``pushrs`` command."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["experiment", "mit"]:
+        # The real-data experiment has its own parser (pushrs.real): `--data PATH` and splits.
+        from pushrs import real
+
+        return real.main(argv[2:])
     if argv[:1] == ["bench"]:
         # The benchmark has its own parser (pushrs.bench); hand it every argument unparsed.
         from pushrs import bench

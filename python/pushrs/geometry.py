@@ -12,6 +12,7 @@ Poses are `(T, 7)` float64 `[x, y, z, qw, qx, qy, qz]` (MuJoCo order).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -68,6 +69,17 @@ class Proximity:
     def __len__(self) -> int:
         return int(self.distance.shape[0])
 
+    def row(self, i: int) -> Proximity:
+        """Row ``i`` as a result of one row."""
+        return Proximity(self.distance[i:i + 1], self.finger_point[i:i + 1],
+                         self.object_point[i:i + 1], self.normal[i:i + 1])
+
+    @staticmethod
+    def concat(parts) -> Proximity:
+        """One result of the rows of ``parts`` (results), in order."""
+        return Proximity(*(np.concatenate([getattr(p, f.name) for p in parts])
+                           for f in dataclasses.fields(Proximity)))
+
 
 def _check_poses(name: str, pose: np.ndarray) -> np.ndarray:
     pose = np.asarray(pose, dtype=np.float64)
@@ -81,7 +93,7 @@ def _check_poses(name: str, pose: np.ndarray) -> np.ndarray:
 
 
 def as_pusher(finger: _pushers.Pusher | float) -> _pushers.Pusher:
-    """A `Pusher` from a pusher or a sphere's radius in metres (what `finger_radius` used to be).
+    """A `Pusher` from a pusher or a sphere's radius in metres (a `finger_radius`).
 
     Raises:
         ValueError: naming `finger_radius` for a radius that is not a positive finite number.

@@ -1,5 +1,5 @@
 //! The options of a prediction step: how the conditionals are built ([`CondOptions`]) and how
-//! their product is maximised ([`PredictOptions`], [`Search`]).
+//! their product is maximised ([`SearchOptions`]), together a step's [`PredictOptions`].
 
 use crate::PoeError;
 use de_opt::{Mutation, Strategy};
@@ -8,16 +8,12 @@ use de_opt::{Mutation, Strategy};
 /// is a 1% density difference, a fraction of a bandwidth from the mode.
 pub const DEFAULT_TOL: f64 = 1e-2;
 
-/// Default cap on each expert's conditional ([`PredictOptions::max_samples`]): the 256 samples
+/// Default cap on each expert's conditional ([`CondOptions::max_samples`]): the 256 samples
 /// closest to `y_e` in Mahalanobis distance. The bandwidth of a 24-D rule of thumb shrinks only as
 /// `N^(-1/28)`, so without a cap the selected set, and the cost of every score, grows linearly
-/// with N. On the benchmark's synthetic data (docs/benchmarks.md) the capped prediction is as
-/// accurate as the uncapped one at N = 10,000 and more accurate at 100,000 (its conditional is
-/// more local), at a bounded cost. The cap was 1024 until 2026-12-21: 512 predicts as well on
-/// the validation pushes and on the benchmark's data, at about 0.6x the step's cost. It was 512
-/// until 2026-12-24: 256 predicts better on 11 of 12 validation pairs (three sets), at about
-/// 0.7x the step's cost; 192 and 128 no better (docs/benchmarks.md, docs/predictor.md "The
-/// caps of 256 and 192").
+/// with N. 256 predicted better than larger caps on the validation pushes at a fraction of the
+/// step's cost, and smaller caps no better (the figures: docs/predictor.md, "The caps of 256 and
+/// 192", and docs/benchmarks.md).
 pub const DEFAULT_MAX_SAMPLES: usize = 256;
 
 /// Default margin of the search box beyond the selected samples, in bandwidths.
@@ -26,9 +22,9 @@ pub const DEFAULT_BOUNDS_MARGIN: f64 = 3.0;
 /// Default separation of distinct modes, in bandwidths (scaled Euclidean distance).
 pub const DEFAULT_MODE_SEPARATION: f64 = 3.0;
 
-/// Arithmetic of the scores inside differential evolution ([`PredictOptions::precision`]).
-/// Reported scores ([`Prediction::log_score`], [`Prediction::mode_scores`],
-/// [`ProductOfExperts::log_score`]) are always f64.
+/// Arithmetic of the scores inside differential evolution ([`DeSettings::precision`]).
+/// Reported scores ([`crate::Prediction::log_score`], [`crate::Prediction::mode_scores`],
+/// [`crate::ProductOfExperts::log_score`]) are always f64.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
     /// Terms and exponentials in f64 (relative error of a score ~1e-14).
@@ -186,73 +182,108 @@ impl Default for CondOptions {
     }
 }
 
-/// Options of [`ProductOfExperts::predict`].
+/// Settings of differential evolution ([`SearchOptions::De`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct PredictOptions {
-    pub seed: u64,
+pub struct DeSettings {
     pub popsize: usize,
     pub max_generations: usize,
     /// Absolute tolerance on the std of the population's log scores.
     pub tol: f64,
-    pub n_modes: usize,
-    pub d_max: DMax,
-    pub fallback: EmptyPolicy,
-    /// See [`CondOptions::max_samples`].
-    pub max_samples: Option<usize>,
-    /// See [`CondOptions::use_index`].
-    pub use_index: bool,
     pub strategy: Strategy,
     pub mutation: Mutation,
     pub recombination: f64,
     /// Margin of the search box beyond the selected samples, in bandwidths.
     pub bounds_margin: f64,
-    /// Minimum scaled distance between reported modes, in bandwidths.
-    pub mode_separation: f64,
     /// Arithmetic of the DE objective; the reported scores are recomputed in f64.
     pub precision: Precision,
-    /// How the product is maximised (DE's settings above apply to [`Search::De`] only).
-    pub search: Search,
-    /// Extra starting points of the Newton search, in the common frame (a rollout's previous
-    /// motion: a warm start), climbed after the experts' own seeds; DE ignores them.
-    pub warm_seeds: Vec<se3::Motion>,
-    /// Weighted kernel centres drawn per expert as Newton seeds
-    /// ([`crate::search::newton::SEED_DRAWS`] by default; fewer with a warm start).
-    pub seed_draws: usize,
 }
 
-impl PredictOptions {
-    /// The conditional part of the options.
-    pub fn cond(&self) -> CondOptions {
-        CondOptions {
-            d_max: self.d_max.clone(),
-            fallback: self.fallback,
-            max_samples: self.max_samples,
-            use_index: self.use_index,
+impl Default for DeSettings {
+    fn default() -> Self {
+        Self {
+            popsize: 90,
+            max_generations: 100,
+            tol: DEFAULT_TOL,
+            strategy: Strategy::Rand1Bin,
+            mutation: Mutation::Dither(0.5, 1.0),
+            recombination: 0.7,
+            bounds_margin: DEFAULT_BOUNDS_MARGIN,
+            precision: DEFAULT_PRECISION,
         }
     }
+}
+
+/// Settings of the multi-start Newton search ([`SearchOptions::Newton`]): none to choose, its
+/// constants are [`crate::search::newton`]'s.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NewtonSettings;
+
+/// How [`crate::ProductOfExperts::predict`] maximises the product, with that search's own
+/// settings.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SearchOptions {
+    De(DeSettings),
+    Newton(NewtonSettings),
+}
+
+impl SearchOptions {
+    /// Which search these are the settings of.
+    pub fn kind(&self) -> Search {
+        match self {
+            Self::De(_) => Search::De,
+            Self::Newton(_) => Search::Newton,
+        }
+    }
+}
+
+impl From<Search> for SearchOptions {
+    /// That search with its default settings.
+    fn from(search: Search) -> Self {
+        match search {
+            Search::De => Self::De(DeSettings::default()),
+            Search::Newton => Self::Newton(NewtonSettings),
+        }
+    }
+}
+
+impl Default for SearchOptions {
+    /// [`DEFAULT_SEARCH`] with its default settings.
+    fn default() -> Self {
+        DEFAULT_SEARCH.into()
+    }
+}
+
+/// Options of [`crate::ProductOfExperts::predict`]: the step's seed and modes, how its conditionals
+/// are built and how their product is maximised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictOptions {
+    pub seed: u64,
+    /// Modes asked for, at least 1.
+    pub n_modes: usize,
+    /// Minimum scaled distance between reported modes, in bandwidths.
+    pub mode_separation: f64,
+    pub cond: CondOptions,
+    pub search: SearchOptions,
 }
 
 impl Default for PredictOptions {
     fn default() -> Self {
         Self {
             seed: 0,
-            popsize: 90,
-            max_generations: 100,
-            tol: DEFAULT_TOL,
             n_modes: 1,
-            d_max: DMax::All(kde::DEFAULT_D_MAX),
-            fallback: EmptyPolicy::Nearest(kde::DEFAULT_K_NEAREST),
-            max_samples: Some(DEFAULT_MAX_SAMPLES),
-            use_index: true,
-            strategy: Strategy::Rand1Bin,
-            mutation: Mutation::Dither(0.5, 1.0),
-            recombination: 0.7,
-            bounds_margin: DEFAULT_BOUNDS_MARGIN,
             mode_separation: DEFAULT_MODE_SEPARATION,
-            precision: DEFAULT_PRECISION,
-            search: DEFAULT_SEARCH,
-            warm_seeds: Vec::new(),
-            seed_draws: crate::search::newton::SEED_DRAWS,
+            cond: CondOptions::default(),
+            search: SearchOptions::default(),
+        }
+    }
+}
+
+impl PredictOptions {
+    /// The default options with `search`.
+    pub fn with_search(search: SearchOptions) -> Self {
+        Self {
+            search,
+            ..Self::default()
         }
     }
 }
