@@ -22,7 +22,8 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "python" / "pushrs"
 
 # Private modules meant for the package's own use: importing them (or names from them) is fine.
-PRIVATE_MODULES = frozenset({"pushrs._core", "pushrs._check", "pushrs._io", "pushrs._load"})
+PRIVATE_MODULES = frozenset({"pushrs._core", "pushrs._check", "pushrs._io", "pushrs._load",
+                             "pushrs._files", "pushrs._contract"})
 
 # Modules that may import the package face: the face itself and ``python -m pushrs``.
 FACE_IMPORTERS = frozenset({"pushrs", "pushrs.__main__"})
