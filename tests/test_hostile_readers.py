@@ -293,3 +293,13 @@ def test_planner_sizes_have_ceilings(tmp_path, capsys, args):
         "--model", "--shape", "--goal", "--suite", "--out"))
     assert err.count("\n") == 1 and option in err and ("<=" in err or "in [1, " in err), err
     assert not (tmp_path / "suite").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_the_mit_readers_read_regular_files_only(tmp_path, kind):
+    for name, body in (("rec.mat", "pushrs.datasets._read_file({p!r}, None, 0.013, {{}})"),
+                       ("get_shape.m", "pushrs.datasets.read_outline({p!r}, 'rect1')")):
+        path = _special(tmp_path, kind, name)
+        r = run_limited("import pushrs.datasets; " + body.format(p=str(path)), timeout=30)
+        assert r.get("error") == "DatasetFormatError", r
+        assert "not a regular file" in r["message"], r

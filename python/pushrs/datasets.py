@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pushrs import pushers, shapes
+from pushrs import _files, pushers, shapes
 from pushrs.data import Dataset, Trial
 from pushrs.errors import DatasetFormatError
 
@@ -243,8 +243,9 @@ def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
             MATLAB this reader does not evaluate (loops, strings), or not as M x 2 vertices.
     """
     path = os.fspath(path)
-    with open(path, encoding="utf-8", errors="replace") as f:
-        text = re.sub(r"%[^\n]*", "", f.read())
+    raw = _files.read_regular(path, "MIT shapes file", _files.MAX_JSON_BYTES,
+                              error=DatasetFormatError)
+    text = re.sub(r"%[^\n]*", "", raw.decode("utf-8", errors="replace"))
     heads = list(re.finditer(r"\b(?:else)?if\s+strcmp\s*\(\s*shape_id\s*,\s*'([^']*)'\s*\)",
                              text))
     known = [h.group(1) for h in heads]
@@ -349,10 +350,15 @@ def _read_file(path: str, shapes_file: str | None, height: float,
                shape_cache: dict[str, shapes.Shape]) -> Dataset:
     from scipy import io as sio
 
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise FileNotFoundError(f"{path!r}: no such file")
     try:
-        m = sio.loadmat(path, squeeze_me=True, struct_as_record=False)
+        # a regular file of at most MAX_LOG_BYTES only (a FIFO or /dev/zero is refused unread)
+        with _files.open_regular(path, "MIT .mat record", _files.MAX_LOG_BYTES,
+                                 error=DatasetFormatError) as f:
+            m = sio.loadmat(f, squeeze_me=True, struct_as_record=False)
+    except DatasetFormatError:
+        raise
     except Exception as exc:  # noqa: BLE001  (scipy raises many kinds on a foreign file)
         raise DatasetFormatError(f"{path!r}: not a MATLAB .mat file "
                                  f"({exc.__class__.__name__}: {exc})") from None
