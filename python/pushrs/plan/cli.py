@@ -106,6 +106,17 @@ def add_parsers(sub, *, shape_type, positive_int) -> None:
     p.add_argument("--no-progress", action="store_true", help="no line per task")
 
 
+#: Ceilings of 'pushrs plan-suite --tasks' and '--learn-trials' (every learning trial is
+#: simulated, every task planned and pushed).
+MAX_TASKS = 10_000
+MAX_LEARN_TRIALS = 100_000
+
+
+def _ceiling(option: str, value: int, maximum: int, user_error) -> None:
+    if value > maximum:
+        raise user_error(f"{option}: expected a positive integer <= {maximum}, got {value}")
+
+
 def planner_kwargs(args, *, user_error) -> dict:
     """The `pushrs.plan.run` planner settings of parsed arguments, checked (a bad one raises
     ``user_error`` naming its option)."""
@@ -136,6 +147,20 @@ def _start_pose(shape, x: float, y: float, yaw_deg: float) -> np.ndarray:
     return pose
 
 
+def _no_overwrite(args, user_error) -> None:
+    """Refuse a --json or --render output that is the --model file."""
+    from pushrs._files import refuse_same_file
+
+    if args.model == "random":
+        return
+    for name, paths in (("--json", [args.json]), ("--render", args.render)):
+        for path in paths:
+            try:
+                refuse_same_file(path, [("--model", args.model)], name)
+            except ValueError as exc:
+                raise user_error(str(exc)) from None
+
+
 def cmd_plan(args, *, load, user_error, out_folder) -> int:
     from pushrs import plan, shapes
     from pushrs.model import PushPredictor
@@ -146,8 +171,17 @@ def cmd_plan(args, *, load, user_error, out_folder) -> int:
             raise user_error(f"--render: expected a .png, .jpg, .gif or .mp4 file, got {path!r}")
         out_folder(path)
     options = planner_kwargs(args, user_error=user_error)
+    from pushrs.plan.loop import MAX_PUSHES
+
+    _ceiling("--max-pushes", args.max_pushes, MAX_PUSHES, user_error)
+    _no_overwrite(args, user_error)
     model = "random" if args.model == "random" else load(PushPredictor.load, args.model, "model")
     shape = shapes.preset(args.shape)
+    if model != "random":  # the arm pushes with the push world's sphere
+        from pushrs._contract import check_pusher
+        from pushrs.sim import World
+
+        check_pusher(model, World(shape).pusher, f"--model: {args.model}: the planner's arm")
     x, y, yaw = args.start
     dx, dy, dyaw = args.goal
     goal = plan.PlanarGoal(x + dx, y + dy, math.radians(yaw + dyaw),
@@ -248,6 +282,8 @@ def cmd_plan_suite(args, *, user_error, out_folder) -> int:
     from pushrs.plan.suites import SUITES, build_model, run_suite, summarise
 
     options = planner_kwargs(args, user_error=user_error)
+    _ceiling("--tasks", args.tasks, MAX_TASKS, user_error)
+    _ceiling("--learn-trials", args.learn_trials, MAX_LEARN_TRIALS, user_error)
     if args.bandwidth is not None and args.bandwidth not in BANDWIDTH_RULES:
         raise user_error(f"--bandwidth: expected one of {', '.join(BANDWIDTH_RULES)}, got "
                          f"{args.bandwidth!r}")

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from pushrs._check import check_pose, check_positive_int
+from pushrs._check import check_count, check_pose
 from pushrs.data import Trial
 from pushrs.plan.goals import Goal, as_goal
 from pushrs.plan.planner import (
@@ -97,6 +97,10 @@ def _planner(model: Any, shape: Shape, seed: int, dt: float, **options: Any):
     return Planner(model, shape, dt=dt, seed=seed, **options)
 
 
+#: Largest `max_pushes` of `run` (each push is a plan and a simulated push).
+MAX_PUSHES = 1_000
+
+
 def run(
     shape: Shape | str,
     model: Any,
@@ -141,14 +145,15 @@ def run(
 
     Raises:
         ValueError: before any simulation, for a malformed pose or goal, a goal off the table or
-            out of the arm's reach, a start out of reach, or bad settings.
+            out of the arm's reach, a start out of reach, bad settings, or a `model` learnt with
+            another pusher than the world's arm pushes with (naming both).
         SimulationError: if the simulation diverges.
     """
     shape = as_shape(shape)
     pose = check_pose("start_pose", start_pose)
     goal = as_goal(goal)
     goal.check(shape)
-    max_pushes = check_positive_int("max_pushes", max_pushes)
+    max_pushes = check_count("max_pushes", max_pushes, MAX_PUSHES)
     r = float(np.hypot(*pose[:2]))
     if not REACH[0] <= r <= REACH[1]:
         raise ValueError(f"start_pose: the object is {r:.3f} m from the arm's base, out of its "
@@ -166,6 +171,10 @@ def run(
                        horizon=horizon, samples=samples, iterations=iterations,
                        **planner_options)
     world = world or World(shape, physics)
+    if not isinstance(model, str):  # the arm pushes with the world's pusher
+        from pushrs._contract import check_pusher
+
+        check_pusher(model, world.pusher, "model: the planner's arm")
     pushes: list[Push] = []
     plans: list[Plan] = []
     trials: list[Trial] = []

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from pushrs._check import check_pose, check_positive_int
+from pushrs._check import check_count, check_pose, check_positive_int
 from pushrs.plan.goals import FaceGoal, Goal, PlanarGoal, PoseGoal, as_goal
 from pushrs.plan.push import (
     BOUNDS_HI,
@@ -62,6 +62,9 @@ __all__ = [
 
 #: Candidates per CEM round, and rounds, by default (docs/plan.md: the planning time they give;
 #: 48 since the learnt model learns from the planner's own pushes, chosen on validation seeds).
+#: Ceilings of the planner's sizes (each multiplies the predictions one plan makes: samples x
+#: iterations x horizon x rollout_seeds rollouts; the defaults are 48 x 3 x 1 x 1).
+PLANNER_CEILINGS = {"samples": 10_000, "iterations": 1_000, "horizon": 20, "rollout_seeds": 100}
 DEFAULT_SAMPLES = 48
 DEFAULT_ITERATIONS = 3
 #: Fraction of a round's candidates kept as elites (at least 2).
@@ -196,8 +199,8 @@ class PlannerConfig:
         def put(name: str, value: Any) -> None:
             object.__setattr__(self, name, value)
 
-        for name in ("horizon", "samples", "iterations"):
-            put(name, check_positive_int(name, getattr(self, name)))
+        for name in ("horizon", "samples", "iterations", "rollout_seeds"):
+            put(name, check_count(name, getattr(self, name), PLANNER_CEILINGS[name]))
         if not (isinstance(self.elite, float) and 0 < self.elite <= 1):
             raise ValueError(f"elite: expected a fraction in (0, 1], got {self.elite!r}")
         if not (math.isfinite(self.dt) and self.dt > 0):
@@ -221,7 +224,6 @@ class PlannerConfig:
             put(name, float(v))
         if self.length_turn is not True and self.length_turn is not False:
             raise ValueError(f"length_turn: expected True or False, got {self.length_turn!r}")
-        put("rollout_seeds", check_positive_int("rollout_seeds", self.rollout_seeds))
         if self.cost not in COSTS:
             raise ValueError(f"cost: expected one of {COSTS}, got {self.cost!r}")
         if self.threads is not None:
