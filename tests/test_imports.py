@@ -266,7 +266,7 @@ def test_no_private_name_across_modules(found):
 #: The package's floors, as docs/design.md draws them: a module imports only from its own floor
 #: or below (the first name after ``pushrs.`` decides a module's floor).
 FLOORS = {
-    0: ("_core", "errors", "_check", "_io", "_load", "rotations", "se3"),
+    0: ("_core", "errors", "_check", "_io", "_load", "_files", "_contract", "rotations", "se3"),
     1: ("shapes", "pushers", "paper", "plots"),
     2: ("geometry", "data", "features", "metrics", "outcomes"),
     3: ("logs", "shards", "io", "sim", "render"),
