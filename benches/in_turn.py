@@ -34,14 +34,15 @@ def main(argv: list[str] | None = None) -> None:
     poe = _core.ProductOfExperts([kg, kl], [list(range(B.KG)), list(range(B.KL))])
     queries = 256
     yg, yl, frames, _ = synth.queries(queries, 2)
-    settings = B._step_settings(_core.DEFAULT_MAX_SAMPLES)
+    cond, newton = B.core_options(B._step_settings(_core.DEFAULT_MAX_SAMPLES), "newton")
     offsets = [np.array([B.IDENTITY, frames[i]]) for i in range(queries)]
     parts = []  # (conditioning, search) seconds of each timed step
 
     def step(i: int) -> None:
-        p = poe.predict([yg[i], yl[i]], offsets[i], seed=i, threads=1, search="newton",
-                        **settings)
-        parts.append((p.time_conditional, p.time_optimise))
+        s = poe.condition([yg[i], yl[i]], offsets[i], cond, threads=1)
+        p = s.search(newton, i, threads=1)
+        # The step's conditioning and the search's own setup, then the search.
+        parts.append((s.time_conditional + p.time_conditional, p.time_optimise))
 
     # Rounds of the queries enough for about `seconds` (one pair timed first for the estimate).
     t0 = time.perf_counter()

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from pushrs import _core
-from pushrs.bench import GENERATORS, IDENTITY, KG, KL, _step_settings
+from pushrs.bench import GENERATORS, IDENTITY, KG, KL, _step_settings, core_options
 
 
 def mode_hash(generator: str, n: int, search: str, queries: int = 48) -> str:
@@ -27,11 +27,11 @@ def mode_hash(generator: str, n: int, search: str, queries: int = 48) -> str:
     kl.build_index(list(range(KL)))
     poe = _core.ProductOfExperts([kg, kl], [list(range(KG)), list(range(KL))])
     yg, yl, frames, _ = synth.queries(queries, 2)
-    settings = _step_settings(256)
+    cond, found = core_options(_step_settings(256), search)
     h = hashlib.sha256()
     for i in range(queries):
-        p = poe.predict([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), seed=i, threads=1,
-                        search=search, **settings)
+        step = poe.condition([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), cond, threads=1)
+        p = step.search(found, i, threads=1)
         for a in (p.motion, p.modes, p.mode_scores, p.log_score):
             h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()[:16]

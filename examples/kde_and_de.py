@@ -65,8 +65,8 @@ def product_of_experts() -> None:
     a = pushrs.KernelDensity(expert_samples([forward, left]))
     b = pushrs.KernelDensity(expert_samples([forward, turned]))
     poe = pushrs.ProductOfExperts([a, b], [[0], [0]])           # each conditions on its column 0
-    pred = poe.predict([np.array([0.0]), np.array([0.0])], np.array([IDENTITY, IDENTITY]),
-                       seed=0, popsize=60, max_generations=200)
+    step = poe.condition([np.array([0.0]), np.array([0.0])], np.array([IDENTITY, IDENTITY]))
+    pred = step.search(pushrs.Newton(), seed=0)             # the multi-start Newton search
     print(f"PoE: most probable displacement {np.round(pred.motion, 3).tolist()} "
           f"(log score {pred.log_score:.1f}, {pred.nfev} evaluations)")
     assert np.linalg.norm((pred.motion - forward) / noise) < 5

@@ -76,38 +76,50 @@ def scaled(m):
     return np.linalg.norm((m - TOPPLE) / NOISE)
 
 
-@pytest.mark.parametrize("search", ["de", "newton"])
+def cond(**kw):
+    return _core.CondOptions(**kw)
+
+
+SEARCH_PAIR = [pytest.param(_core.DE(), id="de"), pytest.param(_core.Newton(), id="newton")]
+
+
+def is_de(search):
+    return isinstance(search, _core.DE)
+
+
+@pytest.mark.parametrize("search", SEARCH_PAIR)
 def test_product_picks_the_feasible_mode_and_beats_the_mean(step, search):
     poe, _, (ka, _), ys, offsets = step
-    p = poe.predict(ys, offsets, seed=7, n_modes=3, search=search)
+    s = poe.condition(ys, offsets)
+    p = s.search(search, 7, n_modes=3)
     assert scaled(p.motion) < 2.0, p.motion
     np.testing.assert_array_equal(p.modes[0], p.motion)
     assert p.mode_scores[0] == p.log_score and np.all(np.diff(p.mode_scores) <= 0)
     mean = ka.conditional(ys[0], [0, 1], d_max=50.0).mean()
     assert scaled(mean) > 5 * scaled(p.motion)
     # The product's score at the answer beats its score at the regression answer by far.
-    s = poe.log_score(ys, offsets, np.array([p.motion, mean]))
-    assert s[0] == pytest.approx(p.log_score, rel=1e-12)
-    assert s[0] > s[1] + 10
+    scores = s.log_score(np.array([p.motion, mean]))
+    assert scores[0] == pytest.approx(p.log_score, rel=1e-12)
+    assert scores[0] > scores[1] + 10
     np.testing.assert_array_equal(p.empty, [False, False])
-    assert p.time_conditional >= 0 and p.time_optimise > 0
-    if search == "de":
+    assert s.time_conditional >= 0 and p.time_conditional >= 0 and p.time_optimise > 0
+    if is_de(search):
         assert p.nfev == 90 * (p.nit + 1)
     else:  # passes over the kernels, far fewer than DE's evaluations
         assert 0 < p.nfev < 1000 and p.bounds.shape == (0, 2)
 
 
-@pytest.mark.parametrize("search", ["de", "newton"])
+@pytest.mark.parametrize("search", SEARCH_PAIR)
 def test_prediction_arrays_are_made_once_with_their_shapes(step, search):
     """A Prediction's arrays are made on first read (most callers read one or two): each read
     gives the same array object, with the documented shape and dtype."""
     poe, _, _, ys, offsets = step
-    p = poe.predict(ys, offsets, seed=3, n_modes=2, search=search)
+    p = poe.condition(ys, offsets).search(search, 3, n_modes=2)
     fields = {"motion": ((6,), np.float64), "modes": ((len(p.mode_scores), 6), np.float64),
               "mode_scores": ((len(p.mode_scores),), np.float64), "empty": ((2,), np.bool_),
               "n_selected": ((2,), np.int64), "n_within": ((2,), np.int64),
               "dropped_mass": ((2,), np.float64), "stats_exact": ((2,), np.bool_),
-              "bounds": (((6 if search == "de" else 0), 2), np.float64)}
+              "bounds": (((6 if is_de(search) else 0), 2), np.float64)}
     for name, (shape, dtype) in fields.items():
         a = getattr(p, name)
         assert a is getattr(p, name), name
@@ -121,14 +133,14 @@ def test_prediction_arrays_are_made_once_with_their_shapes(step, search):
 def test_newton_scores_at_least_de(step):
     poe, _, _, ys, offsets = step
     for seed in range(4):
-        y = [ys[0] + 0.1 * seed, ys[1] - 0.1 * seed]
-        n = poe.predict(y, offsets, seed=seed, search="newton")
-        d = poe.predict(y, offsets, seed=seed, search="de")
+        s = poe.condition([ys[0] + 0.1 * seed, ys[1] - 0.1 * seed], offsets)
+        n = s.search(_core.Newton(), seed)
+        d = s.search(_core.DE(), seed)
         assert n.log_score >= d.log_score - 1e-6, (n.log_score, d.log_score)
 
 
-@pytest.mark.parametrize("search", ["de", "newton"])
-def test_predict_batch_equals_one_at_a_time(step, search):
+@pytest.mark.parametrize("search", SEARCH_PAIR)
+def test_batches_equal_one_at_a_time_whatever_the_threads(step, search):
     poe, _, _, ys, offsets = step
     k = 5
     ysb = [np.array([ys[0] + 0.05 * i for i in range(k)]),
@@ -136,21 +148,21 @@ def test_predict_batch_equals_one_at_a_time(step, search):
     offb = np.repeat(offsets[None], k, axis=0)
     seeds = [3, 1, 4, 1, 5]
     for threads in (1, 2):
-        batch = poe.predict_batch(ysb, offb, seeds=seeds, threads=threads, n_modes=2,
-                                  search=search)
+        steps = poe.condition_batch(ysb, offb, threads=threads)
+        batch = poe.search_batch(steps, search, seeds=seeds, threads=threads, n_modes=2)
         assert len(batch) == k
         for i, p in enumerate(batch):
-            q = poe.predict([ysb[0][i], ysb[1][i]], offsets, seed=seeds[i], n_modes=2,
-                            search=search)
+            q = poe.condition([ysb[0][i], ysb[1][i]], offsets).search(search, seeds[i],
+                                                                      n_modes=2)
             np.testing.assert_array_equal(p.motion, q.motion)
             np.testing.assert_array_equal(p.modes, q.modes)
             assert p.log_score == q.log_score and p.nfev == q.nfev
     with pytest.raises(ValueError, match="offsets: expected shape"):
-        poe.predict_batch(ysb, offb[:3])
+        poe.condition_batch(ysb, offb[:3])
     with pytest.raises(ValueError, match="seeds: expected 5"):
-        poe.predict_batch(ysb, offb, seeds=[1, 2])
+        poe.search_batch(steps, seeds=[1, 2])
     with pytest.raises(ValueError, match="ys\\[1\\]: expected 5 rows"):
-        poe.predict_batch([ysb[0], ysb[1][:2]], offb)
+        poe.condition_batch([ysb[0], ysb[1][:2]], offb)
 
 
 @pytest.mark.parametrize("max_samples", [None, 200])
@@ -159,7 +171,7 @@ def test_log_score_matches_numpy(step, max_samples):
     d_max = [3.0, 1.5]
     x = TOPPLE + np.random.default_rng(2).normal(size=(40, 6)) * NOISE * 3
     x[:5] = SLIDE  # far from B's samples: large negative scores, still finite
-    got = poe.log_score(ys, offsets, x, d_max=d_max, max_samples=max_samples)
+    got = poe.condition(ys, offsets, cond(d_max=d_max, max_samples=max_samples)).log_score(x)
     want = np_expert_log_density(a, ka.bandwidth, [0, 1], ys[0], 3.0, max_samples, x)
     want += np_expert_log_density(b, kb.bandwidth, [0], ys[1], 1.5, max_samples,
                                   np_express(x, OFFSET_B))
@@ -175,25 +187,30 @@ def test_log_score_matches_numpy(step, max_samples):
 
 def test_per_expert_d_max_cap_and_threads(step):
     poe, _, (ka, kb), ys, offsets = step
-    p = poe.predict(ys, offsets, seed=4, d_max=[2.0, 1.0], max_samples=None)
+
+    def predict(seed, threads=None, n_modes=1, **kw):
+        return poe.condition(ys, offsets, cond(**kw), threads=threads).search(
+            None, seed, n_modes=n_modes, threads=threads)
+
+    p = predict(4, d_max=[2.0, 1.0], max_samples=None)
     n_a = len(ka.conditional(ys[0], [0, 1], d_max=2.0))
     n_b = len(kb.conditional(ys[1], [0], d_max=1.0))
     np.testing.assert_array_equal(p.n_selected, [n_a, n_b])
     np.testing.assert_array_equal(p.n_within, [n_a, n_b])
     np.testing.assert_array_equal(p.dropped_mass, [0.0, 0.0])
     # A scalar d_max is the same as that value for every expert.
-    s1 = poe.predict(ys, offsets, seed=4, d_max=2.0, max_samples=None)
-    s2 = poe.predict(ys, offsets, seed=4, d_max=[2.0, 2.0], max_samples=None)
+    s1 = predict(4, d_max=2.0, max_samples=None)
+    s2 = predict(4, d_max=[2.0, 2.0], max_samples=None)
     np.testing.assert_array_equal(s1.motion, s2.motion)
-    q = poe.predict(ys, offsets, seed=4, d_max=[2.0, 1.0], max_samples=64)
+    q = predict(4, d_max=[2.0, 1.0], max_samples=64)
     np.testing.assert_array_equal(q.n_selected, [64, 64])
     assert np.all((q.dropped_mass > 0) & (q.dropped_mass < 1))
-    one = poe.predict(ys, offsets, seed=5, n_modes=2, threads=1)
-    two = poe.predict(ys, offsets, seed=5, n_modes=2, threads=2)
+    one = predict(5, threads=1, n_modes=2)
+    two = predict(5, threads=2, n_modes=2)
     np.testing.assert_array_equal(one.motion, two.motion)
     np.testing.assert_array_equal(one.modes, two.modes)
     assert one.log_score == two.log_score and one.nfev == two.nfev
-    other = poe.predict(ys, offsets, seed=6)
+    other = predict(6)
     assert not np.array_equal(other.motion, one.motion)
 
 
@@ -201,59 +218,28 @@ def test_per_expert_d_max_cap_and_threads(step):
 def test_f32_objective_matches_f64(step, max_samples):
     """The f32 DE objective (default) finds the f64 answer; reported scores are f64 either way."""
     poe, _, _, ys, offsets = step
-    kw = {"seed": 3, "n_modes": 2, "max_samples": max_samples}
-    p32 = poe.predict(ys, offsets, **kw)
-    p64 = poe.predict(ys, offsets, precision="f64", **kw)
+    s = poe.condition(ys, offsets, cond(max_samples=max_samples))
+    p32 = s.search(_core.DE(), 3, n_modes=2)
+    p64 = s.search(_core.DE(precision="f64"), 3, n_modes=2)
     assert scaled(p32.motion) < 2.0 and scaled(p64.motion) < 2.0
     np.testing.assert_allclose(p32.motion, p64.motion, atol=0.1 * NOISE.min())
     for p in (p32, p64):
-        s = poe.log_score(ys, offsets, p.modes, max_samples=max_samples)
-        np.testing.assert_allclose(s, p.mode_scores, rtol=1e-12)
-    np.testing.assert_array_equal(
-        poe.predict(ys, offsets, threads=1, **kw).motion,
-        poe.predict(ys, offsets, threads=2, **kw).motion)
+        np.testing.assert_allclose(s.log_score(p.modes), p.mode_scores, rtol=1e-12)
+    np.testing.assert_array_equal(s.search(_core.DE(), 3, n_modes=2, threads=1).motion,
+                                  s.search(_core.DE(), 3, n_modes=2, threads=2).motion)
 
 
 def test_empty_policies(step):
     poe, _, _, _, offsets = step
     far = [np.array([40.0, 40.0]), np.array([40.0])]
     with pytest.raises(PushrsError, match="skip"):
-        poe.predict(far, offsets, seed=0, fallback="skip")
+        poe.condition(far, offsets, cond(fallback="skip")).search(seed=0)
     with pytest.raises(PushrsError, match="expert 0"):
-        poe.predict(far, offsets, seed=0, fallback="error")
-    p = poe.predict(far, offsets, seed=0, k_nearest=10)
+        poe.condition(far, offsets, cond(fallback="error"))
+    p = poe.condition(far, offsets, cond(k_nearest=10)).search(seed=0)
     np.testing.assert_array_equal(p.empty, [True, True])
     np.testing.assert_array_equal(p.n_selected, [10, 10])
     assert np.isfinite(p.log_score)
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"d_max": 0.0}, "d_max: expected a positive"),
-        ({"d_max": -1.0}, "d_max"),
-        ({"d_max": float("nan")}, "d_max"),
-        ({"d_max": [1.0]}, "d_max: expected 2 values"),
-        ({"d_max": [1.0, 2.0, 3.0]}, "d_max: expected 2 values"),
-        ({"d_max": [1.0, 0.0]}, "d_max: expected a positive finite number for expert 1"),
-        ({"d_max": "big"}, "d_max"),
-        ({"max_samples": 0}, "max_samples"),
-        ({"threads": 0}, "threads"),
-        ({"k_nearest": 0}, "k_nearest"),
-        ({"fallback": "guess"}, "fallback"),
-        ({"popsize": 3}, "popsize: strategy rand1bin needs at least 4"),
-        ({"n_modes": 0}, "n_modes"),
-        ({"strategy": "rand9"}, "strategy"),
-        ({"recombination": 2.0}, "recombination"),
-        ({"seed": -1}, "seed"),
-        ({"precision": "f16"}, "precision"),
-        ({"search": "annealing"}, "search"),
-    ],
-)
-def test_predict_bad_options(step, kwargs, match):
-    poe, _, _, ys, offsets = step
-    with pytest.raises(ValueError, match=match):
-        poe.predict(ys, offsets, **kwargs)
 
 
 @pytest.mark.parametrize(
@@ -267,13 +253,11 @@ def test_predict_bad_options(step, kwargs, match):
         (lambda ys, off: (ys, off * np.array([1, 1, 1, 2, 2, 2, 2])), "offsets.*unit quaternion"),
     ],
 )
-def test_predict_bad_inputs(step, args, match):
+def test_condition_bad_inputs(step, args, match):
     poe, _, _, ys, offsets = step
     ys2, off2 = args(ys, offsets)
     with pytest.raises(ValueError, match=match):
-        poe.predict(ys2, off2, seed=0)
-    with pytest.raises(ValueError, match=match):
-        poe.log_score(ys2, off2, np.zeros((1, 6)))
+        poe.condition(ys2, off2)
 
 
 def test_constructor_and_log_score_errors(step):
@@ -284,12 +268,13 @@ def test_constructor_and_log_score_errors(step):
         ProductOfExperts([ka, kb], [[0, 1]])
     with pytest.raises(ValueError, match=r"cond_dims\[1\]"):
         ProductOfExperts([ka, kb], [[0, 1], [0, 1]])
-    with pytest.raises(ValueError, match=r"x: expected shape \(N, 6\)"):
-        poe.log_score(ys, offsets, np.zeros((2, 5)))
-    with pytest.raises(ValueError, match="x: expected finite"):
-        poe.log_score(ys, offsets, np.full((1, 6), np.inf))
-    with pytest.raises(ValueError, match="d_max: expected 2 values"):
-        poe.log_score(ys, offsets, np.zeros((1, 6)), d_max=[1.0])
+    s = poe.condition(ys, offsets)
+    with pytest.raises(ValueError, match=r"motions: expected shape \(N, 6\)"):
+        s.log_score(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="motions: expected finite"):
+        s.log_score(np.full((1, 6), np.inf))
+    with pytest.raises(ValueError, match="cond: d_max has 1 values"):
+        poe.condition(ys, offsets, cond(d_max=[1.0]))
 
 
 def test_index_gives_the_scan_prediction():
@@ -301,22 +286,21 @@ def test_index_gives_the_scan_prediction():
     ys = [np.array([0.1, -0.2]), np.array([0.3])]
     offsets = np.array([IDENTITY, OFFSET_B])
     for cap in (None, 256):
-        fast = poe.predict(ys, offsets, seed=2, n_modes=3, d_max=[3.0, 1.5], max_samples=cap)
-        scan = poe.predict(ys, offsets, seed=2, n_modes=3, d_max=[3.0, 1.5], max_samples=cap,
-                           use_index=False)
+        fast_step = poe.condition(ys, offsets, cond(d_max=[3.0, 1.5], max_samples=cap))
+        scan_step = poe.condition(ys, offsets, cond(d_max=[3.0, 1.5], max_samples=cap,
+                                                    use_index=False))
+        fast, scan = fast_step.search(None, 2, n_modes=3), scan_step.search(None, 2, n_modes=3)
         np.testing.assert_array_equal(fast.modes, scan.modes)
         np.testing.assert_array_equal(fast.mode_scores, scan.mode_scores)
         np.testing.assert_array_equal(fast.n_selected, scan.n_selected)
         assert fast.stats_exact.shape == (2,) and scan.stats_exact.all()
-        x = fast.modes
-        np.testing.assert_array_equal(
-            poe.log_score(ys, offsets, x, d_max=[3.0, 1.5], max_samples=cap),
-            poe.log_score(ys, offsets, x, d_max=[3.0, 1.5], max_samples=cap, use_index=False))
+        np.testing.assert_array_equal(fast_step.log_score(fast.modes),
+                                      scan_step.log_score(fast.modes))
 
 
-def test_kept_conditionals_score_as_fresh_ones_and_never_go_stale():
-    """``keep=True`` leaves the step's conditionals for ``log_score`` of the same step: the
-    same numbers as conditioning again, for that step only, and never after a density grew."""
+def test_a_step_keeps_its_conditionals_after_a_density_grew():
+    """A Step scores with the conditionals it was made with, whatever happens to the experts
+    since: the same numbers as conditioning again before they changed, not after."""
     rng = np.random.default_rng(7)
     a = draw(800, 2, [(0.6, SLIDE), (0.4, TOPPLE)], IDENTITY, rng)
     b = draw(800, 1, [(0.5, TOPPLE), (0.5, SPIN)], OFFSET_B, rng)
@@ -325,41 +309,30 @@ def test_kept_conditionals_score_as_fresh_ones_and_never_go_stale():
     ys = [np.array([0.1, -0.2]), np.array([0.3])]
     offsets = np.array([IDENTITY, OFFSET_B])
     x = TOPPLE + rng.normal(size=(7, 6)) * NOISE * 3
-    kw = {"d_max": [6.0, 3.0], "max_samples": 300}
-
-    def fresh(ys_, ka_=ka, kb_=kb):
-        return ProductOfExperts([ka_, kb_], [[0, 1], [0]]).log_score(ys_, offsets, x, **kw)
-
-    p = poe.predict(ys, offsets, seed=2, n_modes=3, keep=True, **kw)
-    np.testing.assert_array_equal(poe.log_score(ys, offsets, p.modes, **kw), p.mode_scores)
-    np.testing.assert_array_equal(poe.log_score(ys, offsets, x, threads=1, **kw), fresh(ys))
-    other = [ys[0] + 0.3, ys[1]]  # another step: conditioned anew
-    np.testing.assert_array_equal(poe.log_score(other, offsets, x, **kw), fresh(other))
-    # Other conditioning options are another step too.
-    want = ProductOfExperts([ka, kb], [[0, 1], [0]]).log_score(ys, offsets, x, d_max=[6.0, 3.0])
-    np.testing.assert_array_equal(poe.log_score(ys, offsets, x, d_max=[6.0, 3.0]), want)
-    # Batched steps keep theirs, each its own.
-    ysb = [np.array([ys[0], other[0]]), np.array([ys[1], other[1]])]
-    poe.predict_batch(ysb, np.repeat(offsets[None], 2, axis=0), keep=True, **kw)
-    for i, y in enumerate((ys, other)):
-        np.testing.assert_array_equal(poe.log_score(y, offsets, x, **kw), fresh(y))
-    # A density that grew makes the kept conditionals stale: never used again.
-    before = poe.log_score(ys, offsets, x, **kw)
+    c = cond(d_max=[6.0, 3.0], max_samples=300)
+    s = poe.condition(ys, offsets, c)
+    p = s.search(None, 2, n_modes=3)
+    np.testing.assert_array_equal(s.log_score(p.modes), p.mode_scores)
+    before = s.log_score(x, threads=1)
+    np.testing.assert_array_equal(before, poe.condition(ys, offsets, c).log_score(x))
     kb.add(draw(400, 1, [(1.0, SPIN)], OFFSET_B, rng))
-    after = poe.log_score(ys, offsets, x, **kw)
+    np.testing.assert_array_equal(s.log_score(x), before)
+    after = poe.condition(ys, offsets, c).log_score(x)
     assert not np.array_equal(after, before)
-    np.testing.assert_array_equal(after, fresh(ys, ka, kb))
+    np.testing.assert_array_equal(
+        after, ProductOfExperts([ka, kb], [[0, 1], [0]]).condition(ys, offsets, c).log_score(x))
 
 
-def test_predict_batch_start_gives_predict_batch(step):
-    """The batch started on a thread of its own gives predict_batch's predictions, once."""
+def test_search_batch_start_gives_search_batch(step):
+    """The batch started on a thread of its own gives search_batch's predictions, once."""
     poe, _, _, ys, offsets = step
     k = 4
     ysb = [np.array([ys[0] + 0.05 * i for i in range(k)]),
            np.array([ys[1] - 0.05 * i for i in range(k)])]
     offb = np.repeat(offsets[None], k, axis=0)
-    want = poe.predict_batch(ysb, offb, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
-    job = poe.predict_batch_start(ysb, offb, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
+    steps = poe.condition_batch(ysb, offb, threads=2)
+    want = poe.search_batch(steps, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
+    job = poe.search_batch_start(steps, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
     got = job.wait()
     assert job.done
     for p, q in zip(got, want, strict=True):
@@ -368,11 +341,8 @@ def test_predict_batch_start_gives_predict_batch(step):
         assert p.nfev == q.nfev
     with pytest.raises(PushrsError, match="already waited"):
         job.wait()
-    with pytest.raises(ValueError, match="offsets: expected shape"):
-        poe.predict_batch_start(ysb, offb[:3])
-    failing = poe.predict_batch_start([ysb[0] + 1e6, ysb[1]], offb, fallback="error")
     with pytest.raises(PushrsError):
-        failing.wait()
+        poe.condition_batch([ysb[0] + 1e6, ysb[1]], offb, cond(fallback="error"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -385,38 +355,34 @@ def assert_same_prediction(p, q):
     assert (p.log_score, p.nfev, p.nit, p.converged) == (q.log_score, q.nfev, q.nit, q.converged)
 
 
-SEARCHES = [({"search": "newton"}, _core.Newton()),
-            ({"search": "de"}, _core.DE()),
-            ({"search": "de", "popsize": 40, "max_generations": 30, "tol": 1e-3,
-              "strategy": "best1bin", "mutation": 0.6, "recombination": 0.9, "precision": "f64"},
-             _core.DE(popsize=40, max_generations=30, tol=1e-3, strategy="best1bin",
-                      mutation=0.6, recombination=0.9, precision="f64"))]
+SEARCHES = [_core.Newton(), _core.DE(),
+            _core.DE(popsize=40, max_generations=30, tol=1e-3, strategy="best1bin",
+                     mutation=0.6, recombination=0.9, precision="f64")]
 
 
-@pytest.mark.parametrize(("keywords", "search"), SEARCHES)
-def test_a_conditioned_step_searches_as_the_keyword_predict(step, keywords, search):
+@pytest.mark.parametrize("search", SEARCHES)
+def test_a_conditioned_step_searches_and_scores_again_the_same(step, search):
     poe, _, _, ys, offsets = step
-    cond_kw = {"d_max": [40.0, 30.0], "fallback": "nearest", "k_nearest": 20, "max_samples": 200}
-    cond = _core.CondOptions(**cond_kw)
-    want = poe.predict(ys, offsets, seed=5, n_modes=2, **cond_kw, **keywords)
-    s = poe.condition(ys, offsets, cond)
-    got = s.search(search, 5, n_modes=2)
-    assert_same_prediction(got, want)
-    assert_same_prediction(s.search(search, 5, n_modes=2, threads=1), want)  # searched again
-    x = np.array([want.motion, SLIDE, TOPPLE])
-    np.testing.assert_array_equal(s.log_score(x), poe.log_score(ys, offsets, x, **cond_kw))
+    c = _core.CondOptions(d_max=[40.0, 30.0], fallback="nearest", k_nearest=20, max_samples=200)
+    s = poe.condition(ys, offsets, c)
+    first = s.search(search, 5, n_modes=2)
+    assert_same_prediction(s.search(search, 5, n_modes=2, threads=1), first)  # searched again
+    assert_same_prediction(poe.condition(ys, offsets, c, threads=1).search(search, 5, n_modes=2),
+                           first)
+    x = np.array([first.motion, SLIDE, TOPPLE])
+    np.testing.assert_array_equal(s.log_score(first.modes), first.mode_scores)
+    np.testing.assert_array_equal(s.log_score(x), poe.condition(ys, offsets, c).log_score(x))
     np.testing.assert_array_equal(s.log_score(x[0]), s.log_score(x)[:1])
-    np.testing.assert_array_equal(s.empty, want.empty)
-    np.testing.assert_array_equal(s.n_selected, want.n_selected)
+    np.testing.assert_array_equal(s.empty, first.empty)
+    np.testing.assert_array_equal(s.n_selected, first.n_selected)
     assert s.time_conditional >= 0
 
 
-def test_default_objects_are_the_keyword_defaults(step):
+def test_default_objects_are_the_defaults(step):
     poe, _, _, ys, offsets = step
-    assert_same_prediction(poe.condition(ys, offsets).search(seed=2),
-                           poe.predict(ys, offsets, seed=2))
-    assert_same_prediction(poe.condition(ys, offsets, None).search(None, 2),
-                           poe.predict(ys, offsets, seed=2))
+    want = poe.condition(ys, offsets, _core.CondOptions()).search(_core.Newton(), 2)
+    assert_same_prediction(poe.condition(ys, offsets).search(seed=2), want)
+    assert_same_prediction(poe.condition(ys, offsets, None).search(None, 2), want)
     c = _core.CondOptions()
     assert (c.d_max, c.fallback, c.k_nearest, c.max_samples, c.use_index) == (
         50.0, "nearest", 32, 256, True)
@@ -438,9 +404,9 @@ def test_batches_of_conditioned_steps_equal_one_at_a_time(step):
     cond = _core.CondOptions(max_samples=150)
     steps = poe.condition_batch(ysb, offb, cond, threads=2)
     assert len(steps) == k
-    for search, kw in ((_core.Newton(), {"search": "newton"}), (_core.DE(), {"search": "de"})):
-        want = poe.predict_batch(ysb, offb, seeds=[5, 6, 7, 8], n_modes=2, max_samples=150,
-                                 **kw)
+    for search in (_core.Newton(), _core.DE()):
+        want = [poe.condition([y[i] for y in ysb], offb[i], cond).search(search, 5 + i, n_modes=2)
+                for i in range(k)]
         got = poe.search_batch(steps, search, seeds=[5, 6, 7, 8], n_modes=2, threads=2)
         job = poe.search_batch_start(steps, search, seeds=[5, 6, 7, 8], n_modes=2)
         late = job.wait()
@@ -448,16 +414,15 @@ def test_batches_of_conditioned_steps_equal_one_at_a_time(step):
         for i in range(k):
             assert_same_prediction(got[i], want[i])
             assert_same_prediction(late[i], want[i])
-            one = poe.condition([y[i] for y in ysb], offb[i], cond).search(search, 5 + i,
-                                                                          n_modes=2)
-            assert_same_prediction(one, want[i])
         with pytest.raises(PushrsError, match="already waited"):
             job.wait()
     assert [p.motion.shape for p in poe.search_batch(steps)] == [(6,)] * k  # seeds 0..K-1
 
 
 @pytest.mark.parametrize(("make", "match"), [
-    (lambda: _core.CondOptions(d_max=0.0), "d_max"),
+    (lambda: _core.CondOptions(d_max=0.0), "d_max: expected a positive"),
+    (lambda: _core.CondOptions(d_max=-1.0), "d_max"),
+    (lambda: _core.CondOptions(d_max=[1.0, 0.0]), "d_max: expected a positive finite number for expert 1"),
     (lambda: _core.CondOptions(d_max=[1.0, float("nan")]), "d_max"),
     (lambda: _core.CondOptions(d_max=[]), "d_max"),
     (lambda: _core.CondOptions(d_max="x"), "d_max"),
@@ -466,6 +431,7 @@ def test_batches_of_conditioned_steps_equal_one_at_a_time(step):
     (lambda: _core.CondOptions(max_samples=0), "max_samples"),
     (lambda: _core.DE(popsize=0), "popsize"),
     (lambda: _core.DE(popsize=3, strategy="rand2bin"), "popsize"),
+    (lambda: _core.DE(popsize=3), "popsize: strategy rand1bin needs at least 4"),
     (lambda: _core.DE(max_generations=10**9), "max_generations"),
     (lambda: _core.DE(tol=-1.0), "tol"),
     (lambda: _core.DE(tol=float("nan")), "tol"),
@@ -493,6 +459,8 @@ def test_bad_step_arguments_are_value_errors_naming_them(step):
         poe.condition(ys, offsets[:1])
     with pytest.raises(ValueError, match="offsets: expected shape"):
         poe.condition_batch([y[None] for y in ys], offsets)
+    with pytest.raises(ValueError, match="threads"):
+        poe.condition(ys, offsets, threads=0)
     s = poe.condition(ys, offsets)
     with pytest.raises(ValueError, match="search: expected Newton"):
         s.search("newton")

@@ -269,17 +269,15 @@ ABSURD = {
     "de_popsize": "pushrs.differential_evolution(lambda x: 0.0, [[0, 1]], popsize=10**9)",
     "sample": "k = pushrs.KernelDensity(np.random.default_rng(0).normal(size=(20, 8)))\n"
               "k.conditional(np.zeros(2), [0, 1], fallback='nearest').sample(10**9)",
-    "poe_popsize": "k = pushrs.KernelDensity(np.random.default_rng(0).normal(size=(20, 8)))\n"
-                   "pushrs.ProductOfExperts([k], [[0, 1]]).predict([np.zeros(2)], "
-                   "[0, 0, 0, 1, 0, 0, 0], popsize=2**61, max_generations=1)",
+    "poe_popsize": "pushrs.DE(popsize=2**61, max_generations=1)",
     "build_index": "k = pushrs.KernelDensity(np.random.default_rng(0).normal(size=(20, 8)))\n"
                    "k.build_index([])",
     "se3_exp": "pushrs.se3.exp(np.full(6, 1e154))",
     "de_bounds": "pushrs.differential_evolution(lambda x: float(x[0]), [[-1e308, 1e308]], "
                  "popsize=8, max_generations=2)",
     "threads": "k = pushrs.KernelDensity(np.random.default_rng(0).normal(size=(20, 8)))\n"
-               "pushrs.ProductOfExperts([k], [[0, 1]]).predict([np.zeros(2)], "
-               "[0, 0, 0, 1, 0, 0, 0], popsize=8, max_generations=1, threads=10**7)",
+               "pushrs.ProductOfExperts([k], [[0, 1]]).condition([np.zeros(2)], "
+               "[0, 0, 0, 1, 0, 0, 0], threads=10**7)",
 }
 NAMED = {"de_popsize": "popsize", "sample": "n:", "poe_popsize": "popsize",
          "build_index": "dims", "se3_exp": "rotation vector", "de_bounds": "bounds",

@@ -38,7 +38,8 @@ def _expert(n: int = 4000, seed: int = 0, rest: bool = False) -> _core.KernelDen
 
 
 def _predict(poe, y):
-    return np.asarray(poe.predict([np.asarray(y, float)], IDENTITY, seed=1, d_max=30.0).motion)
+    step = poe.condition([np.asarray(y, float)], IDENTITY, _core.CondOptions(d_max=30.0))
+    return np.asarray(step.search(seed=1).motion)
 
 
 def test_the_local_linear_conditional_removes_the_local_constant_bias():

@@ -2,10 +2,15 @@
 
 from pushrs import features, geometry, metrics, outcomes, pushers, se3, shapes, sim
 from pushrs._core import (
+    DE,
     Conditional,
+    CondOptions,
     KernelDensity,
+    Newton,
     ProductOfExperts,
     PushrsError,
+    RolloutConfig,
+    Step,
     __version__,
     differential_evolution,
 )
@@ -14,14 +19,19 @@ from pushrs.errors import SimulationError
 from pushrs.predictor import PredictorConfig, PushPredictor, StepPrediction
 
 __all__ = [
+    "DE",
+    "CondOptions",
     "Conditional",
     "Dataset",
     "KernelDensity",
+    "Newton",
     "PredictorConfig",
     "ProductOfExperts",
     "PushPredictor",
     "PushrsError",
+    "RolloutConfig",
     "SimulationError",
+    "Step",
     "StepPrediction",
     "Trial",
     "__version__",

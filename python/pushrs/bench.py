@@ -193,6 +193,18 @@ def _step_settings(max_samples: int | None) -> dict:
             "fallback": "nearest", "k_nearest": _core.DEFAULT_K_NEAREST}
 
 
+def core_options(settings: dict, search: str, use_index: bool = True):
+    """The core's ``(CondOptions, Newton() or DE(...))`` of the step settings ``settings``
+    (:func:`_step_settings`) and the search ``search`` ("newton" or "de")."""
+    cond = _core.CondOptions(d_max=settings["d_max"], fallback=settings["fallback"],
+                             k_nearest=settings["k_nearest"],
+                             max_samples=settings["max_samples"], use_index=use_index)
+    if search == "de":
+        return cond, _core.DE(popsize=settings["popsize"],
+                              max_generations=settings["max_generations"], tol=settings["tol"])
+    return cond, _core.Newton()
+
+
 #: Untimed steps before each timed row, and the least time they take: a fresh thread pool runs
 #: its first ~10 steps up to 1.5x slower (until the scheduler spreads its workers over the
 #: cores), and a planner calling thousands of steps sees the steady state.
@@ -261,11 +273,14 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     out["index_bytes_per_sample"] = index_bytes / n
 
     def rust(threads, cap, use_index=True, search="de"):
+        cond, found = core_options({**settings, "max_samples": cap}, search, use_index)
+
         def step(i):
-            p = poe.predict([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), seed=i,
-                            threads=threads, use_index=use_index, search=search,
-                            **{**settings, "max_samples": cap})
-            return (p.motion, p.time_conditional, p.time_optimise, p.nit,
+            s = poe.condition([yg[i], yl[i]], np.array([IDENTITY, frames[i]]), cond,
+                              threads=threads)
+            p = s.search(found, i, threads=threads)
+            # The step's conditioning and the search's own setup.
+            return (p.motion, s.time_conditional + p.time_conditional, p.time_optimise, p.nit,
                     int(sum(p.n_selected)), p.log_score)
         return step
 

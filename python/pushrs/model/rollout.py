@@ -62,20 +62,19 @@ def core_rollouts(cfg, state, product, pieces, init, fingers, seeds, threads):
     """The poses (K, T, 7) of K rollouts from ``_core.rollouts``: every step as
     :func:`pushrs.model.step.predict` takes it (the same settings, d_max and modes)."""
     kg = state.global_cond_dim
-    return _core.rollouts(
-        product, pieces, float(state.pusher.radius), init, fingers,
-        [[int(v) for v in row] for row in seeds],
-        d_max=[cfg.d_max * float(kg), cfg.d_max * float(features.LOCAL_COND_DIM)],
-        n_modes=max(cfg.n_modes, cfg.candidate_modes), popsize=cfg.popsize,
-        max_generations=cfg.max_generations, tol=cfg.tol, k_nearest=cfg.k_nearest,
-        max_samples=cfg.max_samples, search=cfg.search, representation=cfg.representation,
-        rest_shortcut=bool(cfg.rest_shortcut),
+    d_max = [cfg.d_max * float(kg), cfg.d_max * float(features.LOCAL_COND_DIM)]
+    config = _core.RolloutConfig(
+        cond=step.cond_options(cfg, d_max),
+        search=step.search_of(cfg), n_modes=max(cfg.n_modes, cfg.candidate_modes),
+        representation=cfg.representation, rest_shortcut=bool(cfg.rest_shortcut),
         rest_threshold=state.rest_distance + REST_DISTANCE_MARGIN,
         rest_translation=REST_TRANSLATION, rest_rotation=float(REST_ROTATION),
         contact_depth=float(state.contact_depth), contact_tolerance=CONTACT_TOLERANCE,
         contact_max_iterations=CONTACT_MAX_ITERATIONS,
-        contact_min_horizontal=CONTACT_MIN_HORIZONTAL, threads=threads,
-        symmetries=state.symmetries)
+        contact_min_horizontal=CONTACT_MIN_HORIZONTAL)
+    return _core.rollouts(product, pieces, float(state.pusher.radius), init, fingers,
+                          [[int(v) for v in row] for row in seeds], config, threads=threads,
+                          symmetries=state.symmetries)
 
 
 def python_rollout(cfg, state, product, query, b, fingers, seeds):
@@ -96,10 +95,11 @@ def python_rollout(cfg, state, product, query, b, fingers, seeds):
 
 def python_rollouts(cfg, state, product, query, init, fing, seeds, threads):
     """K rollouts in the Python step loop, the steps of all trials at one time predicted in one
-    parallel batch (``ProductOfExperts.predict_batch``) and their proximity queries in one call.
+    parallel batch (``ProductOfExperts.condition_batch`` and ``search_batch``) and their proximity
+    queries in one call.
 
     With more than one thread the trials form two groups, and one group's batch runs
-    (``predict_batch_start``, no GIL) while the other group's steps are finished and its next
+    (``search_batch_start``, no GIL) while the other group's steps are finished and its next
     steps planned: the Python work of a step overlaps the product's. Each trial's steps are its
     own, so the poses are those of one group (and of one trial at a time). One thread keeps
     everything on the calling thread, one group.
@@ -131,22 +131,26 @@ def python_rollouts(cfg, state, product, query, init, fing, seeds, threads):
         return plans, [r for r, p in enumerate(plans) if isinstance(p, step.Pending)]
 
     def start(idx, t, plans, pending, background):
-        """The product's batch of the pending steps: a thunk, or a started PendingBatch."""
+        """The product's batch of the pending steps: their conditioned steps (``Step``s, held
+        for the contact rule's scores) and a thunk that gives their Predictions (of a started
+        PendingBatch when ``background``)."""
         if not pending:
-            return list
+            return [], list
         first = plans[pending[0]]
         ys = [np.array([plans[r].ys[e] for r in pending]) for e in range(len(first.ys))]
         offsets = np.array([plans[r].offsets for r in pending])
-        kw = {"seeds": [int(seeds[idx[r], t]) for r in pending], "threads": threads,
-              **step.search_options(cfg, first)}
+        steps = product.condition_batch(ys, offsets, step.cond_options(cfg, first.d_max),
+                                        threads=threads)
+        kw = {"seeds": [int(seeds[idx[r], t]) for r in pending], "n_modes": first.n_modes,
+              "threads": threads}
         if background:
-            return product.predict_batch_start(ys, offsets, **kw).wait
-        return lambda: product.predict_batch(ys, offsets, **kw)
+            return steps, product.search_batch_start(steps, step.search_of(cfg), **kw).wait
+        return steps, lambda: product.search_batch(steps, step.search_of(cfg), **kw)
 
-    def finish(idx, t, plans, pending, results):
+    def finish(idx, t, plans, pending, conditioned, results):
         """The steps ``t`` of the trials ``idx`` from the product's results."""
-        for r, res in zip(pending, results):
-            plans[r], known[idx[r]] = step.finish(cfg, state, product, query, plans[r], res)
+        for r, c, res in zip(pending, conditioned, results):
+            plans[r], known[idx[r]] = step.finish(cfg, state, query, plans[r], c, res)
         for r, i in enumerate(idx):
             poses[i, t + 1] = plans[r].object_pose
             at_rest[i] = step.motion_at_rest(plans[r].motion)
@@ -160,12 +164,12 @@ def python_rollouts(cfg, state, product, query, init, fing, seeds, threads):
     jobs = [start(groups[0], 0, *plans[0], two), None]
     for t in range(n_steps):
         for g, idx in enumerate(groups):
-            results = jobs[g]()
+            conditioned, results = jobs[g][0], jobs[g][1]()
             # Start the other group's next batch before finishing this one.
             h, th = (1, t) if g == 0 else (0, t + 1)
             if two and th < n_steps:
                 jobs[h] = start(groups[h], th, *plans[h], True)
-            finish(idx, t, *plans[g], results)
+            finish(idx, t, *plans[g], conditioned, results)
             if t + 1 < n_steps:
                 plans[g] = plan(idx, t + 1)
                 if not two:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pushrs import features, se3
+from pushrs._core import DE, CondOptions, Newton
 from pushrs.data import QUAT_NORM_TOLERANCE
 from pushrs.model import contact
 from pushrs.model.config import REST_DISTANCE_MARGIN, REST_ROTATION, REST_TRANSLATION
@@ -156,34 +157,32 @@ def plan(cfg, state, b, a, a1, at_rest: bool, prox, row: int, inputs=None):
                    d_max=d_max, n_modes=n_modes)
 
 
-def search_options(cfg, pending: Pending) -> dict:
-    """The keywords of ``ProductOfExperts.predict`` / ``predict_batch`` for a pending step."""
-    # Keep the step's conditionals where score() may score more motions of it (the contact
-    # rule's push-out): log_score then reuses them (the same numbers).
-    return {"popsize": cfg.popsize, "max_generations": cfg.max_generations, "tol": cfg.tol,
-            "n_modes": pending.n_modes, "d_max": list(pending.d_max), "fallback": "nearest",
-            "k_nearest": cfg.k_nearest, "max_samples": cfg.max_samples,
-            "search": cfg.search, "keep": cfg.contact_constraint == "rescore"}
+def cond_options(cfg, d_max) -> CondOptions:
+    """How the product conditions a step: ``d_max`` per expert, and an expert with no sample
+    within it takes its nearest ``cfg.k_nearest``."""
+    return CondOptions(d_max=[float(d) for d in d_max], fallback="nearest",
+                       k_nearest=cfg.k_nearest, max_samples=cfg.max_samples)
 
 
-def score(cfg, product, pending: Pending, motions: np.ndarray) -> np.ndarray:
-    """Log scores of the product at ``motions`` (k, 6) for the step ``pending`` (one thread: a
-    step's few motions gain nothing from the pool)."""
-    return np.asarray(product.log_score(
-        pending.ys, pending.offsets, motions, d_max=list(pending.d_max), fallback="nearest",
-        k_nearest=cfg.k_nearest, max_samples=cfg.max_samples, threads=1))
+def search_of(cfg) -> Newton | DE:
+    """The product's search: ``Newton()``, or ``DE`` with the config's settings."""
+    if cfg.search == "de":
+        return DE(popsize=cfg.popsize, max_generations=cfg.max_generations, tol=cfg.tol)
+    return Newton()
 
 
-def finish(cfg, state, product, query, pending: Pending, res):
-    """The step from the product's answer ``res``, the modes ordered by the contact rule; and
-    the proximity of the finger ``pending.a1`` and the predicted pose when it was queried on
-    the way (else None)."""
+def finish(cfg, state, query, pending: Pending, conditioned, res):
+    """The step from the product's answer ``res`` for the conditioned step ``conditioned`` (a
+    ``pushrs._core.Step``, which scores the contact rule's push-outs with the same
+    conditionals), the modes ordered by the contact rule; and the proximity of the finger
+    ``pending.a1`` and the predicted pose when it was queried on the way (else None)."""
     modes, scores = np.asarray(res.modes), np.asarray(res.mode_scores)
     after = None
     if cfg.contact_constraint == "rescore":
         modes, scores, after = contact.rescore(
             query, pending.b, pending.a1, modes, state.contact_depth,
-            lambda motions: score(cfg, product, pending, motions))
+            # One thread: a step's few motions gain nothing from the pool.
+            lambda motions: np.asarray(conditioned.log_score(motions, threads=1)))
     elif cfg.contact_constraint == "least" and len(modes) > 1:
         best, after = contact.least_penetrating(query, pending.b, pending.a1, modes,
                                                 state.contact_depth)
@@ -207,6 +206,7 @@ def predict(cfg, state, product, query, b, a, a1, seed: int, at_rest: bool, prox
         return pending, None
     # One thread: a single step gains nothing from the pool (the answer is the same whatever
     # the thread count) and handing it over costs more than it saves.
-    res = product.predict(pending.ys, pending.offsets, seed=seed, threads=1,
-                          **search_options(cfg, pending))
-    return finish(cfg, state, product, query, pending, res)
+    conditioned = product.condition(pending.ys, pending.offsets, cond_options(cfg, pending.d_max),
+                                    threads=1)
+    res = conditioned.search(search_of(cfg), seed, n_modes=pending.n_modes, threads=1)
+    return finish(cfg, state, query, pending, conditioned, res)
