@@ -123,6 +123,28 @@ def core_args(model, shape):
     return pieces, pose, fingers
 
 
+ROLLOUT_SETTINGS = {"d_max": [40.0, 48.0], "n_modes": 8, "popsize": 90, "max_generations": 100,
+                    "tol": 1e-4, "k_nearest": 32, "max_samples": 512, "search": "newton",
+                    "rest_shortcut": True, "rest_threshold": 0.02, "rest_translation": 5e-4,
+                    "rest_rotation": 0.004, "contact_depth": 0.001, "contact_tolerance": 1e-6,
+                    "contact_max_iterations": 8, "contact_min_horizontal": 0.1}
+
+
+def rollout_config(representation, **change):
+    kw = {**ROLLOUT_SETTINGS, **change}
+    search = _core.DE(popsize=kw["popsize"], max_generations=kw["max_generations"],
+                      tol=kw["tol"]) if kw["search"] == "de" else _core.Newton()
+    cond = _core.CondOptions(d_max=kw["d_max"], k_nearest=kw["k_nearest"],
+                             max_samples=kw["max_samples"])
+    return _core.RolloutConfig(
+        cond=cond, search=search, n_modes=kw["n_modes"], representation=representation,
+        rest_shortcut=kw["rest_shortcut"], rest_threshold=kw["rest_threshold"],
+        rest_translation=kw["rest_translation"], rest_rotation=kw["rest_rotation"],
+        contact_depth=kw["contact_depth"], contact_tolerance=kw["contact_tolerance"],
+        contact_max_iterations=kw["contact_max_iterations"],
+        contact_min_horizontal=kw["contact_min_horizontal"])
+
+
 @pytest.mark.parametrize("change, match", [
     ({"pieces": np.zeros((0, 15))}, "pieces"),
     ({"pieces": np.zeros((1, 14))}, "pieces"),
@@ -137,73 +159,38 @@ def core_args(model, shape):
     ({"seeds": [[1]]}, "seeds"),
     ({"seeds": []}, "seeds"),
     ({"threads": 0}, "threads"),
-    ({"d_max": [1.0]}, "d_max"),
-    ({"n_modes": 0}, "n_modes"),
-    ({"search": "bfgs"}, "search"),
-    ({"representation": "polar"}, "representation"),
     ({"symmetries": np.eye(3)}, "symmetries"),
-    ({"contact_depth": -1.0}, "contact_depth"),
-    ({"contact_max_iterations": 0}, "contact_max_iterations"),
 ])
 def test_core_rollouts_reject_bad_arguments(fitted, change, match):
     model, _ = fitted
     shape = shapes.preset("box")
     pieces, pose, fingers = core_args(model, shape)
-    kw = {"d_max": [40.0, 48.0], "n_modes": 8, "popsize": 90, "max_generations": 100,
-          "tol": 1e-4, "k_nearest": 32, "max_samples": 512, "search": "newton",
-          "representation": model.config.representation, "rest_shortcut": True,
-          "rest_threshold": 0.02,
-          "rest_translation": 5e-4, "rest_rotation": 0.004, "contact_depth": 0.001,
-          "contact_tolerance": 1e-6, "contact_max_iterations": 8,
-          "contact_min_horizontal": 0.1, "threads": None, "symmetries": model.symmetries}
+    config = rollout_config(model.config.representation)
     args = {"pieces": pieces, "radius": 0.01, "initial": pose, "fingers": fingers,
             "seeds": [[1, 2, 3]]}
-    bad = dict(kw)
+    kw = {"threads": None, "symmetries": model.symmetries}
     for key, value in change.items():
-        (args if key in args else bad)[key] = value
+        (args if key in args else kw)[key] = value
     with pytest.raises(ValueError, match=match):
         _core.rollouts(model._product("poe"), args["pieces"], args["radius"], args["initial"],
-                       args["fingers"], args["seeds"], **bad)
+                       args["fingers"], args["seeds"], config, **kw)
     good = _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
-                          **{**kw, "threads": 1})
+                          config, threads=1, symmetries=model.symmetries)
     assert good.shape == (1, 3, 7)
 
 
-ROLLOUT_KEYWORDS = {"d_max": [40.0, 48.0], "n_modes": 8, "popsize": 90, "max_generations": 100,
-                    "tol": 1e-4, "k_nearest": 32, "max_samples": 512, "search": "newton",
-                    "rest_shortcut": True, "rest_threshold": 0.02, "rest_translation": 5e-4,
-                    "rest_rotation": 0.004, "contact_depth": 0.001, "contact_tolerance": 1e-6,
-                    "contact_max_iterations": 8, "contact_min_horizontal": 0.1}
-
-
-def rollout_config(representation, **change):
-    kw = {**ROLLOUT_KEYWORDS, **change}
-    search = _core.DE(popsize=kw["popsize"], max_generations=kw["max_generations"],
-                      tol=kw["tol"]) if kw["search"] == "de" else _core.Newton()
-    cond = _core.CondOptions(d_max=kw["d_max"], k_nearest=kw["k_nearest"],
-                             max_samples=kw["max_samples"])
-    return _core.RolloutConfig(
-        cond=cond, search=search, n_modes=kw["n_modes"], representation=representation,
-        rest_shortcut=kw["rest_shortcut"], rest_threshold=kw["rest_threshold"],
-        rest_translation=kw["rest_translation"], rest_rotation=kw["rest_rotation"],
-        contact_depth=kw["contact_depth"], contact_tolerance=kw["contact_tolerance"],
-        contact_max_iterations=kw["contact_max_iterations"],
-        contact_min_horizontal=kw["contact_min_horizontal"])
-
-
 @pytest.mark.parametrize("search", ["newton", "de"])
-def test_a_rollout_config_rolls_out_as_the_keywords(fitted, search):
+def test_a_rollout_config_rolls_out_the_same_whatever_the_threads(fitted, search):
     model, _ = fitted
     shape = shapes.preset("box")
     pieces, pose, fingers = core_args(model, shape)
     rep = model.config.representation
-    kw = {**ROLLOUT_KEYWORDS, "search": search, "popsize": 30, "max_generations": 20}
-    want = _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
-                          representation=rep, symmetries=model.symmetries, **kw)
     config = rollout_config(rep, search=search, popsize=30, max_generations=20)
-    got = _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
-                         config, symmetries=model.symmetries, threads=1)
-    np.testing.assert_array_equal(got, want)
+    init, fing = np.repeat(pose, 3, axis=0), np.repeat(fingers, 3, axis=0)
+    runs = [_core.rollouts(model._product("poe"), pieces, 0.01, init, fing, [[1, 2, 3]] * 3,
+                           config, symmetries=model.symmetries, threads=t) for t in (1, 2)]
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert runs[0].shape == (3, 3, 7) and np.all(np.isfinite(runs[0]))
     assert config.n_modes == 8 and config.representation == rep
     assert search in repr(config)
 
@@ -224,19 +211,21 @@ def test_a_bad_rollout_config_is_a_value_error_naming_the_setting(change, match)
         rollout_config(rep, **change)
 
 
-def test_rollouts_take_a_config_or_the_keywords_not_both(fitted):
+def test_rollouts_take_a_config_object(fitted):
     model, _ = fitted
     shape = shapes.preset("box")
     pieces, pose, fingers = core_args(model, shape)
-    config = rollout_config("paper")
-    with pytest.raises(ValueError, match="n_modes: pass either config"):
+    with pytest.raises(TypeError):
+        _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]])
+    with pytest.raises(TypeError):
         _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
-                       config, n_modes=2)
-    with pytest.raises(ValueError, match="contact_depth: expected config"):
+                       rollout_config("paper"), n_modes=2)
+    with pytest.raises(TypeError):
         _core.rollouts(model._product("poe"), pieces, 0.01, pose, fingers, [[1, 2, 3]],
-                       **{k: v for k, v in ROLLOUT_KEYWORDS.items() if k != "contact_depth"},
-                       representation="paper")
+                       {"n_modes": 2})
+    base = {"rest_threshold": 0.0, "contact_depth": 0.0, "contact_tolerance": 0.0,
+            "contact_max_iterations": 1, "contact_min_horizontal": 0.0}
     with pytest.raises(ValueError, match="cond: expected CondOptions"):
-        _core.RolloutConfig(cond={"d_max": 1.0}, rest_threshold=0.0, contact_depth=0.0,
-                            contact_tolerance=0.0, contact_max_iterations=1,
-                            contact_min_horizontal=0.0)
+        _core.RolloutConfig(cond={"d_max": 1.0}, **base)
+    with pytest.raises(ValueError, match="search: expected Newton"):
+        _core.RolloutConfig(cond=_core.CondOptions(), search="newton", **base)

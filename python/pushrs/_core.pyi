@@ -22,7 +22,7 @@ MAX_POPSIZE: int
 MAX_GENERATIONS: int
 """Largest ``max_generations``."""
 MAX_MODES: int
-"""Largest ``n_modes`` of ``ProductOfExperts.predict``."""
+"""Largest ``n_modes`` of a search (``Step.search``, ``search_batch``)."""
 MAX_K_NEAREST: int
 """Largest ``k_nearest`` of the "nearest" fallback."""
 MAX_THREADS: int
@@ -62,20 +62,16 @@ def rollouts(
     initial: ArrayLike,
     fingers: ArrayLike,
     seeds: Sequence[Sequence[int]],
-    config: RolloutConfig | None = None,
+    config: RolloutConfig,
     *,
     threads: int | None = None,
     symmetries: ArrayLike | None = None,
-    **keywords: object,
 ) -> NDArray[np.float64]:
     """K rollouts whole in the core (the rollout crate; pushrs.predictor.CORE_ROLLOUTS): a
     sphere of `radius` pushing the object of box `pieces` (P, 15: half sizes, centre, row-major
     rotation), from `initial` (K, 7) along `fingers` (K, T, 7), step t of trial k seeded by
     `seeds[k][t]`, every step as `config` says. Returns the (K, T, 7) poses, the same whatever
-    `threads`. Transitional: without `config`, the keywords d_max, n_modes, popsize,
-    max_generations, tol, k_nearest, max_samples, search, representation, rest_shortcut,
-    rest_threshold, rest_translation, rest_rotation, contact_depth, contact_tolerance,
-    contact_max_iterations and contact_min_horizontal make it."""
+    `threads`."""
 
 def box_proximity(
     pieces: ArrayLike, radius: float, finger: ArrayLike, object: ArrayLike
@@ -261,8 +257,8 @@ class Step:
         n_modes: int = 1,
         threads: int | None = None,
     ) -> Prediction:
-        """The motion maximising the product of the step's conditionals (the keyword
-        ``predict``'s Prediction); results are identical whatever ``threads``."""
+        """The motion maximising the product of the step's conditionals, searched from
+        ``seed``; results are identical whatever ``threads``."""
     def log_score(self, motions: ArrayLike, *, threads: int | None = None) -> NDArray[np.float64]:
         """Log scores (M,) of the motions (M, 6) under the step's conditionals."""
     @property
@@ -324,10 +320,7 @@ class ProductOfExperts:
         cond_dims: Sequence[Sequence[int]],
         *,
         local_linear: float | Sequence[float | None] | None = None,
-        balloon: Sequence[None] | None = None,
-    ) -> None:
-        """balloon: transitional, accepted only as None or one None per expert (balloon
-        bandwidths were retired)."""
+    ) -> None: ...
     @property
     def n_experts(self) -> int: ...
     @property
@@ -373,115 +366,9 @@ class ProductOfExperts:
         threads: int | None = None,
     ) -> PendingBatch:
         """``search_batch`` started on a thread of its own: ``.wait()`` gives its Predictions."""
-    # Transitional: the keyword methods below wrap condition / Step.search / Step.log_score
-    # for callers written before them, and go once those callers have moved.
-    def predict(
-        self,
-        ys: Sequence[ArrayLike],
-        offsets: ArrayLike,
-        *,
-        seed: Seed = None,
-        popsize: int = 90,
-        max_generations: int = 100,
-        tol: float = 0.01,
-        n_modes: int = 1,
-        d_max: float | Sequence[float] | None = 50.0,
-        fallback: str = "nearest",
-        k_nearest: int = 32,
-        max_samples: int | None = 256,
-        strategy: str = "rand1bin",
-        mutation: float | tuple[float, float] | None = (0.5, 1.0),
-        recombination: float = 0.7,
-        threads: int | None = None,
-        precision: str = "f32",
-        use_index: bool = True,
-        search: str = "newton",
-        keep: bool = False,
-    ) -> Prediction:
-        """search: "newton" (coarse-to-fine multi-start Newton, default) or "de" (differential
-        evolution, the paper's; popsize, max_generations, tol, strategy, mutation,
-        recombination and precision apply to it only).
-        d_max: one float for every expert or one per expert; max_samples: cap on each
-        conditional (its closest samples), None for no cap; threads: a rayon pool of that size
-        (None: the global pool). Results are identical whatever ``threads``. precision: the
-        arithmetic of the DE objective, "f32" (default, faster; log-score error ~1e-5 nats) or
-        "f64"; log_score and mode_scores are always recomputed in f64. use_index: select each
-        conditional through the expert's k-d index (same samples and weights as the scan,
-        built on first use) instead of scanning all N. keep: hold on to this step's
-        conditionals (those of the last two ``keep=True`` calls are held), so that
-        ``log_score`` of the same step (the
-        same ys, offsets, d_max, fallback, k_nearest, max_samples and use_index) scores with
-        them instead of conditioning again: the same numbers, without the conditioning's
-        cost."""
-    def predict_batch(
-        self,
-        ys: Sequence[ArrayLike],
-        offsets: ArrayLike,
-        *,
-        seeds: Sequence[Seed] | None = None,
-        popsize: int = 90,
-        max_generations: int = 100,
-        tol: float = 0.01,
-        n_modes: int = 1,
-        d_max: float | Sequence[float] | None = 50.0,
-        fallback: str = "nearest",
-        k_nearest: int = 32,
-        max_samples: int | None = 256,
-        strategy: str = "rand1bin",
-        mutation: float | tuple[float, float] | None = (0.5, 1.0),
-        recombination: float = 0.7,
-        threads: int | None = None,
-        precision: str = "f32",
-        use_index: bool = True,
-        search: str = "newton",
-        keep: bool = False,
-    ) -> list[Prediction]:
-        """K independent steps in parallel: ys[e] is (K, k_e), offsets (K, n_experts, 7), seeds
-        (K,) (default 0..K-1). Step k equals ``predict([y[k] for y in ys], offsets[k],
-        seed=seeds[k], ...)`` whatever ``threads``. keep: as ``predict``'s, for all K steps."""
-    def predict_batch_start(
-        self,
-        ys: Sequence[ArrayLike],
-        offsets: ArrayLike,
-        *,
-        seeds: Sequence[Seed] | None = None,
-        popsize: int = 90,
-        max_generations: int = 100,
-        tol: float = 0.01,
-        n_modes: int = 1,
-        d_max: float | Sequence[float] | None = 50.0,
-        fallback: str = "nearest",
-        k_nearest: int = 32,
-        max_samples: int | None = 256,
-        strategy: str = "rand1bin",
-        mutation: float | tuple[float, float] | None = (0.5, 1.0),
-        recombination: float = 0.7,
-        threads: int | None = None,
-        precision: str = "f32",
-        use_index: bool = True,
-        search: str = "newton",
-        keep: bool = False,
-    ) -> PendingBatch:
-        """``predict_batch`` started on a thread of its own (the inputs are read now, the steps
-        run without the GIL): ``.wait()`` gives its Predictions, the same ones."""
-    def log_score(
-        self,
-        ys: Sequence[ArrayLike],
-        offsets: ArrayLike,
-        x: ArrayLike,
-        *,
-        d_max: float | Sequence[float] | None = 50.0,
-        fallback: str = "nearest",
-        k_nearest: int = 32,
-        max_samples: int | None = 256,
-        threads: int | None = None,
-        use_index: bool = True,
-    ) -> NDArray[np.float64]:
-        """Log scores (M,) of the motions x (M, 6) for one step; with the conditionals of a
-        ``keep=True`` prediction of the same step when there are (the same numbers)."""
 
 class PendingBatch:
-    """A batch started by ``ProductOfExperts.search_batch_start`` (or ``predict_batch_start``)."""
+    """A batch started by ``ProductOfExperts.search_batch_start``."""
     @property
     def done(self) -> bool:
         """Whether its thread has finished."""

@@ -47,7 +47,7 @@ cond = kde.conditional(np.zeros(2), [0, 1], fallback="nearest")
 empty_cond = kde.conditional(np.full(2, 50.0), [0, 1])
 poe = m.ProductOfExperts([kde], [[0, 1]])
 Y = [np.zeros(2)]
-pred = poe.predict(Y, POSE, popsize=8, max_generations=2)
+pred = poe.condition(Y, POSE).search(m.DE(popsize=8, max_generations=2), 0)
 de = m.differential_evolution(lambda x: float(x @ x), [[-1.0, 1.0]], popsize=8,
                               max_generations=2)
 copts = m.CondOptions()
@@ -87,37 +87,67 @@ kl = m.KernelDensity(rng.normal(size=(60, 18)))
 poe2 = m.ProductOfExperts([kg, kl], [list(range(10)), list(range(12))])
 BOX = np.r_[[0.08, 0.025, 0.06], [0.0, 0.0, 0.0], np.eye(3).ravel()][None]
 F = np.tile(POSE, (1, 3, 1))
-KW = dict(d_max=[40.0, 48.0], n_modes=8, popsize=90, max_generations=100, tol=1e-4,
-          k_nearest=32, max_samples=512, search="newton", representation="gravity",
-          rest_shortcut=True, rest_threshold=0.02, rest_translation=5e-4, rest_rotation=0.004,
-          contact_depth=0.001, contact_tolerance=1e-6, contact_max_iterations=8,
-          contact_min_horizontal=0.1)
+RKW = dict(cond=m.CondOptions(d_max=[40.0, 48.0], k_nearest=32, max_samples=512), n_modes=8,
+           representation="gravity", rest_shortcut=True, rest_threshold=0.02,
+           rest_translation=5e-4, rest_rotation=0.004, contact_depth=0.001,
+           contact_tolerance=1e-6, contact_max_iterations=8, contact_min_horizontal=0.1)
+def rc(**kw):
+    try:
+        return m.RolloutConfig(**{**RKW, **kw})
+    except MemoryError:
+        raise
+    except Exception:
+        return None
+def opt(f, **kw):
+    try:
+        return f(**kw)
+    except MemoryError:
+        raise
+    except Exception:
+        return None
+def roll(config, args=None, **kw):
+    if config is not None:
+        call(m.rollouts, *(args or good), config, **kw)
+cfg = rc()
 good = [poe2, BOX, 0.01, POSE[None], F, [[1, 2, 3]]]
 for i in range(1, 5):
     for a in ARRAYS + [np.full((1, 15), BIG), np.full((1, 3, 7), BIG), np.zeros((1, 0, 7))]:
         args = list(good)
         args[i] = a
-        call(m.rollouts, *args, **KW)
+        roll(cfg, args)
 for v in FLOATS:
-    call(m.rollouts, poe2, BOX, v, POSE[None], F, [[1, 2, 3]], **KW)
-    for key in ("tol", "rest_threshold", "rest_translation", "rest_rotation", "contact_depth",
+    roll(cfg, [poe2, BOX, v, POSE[None], F, [[1, 2, 3]]])
+    for key in ("rest_threshold", "rest_translation", "rest_rotation", "contact_depth",
                 "contact_tolerance", "contact_min_horizontal"):
-        call(m.rollouts, *good, **{**KW, key: v})
-    call(m.rollouts, *good, **{**KW, "d_max": [v, v]})
+        roll(rc(**{key: v}))
+    c = opt(m.CondOptions, d_max=[v, v])
+    if c is not None:
+        roll(rc(cond=c))
+    d = opt(m.DE, popsize=8, max_generations=2, tol=v)
+    if d is not None:
+        roll(rc(search=d))
 for c in COUNTS:
-    for key in ("n_modes", "popsize", "max_generations", "k_nearest", "max_samples",
-                "contact_max_iterations"):
-        call(m.rollouts, *good, **{**KW, key: c})
-    call(m.rollouts, *good, **{**KW, "threads": c})
-    call(m.rollouts, poe2, BOX, 0.01, POSE[None], F, [[c, c, c]], **KW)
-call(m.rollouts, poe, BOX, 0.01, POSE[None], F, [[1, 2, 3]], **KW)
-call(m.rollouts, *good[:5], [[-1, 2, 3]], **KW)
-call(m.rollouts, *good, rcfg)
-call(m.rollouts, *good, rcfg, n_modes=2)
-call(m.rollouts, *good, rcfg, threads=1, symmetries=np.eye(3))
+    for key in ("n_modes", "contact_max_iterations"):
+        roll(rc(**{key: c}))
+    for key in ("k_nearest", "max_samples"):
+        o = opt(m.CondOptions, d_max=[40.0, 48.0], **{key: c})
+        if o is not None:
+            roll(rc(cond=o))
+    for key in ("popsize", "max_generations"):
+        d = opt(m.DE, **{key: c})
+        if d is not None and c < 2**31:
+            roll(rc(search=d))
+    roll(cfg, threads=c)
+    roll(cfg, [poe2, BOX, 0.01, POSE[None], F, [[c, c, c]]])
+roll(rc(search=m.DE(popsize=8, max_generations=2)))
+roll(cfg, [poe, BOX, 0.01, POSE[None], F, [[1, 2, 3]]])
+roll(cfg, good[:5] + [[[-1, 2, 3]]])
+roll(rcfg)
+roll(rcfg, threads=1, symmetries=np.eye(3))
+roll(cfg, symmetries=np.eye(3))
 call(m.rollouts, *good, 1)
 call(m.rollouts, *good)
-call(m.rollouts, *good, **{k: v for k, v in KW.items() if k != "tol"})
+call(m.rollouts, *good, cfg, n_modes=2)
 "#,
     ),
     (
@@ -252,111 +282,38 @@ for experts in [[], [kde], [kde, kde], [0]]:
 for ll in FLOATS + [None, True, "x", [], [None], [0.1, 0.1], [BIG], [float("nan")], 2**64, -1]:
     call(m.ProductOfExperts, [kde], [[0, 1]], local_linear=ll)
     call(m.ProductOfExperts, [kde, kde], [[0, 1], [0, 1]], local_linear=ll)
-    call(m.ProductOfExperts, [kde], [[0, 1]], balloon=ll)
 # Local linear conditionals on degenerate steps: far queries (the nearest fallback), huge ridges.
 for ll in [1e-300, 0.05, BIG]:
     q = m.ProductOfExperts([kde], [[0, 1]], local_linear=ll)
     for y in [np.zeros(2), np.full(2, 1e6), np.full(2, 1e154)]:
-        for search in ["newton", "de"]:
-            call(q.predict, [y], POSE, popsize=8, max_generations=1, search=search)
-    call(q.predict_batch, [np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
-    call(q.log_score, [np.zeros(2)], POSE, np.zeros((2, 6)))
-"#,
-    ),
-    (
-        "ProductOfExperts.predict",
-        r#"
-p = lambda **kw: call(poe.predict, Y, POSE, **{"popsize": 8, "max_generations": 1, **kw})
-for ys in [[], Y, Y * 2] + [[a] for a in ARRAYS]:
-    for off in ARRAYS + [POSE]:
-        call(poe.predict, ys, off, popsize=8, max_generations=1)
-for c in COUNTS:
-    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
-                 "threads"]:
-        p(**{name: c})
-    p(seed=c)
-for v in FLOATS:
-    for name in ["tol", "d_max", "recombination", "mutation"]:
-        p(**{name: v})
-for kw in [{"d_max": []}, {"d_max": [1.0, 2.0]}, {"fallback": ""}, {"strategy": ""},
-           {"precision": ""}, {"seed": -1}, {"seed": 1.5}, {"mutation": (2.0, 0.0)},
-           {"use_index": False, "max_samples": None}, {"fallback": "error"},
-           {"fallback": "skip"}, {"keep": True}, {"keep": True, "search": "de"},
-           {"keep": True, "fallback": "skip"}, {"keep": None}]:
-    p(**kw)
-call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="error")
-call(poe.predict, [np.full(2, 1e6)], POSE, popsize=8, max_generations=1, fallback="skip")
-"#,
-    ),
-    (
-        "ProductOfExperts.predict_batch",
-        r#"
-YB = [np.zeros((2, 2))]
-OB = np.tile(POSE, (2, 1, 1))
-b = lambda **kw: call(poe.predict_batch, YB, OB, **{"popsize": 8, "max_generations": 1, **kw})
-for ys in [[], YB, YB * 2, [np.zeros((3, 2))]] + [[a] for a in ARRAYS]:
-    for off in ARRAYS + [OB, POSE, np.tile(POSE, (3, 1, 1))]:
-        call(poe.predict_batch, ys, off, popsize=8, max_generations=1)
-for c in COUNTS:
-    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
-                 "threads"]:
-        b(**{name: c})
-    b(seeds=[c, c])
-for v in FLOATS:
-    for name in ["tol", "d_max", "recombination", "mutation"]:
-        b(**{name: v})
-for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"seeds": [1.5, 1]}, {"search": ""},
-           {"search": "newton"}, {"precision": ""}, {"fallback": "error"}, {"fallback": "skip"},
-           {"use_index": False, "max_samples": None}, {"keep": True},
-           {"keep": True, "fallback": "skip"}, {"keep": 2}]:
-    b(**kw)
-"#,
-    ),
-    (
-        "ProductOfExperts.predict_batch_start",
-        r#"
-YB = [np.zeros((2, 2))]
-OB = np.tile(POSE, (2, 1, 1))
-def bs(*args, **kw):
-    try:
-        job = poe.predict_batch_start(*args, **kw)
-    except MemoryError:
-        raise
-    except Exception:
-        return
-    call(job.wait)
-    call(job.wait)  # twice: an ordinary error
-for ys in [[], YB, YB * 2, [np.zeros((3, 2))]] + [[a] for a in ARRAYS]:
-    for off in ARRAYS + [OB, POSE, np.tile(POSE, (3, 1, 1))]:
-        bs(ys, off, popsize=8, max_generations=1)
-for c in COUNTS:
-    for name in ["popsize", "max_generations", "n_modes", "k_nearest", "max_samples",
-                 "threads"]:
-        bs(YB, OB, **{"popsize": 8, "max_generations": 1, name: c})
-for kw in [{"seeds": []}, {"seeds": [-1, 1]}, {"search": ""}, {"fallback": "error"},
-           {"fallback": "skip"}, {"keep": True}, {"d_max": float("nan")}]:
-    bs([np.full((2, 2), 1e6)], OB, **{"popsize": 8, "max_generations": 1, **kw})
-    bs(YB, OB, **{"popsize": 8, "max_generations": 1, **kw})
-job = poe.predict_batch_start(YB, OB, keep=True)
-call(lambda: job.done)
-job = None  # dropped without waiting: its thread finishes alone
+        for search in [m.Newton(), m.DE(popsize=8, max_generations=1)]:
+            call(lambda: q.condition([y], POSE).search(search))
+    call(lambda: q.search_batch(q.condition_batch([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))))
+    call(lambda: q.condition([np.zeros(2)], POSE).log_score(np.zeros((2, 6))))
 "#,
     ),
     (
         "PendingBatch.wait",
         r#"
-job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)), fallback="error")
+steps = poe.condition_batch([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+job = poe.search_batch_start(steps)
 call(job.wait)
 call(job.wait)
-job = poe.predict_batch_start([np.full((2, 2), 1e6)], np.tile(POSE, (2, 1, 1)),
-                              fallback="error")
-call(job.wait)
+# Steps of which one expert abstained ("skip"); every expert abstaining is an error.
+half = m.ProductOfExperts([kde, kde], [[0, 1], [0, 1]])
+call(half.condition_batch, [np.full((2, 2), 1e6)] * 2, np.tile(POSE, (2, 2, 1)),
+     m.CondOptions(fallback="skip"))
+skipped = half.condition_batch([np.full((2, 2), 1e6), np.zeros((2, 2))],
+                               np.tile(POSE, (2, 2, 1)), m.CondOptions(fallback="skip"))
+for search in [m.Newton(), m.DE(popsize=8, max_generations=1)]:
+    job = half.search_batch_start(skipped, search)
+    call(job.wait)
 "#,
     ),
     (
         "PendingBatch.__repr__",
         r#"
-job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+job = poe.search_batch_start(poe.condition_batch([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1))))
 repr(job)
 call(job.wait)
 repr(job)
@@ -365,33 +322,10 @@ repr(job)
     (
         "PendingBatch.done",
         r#"
-job = poe.predict_batch_start([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1)))
+job = poe.search_batch_start(poe.condition_batch([np.zeros((2, 2))], np.tile(POSE, (2, 1, 1))))
 call(lambda: job.done)
 call(job.wait)
 call(lambda: job.done)
-"#,
-    ),
-    (
-        "ProductOfExperts.log_score",
-        r#"
-for x in ARRAYS:
-    call(poe.log_score, Y, POSE, x)
-for ys in [[], Y * 2] + [[a] for a in ARRAYS]:
-    call(poe.log_score, ys, POSE, np.zeros(6))
-for c in COUNTS:
-    for name in ["k_nearest", "max_samples", "threads"]:
-        call(poe.log_score, Y, POSE, np.zeros(6), **{name: c})
-for v in FLOATS:
-    call(poe.log_score, Y, POSE, np.zeros(6), d_max=v)
-call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="error")
-# With kept conditionals of the same step (and of a step whose experts all abstained).
-call(poe.predict, Y, POSE, popsize=8, max_generations=1, keep=True)
-for x in ARRAYS:
-    call(poe.log_score, Y, POSE, x)
-for c in COUNTS:
-    call(poe.log_score, Y, POSE, np.zeros(6), threads=c)
-call(poe.predict, [np.full(2, 1e6)], POSE, fallback="skip", keep=True)
-call(poe.log_score, [np.full(2, 1e6)], POSE, np.zeros(6), fallback="skip")
 "#,
     ),
     (
@@ -542,10 +476,15 @@ for s in [step, poe.condition([np.full(2, 1e6)], POSE)]:
     (
         "Step.log_score",
         r#"
-for a in ARRAYS + [np.full(6, 1e300), np.full((3, 6), -BIG)]:
-    call(step.log_score, a)
-for c in COUNTS:
-    call(step.log_score, np.zeros(6), threads=c)
+# Also a step of which one expert abstained (the "skip" fallback).
+half = m.ProductOfExperts([kde, kde], [[0, 1], [0, 1]])
+skipped = half.condition([np.full(2, 1e6), np.zeros(2)], np.tile(POSE, (2, 1)),
+                         m.CondOptions(fallback="skip"))
+for s in [step, skipped]:
+    for a in ARRAYS + [np.full(6, 1e300), np.full((3, 6), -BIG)]:
+        call(s.log_score, a)
+    for c in COUNTS:
+        call(s.log_score, np.zeros(6), threads=c)
 "#,
     ),
     ("Step.empty", "step.empty"),

@@ -6,7 +6,7 @@ use crate::args::{
 };
 use crate::errors::{value_err, PushrsError};
 use crate::options::{read_cond, read_search};
-use crate::poe::{read_options, PyPoe};
+use crate::poe::PyPoe;
 use crate::step_features::read_symmetries;
 use features::Representation;
 use nalgebra::Matrix3;
@@ -230,18 +230,9 @@ impl PyRolloutConfig {
 /// steps in order on one thread: the result is the same whatever the thread count.
 /// `symmetries`: the object's (G, 3, 3) rotation symmetries of the "heading" representation.
 /// Returns the (K, T, 7) poses.
-///
-/// Transitional: without `config`, the keyword settings (`d_max` ... `contact_min_horizontal`)
-/// make it, for callers written before RolloutConfig; they go once those callers have moved.
 #[pyfunction]
-#[pyo3(signature = (poe, pieces, radius, initial, fingers, seeds, config=None, *,
-                    threads=None, symmetries=None, d_max=None, n_modes=None, popsize=None,
-                    max_generations=None, tol=None, k_nearest=None,
-                    max_samples=Some(poe::DEFAULT_MAX_SAMPLES), search=None,
-                    representation=None, rest_shortcut=None, rest_threshold=None,
-                    rest_translation=None, rest_rotation=None, contact_depth=None,
-                    contact_tolerance=None, contact_max_iterations=None,
-                    contact_min_horizontal=None))]
+#[pyo3(signature = (poe, pieces, radius, initial, fingers, seeds, config, *, threads=None,
+                    symmetries=None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rollouts<'py>(
     py: Python<'py>,
@@ -251,62 +242,10 @@ pub(crate) fn rollouts<'py>(
     initial: AnyArray<'py>,
     fingers: AnyArray<'py>,
     seeds: Vec<Vec<u64>>,
-    config: Option<Bound<'py, PyRolloutConfig>>,
+    config: PyRef<'py, PyRolloutConfig>,
     threads: Option<usize>,
     symmetries: Option<AnyArray<'py>>,
-    d_max: Option<Bound<'py, PyAny>>,
-    n_modes: Option<usize>,
-    popsize: Option<usize>,
-    max_generations: Option<usize>,
-    tol: Option<f64>,
-    k_nearest: Option<usize>,
-    max_samples: Option<usize>,
-    search: Option<&str>,
-    representation: Option<&str>,
-    rest_shortcut: Option<bool>,
-    rest_threshold: Option<f64>,
-    rest_translation: Option<f64>,
-    rest_rotation: Option<f64>,
-    contact_depth: Option<f64>,
-    contact_tolerance: Option<f64>,
-    contact_max_iterations: Option<usize>,
-    contact_min_horizontal: Option<f64>,
 ) -> PyResult<Py<PyAny>> {
-    let keywords = Keywords {
-        d_max,
-        n_modes,
-        popsize,
-        max_generations,
-        tol,
-        k_nearest,
-        max_samples,
-        search,
-        representation,
-        rest_shortcut,
-        rest_threshold,
-        rest_translation,
-        rest_rotation,
-        contact_depth,
-        contact_tolerance,
-        contact_max_iterations,
-        contact_min_horizontal,
-    };
-    let made;
-    let config = match &config {
-        Some(c) => {
-            if let Some(name) = keywords.first_given() {
-                return Err(value_err(format!(
-                    "{name}: pass either config=RolloutConfig(...) or the keyword settings, \
-                     not both"
-                )));
-            }
-            c.get()
-        }
-        None => {
-            made = keywords.config()?;
-            &made
-        }
-    };
     let poe_ref = poe.get();
     if poe_ref.n_experts() != 2 {
         return Err(value_err(format!(
@@ -369,101 +308,6 @@ pub(crate) fn rollouts<'py>(
     let arr = Array3::from_shape_vec((k, t_len, 7), data)
         .map_err(|e| PushrsError::new_err(format!("rollouts: {e}")))?;
     Ok(arr.into_pyarray(py).into_any().unbind())
-}
-
-/// Transitional: the keyword settings of `rollouts` (all given, or none with a `config`).
-struct Keywords<'py, 'a> {
-    d_max: Option<Bound<'py, PyAny>>,
-    n_modes: Option<usize>,
-    popsize: Option<usize>,
-    max_generations: Option<usize>,
-    tol: Option<f64>,
-    k_nearest: Option<usize>,
-    max_samples: Option<usize>,
-    search: Option<&'a str>,
-    representation: Option<&'a str>,
-    rest_shortcut: Option<bool>,
-    rest_threshold: Option<f64>,
-    rest_translation: Option<f64>,
-    rest_rotation: Option<f64>,
-    contact_depth: Option<f64>,
-    contact_tolerance: Option<f64>,
-    contact_max_iterations: Option<usize>,
-    contact_min_horizontal: Option<f64>,
-}
-
-impl Keywords<'_, '_> {
-    /// The name of each setting and whether it was given (`max_samples` has a default).
-    fn given(&self) -> [(&'static str, bool); 16] {
-        [
-            ("d_max", self.d_max.is_some()),
-            ("n_modes", self.n_modes.is_some()),
-            ("popsize", self.popsize.is_some()),
-            ("max_generations", self.max_generations.is_some()),
-            ("tol", self.tol.is_some()),
-            ("k_nearest", self.k_nearest.is_some()),
-            ("search", self.search.is_some()),
-            ("representation", self.representation.is_some()),
-            ("rest_shortcut", self.rest_shortcut.is_some()),
-            ("rest_threshold", self.rest_threshold.is_some()),
-            ("rest_translation", self.rest_translation.is_some()),
-            ("rest_rotation", self.rest_rotation.is_some()),
-            ("contact_depth", self.contact_depth.is_some()),
-            ("contact_tolerance", self.contact_tolerance.is_some()),
-            (
-                "contact_max_iterations",
-                self.contact_max_iterations.is_some(),
-            ),
-            (
-                "contact_min_horizontal",
-                self.contact_min_horizontal.is_some(),
-            ),
-        ]
-    }
-
-    fn first_given(&self) -> Option<&'static str> {
-        self.given().iter().find(|(_, g)| *g).map(|(n, _)| *n)
-    }
-
-    /// The config the keywords make (a missing one is a ValueError naming it).
-    fn config(&self) -> PyResult<PyRolloutConfig> {
-        if let Some((name, _)) = self.given().iter().find(|(_, g)| !*g) {
-            return Err(value_err(format!(
-                "{name}: expected config=RolloutConfig(...) or every keyword setting, got no \
-                 {name}"
-            )));
-        }
-        let need = |v: Option<f64>| v.unwrap_or(f64::NAN);
-        let opts = read_options(
-            2,
-            self.popsize.unwrap_or(0),
-            self.max_generations.unwrap_or(0),
-            need(self.tol),
-            self.n_modes.unwrap_or(0),
-            self.d_max.as_ref(),
-            "nearest",
-            self.k_nearest.unwrap_or(0),
-            self.max_samples,
-            "rand1bin",
-            None,
-            0.7,
-            "f32",
-            true,
-            self.search.unwrap_or(""),
-        )?;
-        PyRolloutConfig::read(
-            opts,
-            self.representation.unwrap_or(""),
-            self.rest_shortcut.unwrap_or(false),
-            need(self.rest_threshold),
-            need(self.rest_translation),
-            need(self.rest_rotation),
-            need(self.contact_depth),
-            need(self.contact_tolerance),
-            self.contact_max_iterations.unwrap_or(0),
-            need(self.contact_min_horizontal),
-        )
-    }
 }
 
 /// The closest points of a sphere of `radius` at the finger poses `finger` (N, 7) and the object
