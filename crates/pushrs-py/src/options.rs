@@ -24,33 +24,6 @@ pub(crate) struct PyCondOptions {
     k_nearest: usize,
 }
 
-impl PyCondOptions {
-    /// The checked options; `n_experts` checks a per-expert `d_max`'s length when known.
-    pub(crate) fn read(
-        d_max: Option<&Bound<'_, PyAny>>,
-        n_experts: Option<usize>,
-        fallback: &str,
-        k_nearest: usize,
-        max_samples: Option<usize>,
-        use_index: bool,
-    ) -> PyResult<Self> {
-        let d_max = match d_max {
-            Some(d) => read_d_max(d, n_experts)?,
-            None => DMax::All(kde::DEFAULT_D_MAX),
-        };
-        check_max_samples(max_samples)?;
-        Ok(Self {
-            inner: CondOptions {
-                d_max,
-                fallback: read_policy(fallback, k_nearest)?,
-                max_samples,
-                use_index,
-            },
-            k_nearest,
-        })
-    }
-}
-
 #[pymethods]
 impl PyCondOptions {
     #[new]
@@ -63,14 +36,20 @@ impl PyCondOptions {
         max_samples: Option<usize>,
         use_index: bool,
     ) -> PyResult<Self> {
-        Self::read(
-            d_max.as_ref(),
-            None,
-            fallback,
+        let d_max = match &d_max {
+            Some(d) => read_d_max(d, None)?,
+            None => DMax::All(kde::DEFAULT_D_MAX),
+        };
+        check_max_samples(max_samples)?;
+        Ok(Self {
+            inner: CondOptions {
+                d_max,
+                fallback: read_policy(fallback, k_nearest)?,
+                max_samples,
+                use_index,
+            },
             k_nearest,
-            max_samples,
-            use_index,
-        )
+        })
     }
 
     /// A float for every expert, or a list of one per expert.
@@ -152,15 +131,17 @@ pub(crate) struct PyDe {
     pub(crate) inner: DeSettings,
 }
 
+#[pymethods]
 impl PyDe {
-    /// The checked settings.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn read(
+    #[new]
+    #[pyo3(signature = (popsize=90, max_generations=100, tol=poe::DEFAULT_TOL,
+                        strategy="rand1bin", mutation=None, recombination=0.7, precision="f32"))]
+    fn new(
         popsize: usize,
         max_generations: usize,
         tol: f64,
         strategy: &str,
-        mutation: Option<&Bound<'_, PyAny>>,
+        mutation: Option<Bound<'_, PyAny>>,
         recombination: f64,
         precision: &str,
     ) -> PyResult<Self> {
@@ -180,7 +161,7 @@ impl PyDe {
             max_generations,
             tol,
             strategy,
-            mutation: match mutation {
+            mutation: match &mutation {
                 Some(m) => read_mutation(m)?,
                 None => Mutation::Dither(0.5, 1.0),
             },
@@ -190,32 +171,6 @@ impl PyDe {
         };
         poe::search::de::check_options(&inner).map_err(poe_err)?;
         Ok(Self { inner })
-    }
-}
-
-#[pymethods]
-impl PyDe {
-    #[new]
-    #[pyo3(signature = (popsize=90, max_generations=100, tol=poe::DEFAULT_TOL,
-                        strategy="rand1bin", mutation=None, recombination=0.7, precision="f32"))]
-    fn new(
-        popsize: usize,
-        max_generations: usize,
-        tol: f64,
-        strategy: &str,
-        mutation: Option<Bound<'_, PyAny>>,
-        recombination: f64,
-        precision: &str,
-    ) -> PyResult<Self> {
-        Self::read(
-            popsize,
-            max_generations,
-            tol,
-            strategy,
-            mutation.as_ref(),
-            recombination,
-            precision,
-        )
     }
 
     #[getter]

@@ -1,5 +1,5 @@
-//! Binding of the `poe` crate: `ProductOfExperts`, its predictions one step at a time, in
-//! batches and in the background (`PendingBatch`), and its log scores.
+//! Binding of the `poe` crate: `ProductOfExperts` and its conditioned steps (`Step`), searched
+//! and scored one at a time, in batches and in the background (`PendingBatch`).
 
 use crate::args::{
     check_count, read_dims, read_rows, read_seed, read_vec, shape_str, to_poses, with_threads,
@@ -33,16 +33,12 @@ pub(crate) struct PyPoe {
     local_linear: Vec<Option<f64>>,
 }
 
-/// `local_linear` (`what`) of `ProductOfExperts(...)`: None, one positive value for all `n`
-/// experts, or a list of `n` values or Nones (the product checks the values' ranges).
-pub(crate) fn read_per_expert(
-    v: Option<&Bound<'_, PyAny>>,
-    n: usize,
-    what: &str,
-) -> PyResult<Vec<Option<f64>>> {
+/// `local_linear` of `ProductOfExperts(...)`: None, one positive value for all `n` experts, or
+/// a list of `n` values or Nones (the product checks the values' ranges).
+fn read_local_linear(v: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Option<f64>>> {
     let bad = |got: String| {
         value_err(format!(
-            "{what}: expected None, a positive number, or a list of {n} numbers or Nones (one \
+            "local_linear: expected None, a positive number, or a list of {n} numbers or Nones (one \
              per expert), got {got}"
         ))
     };
@@ -425,7 +421,7 @@ impl PyPoe {
             .enumerate()
             .map(|(i, c)| read_dims(c, &format!("cond_dims[{i}]")))
             .collect::<PyResult<Vec<_>>>()?;
-        let local_linear = read_per_expert(local_linear.as_ref(), experts.len(), "local_linear")?;
+        let local_linear = read_local_linear(local_linear.as_ref(), experts.len())?;
         let s = Self {
             experts: experts.into_iter().map(Bound::unbind).collect(),
             cond_dims,

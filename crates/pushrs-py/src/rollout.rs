@@ -94,46 +94,6 @@ pub(crate) struct PyRolloutConfig {
 }
 
 impl PyRolloutConfig {
-    /// The checked settings.
-    #[allow(clippy::too_many_arguments)]
-    fn read(
-        opts: PredictOptions,
-        representation: &str,
-        rest_shortcut: bool,
-        rest_threshold: f64,
-        rest_translation: f64,
-        rest_rotation: f64,
-        contact_depth: f64,
-        contact_tolerance: f64,
-        contact_max_iterations: usize,
-        contact_min_horizontal: f64,
-    ) -> PyResult<Self> {
-        if !matches!(representation, "paper" | "gravity" | "heading") {
-            return Err(value_err(format!(
-                "representation: expected 'paper', 'gravity' or 'heading', got {representation:?}"
-            )));
-        }
-        check_count("contact_max_iterations", contact_max_iterations, 1000)?;
-        Ok(Self {
-            opts,
-            representation: representation.to_string(),
-            rest_shortcut,
-            rest_threshold: finite_at_least("rest_threshold", rest_threshold, f64::MIN)?,
-            rest_translation: finite_at_least("rest_translation", rest_translation, 0.0)?,
-            rest_rotation: finite_at_least("rest_rotation", rest_rotation, 0.0)?,
-            constraint: ContactConstraint {
-                depth: finite_at_least("contact_depth", contact_depth, 0.0)?,
-                tolerance: finite_at_least("contact_tolerance", contact_tolerance, 0.0)?,
-                max_iterations: contact_max_iterations,
-                min_horizontal: finite_at_least(
-                    "contact_min_horizontal",
-                    contact_min_horizontal,
-                    0.0,
-                )?,
-            },
-        })
-    }
-
     /// The rollout crate's config for a finger of `radius` and the object's `symmetries`.
     fn config(&self, radius: f64, symmetries: Option<&AnyArray>) -> PyResult<RolloutConfig> {
         let representation = match self.representation.as_str() {
@@ -188,18 +148,30 @@ impl PyRolloutConfig {
             search: read_search(search.as_ref())?,
             ..PredictOptions::default()
         };
-        Self::read(
+        if !matches!(representation, "paper" | "gravity" | "heading") {
+            return Err(value_err(format!(
+                "representation: expected 'paper', 'gravity' or 'heading', got {representation:?}"
+            )));
+        }
+        check_count("contact_max_iterations", contact_max_iterations, 1000)?;
+        Ok(Self {
             opts,
-            representation,
+            representation: representation.to_string(),
             rest_shortcut,
-            rest_threshold,
-            rest_translation,
-            rest_rotation,
-            contact_depth,
-            contact_tolerance,
-            contact_max_iterations,
-            contact_min_horizontal,
-        )
+            rest_threshold: finite_at_least("rest_threshold", rest_threshold, f64::MIN)?,
+            rest_translation: finite_at_least("rest_translation", rest_translation, 0.0)?,
+            rest_rotation: finite_at_least("rest_rotation", rest_rotation, 0.0)?,
+            constraint: ContactConstraint {
+                depth: finite_at_least("contact_depth", contact_depth, 0.0)?,
+                tolerance: finite_at_least("contact_tolerance", contact_tolerance, 0.0)?,
+                max_iterations: contact_max_iterations,
+                min_horizontal: finite_at_least(
+                    "contact_min_horizontal",
+                    contact_min_horizontal,
+                    0.0,
+                )?,
+            },
+        })
     }
 
     #[getter]
