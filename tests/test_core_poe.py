@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pushrs import KernelDensity, ProductOfExperts, PushrsError, _core
-from pushrs import reference as ref
+from pushrs.bench import reference as ref
 
 LN2PI = np.log(2 * np.pi)
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])

@@ -28,14 +28,9 @@ PRIVATE_MODULES = frozenset({"pushrs._core", "pushrs._check", "pushrs._io", "pus
 # Modules that may import the package face: the face itself and ``python -m pushrs``.
 FACE_IMPORTERS = frozenset({"pushrs", "pushrs.__main__"})
 
-# Known offenders in files of other owners, which their branches remove; empty this list once
-# they are merged. Each entry is (importing module, imported module).
-ALLOWED = frozenset(
-    {
-        # python/pushrs/bench.py: `import pushrs` and `from pushrs import PushPredictor`.
-        ("pushrs.bench", "pushrs"),
-    }
-)
+# Known exceptions to the rules below, each (importing module, imported module) with a comment
+# saying why; none today.
+ALLOWED: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)
@@ -273,7 +268,7 @@ FLOORS = {
     4: ("model",),
     5: ("baselines", "datasets"),
     6: ("evaluation", "experiments", "distributed", "real", "validation", "plan"),
-    7: ("cli", "bench", "reference", "predictor", "__main__"),
+    7: ("cli", "bench", "predictor", "__main__"),
 }
 
 

@@ -1,4 +1,4 @@
-"""Tests of pushrs.reference against brute-force NumPy/SciPy computations and MuJoCo's math."""
+"""Tests of pushrs.bench.reference against brute-force NumPy/SciPy computations and MuJoCo's math."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import integrate, special, stats
 
-from pushrs import reference as ref
+from pushrs.bench import reference as ref
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 

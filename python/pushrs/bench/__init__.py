@@ -61,8 +61,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from pushrs import _core, se3
-from pushrs import reference as ref
 from pushrs._io import atomic_write_text
+from pushrs.bench import reference as ref
 
 __all__ = ["SwitchSynthetic", "Synthetic", "main", "run"]
 
@@ -419,9 +419,9 @@ def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: 
     ``predict_trajectories`` over ``batch`` trials (the learning trials' finger paths, cycled)
     on 1 and 2 threads (best of 2 each; wall, process CPU and the calling thread's CPU)."""
     try:
-        import pushrs
         from pushrs import sim
         from pushrs.data import Dataset
+        from pushrs.model import PushPredictor
 
         t0 = time.perf_counter()
         data = sim.collect("polyflap", n_trials + 1, seed=seed, workers=1, progress=False)
@@ -429,7 +429,7 @@ def bench_rollout(n_trials: int = 30, steps: int = 100, seed: int = 0, repeats: 
         trials = list(data)
         test, train = trials[0], trials[1:]
         train_set = Dataset(train)
-        model = pushrs.PushPredictor(method="poe").fit(train_set)
+        model = PushPredictor(method="poe").fit(train_set)
         finger = test.finger_pose[: steps + 1]
         out = {"ok": True, "steps": len(finger) - 1, "train_trials": len(train),
                "collect_s": t_collect, "default_search": model.config.search,
@@ -781,5 +781,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
