@@ -303,3 +303,34 @@ def test_the_mit_readers_read_regular_files_only(tmp_path, kind):
         r = run_limited("import pushrs.datasets; " + body.format(p=str(path)), timeout=30)
         assert r.get("error") == "DatasetFormatError", r
         assert "not a regular file" in r["message"], r
+
+
+def test_a_mat_zlib_bomb_is_refused_before_it_inflates(tmp_path):
+    """A .mat record whose compressed variable inflates ~1000x is refused, in bounded memory,
+    with one error naming the file; a well-formed compressed record still reads."""
+    import zlib
+
+    from scipy import io as sio
+
+    from pushrs import datasets
+
+    good = tmp_path / "good.mat"
+    sio.savemat(good, {"x": np.arange(1000.0)}, do_compression=True)
+    raw = good.read_bytes()
+    assert pushrs._files.check_mat_expansion(raw, str(good)) >= 8000
+
+    # A v5 header, then one miCOMPRESSED element holding 200 MB of zeros (about 200 kB).
+    body = zlib.compress(b"\0" * (200 << 20), 9)
+    bomb = tmp_path / "abs_rect1_poly4_v10.mat"
+    bomb.write_bytes(raw[:128] + struct.pack("<II", 15, len(body)) + body)
+    tracemalloc.start()
+    with pytest.raises(datasets.DatasetFormatError, match=r"abs_rect1_poly4_v10.mat.*inflate"):
+        datasets.mit_push_eval(bomb)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 64 << 20, f"the check held {peak} bytes"
+
+    damaged = tmp_path / "damaged.mat"
+    damaged.write_bytes(raw[:128] + struct.pack("<II", 15, 16) + b"\x78\x9c" + b"\xff" * 14)
+    with pytest.raises(datasets.DatasetFormatError, match="damaged|not a MATLAB"):
+        datasets.mit_push_eval(damaged)

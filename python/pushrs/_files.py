@@ -26,6 +26,8 @@ import math
 import os
 import socket
 import stat
+import struct
+import zlib
 from collections.abc import Iterable
 from typing import IO, TYPE_CHECKING, Any
 
@@ -68,6 +70,11 @@ MAX_HDF5_OBJECTS = 100_000
 MAX_MESH_BYTES = 256 << 20
 #: Largest JSON file read (manifests, resume files).
 MAX_JSON_BYTES = 64 << 20
+#: Largest MATLAB .mat file read (bytes); the MIT push dataset's records are below 100 kB.
+MAX_MAT_BYTES = 256 << 20
+#: A .mat file's zlib-compressed variables may inflate to at most this many times the file's
+#: size (the MIT records inflate 2.4-3.4x; a zlib bomb ~1000x), and to at most MAX_LOG_BYTES.
+MAX_MAT_EXPANSION = 32
 
 
 class FolderBusyError(PushrsError, RuntimeError):
@@ -118,6 +125,56 @@ def read_regular(path: str | os.PathLike[str], what: str, max_bytes: int, *,
     if len(data) > size:  # grew while being read: not what was checked
         raise error(f"{os.fspath(path)!r} changed while it was read ({what})")
     return data
+
+
+def check_mat_expansion(data: bytes, path: str, *, error: type[ValueError] = ValueError) -> int:
+    """The bytes a MATLAB v5 file's variables take once inflated, refusing a zlib bomb.
+
+    Walks the top-level data elements after the 128-byte header and inflates each compressed
+    one (``miCOMPRESSED``) in bounded chunks, so nothing larger than a chunk is ever held. Files
+    that are not v5 (v4 has no compression; v7.3 is HDF5, which the reader refuses) pass with 0.
+
+    Raises:
+        error: naming `path` when the inflated size exceeds ``MAX_MAT_EXPANSION`` times the file's
+            size (or ``MAX_LOG_BYTES``), or a compressed element is damaged.
+    """
+    if len(data) < 128 or data[126:128] not in (b"IM", b"MI"):
+        return 0
+    order = "<" if data[126:128] == b"IM" else ">"
+    limit = min(MAX_MAT_EXPANSION * len(data), MAX_LOG_BYTES)
+    pos, total = 128, 0
+    while pos + 8 <= len(data):
+        kind, n = struct.unpack(order + "II", data[pos:pos + 8])
+        if kind >> 16:  # a small element: its size and data fit in these 8 bytes
+            pos += 8
+            continue
+        body = memoryview(data)[pos + 8:pos + 8 + n]
+        if kind == MAT_COMPRESSED:
+            inflate = zlib.decompressobj()
+            pending = bytes(body)
+            try:
+                while pending:
+                    chunk = inflate.decompress(pending, 1 << 20)
+                    total += len(chunk)
+                    if total > limit:
+                        raise error(f"{path!r} is refused: its compressed variables inflate to "
+                                    f"more than {limit} bytes ({MAX_MAT_EXPANSION}x the file)")
+                    pending = inflate.unconsumed_tail
+                    if not chunk and not pending:
+                        break
+            except zlib.error as exc:
+                raise error(f"{path!r}: a compressed variable is damaged ({exc})") from None
+            pos += 8 + n
+        else:
+            total += n
+            pos += 8 + n + (-n) % 8
+        if total > limit:
+            raise error(f"{path!r} is refused: its variables take more than {limit} bytes")
+    return total
+
+
+#: The MAT v5 data type of a zlib-compressed element.
+MAT_COMPRESSED = 15
 
 
 def read_json(path: str | os.PathLike[str], what: str, max_bytes: int = MAX_JSON_BYTES, *,

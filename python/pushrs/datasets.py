@@ -23,6 +23,7 @@ bridged by interpolation, the repositioning between two push actions a jump of o
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
@@ -369,10 +370,12 @@ def _read_file(path: str, shapes_file: str | None, height: float,
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path!r}: no such file")
     try:
-        # a regular file of at most MAX_LOG_BYTES only (a FIFO or /dev/zero is refused unread)
-        with _files.open_regular(path, "MIT .mat record", _files.MAX_LOG_BYTES,
-                                 error=DatasetFormatError) as f:
-            m = sio.loadmat(f, squeeze_me=True, struct_as_record=False)
+        # a regular file of at most MAX_MAT_BYTES only (a FIFO or /dev/zero is refused unread),
+        # whose compressed variables do not inflate beyond MAX_MAT_EXPANSION x its size
+        raw = _files.read_regular(path, "MIT .mat record", _files.MAX_MAT_BYTES,
+                                  error=DatasetFormatError)
+        _files.check_mat_expansion(raw, path, error=DatasetFormatError)
+        m = sio.loadmat(io.BytesIO(raw), squeeze_me=True, struct_as_record=False)
     except DatasetFormatError:
         raise
     except Exception as exc:  # noqa: BLE001  (scipy raises many kinds on a foreign file)
