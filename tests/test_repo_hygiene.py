@@ -162,3 +162,50 @@ def test_no_dates_in_package_docstrings_and_crate_docs():
             rel = path.relative_to(ROOT)
             bad += [f"{rel}:{w}" for w in _where(text, DATE)]
     assert not bad, "dates in docstrings or Rust docs:\n" + "\n".join(bad[:40])
+
+
+#: A reference to a section of a page: ``docs/NAME.md, "Heading"`` (a comment's line breaks and
+#: its ``#``, ``///`` or ``//!`` prefixes inside the heading are folded away first).
+SECTION_REF = re.compile(r'docs/([a-z0-9_-]+\.md),\s*"([^"]+)"')
+_COMMENT_BREAK = re.compile(r"\s*\n\s*(?:///?!?|#:?)?\s*")
+
+
+def _headings(page: Path) -> set[str] | None:
+    if not page.is_file():
+        return None
+    return {line.lstrip("#").strip().strip("`").lower()
+            for line in page.read_text().splitlines() if line.startswith("#")}
+
+
+def broken_section_refs(text: str, docs: Path) -> list[tuple[str, str]]:
+    """The ``(page, heading)`` references in `text` whose page or heading does not exist."""
+    out = []
+    for m in SECTION_REF.finditer(_COMMENT_BREAK.sub(" ", text)):
+        page, heading = m.group(1), m.group(2).strip().lower()
+        found = _headings(docs / page)
+        if found is None or not any(heading == h or heading in h for h in found):
+            out.append((page, m.group(2)))
+    return out
+
+
+def test_section_refs_catch_a_missing_heading(tmp_path):
+    (tmp_path / "a.md").write_text("# Title\n\n## The Newton search\n")
+    text = 'see docs/a.md, "The Newton search" and docs/a.md, "Gone" and docs/b.md, "X"'
+    assert broken_section_refs(text, tmp_path) == [("a.md", "Gone"), ("b.md", "X")]
+    assert broken_section_refs('docs/a.md, "The Newton\n    /// search"', tmp_path) == []
+
+
+THIS = "tests/test_repo_hygiene.py"  # its own examples above name pages that do not exist
+
+
+def test_every_section_reference_names_a_heading_that_exists():
+    bad = []
+    for rel in _tracked():
+        if not rel.endswith((".py", ".pyi", ".rs", ".md", ".sh")) or rel == THIS:
+            continue
+        text = _text(ROOT / rel)
+        if text is None:
+            continue
+        bad += [f"{rel}: {page}, {heading!r}" for page, heading in
+                broken_section_refs(text, ROOT / "docs")]
+    assert bad == [], "references to sections that do not exist:\n" + "\n".join(bad)

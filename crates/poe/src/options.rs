@@ -12,8 +12,8 @@ pub const DEFAULT_TOL: f64 = 1e-2;
 /// closest to `y_e` in Mahalanobis distance. The bandwidth of a 24-D rule of thumb shrinks only as
 /// `N^(-1/28)`, so without a cap the selected set, and the cost of every score, grows linearly
 /// with N. 256 predicted better than larger caps on the validation pushes at a fraction of the
-/// step's cost, and smaller caps no better (the figures: docs/predictor.md, "The caps of 256 and
-/// 192", and docs/benchmarks.md).
+/// step's cost, and smaller caps no better (the figures: docs/predictor.md, "The conditional's
+/// cap", and docs/benchmarks.md).
 pub const DEFAULT_MAX_SAMPLES: usize = 256;
 
 /// Default margin of the search box beyond the selected samples, in bandwidths.

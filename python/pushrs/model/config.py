@@ -26,7 +26,7 @@ SEARCHES = ("de", "newton")
 """How the product of experts is maximised: ``"newton"`` (default), coarse-to-fine multi-start
 Newton ascent, or ``"de"``, differential evolution (the paper's). With the contact constraint
 Newton is at least as accurate as DE on all four validation pairs at a tenth of the time
-(docs/predictor.md, "Newton and non-penetration")."""
+(docs/predictor.md, "The Newton search")."""
 
 BANDWIDTH_RULES = ("silverman", "scott", "lcv")
 """Bandwidth rules: ``"silverman"`` (the paper) / ``"scott"`` apply the rule of thumb to
@@ -152,7 +152,7 @@ class PredictorConfig:
         k_nearest: samples used when none lies within ``d_max`` (the ``"nearest"`` fallback).
         max_samples: at most this many samples (the nearest) in each expert's conditional, or
             None for all within ``d_max`` (the paper); see docs/core.md and docs/predictor.md,
-            "The caps of 256 and 192".
+            "The conditional's cap".
         popsize: differential evolution population.
         max_generations: differential evolution generations.
         tol: absolute tolerance on the spread of the population's scores that stops DE early.

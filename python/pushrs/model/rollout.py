@@ -5,7 +5,7 @@ Two backends give the same steps. ``"core"`` runs a whole rollout in the Rust co
 ``"rescore"`` contact rule, a sphere pusher and an object made of boxes (the box and polyflap
 presets and their resized variants); every step is the Python loop's, operation for operation,
 except the closest points, a closed form there instead of MuJoCo's ``mj_geomDistance``, equal to
-rounding (docs/benchmarks.md, "Rollouts in the core"). ``"python"`` runs the step loop of
+rounding (docs/core.md, "Rollouts"). ``"python"`` runs the step loop of
 :mod:`pushrs.model.step` everywhere: the reference that ``tests/test_rollout_golden.py`` pins bit
 for bit, and the only backend for other shapes and pushers.
 """

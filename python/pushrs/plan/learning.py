@@ -45,7 +45,7 @@ __all__ = [
 
 #: Kinds of learning trials: the paper's random trials, the planner's random pushes, or half each.
 PUSH_KINDS = ("random", "planner", "mixed")
-#: The kind the plan suites' learnt models learn from (docs/plan.md, "Planner-style learning").
+#: The kind the plan suites' learnt models learn from (docs/plan.md, "Learning trials for planning").
 LEARN_PUSHES = "mixed"
 #: Where a planner trial places the object: this far (m) from the arm's base, within
 #: `PLACE_AZIMUTH_DEG` of straight ahead (the planar suites' goal region), at any heading.
