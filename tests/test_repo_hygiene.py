@@ -81,8 +81,9 @@ def test_patterns_catch_what_they_are_for():
     assert MACHINE_PATH.search("CACHE = '" + _SLASH + "work/cache/val'")
     assert MACHINE_PATH.search("see " + _SLASH + "home/alice/pushrs")
     assert MACHINE_PATH.search("cd " + _SLASH + "root/out")
-    assert not MACHINE_PATH.search("https://example.org/home/alice/ and docs/work/x and ~/work/")
-    assert not MACHINE_PATH.search("results/plan/work/ and /tmp/pushrs-10k")
+    assert not MACHINE_PATH.search("https://example.org" + _SLASH + "home" + _SLASH + "alice/ "
+                                   "and docs" + _SLASH + "work/x and ~" + _SLASH + "work/")
+    assert not MACHINE_PATH.search("results/plan" + _SLASH + "work/ and /tmp/pushrs-10k")
     assert DATE.search("measured 2026-12-24") and DATE.search("on 2025-01-31")
     assert not DATE.search("shape polyflap-skewed-30 and 0.30-0.36 m")
     assert TIME_OF_DAY.search("at 11:37-11:44 UTC") and TIME_OF_DAY.search("14:55 UTC")
