@@ -120,6 +120,25 @@ class Case:
     ellipsoid: np.ndarray
     mu: float
 
+    def subset(self, idx) -> tuple[list[Trial], dict[str, np.ndarray]]:
+        """The pushes at the indices `idx` and the files' end poses of them (``predict``'s
+        trials and models)."""
+        return ([self.trials[i] for i in idx],
+                {"poly4": self.poly4[idx], "ellipsoid": self.ellipsoid[idx]})
+
+
+def _errors_at(case: Case, learn_idx, test_idx, methods, seed: int) -> dict[str, tuple]:
+    """Each method's (position, angle) errors on the pushes `test_idx` of `case` after learning
+    on its pushes `learn_idx`."""
+    pred, _ = predict(*case.subset(learn_idx), *case.subset(test_idx), methods, seed)
+    truth = np.stack([case.trials[i].object_pose[-1] for i in test_idx])
+    return {m: planar_error(pred[m], truth) for m in methods}
+
+
+def _pooled(errors: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """The (position, angle) errors of several sets, concatenated."""
+    return (np.concatenate([e[0] for e in errors]), np.concatenate([e[1] for e in errors]))
+
 
 def _records_folder(path: str) -> str:
     inner = os.path.join(path, RECORDS)
@@ -263,8 +282,7 @@ def _jobs(cases: list[Case], split: str, seed: int):
             yield c, learn, lm, c.trials, {"poly4": c.poly4, "ellipsoid": c.ellipsoid}
             continue
         li, ti = split_indices(len(c.trials), split, seed)
-        yield (c, [c.trials[i] for i in li], {"poly4": c.poly4[li], "ellipsoid": c.ellipsoid[li]},
-               [c.trials[i] for i in ti], {"poly4": c.poly4[ti], "ellipsoid": c.ellipsoid[ti]})
+        yield (c, *c.subset(li), *c.subset(ti))
 
 
 def run(path, *, split: str = "random", seed: int = 0, methods=METHODS, velocity: float = 10,
@@ -295,8 +313,7 @@ def run(path, *, split: str = "random", seed: int = 0, methods=METHODS, velocity
             print(f"{split} {c.surface}/{c.shape}: {best} ({time.perf_counter() - t1:.1f} s)",
                   file=sys.stderr)
     for m in methods:
-        d = np.concatenate([e[0] for e in errors[m]])
-        a = np.concatenate([e[1] for e in errors[m]])
+        d, a = _pooled(errors[m])
         rows.append({"split": split, "surface": "all", "shape": "all", "method": m,
                      "n_learn": None, **_summary(d, a)})
     beats = {}
@@ -331,17 +348,11 @@ def validate(path, *, split: str = "random", seed: int = 0, methods=tuple(RESIDU
         for vs in seeds:
             perm = np.random.default_rng(vs).permutation(len(li))
             a, b = li[perm[: len(li) // 2]], li[perm[len(li) // 2:]]
-            pred, _ = predict([c.trials[i] for i in a],
-                              {"poly4": c.poly4[a], "ellipsoid": c.ellipsoid[a]},
-                              [c.trials[i] for i in b],
-                              {"poly4": c.poly4[b], "ellipsoid": c.ellipsoid[b]}, methods, seed)
-            truth = np.stack([c.trials[i].object_pose[-1] for i in b])
-            for m in methods:
-                errs[m].append(planar_error(pred[m], truth))
+            for m, e in _errors_at(c, a, b, methods, seed).items():
+                errs[m].append(e)
     out = {}
     for m in methods:
-        d = np.concatenate([e[0] for e in errs[m]])
-        a = np.concatenate([e[1] for e in errs[m]])
+        d, a = _pooled(errs[m])
         out[m] = {"n": len(d), "pos_mm": float(d.mean() * 1e3),
                   "angle_deg": float(np.degrees(a.mean()))}
     return out
@@ -365,18 +376,12 @@ def curve(path, *, sizes=CURVE_SIZES, seed: int = 0, methods=CURVE_METHODS,
         for c in cases:
             li, ti = split_indices(len(c.trials), "random", seed)
             li = li if k is None else li[:k]
-            pred, _ = predict([c.trials[i] for i in li],
-                              {"poly4": c.poly4[li], "ellipsoid": c.ellipsoid[li]},
-                              [c.trials[i] for i in ti],
-                              {"poly4": c.poly4[ti], "ellipsoid": c.ellipsoid[ti]}, methods, seed)
-            truth = np.stack([c.trials[i].object_pose[-1] for i in ti])
-            for m in methods:
-                errs[m].append(planar_error(pred[m], truth))
+            for m, e in _errors_at(c, li, ti, methods, seed).items():
+                errs[m].append(e)
         n_learn = int(np.mean([len(c.trials) // 2 if k is None else min(k, len(c.trials) // 2)
                                for c in cases]))
         for m in methods:
-            d = np.concatenate([e[0] for e in errs[m]])
-            a = np.concatenate([e[1] for e in errs[m]])
+            d, a = _pooled(errs[m])
             rows.append({"learning_pushes": n_learn, "all": k is None, "method": m,
                          **_summary(d, a)})
         if progress:

@@ -430,6 +430,14 @@ def _minimise(loss) -> tuple[float, float]:
     return float(best[0]), float(best[1])
 
 
+def _by_shape(trials) -> dict[str, list]:
+    """The trials grouped by shape (in first-seen order), so each footprint is integrated once."""
+    groups: dict[str, list] = {}
+    for t in trials:
+        groups.setdefault(str(t.shape.to_dict()), []).append(t)
+    return groups
+
+
 class LimitSurfacePredictor:
     """Quasi-static ellipsoidal limit surface, uniform pressure, a point or a two-point pusher
     (module doc).
@@ -502,9 +510,7 @@ class LimitSurfacePredictor:
             return self
         if self.spacing is not None:
             return self._fit_two(trials)
-        groups: dict[str, list] = {}
-        for t in trials:
-            groups.setdefault(str(t.shape.to_dict()), []).append(t)
+        groups = _by_shape(trials)
 
         def loss(mu: float) -> float:
             total = 0.0
@@ -521,9 +527,7 @@ class LimitSurfacePredictor:
     def _fit_two(self, trials) -> LimitSurfacePredictor:
         """The two-point pusher's friction: the `mu` that minimises the mean over the trials of
         the mean over their samples of position error plus rho times angle error."""
-        groups: dict[str, list] = {}
-        for t in trials:
-            groups.setdefault(str(t.shape.to_dict()), []).append(t)
+        groups = _by_shape(trials)
 
         def loss(mu: float) -> float:
             total = 0.0
