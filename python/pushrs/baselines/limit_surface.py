@@ -647,6 +647,30 @@ class LimitSurfacePredictor:
         return _rollout(self._fp(shape), b, f[:, :, :2], _pusher_radius(self.pusher),
                         float(self.mu))
 
+    def predict_steps(self, shape, object_poses, finger_poses, next_finger_poses, *,
+                      jumps=None) -> np.ndarray:
+        """(K, 7) the object poses after one step of K pushes side by side, each from its own
+        (arbitrary) object pose ``object_poses[k]`` as the pusher moves from ``finger_poses[k]``
+        to ``next_finger_poses[k]`` (all (K, 7)): the rollout of a two-sample path, so a whole
+        push (a trial of two poses) is one step. ``jumps`` (two-point pusher only): (K,) flags
+        of the steps the pusher moves without touching (the object stays).
+
+        Raises:
+            RuntimeError: if not fitted.
+            ValueError: on malformed poses.
+        """
+        a = np.asarray(finger_poses, dtype=np.float64)
+        a1 = np.asarray(next_finger_poses, dtype=np.float64)
+        if a.shape != a1.shape:
+            raise ValueError(f"next_finger_poses: expected the shape of finger_poses {a.shape}, "
+                             f"got {a1.shape}")
+        flags = None
+        if jumps is not None:
+            flags = np.zeros((len(a), 2), dtype=bool)
+            flags[:, 1] = np.asarray(jumps, dtype=bool).reshape(-1)
+        return self.predict_trajectories(shape, object_poses, np.stack([a, a1], axis=1),
+                                         jumps=flags)[:, -1]
+
     def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
                            ) -> np.ndarray:
         """Object poses (T, 7) along ``finger_pose`` (T, 7); row 0 is ``initial_object_pose``.

@@ -186,6 +186,38 @@ class PhysicsPredictor:
             self.kinematic_fallbacks += 1
         return replay(shape, b, fingers, self.dt, world=self.world(shape))
 
+    def predict_steps(self, shape, object_poses, finger_poses, next_finger_poses
+                      ) -> np.ndarray:
+        """(K, 7) the object poses after one step ``dt`` of K pushes, each from its own
+        (arbitrary) pose: the kinematic replay world reset with the object at rest at
+        ``object_poses[k]`` and the pusher placed at ``finger_poses[k]``, then moved to
+        ``next_finger_poses[k]`` (all (K, 7)). Kinematic whatever ``replay``: the arm cannot be
+        put at an arbitrary pose without a settling of its own; the object's velocity is not
+        carried from step to step (a learnt residual sees that bias).
+
+        Raises:
+            RuntimeError: if not fitted.
+            ValueError: on malformed poses.
+            pushrs.SimulationError: if the simulation diverges.
+        """
+        if self.dt is None:
+            raise RuntimeError("PhysicsPredictor is not fitted: call fit(dataset) first")
+        shape = shapes.as_shape(shape)
+        b = np.asarray(object_poses, dtype=np.float64)
+        a = np.asarray(finger_poses, dtype=np.float64)
+        a1 = np.asarray(next_finger_poses, dtype=np.float64)
+        if b.ndim != 2 or b.shape[1] != 7:
+            raise ValueError(f"object_poses: expected shape (K, 7), got {b.shape}")
+        for name, v in (("finger_poses", a), ("next_finger_poses", a1)):
+            if v.shape != b.shape:
+                raise ValueError(f"{name}: expected shape {b.shape}, got {v.shape}")
+        world = self.world(shape)
+        out = np.empty_like(b)
+        for k in range(len(b)):
+            b_k, fingers = check_inputs(b[k], np.stack([a[k], a1[k]]))
+            out[k] = replay(shape, b_k, fingers, self.dt, world=world)[-1]
+        return out
+
     def predict_trajectories(self, shape, initial_object_poses, finger_poses, *, seeds=None,
                              workers: int = 1, executor: Executor | None = None) -> np.ndarray:
         """Object poses (K, T, 7) of K trials: trial ``k`` is ``predict_trajectory(shape,

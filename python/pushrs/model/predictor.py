@@ -22,6 +22,7 @@ from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs.data import validate_poses
 from pushrs.geometry import proximity_query
 from pushrs.model import format as model_format
+from pushrs.model import physics as physics_mod
 from pushrs.model import rollout, step
 from pushrs.model.config import PredictorConfig, make_config
 from pushrs.model.state import ModelState, check_trials, learn
@@ -32,21 +33,50 @@ class PushPredictor:
     """Memory-based push predictor (Kopicki et al.): fit on trials, predict steps and trajectories.
 
     Args:
+        physics: None (default), or a physics engine in the product (any predictor with
+            ``predict_steps`` or ``predict_trajectory``, e.g. a
+            :class:`pushrs.baselines.PhysicsPredictor` or
+            :class:`pushrs.baselines.LimitSurfacePredictor`): every step asks it for its
+            one-step prediction from the current predicted pose (:mod:`pushrs.model.physics`).
+        physics_mode: how: ``"residual"`` (default; the experts learn the engine's correction;
+            its settings default to :data:`pushrs.model.physics.RESIDUAL_DEFAULTS`) or
+            ``"expert"`` (the engine's prediction a third expert of the product).
+        fit_physics: whether :meth:`fit` fits the engine too on the learning trials (default
+            True, when it has a ``fit``).
         **config: fields of :class:`pushrs.model.config.PredictorConfig`.
 
     Attributes:
         config: the settings.
         state: the learned :class:`pushrs.model.state.ModelState` (None before fitting).
+        physics: the engine (None without one).
 
     Example:
         >>> model = pushrs.PushPredictor().fit(dataset)                    # doctest: +SKIP
         >>> poses = model.predict_trajectory(shape, trial.object_pose[0], trial.finger_pose)
     """
 
-    def __init__(self, **config):
+    def __init__(self, *, physics=None, physics_mode: str = "residual", fit_physics=True,
+                 **config):
+        self._physics = None
+        if physics is not None:
+            self._physics = physics_mod.PhysicsExpert(physics, physics_mode,
+                                                      fit_engine=fit_physics)
+            config = physics_mod.physics_config(physics_mode, config)
+        else:
+            physics_mod.check_mode(physics_mode)
         self.config: PredictorConfig = make_config(config)
         self.state: ModelState | None = None
         self._poe: dict[str, ProductOfExperts] = {}
+
+    @property
+    def physics(self):
+        """The physics engine in the product (None without one)."""
+        return None if self._physics is None else self._physics.engine
+
+    @property
+    def physics_mode(self) -> str | None:
+        """How the product uses :attr:`physics` (None without an engine)."""
+        return None if self._physics is None else self._physics.mode
 
     # ------------------------------------------------------------------ the learned state
     @property
@@ -108,6 +138,11 @@ class PushPredictor:
         if self.state is None:
             raise PushrsError("PushPredictor is not fitted: call fit(dataset) first")
 
+    def _require_physics(self):
+        if self._physics is None:
+            raise ValueError("jumps: only for a predictor with a physics engine (physics=...)")
+        return self._physics
+
     def _experts(self) -> list:
         """The fitted experts of the product: global, local."""
         return [self.state.global_expert, self.state.local_expert]
@@ -136,6 +171,10 @@ class PushPredictor:
         """Forget everything and learn from ``dataset`` (a :class:`pushrs.Dataset` or trials)."""
         self.state = None
         self._poe = {}
+        if self._physics is not None:
+            trials = self._physics.fit(check_trials(dataset))
+            self.state = learn(self.config, None, check_trials(trials))
+            return self
         return self.add(dataset)
 
     def add(self, dataset) -> PushPredictor:
@@ -143,6 +182,9 @@ class PushPredictor:
 
         Args:
             dataset: a :class:`pushrs.Dataset` or a sequence of :class:`pushrs.Trial`.
+
+        With a physics engine, the new trials' residuals are those of the engine as
+        :meth:`fit` fitted it (it is not fitted again).
 
         Returns:
             self.
@@ -152,7 +194,10 @@ class PushPredictor:
                 pushers, or with a pusher (kind or size; a sphere's is its finger radius) other
                 than the model's.
         """
-        self.state = learn(self.config, self.state, check_trials(dataset, self.pusher))
+        trials = check_trials(dataset, self.pusher)
+        if self._physics is not None:
+            trials = self._physics.fit(trials, refit=self.state is None)
+        self.state = learn(self.config, self.state, trials)
         self._poe = {}
         return self
 
@@ -184,6 +229,11 @@ class PushPredictor:
         a1 = step.as_pose(next_finger_pose, "next_finger_pose")
         seed = self.config.seed if seed is None else check_seed(seed)
         query = proximity_query(shape, self.state.pusher)
+        if self._physics is not None:
+            return physics_mod.rollouts(
+                self.config, self.state, self._method_product(), query, self._physics, shape,
+                b[None], np.stack([a, a1])[None], np.array([[int(seed), 0]]), 1,
+                return_steps=True, at_rest=at_rest)[1][0][0]
         return step.predict(self.config, self.state, self._method_product(), query, b, a, a1,
                             int(seed), at_rest)[0]
 
@@ -192,7 +242,8 @@ class PushPredictor:
         return rollout.core_pieces(self.config, self.state, shape, backend)
 
     def predict_trajectory(self, shape, initial_object_pose, finger_pose, *, seed=None,
-                           return_steps: bool = False, pusher=None, backend: str = "core"):
+                           return_steps: bool = False, pusher=None, backend: str = "core",
+                           jumps=None):
         """Predict the object's poses along a finger trajectory by chaining steps.
 
         Args:
@@ -208,6 +259,8 @@ class PushPredictor:
             backend: ``"core"`` (default: the whole rollout in the core where it applies, the
                 same steps with the closest points in closed form) or ``"python"``
                 (:data:`pushrs.model.rollout.BACKENDS`).
+            jumps: (T,) flags of the samples the pusher moves to without touching (a
+                repositioning), for the physics engine's steps; only with ``physics``.
 
         Returns:
             (T, 7) predicted object poses, the first equal to ``initial_object_pose``; with
@@ -228,6 +281,13 @@ class PushPredictor:
         fingers = validate_poses("finger_pose", finger_pose, min_rows=1)
         seed = self.config.seed if seed is None else check_seed(seed)
         seeds = rollout.step_seeds([seed], len(fingers))
+        if self._physics is not None or jumps is not None:
+            out = physics_mod.rollouts(
+                self.config, self.state, self._method_product(),
+                proximity_query(shape, self.state.pusher), self._require_physics(), shape,
+                b[None], fingers[None], seeds, 1, return_steps=return_steps,
+                jumps=physics_mod.check_jumps(jumps, fingers.shape[:1], "jumps"))
+            return (out[0][0], out[1][0]) if return_steps else out[0]
         if not return_steps:
             pieces = self._core_pieces(shape, backend)
             if pieces is not None:
@@ -239,7 +299,7 @@ class PushPredictor:
         return (poses, steps) if return_steps else poses
 
     def predict_trajectories(self, shape, initial_poses, finger_poses, *, seed=None,
-                             seeds=None, threads=None, backend: str = "core"):
+                             seeds=None, threads=None, backend: str = "core", jumps=None):
         """Roll out K trials side by side: with the ``"core"`` backend where it applies, every
         trial whole in the core, the trials in parallel (the GIL released); otherwise the steps
         of all trials at one time are predicted in one parallel batch, and their proximity
@@ -258,6 +318,7 @@ class PushPredictor:
             seeds: (K,) per-trial seeds instead of ``seed``.
             threads: rayon threads of the batch (default: all).
             backend: as :meth:`predict_trajectory`'s.
+            jumps: (K, T) as :meth:`predict_trajectory`'s.
 
         Returns:
             (K, T, 7) predicted object poses.
@@ -287,6 +348,11 @@ class PushPredictor:
         if len(seeds) != k:
             raise ValueError(f"seeds: expected {k} seeds (one per trial), got {len(seeds)}")
         all_seeds = rollout.step_seeds(seeds, fing.shape[1])
+        if self._physics is not None or jumps is not None:
+            return physics_mod.rollouts(
+                self.config, self.state, self._method_product(),
+                proximity_query(shape, self.state.pusher), self._require_physics(), shape, init,
+                fing, all_seeds, threads, jumps=physics_mod.check_jumps(jumps, fing.shape[:2]))
         pieces = self._core_pieces(shape, backend)
         if pieces is not None:
             return rollout.core_rollouts(self.config, self.state, self._product("poe"), pieces,
@@ -297,8 +363,17 @@ class PushPredictor:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> None:
-        """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md)."""
+        """Write the fitted model to ``path`` (npz container, atomic; see docs/data-format.md).
+
+        Raises:
+            ValueError: for a model with a physics engine (the file format holds no engine:
+                refit it from the data instead).
+        """
         self._require_fitted()
+        if self._physics is not None:
+            raise ValueError(f"physics: a model with a physics engine ({self._physics.engine!r})"
+                             f" cannot be saved: the model file holds no engine; fit it again "
+                             f"from its learning data instead")
         model_format.write(path, self.config, self.state)
 
     @classmethod
@@ -323,7 +398,13 @@ class PushPredictor:
                 and self.fitted):
             raise ValueError("representation: changes what the experts store; fit a new predictor "
                              "with it instead")
-        other = PushPredictor(**{**dataclasses.asdict(self.config), **changes})
+        settings = {**dataclasses.asdict(self.config), **changes}
+        if self._physics is None:
+            other = PushPredictor(**settings)
+        else:  # the same engine and its learnt spread
+            other = PushPredictor(physics=self.physics, physics_mode=self.physics_mode,
+                                  **settings)
+            other._physics = self._physics
         if self.state is not None:
             other.state = dataclasses.replace(self.state)
         return other
