@@ -67,9 +67,10 @@ def check_mode(mode) -> str:
 def check_engine(engine):
     if not (callable(getattr(engine, "predict_steps", None))
             or callable(getattr(engine, "predict_trajectory", None))):
-        raise ValueError(f"physics: expected an engine with predict_steps or predict_trajectory "
-                         f"(e.g. a PhysicsPredictor or a LimitSurfacePredictor), got "
-                         f"{type(engine).__name__}")
+        raise ValueError(  # noqa: TRY004 (the package's bad arguments raise ValueError)
+            f"physics: expected an engine with predict_steps or "
+                         f"predict_trajectory (e.g. a PhysicsPredictor or a "
+                         f"LimitSurfacePredictor), got {type(engine).__name__}")
     return engine
 
 
@@ -145,7 +146,7 @@ class _Spread:
     def of(cls, residuals: np.ndarray) -> _Spread:
         r = np.asarray(residuals, dtype=np.float64).reshape(-1, 6)
         cov = r.T @ r / max(len(r), 1) + np.diag(_SIGMA_FLOOR ** 2)
-        sign, logdet = np.linalg.slogdet(cov)
+        _, logdet = np.linalg.slogdet(cov)
         return cls(np.linalg.inv(cov), float(-0.5 * (logdet + 6 * np.log(2 * np.pi))))
 
     def log_density(self, motions: np.ndarray, centre: np.ndarray) -> np.ndarray:
