@@ -79,15 +79,15 @@ __all__ = [
     "zhou_run",
 ]
 
-METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual",
-                            "poe+poly4 residual", "limit surface", "follow", "static", "poly4",
+METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+LS expert",
+                            "poe+ellipsoid residual", "poe+poly4 residual", "limit surface", "follow", "static", "poly4",
                             "ellipsoid")
 #: The residual rows and the physics prediction each learns the correction of.
 RESIDUALS: dict[str, str] = {"poe+LS residual": "limit surface",
                              "poe+ellipsoid residual": "ellipsoid",
                              "poe+poly4 residual": "poly4"}
 #: The rows that learn from the learning pushes (beside the limit surface's one friction).
-LEARNT: tuple[str, ...] = ("poe", *RESIDUALS)
+LEARNT: tuple[str, ...] = ("poe", *RESIDUALS, "poe+LS expert")
 SPLITS: tuple[str, ...] = ("random", "order", "shape")
 #: The residual learner's settings that differ from `PushPredictor`'s defaults: its "object"
 #: is the physics prediction's correction, not a body the probe touches, so the switches that
@@ -232,7 +232,7 @@ def predict(learn: list[Trial], learn_models: dict[str, np.ndarray], test: list[
     out: dict[str, np.ndarray] = {}
     info: dict = {}
     ls = None
-    if "limit surface" in methods or "poe+LS residual" in methods:
+    if {"limit surface", "poe+LS residual", "poe+LS expert"} & set(methods):
         fit_on = learn
         if len(learn) > LS_FIT_MAX:
             pick = np.sort(np.random.default_rng(seed).choice(len(learn), LS_FIT_MAX, False))
@@ -243,11 +243,16 @@ def predict(learn: list[Trial], learn_models: dict[str, np.ndarray], test: list[
     for m in methods:
         if m == "poe":
             out[m] = _ends(PushPredictor(seed=seed).fit(learn), shape, test, seed)
+        elif m in ("poe+LS residual", "poe+LS expert"):
+            # The limit surface in the product (pushrs.model.physics), fitted above.
+            mode = "residual" if m == "poe+LS residual" else "expert"
+            model = PushPredictor(physics=ls, physics_mode=mode, fit_physics=False, seed=seed,
+                                  **(RESIDUAL_CONFIG if mode == "residual" else {})).fit(learn)
+            out[m] = _ends(model, shape, test, seed)
         elif m in RESIDUALS:
             phys = RESIDUALS[m]
-            learn_phys = ls.end_poses(learn) if phys == "limit surface" else learn_models[phys]
             model = PushPredictor(seed=seed, **RESIDUAL_CONFIG).fit(
-                residual_trials(learn, learn_phys))
+                residual_trials(learn, learn_models[phys]))
             out[m] = recompose(starts, test_models[phys], _ends(model, shape, test, seed))
         elif m == "limit surface":
             out[m] = test_models[m]
@@ -335,7 +340,7 @@ def run(path, *, split: str = "random", seed: int = 0, methods=METHODS, velocity
 VALIDATION_SEEDS = (1001, 1002, 1003)
 
 
-def validate(path, *, split: str = "random", seed: int = 0, methods=tuple(RESIDUALS),
+def validate(path, *, split: str = "random", seed: int = 0, methods=LEARNT[1:],
              seeds=VALIDATION_SEEDS, velocity: float = 10) -> dict[str, dict]:
     """Score `methods` without touching a test push: each file's learning pushes of `split`
     (``random`` or ``order``, seeded by `seed`) are split again into random halves, one per
@@ -518,7 +523,7 @@ def main(argv=None) -> int:
             if split == "shape":
                 raise ValueError("--validate: with --split random or order")
             scores = validate(args.data, split=split, seed=args.seed,
-                              methods=args.methods or tuple(RESIDUALS), velocity=args.velocity)
+                              methods=args.methods or LEARNT[1:], velocity=args.velocity)
             print(f"mit, validation halves of the {split} split's learning pushes "
                   f"(seeds {', '.join(map(str, VALIDATION_SEEDS))}), pooled mean errors:")
             for m, r in scores.items():
@@ -541,7 +546,8 @@ def main(argv=None) -> int:
 
 #: The methods of the trajectory experiment: `PushPredictor` on the rods' plate, the two-rod
 #: `LimitSurfacePredictor` (friction fitted on the learning logs), `FollowPredictor`, static.
-ZHOU_METHODS: tuple[str, ...] = ("poe", "limit surface", "follow", "static")
+ZHOU_METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+LS expert", "limit surface",
+                                 "follow", "static")
 #: The logs' folder inside the data folder (docs/real-data.md).
 ZHOU_LOGS = os.path.join("zhou-isrr2017", "robot_exp_logs")
 
@@ -599,11 +605,20 @@ def zhou_run(path, *, methods=ZHOU_METHODS, seed: int = 0, spacing: float = ROD_
     for support, held, learn, test in folds:
         t1 = time.perf_counter()
         info: dict = {}
+        ls = None
+        if {"limit surface", "poe+LS residual", "poe+LS expert"} & set(methods):
+            ls = LimitSurfacePredictor(spacing=spacing, radius=radius).fit(learn)
+            info["ls_mu"] = ls.mu
         for m in methods:
             if m == "limit surface":
-                ls = LimitSurfacePredictor(spacing=spacing, radius=radius).fit(learn)
-                info["ls_mu"] = ls.mu
                 preds = ls.trajectories(test)
+            elif m in ("poe+LS residual", "poe+LS expert"):
+                # The two-rod limit surface in the product, step by step (pushrs.model.physics).
+                mode = "residual" if m == "poe+LS residual" else "expert"
+                model = PushPredictor(physics=ls, physics_mode=mode, fit_physics=False,
+                                      seed=seed).fit(learn)
+                preds = [model.predict_trajectory(t.shape, t.object_pose[0], t.finger_pose,
+                                                  seed=seed, jumps=_jumps(t)) for t in test]
             elif m == "static":
                 preds = [np.repeat(t.object_pose[:1], t.n_steps, axis=0) for t in test]
             else:
@@ -627,6 +642,14 @@ def zhou_run(path, *, methods=ZHOU_METHODS, seed: int = 0, spacing: float = ROD_
     meta = {"methods": list(methods), "seed": seed, "rod_spacing": spacing, "rod_radius": radius,
             "folds": len(folds), "reader": {k: v for k, v in reader.items()}}
     return {"rows": rows, "seconds": time.perf_counter() - t0, "meta": meta}
+
+
+def _jumps(trial) -> np.ndarray:
+    """(T,) True at the samples where a log's pusher repositions (meta "action_starts" past the
+    first), which the limit surface moves to without touching."""
+    flags = np.zeros(trial.n_steps, dtype=bool)
+    flags[[s for s in trial.meta.get("action_starts", [])[1:] if 0 < s < trial.n_steps]] = True
+    return flags
 
 
 def zhou_markdown(result: dict) -> str:
