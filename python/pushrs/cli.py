@@ -253,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="poe: this library's predictor; poe-paper: the paper's; the rest: "
                         "baselines (default: all; at --scale small all but poe-paper and "
                         "four of the five physics-engine rows)")
+    p.add_argument("--physics", action="store_true",
+                   help="add a poe+physics-* row for every physics-engine row: the product with "
+                        "that engine in it (docs/physics-expert.md)")
+    p.add_argument("--physics-mode", choices=("residual", "expert"),
+                   default=experiments.PHYSICS_MODE,
+                   help="how the poe+physics-* rows use the engine (default: %(default)s)")
     _add_de(p)
     _add_backend(p)
     _add_common(p)
@@ -545,7 +551,8 @@ def _cmd_experiment(args) -> int:
     out = experiments.run(args.name, scale=args.scale, seed=args.seed, out_dir=args.out,
                           workers=args.workers, progress=not args.no_progress,
                           methods=args.methods, config=_de_config(args),
-                          backend=args.backend, address=args.address)
+                          backend=args.backend, address=args.address,
+                          physics=args.physics, physics_mode=args.physics_mode)
     print(f"{args.name} (scale {args.scale}, seed {args.seed}), E in cm, mean ± s.e.m.:")
     print(out["table"])
     print(f"wall time {out['seconds']:.0f} s; wrote " + ", ".join(out["files"].values()))

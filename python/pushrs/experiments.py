@@ -56,6 +56,23 @@ METHODS: tuple[str, ...] = ("poe", "poe-paper", "global", "local", "regression",
 docs/predictor.md (Baselines) defines ``follow`` and the physics rows.
 """
 
+PHYSICS_EXPERTS: dict[str, str] = {f"poe+{m}": m for m in baselines.PHYSICS_BASELINES}
+"""``poe+physics-*``: :class:`PushPredictor` with the engine of a physics row in the product
+(``PushPredictor(physics=engine)``, :mod:`pushrs.model.physics`), keyed to that row's name; added
+by ``pushrs experiment --physics`` for every physics row of the run (docs/physics-expert.md)."""
+
+PHYSICS_MODE = "residual"
+"""How the ``poe+physics-*`` rows use their engine by default (``physics_mode`` of
+:class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
+
+
+def with_physics(methods) -> tuple[str, ...]:
+    """``methods`` and, after them, the ``poe+physics-*`` row of each physics row among them."""
+    methods = tuple(methods)
+    return methods + tuple(f"poe+{m}" for m in methods
+                           if m in baselines.PHYSICS_BASELINES and f"poe+{m}" not in methods)
+
+
 @dataclass(frozen=True)
 class Scale:
     """Sizes of an experiment run.
@@ -104,16 +121,19 @@ class Row:
 
 
 def predictors(learn, methods=METHODS, config: dict | None = None, *,
-               workers: int | None = 1) -> dict[str, PushPredictor]:
+               workers: int | None = 1, physics_mode: str = PHYSICS_MODE,
+               ) -> dict[str, PushPredictor]:
     """Fit the predictors that ``methods`` need on ``learn`` and return one per method.
 
     The default-settings model is fitted once and shared by ``poe`` and the baselines (through
     :meth:`PushPredictor.with_config`); ``poe-paper`` gets its own model with the paper's
     representation and bandwidth. ``config`` overrides settings of both. ``workers``: processes
     that replay the learning trials of ``physics-identified``'s fit
-    (:func:`pushrs.baselines.identify_friction`; the same fit whatever the count).
+    (:func:`pushrs.baselines.identify_friction`; the same fit whatever the count). A
+    ``poe+physics-*`` row (:data:`PHYSICS_EXPERTS`) shares the fitted engine of its physics row,
+    used in ``physics_mode``.
     """
-    unknown = [m for m in methods if m not in METHODS]
+    unknown = [m for m in methods if m not in METHODS and m not in PHYSICS_EXPERTS]
     if unknown:
         raise ValueError(f"methods: unknown method {unknown[0]!r}; expected some of {METHODS}")
     out: dict[str, PushPredictor] = {}
@@ -122,9 +142,18 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
         if m == "follow":
             out[m] = baselines.FollowPredictor().fit(learn)
             continue
-        if m in baselines.PHYSICS_BASELINES:
-            kw = {"workers": workers} if m == "physics-identified" else {}
-            out[m] = baselines.physics_baseline(m, learn, **kw)
+        if m in baselines.PHYSICS_BASELINES or m in PHYSICS_EXPERTS:
+            name = PHYSICS_EXPERTS.get(m, m)
+            if name not in out:
+                kw = {"workers": workers} if name == "physics-identified" else {}
+                engine = baselines.physics_baseline(name, learn, **kw)
+                if m == name:
+                    out[m] = engine
+            else:
+                engine = out[name]
+            if m != name:
+                out[m] = PushPredictor(physics=engine, physics_mode=physics_mode,
+                                       fit_physics=False, **(config or {})).fit(learn)
             continue
         if m == "poe-paper":
             out[m] = PushPredictor(**{**(config or {}), **PAPER_CONFIG}).fit(learn)
@@ -137,7 +166,7 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
 
 def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, workers=None,
               progress: bool = True, config: dict | None = None, backend: str = "local",
-              address: str | None = None) -> list[Row]:
+              address: str | None = None, physics_mode: str = PHYSICS_MODE) -> list[Row]:
     """Run Table I, II or III.
 
     Args:
@@ -148,6 +177,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, w
         workers: simulation worker processes.
         progress: show progress bars.
         config: predictor settings (see :class:`pushrs.model.PredictorConfig`).
+        physics_mode: how the ``poe+physics-*`` rows use their engine (:func:`predictors`).
 
     Returns:
         One :class:`Row` per predicted object.
@@ -164,7 +194,8 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, w
                 learn = sim.collect(learned, sizes.learn_trials,
                                     seed=seed_for(seed, "learn", learned), workers=workers,
                                     progress=progress)
-                models[learned] = predictors(learn, methods, config, workers=workers)
+                models[learned] = predictors(learn, methods, config, workers=workers,
+                                             physics_mode=physics_mode)
             test = sim.collect(predicted, sizes.test_trials,
                                seed=seed_for(seed, "test", predicted), workers=workers,
                                progress=progress)
@@ -179,7 +210,7 @@ def run_table(name: str, *, scale: str = "small", seed: int = 0, methods=None, w
 
 def run_fig6(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
              progress: bool = True, config: dict | None = None, backend: str = "local",
-             address: str | None = None) -> list[Row]:
+             address: str | None = None, physics_mode: str = PHYSICS_MODE) -> list[Row]:
     """Fig. 6: polyflap prediction error against the number of learning samples.
 
     The learning sets are nested prefixes of one collection, predicted on the same test trials.
@@ -198,7 +229,8 @@ def run_fig6(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
         for n in sorted(sizes.fig6_trials):
             # Each point is a fresh fit on the first n trials (the same as adding trials online:
             # tests/test_predictor.py checks that fit(a + b) and fit(a).add(b) agree).
-            models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers)
+            models = predictors(trials[: min(n, len(trials))], methods, config, workers=workers,
+                                physics_mode=physics_mode)
             n_samples = next(iter(models.values())).n_samples
             results = evaluate_on(backend, models, test, address=address, workers=workers,
                                   seed=seed, progress=progress, label=f"{n_samples} samples",
@@ -224,7 +256,7 @@ docs/predictor.md)."""
 def run_rod(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
             progress: bool = True, config: dict | None = None,
             pusher: pushers.Pusher = ROD_PUSHER, backend: str = "local",
-            address: str | None = None) -> list[Row]:
+            address: str | None = None, physics_mode: str = PHYSICS_MODE) -> list[Row]:
     """The rod experiment: learn the box pushed by a vertical rod, predict the box and
     box-narrowed-40 pushed by the same rod (rows of :data:`ROD_TABLE`).
 
@@ -245,7 +277,8 @@ def run_rod(*, scale: str = "small", seed: int = 0, methods=None, workers=None,
                 learn = sim.collect(learned, sizes.learn_trials,
                                     seed=seed_for(seed, "learn", learned, "rod"),
                                     workers=workers, progress=progress, pusher=pusher)
-                models[learned] = predictors(learn, methods, config, workers=workers)
+                models[learned] = predictors(learn, methods, config, workers=workers,
+                                             physics_mode=physics_mode)
             test = sim.collect(predicted, sizes.test_trials,
                                seed=seed_for(seed, "test", predicted, "rod"), workers=workers,
                                progress=progress, pusher=pusher)
@@ -380,23 +413,28 @@ def plot_fig6(rows: list[Row], path) -> str:
 
 def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", workers=None,
         progress: bool = True, methods=None, config: dict | None = None,
-        backend: str = "local", address: str | None = None) -> dict:
+        backend: str = "local", address: str | None = None, physics: bool = False,
+        physics_mode: str = PHYSICS_MODE) -> dict:
     """Run one experiment end to end, print its table and write its files.
 
     ``backend`` "ray" predicts the test trials as Ray tasks (:func:`evaluate_on`; ``address``
-    joins a cluster), with the same results as "local".
+    joins a cluster), with the same results as "local". ``physics`` adds the ``poe+physics-*``
+    row of every physics row (:func:`with_physics`), using its engine in ``physics_mode``.
 
     Returns:
         ``{"rows": [...], "files": {...}, "seconds": wall time, "table": text}``.
     """
     start = time.perf_counter()
-    where = {"backend": backend, "address": address}
+    where = {"backend": backend, "address": address, "physics_mode": physics_mode}
     methods = scale_methods(scale, methods, ROD_METHODS if name == "rod" else METHODS)
+    if name == "rod":
+        methods = tuple(m for m in methods if m in ROD_METHODS)
+    if physics:
+        methods = with_physics(methods)
     if name == "fig6":
         rows = run_fig6(scale=scale, seed=seed, methods=methods, workers=workers,
                         progress=progress, config=config, **where)
     elif name == "rod":
-        methods = tuple(m for m in methods if m in ROD_METHODS)
         rows = run_rod(scale=scale, seed=seed, methods=methods, workers=workers,
                        progress=progress, config=config, **where)
     else:
@@ -405,6 +443,7 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
             "pushrs_version": __version__, "config": config or {},
+            **({"physics_mode": physics_mode} if physics else {}),
             "pusher": (ROD_PUSHER if name == "rod" else pushers.DEFAULT).to_dict(),
             "date": time.strftime("%Y-%m-%d")}
     files = save_rows(rows, out_dir, name, meta=meta)
