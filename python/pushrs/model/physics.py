@@ -143,9 +143,10 @@ class _Spread:
     log_norm: float
 
     @classmethod
-    def of(cls, residuals: np.ndarray) -> _Spread:
+    def of(cls, residuals: np.ndarray, weight: float = 1.0) -> _Spread:
+        """The spread of ``residuals`` (N, 6), its density raised to ``weight``."""
         r = np.asarray(residuals, dtype=np.float64).reshape(-1, 6)
-        cov = r.T @ r / max(len(r), 1) + np.diag(_SIGMA_FLOOR ** 2)
+        cov = (r.T @ r / max(len(r), 1) + np.diag(_SIGMA_FLOOR ** 2)) / weight
         _, logdet = np.linalg.slogdet(cov)
         return cls(np.linalg.inv(cov), float(-0.5 * (logdet + 6 * np.log(2 * np.pi))))
 
@@ -163,15 +164,23 @@ class PhysicsExpert:
         mode: one of :data:`PHYSICS_MODES`.
         fit_engine: whether :meth:`fit` calls the engine's ``fit`` on the learning trials (when
             it has one); False keeps an engine fitted by the caller as it is.
+        weight: the engine expert's exponent in the product (``"expert"`` mode): its log density
+            is multiplied by it, i.e. its covariance divided by it (1: the learnt residuals'
+            spread as it is).
 
     Attributes:
         spread: the engine expert's Gaussian (``"expert"`` mode, after :meth:`fit`).
         n_residuals: learning steps the engine's residuals were measured on.
     """
 
-    def __init__(self, engine, mode: str = "residual", *, fit_engine: bool = True) -> None:
+    def __init__(self, engine, mode: str = "residual", *, fit_engine: bool = True,
+                 weight: float = 1.0) -> None:
         self.engine = check_engine(engine)
         self.mode = check_mode(mode)
+        if (isinstance(weight, bool) or not isinstance(weight, (int, float, np.number))
+                or not np.isfinite(weight) or weight <= 0):
+            raise ValueError(f"physics_weight: expected a positive number, got {weight!r}")
+        self.weight = float(weight)
         if fit_engine not in (True, False):
             raise ValueError(f"fit_physics: expected True or False, got {fit_engine!r}")
         self.fit_engine = bool(fit_engine)
@@ -250,7 +259,7 @@ class PhysicsExpert:
         if self.mode == "expert":
             prev = getattr(self, "_residuals", None)
             self._residuals = res if refit or prev is None else np.concatenate([prev, res])
-            self.spread = _Spread.of(self._residuals)
+            self.spread = _Spread.of(self._residuals, self.weight)
         self.n_residuals = (0 if refit else self.n_residuals) + len(res)
         return residual_trials(trials, predicted) if self.mode == "residual" else list(trials)
 

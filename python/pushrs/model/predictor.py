@@ -43,6 +43,8 @@ class PushPredictor:
             ``"expert"`` (the engine's prediction a third expert of the product).
         fit_physics: whether :meth:`fit` fits the engine too on the learning trials (default
             True, when it has a ``fit``).
+        physics_weight: the engine expert's exponent in the product (``"expert"`` mode; default
+            1, its learnt spread as it is).
         **config: fields of :class:`pushrs.model.config.PredictorConfig`.
 
     Attributes:
@@ -56,11 +58,12 @@ class PushPredictor:
     """
 
     def __init__(self, *, physics=None, physics_mode: str = "residual", fit_physics=True,
-                 **config):
+                 physics_weight: float = 1.0, **config):
         self._physics = None
         if physics is not None:
             self._physics = physics_mod.PhysicsExpert(physics, physics_mode,
-                                                      fit_engine=fit_physics)
+                                                      fit_engine=fit_physics,
+                                                      weight=physics_weight)
             config = physics_mod.physics_config(physics_mode, config)
         else:
             physics_mod.check_mode(physics_mode)
