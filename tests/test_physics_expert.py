@@ -157,6 +157,9 @@ def test_bad_arguments_name_themselves(truth):
         PushPredictor(physics=truth, physics_mode="expert", method="static")
     with pytest.raises(ValueError, match="fit_physics"):
         PushPredictor(physics=truth, fit_physics="yes")
+    for weight in (0, -1.0, float("nan"), True, "2"):
+        with pytest.raises(ValueError, match="physics_weight"):
+            PushPredictor(physics=truth, physics_mode="expert", physics_weight=weight)
     plain = PushPredictor().fit(_trials(truth, 5, 2, 10))
     b, f = _batch(_trials(truth, 1, 2, 11))
     with pytest.raises(ValueError, match="jumps"):
