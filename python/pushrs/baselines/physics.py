@@ -193,12 +193,8 @@ class PhysicsPredictor:
         ``object_poses[k]`` and the pusher placed at ``finger_poses[k]``, then moved to
         ``next_finger_poses[k]`` (all (K, 7)). Kinematic whatever ``replay``: the arm cannot be
         put at an arbitrary pose without a settling of its own; the object's velocity is not
-        carried from step to step (a learnt residual sees that bias).
-
-        Raises:
-            RuntimeError: if not fitted.
-            ValueError: on malformed poses.
-            pushrs.SimulationError: if the simulation diverges.
+        carried from step to step (a learnt residual sees that bias). Raises as
+        `predict_trajectory`.
         """
         if self.dt is None:
             raise RuntimeError("PhysicsPredictor is not fitted: call fit(dataset) first")
