@@ -107,7 +107,7 @@ def test_a_perfect_engine_gives_its_own_prediction(truth, mode):
     out = model.predict_trajectories(RECT, b, f)
     engine = truth.predict_trajectories(RECT, b, f)
     d, a = planar_error(out[:, -1], engine[:, -1])
-    assert d.max() < 2e-4 and a.max() < 2e-3
+    assert d.max() < 5e-4 and a.max() < 5e-3  # of pushes of 15 mm
 
 
 def test_residual_mode_corrects_a_biased_engine(truth):

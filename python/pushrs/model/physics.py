@@ -17,9 +17,9 @@ and the learnt experts work with that prediction in one of two ways (:data:`PHYS
   motion ``log(B_t^-1 p_{t+1})`` (object frame) with the second moment of the engine's one-step
   residuals on the learning steps as its covariance (fixed: not kernel-weighted), multiplied into
   the product of the global and local experts. The product's own modes and the engine's motion
-  seed a bounded quasi-Newton ascent of the three-expert log score (L-BFGS-B, finite-difference
-  gradients of the core's ``Step.log_score``); the contact rule then applies as without an
-  engine, scoring with all three experts.
+  seed a local ascent of the three-expert log score (diagonal Newton steps from batched central
+  differences of the core's ``Step.log_score``, :func:`_ascend`); the contact rule then applies
+  as without an engine, scoring with all three experts.
 
 A whole push (a trial of two poses, the MIT records) is one step in both modes; the residual
 mode is then exactly a learner on the engine's end-pose correction.
@@ -31,7 +31,6 @@ import inspect
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import optimize
 
 from pushrs import features, se3
 from pushrs.data import Trial
@@ -286,25 +285,49 @@ class _Result:
     empty: np.ndarray
 
 
+#: Finite-difference steps of the expert mode's ascent: 10 um of translation, 0.1 mrad of turn.
+_H = np.array([1e-5, 1e-5, 1e-5, 1e-4, 1e-4, 1e-4])
+#: Iterations at most of the ascent, and the step fractions its line search tries at once.
+_ASCENT_ITERATIONS = 12
+_ALPHAS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625])
+
+
+def _ascend(scorer: _ThreeExperts, x: np.ndarray, fx: float) -> tuple[np.ndarray, float, int]:
+    """A local ascent of the three-expert log score from ``x``: per iteration one batched call
+    for the central differences (a diagonal Newton step where the curvature is negative, a
+    gradient step of ten difference steps elsewhere) and one for a line search over `_ALPHAS`."""
+    nfev = 0
+    eye = np.diag(_H)
+    for _ in range(_ASCENT_ITERATIONS):
+        f = scorer.log_score(np.vstack([x + eye, x - eye]))
+        nfev += 12
+        g = (f[:6] - f[6:]) / (2 * _H)
+        curv = (f[:6] + f[6:] - 2 * fx) / _H**2
+        step = np.where(curv < 0, -g / np.where(curv < 0, curv, -1.0),
+                        np.sign(g) * 10 * _H)
+        if not np.all(np.isfinite(step)) or not np.any(step):
+            break
+        trial = x + _ALPHAS[:, None] * step
+        ft = scorer.log_score(trial)
+        nfev += len(_ALPHAS)
+        best = int(np.argmax(ft))
+        if not ft[best] > fx:
+            break
+        x, fx = trial[best], float(ft[best])
+    return x, fx, nfev
+
+
 def _expert_search(scorer: _ThreeExperts, res, n_modes: int) -> _Result:
     """The three experts' modes: the product's modes and the engine's motion rescored, the best
-    refined by L-BFGS-B; ``n_modes`` distinct ones, best first."""
+    refined by :func:`_ascend`; ``n_modes`` distinct ones, best first."""
     starts = np.vstack([np.asarray(res.modes), scorer.centre[None]])
     scores = scorer.log_score(starts)
-    nfev = int(res.nfev) + len(starts)
     best = int(np.argmax(scores))
-    count = [0]
-
-    def loss(x):
-        count[0] += 1
-        return -float(scorer.log_score(x[None])[0])
-
-    r = optimize.minimize(loss, starts[best], method="L-BFGS-B",
-                          options={"maxiter": 50, "eps": 1e-7})
-    nfev += count[0]
-    if np.isfinite(r.fun) and -r.fun > scores[best]:
-        starts = np.vstack([r.x[None], starts])
-        scores = np.concatenate([[-r.fun], scores])
+    x, fx, nfev = _ascend(scorer, starts[best], float(scores[best]))
+    nfev += int(res.nfev) + len(starts)
+    if fx > scores[best]:
+        starts = np.vstack([x[None], starts])
+        scores = np.concatenate([[fx], scores])
     order = np.argsort(-scores, kind="stable")[:max(n_modes, 1)]
     return _Result(starts[order], scores[order], nfev, np.asarray(res.empty))
 
