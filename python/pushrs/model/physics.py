@@ -52,9 +52,9 @@ CACHE_SIZE = 65536
 """One-step engine queries kept (:class:`PhysicsExpert`), so that a planner asking the same step
 twice pays for it once; the cache is emptied when full and whenever the engine is refitted."""
 
-#: Floor of the engine expert's standard deviations: 0.1 mm of translation, 0.01 rad of rotation
+#: Floor of the engine expert's standard deviations: 0.1 mm of translation, 1 mrad of rotation
 #: (an engine that never misses on the learning steps still gets a finite density).
-_SIGMA_FLOOR = np.array([1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2])
+_SIGMA_FLOOR = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
 
 
 def check_mode(mode) -> str:
@@ -294,8 +294,8 @@ _ALPHAS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625])
 
 def _ascend(scorer: _ThreeExperts, x: np.ndarray, fx: float) -> tuple[np.ndarray, float, int]:
     """A local ascent of the three-expert log score from ``x``: per iteration one batched call
-    for the central differences (a diagonal Newton step where the curvature is negative, a
-    gradient step of ten difference steps elsewhere) and one for a line search over `_ALPHAS`."""
+    for the central differences (a diagonal Newton step) and one for a line search over
+    `_ALPHAS`."""
     nfev = 0
     eye = np.diag(_H)
     for _ in range(_ASCENT_ITERATIONS):
@@ -303,8 +303,9 @@ def _ascend(scorer: _ThreeExperts, x: np.ndarray, fx: float) -> tuple[np.ndarray
         nfev += 12
         g = (f[:6] - f[6:]) / (2 * _H)
         curv = (f[:6] + f[6:] - 2 * fx) / _H**2
-        step = np.where(curv < 0, -g / np.where(curv < 0, curv, -1.0),
-                        np.sign(g) * 10 * _H)
+        # Where the score is not concave along a dimension, the engine expert's own curvature
+        # (its precision) scales the gradient step.
+        step = g / np.where(curv < 0, -curv, np.diag(scorer.spread.precision))
         if not np.all(np.isfinite(step)) or not np.any(step):
             break
         trial = x + _ALPHAS[:, None] * step
