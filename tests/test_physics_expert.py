@@ -195,3 +195,16 @@ def test_mujoco_one_step_from_an_arbitrary_pose():
     for k in range(2):
         np.testing.assert_array_equal(
             out[k], engine.predict_trajectory(t.shape, b[k], np.stack([a[k], a1[k]]))[-1])
+
+
+@pytest.mark.parametrize("mode", ["residual", "expert"])
+def test_add_grows_the_residuals_as_one_fit(truth, mode):
+    """``fit(a).add(b)`` learns what ``fit(a + b)`` does with an engine whose friction is given
+    (``add`` does not refit the engine)."""
+    a, b = _trials(truth, 10, 2, 13), _trials(truth, 10, 2, 14)
+    grown = PushPredictor(physics=_ls(0.2), physics_mode=mode).fit(a).add(b)
+    whole = PushPredictor(physics=_ls(0.2), physics_mode=mode).fit(a + b)
+    assert grown.n_samples == whole.n_samples == 40
+    s, f = _batch(_trials(truth, 2, 2, 15))
+    np.testing.assert_allclose(grown.predict_trajectories(RECT, s, f),
+                               whole.predict_trajectories(RECT, s, f), atol=1e-12)
