@@ -346,7 +346,8 @@ def rollouts(cfg, state, product, query, expert: PhysicsExpert, shape, init, fin
     Returns:
         (K, T, 7) poses, and with ``return_steps`` each trial's list of
         :class:`pushrs.model.step.StepPrediction` (the final poses and motions; in residual mode
-        ``log_score`` and the modes' scores are the residual's).
+        ``modes``, ``log_score`` and ``mode_scores`` are the residual's, in the frame of the
+        engine's prediction).
     """
     k, t_len = fing.shape[:2]
     poses = np.empty((k, t_len, 7))
