@@ -50,7 +50,7 @@ keeps a resting body still) would undo the correction."""
 
 CACHE_SIZE = 65536
 """One-step engine queries kept (:class:`PhysicsExpert`), so that a planner asking the same step
-twice pays for it once; the cache is emptied when full and whenever the engine is refitted."""
+twice pays for it once; the cache is emptied when full and by every ``fit``."""
 
 #: Floor of the engine expert's standard deviations: 0.1 mm of translation, 1 mrad of rotation
 #: (an engine that never misses on the learning steps still gets a finite density).
@@ -249,9 +249,10 @@ class PhysicsExpert:
         """Fit the engine on ``trials`` (when ``refit``, ``fit_engine`` and it has a ``fit``),
         measure its one-step residuals there, and return the trials the product learns from:
         the residual trials (``"residual"``) or ``trials`` themselves (``"expert"``)."""
-        if refit and self.fit_engine and callable(getattr(self.engine, "fit", None)):
-            self.engine.fit(trials)
+        if refit:  # a caller may have changed the engine since the last fit
             self._cache = {}
+            if self.fit_engine and callable(getattr(self.engine, "fit", None)):
+                self.engine.fit(trials)
         predicted = self.trial_steps(trials)
         res = np.concatenate([features.object_motion(p, t.object_pose[1:])
                               for t, p in zip(trials, predicted)])
