@@ -40,8 +40,16 @@ elseif strcmp(shape_id,'vee')
 elseif strcmp(shape_id,'hex')
         shape = [];
         for i = 1:6
-            shape = [shape; 0.06*[cos(i), sin(i)]];
+            theta = (pi/3)*i;
+            shape = [shape; 0.06*[cos(theta), sin(theta)]];
         end
+        shape = [shape; shape(1,:)];
+elseif strcmp(shape_id,'loop')
+        shape = [[0, 0]; [0.05, 0]; [0, 0.05]];
+        while 1
+        end
+elseif strcmp(shape_id,'cross')
+        shape = [[0, 0]; [0.05, 0.05]; [0.05, 0]; [0, 0.05]];
 end
 """
 
@@ -76,6 +84,13 @@ def test_outlines_from_get_shape(tmp_path):
     disc = datasets.read_outline(tmp_path / "get_shape.m", "disc")
     assert disc.shape == (99, 2)  # linspace's 100 points, the closing one dropped
     np.testing.assert_allclose((disc[:, 0] / 0.025) ** 2 + (disc[:, 1] / 0.015) ** 2, 1.0)
+    # a for loop and a row index: the hexagon's six corners, 60 degrees apart from 60
+    hexagon = datasets.read_outline(tmp_path / "get_shape.m", "hex")
+    a = np.pi / 3 * np.arange(1, 7)
+    np.testing.assert_allclose(hexagon, 0.06 * np.c_[np.cos(a), np.sin(a)], atol=1e-15)
+    # a non-convex outline is a prism of convex pieces, its concavity kept
+    vee = datasets.mit_shape("vee", tmp_path / "get_shape.m")
+    assert vee.n_geoms == 2 and vee.volume == pytest.approx(0.001 * datasets.OBJECT_HEIGHT)
 
 
 def test_shape_errors_name_the_file_and_shape(tmp_path):
@@ -83,10 +98,10 @@ def test_shape_errors_name_the_file_and_shape(tmp_path):
     f = tmp_path / "get_shape.m"
     with pytest.raises(DatasetFormatError, match=r"get_shape.m.*no shape 'star'.*sq, tri"):
         datasets.read_outline(f, "star")
-    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*'hex'.*loops"):
-        datasets.read_outline(f, "hex")
-    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*'vee'.*not convex"):
-        datasets.mit_shape("vee", f)
+    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*'loop'.*while blocks"):
+        datasets.read_outline(f, "loop")
+    with pytest.raises(DatasetFormatError, match=r"get_shape.m.*'cross'.*not a simple polygon"):
+        datasets.mit_shape("cross", f)
     with pytest.raises(FileNotFoundError):
         datasets.read_outline(tmp_path / "nope.m", "sq")
 

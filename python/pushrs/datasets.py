@@ -179,35 +179,54 @@ class _Matlab:
             v = v.T
         return v
 
-    def _args(self) -> list[np.ndarray]:
+    def _args(self) -> list[np.ndarray | None]:
+        """The arguments of a call or an index; a lone ``:`` (a whole row or column) is None."""
         self._take("(")
-        args = [self._expr()]
+        args = [self._arg()]
         while self._peek() == ",":
             self.i += 1
-            args.append(self._expr())
+            args.append(self._arg())
         self._take(")")
         return args
 
-    def _call(self, name: str, args: list[np.ndarray] | None) -> np.ndarray:
+    def _arg(self) -> np.ndarray | None:
+        if self._peek() == ":" and self.i + 1 < len(self.toks) and \
+                self.toks[self.i + 1][1] in (",", ")"):
+            self.i += 1
+            return None
+        return self._expr()
+
+    def _call(self, name: str, args: list[np.ndarray | None] | None) -> np.ndarray:
         if name in self.env:
             v = self.env[name]
             if args is None:
                 return v
-            if len(args) != 1 or args[0].size != 1:
-                raise ValueError(f"indexing {name} supports one scalar index only")
-            k = int(args[0].item())
+            if len(args) == 2 and (args[0] is None) != (args[1] is None):
+                axis = 0 if args[1] is None else 1  # name(i, :) a row, name(:, j) a column
+                k = self._index(name, args[axis], v.shape[axis])
+                return v[k - 1:k, :] if axis == 0 else v[:, k - 1:k]
+            if len(args) != 1 or args[0] is None:
+                raise ValueError(f"indexing {name} supports one scalar index, or a row or a "
+                                 "column, only")
             flat = v.ravel(order="F")
-            if not 1 <= k <= flat.size or k != args[0].item():
-                raise ValueError(f"index {args[0].item()} out of range for {name}")
-            return np.array([[flat[k - 1]]])
+            return np.array([[flat[self._index(name, args[0], flat.size) - 1]]])
         if name == "pi" and args is None:
             return np.array([[math.pi]])
+        if args is not None and any(a is None for a in args):
+            raise ValueError(f"':' is not an argument of {name!r}")
         if name in ("cos", "sin", "sqrt") and args is not None and len(args) == 1:
             return getattr(np, name)(args[0])
         if name == "linspace" and args is not None and len(args) in (2, 3):
             n = _LINSPACE_DEFAULT if len(args) == 2 else int(args[2].item())
             return np.linspace(args[0].item(), args[1].item(), n)[None, :]
         raise ValueError(f"unknown name {name!r}")
+
+    @staticmethod
+    def _index(name: str, arg: np.ndarray, n: int) -> int:
+        """A 1-based scalar index into ``name`` of ``n`` entries along the indexed axis."""
+        if arg.size != 1 or not 1 <= arg.item() <= n or arg.item() != int(arg.item()):
+            raise ValueError(f"index {arg.ravel()[:3].tolist()} out of range for {name}")
+        return int(arg.item())
 
     def _matrix(self) -> np.ndarray:
         rows: list[np.ndarray] = []
@@ -229,8 +248,12 @@ class _Matlab:
         return np.vstack(rows) if rows else np.zeros((0, 0))
 
 
-def _statements(body: str) -> list[tuple[str, str]]:
-    """`(name, expression)` of each `name = expression;` of a block, brackets respected."""
+#: Iterations a `for` loop of get_shape.m may run (its outlines loop over a few vertices).
+_MAX_LOOP = 10_000
+
+
+def _statements(body: str) -> list[str]:
+    """The statements of a block: split at ``;`` and newlines outside brackets."""
     out, buf, depth = [], [], 0
     for ch in body + "\n":
         if ch in "([":
@@ -241,13 +264,52 @@ def _statements(body: str) -> list[tuple[str, str]]:
             text = "".join(buf).strip()
             buf = []
             if text:
-                name, eq, expr = text.partition("=")
-                if not eq or not re.fullmatch(r"[A-Za-z_]\w*", name.strip()):
-                    raise ValueError(f"cannot read the statement {text[:60]!r}")
-                out.append((name.strip(), expr.strip()))
+                out.append(text)
             continue
         buf.append(ch)
     return out
+
+
+def _run(statements: list[str], env: dict[str, np.ndarray]) -> int:
+    """Run ``name = expression`` statements and ``for name = a:b ... end`` loops (nested) into
+    ``env``, up to the first ``else``, ``elseif`` or ``end`` outside a loop; returns how many
+    statements it consumed."""
+    i = 0
+    while i < len(statements):
+        text = statements[i]
+        word = re.match(r"[A-Za-z_]\w*", text)
+        head = word.group(0) if word else ""
+        if head in ("else", "elseif", "end"):
+            return i
+        if head in ("while", "if", "switch"):
+            raise ValueError(f"{head} blocks are not supported")
+        if head == "for":
+            m = re.fullmatch(r"for\s+([A-Za-z_]\w*)\s*=\s*([^:]+):([^:]+)", text)
+            if not m:
+                raise ValueError(f"cannot read the loop {text[:60]!r}; only for i = a:b")
+            lo, hi = (_Matlab(env).evaluate(g) for g in m.group(2, 3))
+            if lo.size != 1 or hi.size != 1 or not np.isfinite([lo.item(), hi.item()]).all():
+                raise ValueError(f"the loop {text[:60]!r} has no scalar bounds")
+            values = np.arange(lo.item(), hi.item() + 0.5 * (hi.item() >= lo.item()))
+            if len(values) > _MAX_LOOP:
+                raise ValueError(f"the loop {text[:60]!r} runs more than {_MAX_LOOP} times")
+            body = statements[i + 1:]
+            used = 0
+            for v in values:
+                env[m.group(1)] = np.array([[float(v)]])
+                used = _run(body, env)
+            if not len(values):
+                used = _run(body, {**env})  # consume the body without running it
+            if used >= len(body) or not re.match(r"end\b", body[used]):
+                raise ValueError(f"the loop {text[:60]!r} has no end")
+            i += used + 2
+            continue
+        name, eq, expr = text.partition("=")
+        if not eq or not re.fullmatch(r"[A-Za-z_]\w*", name.strip()):
+            raise ValueError(f"cannot read the statement {text[:60]!r}")
+        env[name.strip()] = _Matlab(env).evaluate(expr.strip())
+        i += 1
+    return i
 
 
 def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
@@ -257,7 +319,7 @@ def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
     Raises:
         FileNotFoundError: if `path` does not exist.
         DatasetFormatError: naming the file, if it does not define `shape_id`, or defines it with
-            MATLAB this reader does not evaluate (loops, strings), or not as M x 2 vertices.
+            MATLAB this reader does not evaluate (while loops, strings), or not as M x 2 vertices.
     """
     path = os.fspath(path)
     raw = _files.read_regular(path, "MIT shapes file", _files.MAX_JSON_BYTES,
@@ -272,13 +334,9 @@ def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
     k = known.index(shape_id)
     end = heads[k + 1].start() if k + 1 < len(heads) else len(text)
     body = text[heads[k].end():end]
-    body = re.split(r"\belse\b|\bend\b", body)[0]
     env: dict[str, np.ndarray] = {}
     try:
-        if re.search(r"\b(for|while)\b", body):
-            raise ValueError("loops are not supported")
-        for name, expr in _statements(body):
-            env[name] = _Matlab(env).evaluate(expr)
+        _run(_statements(body), env)
         outline = env["shape"]
     except (ValueError, KeyError, IndexError) as exc:
         raise DatasetFormatError(f"{path!r}: cannot read shape {shape_id!r} ({exc})") from None
@@ -299,7 +357,7 @@ def mit_shape(shape_id: str, shapes_file: str | os.PathLike[str],
     Raises:
         FileNotFoundError: if `shapes_file` does not exist.
         DatasetFormatError: naming the file, for a shape it does not define or this library
-            cannot build (only convex outlines make a prism).
+            cannot build (an outline that crosses itself).
     """
     outline = read_outline(shapes_file, shape_id)
     try:
@@ -448,7 +506,7 @@ def mit_push_eval(path: str | os.PathLike[str], *, shapes_file: str | os.PathLik
         FileNotFoundError: if `path` (or the shapes file) does not exist.
         DatasetFormatError: one line naming the file and the problem, for a file that is not a
             .mat, lacks the records' fields, holds NaN poses, names a shape `get_shape.m` does
-            not define (or not as a convex outline), or a folder with no file to read.
+            not define (or defines in MATLAB this reader does not evaluate), or a folder with no file to read.
     """
     path = os.fspath(path)
     height = float(height)

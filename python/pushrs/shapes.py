@@ -1,7 +1,8 @@
 """Parametric rigid objects for the push world: polyflaps, boxes, prisms, convex meshes, primitives.
 
 A `Shape` is a union of convex pieces (boxes, convex polyhedra, cylinders, spheres) given in the
-object frame. It knows its MJCF (`mjcf_assets`, `mjcf_geoms`), samples points uniformly in its
+object frame; a prism of a non-convex outline is the union of its outline's convex parts
+(`convex_parts`), so it keeps its concavities. It knows its MJCF (`mjcf_assets`, `mjcf_geoms`), samples points uniformly in its
 volume, reports its axis-aligned extent and round-trips through a JSON-able dict.
 
 Lengths are in metres, angles in degrees. Presets (`PRESET_NAMES`, `preset(name)`) are the paper's
@@ -25,6 +26,7 @@ __all__ = [
     "PRESET_NAMES",
     "Shape",
     "box",
+    "convex_parts",
     "cylinder",
     "from_dict",
     "mesh",
@@ -661,23 +663,180 @@ def _mesh_from_vertices(verts: np.ndarray, name: str, source: str | None = None)
     return Shape("mesh", name, params, [piece])
 
 
+# ---------------------------------------------------------------------------- polygons
+
+#: Relative tolerance (of the outline's size, squared) of the decomposition's orientation tests.
+_POLY_EPS = 1e-12
+#: A vertex of a non-convex outline within this fraction of the outline's size of the line
+#: through its neighbours is dropped before the decomposition: digitised outlines (the MIT
+#: butterfly) wobble by far less than a micron between points on a straight or convex stretch,
+#: and each wobble would otherwise cost a convex part.
+_STRAIGHT = 1e-5
+
+
+def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - \
+        (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
+
+
+def _simple_ccw(pts: np.ndarray) -> np.ndarray:
+    """The outline counter-clockwise, its repeated and collinear vertices dropped.
+
+    Raises:
+        ValueError: naming the outline, if two of its edges cross or touch away from a shared
+            vertex (a polygon that is not simple has no inside to extrude).
+    """
+    keep = np.r_[True, np.any(np.abs(np.diff(pts, axis=0)) > 0, axis=1)]
+    pts = pts[keep]
+    if len(pts) > 1 and np.array_equal(pts[0], pts[-1]):
+        pts = pts[:-1]
+    x, y = pts[:, 0], pts[:, 1]
+    if float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) < 0:
+        pts = pts[::-1].copy()
+    # a vertex within `_STRAIGHT` of the line through its neighbours is dropped (never two
+    # neighbours in one pass, so no vertex moves the outline by more than that)
+    tol = _STRAIGHT * float(np.ptp(pts, axis=0).max())
+    while len(pts) > 3:
+        prev, nxt = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+        chord = np.maximum(np.linalg.norm(nxt - prev, axis=1), 1e-300)
+        straight = np.abs(_cross(prev, pts, nxt)) / chord <= tol
+        if not straight.any():
+            break
+        drop = np.zeros(len(pts), dtype=bool)
+        for k in np.flatnonzero(straight):
+            if not drop[k - 1] and not (k == len(pts) - 1 and drop[0]):
+                drop[k] = True
+        if len(pts) - drop.sum() < 3:
+            break
+        pts = pts[~drop]
+    n = len(pts)
+    a, b = pts, np.roll(pts, -1, axis=0)
+    # every pair of edges that are not neighbours must not meet
+    i, j = np.triu_indices(n, 2)
+    far = (j - i) % n != n - 1
+    i, j = i[far], j[far]
+    d1 = _cross(a[i], b[i], a[j])
+    d2 = _cross(a[i], b[i], b[j])
+    d3 = _cross(a[j], b[j], a[i])
+    d4 = _cross(a[j], b[j], b[i])
+
+    def on(p, q, r, d):  # r on the segment p-q, given d = cross(p, q, r) == 0
+        return (d == 0) & (np.minimum(p[:, 0], q[:, 0]) <= r[:, 0]) & \
+            (r[:, 0] <= np.maximum(p[:, 0], q[:, 0])) & \
+            (np.minimum(p[:, 1], q[:, 1]) <= r[:, 1]) & (r[:, 1] <= np.maximum(p[:, 1], q[:, 1]))
+
+    meet = ((d1 * d2 < 0) & (d3 * d4 < 0)) | on(a[i], b[i], a[j], d1) | \
+        on(a[i], b[i], b[j], d2) | on(a[j], b[j], a[i], d3) | on(a[j], b[j], b[i], d4)
+    if meet.any():
+        k = int(np.argmax(meet))
+        raise ValueError(f"outline: not a simple polygon (edges {i[k]} and {j[k]} meet); an "
+                         "outline must not cross or touch itself")
+    return pts
+
+
+def _triangulate(pts: np.ndarray) -> list[list[int]]:
+    """Ear clipping of a simple counter-clockwise polygon: triangles as vertex indices."""
+    scale = float(np.ptp(pts, axis=0).max())
+    tol = _POLY_EPS * scale * scale
+    idx = list(range(len(pts)))
+    tris: list[list[int]] = []
+    while len(idx) > 3:
+        m = len(idx)
+        p = pts[idx]
+        turn = _cross(np.roll(p, 1, axis=0), p, np.roll(p, -1, axis=0))
+        reflex = np.flatnonzero(turn <= tol)
+        for k in range(m):
+            if turn[k] <= tol:
+                continue
+            u, v, w = (k - 1) % m, k, (k + 1) % m
+            others = reflex[(reflex != u) & (reflex != w)]
+            q = p[others]
+            inside = (_cross(p[u], p[v], q) >= -tol) & (_cross(p[v], p[w], q) >= -tol) & \
+                (_cross(p[w], p[u], q) >= -tol)
+            if not inside.any():
+                tris.append([idx[u], idx[v], idx[w]])
+                del idx[v]
+                break
+        else:  # cannot happen for a simple polygon (two ears theorem); guard the loop
+            raise ValueError("outline: could not be triangulated (is it simple?)")
+    tris.append(idx)
+    return tris
+
+
+def _is_convex(pts: np.ndarray, poly: list[int], tol: float) -> bool:
+    p = pts[poly]
+    return bool(np.all(_cross(np.roll(p, 1, axis=0), p, np.roll(p, -1, axis=0)) >= -tol))
+
+
+def convex_parts(outline: Any) -> list[np.ndarray]:
+    """A simple polygon cut into convex polygons whose union it is exactly (no overlap): ear
+    clipping, then every diagonal removed whose two sides merge into a convex polygon
+    (Hertel & Mehlhorn), at most four times the fewest convex parts possible.
+
+    Args:
+        outline: (M, 2) vertices in order round the polygon, either way round.
+
+    Returns:
+        The parts, each (K >= 3, 2) counter-clockwise vertices of the outline.
+
+    Raises:
+        ValueError: naming the outline, if it is not (M >= 3, 2) finite numbers or not simple.
+    """
+    pts = np.asarray(outline, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"outline: expected (M >= 3, 2) finite vertices, got shape {pts.shape}")
+    pts = _simple_ccw(pts)
+    scale = float(np.ptp(pts, axis=0).max())
+    tol = _POLY_EPS * scale * scale
+    polys: dict[int, list[int]] = dict(enumerate(_triangulate(pts)))
+    n = len(pts)
+    owner: dict[tuple[int, int], int] = {}  # directed edge -> the part it bounds
+    for k, poly in polys.items():
+        for a, b in zip(poly, poly[1:] + poly[:1]):
+            owner[(a, b)] = k
+    diagonals = [(a, b) for (a, b) in owner if (b - a) % n != 1 and a < b]
+    # the longest diagonals first: the parts grow across the polygon's widest cuts
+    diagonals.sort(key=lambda e: -float(np.sum((pts[e[0]] - pts[e[1]]) ** 2)))
+    for a, b in diagonals:
+        kp, kq = owner.get((a, b)), owner.get((b, a))
+        if kp is None or kq is None or kp == kq:
+            continue
+        p, q = polys[kp], polys[kq]
+        i, j = p.index(b), q.index(a)
+        merged = p[i:] + p[:i]          # b ... a round p
+        rest = q[j:] + q[:j]            # a ... b round q
+        merged = merged + rest[1:-1]
+        if not _is_convex(pts, merged, tol):
+            continue
+        del polys[kq]
+        del owner[(a, b)], owner[(b, a)]
+        polys[kp] = merged
+        for e in zip(merged, merged[1:] + merged[:1]):
+            owner[e] = kp
+    return [pts[poly] for poly in polys.values()]
+
+
 def prism(outline: Any, height: float, *, name: str | None = None) -> Shape:
     """A flat object: a 2-D outline in the object's x-y plane extruded `height` along z.
 
     The object frame is the outline's own frame (its origin need not be the centroid), with z up
     and the prism centred on z = 0, as every shape's frame is centred on its height.
 
+    A convex outline (its area within 1e-6 of its convex hull's; collinear and repeated points
+    allowed) is one convex piece, the hull of its vertices. Any other simple outline keeps its
+    concavities: it is cut into convex parts whose union it is (`convex_parts`), each extruded
+    into one piece, so the proximity queries, the features, `follow` and the MuJoCo replay all
+    see the notches (a convex hull would put a probe that sits in one inside the object).
+
     Args:
-        outline: (M, 2) vertices in metres, in order round the outline (a closing vertex equal
-            to the first is dropped); the outline must be convex (collinear and repeated points
-            are allowed: the prism is their convex hull).
+        outline: (M, 2) vertices in metres, in order round the outline, either way round (a
+            closing vertex equal to the first is dropped).
         height: the prism's height in metres (> 0).
         name: shape name (default "prism").
 
     Raises:
         ValueError: naming the argument, for an outline that is not (M >= 3, 2) finite numbers,
-            has no area, or is not convex (its area differs from its convex hull's by more
-            than 1e-6 of it), or a non-positive height.
+            has no area, or crosses or touches itself, or a non-positive height.
     """
     height = _positive("height", height)
     pts = np.asarray(outline, dtype=np.float64)
@@ -691,13 +850,13 @@ def prism(outline: Any, height: float, *, name: str | None = None) -> Shape:
         hull_area = float(ConvexHull(pts).volume)
     except Exception as exc:  # qhull: collinear outlines
         raise ValueError(f"outline: has no area ({exc.__class__.__name__})") from exc
-    if not area > 0 or abs(hull_area - area) > 1e-6 * hull_area:
-        raise ValueError(f"outline: not convex (area {area:.6g} m^2, its convex hull's "
-                         f"{hull_area:.6g}); only convex outlines make a prism")
-    piece = _ConvexPiece(np.concatenate([np.c_[pts, np.full(len(pts), -height / 2)],
-                                         np.c_[pts, np.full(len(pts), height / 2)]]))
+    convex = abs(hull_area - area) <= 1e-6 * hull_area
+    parts = [pts] if convex else convex_parts(pts)  # refuses an outline that crosses itself
+    pieces: list[_Piece] = [
+        _ConvexPiece(np.concatenate([np.c_[p, np.full(len(p), -height / 2)],
+                                     np.c_[p, np.full(len(p), height / 2)]])) for p in parts]
     params = {"outline": pts.tolist(), "height": height}
-    return Shape("prism", name or "prism", params, [piece])
+    return Shape("prism", name or "prism", params, pieces)
 
 
 def from_dict(d: dict[str, Any]) -> Shape:
