@@ -109,10 +109,12 @@ def test_other_bad_trial_arguments_are_named():
         Trial(3, p3, p3, 0.1)
 
 
-def test_dataset_rejects_mixed_shapes():
+def test_dataset_of_one_given_shape_rejects_others():
     p = np.tile([0.35, 0, 0.06, 1, 0, 0, 0.0], (3, 1))
     with pytest.raises(ValueError, match="trial 1 has shape 'polyflap', expected 'box'"):
-        Dataset([Trial("box", p, p, 0.1), Trial("polyflap", p, p, 0.1)])
+        Dataset([Trial("box", p, p, 0.1), Trial("polyflap", p, p, 0.1)], shape="box")
+    both = Dataset([Trial("box", p, p, 0.1), Trial("polyflap", p, p, 0.1)])
+    assert both.shape is None and [s.name for s in both.shapes] == ["box", "polyflap"]
     with pytest.raises(ValueError, match="shape: needed for an empty dataset"):
         Dataset([])
 
@@ -173,7 +175,7 @@ def test_file_holds_the_documented_metadata(tmp_path, dataset):
     npz = np.load(path)
     assert set(npz.files) == {"metadata", "offsets", "finger_pose", "object_pose"}
     meta = json.loads(npz["metadata"].tobytes().decode("utf-8"))
-    assert meta["format"] == "pushrs-dataset" and meta["format_version"] == FORMAT_VERSION
+    assert meta["format"] == "pushrs-dataset" and meta["format_version"] == 2  # one shape
     assert meta["library_version"] == pushrs.__version__
     assert meta["shape"]["kind"] == "box" and meta["seed"] == 42 and meta["n_trials"] == 3
     assert npz["offsets"].tolist() == [0, 5, 7, 16]

@@ -155,7 +155,7 @@ def test_new_files_are_format_2_and_record_the_pusher(tmp_path, v1):
     data = pushrs.Dataset(trials)
     data.save(tmp_path / "rod.npz")
     meta = json.loads(np.load(tmp_path / "rod.npz")["metadata"].tobytes())
-    assert meta["format_version"] == 2 == pushrs.data.FORMAT_VERSION
+    assert meta["format_version"] == 2 == pushrs.data.SINGLE_SHAPE_FORMAT_VERSION
     assert meta["trials"][0]["pusher"] == {"kind": "rod", "radius": 0.005, "length": 0.1}
     back = pushrs.Dataset.load(tmp_path / "rod.npz")
     assert back.pusher == ROD and all(a.equal(b) for a, b in zip(back, data))

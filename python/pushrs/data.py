@@ -5,8 +5,9 @@ A `Trial` is what one push recorded: finger poses A_t and object poses B_t, `(T,
 other simulators or from real rigs are built from plain arrays the same way; closest points and
 local contact frames come from the shape's geometry (`pushrs.geometry`).
 
-A `Dataset` is a sequence of trials of one shape with the physics parameters, seed and failures of
-the collection; `Dataset.save` / `Dataset.load` use the format of docs/data-format.md.
+A `Dataset` is a sequence of trials with the physics parameters, seed and failures of the
+collection, of one shape or of several (`Dataset.shapes`); `Dataset.save` / `Dataset.load` use the
+format of docs/data-format.md.
 
 This module sits below the formats built on it (`pushrs.shards`, `pushrs.logs`) and imports
 neither; `pushrs.io` above them opens any of them. `Dataset.open` and `from_log` are kept here
@@ -36,6 +37,7 @@ __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "QUAT_NORM_TOLERANCE",
+    "SINGLE_SHAPE_FORMAT_VERSION",
     "Dataset",
     "Trial",
     "from_log",
@@ -52,10 +54,13 @@ _RENORMALISE_ABOVE = 1e-12
 DEFAULT_FINGER_RADIUS = 0.015
 #: The `format` field of a pushrs dataset file's metadata.
 FORMAT_NAME = "pushrs-dataset"
-#: Version of the file format written; files with a larger version are refused. Version 2 records
-#: each trial's pusher (version 1 files hold sphere fingers: they load as spheres of their
-#: `finger_radius`).
-FORMAT_VERSION = 2
+#: Newest version of the file format, the largest read; files with a larger version are refused.
+#: Version 2 records each trial's pusher (version 1 files hold sphere fingers: they load as
+#: spheres of their `finger_radius`); version 3 each trial's shape, and is written only for a
+#: dataset of several shapes, so a file of one shape stays readable by a version-2 reader.
+FORMAT_VERSION = 3
+#: The version a dataset of one shape is written in.
+SINGLE_SHAPE_FORMAT_VERSION = 2
 
 def validate_poses(name: str, a: Any, *, min_rows: int = 2) -> np.ndarray:
     """Check and copy a (T, 7) pose array: finite, unit quaternions (normalised within tolerance).
@@ -215,19 +220,31 @@ class Trial:
 
 
 class Dataset(Sequence[Trial]):
-    """A sequence of trials of one shape, with how they were made.
+    """A sequence of trials, with how they were made: of one shape, or of several.
+
+    Each trial carries its own shape (`Trial.shape`), which is what a predictor learns from (the
+    local experts live in contact frames, so what they learn carries from one shape to another).
+    Given a `shape`, every trial must be of it; without one, the trials may be of several
+    shapes, and then `shape` is None and `shapes` lists them.
 
     Args:
-        trials: the trials (all of `shape`).
-        shape: the object (default: the first trial's shape).
+        trials: the trials.
+        shape: the object every trial is of (default: the trials' one shape, or None when they
+            are of several).
         physics: JSON-able physics parameters (`PhysicsParams.to_dict()`), or None.
         config: JSON-able trial configuration (`TrialConfig.to_dict()`), or None.
         seed: the collection's seed, or None.
         failures: list of {"seed": int, "error": str} for trials that failed.
 
+    Attributes:
+        shape: the shape of every trial, or None for a dataset of several shapes.
+        shapes: the distinct shapes of the trials, in order of first appearance (for an empty
+            dataset, its `shape`).
+
     Raises:
         TypeError: if an item of `trials` is not a `Trial`.
-        ValueError: if a trial's shape differs from `shape`, or no shape can be determined.
+        ValueError: if a trial's shape differs from a given `shape`, or an empty dataset has no
+            `shape`.
     """
 
     def __init__(
@@ -241,24 +258,33 @@ class Dataset(Sequence[Trial]):
         failures: list[dict[str, Any]] | None = None,
     ) -> None:
         self._trials = list(trials)
-        if shape is None:
-            if not self._trials:
-                raise ValueError("shape: needed for an empty dataset")
-            shape = self._trials[0].shape
-        self.shape = _shapes.as_shape(shape)
         for i, t in enumerate(self._trials):
             if not isinstance(t, Trial):
                 raise TypeError(f"trials: item {i} is a {type(t).__name__}, not a Trial")
-            if t.shape != self.shape:
-                raise ValueError(f"trials: trial {i} has shape {t.shape.name!r}, "
-                                 f"expected {self.shape.name!r}")
+        if shape is None:
+            if not self._trials:
+                raise ValueError("shape: needed for an empty dataset")
+            found: list[_shapes.Shape] = []
+            for t in self._trials:
+                if not any(t.shape is f or t.shape == f for f in found):
+                    found.append(t.shape)
+            self.shapes: tuple[_shapes.Shape, ...] = tuple(found)
+            self.shape: _shapes.Shape | None = found[0] if len(found) == 1 else None
+        else:
+            self.shape = _shapes.as_shape(shape)
+            self.shapes = (self.shape,)
+            for i, t in enumerate(self._trials):
+                if t.shape != self.shape:
+                    raise ValueError(f"trials: trial {i} has shape {t.shape.name!r}, "
+                                     f"expected {self.shape.name!r}")
         self.physics = None if physics is None else dict(physics)
         self.config = None if config is None else dict(config)
         self.seed = seed
         self.failures = list(failures or [])
 
     def __repr__(self) -> str:
-        return (f"Dataset({self.shape.name!r}, {len(self)} trials, {self.n_samples} samples, "
+        name = " + ".join(sh.name for sh in self.shapes)
+        return (f"Dataset({name!r}, {len(self)} trials, {self.n_samples} samples, "
                 f"{len(self.failures)} failures)")
 
     def __len__(self) -> int:
@@ -288,19 +314,24 @@ class Dataset(Sequence[Trial]):
     # ------------------------------------------------------------------ file format
 
     def _metadata(self) -> dict[str, Any]:
+        one = self.shape is not None
+        trials = [{"dt": t.dt, "pusher": t.pusher.to_dict(), "meta": t.meta} for t in self]
+        if not one:  # version 3: each trial's shape, an index into "shapes"
+            for tm, t in zip(trials, self):
+                tm["shape"] = next(k for k, sh in enumerate(self.shapes)
+                                   if t.shape is sh or t.shape == sh)
         return {
             "format": FORMAT_NAME,
-            "format_version": FORMAT_VERSION,
+            "format_version": SINGLE_SHAPE_FORMAT_VERSION if one else FORMAT_VERSION,
             "library_version": __version__,
-            "shape": self.shape.to_dict(),
+            "shape": self.shape.to_dict() if one else None,
+            **({} if one else {"shapes": [sh.to_dict() for sh in self.shapes]}),
             "physics": self.physics,
             "config": self.config,
             "seed": self.seed,
             "failures": self.failures,
             "n_trials": len(self),
-            "trials": [
-                {"dt": t.dt, "pusher": t.pusher.to_dict(), "meta": t.meta} for t in self
-            ],
+            "trials": trials,
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -350,7 +381,7 @@ class Dataset(Sequence[Trial]):
         """
         with Archive(path, DatasetFormatError, "pushrs dataset") as ar:
             meta = ar.json("metadata")
-            check_format(ar, meta, FORMAT_NAME, FORMAT_VERSION, __version__)
+            version = check_format(ar, meta, FORMAT_NAME, FORMAT_VERSION, __version__)
             tmeta = meta.get("trials")
             if not isinstance(tmeta, list) or not all(isinstance(t, dict) for t in tmeta):
                 ar.damaged("metadata 'trials' is not a list of objects")
@@ -366,10 +397,11 @@ class Dataset(Sequence[Trial]):
             fp_all = ar.array("finger_pose", "<f8", (n_rows, 7))
             op_all = ar.array("object_pose", "<f8", (n_rows, 7))
         try:
-            shape = _shapes.from_dict(meta["shape"])
+            shape, of_trial = _stored_shapes(meta, tmeta, version)
             trials = [
-                Trial(shape, fp_all[offsets[i]:offsets[i + 1]], op_all[offsets[i]:offsets[i + 1]],
-                      tm["dt"], meta=tm.get("meta") or {}, pusher=_trial_pusher(tm))
+                Trial(of_trial[i], fp_all[offsets[i]:offsets[i + 1]],
+                      op_all[offsets[i]:offsets[i + 1]], tm["dt"], meta=tm.get("meta") or {},
+                      pusher=_trial_pusher(tm))
                 for i, tm in enumerate(tmeta)
             ]
             for key, kind in (("physics", dict), ("config", dict), ("failures", list)):
@@ -384,6 +416,28 @@ class Dataset(Sequence[Trial]):
             raise DatasetFormatError(
                 f"{os.fspath(path)!r} is a damaged pushrs dataset ({exc.__class__.__name__}: {exc})"
             ) from exc
+
+
+def _stored_shapes(meta: dict[str, Any], tmeta: list[dict[str, Any]], version: int,
+                   ) -> tuple[_shapes.Shape | None, list[_shapes.Shape]]:
+    """The dataset's one shape (None for several) and each trial's, from a file's metadata:
+    versions 1-2 and a version-3 file of one shape hold "shape"; one of several shapes holds
+    "shapes" and, per trial, its index there."""
+    if version < 3 or meta.get("shape") is not None:
+        shape = _shapes.from_dict(meta["shape"])
+        return shape, [shape] * len(tmeta)
+    listed = meta.get("shapes")
+    if not isinstance(listed, list) or not listed:
+        raise ValueError("metadata has neither a 'shape' nor a list of 'shapes'")
+    found = [_shapes.from_dict(d) for d in listed]
+    of_trial = []
+    for i, tm in enumerate(tmeta):
+        k = tm.get("shape")
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(found):
+            raise ValueError(f"trial {i}'s 'shape' {k!r} is not an index into the "
+                             f"{len(found)} shapes")
+        of_trial.append(found[k])
+    return None, of_trial
 
 
 def _trial_pusher(tm: dict[str, Any]) -> _pushers.Pusher:
