@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import io as sio
 
-from pushrs import datasets, shapes
+from pushrs import datasets, pushers, shapes
 from pushrs.errors import DatasetFormatError
 
 #: The real records (GPL-2.0, not in the tree): PUSHRS_DATA, else ../shared/data next to the
@@ -274,6 +274,10 @@ def test_zhou_log_resampled_with_lag_and_dropouts(tmp_path):
     off = np.median(t0.finger_pose[:, 0] - t0.object_pose[:, 0]) - 0.0225
     assert -0.0065 < off < -0.0025
     assert datasets.estimate_lag(f) == pytest.approx(0.15, abs=1 / 30)  # within a row
+    # The rods themselves in the plate's frame: the same poses
+    rods = datasets.zhou_isrr2017(f, lag=0.15, pusher="rods")[0]
+    assert rods.pusher == pushers.two_rods(datasets.ROD_RADIUS, datasets.ROD_SPACING)
+    np.testing.assert_array_equal(rods.finger_pose, t.finger_pose)
     per = datasets.zhou_isrr2017(f, lag=0.15, unit="action")
     assert [tr.meta["action"] for tr in per] == [3, 1]
     assert sum(tr.n_steps for tr in per) == t.n_steps
@@ -309,6 +313,8 @@ def test_zhou_bad_arguments(tmp_path):
         datasets.zhou_isrr2017(f, unit="push")
     with pytest.raises(ValueError, match="spacing"):
         datasets.zhou_isrr2017(f, spacing=0)
+    with pytest.raises(ValueError, match="pusher: expected 'plate' or 'rods'"):
+        datasets.zhou_isrr2017(f, pusher="rod")
     with pytest.raises(FileNotFoundError):
         datasets.zhou_isrr2017(tmp_path / "missing.txt")
     (tmp_path / "empty").mkdir()

@@ -725,7 +725,7 @@ _ZHOU_FOLDER = re.compile(r"^(?P<object>[a-z]+)_(?P<support>[A-Za-z0-9]+)_"
 
 def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: float = ZHOU_DT,
                   spacing: float = ROD_SPACING, radius: float = ROD_RADIUS,
-                  height: float = OBJECT_HEIGHT, unit: str = "log",
+                  height: float = OBJECT_HEIGHT, unit: str = "log", pusher: str = "plate",
                   ) -> Dataset | dict[str, Dataset]:
     """Read the trajectory logs of Zhou, Hou & Mason (ISRR 2017).
 
@@ -735,8 +735,9 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
     robot row to its last, the pusher's pose is interpolated from the robot's rows and the
     object's from the rows seen at `time - lag` (the object stream's delay), both angles
     unwrapped. The pusher is `rod_plate(spacing, radius)` (the plate spanning the two rods, whose
-    frame `finger_pose` records: x the push direction, y the line of the rods, z down); the
-    object is `bigrect_shape(height)`; both at mid-height of the object.
+    frame `finger_pose` records: x the push direction, y the line of the rods, z down), or with
+    ``pusher="rods"`` the rods themselves, `pushers.two_rods(radius, spacing)` in the same
+    frame; the object is `bigrect_shape(height)`; both at mid-height of the object.
 
     Each trial's meta holds the log's name, its support pattern, its start pose's name
     (`"start"`, e.g. "20_neg30_90": the start relative to the goal in mm, mm, deg, from its
@@ -751,6 +752,7 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
         spacing, radius: the rods' centre distance and tip radius (m).
         height: the object's height (m).
         unit: "log" (each log one `Trial`) or "action" (one `Trial` per push action).
+        pusher: "plate" (the plate spanning the rods) or "rods" (the two rods).
 
     Returns:
         For a file, its `Dataset`; for a folder, a dict from support pattern ("3pts", "ridge")
@@ -758,8 +760,8 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
 
     Raises:
         FileNotFoundError: if `path` does not exist.
-        ValueError: naming the argument, for a bad `lag`, `dt`, `spacing`, `radius`, `height` or
-            `unit`.
+        ValueError: naming the argument, for a bad `lag`, `dt`, `spacing`, `radius`, `height`,
+            `unit` or `pusher`.
         DatasetFormatError: one line naming the file and the problem (`read_zhou_log`), or a
             folder with no log.
     """
@@ -772,10 +774,12 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
                              f" number, got {v}")
     if unit not in ("log", "action"):
         raise ValueError(f"unit: expected 'log' or 'action', got {unit!r}")
+    if pusher not in ("plate", "rods"):
+        raise ValueError(f"pusher: expected 'plate' or 'rods', got {pusher!r}")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path!r}: no such file or folder")
     shape = bigrect_shape(height)
-    pusher = rod_plate(spacing, radius)
+    pusher = rod_plate(spacing, radius) if pusher == "plate" else pushers.two_rods(radius, spacing)
     config = {"source": "zhou-isrr2017", "lag": float(lag), "dt": float(dt),
               "rod_spacing": float(spacing), "rod_radius": float(radius), "height": float(height),
               "unit": unit, "pusher": pusher.to_dict()}

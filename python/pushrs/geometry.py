@@ -1,10 +1,12 @@
 """Closest points, contact normals and local contact frames between the finger and an object.
 
 The finger is a `pushrs.pushers.Pusher` (by default a sphere of radius `finger_radius` centred at
-the finger pose's origin; a rod or a plate placed by the finger pose as the pusher frame of
-pushrs.pushers); the object is a `pushrs.shapes.Shape` at a pose. `ProximityQuery` builds a small
-MuJoCo model holding the pusher and the shape's geoms on mocap bodies and calls `mujoco.mj_geomDistance` for every
-finger/object geom pair, keeping the nearest. `local_frames` turns the result into the frames A^p
+the finger pose's origin; a rod, two rods or a plate placed by the finger pose as the pusher frame
+of pushrs.pushers); the object is a `pushrs.shapes.Shape` at a pose. `ProximityQuery` builds a
+small MuJoCo model holding the pusher and the shape's geoms on mocap bodies and calls
+`mujoco.mj_geomDistance` for every finger/object geom pair, keeping the nearest. A shape of several
+convex pieces (a non-convex prism's parts) is the union of its pieces: while the pusher's centre
+(a rod's axis) is outside the object, the nearest piece gives the union's exact distance. `local_frames` turns the result into the frames A^p
 (at the finger's closest point) and B^p (at the object's closest point) of docs/frames.md.
 
 Poses are `(T, 7)` float64 `[x, y, z, qw, qx, qy, qz]` (MuJoCo order).
@@ -149,6 +151,9 @@ class ProximityQuery:
         self._model = mujoco.MjModel.from_xml_string(xml)
         self._data = mujoco.MjData(self._model)
         self._finger_geom = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_GEOM, "finger")
+        finger_body = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_BODY, "finger")
+        self._finger_geoms = [  # one but for two rods: the geoms in rod_bases order
+            g for g in range(self._model.ngeom) if self._model.geom_bodyid[g] == finger_body]
         obj_body = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_BODY, "object")
         self._object_geoms = [
             g for g in range(self._model.ngeom) if self._model.geom_bodyid[g] == obj_body
@@ -180,6 +185,8 @@ class ProximityQuery:
                 f"object_pose: expected {fp.shape[0]} rows like finger_pose, got {op.shape[0]}"
             )
         n = fp.shape[0]
+        if self.pusher.kind == "two_rods":
+            return self._query_rods(fp, op)
         m, d = self._model, self._data
         dist = np.empty(n)
         fpt = np.empty((n, 3))
@@ -223,13 +230,57 @@ class ProximityQuery:
         fpt = centre - self._radius * normal
         return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
 
+    def _query_rods(self, fp: np.ndarray, op: np.ndarray) -> Proximity:
+        """:meth:`query` for several rods (``two_rods``): the nearest pair of a rod and an
+        object geom, the normal from the object's point to the nearest point of that rod's
+        axis, as for one rod."""
+        n = fp.shape[0]
+        m, d = self._model, self._data
+        dist = np.empty(n)
+        fpt = np.empty((n, 3))
+        opt = np.empty((n, 3))
+        which = np.zeros(n, dtype=np.int64)
+        fromto = self._fromto
+        for t in range(n):
+            d.mocap_pos[0] = fp[t, :3]
+            d.mocap_quat[0] = fp[t, 3:]
+            d.mocap_pos[1] = op[t, :3]
+            d.mocap_quat[1] = op[t, 3:]
+            mujoco.mj_kinematics(m, d)
+            best = np.inf
+            for k, f in enumerate(self._finger_geoms):
+                for g in self._object_geoms:
+                    dg = mujoco.mj_geomDistance(m, d, f, g, DISTMAX, fromto)
+                    if dg < best:
+                        best = dg
+                        which[t] = k
+                        fpt[t] = fromto[:3]
+                        opt[t] = fromto[3:]
+            dist[t] = best
+        rot = quat_to_mat(fp[:, 3:])
+        base = fp[:, :3] + np.einsum("tij,tj->ti", rot, self.pusher.rod_bases[which])
+        axis = -rot[:, :, 2]
+        s = np.clip(np.sum((opt - base) * axis, axis=1), 0.0, self.pusher.core_length)
+        centre = base + s[:, None] * axis
+        v = centre - opt
+        norm = np.linalg.norm(v, axis=1)
+        normal = np.zeros((n, 3))
+        ok = norm > 1e-12
+        normal[ok] = v[ok] / norm[ok, None]
+        if (~ok).any():
+            w = fpt[~ok] - opt[~ok]
+            wn = np.linalg.norm(w, axis=1)
+            normal[~ok] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
+        return Proximity(distance=dist, finger_point=centre - self._radius * normal,
+                         object_point=opt, normal=normal)
+
     def _query_one(self, finger_pose, object_pose) -> Proximity | None:
         """:meth:`query` of one finger and one object pose (each (7,) or (1, 7) float64) in
         scalar arithmetic, for a sphere or a rod: the same operations in the same order as the
         array code (bit for bit, tested), without its per-call overhead (a rollout queries one
         row at a time, hundreds of times). None for anything else, which :meth:`query`'s array
         code then handles (and rejects with its messages)."""
-        if not (self.pusher.kind != "plate"
+        if not (self.pusher.kind in ("sphere", "rod")
                 and isinstance(finger_pose, np.ndarray) and isinstance(object_pose, np.ndarray)
                 and finger_pose.dtype == np.float64 and object_pose.dtype == np.float64
                 and finger_pose.size == 7 and object_pose.size == 7

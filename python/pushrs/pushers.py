@@ -1,4 +1,4 @@
-"""What the arm pushes with: a sphere fingertip, a vertical rod, or a flat plate.
+"""What the arm pushes with: a sphere fingertip, a vertical rod, two rods side by side, or a plate.
 
 A `Pusher` is a value (frozen, hashable, JSON-able through `to_dict` / `from_dict`, and written
 as a short spec `"rod:0.005,0.1"` on the command line, `parse`). Its geometry is given in the
@@ -10,11 +10,13 @@ the pusher's *working point*, the point the arm's inverse kinematics puts on the
 | sphere | `sphere(radius)` | a sphere of `radius` at the origin | its centre | the fingertip's (docs/world.md): z along the finger towards the tip |
 | rod | `rod(radius, length)` | a capsule of `radius` around the segment from the origin to `length` along -z | the centre of its lower end cap | z down the rod's axis (world down), x horizontal, away from the arm's base |
 | plate | `plate(width, thickness)` | a box `thickness` along x, `width` along y and z, centred on the origin | its centre | x the face normal (horizontal, away from the base), z world down |
+| two rods | `two_rods(radius, spacing, length)` | two rods (capsules as `rod`'s) whose lower end caps' centres are at -`spacing`/2 and +`spacing`/2 along y | the midpoint of their lower end caps' centres | x across the rods' line (the push, away from the base), y along it, z world down |
 
 The push world (`pushrs.sim`) carries the rod vertical and the plate upright, facing away from
 the arm's base (docs/world.md). Only a plate's orientation changes what it touches in a way the
 representation must see (its yaw, `Pusher.feature_axes`): a sphere has none that matters and a
-vertical rod's spin about its own axis changes nothing.
+vertical rod's spin about its own axis changes nothing. Two rods are a rigid pair whose yaw
+matters as a plate's does (the line through them).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ __all__ = [
     "plate",
     "rod",
     "sphere",
+    "two_rods",
 ]
 
 #: Pusher kinds and the names of their sizes, in the order a spec lists them.
@@ -43,6 +46,7 @@ KINDS: dict[str, tuple[str, ...]] = {
     "sphere": ("radius",),
     "rod": ("radius", "length"),
     "plate": ("width", "thickness"),
+    "two_rods": ("radius", "spacing", "length"),
 }
 
 
@@ -62,12 +66,14 @@ class Pusher:
     """A pusher's kind and sizes (metres). Build one with `sphere`, `rod`, `plate` or `parse`.
 
     Attributes:
-        kind: "sphere", "rod" or "plate".
-        sizes: the sizes named by `KINDS[kind]`: (radius,), (radius, length) or (width, thickness).
+        kind: "sphere", "rod", "plate" or "two_rods".
+        sizes: the sizes named by `KINDS[kind]`: (radius,), (radius, length), (width, thickness)
+            or (radius, spacing, length).
 
     Raises:
-        ValueError: naming the size, for an unknown kind, a wrong number of sizes, or a size that
-            is not a positive finite number.
+        ValueError: naming the size, for an unknown kind, a wrong number of sizes, a size that
+            is not a positive finite number, or two rods that overlap (spacing at most twice the
+            radius).
     """
 
     kind: str
@@ -84,6 +90,9 @@ class Pusher:
                              f"({', '.join(names)}), got {len(sizes)}")
         object.__setattr__(self, "sizes",
                            tuple(_size(self.kind, n, v) for n, v in zip(names, sizes)))
+        if self.kind == "two_rods" and not self.sizes[1] > 2 * self.sizes[0]:
+            raise ValueError(f"spacing: two rods of radius {self.sizes[0]!r} m must be more than "
+                             f"twice that apart, centre to centre, got {self.sizes[1]!r}")
 
     # ------------------------------------------------------------------ sizes by name
     @property
@@ -93,7 +102,7 @@ class Pusher:
 
     @property
     def radius(self) -> float | None:
-        """Radius of a sphere or rod (m); None for a plate."""
+        """Radius of a sphere or rod (of each of two rods) in metres; None for a plate."""
         return self.params.get("radius")
 
     @property
@@ -119,26 +128,40 @@ class Pusher:
     @property
     def above(self) -> float:
         """How far (m) the pusher reaches above its working point when carried upright."""
-        if self.kind == "rod":
-            return self.sizes[1] + self.sizes[0]
+        if self.kind in ("rod", "two_rods"):
+            return self.sizes[-1] + self.sizes[0]
         return self.below
 
     @property
     def core_length(self) -> float | None:
         """A sphere or rod is the set of points within `radius` of a segment from the origin to
-        `core_length` along the frame's -z (0 for a sphere); None for a plate."""
-        return {"sphere": 0.0, "rod": self.sizes[-1]}.get(self.kind)
+        `core_length` along the frame's -z (0 for a sphere), each of two rods of one from its
+        `rod_bases` point; None for a plate."""
+        return {"sphere": 0.0, "rod": self.sizes[-1], "two_rods": self.sizes[-1]}.get(self.kind)
+
+    @property
+    def rod_bases(self) -> np.ndarray | None:
+        """(K, 3) in the pusher frame, the points where each of a sphere's, rod's or two rods'
+        core segments starts (the origin; two rods' at -+ spacing / 2 along y); None for a
+        plate."""
+        if self.kind == "plate":
+            return None
+        if self.kind == "two_rods":
+            half = self.sizes[1] / 2
+            return np.array([[0.0, -half, 0.0], [0.0, half, 0.0]])
+        return np.zeros((1, 3))
 
     @property
     def feature_axes(self) -> tuple[int, ...]:
         """Axes (0 = x, 1 = y, 2 = z) of the pusher frame whose direction in the object frame
         the "gravity" representation adds to the global expert's conditioning (pushrs.features):
         none for a sphere or a vertical rod (whose axis is world down, already there as world up),
-        the face normal x for a plate (its yaw relative to the object)."""
-        return (0,) if self.kind == "plate" else ()
+        the face normal x for a plate or two rods (their yaw relative to the object)."""
+        return (0,) if self.kind in ("plate", "two_rods") else ()
 
     def mjcf_geom(self, name: str, attrs: str = "", pose: Any = None) -> str:
-        """The MJCF `<geom>` of this pusher for the body that carries it.
+        """The MJCF `<geom>` of this pusher for the body that carries it (two rods: two
+        geoms, `name` and `name_1`).
 
         Args:
             name: the geom's name.
@@ -147,6 +170,14 @@ class Pusher:
                 the body's own frame).
         """
         k, s = self.kind, self.sizes
+        if k == "two_rods":
+            pose = np.r_[0.0, 0, 0, 1, 0, 0, 0] if pose is None else np.asarray(pose, float)
+            rot = quat_to_mat(pose[3:])
+            one = Pusher("rod", (s[0], s[2]))
+            return "\n".join(
+                one.mjcf_geom(name if i == 0 else f"{name}_{i}", attrs,
+                              np.r_[pose[:3] + rot @ base, pose[3:]])
+                for i, base in enumerate(self.rod_bases))
         centre = np.array([0.0, 0.0, -s[1] / 2 if k == "rod" else 0.0])
         place = ""
         if pose is not None:
@@ -167,6 +198,12 @@ class Pusher:
         """An MJCF `<site>` of the pusher's geometry grown by `margin` metres (a touch sensor's
         volume), placed like `mjcf_geom`."""
         k, s = self.kind, self.sizes
+        if k == "two_rods":  # one box round both rods, grown by margin
+            pose = np.r_[0.0, 0, 0, 1, 0, 0, 0] if pose is None else np.asarray(pose, float)
+            centre = pose[:3] + quat_to_mat(pose[3:]) @ np.array([0.0, 0.0, -s[2] / 2])
+            half = (s[0] + margin, s[1] / 2 + s[0] + margin, s[2] / 2 + s[0] + margin)
+            return (f'<site name="{name}" type="box" size="{_fmt(half)}" pos="{_fmt(centre)}" '
+                    f'quat="{_fmt(pose[3:])}" {attrs}/>')
         if k == "plate":
             grown = (s[0] + 2 * margin, s[1] + 2 * margin)
         else:
@@ -195,13 +232,21 @@ def plate(width: float, thickness: float) -> Pusher:
     return Pusher("plate", (width, thickness))
 
 
+def two_rods(radius: float, spacing: float, length: float = 0.05) -> Pusher:
+    """Two vertical rods side by side, each a `rod(radius, length)`, their axes `spacing`
+    metres apart (centre to centre) along the pusher frame's y, the working point midway
+    between their lower end caps' centres (J. Zhou's rig: `two_rods(0.0025, 0.018)`). The
+    length only sets how far the rods reach above the working point."""
+    return Pusher("two_rods", (radius, spacing, length))
+
+
 #: The push world's finger: today's 1.5 cm sphere (`PhysicsParams.finger_radius`).
 DEFAULT = sphere(0.015)
 
 
 def parse(spec: str) -> Pusher:
     """A pusher from a spec "kind:size,size", e.g. "sphere:0.015", "rod:0.005,0.1",
-    "plate:0.06,0.01" (metres; sizes in the order of `KINDS`).
+    "plate:0.06,0.01", "two_rods:0.0025,0.018,0.05" (metres; sizes in the order of `KINDS`).
 
     Raises:
         ValueError: one line naming the spec, for an unknown kind, a wrong number of sizes, or a

@@ -349,6 +349,9 @@ class World:
         if any(self.physics.object_com_offset):  # PhysicsParams.object_com_offset
             m.body_ipos[self.object_body] += self.physics.object_com_offset
         self.fingertip_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "fingertip")
+        #: The pusher's geoms: "fingertip", and "fingertip_1" of two rods.
+        self.fingertip_geoms = [self.fingertip_geom] + [
+            g for g in (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "fingertip_1"),) if g >= 0]
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in ARM_JOINTS]
         self.arm_qpos = np.array([m.jnt_qposadr[j] for j in jid])
         self.arm_dof = np.array([m.jnt_dofadr[j] for j in jid])
@@ -382,7 +385,8 @@ class World:
         for g in range(m.ngeom):
             if g == table_geom or m.geom_bodyid[g] == self.object_body:
                 m.geom_friction[g] = table
-        m.geom_friction[self.fingertip_geom] = finger
+        for g in self.fingertip_geoms:
+            m.geom_friction[g] = finger
         self.physics = p
 
     # ------------------------------------------------------------------ state access
