@@ -231,8 +231,11 @@ def test_malformed_logs_raise_value_errors_naming_the_problem(tmp_path):
         pushrs.data.from_log(good, "box", columns={"object_tiem": "t"})
     with pytest.raises(ValueError, match="length_unit"):
         pushrs.data.from_log(good, "box", columns=COLUMNS, length_unit="inch")
-    (tmp_path / "x.json").write_text("{}")
+    (tmp_path / "x.yaml").write_text("{}")
     with pytest.raises(ValueError, match=r"expected a \.csv"):
+        pushrs.data.from_log(tmp_path / "x.yaml", "box")
+    (tmp_path / "x.json").write_text("{}")  # JSON: the MIT layout, which needs its streams
+    with pytest.raises(ValueError, match=r"x.json.*not an MIT push log \(no 'tip_pose'"):
         pushrs.data.from_log(tmp_path / "x.json", "box")
     fake = tmp_path / "fake.h5"
     fake.write_text("not hdf5")

@@ -84,11 +84,30 @@ MESH_EXTS = (".obj", ".stl")
 
 
 def _shape_name(text: str):
-    """An argparse type: a preset name (returned as is), or an .obj/.stl path (its Shape)."""
+    """An argparse type: a preset name (returned as is), an .obj/.stl path (its Shape), a box
+    "box:W,D,H" (metres) or an MIT outline "PATH/get_shape.m:ID" (`pushrs.datasets.mit_shape`)."""
     import os
 
     from pushrs import shapes
 
+    if text.startswith("box:"):
+        try:
+            sizes = [float(v) for v in text[4:].split(",")]
+            if len(sizes) != 3:
+                raise ValueError(f"a box takes 3 sizes (width, depth, height), got {len(sizes)}")
+            return shapes.box(*sizes)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"--shape {text!r}: {exc}") from None
+    head, sep, shape_id = text.rpartition(":")
+    if sep and head.endswith(".m"):
+        from pushrs import datasets
+
+        if not os.path.isfile(head):
+            raise argparse.ArgumentTypeError(f"shapes file not found: {head}")
+        try:
+            return datasets.mit_shape(shape_id, head)
+        except (OSError, ValueError) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     if os.path.splitext(text)[1].lower() in MESH_EXTS:
         if not os.path.isfile(text):
             raise argparse.ArgumentTypeError(f"mesh file not found: {text}")
@@ -98,8 +117,8 @@ def _shape_name(text: str):
             raise argparse.ArgumentTypeError(str(exc)) from None
     if text not in shapes.PRESET_NAMES:
         raise argparse.ArgumentTypeError(
-            f"unknown shape {text!r}; choose from {', '.join(shapes.PRESET_NAMES)} or give an "
-            ".obj/.stl mesh path"
+            f"unknown shape {text!r}; choose from {', '.join(shapes.PRESET_NAMES)}, or give an "
+            ".obj/.stl mesh path, box:W,D,H or get_shape.m:ID"
         )
     return text
 
@@ -558,14 +577,22 @@ def _add_import(sub) -> None:
         description="Read a log of object poses and pusher positions with their own clocks, "
                     "fix the offset, fill dropouts, smooth, split into pushes, resample to --dt "
                     "and write a dataset (docs/data-format.md, 'Importing logs').")
-    p.add_argument("log", help="the log: .csv/.tsv/.txt with a header row, or .h5/.hdf5")
+    p.add_argument("log", help="the log: .csv/.tsv/.txt with a header row (or --columns), or "
+                               ".json/.h5/.hdf5 in the MIT push dataset's layout")
     p.add_argument("--shape", type=_shape_name, required=True,
-                   help="the pushed object: preset name or .obj/.stl mesh path")
+                   help="the pushed object: preset name, .obj/.stl mesh path, box:W,D,H "
+                        "(metres) or an MIT outline PATH/get_shape.m:ID")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
     p.add_argument("--column", action="append", default=[], metavar="KEY=NAME",
                    help="column map entry, e.g. object_x=obj_x_mm (repeat; keys: "
                         "object_time, object_x, object_y, object_yaw, pusher_time, pusher_x, "
                         "pusher_y, object_z, object_qw..object_qz, pusher_z, action)")
+    p.add_argument("--columns", default=None, metavar="NAME,NAME,...",
+                   help="the log has no header row: these are its columns' names, in order "
+                        "(map keys to them with --column, e.g. --column object_time=time "
+                        "--column pusher_time=time; a name that is a key needs no map)")
+    p.add_argument("--skip-rows", type=_int_at_least(0, "a count >= 0"), default=0,
+                   help="data rows to drop at the start of a CSV log (default: 0)")
     p.add_argument("--dt", type=float, default=0.1, help="sampling interval in s (default: 0.1)")
     p.add_argument("--offset", default="estimate",
                    help="seconds added to the pusher's clock, or 'estimate' (default)")
@@ -617,7 +644,8 @@ def _cmd_import(args) -> int:
         raise UserError(f"log file not found: {args.log}")
     _no_overwrite(args.out, ("log", args.log), _mesh_input(args.shape))
     _out_folder(args.out)
-    is_h5 = os.path.splitext(args.log)[1].lower() in (".h5", ".hdf5", ".hdf")
+    # the MIT layouts' two streams share one clock: no offset unless given
+    is_h5 = os.path.splitext(args.log)[1].lower() in (".h5", ".hdf5", ".hdf", ".json")
     options = {"dt": args.dt, "max_offset": args.max_offset, "max_gap": args.max_gap,
                "sentinel": args.sentinel, "smooth": args.smooth, "length_unit": args.units,
                "angle_unit": args.angles, "time_unit": args.time_unit, "height": args.height,
@@ -625,8 +653,16 @@ def _cmd_import(args) -> int:
                "finger_radius": args.finger_radius or DEFAULT_FINGER_RADIUS}
     if not (is_h5 and args.offset == "estimate"):
         options["offset"] = offset
-    data = logs.from_log(args.log, args.shape, columns=columns or None, split=args.split,
-                         **options)
+    names = None
+    if args.columns is not None:
+        names = [n.strip() for n in args.columns.split(",")]
+    try:
+        data = logs.from_log(args.log, args.shape, columns=columns or None, names=names,
+                             skip_rows=args.skip_rows, split=args.split, **options)
+    except ValueError as exc:
+        if names is not None and str(exc).startswith("names:"):
+            raise UserError(f"--columns: {str(exc).split(': ', 1)[1]}") from None
+        raise
     data.save(args.out)
     offsets = sorted({t.meta["offset"] for t in data})
     print(f"wrote {args.out}: {len(data)} trials, {data.n_samples} samples at dt {args.dt} s; "

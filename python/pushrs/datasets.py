@@ -37,6 +37,7 @@ from pushrs.errors import DatasetFormatError
 
 __all__ = [
     "BIGRECT_SIZE",
+    "MIT_DT",
     "OBJECT_HEIGHT",
     "PROBE_RADIUS",
     "ROD_RADIUS",
@@ -46,6 +47,8 @@ __all__ = [
     "ZHOU_LAG",
     "bigrect_shape",
     "estimate_lag",
+    "mit_file_fields",
+    "mit_push",
     "mit_push_eval",
     "mit_shape",
     "model_end_poses",
@@ -533,6 +536,132 @@ def mit_push_eval(path: str | os.PathLike[str], *, shapes_file: str | os.PathLik
                                  + ("" if velocity is None and model is None else
                                     f" (velocity {velocity}, model {model})"))
     return out
+
+
+# ---------------------------------------------------------------------------- raw MIT pushes
+
+#: Seconds between the samples of a raw MIT push as `mit_push` resamples it (the streams are at
+#: about 250 Hz; at 10 mm/s the probe moves 0.5 mm a sample).
+MIT_DT = 0.05
+#: Suffixes of the raw MIT push files `mit_push` reads, in the order it prefers one stem's.
+_MIT_EXTS = (".h5", ".json")
+
+
+def mit_file_fields(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The ``key=value`` fields of a raw MIT push file's name, e.g.
+    ``motion_surface=abs_shape=rect1_a=0_v=10_i=0.000_s=0.000_t=0.000.json`` gives
+    {"surface": "abs", "shape": "rect1", "a": "0", "v": "10", "i": "0.000", "s": "0.000",
+    "t": "0.000"} (the speed v in mm/s, the acceleration a, the contact point i, the side s
+    and the push angle t, as the dataset's collection script names them)."""
+    stem = os.path.splitext(os.path.basename(os.fspath(path)))[0]
+    return dict(p.split("=", 1) for p in stem.split("_") if "=" in p)
+
+
+def _mit_push_file(path: str, shapes_file: str | None, dt: float, height: float,
+                   ) -> list[Trial]:
+    from pushrs import logs
+
+    fields = mit_file_fields(path)
+    if "shape" not in fields:
+        raise DatasetFormatError(f"{path!r}: its name has no shape=... field (the dataset's "
+                                 "files are named motion_surface=S_shape=ID_..., e.g. "
+                                 "motion_surface=abs_shape=rect1_a=0_v=10_i=0.000_s=0.000_"
+                                 "t=0.000.json)")
+    shape = mit_shape(fields["shape"], shapes_file or _find_shapes_file(path), height)
+    try:
+        pushes = (logs.read_hdf5(path) if path.lower().endswith(".h5")
+                  else logs.read_json(path))
+    except ValueError as exc:
+        raise DatasetFormatError(str(exc).removeprefix("path: ")) from None
+    trials: list[Trial] = []
+    for push in pushes:
+        for key, prefix in (("tip_pose", "pusher"), ("object_pose", "object")):
+            values = np.c_[push[f"{prefix}_t"], push[f"{prefix}_values"]]
+            bad = ~np.all(np.isfinite(values), axis=1)
+            if bad.any():
+                raise DatasetFormatError(f"{path!r}: {key} row {int(np.argmax(bad))} holds "
+                                         "NaN or infinity")
+            if np.any(np.diff(push[f"{prefix}_t"]) < 0):
+                raise DatasetFormatError(f"{path!r}: {key}'s timestamps go backwards")
+        try:
+            data = logs.from_streams(shape, push["object_t"], push["object_values"],
+                                     push["pusher_t"], push["pusher_values"], dt=dt,
+                                     offset=0.0, height=height / 2, pusher_height=height / 2,
+                                     finger_radius=PROBE_RADIUS, source=path)
+        except ValueError as exc:
+            raise DatasetFormatError(f"{path!r}: {exc}") from None
+        for t in data:
+            t.meta.update({"surface": fields.get("surface"), "shape": fields["shape"],
+                           "velocity": float(fields["v"]) if "v" in fields else None,
+                           "fields": fields})
+            trials.append(t)
+    return trials
+
+
+def mit_push(path: str | os.PathLike[str], *, shapes_file: str | os.PathLike[str] | None
+             = None, dt: float = MIT_DT, height: float = OBJECT_HEIGHT,
+             surface: str | None = None, shape: str | None = None) -> Dataset:
+    """Read raw pushes of the MIT push dataset: its published `.json` and `.h5` files.
+
+    Each file is one push: the probe's path (``tip_pose``), the object's Vicon poses
+    (``object_pose``) and the force-torque sensor's wrench (``ft_wrench``, not read into the
+    trials), each rows of a timestamp and three numbers at about 250 Hz, in metres and radians
+    (`pushrs.logs.MIT_STREAMS`; the layout of the dataset's own converter, peterkty/pnpush,
+    ``parse_bagfile_to_rawjson.py``). Both streams share the recording's clock. Each push
+    becomes a `Trial` resampled every `dt` over the time both streams cover (by
+    `pushrs.logs.from_streams`), the probe a sphere of `PROBE_RADIUS` at the object's
+    mid-height, the object `mit_shape` of the file name's ``shape=`` field (docs/real-data.md).
+    Each trial's meta holds the name's fields (`mit_file_fields`), its surface, shape and speed.
+
+    Args:
+        path: one file, or a folder searched for them (a stem held as both `.h5` and `.json`
+            is read once, from the `.h5`).
+        shapes_file: the dataset's `get_shape.m` (default: in the file's folder or the one
+            above).
+        dt: the trials' sampling interval (s).
+        height: the objects' height (m).
+        surface, shape: for a folder, read only the files of this surface ("abs", "plywood",
+            ...) or shape ("rect1", ...).
+
+    Returns:
+        A `Dataset` of the pushes in file order: of one shape, or of several (`Dataset.shapes`).
+
+    Raises:
+        FileNotFoundError: if `path` (or the shapes file) does not exist.
+        DatasetFormatError: one line naming the file and the problem, for a file that is not
+            JSON or HDF5, lacks a stream or holds one of the wrong layout, holds NaN poses or
+            timestamps that go backwards, has a name without a shape or a shape `get_shape.m`
+            does not define, or a folder with no such file.
+        ValueError: naming the argument, for a bad `dt` or `height`.
+    """
+    path = os.fspath(path)
+    for name, v in (("dt", dt), ("height", height)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be a positive number, got {v!r}")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path!r}: no such file or folder")
+    sf = None if shapes_file is None else os.fspath(shapes_file)
+    if not os.path.isdir(path):
+        files = [path]
+    else:
+        stems: dict[str, str] = {}
+        for root, _, names in sorted(os.walk(path)):
+            for n in sorted(names):
+                stem, ext = os.path.splitext(n)
+                key = os.path.join(root, stem)
+                if ext.lower() in _MIT_EXTS and (key not in stems or _MIT_EXTS.index(
+                        ext.lower()) < _MIT_EXTS.index(os.path.splitext(stems[key])[1])):
+                    stems[key] = os.path.join(root, n)
+        files = [f for f in stems.values()
+                 if (surface is None or mit_file_fields(f).get("surface") == surface)
+                 and (shape is None or mit_file_fields(f).get("shape") == shape)]
+        if not files:
+            raise DatasetFormatError(f"{path!r}: no raw MIT push (.json or .h5) under it"
+                                     + (f" of surface {surface!r}" if surface else "")
+                                     + (f" of shape {shape!r}" if shape else ""))
+    trials = [t for f in files for t in _mit_push_file(f, sf, float(dt), float(height))]
+    return Dataset(trials, config={"source": "mit-push", "dt": float(dt),
+                                   "height": float(height)})
 
 
 def model_end_poses(dataset: Any) -> np.ndarray:

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import array
 import csv
+import itertools
+import json
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -39,12 +41,14 @@ __all__ = [
     "ANGLE_UNITS",
     "DEFAULT_COLUMNS",
     "LENGTH_UNITS",
+    "MIT_STREAMS",
     "Stream",
     "estimate_offset",
     "from_log",
     "from_streams",
     "read_csv",
     "read_hdf5",
+    "read_json",
 ]
 
 #: Metres per unit of length.
@@ -492,15 +496,23 @@ def from_streams(
 
 
 def read_csv(path: str | os.PathLike[str], columns: Mapping[str, str | int] | None = None, *,
-             delimiter: str | None = None) -> dict[str, np.ndarray]:
+             delimiter: str | None = None, names: Sequence[str] | None = None,
+             skip_rows: int = 0) -> dict[str, np.ndarray]:
     """Read the columns of a CSV/TSV log named by a column map into arrays.
 
     Args:
-        path: a text file with one header row; fields may be empty or "nan" (dropouts).
+        path: a text file with one header row (or none, given `names`); fields may be empty or
+            "nan" (dropouts).
         columns: map from the keys of `DEFAULT_COLUMNS` / `OPTIONAL_COLUMNS` to the file's column
             names (or 0-based indices); keys left out use `DEFAULT_COLUMNS`. Give either
             `object_yaw` or all of `object_z`, `object_qw`..`object_qz`.
         delimiter: field separator (default: tab for .tsv, else sniffed from "," ";" tab).
+        names: the names of the columns of a file without a header row, in order (every line
+            is then data); `columns` maps keys to these names, and a name that is a key needs
+            no entry. One name may be given for several keys through `columns` (a shared time
+            column: ``{"pusher_time": "time", "object_time": "time"}``).
+        skip_rows: data lines to discard first (after the header, if any), e.g. 1 for a log
+            whose first row is a stale sample.
 
     Returns:
         key -> (N,) array (float64; `action` as read, as strings unless all numeric).
@@ -514,31 +526,54 @@ def read_csv(path: str | os.PathLike[str], columns: Mapping[str, str | int] | No
         FileNotFoundError: if `path` does not exist.
     """
     path = os.fspath(path)
+    names = _check_names(names)
+    if isinstance(skip_rows, bool) or not isinstance(skip_rows, int) or skip_rows < 0:
+        raise ValueError(f"skip_rows: expected a count >= 0, got {skip_rows!r}")
     cmap = dict(DEFAULT_COLUMNS)
     for key, col in (columns or {}).items():
         if key not in DEFAULT_COLUMNS and key not in OPTIONAL_COLUMNS:
             raise ValueError(f"columns: unknown key {key!r}; expected some of "
                              f"{sorted(DEFAULT_COLUMNS) + list(OPTIONAL_COLUMNS)}")
         cmap[key] = col
+    for n in names or ():  # a headerless file's names that are optional keys are read too
+        if n in OPTIONAL_COLUMNS and n not in cmap:
+            cmap[n] = n
     if "object_qw" in cmap and "object_yaw" not in (columns or {}):
         del cmap["object_yaw"]  # full poses replace the yaw column
     with _files.open_regular(path, "tracking log", MAX_CSV_BYTES) as raw:
         try:
-            return _read_csv_rows(path, _files.text_lines(raw), cmap, delimiter)
+            return _read_csv_rows(path, _files.text_lines(raw), cmap, delimiter, names,
+                                  skip_rows)
         except UnicodeDecodeError as exc:
             raise ValueError(f"path: {path!r} is not UTF-8 text ({exc})") from None
         except csv.Error as exc:
             raise ValueError(f"path: {path!r} is not a CSV/TSV log ({exc})") from None
 
 
-def _read_csv_rows(path: str, f: Any, cmap: dict[str, str | int],
-                   delimiter: str | None) -> dict[str, np.ndarray]:
+def _check_names(names: Sequence[str] | None) -> list[str] | None:
+    """The column names of a headerless log, checked: strings, none empty, none twice."""
+    if names is None:
+        return None
+    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"names: expected a list of column names, got {names!r}")
+    out = [n.strip() for n in names]
+    dup = sorted({n for n in out if out.count(n) > 1})
+    if not out or "" in out or dup:
+        raise ValueError(f"names: expected distinct non-empty column names, got {out[:50]}"
+                         + (f" ({dup[0]!r} twice)" if dup else ""))
+    return out
+
+
+def _read_csv_rows(path: str, f: Any, cmap: dict[str, str | int], delimiter: str | None,
+                   names: list[str] | None = None, skip_rows: int = 0) -> dict[str, np.ndarray]:
     """The mapped columns of the open log `f`, read row by row (only those columns are kept:
     8 bytes per number)."""
     first = f.readline(_MAX_HEADER_CHARS + 1)
     if len(first) > _MAX_HEADER_CHARS:
         raise ValueError(f"path: {path!r}: the header row is longer than {_MAX_HEADER_CHARS} "
                          "characters")
+    if names is not None:  # no header: the first line is data, read again below
+        f = itertools.chain([first], f)
     if delimiter is None:
         if path.lower().endswith(".tsv"):
             delimiter = "\t"
@@ -548,8 +583,11 @@ def _read_csv_rows(path: str, f: Any, cmap: dict[str, str | int],
                                                 delimiters=",;\t").delimiter
             except csv.Error:
                 delimiter = ","
-    header_rows = list(csv.reader([first.rstrip("\r\n")], delimiter=delimiter))
-    header = [h.strip() for h in header_rows[0]] if header_rows else []
+    if names is not None:
+        header = names
+    else:
+        header_rows = list(csv.reader([first.rstrip("\r\n")], delimiter=delimiter))
+        header = [h.strip() for h in header_rows[0]] if header_rows else []
     columns: dict[str, int] = {}
     for key, col in cmap.items():
         if isinstance(col, int):
@@ -560,19 +598,26 @@ def _read_csv_rows(path: str, f: Any, cmap: dict[str, str | int],
         elif col in header:
             j = header.index(col)
         else:
-            raise ValueError(f"columns: {path!r} has no column {col!r} (for {key}); its header "
-                             f"is {header[:50]}")
+            raise ValueError(f"columns: {path!r} has no column {col!r} (for {key}); its "
+                             f"{'--columns' if names is not None else 'header'} "
+                             f"{'are' if names is not None else 'is'} {header[:50]}")
         columns[key] = j
     numbers = {key: array.array("d") for key in columns if key != "action"}
     actions: list[str] = []
     reader = csv.reader(f, delimiter=delimiter)
     count = 0
+    skipped = 0
+    lead = 0 if names is not None else 1  # the header's line
     for r in reader:
         if not r or all(not c.strip() for c in r):
             continue
         if len(r) != len(header):
-            raise ValueError(f"path: {path!r} line {reader.line_num + 1} has {len(r)} fields, "
-                             f"the header {len(header)}")
+            raise ValueError(f"path: {path!r} line {reader.line_num + lead} has {len(r)} "
+                             f"fields, {'the names' if names is not None else 'the header'} "
+                             f"{len(header)}")
+        if skipped < skip_rows:
+            skipped += 1
+            continue
         count += 1
         for key, j in columns.items():
             c = r[j].strip()
@@ -672,14 +717,80 @@ def _read_hdf5_pushes(f: Any, path: str, size: int) -> list[dict[str, Any]]:
         if objp.ndim != 2 or objp.shape[1] < 4:
             raise ValueError(f"path: {path!r} {g.name}/object_pose: expected rows "
                              f"[t, x, y, yaw, ...], got shape {objp.shape}")
-        pushes.append({"object_t": objp[:, 0], "object_values": objp[:, 1:4],
-                       "pusher_t": tip[:, 0], "pusher_values": tip[:, 1:3],
-                       "name": g.name})
+        push = {"object_t": objp[:, 0], "object_values": objp[:, 1:4],
+                "pusher_t": tip[:, 0], "pusher_values": tip[:, 1:3], "name": g.name}
+        ft_ds = _files.hdf5_member(g, "ft_wrench", path)
+        if isinstance(ft_ds, h5py.Dataset):
+            _files.check_hdf5_dataset(ft_ds, path, size)
+            ft = np.asarray(ft_ds[()], dtype=np.float64)
+            if ft.ndim == 2 and ft.shape[1] >= 4:
+                push["ft_t"], push["ft_values"] = ft[:, 0], ft[:, 1:4]
+        pushes.append(push)
     return pushes
+
+
+#: The MIT pushing dataset's streams, each rows of a timestamp (s) and three numbers:
+#: ``tip_pose`` [t, x, y, yaw] (the probe, metres and radians), ``object_pose`` [t, x, y, yaw]
+#: (Vicon), ``ft_wrench`` [t, fx, fy, torque z] (N, N m). The layout of the dataset's own
+#: converter (peterkty/pnpush, catkin_ws/src/pnpush_planning/src/analyze/
+#: parse_bagfile_to_rawjson.py): one push per file, a JSON object or an HDF5 file's root
+#: datasets of these names.
+MIT_STREAMS = ("tip_pose", "object_pose", "ft_wrench")
+
+
+def read_json(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """Read a push stored in the MIT pushing dataset's JSON layout (`MIT_STREAMS`).
+
+    The file is one JSON object with lists of rows ``tip_pose`` [t, x, y, yaw] (the pusher;
+    metres, radians) and ``object_pose`` [t, x, y, yaw], and optionally ``ft_wrench``
+    [t, fx, fy, torque z]; other keys are ignored.
+
+    Returns:
+        One dict (a list of one, as `read_hdf5`): {"object_t", "object_values" (N, 3),
+        "pusher_t", "pusher_values" (M, 2), "name"}, and "ft_t", "ft_values" (K, 3) when the
+        file has a wrench stream.
+
+    Raises:
+        ValueError: one line naming the file, for a file that is not a regular file or not
+            JSON, not an object, a missing stream, or a stream that is not rows of numbers
+            with a timestamp and at least three values.
+        FileNotFoundError: if `path` does not exist.
+    """
+    path = os.fspath(path)
+    raw = _files.read_regular(path, "MIT push log", _files.MAX_JSON_BYTES)
+    try:  # NaN is allowed by the parser here: the streams' check names it
+        doc = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ValueError(f"path: {path!r} is not a JSON file ({type(exc).__name__}: "
+                         f"{str(exc)[:80]})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(  # noqa: TRY004 (a bad file, not a bad argument type)
+            f"path: {path!r} is not an MIT push log (a JSON {type(doc).__name__}, not an "
+            f"object with {', '.join(MIT_STREAMS)})")
+    out: dict[str, Any] = {"name": os.path.basename(path)}
+    for key, prefix in (("tip_pose", "pusher"), ("object_pose", "object"), ("ft_wrench", "ft")):
+        if key not in doc:
+            if key == "ft_wrench":
+                continue
+            raise ValueError(f"path: {path!r} is not an MIT push log (no {key!r}; it holds "
+                             f"{sorted(doc)[:20]})")
+        rows = doc[key]
+        width = {len(r) if isinstance(r, list) else -1 for r in rows} if isinstance(
+            rows, list) else {-1}
+        if not rows or len(width) != 1 or min(width) < 4 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool)
+                for r in rows for v in r):
+            raise ValueError(f"path: {path!r} {key}: expected rows of numbers [t, x, y, yaw], "
+                             "all of one length >= 4")
+        a = np.asarray(rows, dtype=np.float64)
+        out[f"{prefix}_t"] = a[:, 0]
+        out[f"{prefix}_values"] = a[:, 1:4] if prefix != "pusher" else a[:, 1:3]
+    return [out]
 
 
 _HDF5_EXTS = (".h5", ".hdf5", ".hdf")
 _CSV_EXTS = (".csv", ".tsv", ".txt")
+_JSON_EXTS = (".json",)
 
 
 def from_log(
@@ -688,15 +799,19 @@ def from_log(
     *,
     columns: Mapping[str, str | int] | None = None,
     delimiter: str | None = None,
+    names: Sequence[str] | None = None,
+    skip_rows: int = 0,
     split: str | None = None,
     **options: Any,
 ) -> Dataset:
     """Import a tracking log as trials sampled every `dt` (see `from_streams` for `options`).
 
-    CSV/TSV files (.csv, .tsv, .txt) are read with `read_csv` and the column map `columns`; an
-    `action` column splits the log into trials by action id. HDF5 files (.h5, .hdf5) are read in
-    the MIT pushing dataset's layout (`read_hdf5`), each push its own trial(s); the MIT data are
-    in metres and radians and their two streams share one clock, so `offset` defaults to 0 there.
+    CSV/TSV files (.csv, .tsv, .txt) are read with `read_csv` and the column map `columns` (a
+    file without a header row with its column `names`, `skip_rows` data rows dropped first); an
+    `action` column splits the log into trials by action id. HDF5 (.h5, .hdf5) and JSON (.json)
+    files are read in the MIT pushing dataset's layout (`read_hdf5`, `read_json`), each push its
+    own trial(s); the MIT data are in metres and radians and their two streams share one clock,
+    so `offset` defaults to 0 there.
 
     Raises:
         ValueError: for an unknown extension, a malformed file (naming the file and what is
@@ -709,21 +824,22 @@ def from_log(
         raise FileNotFoundError(path)
     _check_sizes(options.get("dt", 0.1), options.get("max_offset", 1.0),
                  options.get("max_gap", 0.25), options.get("smooth"))  # before reading
-    if ext in _HDF5_EXTS:
-        if columns is not None:
+    if ext in _HDF5_EXTS + _JSON_EXTS:
+        if columns is not None or names is not None or skip_rows:
             raise ValueError("columns: only for CSV/TSV logs")
         options.setdefault("offset", 0.0)
         trials: list[Trial] = []
         shape = _shapes.as_shape(shape)
-        for push in read_hdf5(path):
+        for push in (read_hdf5(path) if ext in _HDF5_EXTS else read_json(path)):
             data = from_streams(shape, push["object_t"], push["object_values"], push["pusher_t"],
                                 push["pusher_values"], split=split,
                                 source=f"{path}:{push['name']}", **options)
             trials.extend(data)
         return Dataset(trials, shape=shape)
     if ext not in _CSV_EXTS:
-        raise ValueError(f"path: expected a .csv, .tsv, .txt, .h5 or .hdf5 log, got {path!r}")
-    cols = read_csv(path, columns, delimiter=delimiter)
+        raise ValueError(f"path: expected a .csv, .tsv, .txt, .json, .h5 or .hdf5 log, got "
+                         f"{path!r}")
+    cols = read_csv(path, columns, delimiter=delimiter, names=names, skip_rows=skip_rows)
     if "object_qw" in cols:
         needed = ("object_x", "object_y", "object_z", "object_qw", "object_qx", "object_qy",
                   "object_qz")
