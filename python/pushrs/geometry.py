@@ -185,61 +185,11 @@ class ProximityQuery:
                 f"object_pose: expected {fp.shape[0]} rows like finger_pose, got {op.shape[0]}"
             )
         n = fp.shape[0]
-        if self.pusher.kind == "two_rods":
-            return self._query_rods(fp, op)
         m, d = self._model, self._data
         dist = np.empty(n)
         fpt = np.empty((n, 3))
         opt = np.empty((n, 3))
-        fromto = self._fromto
-        for t in range(n):
-            d.mocap_pos[0] = fp[t, :3]
-            d.mocap_quat[0] = fp[t, 3:]
-            d.mocap_pos[1] = op[t, :3]
-            d.mocap_quat[1] = op[t, 3:]
-            mujoco.mj_kinematics(m, d)
-            best = np.inf
-            for g in self._object_geoms:
-                dg = mujoco.mj_geomDistance(m, d, self._finger_geom, g, DISTMAX, fromto)
-                if dg < best:
-                    best = dg
-                    fpt[t] = fromto[:3]
-                    opt[t] = fromto[3:]
-            dist[t] = best
-        if self.pusher.kind == "plate":
-            return self._box_normals(fp, dist, fpt, opt)
-        # The normal: from the object's closest point to the nearest point of the sphere's centre
-        # (the rod's axis). Valid whether the two are apart or interpenetrate (as long as the centre
-        # stays outside the object, i.e. the depth is below the radius); the finger point is then
-        # re-derived on the surface along -normal.
-        centre = fp[:, :3]
-        if self.pusher.kind == "rod":  # the axis runs core_length along the frame's -z
-            axis = -quat_to_mat(fp[:, 3:])[:, :, 2]
-            s = np.clip(np.sum((opt - centre) * axis, axis=1), 0.0, self.pusher.core_length)
-            centre = centre + s[:, None] * axis
-        v = centre - opt
-        norm = np.linalg.norm(v, axis=1)
-        normal = np.zeros((n, 3))
-        ok = norm > 1e-12
-        normal[ok] = v[ok] / norm[ok, None]
-        bad = ~ok
-        if bad.any():  # centre on the surface: fall back on the fromto direction
-            w = fpt[bad] - opt[bad]
-            wn = np.linalg.norm(w, axis=1)
-            normal[bad] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
-        fpt = centre - self._radius * normal
-        return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
-
-    def _query_rods(self, fp: np.ndarray, op: np.ndarray) -> Proximity:
-        """:meth:`query` for several rods (``two_rods``): the nearest pair of a rod and an
-        object geom, the normal from the object's point to the nearest point of that rod's
-        axis, as for one rod."""
-        n = fp.shape[0]
-        m, d = self._model, self._data
-        dist = np.empty(n)
-        fpt = np.empty((n, 3))
-        opt = np.empty((n, 3))
-        which = np.zeros(n, dtype=np.int64)
+        which = np.zeros(n, dtype=np.int64)  # the nearest finger geom (one of two rods)
         fromto = self._fromto
         for t in range(n):
             d.mocap_pos[0] = fp[t, :3]
@@ -257,22 +207,32 @@ class ProximityQuery:
                         fpt[t] = fromto[:3]
                         opt[t] = fromto[3:]
             dist[t] = best
-        rot = quat_to_mat(fp[:, 3:])
-        base = fp[:, :3] + np.einsum("tij,tj->ti", rot, self.pusher.rod_bases[which])
-        axis = -rot[:, :, 2]
-        s = np.clip(np.sum((opt - base) * axis, axis=1), 0.0, self.pusher.core_length)
-        centre = base + s[:, None] * axis
+        if self.pusher.kind == "plate":
+            return self._box_normals(fp, dist, fpt, opt)
+        # The normal: from the object's closest point to the nearest point of the sphere's centre
+        # (the rod's axis; of two rods the nearer's). Valid whether the two are apart or
+        # interpenetrate (as long as the centre stays outside the object, i.e. the depth is below
+        # the radius); the finger point is then re-derived on the surface along -normal.
+        centre = fp[:, :3]
+        if self.pusher.kind == "two_rods":  # each rod's axis starts at its base point
+            rot = quat_to_mat(fp[:, 3:])
+            centre = centre + np.einsum("tij,tj->ti", rot, self.pusher.rod_bases[which])
+        if self.pusher.kind in ("rod", "two_rods"):  # the axis runs core_length along -z
+            axis = -quat_to_mat(fp[:, 3:])[:, :, 2]
+            s = np.clip(np.sum((opt - centre) * axis, axis=1), 0.0, self.pusher.core_length)
+            centre = centre + s[:, None] * axis
         v = centre - opt
         norm = np.linalg.norm(v, axis=1)
         normal = np.zeros((n, 3))
         ok = norm > 1e-12
         normal[ok] = v[ok] / norm[ok, None]
-        if (~ok).any():
-            w = fpt[~ok] - opt[~ok]
+        bad = ~ok
+        if bad.any():  # centre on the surface: fall back on the fromto direction
+            w = fpt[bad] - opt[bad]
             wn = np.linalg.norm(w, axis=1)
-            normal[~ok] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
-        return Proximity(distance=dist, finger_point=centre - self._radius * normal,
-                         object_point=opt, normal=normal)
+            normal[bad] = np.where(wn[:, None] > 1e-12, w / np.maximum(wn, 1e-300)[:, None], _UP)
+        fpt = centre - self._radius * normal
+        return Proximity(distance=dist, finger_point=fpt, object_point=opt, normal=normal)
 
     def _query_one(self, finger_pose, object_pose) -> Proximity | None:
         """:meth:`query` of one finger and one object pose (each (7,) or (1, 7) float64) in
