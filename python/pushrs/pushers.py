@@ -63,7 +63,8 @@ def _size(kind: str, name: str, value: Any) -> float:
 
 @dataclass(frozen=True)
 class Pusher:
-    """A pusher's kind and sizes (metres). Build one with `sphere`, `rod`, `plate` or `parse`.
+    """A pusher's kind and sizes (metres). Build one with `sphere`, `rod`, `plate`, `two_rods` or
+    `parse`.
 
     Attributes:
         kind: "sphere", "rod", "plate" or "two_rods".
