@@ -82,6 +82,10 @@ __all__ = [
 METHODS: tuple[str, ...] = ("poe", "poe+LS residual", "poe+ellipsoid residual",
                             "poe+poly4 residual", "limit surface", "follow", "static", "poly4",
                             "ellipsoid")
+#: Rows run only when asked for (`--methods`): "identified MuJoCo" replays each push in MuJoCo
+#: with the table and finger frictions fitted on ten learning pushes' end poses
+#: (`pushrs.baselines.identify.identify_friction_end_poses`; about a minute a file).
+EXTRA_METHODS: tuple[str, ...] = ("identified MuJoCo",)
 #: The residual rows and the physics prediction each learns the correction of.
 RESIDUALS: dict[str, str] = {"poe+LS residual": "limit surface",
                              "poe+ellipsoid residual": "ellipsoid",
@@ -94,6 +98,8 @@ SPLITS: tuple[str, ...] = ("random", "order", "shape")
 #: keep the predicted body out of the probe (and the shortcut that keeps a resting body still)
 #: would undo the correction.
 RESIDUAL_CONFIG = {"contact_constraint": "off", "rest_shortcut": False}
+#: Density (kg/m^3) of the MIT objects in the identified-MuJoCo replay: stainless steel.
+MUJOCO_DENSITY = 7900.0
 #: At most this many learning pushes (a seeded subsample) fit the limit surface's one friction
 #: coefficient: the leave-one-shape-out split learns from about 2,800, and the fitted value
 #: settles well before that.
@@ -257,6 +263,15 @@ def predict(learn: list[Trial], learn_models: dict[str, np.ndarray], test: list[
             out[m] = starts.copy()
         elif m in ("poly4", "ellipsoid"):
             out[m] = test_models[m]
+        elif m == "identified MuJoCo":
+            from pushrs.baselines.identify import identify_friction_end_poses, replay_end_poses
+            from pushrs.sim.params import PhysicsParams
+
+            steel = PhysicsParams(object_density=MUJOCO_DENSITY)
+            params, record = identify_friction_end_poses(learn, physics=steel,
+                                                         return_record=True)
+            info["mujoco_friction"] = [record["table_friction"], record["finger_friction"]]
+            out[m] = replay_end_poses(test, params)
         else:
             raise ValueError(f"methods: unknown method {m!r}; expected some of {METHODS}")
     return out, info
@@ -292,7 +307,7 @@ def run(path, *, split: str = "random", seed: int = 0, methods=METHODS, velocity
     learnt method the number of files on which it is below poly4 in both mean errors."""
     if split not in SPLITS:
         raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
-    bad = [m for m in methods if m not in METHODS]
+    bad = [m for m in methods if m not in METHODS + EXTRA_METHODS]
     if bad:
         raise ValueError(f"methods: unknown {bad[0]!r}; expected some of {METHODS}")
     t0 = time.perf_counter()
@@ -480,7 +495,7 @@ def main(argv=None) -> int:
                    "predictors (default: 0)")
     p.add_argument("--velocity", type=float, default=10, help="probe speed of the files in "
                    "mm/s (default: 10)")
-    p.add_argument("--methods", nargs="+", choices=METHODS, default=None,
+    p.add_argument("--methods", nargs="+", choices=METHODS + EXTRA_METHODS, default=None,
                    help="default: all; with --validate the residual rows; with --curve "
                         + ", ".join(CURVE_METHODS))
     p.add_argument("--out", default="out", help="folder for JSON, CSV and Markdown "

@@ -219,3 +219,104 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
         "replay": replay,
     }
     return (fitted, record) if return_record else fitted
+
+
+# ---------------------------------------------------------------------------- end poses only
+
+#: Interval (s) at which `replay_end_poses` samples a recorded probe path for the kinematic
+#: replay: a multiple of the physics step. A push recorded by its start and end only (the MIT
+#: records, 4-6 s each) is a straight line, so the interval only sets the spline's knots.
+END_POSE_DT = 0.1
+
+
+def _resampled_finger(trial, dt: float) -> np.ndarray:
+    """(K, 7) the trial's finger path at interval ``dt`` over its duration (rounded to a
+    multiple of ``dt``, at least one): positions linear in time, orientations normalised
+    linear blends (a planar probe's are constant)."""
+    duration = trial.dt * (trial.n_steps - 1)
+    k = max(1, round(duration / dt))
+    src = np.linspace(0.0, 1.0, trial.n_steps)
+    at = np.linspace(0.0, 1.0, k + 1)
+    out = np.stack([np.interp(at, src, trial.finger_pose[:, c]) for c in range(7)], axis=1)
+    out[:, 3:] /= np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
+    return out
+
+
+def replay_end_poses(trials, physics: PhysicsParams, *, dt: float = END_POSE_DT,
+                     worlds: dict | None = None) -> np.ndarray:
+    """(N, 7) each trial's object pose at the end of its probe path, replayed kinematically
+    (`pushrs.sim.replay.replay`) in the world of ``physics`` from the trial's first object pose:
+    what MuJoCo predicts of a push recorded by its start and end only. ``worlds`` caches one
+    `ReplayWorld` per shape and pusher between calls of the same ``physics``."""
+    from pushrs.sim.replay import ReplayWorld, replay
+
+    worlds = {} if worlds is None else worlds
+    out = []
+    for t in trials:
+        key = (t.shape, t.pusher)
+        if key not in worlds:
+            worlds[key] = ReplayWorld(t.shape, with_pusher(physics, t.pusher), pusher=t.pusher)
+        out.append(replay(t.shape, t.object_pose[0], _resampled_finger(t, dt), dt,
+                          world=worlds[key])[-1])
+    return np.stack(out)
+
+
+def identify_friction_end_poses(dataset, *, physics: PhysicsParams | None = None,
+                                max_trials: int = 10, grid=FRICTION_GRID, bounds=(0.02, 3.0),
+                                maxfev: int = 30, dt: float = END_POSE_DT,
+                                return_record: bool = False):
+    """Fit the engine's table and finger frictions to pushes recorded by their start and end
+    (planar real data such as the MIT records), by the end pose alone.
+
+    `identify_friction` scores whole trajectories at their recorded sampling interval; a record
+    of two poses over a duration that is no multiple of the physics step has neither. Here each
+    of the first ``max_trials`` pushes is replayed along its probe path (`replay_end_poses`)
+    and scored by the mean distance of points drawn in the object between its recorded and its
+    replayed end pose (`pushrs.metrics.final_error`); their mean is minimised over a grid
+    (``grid`` x ``grid``), then by Nelder-Mead in log coordinates from the best cell, within
+    ``bounds``. Mass and centre of mass stay at ``physics``'s.
+
+    Returns:
+        ``physics`` with the fitted frictions; with ``return_record``, ``(params, record)``
+        (the fitted values, the fitted mean error "error_m", the best grid cell, the replays).
+
+    Raises:
+        ValueError: on an empty dataset or bad settings.
+    """
+    trials = learning_trials(dataset)
+    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
+        raise ValueError(f"max_trials: expected a positive integer, got {max_trials!r}")
+    lo, hi = (float(b) for b in bounds)
+    grid = [float(g) for g in grid]
+    if not (0 < lo < hi) or not grid or any(not (lo <= g <= hi) for g in grid):
+        raise ValueError(f"grid: expected values within bounds 0 < lo < hi, got {grid!r}, "
+                         f"{bounds!r}")
+    base = physics or PhysicsParams()
+    used = trials[:max_trials]
+    cache: dict[tuple[float, float], float] = {}
+
+    def mean_error(table: float, finger: float) -> float:
+        key = (round(table, 6), round(finger, 6))
+        if key not in cache:
+            p = base.replace(table_friction=table, finger_friction=finger)
+            ends = replay_end_poses(used, p, dt=dt)
+            cache[key] = float(np.mean([
+                metrics.final_error(t.shape, t.object_pose[[0, -1]],
+                                    np.stack([t.object_pose[0], e]), seed=k)
+                for k, (t, e) in enumerate(zip(used, ends))]))
+        return cache[key]
+
+    a0, b0 = min(((a, b) for a in grid for b in grid), key=lambda c: mean_error(*c))
+    res = optimize.minimize(
+        lambda x: mean_error(*(float(v) for v in np.clip(np.exp(x), lo, hi))),
+        np.log([a0, b0]), method="Nelder-Mead",
+        options={"maxfev": maxfev, "xatol": 0.02, "fatol": 1e-6})
+    table, finger = (float(v) for v in np.clip(np.exp(res.x), lo, hi))
+    if mean_error(table, finger) > mean_error(a0, b0):
+        table, finger = a0, b0
+    fitted = base.replace(table_friction=table, finger_friction=finger)
+    record = {"table_friction": table, "finger_friction": finger,
+              "error_m": mean_error(table, finger), "grid_best": [a0, b0],
+              "evaluations": len(cache), "replays": len(cache) * len(used),
+              "trials": len(used)}
+    return (fitted, record) if return_record else fitted
