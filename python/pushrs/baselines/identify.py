@@ -66,6 +66,20 @@ def _identify_task(table: float, finger: float, ks: list[int]) -> list[float]:
 RACE_FIRST, RACE_STEP = 2, 2
 
 
+def _fit_settings(dataset, max_trials, bounds, grid) -> tuple[list, float, float, list[float]]:
+    """The learning trials, the bounds and the grid of a friction fit, checked."""
+    trials = learning_trials(dataset)
+    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
+        raise ValueError(f"max_trials: expected a positive integer, got {max_trials!r}")
+    lo, hi = (float(b) for b in bounds)
+    if not (0 < lo < hi):
+        raise ValueError(f"bounds: expected 0 < lo < hi, got {bounds!r}")
+    grid = [float(g) for g in grid]
+    if not grid or any(not (lo <= g <= hi) for g in grid):
+        raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
+    return trials, lo, hi, grid
+
+
 def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_trials: int = 10,
                       grid=FRICTION_GRID, bounds=(0.02, 3.0), maxfev: int = 40,
                       return_record: bool = False, replay: str = "arm",
@@ -104,15 +118,7 @@ def identify_friction(dataset, *, physics: PhysicsParams | None = None, max_tria
     Raises:
         ValueError: on an empty dataset or bad settings.
     """
-    trials = learning_trials(dataset)
-    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
-        raise ValueError(f"max_trials: expected a positive integer, got {max_trials!r}")
-    lo, hi = (float(b) for b in bounds)
-    if not (0 < lo < hi):
-        raise ValueError(f"bounds: expected 0 < lo < hi, got {bounds!r}")
-    grid = [float(g) for g in grid]
-    if not grid or any(not (lo <= g <= hi) for g in grid):
-        raise ValueError(f"grid: expected values within bounds {bounds!r}, got {grid!r}")
+    trials, lo, hi, grid = _fit_settings(dataset, max_trials, bounds, grid)
     check_replay(replay)
     n_workers = check_workers(workers, allow_none=True)
     pusher = one_pusher(trials)
@@ -283,14 +289,7 @@ def identify_friction_end_poses(dataset, *, physics: PhysicsParams | None = None
     Raises:
         ValueError: on an empty dataset or bad settings.
     """
-    trials = learning_trials(dataset)
-    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
-        raise ValueError(f"max_trials: expected a positive integer, got {max_trials!r}")
-    lo, hi = (float(b) for b in bounds)
-    grid = [float(g) for g in grid]
-    if not (0 < lo < hi) or not grid or any(not (lo <= g <= hi) for g in grid):
-        raise ValueError(f"grid: expected values within bounds 0 < lo < hi, got {grid!r}, "
-                         f"{bounds!r}")
+    trials, lo, hi, grid = _fit_settings(dataset, max_trials, bounds, grid)
     base = physics or PhysicsParams()
     used = trials[:max_trials]
     cache: dict[tuple[float, float], float] = {}
