@@ -37,6 +37,7 @@ from pushrs.errors import DatasetFormatError
 
 __all__ = [
     "BIGRECT_SIZE",
+    "MIT_DT",
     "OBJECT_HEIGHT",
     "PROBE_RADIUS",
     "ROD_RADIUS",
@@ -46,6 +47,8 @@ __all__ = [
     "ZHOU_LAG",
     "bigrect_shape",
     "estimate_lag",
+    "mit_file_fields",
+    "mit_push",
     "mit_push_eval",
     "mit_shape",
     "model_end_poses",
@@ -179,35 +182,54 @@ class _Matlab:
             v = v.T
         return v
 
-    def _args(self) -> list[np.ndarray]:
+    def _args(self) -> list[np.ndarray | None]:
+        """The arguments of a call or an index; a lone ``:`` (a whole row or column) is None."""
         self._take("(")
-        args = [self._expr()]
+        args = [self._arg()]
         while self._peek() == ",":
             self.i += 1
-            args.append(self._expr())
+            args.append(self._arg())
         self._take(")")
         return args
 
-    def _call(self, name: str, args: list[np.ndarray] | None) -> np.ndarray:
+    def _arg(self) -> np.ndarray | None:
+        if self._peek() == ":" and self.i + 1 < len(self.toks) and \
+                self.toks[self.i + 1][1] in (",", ")"):
+            self.i += 1
+            return None
+        return self._expr()
+
+    def _call(self, name: str, args: list[np.ndarray | None] | None) -> np.ndarray:
         if name in self.env:
             v = self.env[name]
             if args is None:
                 return v
-            if len(args) != 1 or args[0].size != 1:
-                raise ValueError(f"indexing {name} supports one scalar index only")
-            k = int(args[0].item())
+            if len(args) == 2 and (args[0] is None) != (args[1] is None):
+                axis = 0 if args[1] is None else 1  # name(i, :) a row, name(:, j) a column
+                k = self._index(name, args[axis], v.shape[axis])
+                return v[k - 1:k, :] if axis == 0 else v[:, k - 1:k]
+            if len(args) != 1 or args[0] is None:
+                raise ValueError(f"indexing {name} supports one scalar index, or a row or a "
+                                 "column, only")
             flat = v.ravel(order="F")
-            if not 1 <= k <= flat.size or k != args[0].item():
-                raise ValueError(f"index {args[0].item()} out of range for {name}")
-            return np.array([[flat[k - 1]]])
+            return np.array([[flat[self._index(name, args[0], flat.size) - 1]]])
         if name == "pi" and args is None:
             return np.array([[math.pi]])
+        if args is not None and any(a is None for a in args):
+            raise ValueError(f"':' is not an argument of {name!r}")
         if name in ("cos", "sin", "sqrt") and args is not None and len(args) == 1:
             return getattr(np, name)(args[0])
         if name == "linspace" and args is not None and len(args) in (2, 3):
             n = _LINSPACE_DEFAULT if len(args) == 2 else int(args[2].item())
             return np.linspace(args[0].item(), args[1].item(), n)[None, :]
         raise ValueError(f"unknown name {name!r}")
+
+    @staticmethod
+    def _index(name: str, arg: np.ndarray, n: int) -> int:
+        """A 1-based scalar index into ``name`` of ``n`` entries along the indexed axis."""
+        if arg.size != 1 or not 1 <= arg.item() <= n or arg.item() != int(arg.item()):
+            raise ValueError(f"index {arg.ravel()[:3].tolist()} out of range for {name}")
+        return int(arg.item())
 
     def _matrix(self) -> np.ndarray:
         rows: list[np.ndarray] = []
@@ -229,8 +251,12 @@ class _Matlab:
         return np.vstack(rows) if rows else np.zeros((0, 0))
 
 
-def _statements(body: str) -> list[tuple[str, str]]:
-    """`(name, expression)` of each `name = expression;` of a block, brackets respected."""
+#: Iterations a `for` loop of get_shape.m may run (its outlines loop over a few vertices).
+_MAX_LOOP = 10_000
+
+
+def _statements(body: str) -> list[str]:
+    """The statements of a block: split at ``;`` and newlines outside brackets."""
     out, buf, depth = [], [], 0
     for ch in body + "\n":
         if ch in "([":
@@ -241,13 +267,52 @@ def _statements(body: str) -> list[tuple[str, str]]:
             text = "".join(buf).strip()
             buf = []
             if text:
-                name, eq, expr = text.partition("=")
-                if not eq or not re.fullmatch(r"[A-Za-z_]\w*", name.strip()):
-                    raise ValueError(f"cannot read the statement {text[:60]!r}")
-                out.append((name.strip(), expr.strip()))
+                out.append(text)
             continue
         buf.append(ch)
     return out
+
+
+def _run(statements: list[str], env: dict[str, np.ndarray]) -> int:
+    """Run ``name = expression`` statements and ``for name = a:b ... end`` loops (nested) into
+    ``env``, up to the first ``else``, ``elseif`` or ``end`` outside a loop; returns how many
+    statements it consumed."""
+    i = 0
+    while i < len(statements):
+        text = statements[i]
+        word = re.match(r"[A-Za-z_]\w*", text)
+        head = word.group(0) if word else ""
+        if head in ("else", "elseif", "end"):
+            return i
+        if head in ("while", "if", "switch"):
+            raise ValueError(f"{head} blocks are not supported")
+        if head == "for":
+            m = re.fullmatch(r"for\s+([A-Za-z_]\w*)\s*=\s*([^:]+):([^:]+)", text)
+            if not m:
+                raise ValueError(f"cannot read the loop {text[:60]!r}; only for i = a:b")
+            lo, hi = (_Matlab(env).evaluate(g) for g in m.group(2, 3))
+            if lo.size != 1 or hi.size != 1 or not np.isfinite([lo.item(), hi.item()]).all():
+                raise ValueError(f"the loop {text[:60]!r} has no scalar bounds")
+            values = np.arange(lo.item(), hi.item() + 0.5 * (hi.item() >= lo.item()))
+            if len(values) > _MAX_LOOP:
+                raise ValueError(f"the loop {text[:60]!r} runs more than {_MAX_LOOP} times")
+            body = statements[i + 1:]
+            used = 0
+            for v in values:
+                env[m.group(1)] = np.array([[float(v)]])
+                used = _run(body, env)
+            if not len(values):
+                used = _run(body, {**env})  # consume the body without running it
+            if used >= len(body) or not re.match(r"end\b", body[used]):
+                raise ValueError(f"the loop {text[:60]!r} has no end")
+            i += used + 2
+            continue
+        name, eq, expr = text.partition("=")
+        if not eq or not re.fullmatch(r"[A-Za-z_]\w*", name.strip()):
+            raise ValueError(f"cannot read the statement {text[:60]!r}")
+        env[name.strip()] = _Matlab(env).evaluate(expr.strip())
+        i += 1
+    return i
 
 
 def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
@@ -257,7 +322,7 @@ def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
     Raises:
         FileNotFoundError: if `path` does not exist.
         DatasetFormatError: naming the file, if it does not define `shape_id`, or defines it with
-            MATLAB this reader does not evaluate (loops, strings), or not as M x 2 vertices.
+            MATLAB this reader does not evaluate (while loops, strings), or not as M x 2 vertices.
     """
     path = os.fspath(path)
     raw = _files.read_regular(path, "MIT shapes file", _files.MAX_JSON_BYTES,
@@ -272,13 +337,9 @@ def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
     k = known.index(shape_id)
     end = heads[k + 1].start() if k + 1 < len(heads) else len(text)
     body = text[heads[k].end():end]
-    body = re.split(r"\belse\b|\bend\b", body)[0]
     env: dict[str, np.ndarray] = {}
     try:
-        if re.search(r"\b(for|while)\b", body):
-            raise ValueError("loops are not supported")
-        for name, expr in _statements(body):
-            env[name] = _Matlab(env).evaluate(expr)
+        _run(_statements(body), env)
         outline = env["shape"]
     except (ValueError, KeyError, IndexError) as exc:
         raise DatasetFormatError(f"{path!r}: cannot read shape {shape_id!r} ({exc})") from None
@@ -299,7 +360,7 @@ def mit_shape(shape_id: str, shapes_file: str | os.PathLike[str],
     Raises:
         FileNotFoundError: if `shapes_file` does not exist.
         DatasetFormatError: naming the file, for a shape it does not define or this library
-            cannot build (only convex outlines make a prism).
+            cannot build (an outline that crosses itself).
     """
     outline = read_outline(shapes_file, shape_id)
     try:
@@ -448,7 +509,7 @@ def mit_push_eval(path: str | os.PathLike[str], *, shapes_file: str | os.PathLik
         FileNotFoundError: if `path` (or the shapes file) does not exist.
         DatasetFormatError: one line naming the file and the problem, for a file that is not a
             .mat, lacks the records' fields, holds NaN poses, names a shape `get_shape.m` does
-            not define (or not as a convex outline), or a folder with no file to read.
+            not define (or defines in MATLAB this reader does not evaluate), or a folder with no file to read.
     """
     path = os.fspath(path)
     height = float(height)
@@ -475,6 +536,132 @@ def mit_push_eval(path: str | os.PathLike[str], *, shapes_file: str | os.PathLik
                                  + ("" if velocity is None and model is None else
                                     f" (velocity {velocity}, model {model})"))
     return out
+
+
+# ---------------------------------------------------------------------------- raw MIT pushes
+
+#: Seconds between the samples of a raw MIT push as `mit_push` resamples it (the streams are at
+#: about 250 Hz; at 10 mm/s the probe moves 0.5 mm a sample).
+MIT_DT = 0.05
+#: Suffixes of the raw MIT push files `mit_push` reads, in the order it prefers one stem's.
+_MIT_EXTS = (".h5", ".json")
+
+
+def mit_file_fields(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The ``key=value`` fields of a raw MIT push file's name, e.g.
+    ``motion_surface=abs_shape=rect1_a=0_v=10_i=0.000_s=0.000_t=0.000.json`` gives
+    {"surface": "abs", "shape": "rect1", "a": "0", "v": "10", "i": "0.000", "s": "0.000",
+    "t": "0.000"} (the speed v in mm/s, the acceleration a, the contact point i, the side s
+    and the push angle t, as the dataset's collection script names them)."""
+    stem = os.path.splitext(os.path.basename(os.fspath(path)))[0]
+    return dict(p.split("=", 1) for p in stem.split("_") if "=" in p)
+
+
+def _mit_push_file(path: str, shapes_file: str | None, dt: float, height: float,
+                   ) -> list[Trial]:
+    from pushrs import logs
+
+    fields = mit_file_fields(path)
+    if "shape" not in fields:
+        raise DatasetFormatError(f"{path!r}: its name has no shape=... field (the dataset's "
+                                 "files are named motion_surface=S_shape=ID_..., e.g. "
+                                 "motion_surface=abs_shape=rect1_a=0_v=10_i=0.000_s=0.000_"
+                                 "t=0.000.json)")
+    shape = mit_shape(fields["shape"], shapes_file or _find_shapes_file(path), height)
+    try:
+        pushes = (logs.read_hdf5(path) if path.lower().endswith(".h5")
+                  else logs.read_json(path))
+    except ValueError as exc:
+        raise DatasetFormatError(str(exc).removeprefix("path: ")) from None
+    trials: list[Trial] = []
+    for push in pushes:
+        for key, prefix in (("tip_pose", "pusher"), ("object_pose", "object")):
+            values = np.c_[push[f"{prefix}_t"], push[f"{prefix}_values"]]
+            bad = ~np.all(np.isfinite(values), axis=1)
+            if bad.any():
+                raise DatasetFormatError(f"{path!r}: {key} row {int(np.argmax(bad))} holds "
+                                         "NaN or infinity")
+            if np.any(np.diff(push[f"{prefix}_t"]) < 0):
+                raise DatasetFormatError(f"{path!r}: {key}'s timestamps go backwards")
+        try:
+            data = logs.from_streams(shape, push["object_t"], push["object_values"],
+                                     push["pusher_t"], push["pusher_values"], dt=dt,
+                                     offset=0.0, height=height / 2, pusher_height=height / 2,
+                                     finger_radius=PROBE_RADIUS, source=path)
+        except ValueError as exc:
+            raise DatasetFormatError(f"{path!r}: {exc}") from None
+        for t in data:
+            t.meta.update({"surface": fields.get("surface"), "shape": fields["shape"],
+                           "velocity": float(fields["v"]) if "v" in fields else None,
+                           "fields": fields})
+            trials.append(t)
+    return trials
+
+
+def mit_push(path: str | os.PathLike[str], *, shapes_file: str | os.PathLike[str] | None
+             = None, dt: float = MIT_DT, height: float = OBJECT_HEIGHT,
+             surface: str | None = None, shape: str | None = None) -> Dataset:
+    """Read raw pushes of the MIT push dataset: its published `.json` and `.h5` files.
+
+    Each file is one push: the probe's path (``tip_pose``), the object's Vicon poses
+    (``object_pose``) and the force-torque sensor's wrench (``ft_wrench``, not read into the
+    trials), each rows of a timestamp and three numbers at about 250 Hz, in metres and radians
+    (`pushrs.logs.MIT_STREAMS`; the layout of the dataset's own converter, peterkty/pnpush,
+    ``parse_bagfile_to_rawjson.py``). Both streams share the recording's clock. Each push
+    becomes a `Trial` resampled every `dt` over the time both streams cover (by
+    `pushrs.logs.from_streams`), the probe a sphere of `PROBE_RADIUS` at the object's
+    mid-height, the object `mit_shape` of the file name's ``shape=`` field (docs/real-data.md).
+    Each trial's meta holds the name's fields (`mit_file_fields`), its surface, shape and speed.
+
+    Args:
+        path: one file, or a folder searched for them (a stem held as both `.h5` and `.json`
+            is read once, from the `.h5`).
+        shapes_file: the dataset's `get_shape.m` (default: in the file's folder or the one
+            above).
+        dt: the trials' sampling interval (s).
+        height: the objects' height (m).
+        surface, shape: for a folder, read only the files of this surface ("abs", "plywood",
+            ...) or shape ("rect1", ...).
+
+    Returns:
+        A `Dataset` of the pushes in file order: of one shape, or of several (`Dataset.shapes`).
+
+    Raises:
+        FileNotFoundError: if `path` (or the shapes file) does not exist.
+        DatasetFormatError: one line naming the file and the problem, for a file that is not
+            JSON or HDF5, lacks a stream or holds one of the wrong layout, holds NaN poses or
+            timestamps that go backwards, has a name without a shape or a shape `get_shape.m`
+            does not define, or a folder with no such file.
+        ValueError: naming the argument, for a bad `dt` or `height`.
+    """
+    path = os.fspath(path)
+    for name, v in (("dt", dt), ("height", height)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be a positive number, got {v!r}")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path!r}: no such file or folder")
+    sf = None if shapes_file is None else os.fspath(shapes_file)
+    if not os.path.isdir(path):
+        files = [path]
+    else:
+        stems: dict[str, str] = {}
+        for root, _, names in sorted(os.walk(path)):
+            for n in sorted(names):
+                stem, ext = os.path.splitext(n)
+                key = os.path.join(root, stem)
+                if ext.lower() in _MIT_EXTS and (key not in stems or _MIT_EXTS.index(
+                        ext.lower()) < _MIT_EXTS.index(os.path.splitext(stems[key])[1])):
+                    stems[key] = os.path.join(root, n)
+        files = [f for f in stems.values()
+                 if (surface is None or mit_file_fields(f).get("surface") == surface)
+                 and (shape is None or mit_file_fields(f).get("shape") == shape)]
+        if not files:
+            raise DatasetFormatError(f"{path!r}: no raw MIT push (.json or .h5) under it"
+                                     + (f" of surface {surface!r}" if surface else "")
+                                     + (f" of shape {shape!r}" if shape else ""))
+    trials = [t for f in files for t in _mit_push_file(f, sf, float(dt), float(height))]
+    return Dataset(trials, config={"source": "mit-push", "dt": float(dt),
+                                   "height": float(height)})
 
 
 def model_end_poses(dataset: Any) -> np.ndarray:
@@ -667,7 +854,7 @@ _ZHOU_FOLDER = re.compile(r"^(?P<object>[a-z]+)_(?P<support>[A-Za-z0-9]+)_"
 
 def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: float = ZHOU_DT,
                   spacing: float = ROD_SPACING, radius: float = ROD_RADIUS,
-                  height: float = OBJECT_HEIGHT, unit: str = "log",
+                  height: float = OBJECT_HEIGHT, unit: str = "log", pusher: str = "plate",
                   ) -> Dataset | dict[str, Dataset]:
     """Read the trajectory logs of Zhou, Hou & Mason (ISRR 2017).
 
@@ -677,8 +864,9 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
     robot row to its last, the pusher's pose is interpolated from the robot's rows and the
     object's from the rows seen at `time - lag` (the object stream's delay), both angles
     unwrapped. The pusher is `rod_plate(spacing, radius)` (the plate spanning the two rods, whose
-    frame `finger_pose` records: x the push direction, y the line of the rods, z down); the
-    object is `bigrect_shape(height)`; both at mid-height of the object.
+    frame `finger_pose` records: x the push direction, y the line of the rods, z down), or with
+    ``pusher="rods"`` the rods themselves, `pushers.two_rods(radius, spacing)` in the same
+    frame; the object is `bigrect_shape(height)`; both at mid-height of the object.
 
     Each trial's meta holds the log's name, its support pattern, its start pose's name
     (`"start"`, e.g. "20_neg30_90": the start relative to the goal in mm, mm, deg, from its
@@ -693,6 +881,7 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
         spacing, radius: the rods' centre distance and tip radius (m).
         height: the object's height (m).
         unit: "log" (each log one `Trial`) or "action" (one `Trial` per push action).
+        pusher: "plate" (the plate spanning the rods) or "rods" (the two rods).
 
     Returns:
         For a file, its `Dataset`; for a folder, a dict from support pattern ("3pts", "ridge")
@@ -700,8 +889,8 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
 
     Raises:
         FileNotFoundError: if `path` does not exist.
-        ValueError: naming the argument, for a bad `lag`, `dt`, `spacing`, `radius`, `height` or
-            `unit`.
+        ValueError: naming the argument, for a bad `lag`, `dt`, `spacing`, `radius`, `height`,
+            `unit` or `pusher`.
         DatasetFormatError: one line naming the file and the problem (`read_zhou_log`), or a
             folder with no log.
     """
@@ -714,10 +903,12 @@ def zhou_isrr2017(path: str | os.PathLike[str], *, lag: float = ZHOU_LAG, dt: fl
                              f" number, got {v}")
     if unit not in ("log", "action"):
         raise ValueError(f"unit: expected 'log' or 'action', got {unit!r}")
+    if pusher not in ("plate", "rods"):
+        raise ValueError(f"pusher: expected 'plate' or 'rods', got {pusher!r}")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path!r}: no such file or folder")
     shape = bigrect_shape(height)
-    pusher = rod_plate(spacing, radius)
+    pusher = rod_plate(spacing, radius) if pusher == "plate" else pushers.two_rods(radius, spacing)
     config = {"source": "zhou-isrr2017", "lag": float(lag), "dt": float(dt),
               "rod_spacing": float(spacing), "rod_radius": float(radius), "height": float(height),
               "unit": unit, "pusher": pusher.to_dict()}

@@ -1,10 +1,12 @@
 """Closest points, contact normals and local contact frames between the finger and an object.
 
 The finger is a `pushrs.pushers.Pusher` (by default a sphere of radius `finger_radius` centred at
-the finger pose's origin; a rod or a plate placed by the finger pose as the pusher frame of
-pushrs.pushers); the object is a `pushrs.shapes.Shape` at a pose. `ProximityQuery` builds a small
-MuJoCo model holding the pusher and the shape's geoms on mocap bodies and calls `mujoco.mj_geomDistance` for every
-finger/object geom pair, keeping the nearest. `local_frames` turns the result into the frames A^p
+the finger pose's origin; a rod, two rods or a plate placed by the finger pose as the pusher frame
+of pushrs.pushers); the object is a `pushrs.shapes.Shape` at a pose. `ProximityQuery` builds a
+small MuJoCo model holding the pusher and the shape's geoms on mocap bodies and calls
+`mujoco.mj_geomDistance` for every finger/object geom pair, keeping the nearest. A shape of several
+convex pieces (a non-convex prism's parts) is the union of its pieces: while the pusher's centre
+(a rod's axis) is outside the object, the nearest piece gives the union's exact distance. `local_frames` turns the result into the frames A^p
 (at the finger's closest point) and B^p (at the object's closest point) of docs/frames.md.
 
 Poses are `(T, 7)` float64 `[x, y, z, qw, qx, qy, qz]` (MuJoCo order).
@@ -149,6 +151,9 @@ class ProximityQuery:
         self._model = mujoco.MjModel.from_xml_string(xml)
         self._data = mujoco.MjData(self._model)
         self._finger_geom = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_GEOM, "finger")
+        finger_body = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_BODY, "finger")
+        self._finger_geoms = [  # one but for two rods: the geoms in rod_bases order
+            g for g in range(self._model.ngeom) if self._model.geom_bodyid[g] == finger_body]
         obj_body = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_BODY, "object")
         self._object_geoms = [
             g for g in range(self._model.ngeom) if self._model.geom_bodyid[g] == obj_body
@@ -184,6 +189,7 @@ class ProximityQuery:
         dist = np.empty(n)
         fpt = np.empty((n, 3))
         opt = np.empty((n, 3))
+        which = np.zeros(n, dtype=np.int64)  # the nearest finger geom (one of two rods)
         fromto = self._fromto
         for t in range(n):
             d.mocap_pos[0] = fp[t, :3]
@@ -192,21 +198,26 @@ class ProximityQuery:
             d.mocap_quat[1] = op[t, 3:]
             mujoco.mj_kinematics(m, d)
             best = np.inf
-            for g in self._object_geoms:
-                dg = mujoco.mj_geomDistance(m, d, self._finger_geom, g, DISTMAX, fromto)
-                if dg < best:
-                    best = dg
-                    fpt[t] = fromto[:3]
-                    opt[t] = fromto[3:]
+            for k, f in enumerate(self._finger_geoms):
+                for g in self._object_geoms:
+                    dg = mujoco.mj_geomDistance(m, d, f, g, DISTMAX, fromto)
+                    if dg < best:
+                        best = dg
+                        which[t] = k
+                        fpt[t] = fromto[:3]
+                        opt[t] = fromto[3:]
             dist[t] = best
         if self.pusher.kind == "plate":
             return self._box_normals(fp, dist, fpt, opt)
         # The normal: from the object's closest point to the nearest point of the sphere's centre
-        # (the rod's axis). Valid whether the two are apart or interpenetrate (as long as the centre
-        # stays outside the object, i.e. the depth is below the radius); the finger point is then
-        # re-derived on the surface along -normal.
+        # (the rod's axis; of two rods the nearer's). Valid whether the two are apart or
+        # interpenetrate (as long as the centre stays outside the object, i.e. the depth is below
+        # the radius); the finger point is then re-derived on the surface along -normal.
         centre = fp[:, :3]
-        if self.pusher.kind == "rod":  # the axis runs core_length along the frame's -z
+        if self.pusher.kind == "two_rods":  # each rod's axis starts at its base point
+            rot = quat_to_mat(fp[:, 3:])
+            centre = centre + np.einsum("tij,tj->ti", rot, self.pusher.rod_bases[which])
+        if self.pusher.kind in ("rod", "two_rods"):  # the axis runs core_length along -z
             axis = -quat_to_mat(fp[:, 3:])[:, :, 2]
             s = np.clip(np.sum((opt - centre) * axis, axis=1), 0.0, self.pusher.core_length)
             centre = centre + s[:, None] * axis
@@ -229,7 +240,7 @@ class ProximityQuery:
         array code (bit for bit, tested), without its per-call overhead (a rollout queries one
         row at a time, hundreds of times). None for anything else, which :meth:`query`'s array
         code then handles (and rejects with its messages)."""
-        if not (self.pusher.kind != "plate"
+        if not (self.pusher.kind in ("sphere", "rod")
                 and isinstance(finger_pose, np.ndarray) and isinstance(object_pose, np.ndarray)
                 and finger_pose.dtype == np.float64 and object_pose.dtype == np.float64
                 and finger_pose.size == 7 and object_pose.size == 7
