@@ -120,6 +120,7 @@ impl KernelDensity {
             dropped_mass: 0.0,
             stats_exact: true,
             z: None,
+            y: None,
         };
         if let Some(cap) = max_samples {
             if out.sel.len() > cap {
@@ -147,6 +148,7 @@ impl KernelDensity {
             dropped_mass: 0.0,
             stats_exact: true,
             z: None,
+            y: None,
         };
         if let Fallback::Nearest(k) = fallback {
             let d = self.sq_mahalanobis(y, dims)?;
@@ -173,6 +175,7 @@ impl KernelDensity {
             dropped_mass,
             stats_exact,
             z: pre,
+            y: y_pre,
         } = s;
         let mut is_cond = vec![false; self.dim];
         for &j in dims {
@@ -183,9 +186,10 @@ impl KernelDensity {
         let z = match pre {
             Some(z) if z.len() == sel.len() * l => z,
             _ => {
+                let cols = self.cols();
                 let mut z = vec![0.0; sel.len() * l];
                 for (k, &j) in free.iter().enumerate() {
-                    let col = &self.cols[j];
+                    let col = &cols[j];
                     for (row, &(i, _)) in z.chunks_exact_mut(l).zip(&sel) {
                         row[k] = col[i];
                     }
@@ -212,6 +216,9 @@ impl KernelDensity {
             n_within,
             dropped_mass,
             stats_exact,
+            y_sel: y_pre
+                .filter(|y| y.len() == sel.len() * dims.len())
+                .map(|y| (dims.to_vec(), y)),
         }
     }
 
@@ -223,10 +230,11 @@ impl KernelDensity {
     /// (partial sums only grow). The arithmetic per sample is the same whatever the thread count,
     /// so the result is too.
     pub(crate) fn within(&self, y: &[f64], dims: &[usize], d_max: f64) -> Vec<(usize, f64)> {
+        let cols = self.cols();
         let scaled: Vec<(&[f64], f64, f64)> = dims
             .iter()
             .zip(y)
-            .map(|(&j, &yj)| (self.cols[j].as_slice(), yj, 1.0 / self.h[j]))
+            .map(|(&j, &yj)| (cols[j].as_slice(), yj, 1.0 / self.h[j]))
             .collect();
         let n_blocks = self.n.div_ceil(BLOCK);
         let n = self.n;
@@ -268,6 +276,10 @@ pub struct Conditional {
     pub(crate) n_within: usize,
     pub(crate) dropped_mass: f64,
     pub(crate) stats_exact: bool,
+    /// The conditioning dimensions and, row-major in `indices`' order, the selected samples'
+    /// values of them, when the index gathered them from its rows (the local linear shift reads
+    /// them there instead of from the density's columns, which an index may hold instead).
+    pub(crate) y_sel: Option<(Vec<usize>, Vec<f64>)>,
 }
 
 /// Samples chosen for a conditional, `(index, d_i)`, with what the choice saw.
@@ -281,6 +293,9 @@ pub(crate) struct Selection {
     /// The free dimensions of the selected samples, row-major in `sel`'s order, when the
     /// selection already gathered them (the index, from its leaf-ordered rows).
     pub(crate) z: Option<Vec<f64>>,
+    /// Their conditioning dimensions likewise (in the conditional's `dims` order), when the
+    /// selection gathered them.
+    pub(crate) y: Option<Vec<f64>>,
 }
 
 /// Keeps the `cap` samples of `sel` with the smallest distances (ties by index), in no order.

@@ -7,18 +7,116 @@ use crate::scan::SCAN_CHUNK;
 use crate::LN_2PI;
 use crate::{CondIndex, MIN_BANDWIDTH};
 use rayon::prelude::*;
-use std::sync::{Arc, Mutex};
+use std::ops::Deref;
+use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard};
 
 /// A joint sample set with diagonal Gaussian kernels.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct KernelDensity {
     pub(crate) dim: usize,
     pub(crate) n: usize,
-    /// `cols[j][i]` is dimension j of sample i.
-    pub(crate) cols: Vec<Vec<f64>>,
+    /// The samples: by column, or in the index that holds them ([`KernelDensity::cols`]).
+    pub(crate) cols: Columns,
     pub(crate) rule: BandwidthRule,
     pub(crate) h: Vec<f64>,
     pub(crate) indexes: IndexCache,
+}
+
+impl PartialEq for KernelDensity {
+    fn eq(&self, other: &Self) -> bool {
+        self.dim == other.dim
+            && self.n == other.n
+            && self.rule == other.rule
+            && self.h == other.h
+            && *self.cols() == *other.cols()
+    }
+}
+
+/// Where the samples are. A [`CondIndex`] built over all of them copies every column into its
+/// leaf-ordered rows, so once one exists the columns are dropped and read back from it on the
+/// rare paths that need them (the full scans, the fallback, `to_rows`): one copy of the samples
+/// instead of two, which halves a fitted model's memory.
+#[derive(Debug)]
+pub(crate) struct Columns(RwLock<Held>);
+
+#[derive(Debug, Clone)]
+pub enum Held {
+    /// `cols[j][i]` is dimension j of sample i.
+    Cols(Vec<Vec<f64>>),
+    /// Every sample is in this index's rows.
+    Index(Arc<CondIndex>),
+}
+
+impl Clone for Columns {
+    fn clone(&self) -> Self {
+        let g = self
+            .0
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Self(RwLock::new(g.clone()))
+    }
+}
+
+impl Columns {
+    fn new(dim: usize) -> Self {
+        Self(RwLock::new(Held::Cols(vec![Vec::new(); dim])))
+    }
+
+    /// The columns to append to (read back from the index if it holds them).
+    fn get_mut(&mut self, dim: usize, n: usize) -> &mut Vec<Vec<f64>> {
+        let held = self
+            .0
+            .get_mut()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Held::Index(ix) = held {
+            *held = Held::Cols(ix.read_columns(dim, n));
+        }
+        match held {
+            Held::Cols(c) => c,
+            Held::Index(_) => unreachable!("the columns were read back just above"),
+        }
+    }
+
+    /// Drops the columns: `ix` holds every sample.
+    pub(crate) fn hand_to(&self, ix: Arc<CondIndex>) {
+        let mut g = self
+            .0
+            .write()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        *g = Held::Index(ix);
+    }
+
+    /// Whether the columns are held (not only in an index).
+    pub(crate) fn held(&self) -> bool {
+        matches!(
+            *self
+                .0
+                .read()
+                .unwrap_or_else(std::sync::PoisonError::into_inner),
+            Held::Cols(_)
+        )
+    }
+}
+
+/// The columns of a [`KernelDensity`]: borrowed, or read back from the index holding them.
+pub enum ColsRef<'a> {
+    /// The density's own columns.
+    Held(RwLockReadGuard<'a, Held>),
+    /// A copy read back from the index's rows.
+    Read(Vec<Vec<f64>>),
+}
+
+impl Deref for ColsRef<'_> {
+    type Target = [Vec<f64>];
+    fn deref(&self) -> &[Vec<f64>] {
+        match self {
+            ColsRef::Held(g) => match &**g {
+                Held::Cols(c) => c,
+                Held::Index(_) => &[],
+            },
+            ColsRef::Read(c) => c,
+        }
+    }
 }
 
 /// The [`CondIndex`]es built so far, one per set of conditioning dims. [`KernelDensity::add`]
@@ -43,6 +141,9 @@ impl IndexCache {
         }
         let ix = Arc::new(CondIndex::build(kde, dims));
         v.push(ix.clone());
+        if ix.n_indexed() == kde.n && kde.n >= crate::MIN_INDEXED {
+            kde.cols.hand_to(ix.clone());
+        }
         ix
     }
 }
@@ -98,7 +199,7 @@ impl KernelDensity {
         let mut kde = Self {
             dim,
             n: 0,
-            cols: vec![Vec::new(); dim],
+            cols: Columns::new(dim),
             rule,
             h: vec![1.0; dim],
             indexes: IndexCache::default(),
@@ -120,8 +221,9 @@ impl KernelDensity {
     /// [`KdeError::LenMismatch`], [`KdeError::NonFinite`]; the density is unchanged on error.
     pub fn add(&mut self, rows: &[f64]) -> Result<(), KdeError> {
         self.check_rows("samples", rows)?;
+        let cols = self.cols.get_mut(self.dim, self.n);
         for row in rows.chunks_exact(self.dim) {
-            for (col, &v) in self.cols.iter_mut().zip(row) {
+            for (col, &v) in cols.iter_mut().zip(row) {
                 col.push(v);
             }
         }
@@ -152,9 +254,12 @@ impl KernelDensity {
                 .powf(1.0 / (self.dim as f64 + 4.0)),
             BandwidthRule::Scott => (self.n as f64).powf(-1.0 / (self.dim as f64 + 4.0)),
         };
-        for (h, col) in self.h.iter_mut().zip(&self.cols) {
-            *h = (std_dev(col) * factor).max(MIN_BANDWIDTH);
-        }
+        let h: Vec<f64> = self
+            .cols()
+            .iter()
+            .map(|col| (std_dev(col) * factor).max(MIN_BANDWIDTH))
+            .collect();
+        self.h = h;
     }
 
     /// Number of dimensions D.
@@ -178,15 +283,40 @@ impl KernelDensity {
     }
 
     /// Column `j` (N,).
-    pub fn column(&self, j: usize) -> &[f64] {
-        &self.cols[j]
+    pub fn column(&self, j: usize) -> Vec<f64> {
+        self.cols()[j].clone()
+    }
+
+    /// The columns, `cols[j][i]` dimension j of sample i: borrowed, or read back (O(N D)) from
+    /// the index that holds the samples once one is built.
+    pub fn cols(&self) -> ColsRef<'_> {
+        let g = self
+            .cols
+            .0
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        match &*g {
+            Held::Cols(_) => ColsRef::Held(g),
+            Held::Index(ix) => ColsRef::Read(ix.read_columns(self.dim, self.n)),
+        }
+    }
+
+    /// Bytes of the samples held by column (none once an index holds them; the indexes count
+    /// apart, [`CondIndex::bytes`]).
+    pub fn column_bytes(&self) -> usize {
+        if self.cols.held() {
+            8 * self.n * self.dim
+        } else {
+            0
+        }
     }
 
     /// All samples, row-major N x D.
     pub fn to_rows(&self) -> Vec<f64> {
+        let cols = self.cols();
         let mut out = Vec::with_capacity(self.n * self.dim);
         for i in 0..self.n {
-            out.extend(self.cols.iter().map(|c| c[i]));
+            out.extend(cols.iter().map(|c| c[i]));
         }
         out
     }
@@ -201,20 +331,27 @@ impl KernelDensity {
         let norm = -(self.n as f64).ln()
             - self.h.iter().map(|h| h.ln()).sum::<f64>()
             - 0.5 * self.dim as f64 * LN_2PI;
+        let cols = self.cols();
+        let cols: &[Vec<f64>] = &cols;
         Ok(x.par_chunks_exact(self.dim)
             .map(|row| {
-                let d = self.sq_distances_serial(row, &dims);
+                let d = self.sq_distances_serial(cols, row, &dims);
                 let neg: Vec<f64> = d.iter().map(|v| -0.5 * v).collect();
                 logsumexp(&neg) + norm
             })
             .collect())
     }
 
-    pub(crate) fn sq_distances_serial(&self, y: &[f64], dims: &[usize]) -> Vec<f64> {
+    pub(crate) fn sq_distances_serial(
+        &self,
+        cols: &[Vec<f64>],
+        y: &[f64],
+        dims: &[usize],
+    ) -> Vec<f64> {
         let mut acc = vec![0.0; self.n];
         for (&j, &yj) in dims.iter().zip(y) {
             let ih = 1.0 / self.h[j];
-            for (a, &c) in acc.iter_mut().zip(&self.cols[j]) {
+            for (a, &c) in acc.iter_mut().zip(&cols[j]) {
                 let u = (yj - c) * ih;
                 *a += u * u;
             }
@@ -229,6 +366,8 @@ impl KernelDensity {
     /// See [`KernelDensity::conditional`].
     pub fn sq_mahalanobis(&self, y: &[f64], dims: &[usize]) -> Result<Vec<f64>, KdeError> {
         self.check_dims(y, dims)?;
+        let cols = self.cols();
+        let cols: &[Vec<f64>] = &cols;
         let mut acc = vec![0.0; self.n];
         acc.par_chunks_mut(SCAN_CHUNK)
             .enumerate()
@@ -236,7 +375,7 @@ impl KernelDensity {
                 let start = c * SCAN_CHUNK;
                 for (&j, &yj) in dims.iter().zip(y) {
                     let ih = 1.0 / self.h[j];
-                    let col = &self.cols[j][start..start + chunk.len()];
+                    let col = &cols[j][start..start + chunk.len()];
                     for (a, &v) in chunk.iter_mut().zip(col) {
                         let u = (yj - v) * ih;
                         *a += u * u;

@@ -36,9 +36,10 @@ use crate::KernelDensity;
 pub const LEAF: usize = 64;
 
 /// Rotated (principal) coordinates kept per sample for the bounds: on the benchmark's data
-/// (four latent causes in 12-18 conditioning columns) four already bound the cap's distances
-/// within a few percent; eight leave room for data with more causes at little cost.
-pub const PROJ_DIMS: usize = 8;
+/// (four latent causes in 12-18 conditioning columns) four bound the cap's distances within a
+/// few percent. Eight cost 16 more bytes a sample and expert and were no faster (a bound only
+/// filters; the selection is exact whatever their number).
+pub const PROJ_DIMS: usize = 4;
 
 /// Members of a node looked at to choose its split dimension.
 const SPREAD_SAMPLE: usize = 512;
@@ -62,7 +63,8 @@ pub struct CondIndex {
     n_indexed: usize,
     /// Leaf `l` holds positions `starts[l] .. starts[l + 1]`.
     starts: Vec<usize>,
-    /// Position of each sample index in leaf order.
+    /// Position of each sample index in leaf order, only where an index and a position do not
+    /// pack into one word (otherwise empty: a selection carries the position with the index).
     inv: Vec<usize>,
     /// The samples in leaf order, row-major, `width + 1` values each: the conditioning
     /// dimensions (in `dims` order), the sample's index (exact in f64 below 2^53), then the free
@@ -140,15 +142,16 @@ impl CondIndex {
         let n = kde.n;
         let m = PROJ_DIMS.min(k);
         let h_build: Vec<f64> = dims.iter().map(|&j| kde.h[j]).collect();
+        let cols = kde.cols();
         let mean: Vec<f64> = dims
             .iter()
             .zip(&h_build)
-            .map(|(&j, h)| kde.cols[j].iter().map(|v| v / h).sum::<f64>() / n.max(1) as f64)
+            .map(|(&j, h)| cols[j].iter().map(|v| v / h).sum::<f64>() / n.max(1) as f64)
             .collect();
         // Centred scaled rows.
         let mut rows = vec![0.0; n * k];
         for (kk, (&j, h)) in dims.iter().zip(&h_build).enumerate() {
-            for (i, v) in kde.cols[j].iter().enumerate() {
+            for (i, v) in cols[j].iter().enumerate() {
                 rows[i * k + kk] = v / h - mean[kk];
             }
         }
@@ -192,7 +195,7 @@ impl CondIndex {
         for a0 in (0..n).step_by(512) {
             let b0 = (a0 + 512).min(n);
             for (c, &j) in order.iter().enumerate() {
-                for (t, &v) in kde.cols[j][a0..b0].iter().enumerate() {
+                for (t, &v) in cols[j][a0..b0].iter().enumerate() {
                     full[(a0 + t) * w + c] = v;
                 }
             }
@@ -205,6 +208,7 @@ impl CondIndex {
             row[k + 1..].copy_from_slice(&src[k..]);
         }
         drop(full);
+        drop(cols);
         // The rotated coordinates row-major too (one cache line per sample for m = 8).
         let mut prow = vec![0.0; n * m];
         for (r, c) in proj_rows.iter().enumerate() {
@@ -212,9 +216,13 @@ impl CondIndex {
                 prow[i * m + r] = v;
             }
         }
-        let mut inv = vec![0usize; n];
-        for (p, &i) in perm.iter().enumerate() {
-            inv[i] = p;
+        // Only needed where positions and indices do not pack into one word (see `select`).
+        let mut inv = Vec::new();
+        if !packs(n) {
+            inv = vec![0usize; n];
+            for (p, &i) in perm.iter().enumerate() {
+                inv[i] = p;
+            }
         }
         let n_leaves = lens.len();
         let mut proj = vec![0.0f32; n * m];
@@ -273,6 +281,34 @@ impl CondIndex {
     /// (more than a quarter of the indexed ones): the cache then rebuilds the index.
     pub(crate) fn is_stale(&self, n: usize) -> bool {
         n - self.n_indexed > (self.n_indexed / 4).max(2 * BLOCK)
+    }
+
+    /// The density's columns (`dim` of them, `n` samples, `n` at least `n_indexed`) read back
+    /// from the rows: the index holds every sample once the density has dropped its own
+    /// columns (`crate::density::Columns`), and only then is this called.
+    pub(crate) fn read_columns(&self, dim: usize, n: usize) -> Vec<Vec<f64>> {
+        let k = self.dims.len();
+        let stride = self.width + 1;
+        let mut is_cond = vec![false; dim];
+        for &j in &self.dims {
+            is_cond[j] = true;
+        }
+        // Row slot of each density dimension.
+        let mut slot = vec![0usize; dim];
+        for (c, &j) in self.dims.iter().enumerate() {
+            slot[j] = c;
+        }
+        for (c, j) in (0..dim).filter(|&j| !is_cond[j]).enumerate() {
+            slot[j] = k + 1 + c;
+        }
+        let mut cols = vec![vec![0.0; n]; dim];
+        for row in self.rows.chunks_exact(stride) {
+            let i = row[k] as usize;
+            for (col, &s) in cols.iter_mut().zip(&slot) {
+                col[i] = row[s];
+            }
+        }
+        cols
     }
 
     /// Number of leaves.
@@ -395,14 +431,16 @@ impl CondIndex {
             }
         };
         // Indices and positions fit in 32 bits each (the tail's are packed too).
-        let packed = usize::BITS == 64 && kde.n < (1usize << 32);
-        // The tail (samples added since the build), in blocks over the density's own columns.
-        if kde.n > self.n_indexed {
+        let packed = packs(kde.n);
+        // The tail (samples added since the build), in blocks over the density's own columns
+        // (which it holds when it has more samples than the index).
+        let cols = (kde.n > self.n_indexed).then(|| kde.cols());
+        if let Some(cols) = &cols {
             let tail: Vec<(&[f64], f64, f64)> = self
                 .dims
                 .iter()
                 .zip(y)
-                .map(|(&j, &yj)| (kde.cols[j].as_slice(), yj, 1.0 / kde.h[j]))
+                .map(|(&j, &yj)| (cols[j].as_slice(), yj, 1.0 / kde.h[j]))
                 .collect();
             for a in (self.n_indexed..kde.n).step_by(BLOCK) {
                 let len = BLOCK.min(kde.n - a);
@@ -533,6 +571,7 @@ impl CondIndex {
         // tail's from the density's columns.
         let free = self.width - k;
         let mut z = Vec::with_capacity(kept.len() * free);
+        let mut yk = Vec::with_capacity(kept.len() * k);
         let mut is_cond = vec![false; kde.dim];
         for &j in &self.dims {
             is_cond[j] = true;
@@ -553,13 +592,11 @@ impl CondIndex {
             e.0 = i;
             if p != TAIL {
                 let r = p * stride;
+                yk.extend_from_slice(&self.rows[r..r + k]);
                 z.extend_from_slice(&self.rows[r + k + 1..r + stride]);
-            } else {
-                z.extend(
-                    (0..kde.dim)
-                        .filter(|&j| !is_cond[j])
-                        .map(|j| kde.cols[j][i]),
-                );
+            } else if let Some(cols) = &cols {
+                yk.extend(self.dims.iter().map(|&j| cols[j][i]));
+                z.extend((0..kde.dim).filter(|&j| !is_cond[j]).map(|j| cols[j][i]));
             }
         }
         let dropped_mass = if within > kept.len() {
@@ -577,8 +614,15 @@ impl CondIndex {
             dropped_mass,
             stats_exact,
             z: Some(z),
+            y: Some(yk),
         })
     }
+}
+
+/// Whether a sample's index and its position fit in one word, 32 bits each (then the index
+/// keeps no map from index to position).
+fn packs(n: usize) -> bool {
+    usize::BITS == 64 && n < (1usize << 32)
 }
 
 /// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).

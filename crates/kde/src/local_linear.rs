@@ -90,10 +90,22 @@ impl Conditional {
         let inv_h: Vec<f64> = dims.iter().map(|&j| 1.0 / kde.h[j]).collect();
         // The samples' scaled offsets, row-major n x k.
         let mut a = vec![0.0; n * k];
-        for (c, (&j, (&yj, &ih))) in dims.iter().zip(y.iter().zip(&inv_h)).enumerate() {
-            let col = &kde.cols[j];
-            for (row, &r) in a.chunks_exact_mut(k).zip(&rows) {
-                row[c] = (col[self.indices[r]] - yj) * ih;
+        match &self.y_sel {
+            Some((d, ys)) if d == dims => {
+                for (c, (&yj, &ih)) in y.iter().zip(&inv_h).enumerate() {
+                    for (row, &r) in a.chunks_exact_mut(k).zip(&rows) {
+                        row[c] = (ys[r * k + c] - yj) * ih;
+                    }
+                }
+            }
+            _ => {
+                let cols = kde.cols();
+                for (c, (&j, (&yj, &ih))) in dims.iter().zip(y.iter().zip(&inv_h)).enumerate() {
+                    let col = &cols[j];
+                    for (row, &r) in a.chunks_exact_mut(k).zip(&rows) {
+                        row[c] = (col[self.indices[r]] - yj) * ih;
+                    }
+                }
             }
         }
         // Weighted normal equations of [1, a] -> z: the upper triangle of G, and R.

@@ -485,6 +485,53 @@ mod inner {
     }
 
     #[test]
+    fn an_index_holds_the_samples_in_place_of_the_columns() {
+        // A copy that never builds an index keeps its columns: every answer must equal its.
+        let mut k = index_data(MIN_INDEXED + 300, 31, true);
+        let plain = k.clone();
+        let rows = k.to_rows();
+        assert_eq!(k.column_bytes(), 8 * k.n_samples() * k.dim());
+        let dims = [0, 2];
+        let ix = k.index(&dims).expect("index");
+        assert_eq!(k.column_bytes(), 0, "the index holds the samples");
+        assert_eq!(k.to_rows(), rows);
+        assert_eq!(k, plain);
+        let y: Vec<f64> = dims.iter().map(|&j| rows[7 * k.dim() + j] + 0.01).collect();
+        let far: Vec<f64> = y.iter().map(|v| v + 1e3).collect();
+        for q in [&y, &far] {
+            for cap in [None, Some(40)] {
+                let a = plain.conditional_capped(q, &dims, 4.0, Fallback::Nearest(9), cap);
+                let b = k.conditional_capped(q, &dims, 4.0, Fallback::Nearest(9), cap);
+                let c = k.conditional_indexed(q, &dims, 4.0, Fallback::Nearest(9), cap);
+                let (a, b, c) = (a.expect("plain"), b.expect("scan"), c.expect("index"));
+                assert_eq!(a, b);
+                assert_eq!(a.indices(), c.indices());
+                assert_eq!(a.samples(), c.samples());
+                assert_eq!(a.log_weights(), c.log_weights());
+                // The local linear shift reads the conditioning values the index gathered.
+                let (mut a, mut c) = (a, c);
+                let ra = a.shift_local_linear(&plain, q, &dims, 1.0, |_| true);
+                let rc = c.shift_local_linear(&k, q, &dims, 1.0, |_| true);
+                assert_eq!(ra.expect("plain"), rc.expect("index"));
+                assert_eq!(a.samples(), c.samples());
+            }
+        }
+        let x = &rows[..5 * k.dim()];
+        assert_eq!(
+            plain.log_density(x).expect("plain"),
+            k.log_density(x).expect("index")
+        );
+        // Adding reads the columns back first; the index stays valid with a tail.
+        let more = index_data(50, 32, true).to_rows();
+        let mut plain = plain;
+        plain.add(&more).expect("add");
+        k.add(&more).expect("add");
+        assert_eq!(k.column_bytes(), 8 * k.n_samples() * k.dim());
+        assert_eq!(k, plain);
+        assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("kept")));
+    }
+
+    #[test]
     fn index_follows_add_and_checks_dims() {
         let mut k = index_data(MIN_INDEXED + 1, 23, true);
         let dims = [0, 1, 2];

@@ -79,6 +79,13 @@ impl PyKde {
         self.inner.dim()
     }
 
+    /// Bytes of the samples held by column: 8 N D, or 0 once a k-d index holds them (its
+    /// bytes are `build_index`'s answer).
+    #[getter]
+    fn column_bytes(&self) -> usize {
+        self.inner.column_bytes()
+    }
+
     /// The joint samples (N, D), a copy.
     #[getter]
     fn samples(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {

@@ -271,6 +271,12 @@ def bench_size(n: int, *, queries: int, reference: bool, uncapped: bool,
     index_bytes = kg.build_index(list(range(KG))) + kl.build_index(list(range(KL)))
     out["index_build_s"] = time.perf_counter() - t0
     out["index_bytes_per_sample"] = index_bytes / n
+    # Once an index holds a density's samples, the density drops its own columns: what a
+    # fitted model keeps per sample is the columns still held plus the indexes.
+    out["bytes_per_sample"] = (kg.column_bytes + kl.column_bytes + index_bytes) / n
+    rss2 = _rss_bytes()
+    if rss0 is not None and rss2 is not None:
+        out["bytes_per_sample_rss_indexed"] = (rss2 - rss0) / n
 
     def rust(threads, cap, use_index=True, search="de"):
         cond, found = core_options({**settings, "max_samples": cap}, search, use_index)
@@ -567,6 +573,16 @@ def format_table(res: dict) -> str:
                         else "")
                      + (f", + {r['index_bytes_per_sample']:.0f} B of k-d index (built in "
                         f"{r['index_build_s'] * 1e3:.1f} ms)" if "index_build_s" in r else ""))
+        if "bytes_per_sample" in r:
+            lines.append(f"N={r['n']:,}: stored {r['bytes_per_sample']:.0f} B per joint sample "
+                         "with its indexes (target <= 400)"
+                         + (f", {r['bytes_per_sample_rss_indexed']:.0f} B measured (RSS)"
+                            if r.get("bytes_per_sample_rss_indexed") is not None else ""))
+    if 100_000 in sizes and 1_000_000 in sizes:
+        g = (sizes[1_000_000]["newton_1t"]["median_s"]
+             / sizes[100_000]["newton_1t"]["median_s"])
+        lines.append(f"newton step (1 thread) growth N=100,000 -> 1,000,000: {g:.2f}x "
+                     "(target <= 1.3)")
     lines.extend(target_lines(res))
     ro = res.get("rollout")
     if ro is not None:
