@@ -188,26 +188,28 @@ impl CondIndex {
             .chain((0..kde.dim).filter(|&j| !is_cond[j]))
             .collect();
         let width = order.len();
-        // A row-major copy in sample order first (blocks of samples, so the column reads are
-        // sequential), then whole rows in leaf order: one random access per row, not per value.
-        let w = width.max(1);
-        let mut full = vec![0.0; n * width];
+        // Rows written in place in leaf order from blocks of samples: the column reads are
+        // sequential and a block's rows (512 of them) stay in cache while its columns are
+        // scattered into them. (A row-major copy in sample order first, then moved whole, cost
+        // a third copy of the samples at the fit's peak.)
+        let mut pos_of = vec![0usize; n];
+        for (p, &i) in perm.iter().enumerate() {
+            pos_of[i] = p;
+        }
+        let stride = width + 1;
+        let mut out_rows = vec![0.0; n * stride];
         for a0 in (0..n).step_by(512) {
             let b0 = (a0 + 512).min(n);
             for (c, &j) in order.iter().enumerate() {
-                for (t, &v) in cols[j][a0..b0].iter().enumerate() {
-                    full[(a0 + t) * w + c] = v;
+                let slot = if c < k { c } else { c + 1 };
+                for (&v, &p) in cols[j][a0..b0].iter().zip(&pos_of[a0..b0]) {
+                    out_rows[p * stride + slot] = v;
                 }
             }
+            for (i, &p) in pos_of.iter().enumerate().take(b0).skip(a0) {
+                out_rows[p * stride + k] = i as f64;
+            }
         }
-        let mut out_rows = vec![0.0; n * (width + 1)];
-        for (row, &i) in out_rows.chunks_exact_mut(width + 1).zip(&perm) {
-            let src = &full[i * w..i * w + width];
-            row[..k].copy_from_slice(&src[..k]);
-            row[k] = i as f64;
-            row[k + 1..].copy_from_slice(&src[k..]);
-        }
-        drop(full);
         drop(cols);
         // The rotated coordinates row-major too (one cache line per sample for m = 8).
         let mut prow = vec![0.0; n * m];
@@ -217,13 +219,7 @@ impl CondIndex {
             }
         }
         // Only needed where positions and indices do not pack into one word (see `select`).
-        let mut inv = Vec::new();
-        if !packs(n) {
-            inv = vec![0usize; n];
-            for (p, &i) in perm.iter().enumerate() {
-                inv[i] = p;
-            }
-        }
+        let inv = if packs(n) { Vec::new() } else { pos_of };
         let n_leaves = lens.len();
         let mut proj = vec![0.0f32; n * m];
         let mut lo = vec![0.0f32; n_leaves * m];
