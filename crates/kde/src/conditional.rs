@@ -186,15 +186,8 @@ impl KernelDensity {
         let z = match pre {
             Some(z) if z.len() == sel.len() * l => z,
             _ => {
-                let cols = self.cols();
-                let mut z = vec![0.0; sel.len() * l];
-                for (k, &j) in free.iter().enumerate() {
-                    let col = &cols[j];
-                    for (row, &(i, _)) in z.chunks_exact_mut(l).zip(&sel) {
-                        row[k] = col[i];
-                    }
-                }
-                z
+                let idx: Vec<usize> = sel.iter().map(|p| p.0).collect();
+                self.gather(&idx, &free)
             }
         };
         let indices: Vec<usize> = sel.iter().map(|p| p.0).collect();
@@ -230,6 +223,18 @@ impl KernelDensity {
     /// (partial sums only grow). The arithmetic per sample is the same whatever the thread count,
     /// so the result is too.
     pub(crate) fn within(&self, y: &[f64], dims: &[usize], d_max: f64) -> Vec<(usize, f64)> {
+        if let Some(ix) = self.holder() {
+            // The index holds the samples: its rows in one pass, then by index.
+            let ih: Vec<f64> = dims.iter().map(|&j| 1.0 / self.h[j]).collect();
+            let mut out = Vec::new();
+            ix.distances(self.dim, y, dims, &ih, |i, d| {
+                if d <= d_max {
+                    out.push((i, d));
+                }
+            });
+            out.sort_unstable_by_key(|p| p.0);
+            return out;
+        }
         let cols = self.cols();
         let scaled: Vec<(&[f64], f64, f64)> = dims
             .iter()

@@ -301,6 +301,33 @@ impl KernelDensity {
         }
     }
 
+    /// The index holding the samples, once the columns are dropped.
+    pub(crate) fn holder(&self) -> Option<Arc<CondIndex>> {
+        match &*self
+            .cols
+            .0
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+        {
+            Held::Cols(_) => None,
+            Held::Index(ix) => Some(ix.clone()),
+        }
+    }
+
+    /// Dimensions `dims` of the samples `idx`, row-major in `idx` order (from the columns, or
+    /// from the rows of the index that holds them).
+    pub(crate) fn gather(&self, idx: &[usize], dims: &[usize]) -> Vec<f64> {
+        if let Some(ix) = self.holder() {
+            return ix.gather(self.dim, idx, dims);
+        }
+        let cols = self.cols();
+        let mut out = Vec::with_capacity(idx.len() * dims.len());
+        for &i in idx {
+            out.extend(dims.iter().map(|&j| cols[j][i]));
+        }
+        out
+    }
+
     /// Bytes of the samples held by column (none once an index holds them; the indexes count
     /// apart, [`CondIndex::bytes`]).
     pub fn column_bytes(&self) -> usize {
@@ -366,6 +393,12 @@ impl KernelDensity {
     /// See [`KernelDensity::conditional`].
     pub fn sq_mahalanobis(&self, y: &[f64], dims: &[usize]) -> Result<Vec<f64>, KdeError> {
         self.check_dims(y, dims)?;
+        if let Some(ix) = self.holder() {
+            let ih: Vec<f64> = dims.iter().map(|&j| 1.0 / self.h[j]).collect();
+            let mut acc = vec![0.0; self.n];
+            ix.distances(self.dim, y, dims, &ih, |i, d| acc[i] = d);
+            return Ok(acc);
+        }
         let cols = self.cols();
         let cols: &[Vec<f64>] = &cols;
         let mut acc = vec![0.0; self.n];

@@ -66,6 +66,9 @@ pub struct CondIndex {
     /// Position of each sample index in leaf order, only where an index and a position do not
     /// pack into one word (otherwise empty: a selection carries the position with the index).
     inv: Vec<usize>,
+    /// The same where they pack (otherwise empty): the density's rare paths find a sample's
+    /// row through it once the index holds the samples.
+    inv32: Vec<u32>,
     /// The samples in leaf order, row-major, `width + 1` values each: the conditioning
     /// dimensions (in `dims` order), the sample's index (exact in f64 below 2^53), then the free
     /// dimensions in increasing order (a conditional's `z`). The index sits in the cache line
@@ -219,6 +222,11 @@ impl CondIndex {
             }
         }
         // Only needed where positions and indices do not pack into one word (see `select`).
+        let inv32: Vec<u32> = if packs(n) {
+            pos_of.iter().map(|&p| p as u32).collect()
+        } else {
+            Vec::new()
+        };
         let inv = if packs(n) { Vec::new() } else { pos_of };
         let n_leaves = lens.len();
         let mut proj = vec![0.0f32; n * m];
@@ -243,6 +251,7 @@ impl CondIndex {
             dims: dims.to_vec(),
             n_indexed: n,
             inv,
+            inv32,
             starts,
             rows: out_rows,
             width,
@@ -285,18 +294,7 @@ impl CondIndex {
     pub(crate) fn read_columns(&self, dim: usize, n: usize) -> Vec<Vec<f64>> {
         let k = self.dims.len();
         let stride = self.width + 1;
-        let mut is_cond = vec![false; dim];
-        for &j in &self.dims {
-            is_cond[j] = true;
-        }
-        // Row slot of each density dimension.
-        let mut slot = vec![0usize; dim];
-        for (c, &j) in self.dims.iter().enumerate() {
-            slot[j] = c;
-        }
-        for (c, j) in (0..dim).filter(|&j| !is_cond[j]).enumerate() {
-            slot[j] = k + 1 + c;
-        }
+        let slot = self.slots(dim);
         let mut cols = vec![vec![0.0; n]; dim];
         for row in self.rows.chunks_exact(stride) {
             let i = row[k] as usize;
@@ -307,6 +305,69 @@ impl CondIndex {
         cols
     }
 
+    /// The row slot of each of the density's `dim` dimensions.
+    fn slots(&self, dim: usize) -> Vec<usize> {
+        let k = self.dims.len();
+        let mut slot = vec![usize::MAX; dim];
+        for (c, &j) in self.dims.iter().enumerate() {
+            slot[j] = c;
+        }
+        let free: Vec<usize> = (0..dim).filter(|&j| slot[j] == usize::MAX).collect();
+        for (c, j) in free.into_iter().enumerate() {
+            slot[j] = k + 1 + c;
+        }
+        slot
+    }
+
+    /// The position in leaf order of sample `i` (below `n_indexed`).
+    fn position(&self, i: usize) -> usize {
+        if self.inv.is_empty() {
+            self.inv32[i] as usize
+        } else {
+            self.inv[i]
+        }
+    }
+
+    /// Dimensions `dims` of the samples `idx` (below `n_indexed`), row-major in `idx` order.
+    pub(crate) fn gather(&self, dim: usize, idx: &[usize], dims: &[usize]) -> Vec<f64> {
+        let slot = self.slots(dim);
+        let stride = self.width + 1;
+        let mut out = Vec::with_capacity(idx.len() * dims.len());
+        for &i in idx {
+            let r = self.position(i) * stride;
+            out.extend(dims.iter().map(|&j| self.rows[r + slot[j]]));
+        }
+        out
+    }
+
+    /// `f(i, d)` for every sample `i` in the rows, in leaf order, `d` its squared distance to
+    /// `y` over `dims` with the inverse bandwidths `ih`, in the scan's arithmetic (the same
+    /// operations in the same order as [`crate::scan::scan_block`]).
+    pub(crate) fn distances(
+        &self,
+        dim: usize,
+        y: &[f64],
+        dims: &[usize],
+        ih: &[f64],
+        mut f: impl FnMut(usize, f64),
+    ) {
+        let slot = self.slots(dim);
+        let terms: Vec<(usize, f64, f64)> = dims
+            .iter()
+            .zip(y.iter().zip(ih))
+            .map(|(&j, (&yj, &h))| (slot[j], yj, h))
+            .collect();
+        let k = self.dims.len();
+        for row in self.rows.chunks_exact(self.width + 1) {
+            let mut acc = 0.0f64;
+            for &(s, yj, h) in &terms {
+                let u = (yj - row[s]) * h;
+                acc += u * u;
+            }
+            f(row[k] as usize, acc);
+        }
+    }
+
     /// Number of leaves.
     pub fn n_leaves(&self) -> usize {
         self.starts.len() - 1
@@ -315,7 +376,7 @@ impl CondIndex {
     /// Bytes held: the copied and rotated columns (with the indices), the positions and the boxes.
     pub fn bytes(&self) -> usize {
         8 * (self.rows.len() + self.inv.len() + self.starts.len())
-            + 4 * (self.proj.len() + self.lo.len() + self.hi.len())
+            + 4 * (self.inv32.len() + self.proj.len() + self.lo.len() + self.hi.len())
             + 8 * self.basis.len()
     }
 

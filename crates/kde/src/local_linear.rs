@@ -99,11 +99,11 @@ impl Conditional {
                 }
             }
             _ => {
-                let cols = kde.cols();
-                for (c, (&j, (&yj, &ih))) in dims.iter().zip(y.iter().zip(&inv_h)).enumerate() {
-                    let col = &cols[j];
-                    for (row, &r) in a.chunks_exact_mut(k).zip(&rows) {
-                        row[c] = (col[self.indices[r]] - yj) * ih;
+                let idx: Vec<usize> = rows.iter().map(|&r| self.indices[r]).collect();
+                let ys = kde.gather(&idx, dims);
+                for (c, (&yj, &ih)) in y.iter().zip(&inv_h).enumerate() {
+                    for (row, yr) in a.chunks_exact_mut(k).zip(ys.chunks_exact(k)) {
+                        row[c] = (yr[c] - yj) * ih;
                     }
                 }
             }

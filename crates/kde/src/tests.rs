@@ -516,6 +516,10 @@ mod inner {
                 assert_eq!(a.samples(), c.samples());
             }
         }
+        assert_eq!(
+            plain.sq_mahalanobis(&y, &dims).expect("plain"),
+            k.sq_mahalanobis(&y, &dims).expect("index")
+        );
         let x = &rows[..5 * k.dim()];
         assert_eq!(
             plain.log_density(x).expect("plain"),
