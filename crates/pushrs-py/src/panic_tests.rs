@@ -234,6 +234,7 @@ call(kde.conditional, np.zeros(2), [0, 1], fallback="")
     ("KernelDensity.bandwidth", "kde.bandwidth"),
     ("KernelDensity.n_samples", "kde.n_samples"),
     ("KernelDensity.dim", "kde.dim"),
+    ("KernelDensity.column_bytes", "kde.column_bytes"),
     ("KernelDensity.samples", "kde.samples"),
     ("KernelDensity.__repr__", "repr(kde)"),
     (
