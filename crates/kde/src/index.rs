@@ -36,9 +36,10 @@ use crate::KernelDensity;
 pub const LEAF: usize = 64;
 
 /// Rotated (principal) coordinates kept per sample for the bounds: on the benchmark's data
-/// (four latent causes in 12-18 conditioning columns) four already bound the cap's distances
-/// within a few percent; eight leave room for data with more causes at little cost.
-pub const PROJ_DIMS: usize = 8;
+/// (four latent causes in 12-18 conditioning columns) four bound the cap's distances within a
+/// few percent. Eight cost 16 more bytes a sample and expert and were no faster (a bound only
+/// filters; the selection is exact whatever their number).
+pub const PROJ_DIMS: usize = 4;
 
 /// Members of a node looked at to choose its split dimension.
 const SPREAD_SAMPLE: usize = 512;
@@ -62,8 +63,12 @@ pub struct CondIndex {
     n_indexed: usize,
     /// Leaf `l` holds positions `starts[l] .. starts[l + 1]`.
     starts: Vec<usize>,
-    /// Position of each sample index in leaf order.
+    /// Position of each sample index in leaf order, only where an index and a position do not
+    /// pack into one word (otherwise empty: a selection carries the position with the index).
     inv: Vec<usize>,
+    /// The same where they pack (otherwise empty): the density's rare paths find a sample's
+    /// row through it once the index holds the samples.
+    inv32: Vec<u32>,
     /// The samples in leaf order, row-major, `width + 1` values each: the conditioning
     /// dimensions (in `dims` order), the sample's index (exact in f64 below 2^53), then the free
     /// dimensions in increasing order (a conditional's `z`). The index sits in the cache line
@@ -140,15 +145,16 @@ impl CondIndex {
         let n = kde.n;
         let m = PROJ_DIMS.min(k);
         let h_build: Vec<f64> = dims.iter().map(|&j| kde.h[j]).collect();
+        let cols = kde.cols();
         let mean: Vec<f64> = dims
             .iter()
             .zip(&h_build)
-            .map(|(&j, h)| kde.cols[j].iter().map(|v| v / h).sum::<f64>() / n.max(1) as f64)
+            .map(|(&j, h)| cols[j].iter().map(|v| v / h).sum::<f64>() / n.max(1) as f64)
             .collect();
         // Centred scaled rows.
         let mut rows = vec![0.0; n * k];
         for (kk, (&j, h)) in dims.iter().zip(&h_build).enumerate() {
-            for (i, v) in kde.cols[j].iter().enumerate() {
+            for (i, v) in cols[j].iter().enumerate() {
                 rows[i * k + kk] = v / h - mean[kk];
             }
         }
@@ -185,26 +191,29 @@ impl CondIndex {
             .chain((0..kde.dim).filter(|&j| !is_cond[j]))
             .collect();
         let width = order.len();
-        // A row-major copy in sample order first (blocks of samples, so the column reads are
-        // sequential), then whole rows in leaf order: one random access per row, not per value.
-        let w = width.max(1);
-        let mut full = vec![0.0; n * width];
+        // Rows written in place in leaf order from blocks of samples: the column reads are
+        // sequential and a block's rows (512 of them) stay in cache while its columns are
+        // scattered into them. (A row-major copy in sample order first, then moved whole, cost
+        // a third copy of the samples at the fit's peak.)
+        let mut pos_of = vec![0usize; n];
+        for (p, &i) in perm.iter().enumerate() {
+            pos_of[i] = p;
+        }
+        let stride = width + 1;
+        let mut out_rows = vec![0.0; n * stride];
         for a0 in (0..n).step_by(512) {
             let b0 = (a0 + 512).min(n);
             for (c, &j) in order.iter().enumerate() {
-                for (t, &v) in kde.cols[j][a0..b0].iter().enumerate() {
-                    full[(a0 + t) * w + c] = v;
+                let slot = if c < k { c } else { c + 1 };
+                for (&v, &p) in cols[j][a0..b0].iter().zip(&pos_of[a0..b0]) {
+                    out_rows[p * stride + slot] = v;
                 }
             }
+            for (i, &p) in pos_of.iter().enumerate().take(b0).skip(a0) {
+                out_rows[p * stride + k] = i as f64;
+            }
         }
-        let mut out_rows = vec![0.0; n * (width + 1)];
-        for (row, &i) in out_rows.chunks_exact_mut(width + 1).zip(&perm) {
-            let src = &full[i * w..i * w + width];
-            row[..k].copy_from_slice(&src[..k]);
-            row[k] = i as f64;
-            row[k + 1..].copy_from_slice(&src[k..]);
-        }
-        drop(full);
+        drop(cols);
         // The rotated coordinates row-major too (one cache line per sample for m = 8).
         let mut prow = vec![0.0; n * m];
         for (r, c) in proj_rows.iter().enumerate() {
@@ -212,10 +221,13 @@ impl CondIndex {
                 prow[i * m + r] = v;
             }
         }
-        let mut inv = vec![0usize; n];
-        for (p, &i) in perm.iter().enumerate() {
-            inv[i] = p;
-        }
+        // Only needed where positions and indices do not pack into one word (see `select`).
+        let inv32: Vec<u32> = if packs(n) {
+            pos_of.iter().map(|&p| p as u32).collect()
+        } else {
+            Vec::new()
+        };
+        let inv = if packs(n) { Vec::new() } else { pos_of };
         let n_leaves = lens.len();
         let mut proj = vec![0.0f32; n * m];
         let mut lo = vec![0.0f32; n_leaves * m];
@@ -239,6 +251,7 @@ impl CondIndex {
             dims: dims.to_vec(),
             n_indexed: n,
             inv,
+            inv32,
             starts,
             rows: out_rows,
             width,
@@ -275,6 +288,86 @@ impl CondIndex {
         n - self.n_indexed > (self.n_indexed / 4).max(2 * BLOCK)
     }
 
+    /// The density's columns (`dim` of them, `n` samples, `n` at least `n_indexed`) read back
+    /// from the rows: the index holds every sample once the density has dropped its own
+    /// columns (`crate::density::Columns`), and only then is this called.
+    pub(crate) fn read_columns(&self, dim: usize, n: usize) -> Vec<Vec<f64>> {
+        let k = self.dims.len();
+        let stride = self.width + 1;
+        let slot = self.slots(dim);
+        let mut cols = vec![vec![0.0; n]; dim];
+        for row in self.rows.chunks_exact(stride) {
+            let i = row[k] as usize;
+            for (col, &s) in cols.iter_mut().zip(&slot) {
+                col[i] = row[s];
+            }
+        }
+        cols
+    }
+
+    /// The row slot of each of the density's `dim` dimensions.
+    fn slots(&self, dim: usize) -> Vec<usize> {
+        let k = self.dims.len();
+        let mut slot = vec![usize::MAX; dim];
+        for (c, &j) in self.dims.iter().enumerate() {
+            slot[j] = c;
+        }
+        let free: Vec<usize> = (0..dim).filter(|&j| slot[j] == usize::MAX).collect();
+        for (c, j) in free.into_iter().enumerate() {
+            slot[j] = k + 1 + c;
+        }
+        slot
+    }
+
+    /// The position in leaf order of sample `i` (below `n_indexed`).
+    fn position(&self, i: usize) -> usize {
+        if self.inv.is_empty() {
+            self.inv32[i] as usize
+        } else {
+            self.inv[i]
+        }
+    }
+
+    /// Dimensions `dims` of the samples `idx` (below `n_indexed`), row-major in `idx` order.
+    pub(crate) fn gather(&self, dim: usize, idx: &[usize], dims: &[usize]) -> Vec<f64> {
+        let slot = self.slots(dim);
+        let stride = self.width + 1;
+        let mut out = Vec::with_capacity(idx.len() * dims.len());
+        for &i in idx {
+            let r = self.position(i) * stride;
+            out.extend(dims.iter().map(|&j| self.rows[r + slot[j]]));
+        }
+        out
+    }
+
+    /// `f(i, d)` for every sample `i` in the rows, in leaf order, `d` its squared distance to
+    /// `y` over `dims` with the inverse bandwidths `ih`, in the scan's arithmetic (the same
+    /// operations in the same order as [`crate::scan::scan_block`]).
+    pub(crate) fn distances(
+        &self,
+        dim: usize,
+        y: &[f64],
+        dims: &[usize],
+        ih: &[f64],
+        mut f: impl FnMut(usize, f64),
+    ) {
+        let slot = self.slots(dim);
+        let terms: Vec<(usize, f64, f64)> = dims
+            .iter()
+            .zip(y.iter().zip(ih))
+            .map(|(&j, (&yj, &h))| (slot[j], yj, h))
+            .collect();
+        let k = self.dims.len();
+        for row in self.rows.chunks_exact(self.width + 1) {
+            let mut acc = 0.0f64;
+            for &(s, yj, h) in &terms {
+                let u = (yj - row[s]) * h;
+                acc += u * u;
+            }
+            f(row[k] as usize, acc);
+        }
+    }
+
     /// Number of leaves.
     pub fn n_leaves(&self) -> usize {
         self.starts.len() - 1
@@ -283,7 +376,7 @@ impl CondIndex {
     /// Bytes held: the copied and rotated columns (with the indices), the positions and the boxes.
     pub fn bytes(&self) -> usize {
         8 * (self.rows.len() + self.inv.len() + self.starts.len())
-            + 4 * (self.proj.len() + self.lo.len() + self.hi.len())
+            + 4 * (self.inv32.len() + self.proj.len() + self.lo.len() + self.hi.len())
             + 8 * self.basis.len()
     }
 
@@ -395,14 +488,16 @@ impl CondIndex {
             }
         };
         // Indices and positions fit in 32 bits each (the tail's are packed too).
-        let packed = usize::BITS == 64 && kde.n < (1usize << 32);
-        // The tail (samples added since the build), in blocks over the density's own columns.
-        if kde.n > self.n_indexed {
+        let packed = packs(kde.n);
+        // The tail (samples added since the build), in blocks over the density's own columns
+        // (which it holds when it has more samples than the index).
+        let cols = (kde.n > self.n_indexed).then(|| kde.cols());
+        if let Some(cols) = &cols {
             let tail: Vec<(&[f64], f64, f64)> = self
                 .dims
                 .iter()
                 .zip(y)
-                .map(|(&j, &yj)| (kde.cols[j].as_slice(), yj, 1.0 / kde.h[j]))
+                .map(|(&j, &yj)| (cols[j].as_slice(), yj, 1.0 / kde.h[j]))
                 .collect();
             for a in (self.n_indexed..kde.n).step_by(BLOCK) {
                 let len = BLOCK.min(kde.n - a);
@@ -533,6 +628,7 @@ impl CondIndex {
         // tail's from the density's columns.
         let free = self.width - k;
         let mut z = Vec::with_capacity(kept.len() * free);
+        let mut yk = Vec::with_capacity(kept.len() * k);
         let mut is_cond = vec![false; kde.dim];
         for &j in &self.dims {
             is_cond[j] = true;
@@ -553,13 +649,11 @@ impl CondIndex {
             e.0 = i;
             if p != TAIL {
                 let r = p * stride;
+                yk.extend_from_slice(&self.rows[r..r + k]);
                 z.extend_from_slice(&self.rows[r + k + 1..r + stride]);
-            } else {
-                z.extend(
-                    (0..kde.dim)
-                        .filter(|&j| !is_cond[j])
-                        .map(|j| kde.cols[j][i]),
-                );
+            } else if let Some(cols) = &cols {
+                yk.extend(self.dims.iter().map(|&j| cols[j][i]));
+                z.extend((0..kde.dim).filter(|&j| !is_cond[j]).map(|j| cols[j][i]));
             }
         }
         let dropped_mass = if within > kept.len() {
@@ -577,8 +671,15 @@ impl CondIndex {
             dropped_mass,
             stats_exact,
             z: Some(z),
+            y: Some(yk),
         })
     }
+}
+
+/// Whether a sample's index and its position fit in one word, 32 bits each (then the index
+/// keeps no map from index to position).
+fn packs(n: usize) -> bool {
+    usize::BITS == 64 && n < (1usize << 32)
 }
 
 /// Asks the CPU to bring every cache line of `v` into its caches (a hint: no other effect).
