@@ -261,6 +261,9 @@ class Step:
         ``seed``; results are identical whatever ``threads``."""
     def log_score(self, motions: ArrayLike, *, threads: int | None = None) -> NDArray[np.float64]:
         """Log scores (M,) of the motions (M, 6) under the step's conditionals."""
+    def hessian(self, motions: ArrayLike) -> NDArray[np.float64]:
+        """Hessians (M, 6, 6) of the log score at the motions (M, 6), as the Newton search
+        computes them: at a mode, minus the precision of its Laplace approximation."""
     @property
     def empty(self) -> list[bool]: ...
     @property

@@ -11,7 +11,7 @@ use crate::options::{read_cond, read_search};
 use crate::prediction::{py_prediction, PyPrediction};
 use kde::KernelDensity;
 use nalgebra::Isometry3;
-use numpy::{IntoPyArray, PyArray1, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArray3, PyUntypedArrayMethods};
 use poe::{PoeError, PredictOptions, Prediction, Prepared};
 use poe::{ProductOfExperts, SearchOptions, Timings};
 use pyo3::prelude::*;
@@ -219,6 +219,26 @@ impl PyStep {
         let prep = &self.prep;
         let out = py.detach(|| with_threads_inline(threads, true, || prep.log_score(&xs)))?;
         Ok(out.into_pyarray(py))
+    }
+
+    /// Hessians (M, 6, 6) of the log score at the motions (M, 6) (or one (6,)), as the Newton
+    /// search computes them: at a mode, minus the precision of its Laplace approximation.
+    fn hessian<'py>(
+        &self,
+        py: Python<'py>,
+        motions: AnyArray,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        let xs = read_motions(&motions, "motions")?;
+        let prep = &self.prep;
+        let flat: Vec<f64> = py.detach(|| {
+            xs.iter()
+                .flat_map(|x| poe::search::newton::log_score_hessian(prep, x))
+                .flatten()
+                .collect()
+        });
+        let arr = numpy::ndarray::Array3::from_shape_vec((xs.len(), 6, 6), flat)
+            .map_err(|e| value_err(format!("motions: {e}")))?;
+        Ok(arr.into_pyarray(py))
     }
 
     /// Per expert: True when no sample lay within d_max.

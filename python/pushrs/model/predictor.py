@@ -17,15 +17,18 @@ import dataclasses
 import numpy as np
 
 from pushrs import features, shapes
-from pushrs._check import check_seed
+from pushrs._check import check_count, check_seed
 from pushrs._core import KernelDensity, ProductOfExperts, PushrsError
 from pushrs.data import validate_poses
 from pushrs.geometry import proximity_query
 from pushrs.model import format as model_format
-from pushrs.model import rollout, step
+from pushrs.model import rollout, sample, step
 from pushrs.model.config import PredictorConfig, make_config
 from pushrs.model.state import ModelState, check_trials, learn
 from pushrs.model.step import StepPrediction
+
+MAX_DRAWS = 1_000_000
+"""Most trajectories one :meth:`PushPredictor.sample_trajectories` call draws."""
 
 
 class PushPredictor:
@@ -294,6 +297,47 @@ class PushPredictor:
         return rollout.python_rollouts(self.config, self.state, self._method_product(),
                                        proximity_query(shape, self.state.pusher), init, fing,
                                        all_seeds, threads)
+
+    def sample_trajectories(self, shape, initial_pose, finger_pose, n: int, *, seed=None,
+                            threads=None, inflation: float | None = None) -> np.ndarray:
+        """Draw ``n`` trajectories from the model's predictive distribution along one finger
+        path: each step's motion from the Laplace mixture of the product's modes, given the
+        drawn pose (:mod:`pushrs.model.sample`, docs/uncertainty.md).
+
+        Args:
+            shape: the object's shape (or a preset name).
+            initial_pose: (7,) object pose at ``t = 0``.
+            finger_pose: (T, 7) the finger's poses.
+            n: number of draws.
+            seed: seed of the draws (default: the config's); the same seed gives the same
+                draws whatever ``threads``.
+            threads: rayon threads of each step's batch (default: all).
+            inflation: factor on the Laplace standard deviations (default:
+                :data:`pushrs.model.sample.DEFAULT_INFLATION`).
+
+        Returns:
+            (n, T, 7) drawn object poses, each starting at ``initial_pose``.
+
+        Raises:
+            PushrsError: if the predictor is not fitted.
+            ValueError: on malformed poses, a bad ``n`` or ``inflation``, or a method without a
+                product of experts.
+        """
+        self._require_fitted()
+        n = check_count("n", n, MAX_DRAWS, minimum=0)
+        if self.config.method not in ("poe", "global", "local"):
+            raise ValueError(f"method: sampling needs a product of experts, got "
+                             f"{self.config.method!r}")
+        inflation = sample.DEFAULT_INFLATION if inflation is None else float(inflation)
+        if not (np.isfinite(inflation) and inflation > 0):
+            raise ValueError(f"inflation: expected a positive number, got {inflation!r}")
+        shape = shapes.as_shape(shape)
+        b = step.as_pose(initial_pose, "initial_pose")
+        fingers = validate_poses("finger_pose", finger_pose, min_rows=1)
+        seed = self.config.seed if seed is None else check_seed(seed)
+        return sample.sample_rollouts(self.config, self.state, self._method_product(),
+                                      proximity_query(shape, self.state.pusher), b, fingers,
+                                      n, int(seed), threads, inflation)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> None:

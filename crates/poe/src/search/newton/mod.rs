@@ -223,6 +223,15 @@ fn climb(
     cs
 }
 
+/// The Hessian of the product's log score at `x` (common frame) as a Newton pass computes it, in
+/// f64 over the full conditionals (the frame map's second derivative left out): at a mode, minus
+/// the precision of the Laplace approximation there.
+pub fn log_score_hessian(prep: &Prepared, x: &Motion) -> [[f64; MOTION_DIM]; MOTION_DIM] {
+    let full: Vec<&ExpertScorer> = prep.scorers.iter().collect();
+    let h = pass(&full, x, Precision::F64).hess;
+    std::array::from_fn(|i| std::array::from_fn(|j| h[(i, j)]))
+}
+
 impl ModeSearch for MultiStartNewton {
     fn find(&self, prep: &Prepared, opts: &PredictOptions) -> Result<Found, PoeError> {
         let scale = prep.scale();

@@ -1,0 +1,110 @@
+"""The model's predictive distributions: the Laplace Hessian, step mixtures and drawn
+trajectories (pushrs.model.sample)."""
+
+import numpy as np
+import pytest
+
+import pushrs
+from pushrs.geometry import proximity_query
+from pushrs.model import sample
+from pushrs.model import step as step_mod
+
+
+@pytest.fixture(scope="module")
+def learn():
+    return pushrs.sim.collect("box", 12, seed=21, workers=1, progress=False)
+
+
+@pytest.fixture(scope="module")
+def model(learn):
+    return pushrs.PushPredictor().fit(learn)
+
+
+@pytest.fixture(scope="module")
+def trial():
+    return pushrs.sim.collect("box", 1, seed=22, workers=1, progress=False)[0]
+
+
+def _moving_step(model, trial):
+    """A step of ``trial`` that the product decides (not the rest shortcut), its distribution."""
+    for t in range(5, len(trial.finger_pose) - 1):
+        dist, _ = sample.step_distribution(model, "box", trial.object_pose[t],
+                                            trial.finger_pose[t], trial.finger_pose[t + 1])
+        if not dist.deterministic:
+            return t, dist
+    pytest.skip("no step of the trial reaches the product")
+
+
+def test_hessian_matches_finite_differences_of_the_log_score(model, trial):
+    t, _ = _moving_step(model, trial)
+    cfg, state = model.config, model.state
+    query = proximity_query(pushrs.shapes.as_shape("box"), state.pusher)
+    b, a, a1 = trial.object_pose[t], trial.finger_pose[t], trial.finger_pose[t + 1]
+    pending = step_mod.plan(cfg, state, b, a, a1, False, query.query(a[None], b[None]), 0)
+    cond = model._method_product().condition(pending.ys, pending.offsets,
+                                             step_mod.cond_options(cfg, pending.d_max))
+    x = np.asarray(cond.search(seed=0).motion)
+    h = np.asarray(cond.hessian(x))[0]
+    assert h.shape == (6, 6) and np.allclose(h, h.T, atol=1e-8 * np.abs(h).max())
+    eps = np.array([1e-5] * 3 + [1e-4] * 3)
+    fd = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            pts = []
+            for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                y = x.copy()
+                y[i] += si * eps[i]
+                y[j] += sj * eps[j]
+                pts.append(y)
+            f = np.asarray(cond.log_score(np.array(pts)))
+            fd[i, j] = (f[0] - f[1] - f[2] + f[3]) / (4 * eps[i] * eps[j])
+    # The frame map's second derivative is left out: close, not equal.
+    assert np.linalg.norm(fd - h) / np.linalg.norm(fd) < 0.05
+    with pytest.raises(ValueError, match="motions"):
+        cond.hessian(np.zeros((2, 5)))
+
+
+def test_laplace_mixture_weights_and_density():
+    means = np.array([[0.0] * 6, [0.01] * 6])
+    prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
+    covs, w = sample.laplace(means, np.array([0.0, 0.0]), np.array([-prec, -4 * prec]))
+    assert np.allclose(covs[0], np.linalg.inv(prec)) and np.allclose(covs[1],
+                                                                     np.linalg.inv(4 * prec))
+    # Equal peaks: the wider one carries 2^6 / (1 + 2^6) of the mass (|S|^(1/2) ratio 2^6).
+    assert w[0] == pytest.approx(64 / 65)
+    dist = sample.StepDistribution(means, covs, w)
+    rng = np.random.default_rng(0)
+    draws = dist.sample(rng, 4000)
+    # The translations (1 mm and 0.5 mm spread, 17 mm apart) tell the components apart.
+    near1 = (np.linalg.norm(draws[:, :3] - means[1, :3], axis=1)
+             < np.linalg.norm(draws[:, :3] - means[0, :3], axis=1))
+    assert np.mean(near1) == pytest.approx(1 / 65, abs=0.008)
+    one = sample.gaussian_mixture_logpdf(means[:1], means[:1], covs[:1], np.ones(1))
+    assert one[0] == pytest.approx(-0.5 * np.linalg.slogdet(2 * np.pi * covs[0])[1])
+
+
+def test_sampled_trajectories_are_reproducible_whatever_the_threads(model, trial):
+    a = model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose[:40], 6, seed=5)
+    b = model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose[:40], 6, seed=5,
+                                  threads=1)
+    c = model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose[:40], 6, seed=6)
+    assert a.shape == (6, 40, 7)
+    assert np.array_equal(a, b)
+    assert np.all(a[:, 0] == trial.object_pose[0])
+    assert not np.array_equal(a, c)
+    # The draws differ from each other where the object moves.
+    assert np.ptp(a[:, -1, 0]) > 0 or np.ptp(trial.object_pose[:40, 0]) < 1e-3
+
+
+def test_sample_trajectories_rejects_bad_arguments(model, trial):
+    with pytest.raises(ValueError, match="n:"):
+        model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose, -1, seed=0)
+    with pytest.raises(ValueError, match="inflation"):
+        model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose, 2, seed=0,
+                                  inflation=0.0)
+    with pytest.raises(ValueError, match="method"):
+        model.with_config(method="static").sample_trajectories(
+            "box", trial.object_pose[0], trial.finger_pose, 2, seed=0)
+    with pytest.raises(ValueError, match="finger_pose"):
+        model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose[:, :6], 2,
+                                  seed=0)
