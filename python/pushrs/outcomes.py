@@ -16,6 +16,7 @@ __all__ = [
     "STILL_DISTANCE",
     "TILT_ANGLE_DEG",
     "TOPPLE_ANGLE_DEG",
+    "class_probabilities",
     "classify",
     "outcome_counts",
 ]
@@ -105,3 +106,17 @@ def outcome_counts(trials: Iterable[Any], **thresholds: float) -> dict[str, int]
     """
     c = Counter(classify(t.object_pose, **thresholds) for t in trials)
     return {k: int(c.get(k, 0)) for k in OUTCOMES}
+
+
+def class_probabilities(trajectories: Iterable[Any], **thresholds: float) -> dict[str, float]:
+    """The fraction of trajectories (each (T, 7)) of each outcome class, e.g. of trajectories
+    drawn from a predictive distribution: {"none": p, "slide": p, "tilt": p, "topple": p}.
+
+    Raises:
+        ValueError: for no trajectories or a malformed one.
+    """
+    labels = [classify(t, **thresholds) for t in trajectories]
+    if not labels:
+        raise ValueError("trajectories: expected at least one trajectory, got none")
+    c = Counter(labels)
+    return {k: c.get(k, 0) / len(labels) for k in OUTCOMES}
