@@ -267,7 +267,7 @@ FLOORS = {
     3: ("logs", "shards", "io", "sim", "render"),
     4: ("model",),
     5: ("baselines", "datasets"),
-    6: ("evaluation", "experiments", "distributed", "real", "validation", "plan"),
+    6: ("evaluation", "experiments", "distributed", "real", "validation", "plan", "uncertainty"),
     7: ("cli", "bench", "predictor", "__main__"),
 }
 

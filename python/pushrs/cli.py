@@ -757,6 +757,11 @@ def main(argv=None) -> int:
         from pushrs import real
 
         return real.zhou_main(argv[2:])
+    if argv[:2] == ["experiment", "scores"]:
+        # The predictive distributions' scores (pushrs.uncertainty, docs/uncertainty.md).
+        from pushrs import uncertainty
+
+        return uncertainty.main(argv[2:])
     if argv[:1] == ["bench"]:
         # The benchmark has its own parser (pushrs.bench); hand it every argument unparsed.
         from pushrs import bench
