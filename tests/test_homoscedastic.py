@@ -66,9 +66,11 @@ def test_scores_experiment_tiny(tmp_path, capsys):
                                                                    ("polyflap", "box")]
     for r in doc["rows"]:
         poe = r["scores"]["poe"]
-        assert set(poe["coverage_position"]) == {"0.5", "0.9"}
+        assert {"0.5", "0.9"} <= set(poe["coverage_position"])
         assert poe["energy_cm"] > 0 and 0 <= poe["brier"] <= 2
         assert r["scores"]["poe+fixed"]["nlpd"] is not None
     assert "poe+fixed" in capsys.readouterr().out
+    assert (tmp_path / "scores_reliability.png").stat().st_size > 0
+    assert len(doc["rows"][0]["scores"]["poe"]["coverage_yaw"]) == 9
     with pytest.raises(SystemExit):
         cli.main(["experiment", "scores", "--draws", "1"])

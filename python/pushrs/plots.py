@@ -173,3 +173,35 @@ def experiment_plots(name: str, rows: Sequence, out_dir, *,
             dist, row.dt, os.path.join(out_dir, f"{name}-error-over-time.png"),
             title=f"{label}: error over time ({n_trials} test trials)")
     return files
+
+
+def reliability_diagram(curves: Mapping[str, Mapping[str, Mapping[str, float]]], path, *,
+                        title: str = "Reliability of the final pose's central regions") -> str:
+    """Observed coverage against the nominal level of central regions, one line per method and
+    quantity; the diagonal is calibration. Returns the path.
+
+    Args:
+        curves: {method: {"position" | "yaw": {level (str): observed coverage}}}, e.g. the
+            pooled ``coverage_position`` / ``coverage_yaw`` of ``pushrs experiment scores``.
+        path: PNG file to write.
+    """
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
+    ax.plot([0, 1], [0, 1], color="k", linestyle="--", linewidth=1, label="calibrated")
+    for i, (method, by) in enumerate(curves.items()):
+        for quantity, style in (("position", "-"), ("yaw", ":")):
+            pts = by.get(quantity) or {}
+            if not pts:
+                continue
+            lv = sorted(pts, key=float)
+            ax.plot([float(v) for v in lv], [pts[v] for v in lv], style, marker="o",
+                    color=f"C{i}", label=f"{method}, {quantity}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("nominal level of the central region")
+    ax.set_ylabel("fraction of test outcomes inside")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save(fig, path)

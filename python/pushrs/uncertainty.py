@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pushrs import baselines, metrics, outcomes, se3, sim
+from pushrs import baselines, metrics, outcomes, plots, se3, sim
 from pushrs._io import atomic_write_text
 from pushrs.baselines.homoscedastic import (
     HomoscedasticGaussian,
@@ -37,6 +37,9 @@ PHYSICS = "physics-friction-x2"
 small scale's physics baseline)."""
 
 TABLES = ("table1", "table2", "table3")
+
+RELIABILITY_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+"""The levels whose coverage the reliability diagram draws (they hold the reported 50% / 90%)."""
 
 
 @dataclass
@@ -63,11 +66,11 @@ class ScoreRow:
 
 
 def _coverage(finals_list, truths):
-    pos = {lv: [] for lv in metrics.COVERAGE_LEVELS}
-    yaw = {lv: [] for lv in metrics.COVERAGE_LEVELS}
+    pos = {lv: [] for lv in RELIABILITY_LEVELS}
+    yaw = {lv: [] for lv in RELIABILITY_LEVELS}
     for finals, y in zip(finals_list, truths):
-        c = metrics.final_pose_coverage(finals, y)
-        for lv in metrics.COVERAGE_LEVELS:
+        c = metrics.final_pose_coverage(finals, y, RELIABILITY_LEVELS)
+        for lv in RELIABILITY_LEVELS:
             pos[lv].append(c["position"][lv])
             yaw[lv].append(c["yaw"][lv])
     return ({str(lv): float(np.mean(v)) for lv, v in pos.items()},
@@ -270,6 +273,24 @@ def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_RO
     return out
 
 
+def pooled_reliability(rows: list[ScoreRow]) -> dict:
+    """{method: {"position" | "yaw": {level: coverage}}} pooled over the rows' test trials."""
+    out: dict = {}
+    for name in rows[0].scores if rows else []:
+        by: dict = {}
+        for quantity, key in (("position", "coverage_position"), ("yaw", "coverage_yaw")):
+            n = sum(r.n_test_trials for r in rows if r.scores[name][key])
+            if n == 0:
+                continue
+            by[quantity] = {lv: sum(r.scores[name][key][lv] * r.n_test_trials for r in rows
+                                    if r.scores[name][key]) / n
+                            for lv in next(r.scores[name][key] for r in rows
+                                           if r.scores[name][key])}
+        if by:
+            out[name] = by
+    return out
+
+
 def _fmt(v, spec=".2f") -> str:
     return "-" if v is None else format(v, spec)
 
@@ -324,6 +345,7 @@ def main(argv=None) -> int:
     print(f"total {total:.0f} s")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    plots.reliability_diagram(pooled_reliability(rows), out / "scores_reliability.png")
     atomic_write_text(out / "scores.json", json.dumps(
         {"meta": {"scale": args.scale, "seed": args.seed, "draws": args.draws,
                   "inflation": args.inflation, "seconds": total},

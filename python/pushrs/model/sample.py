@@ -95,24 +95,20 @@ def laplace(means, scores, hessians, inflation: float = DEFAULT_INFLATION):
     """Covariances (k, 6, 6) and weights (k,) of the Laplace mixture at modes ``means`` (k, 6)
     of log scores ``scores`` and Hessians ``hessians`` (k, 6, 6)."""
     scale = MAX_STD  # in units of MAX_STD the floor on the precision's eigenvalues is 1
-    covs, logw = [], []
-    for s, h in zip(scores, hessians):
-        prec = -0.5 * (h + h.T) * np.outer(scale, scale)
-        if not np.all(np.isfinite(prec)):
-            prec = np.eye(6)
-        val, vec = np.linalg.eigh(prec)
-        val = np.maximum(val, 1.0)
-        cov_u = (vec / val) @ vec.T
-        cov = cov_u * np.outer(scale, scale) * inflation**2
-        covs.append(cov)
-        logw.append(float(s) + 0.5 * float(np.sum(np.log(1.0 / val))))
-    logw = np.array(logw)
+    h = np.asarray(hessians, dtype=np.float64)
+    prec = -0.5 * (h + np.swapaxes(h, 1, 2)) * np.outer(scale, scale)
+    bad = ~np.all(np.isfinite(prec), axis=(1, 2))
+    prec[bad] = np.eye(6)
+    val, vec = np.linalg.eigh(prec)
+    val = np.maximum(val, 1.0)
+    cov = np.einsum("kij,kj,klj->kil", vec, 1.0 / val, vec)
+    covs = cov * np.outer(scale, scale) * inflation**2
+    logw = np.asarray(scores, dtype=np.float64) - 0.5 * np.sum(np.log(val), axis=1)
     finite = np.isfinite(logw)
     if not finite.any():
-        logw = np.zeros(len(logw))
-        finite = np.ones(len(logw), dtype=bool)
+        logw, finite = np.zeros(len(logw)), np.ones(len(logw), dtype=bool)
     w = np.where(finite, np.exp(logw - logw[finite].max()), 0.0)
-    return np.array(covs), w / w.sum()
+    return covs, w / w.sum()
 
 
 def _wide(cfg):
@@ -120,10 +116,11 @@ def _wide(cfg):
     return dataclasses.replace(cfg, n_modes=max(cfg.n_modes, cfg.candidate_modes))
 
 
-def distribution_of(cfg, pending, conditioned, res, query, state, inflation):
+def distribution_of(wide, pending, conditioned, res, query, state, inflation):
     """The :class:`StepDistribution` of a pending step from its conditioned step and search
-    result, and the step's point prediction (:func:`pushrs.model.step.finish`)."""
-    st, _ = step.finish(_wide(cfg), state, query, pending, conditioned, res)
+    result, and the step's point prediction (:func:`pushrs.model.step.finish` under ``wide``,
+    the config of :func:`_wide`)."""
+    st, _ = step.finish(wide, state, query, pending, conditioned, res)
     modes = np.asarray(st.modes, dtype=np.float64)
     keep = np.isfinite(st.mode_scores)
     if not keep.any():
@@ -159,7 +156,7 @@ def step_distribution(model, shape, object_pose, finger_pose, next_finger_pose, 
     conditioned = product.condition(pending.ys, pending.offsets,
                                     step.cond_options(cfg, pending.d_max), threads=1)
     res = conditioned.search(step.search_of(cfg), int(seed), n_modes=pending.n_modes, threads=1)
-    return distribution_of(cfg, pending, conditioned, res, query, state, inflation)
+    return distribution_of(_wide(cfg), pending, conditioned, res, query, state, inflation)
 
 
 def sample_rollouts(cfg, state, product, query, init, fingers, n, seed, threads,
@@ -203,7 +200,7 @@ def sample_rollouts(cfg, state, product, query, init, fingers, n, seed, threads,
                                            seeds=[int(seeds[i, t]) for i in pending],
                                            n_modes=first.n_modes, threads=threads)
             for i, c, res in zip(pending, cond, results):
-                dist, _ = distribution_of(cfg, plans[i], c, res, query, state, inflation)
+                dist, _ = distribution_of(wide, plans[i], c, res, query, state, inflation)
                 motions[i] = step.wrap_motion(dist.sample(rngs[i], 1)[0])
         for i in range(n):
             poses[i, t + 1] = se3.compose(poses[i, t], se3.exp(motions[i]))
