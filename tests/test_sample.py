@@ -108,3 +108,21 @@ def test_sample_trajectories_rejects_bad_arguments(model, trial):
     with pytest.raises(ValueError, match="finger_pose"):
         model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose[:, :6], 2,
                                   seed=0)
+
+
+def test_render_draws_sampled_trajectories_as_ghosts(model, trial):
+    from pushrs import render
+
+    pred = model.predict_trajectory("box", trial.object_pose[0], trial.finger_pose)
+    draws = model.sample_trajectories("box", trial.object_pose[0], trial.finger_pose, 3, seed=1,
+                                      inflation=4.0)
+    plain = render.trial(trial, pred, step=-1, width=160, height=120, caption=False)
+    ghosts = render.trial(trial, pred, step=-1, width=160, height=120, caption=False,
+                          samples=draws)
+    assert ghosts.shape == plain.shape
+    assert np.any(np.all(ghosts == render.SAMPLE_RGB, axis=-1))
+    assert not np.any(np.all(plain == render.SAMPLE_RGB, axis=-1))
+    with pytest.raises(ValueError, match="samples"):
+        render.trial(trial, None, step=-1, samples=draws)
+    with pytest.raises(ValueError, match="samples"):
+        render.trial(trial, pred, step=-1, samples=draws[:, :5])

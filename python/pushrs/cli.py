@@ -282,6 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=_int_in(1, MAX_PIXELS), default=360,
                    help="pixels (default: 360)")
     p.add_argument("--title", default=None, help="caption line above the time and error")
+    p.add_argument("--samples", type=_int_in(0, 64), default=0,
+                   help="also draw this many trajectories from the model's predictive "
+                        "distribution as light ghosts (default: 0)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
@@ -482,8 +485,16 @@ def _cmd_render(args) -> int:
         print(f"trial {args.trial} (seed {args.seed}) of {_shape_label(args.shape)}: "
               f"{args.method} "
               f"E = {err * 100:.2f} cm")
+    samples = None
+    if args.samples and (model is None or args.method not in ("poe", "global", "local")):
+        raise UserError("--samples: needs --model and a method with a product of experts "
+                        "(poe, global, local)")
+    if model is not None and args.samples:
+        samples = model.sample_trajectories(trial.shape, trial.object_pose[0], trial.finger_pose,
+                                            args.samples,
+                                            seed=seed_for(args.seed, "draw", str(args.trial)))
     try:
-        _render_outputs(args, trial, pred)
+        _render_outputs(args, trial, pred, samples)
     except RuntimeError as exc:  # no OpenGL backend
         raise UserError(str(exc)) from None
     return 0
@@ -508,14 +519,14 @@ def _test_trial(shape, seed: int, index: int, pusher=None):
     raise UserError(f"no test trial {index} for seed {seed}: too many failed simulations")
 
 
-def _render_outputs(args, trial, pred) -> None:
+def _render_outputs(args, trial, pred, samples=None) -> None:
     import os
     import warnings
 
     from pushrs import render
 
     common = {"width": args.width, "height": args.height,
-              "caption": args.title if args.title is not None else True}
+              "caption": args.title if args.title is not None else True, "samples": samples}
     frames = None  # the video's frames, drawn once for every video file asked for
     for path in args.out:
         if os.path.splitext(path)[1].lower() in render.IMAGE_EXTS:

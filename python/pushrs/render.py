@@ -45,6 +45,11 @@ MIN_CAMERA_DISTANCE = 0.45
 #: stays visible where the solid object hides it (the paper draws it as a wireframe).
 OUTLINE_RGB = (20, 60, 235)
 OUTLINE_WIDTH = 2
+#: Colour and width of the outlines of trajectories drawn from the model's predictive
+#: distribution (``samples=``): lighter than the prediction's, so that the spread reads as a haze
+#: around it.
+SAMPLE_RGB = (140, 170, 255)
+SAMPLE_WIDTH = 1
 #: Seconds the last frame of a GIF is held before it loops.
 HOLD_LAST_S = 1.0
 VIDEO_EXTS = (".gif", ".mp4")
@@ -122,13 +127,15 @@ class _Scene:
     """A world with a ghost, a renderer and a camera, drawing steps of one trial."""
 
     def __init__(self, trial: Trial, predicted: np.ndarray | None, width: int, height: int,
-                 camera, physics: PhysicsParams | None) -> None:
+                 camera, physics: PhysicsParams | None,
+                 samples: np.ndarray | None = None) -> None:
         if not (0 < width <= MAX_WIDTH and 0 < height <= MAX_HEIGHT):
             raise ValueError(f"width, height: expected at most {MAX_WIDTH} x {MAX_HEIGHT} "
                              f"pixels, got {width} x {height}")
         check_gl()
         self.trial = trial
         self.predicted = predicted
+        self.samples = samples
         physics = physics or PhysicsParams()
         self.world = World(trial.shape, physics, ghost=predicted is not None,
                            pusher=trial.pusher)
@@ -167,6 +174,12 @@ class _Scene:
         r.update_scene(self.world.data, camera=self.camera)
         img = r.render().copy()
         if len(self.ghost_geoms):
+            if self.samples is not None:
+                # Each drawn trajectory's pose as an outline of the one ghost moved there.
+                for traj in self.samples:
+                    self.world.set_ghost_pose(traj[step])
+                    img = _outline(img, self.ghost_mask(), SAMPLE_RGB, SAMPLE_WIDTH)
+                self.world.set_ghost_pose(self.predicted[step])
             img = _outline(img, self.ghost_mask())
         return _caption(img, caption) if caption else img
 
@@ -182,10 +195,11 @@ class _Scene:
         return (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(seg[..., 0], self.ghost_geoms)
 
 
-def _outline(img: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Draw the boundary of `mask` over `img` in `OUTLINE_RGB`."""
+def _outline(img: np.ndarray, mask: np.ndarray, rgb=OUTLINE_RGB,
+             width: int = OUTLINE_WIDTH) -> np.ndarray:
+    """Draw the boundary of `mask` over `img` in `rgb`, `width` pixels wide."""
     inner = mask.copy()
-    for _ in range(OUTLINE_WIDTH):
+    for _ in range(width):
         shrunk = inner.copy()
         shrunk[1:] &= inner[:-1]
         shrunk[:-1] &= inner[1:]
@@ -193,7 +207,7 @@ def _outline(img: np.ndarray, mask: np.ndarray) -> np.ndarray:
         shrunk[:, :-1] &= inner[:, 1:]
         inner = shrunk
     out = img.copy()
-    out[mask & ~inner] = OUTLINE_RGB
+    out[mask & ~inner] = rgb
     return out
 
 
@@ -236,7 +250,7 @@ def trial(tr: Trial, predicted_pose: np.ndarray | None = None, *, step: int | No
           out: str | os.PathLike[str] | None = None, width: int = 480, height: int = 360,
           camera: mujoco.MjvCamera | None = None, stride: int = 1, fps: float = DEFAULT_FPS,
           caption: bool | str = True, physics: PhysicsParams | None = None,
-          progress: bool = False) -> np.ndarray:
+          progress: bool = False, samples: np.ndarray | None = None) -> np.ndarray:
     """Render a trial, with its prediction as a ghost: one step as an image, or every step.
 
     Args:
@@ -256,6 +270,9 @@ def trial(tr: Trial, predicted_pose: np.ndarray | None = None, *, step: int | No
             the object, cm) in the corner; a string adds it as a title line; False draws none.
         physics: world parameters (default `PhysicsParams()` with the trial's finger radius).
         progress: show a progress bar over the frames.
+        samples: (n, T, 7) trajectories drawn from the model's predictive distribution
+            (:meth:`pushrs.PushPredictor.sample_trajectories`), each drawn as a light outline
+            around the prediction's ghost; needs `predicted_pose`.
 
     Returns:
         (H, W, 3) uint8 image for a single step, else (F, H, W, 3) frames.
@@ -274,6 +291,15 @@ def trial(tr: Trial, predicted_pose: np.ndarray | None = None, *, step: int | No
         if predicted.shape != tr.object_pose.shape:
             raise ValueError(f"predicted_pose: expected shape {tr.object_pose.shape} like the "
                              f"trial's object poses, got {predicted.shape}")
+    if samples is not None:
+        if predicted is None:
+            raise ValueError("samples: drawn as ghosts around the prediction; give "
+                             "predicted_pose too")
+        samples = np.asarray(samples, dtype=np.float64)
+        if samples.ndim != 3 or samples.shape[1:] != tr.object_pose.shape:
+            raise ValueError(f"samples: expected shape (n, {tr.n_steps}, 7), got "
+                             f"{samples.shape}")
+        samples = np.array([validate_poses(f"samples[{i}]", x) for i, x in enumerate(samples)])
     if stride < 1:
         raise ValueError(f"stride: expected a positive integer, got {stride}")
     ext = os.path.splitext(os.fspath(out))[1].lower() if out is not None else None
@@ -293,7 +319,7 @@ def trial(tr: Trial, predicted_pose: np.ndarray | None = None, *, step: int | No
     texts = _captions(tr, predicted, steps, title) if caption else [None] * len(steps)
     from tqdm.auto import tqdm
 
-    scene = _Scene(tr, predicted, width, height, camera, physics)
+    scene = _Scene(tr, predicted, width, height, camera, physics, samples)
     try:
         frames = np.stack([scene.draw(s, t) for s, t in tqdm(
             list(zip(steps, texts)), desc="render", unit="frame", leave=False,

@@ -104,6 +104,37 @@ def step_scores(model, shape, trials, *, seed: int, inflation: float, fixed=None
     return np.array(mine), np.array(theirs)
 
 
+def standardised_residuals(model, shape, trials, *, seed: int) -> np.ndarray:
+    """(M, 6) per step the product decides from the true pose: the true motion's offset from
+    the Laplace mixture's most responsible mode, over that mode's standard deviation per
+    coordinate (inflation 1). Their root mean square per coordinate is the inflation that
+    matches the one-step spread (:func:`fit_inflation`)."""
+    out = []
+    for k, tr in enumerate(trials):
+        at_rest = True
+        for t in range(len(tr.finger_pose) - 1):
+            dist, _ = sample.step_distribution(
+                model, shape, tr.object_pose[t], tr.finger_pose[t], tr.finger_pose[t + 1],
+                seed=seed_for(seed, "step", str(k), str(t)), at_rest=at_rest, inflation=1.0)
+            true = wrap_motion(se3.log(se3.relative(tr.object_pose[t], tr.object_pose[t + 1])))
+            at_rest = motion_at_rest(true)
+            if dist.deterministic:
+                continue
+            comp = [sample.gaussian_mixture_logpdf(true[None], dist.means[j:j + 1],
+                                                   dist.covariances[j:j + 1], np.ones(1))[0]
+                    + np.log(max(dist.weights[j], 1e-300)) for j in range(len(dist.weights))]
+            j = int(np.argmax(comp))
+            sd = np.sqrt(np.diag(dist.covariances[j]))
+            out.append((true - dist.means[j]) / sd)
+    return np.array(out).reshape(-1, 6)
+
+
+def fit_inflation(residuals) -> np.ndarray:
+    """(6,) the root mean square of standardised residuals (M, 6) per coordinate."""
+    r = np.asarray(residuals, dtype=np.float64)
+    return np.sqrt(np.mean(r * r, axis=0))
+
+
 def _class_frequencies(trials) -> dict:
     counts = outcomes.outcome_counts(trials)
     n = sum(counts.values())
@@ -221,8 +252,8 @@ VALIDATION_SEEDS = (1001, 1002, 1003)
 VALIDATION_ROWS = (("polyflap", "polyflap"), ("box", "box"))
 """The rows the settings are chosen on: each object predicted after learning itself."""
 
-INFLATIONS = (1.0, 2.0, 4.0, 8.0)
-"""The bandwidth inflations compared on validation."""
+MULTIPLIERS = (0.5, 1.0, 1.5, 2.0)
+"""The multiples of the one-step inflation compared on validation."""
 
 
 def calibration_error(s: Scores | dict) -> float:
@@ -235,11 +266,14 @@ def calibration_error(s: Scores | dict) -> float:
 
 
 def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_ROWS,
-             inflations=INFLATIONS, n_draws: int = DEFAULT_DRAWS, workers: int = 1) -> list[dict]:
-    """``poe``'s scores for every inflation on the validation rows and seeds: a list of
-    {seed, learned, predicted, inflation, scores}."""
+             multipliers=MULTIPLIERS, n_draws: int = DEFAULT_DRAWS, workers: int = 1,
+             log=print) -> dict:
+    """Choose the inflation on the validation rows and seeds: first the per-coordinate
+    inflation that matches the one-step spread (:func:`fit_inflation`, pooled), then the
+    multiple of it whose drawn final poses are best calibrated (:func:`calibration_error`,
+    mean over rows and seeds). Returns {"per_coordinate", "runs", "choice"}."""
     sizes = SCALES[scale]
-    out = []
+    cases = []
     for seed in seeds:
         models = {}
         for learned, predicted in rows:
@@ -248,29 +282,38 @@ def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_RO
                                     seed=seed_for(seed, "learn", learned), workers=workers,
                                     progress=False)
                 models[learned] = PushPredictor().fit(learn)
-            model = models[learned]
             test = sim.collect(predicted, sizes.test_trials,
                                seed=seed_for(seed, "test", predicted), workers=workers,
                                progress=False)
+            cases.append((seed, learned, predicted, models[learned], test))
+    res = np.concatenate([standardised_residuals(m, t.shape, t, seed=s)
+                          for s, _, _, m, t in cases])
+    base = fit_inflation(res)
+    log(json.dumps({"per_coordinate": base.tolist(), "steps": len(res)}))
+    runs = []
+    for mult in multipliers:
+        c = base * mult
+        for seed, learned, predicted, model, test in cases:
             truths = [tr.object_pose[-1] for tr in test]
-            for c in inflations:
-                draws = [model.sample_trajectories(test.shape, tr.object_pose[0], tr.finger_pose,
-                                                   n_draws, seed=seed_for(seed, "draw", str(k)),
-                                                   inflation=c)
-                         for k, tr in enumerate(test)]
-                sc = Scores()
-                sc.coverage_position, sc.coverage_yaw = _coverage([d[:, -1] for d in draws],
-                                                                  truths)
-                sc.energy_cm = _energy(test.shape, [d[:, -1] for d in draws], truths, seed)
-                sc.brier = float(np.mean([metrics.brier_score(
-                    outcomes.class_probabilities(d), outcomes.classify(tr.object_pose))
-                    for d, tr in zip(draws, test)]))
-                mine, _ = step_scores(model, test.shape, test, seed=seed, inflation=c)
-                sc.nlpd, sc.n_steps = metrics.nlpd(mine), len(mine)
-                out.append({"seed": seed, "learned": learned, "predicted": predicted,
-                            "inflation": c, "scores": asdict(sc)})
-                print(json.dumps(out[-1]), flush=True)
-    return out
+            draws = [model.sample_trajectories(test.shape, tr.object_pose[0], tr.finger_pose,
+                                               n_draws, seed=seed_for(seed, "draw", str(k)),
+                                               inflation=c)
+                     for k, tr in enumerate(test)]
+            sc = Scores()
+            sc.coverage_position, sc.coverage_yaw = _coverage([d[:, -1] for d in draws], truths)
+            sc.energy_cm = _energy(test.shape, [d[:, -1] for d in draws], truths, seed)
+            sc.brier = float(np.mean([metrics.brier_score(
+                outcomes.class_probabilities(d), outcomes.classify(tr.object_pose))
+                for d, tr in zip(draws, test)]))
+            runs.append({"seed": seed, "learned": learned, "predicted": predicted,
+                         "multiplier": mult, "scores": asdict(sc),
+                         "calibration_error": calibration_error(sc)})
+            log(json.dumps(runs[-1]))
+    err = {m: float(np.mean([r["calibration_error"] for r in runs if r["multiplier"] == m]))
+           for m in multipliers}
+    best = min(multipliers, key=lambda m: err[m])
+    return {"per_coordinate": base.tolist(), "runs": runs, "errors": err,
+            "choice": (base * best).tolist(), "multiplier": best}
 
 
 def pooled_reliability(rows: list[ScoreRow]) -> dict:

@@ -299,7 +299,7 @@ class PushPredictor:
                                        all_seeds, threads)
 
     def sample_trajectories(self, shape, initial_pose, finger_pose, n: int, *, seed=None,
-                            threads=None, inflation: float | None = None) -> np.ndarray:
+                            threads=None, inflation=None) -> np.ndarray:
         """Draw ``n`` trajectories from the model's predictive distribution along one finger
         path: each step's motion from the Laplace mixture of the product's modes, given the
         drawn pose (:mod:`pushrs.model.sample`, docs/uncertainty.md).
@@ -312,8 +312,8 @@ class PushPredictor:
             seed: seed of the draws (default: the config's); the same seed gives the same
                 draws whatever ``threads``.
             threads: rayon threads of each step's batch (default: all).
-            inflation: factor on the Laplace standard deviations (default:
-                :data:`pushrs.model.sample.DEFAULT_INFLATION`).
+            inflation: factor on the Laplace standard deviations, one or six (per motion
+                coordinate; default: :data:`pushrs.model.sample.DEFAULT_INFLATION`).
 
         Returns:
             (n, T, 7) drawn object poses, each starting at ``initial_pose``.
@@ -328,9 +328,7 @@ class PushPredictor:
         if self.config.method not in ("poe", "global", "local"):
             raise ValueError(f"method: sampling needs a product of experts, got "
                              f"{self.config.method!r}")
-        inflation = sample.DEFAULT_INFLATION if inflation is None else float(inflation)
-        if not (np.isfinite(inflation) and inflation > 0):
-            raise ValueError(f"inflation: expected a positive number, got {inflation!r}")
+        inflation = sample.check_inflation(inflation)
         shape = shapes.as_shape(shape)
         b = step.as_pose(initial_pose, "initial_pose")
         fingers = validate_poses("finger_pose", finger_pose, min_rows=1)

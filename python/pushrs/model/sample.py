@@ -5,8 +5,9 @@ A step's product of experts is a density over the object's motion. Around each o
 ``mu_k`` (those the contact rule kept, :func:`pushrs.model.step.finish`) the Laplace approximation
 is the Gaussian ``N(mu_k, c^2 S_k)`` with ``S_k = (-H_k)^-1``, ``H_k`` the Hessian of the log
 score there (``Step.hessian``, the one the Newton search computes), and the mode's weight is its
-Laplace evidence ``exp(score_k) |S_k|^(1/2)``, normalised. ``c`` is the bandwidth inflation
-(:data:`DEFAULT_INFLATION`, chosen on the validation seeds).
+Laplace evidence ``exp(score_k) |S_k|^(1/2)``, normalised. ``c`` is the inflation, one factor
+per motion coordinate on the standard deviations (:data:`DEFAULT_INFLATION`, chosen on the
+validation seeds).
 
 A drawn trajectory picks each step's motion from that mixture given the *drawn* pose and the
 finger's path: the next step's experts are conditioned on where the draw put the object. Steps
@@ -91,9 +92,26 @@ def gaussian_mixture_logpdf(x, means, covs, weights) -> np.ndarray:
     return (m + np.log(np.exp(comp - m).sum(axis=1, keepdims=True)))[:, 0]
 
 
-def laplace(means, scores, hessians, inflation: float = DEFAULT_INFLATION):
+def check_inflation(value) -> np.ndarray:
+    """``value`` (one factor, or six, one per motion coordinate ``[tx, ty, tz, rx, ry, rz]``) as
+    a (6,) array of factors on the Laplace standard deviations.
+
+    Raises:
+        ValueError: naming ``inflation`` unless it is one or six positive finite numbers.
+    """
+    arr = np.asarray(DEFAULT_INFLATION if value is None else value, dtype=np.float64)
+    if arr.shape == ():
+        arr = np.full(6, float(arr))
+    if arr.shape != (6,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"inflation: expected one or six positive numbers, got {value!r}")
+    return arr
+
+
+def laplace(means, scores, hessians, inflation=DEFAULT_INFLATION):
     """Covariances (k, 6, 6) and weights (k,) of the Laplace mixture at modes ``means`` (k, 6)
-    of log scores ``scores`` and Hessians ``hessians`` (k, 6, 6)."""
+    of log scores ``scores`` and Hessians ``hessians`` (k, 6, 6); ``inflation``: see
+    :func:`check_inflation` (the weights do not depend on it)."""
+    c = check_inflation(inflation)
     scale = MAX_STD  # in units of MAX_STD the floor on the precision's eigenvalues is 1
     h = np.asarray(hessians, dtype=np.float64)
     prec = -0.5 * (h + np.swapaxes(h, 1, 2)) * np.outer(scale, scale)
@@ -102,7 +120,7 @@ def laplace(means, scores, hessians, inflation: float = DEFAULT_INFLATION):
     val, vec = np.linalg.eigh(prec)
     val = np.maximum(val, 1.0)
     cov = np.einsum("kij,kj,klj->kil", vec, 1.0 / val, vec)
-    covs = cov * np.outer(scale, scale) * inflation**2
+    covs = cov * np.outer(scale * c, scale * c)
     logw = np.asarray(scores, dtype=np.float64) - 0.5 * np.sum(np.log(val), axis=1)
     finite = np.isfinite(logw)
     if not finite.any():
