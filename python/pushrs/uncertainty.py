@@ -82,7 +82,7 @@ def _energy(shape, finals_list, truths, seed) -> float:
                                   for f, y in zip(finals_list, truths)]))
 
 
-def step_scores(model, shape, trials, *, seed: int, inflation: float, fixed=None):
+def step_scores(model, shape, trials, *, seed: int, inflation, fixed=None):
     """Per step the product decides from the *true* pose: the log density of the true motion
     under the Laplace mixture, and under ``fixed`` (a :class:`HomoscedasticGaussian`) around the
     step's point prediction. Returns (poe log densities, fixed log densities)."""
@@ -142,7 +142,7 @@ def _class_frequencies(trials) -> dict:
 
 
 def score_row(model, fixed_poe, physics, fixed_physics, learn_freq, shape, test, *, seed: int,
-              n_draws: int, inflation: float, threads=None) -> dict[str, Scores]:
+              n_draws: int, inflation, threads=None) -> dict[str, Scores]:
     """Every method's :class:`Scores` on one row's test trials."""
     truths = [tr.object_pose[-1] for tr in test]
     true_classes = [outcomes.classify(tr.object_pose) for tr in test]
@@ -212,7 +212,7 @@ def fit_fixed(learn, config=None, *, seed: int, physics: bool = True):
 
 
 def run(tables=TABLES, *, scale: str = "small", seed: int = 0, n_draws: int = DEFAULT_DRAWS,
-        inflation: float = sample.DEFAULT_INFLATION, workers: int = 1, physics: bool = True,
+        inflation=sample.DEFAULT_INFLATION, workers: int = 1, physics: bool = True,
         rows=None, progress: bool = False, config=None) -> list[ScoreRow]:
     """Score every row of ``tables`` (or only the ``(learned, predicted)`` pairs in ``rows``)."""
     sizes = SCALES[scale]
@@ -250,6 +250,9 @@ VALIDATION_SEEDS = (1001, 1002, 1003)
 """Seeds of the experiments that choose the sampler's settings (the reported tables use 0)."""
 
 VALIDATION_ROWS = (("polyflap", "polyflap"), ("box", "box"))
+
+PLANAR = (0, 1, 5)
+"""The motion coordinates of a planar push: ``tx``, ``ty``, ``rz``."""
 """The rows the settings are chosen on: each object predicted after learning itself."""
 
 MULTIPLIERS = (0.5, 1.0, 1.5, 2.0)
@@ -267,11 +270,12 @@ def calibration_error(s: Scores | dict) -> float:
 
 def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_ROWS,
              multipliers=MULTIPLIERS, n_draws: int = DEFAULT_DRAWS, workers: int = 1,
-             log=print) -> dict:
+             coordinates=tuple(range(6)), base=None, log=print) -> dict:
     """Choose the inflation on the validation rows and seeds: first the per-coordinate
-    inflation that matches the one-step spread (:func:`fit_inflation`, pooled), then the
-    multiple of it whose drawn final poses are best calibrated (:func:`calibration_error`,
-    mean over rows and seeds). Returns {"per_coordinate", "runs", "choice"}."""
+    inflation that matches the one-step spread (:func:`fit_inflation`, pooled; ``base`` when
+    given), kept on ``coordinates`` only (1 on the others), then the multiple of it whose drawn
+    final poses are best calibrated (:func:`calibration_error`, mean over rows and seeds).
+    Returns {"per_coordinate", "runs", "errors", "choice", "multiplier"}."""
     sizes = SCALES[scale]
     cases = []
     for seed in seeds:
@@ -286,10 +290,12 @@ def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_RO
                                seed=seed_for(seed, "test", predicted), workers=workers,
                                progress=False)
             cases.append((seed, learned, predicted, models[learned], test))
-    res = np.concatenate([standardised_residuals(m, t.shape, t, seed=s)
-                          for s, _, _, m, t in cases])
-    base = fit_inflation(res)
-    log(json.dumps({"per_coordinate": base.tolist(), "steps": len(res)}))
+    if base is None:
+        res = np.concatenate([standardised_residuals(m, t.shape, t, seed=s)
+                              for s, _, _, m, t in cases])
+        base = fit_inflation(res)
+        log(json.dumps({"per_coordinate": base.tolist(), "steps": len(res)}))
+    base = np.where(np.isin(np.arange(6), coordinates), np.asarray(base, dtype=np.float64), 1.0)
     runs = []
     for mult in multipliers:
         c = base * mult
@@ -366,9 +372,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--draws", type=int, default=DEFAULT_DRAWS,
                    help=f"trajectories drawn per test trial (default: {DEFAULT_DRAWS})")
-    p.add_argument("--inflation", type=float, default=sample.DEFAULT_INFLATION,
-                   help="factor on the Laplace standard deviations (default: "
-                        f"{sample.DEFAULT_INFLATION})")
+    p.add_argument("--inflation", type=float, nargs="+", default=None,
+                   help="factor on the Laplace standard deviations, one or six (per motion "
+                        "coordinate; default: pushrs.model.sample.DEFAULT_INFLATION)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--no-physics", action="store_true", help="leave out the engine's row")
     p.add_argument("--out", default="out")
@@ -376,11 +382,14 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.draws < 2:
         p.error(f"--draws: expected at least 2, got {args.draws}")
-    if not (np.isfinite(args.inflation) and args.inflation > 0):
-        p.error(f"--inflation: expected a positive number, got {args.inflation}")
+    try:
+        inflation = sample.check_inflation(args.inflation[0] if args.inflation
+                                           and len(args.inflation) == 1 else args.inflation)
+    except ValueError as exc:
+        p.error(f"--{exc}")
     t0 = time.perf_counter()
     rows = run(args.tables, scale=args.scale, seed=args.seed, n_draws=args.draws,
-               inflation=args.inflation, workers=args.workers, physics=not args.no_physics,
+               inflation=inflation, workers=args.workers, physics=not args.no_physics,
                progress=not args.no_progress)
     total = time.perf_counter() - t0
     text = format_rows(rows)
@@ -391,6 +400,6 @@ def main(argv=None) -> int:
     plots.reliability_diagram(pooled_reliability(rows), out / "scores_reliability.png")
     atomic_write_text(out / "scores.json", json.dumps(
         {"meta": {"scale": args.scale, "seed": args.seed, "draws": args.draws,
-                  "inflation": args.inflation, "seconds": total},
+                  "inflation": inflation.tolist(), "seconds": total},
          "rows": [asdict(r) for r in rows]}, indent=1))
     return 0
