@@ -25,8 +25,9 @@ from pushrs import features, se3
 from pushrs.model import contact, rollout, step
 
 DEFAULT_INFLATION = 1.0
-"""Factor on the Laplace standard deviations of every mode (1: the Laplace approximation itself);
-see docs/uncertainty.md, "Choices on validation"."""
+"""Factor on the Laplace standard deviations of every mode: 1, the Laplace approximation itself,
+had the best Brier score and an energy score within 0.01 cm of the best on the validation seeds;
+wider draws cover more but topple the box (docs/uncertainty.md, "Choices on validation")."""
 
 MAX_STD = np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05])
 """Largest standard deviation (m, m, m, rad, rad, rad) along a direction where the log score is
