@@ -126,3 +126,29 @@ def test_render_draws_sampled_trajectories_as_ghosts(model, trial):
         render.trial(trial, None, step=-1, samples=draws)
     with pytest.raises(ValueError, match="samples"):
         render.trial(trial, pred, step=-1, samples=draws[:, :5])
+
+
+def test_inflation_per_coordinate_scales_the_laplace_spread():
+    prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
+    c = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 3.0])
+    base, w0 = sample.laplace(np.zeros((1, 6)), np.zeros(1), -prec[None])
+    wide, w1 = sample.laplace(np.zeros((1, 6)), np.zeros(1), -prec[None], c)
+    assert np.allclose(wide[0], base[0] * np.outer(c, c)) and np.array_equal(w0, w1)
+    assert np.array_equal(sample.check_inflation(2.0), np.full(6, 2.0))
+    for bad in (0.0, -1.0, [1.0, 2.0], np.inf, [1.0] * 5 + [np.nan]):
+        with pytest.raises(ValueError, match="inflation"):
+            sample.check_inflation(bad)
+
+
+def test_fit_inflation_and_calibration_error():
+    from pushrs import uncertainty
+
+    rng = np.random.default_rng(3)
+    z = rng.standard_normal((20000, 6)) * np.array([1, 2, 1, 1, 1, 3])
+    assert np.allclose(uncertainty.fit_inflation(z), [1, 2, 1, 1, 1, 3], rtol=0.03)
+    perfect = {"coverage_position": {"0.5": 0.5, "0.9": 0.9},
+               "coverage_yaw": {"0.5": 0.5, "0.9": 0.9}}
+    assert uncertainty.calibration_error(perfect) == 0.0
+    off = {"coverage_position": {"0.5": 0.3, "0.9": 0.9},
+           "coverage_yaw": {"0.5": 0.5, "0.9": 0.5}}
+    assert uncertainty.calibration_error(off) == pytest.approx((0.2 + 0.4) / 4)

@@ -487,6 +487,14 @@ for s in [step, skipped]:
         call(s.log_score, np.zeros(6), threads=c)
 "#,
     ),
+    (
+        "Step.hessian",
+        r#"
+for s in [step, skipped]:
+    for a in ARRAYS + [np.full(6, 1e300), np.full((3, 6), -BIG)]:
+        call(s.hessian, a)
+"#,
+    ),
     ("Step.empty", "step.empty"),
     ("Step.n_selected", "step.n_selected"),
     ("Step.time_conditional", "step.time_conditional"),
