@@ -12,7 +12,7 @@ PACKAGE = os.path.join(os.path.dirname(__file__), "..", "python", "pushrs")
 MODEL = os.path.join(PACKAGE, "model")
 
 LAYERS = ["config", "bandwidth", "state", "contact", "legacy", "format", "step", "rollout",
-          "predictor", "__init__"]
+          "sample", "predictor", "__init__"]
 """Bottom first."""
 
 ABOVE = ("pushrs.predictor", "pushrs.baselines", "pushrs.experiments", "pushrs.plan",

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pushrs import features, se3
+from pushrs import features, se3, shapes
+from pushrs._check import check_seed
+from pushrs.geometry import proximity_query
 from pushrs.model import contact, rollout, step
 
 DEFAULT_INFLATION = 1.0
@@ -154,10 +156,6 @@ def step_distribution(model, shape, object_pose, finger_pose, next_finger_pose, 
                       at_rest: bool = False, inflation: float = DEFAULT_INFLATION):
     """The predictive distribution of one step (:class:`StepDistribution`) and its point
     prediction, as :meth:`PushPredictor.predict_step` takes the step."""
-    from pushrs import shapes
-    from pushrs._check import check_seed
-    from pushrs.geometry import proximity_query
-
     model._require_fitted()
     cfg, state = model.config, model.state
     shape = shapes.as_shape(shape)
