@@ -179,6 +179,14 @@ def test_a_physics_model_refuses_to_be_saved(truth, tmp_path):
     assert other.physics is truth and other.physics_mode == "residual"
 
 
+def test_a_physics_model_refuses_to_sample(truth):
+    trials = _trials(truth, 5, 2, 12)
+    model = PushPredictor(physics=truth).fit(trials)
+    t = trials[0]
+    with pytest.raises(ValueError, match="physics"):
+        model.sample_trajectories(t.shape, t.object_pose[0], t.finger_pose, 4, seed=0)
+
+
 def test_mujoco_one_step_from_an_arbitrary_pose():
     """`PhysicsPredictor.predict_steps` is the kinematic replay of the two finger poses from
     the given pose, the world reset for each."""
