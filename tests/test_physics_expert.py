@@ -216,3 +216,15 @@ def test_add_grows_the_residuals_as_one_fit(truth, mode):
     s, f = _batch(_trials(truth, 2, 2, 15))
     np.testing.assert_allclose(grown.predict_trajectories(RECT, s, f),
                                whole.predict_trajectories(RECT, s, f), atol=1e-12)
+
+
+def test_with_config_gives_the_copy_its_own_residuals(truth):
+    """Growing a ``with_config`` copy leaves the original's learnt spread and predictions."""
+    a, b = _trials(truth, 10, 2, 13), _trials(truth, 10, 2, 14)
+    model = PushPredictor(physics=_ls(0.2), physics_mode="expert", fit_physics=False).fit(a)
+    s, f = _batch(_trials(truth, 2, 2, 15))
+    before = model.predict_trajectories(RECT, s, f)
+    n_before = model._physics.n_residuals
+    model.with_config(n_modes=2).add(b)
+    assert model._physics.n_residuals == n_before
+    np.testing.assert_array_equal(model.predict_trajectories(RECT, s, f), before)

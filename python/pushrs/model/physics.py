@@ -27,6 +27,7 @@ mode is then exactly a learner on the engine's end-pose correction.
 
 from __future__ import annotations
 
+import copy
 import inspect
 from dataclasses import dataclass, replace
 
@@ -191,6 +192,16 @@ class PhysicsExpert:
 
     def __repr__(self) -> str:
         return f"PhysicsExpert({self.engine!r}, mode={self.mode!r})"
+
+    def copy(self) -> PhysicsExpert:
+        """The same engine and what was learnt of its errors, with a cache and residuals of its
+        own: fitting or growing the copy leaves this one as it is (the engine object itself is
+        shared; with ``fit_engine`` a refit of the copy refits it for both)."""
+        other = copy.copy(self)
+        other._cache = {}
+        if hasattr(self, "_residuals"):
+            other._residuals = np.array(self._residuals, copy=True)
+        return other
 
     # ------------------------------------------------------------------ the engine's steps
     def predict_steps(self, shape, b: np.ndarray, a: np.ndarray, a1: np.ndarray,

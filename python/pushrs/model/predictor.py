@@ -45,7 +45,8 @@ class PushPredictor:
             its settings default to :data:`pushrs.model.physics.RESIDUAL_DEFAULTS`) or
             ``"expert"`` (the engine's prediction a third expert of the product).
         fit_physics: whether :meth:`fit` fits the engine too on the learning trials (default
-            True, when it has a ``fit``).
+            True, when it has a ``fit``). With False, do not change the engine after
+            :meth:`fit`: its one-step answers are cached until the next ``fit``.
         physics_weight: the engine expert's exponent in the product (``"expert"`` mode; default
             1, its learnt spread as it is).
         **config: fields of :class:`pushrs.model.config.PredictorConfig`.
@@ -452,7 +453,7 @@ class PushPredictor:
         else:  # the same engine and its learnt spread
             other = PushPredictor(physics=self.physics, physics_mode=self.physics_mode,
                                   **settings)
-            other._physics = self._physics
+            other._physics = self._physics.copy()
         if self.state is not None:
             other.state = dataclasses.replace(self.state)
         return other
