@@ -44,6 +44,12 @@ elseif strcmp(shape_id,'hex')
             shape = [shape; 0.06*[cos(theta), sin(theta)]];
         end
         shape = [shape; shape(1,:)];
+elseif strcmp(shape_id,'hexf')
+        shape = [];
+        for i = 1:6.7
+            theta = (pi/3)*i;
+            shape = [shape; 0.06*[cos(theta), sin(theta)]];
+        end
 elseif strcmp(shape_id,'loop')
         shape = [[0, 0]; [0.05, 0]; [0, 0.05]];
         while 1
@@ -88,6 +94,9 @@ def test_outlines_from_get_shape(tmp_path):
     hexagon = datasets.read_outline(tmp_path / "get_shape.m", "hex")
     a = np.pi / 3 * np.arange(1, 7)
     np.testing.assert_allclose(hexagon, 0.06 * np.c_[np.cos(a), np.sin(a)], atol=1e-15)
+    # MATLAB's 1:6.7 stops at 6, as 1:6 does
+    np.testing.assert_array_equal(datasets.read_outline(tmp_path / "get_shape.m", "hexf"),
+                                  hexagon)
     # a non-convex outline is a prism of convex pieces, its concavity kept
     vee = datasets.mit_shape("vee", tmp_path / "get_shape.m")
     assert vee.n_geoms == 2 and vee.volume == pytest.approx(0.001 * datasets.OBJECT_HEIGHT)

@@ -257,6 +257,12 @@ def test_raw_h5_of_the_wrong_layout(tmp_path):
         datasets.mit_push(path)
 
 
+def test_raw_push_with_a_speed_that_is_not_a_number(tmp_path):
+    path = _write_raw(tmp_path, "json", name=NAME.replace("v=10", "v=abc"))
+    with pytest.raises(datasets.DatasetFormatError, match="v='abc' is not a number"):
+        datasets.mit_push(path)
+
+
 def test_mit_file_fields():
     assert datasets.mit_file_fields(f"x/{NAME}.json") == {
         "surface": "abs", "shape": "sq", "a": "0", "v": "10", "i": "0.000", "s": "0.000",

@@ -118,6 +118,10 @@ def test_nlpd_and_class_probabilities():
     assert metrics.nlpd([-1.0, -3.0]) == 2.0
     with pytest.raises(ValueError, match="log_densities"):
         metrics.nlpd([])
+    assert metrics.nlpd([-1.0, -np.inf]) == np.inf  # a density of zero
+    for bad in ([np.nan], [np.inf, -np.inf]):
+        with pytest.raises(ValueError, match="log_densities"):
+            metrics.nlpd(bad)
     still = np.tile([0.0, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0], (3, 1))
     moved = still.copy()
     moved[1:, 0] = 0.05

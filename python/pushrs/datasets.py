@@ -293,7 +293,8 @@ def _run(statements: list[str], env: dict[str, np.ndarray]) -> int:
             lo, hi = (_Matlab(env).evaluate(g) for g in m.group(2, 3))
             if lo.size != 1 or hi.size != 1 or not np.isfinite([lo.item(), hi.item()]).all():
                 raise ValueError(f"the loop {text[:60]!r} has no scalar bounds")
-            values = np.arange(lo.item(), hi.item() + 0.5 * (hi.item() >= lo.item()))
+            span = hi.item() - lo.item()  # MATLAB's a:b: a, a + 1, ... up to b
+            values = lo.item() + np.arange(math.floor(span + 1e-10) + 1 if span >= 0 else 0)
             if len(values) > _MAX_LOOP:
                 raise ValueError(f"the loop {text[:60]!r} runs more than {_MAX_LOOP} times")
             body = statements[i + 1:]
@@ -590,10 +591,14 @@ def _mit_push_file(path: str, shapes_file: str | None, dt: float, height: float,
                                      finger_radius=PROBE_RADIUS, source=path)
         except ValueError as exc:
             raise DatasetFormatError(f"{path!r}: {exc}") from None
+        try:
+            velocity = float(fields["v"]) if "v" in fields else None
+        except ValueError:
+            raise DatasetFormatError(f"{path!r}: its name's v={fields['v']!r} is not a "
+                                     "number") from None
         for t in data:
             t.meta.update({"surface": fields.get("surface"), "shape": fields["shape"],
-                           "velocity": float(fields["v"]) if "v" in fields else None,
-                           "fields": fields})
+                           "velocity": velocity, "fields": fields})
             trials.append(t)
     return trials
 

@@ -157,10 +157,13 @@ def _levels(levels) -> tuple[float, ...]:
 def nlpd(log_densities) -> float:
     """Negative log predictive density: minus the mean of the log densities the predictive
     distributions give the true values (nats; the density's unit is that of the values, e.g.
-    per m^3 rad^3 for motions)."""
+    per m^3 rad^3 for motions). A density of zero (log -inf) gives an NLPD of infinity; NaN
+    and +inf are refused."""
     v = np.asarray(log_densities, dtype=np.float64).ravel()
     if v.size == 0:
         raise ValueError("log_densities: expected at least one value, got none")
+    if np.isnan(v).any() or np.isposinf(v).any():
+        raise ValueError("log_densities: expected numbers below +inf, got NaN or +inf")
     return float(-v.mean())
 
 
