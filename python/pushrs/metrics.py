@@ -263,7 +263,12 @@ def energy_score(samples, truth) -> float:
         raise ValueError(f"truth: expected shape ({x.shape[1]},), got {y.shape}")
     n = len(x)
     first = np.linalg.norm(x - y, axis=1).mean()
-    pair = np.linalg.norm(x[:, None] - x[None], axis=2).sum() / (n * (n - 1))
+    # pairwise distances through the Gram matrix: (n, n) memory, not (n, n, d)
+    c = x - x.mean(axis=0)  # centred: the Gram form loses no digits to an offset
+    sq = np.einsum("ij,ij->i", c, c)
+    d2 = np.maximum(sq[:, None] + sq[None] - 2.0 * (c @ c.T), 0.0)
+    np.fill_diagonal(d2, 0.0)
+    pair = np.sqrt(d2).sum() / (n * (n - 1))
     return float(first - 0.5 * pair)
 
 
