@@ -77,13 +77,24 @@ impl Columns {
         }
     }
 
-    /// Drops the columns: `ix` holds every sample.
+    /// Drops the columns, if no one is reading them: `ix` holds every sample. Never waits: a
+    /// reader may hold the columns across a rayon loop whose stolen task is the caller, so a
+    /// blocking write could deadlock; the columns then stay (memory only) until a later call.
     pub(crate) fn hand_to(&self, ix: Arc<CondIndex>) {
-        let mut g = self
-            .0
-            .write()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        *g = Held::Index(ix);
+        match self.0.try_write() {
+            Ok(mut g) => {
+                if matches!(*g, Held::Cols(_)) {
+                    *g = Held::Index(ix);
+                }
+            }
+            Err(std::sync::TryLockError::Poisoned(p)) => {
+                let mut g = p.into_inner();
+                if matches!(*g, Held::Cols(_)) {
+                    *g = Held::Index(ix);
+                }
+            }
+            Err(std::sync::TryLockError::WouldBlock) => {}
+        }
     }
 
     /// Whether the columns are held (not only in an index).
@@ -133,14 +144,19 @@ impl IndexCache {
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
         let found = v.iter().position(|ix| ix.dims() == dims);
-        if let Some(k) = found {
-            if !v[k].is_stale(kde.n) {
-                return v[k].clone();
+        let ix = match found {
+            Some(k) if !v[k].is_stale(kde.n) => v[k].clone(),
+            _ => {
+                if let Some(k) = found {
+                    v.swap_remove(k);
+                }
+                let ix = Arc::new(CondIndex::build(kde, dims));
+                v.push(ix.clone());
+                ix
             }
-            v.swap_remove(k);
-        }
-        let ix = Arc::new(CondIndex::build(kde, dims));
-        v.push(ix.clone());
+        };
+        // The cache's lock is released before the columns' is tried: never both at once.
+        drop(v);
         if ix.n_indexed() == kde.n && kde.n >= crate::MIN_INDEXED {
             kde.cols.hand_to(ix.clone());
         }

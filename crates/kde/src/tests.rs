@@ -536,6 +536,21 @@ mod inner {
     }
 
     #[test]
+    fn building_an_index_under_a_read_of_the_columns_does_not_wait() {
+        // Whoever reads the columns while an index over every sample is built (a rayon task
+        // stolen inside that read, or the same thread) must not deadlock its hand-over: the
+        // columns stay until a later call finds them unread.
+        let k = index_data(MIN_INDEXED + 300, 33, true);
+        let dims = [0, 2];
+        let cols = k.cols();
+        let ix = k.index(&dims).expect("index");
+        assert_eq!(k.column_bytes(), 8 * k.n_samples() * k.dim(), "still held");
+        drop(cols);
+        assert!(Arc::ptr_eq(&ix, &k.index(&dims).expect("cached")));
+        assert_eq!(k.column_bytes(), 0, "handed over once unread");
+    }
+
+    #[test]
     fn index_follows_add_and_checks_dims() {
         let mut k = index_data(MIN_INDEXED + 1, 23, true);
         let dims = [0, 1, 2];
