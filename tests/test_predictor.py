@@ -178,6 +178,10 @@ def test_predict_trajectories_equals_one_trial_at_a_time(model, learn, search):
         predictor.predict_trajectories(learn.shape, init, fingers[:2])
     with pytest.raises(ValueError, match="initial_poses"):
         predictor.predict_trajectories(learn.shape, init[:, :6], fingers)
+    # No trials: no poses (and no error from the seeds of none).
+    for backend in ("core", "python"):
+        none = predictor.predict_trajectories(learn.shape, init[:0], fingers[:0], backend=backend)
+        assert none.shape == (0, t, 7)
     with pytest.raises(ValueError, match="seeds"):
         predictor.predict_trajectories(learn.shape, init, fingers, seeds=[1])
 

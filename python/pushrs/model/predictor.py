@@ -324,7 +324,8 @@ class PushPredictor:
             seed: seed of the whole batch (default: the config's).
             seeds: (K,) per-trial seeds instead of ``seed``.
             threads: rayon threads of the batch (default: all).
-            backend: as :meth:`predict_trajectory`'s.
+            backend: as :meth:`predict_trajectory`'s (with ``physics``, every rollout runs
+                the Python loop, which calls the engine at every step).
             jumps: (K, T) as :meth:`predict_trajectory`'s.
 
         Returns:
@@ -345,6 +346,8 @@ class PushPredictor:
         if fing.ndim != 3 or fing.shape[0] != k or fing.shape[2] != 7 or fing.shape[1] < 1:
             raise ValueError(f"finger_poses: expected shape ({k}, T, 7) with T >= 1, "
                              f"got {fing.shape}")
+        if k == 0:
+            return np.empty((0, fing.shape[1], 7))
         init = np.array([step.as_pose(p, f"initial_poses[{i}]") for i, p in enumerate(init)])
         fing = np.array([validate_poses(f"finger_poses[{i}]", f, min_rows=1)
                          for i, f in enumerate(fing)]).reshape(fing.shape)

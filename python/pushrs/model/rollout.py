@@ -46,8 +46,8 @@ def trial_seeds(seed: int, n: int) -> list[int]:
 def step_seeds(seeds, t_len: int) -> np.ndarray:
     """(K, T) the seeds of every step of K trials of T poses, from their trial seeds."""
     k = len(seeds)
-    return np.array([np.random.SeedSequence(int(s)).generate_state(t_len, np.uint64)
-                     for s in seeds]).reshape(k, t_len) >> np.uint64(1)
+    states = [np.random.SeedSequence(int(s)).generate_state(t_len, np.uint64) for s in seeds]
+    return np.array(states, dtype=np.uint64).reshape(k, t_len) >> np.uint64(1)
 
 
 def core_pieces(cfg, state, shape, backend: str = "core") -> np.ndarray | None:
