@@ -679,6 +679,15 @@ def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
 
 
+def _pairs_from(n: int, start: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i, j), j >= i + 2, of the rows i in [start, start + rows) of n edges."""
+    i = np.arange(start, min(start + rows, n))
+    counts = np.maximum(n - i - 2, 0)
+    ii = np.repeat(i, counts)
+    offsets = np.arange(len(ii)) - np.repeat(np.cumsum(counts) - counts, counts)
+    return ii, ii + 2 + offsets
+
+
 def _simple_ccw(pts: np.ndarray) -> np.ndarray:
     """The outline counter-clockwise, its repeated and collinear vertices dropped.
 
@@ -711,26 +720,29 @@ def _simple_ccw(pts: np.ndarray) -> np.ndarray:
         pts = pts[~drop]
     n = len(pts)
     a, b = pts, np.roll(pts, -1, axis=0)
-    # every pair of edges that are not neighbours must not meet
-    i, j = np.triu_indices(n, 2)
-    far = (j - i) % n != n - 1
-    i, j = i[far], j[far]
-    d1 = _cross(a[i], b[i], a[j])
-    d2 = _cross(a[i], b[i], b[j])
-    d3 = _cross(a[j], b[j], a[i])
-    d4 = _cross(a[j], b[j], b[i])
 
     def on(p, q, r, d):  # r on the segment p-q, given d = cross(p, q, r) == 0
         return (d == 0) & (np.minimum(p[:, 0], q[:, 0]) <= r[:, 0]) & \
             (r[:, 0] <= np.maximum(p[:, 0], q[:, 0])) & \
             (np.minimum(p[:, 1], q[:, 1]) <= r[:, 1]) & (r[:, 1] <= np.maximum(p[:, 1], q[:, 1]))
 
-    meet = ((d1 * d2 < 0) & (d3 * d4 < 0)) | on(a[i], b[i], a[j], d1) | \
-        on(a[i], b[i], b[j], d2) | on(a[j], b[j], a[i], d3) | on(a[j], b[j], b[i], d4)
-    if meet.any():
-        k = int(np.argmax(meet))
-        raise ValueError(f"outline: not a simple polygon (edges {i[k]} and {j[k]} meet); an "
-                         "outline must not cross or touch itself")
+    # every pair of edges that are not neighbours must not meet; the pairs in blocks of about
+    # a million, so that a finely digitised outline does not need gigabytes
+    rows = max(1, 1_000_000 // max(n, 1))
+    for start in range(0, n, rows):
+        i, j = _pairs_from(n, start, rows)
+        far = (j - i) % n != n - 1
+        i, j = i[far], j[far]
+        d1 = _cross(a[i], b[i], a[j])
+        d2 = _cross(a[i], b[i], b[j])
+        d3 = _cross(a[j], b[j], a[i])
+        d4 = _cross(a[j], b[j], b[i])
+        meet = ((d1 * d2 < 0) & (d3 * d4 < 0)) | on(a[i], b[i], a[j], d1) | \
+            on(a[i], b[i], b[j], d2) | on(a[j], b[j], a[i], d3) | on(a[j], b[j], b[i], d4)
+        if meet.any():
+            k = int(np.argmax(meet))
+            raise ValueError(f"outline: not a simple polygon (edges {i[k]} and {j[k]} meet); an "
+                             "outline must not cross or touch itself")
     return pts
 
 
