@@ -50,6 +50,27 @@ elseif strcmp(shape_id,'hexf')
             theta = (pi/3)*i;
             shape = [shape; 0.06*[cos(theta), sin(theta)]];
         end
+elseif strcmp(shape_id,'nested')
+        shape = [[0, 0]; [0.05, 0]; [0, 0.05]];
+        for i = 1:10000
+            for j = 1:10000
+                x = 1;
+            end
+        end
+elseif strcmp(shape_id,'doubling')
+        shape = [[0, 0]; [0.05, 0]; [0, 0.05]];
+        for i = 1:40
+            shape = [shape; shape];
+        end
+elseif strcmp(shape_id,'outer')
+        g = linspace(0,1,200000)'*linspace(0,1,200000);
+elseif strcmp(shape_id,'huge')
+        g = linspace(0,1,3e9);
+elseif strcmp(shape_id,'never')
+        shape = [[0, 0]; [0.05, 0]; [0, 0.05]];
+        for i = 1:0
+            y = i;
+        end
 elseif strcmp(shape_id,'loop')
         shape = [[0, 0]; [0.05, 0]; [0, 0.05]];
         while 1
@@ -94,6 +115,8 @@ def test_outlines_from_get_shape(tmp_path):
     hexagon = datasets.read_outline(tmp_path / "get_shape.m", "hex")
     a = np.pi / 3 * np.arange(1, 7)
     np.testing.assert_allclose(hexagon, 0.06 * np.c_[np.cos(a), np.sin(a)], atol=1e-15)
+    # a loop that never runs skips its body, as MATLAB does
+    assert datasets.read_outline(tmp_path / "get_shape.m", "never").shape == (3, 2)
     # MATLAB's 1:6.7 stops at 6, as 1:6 does
     np.testing.assert_array_equal(datasets.read_outline(tmp_path / "get_shape.m", "hexf"),
                                   hexagon)
@@ -347,3 +370,20 @@ def test_zhou_real_logs():
                                   / f.name)
             for f in sorted((ZHOU / "robot_exp_logs" / "bigrect_ridge").glob("*/*.txt"))]
     assert 0.12 <= float(np.median(lags)) <= 0.22
+
+
+@pytest.mark.parametrize("shape_id, match", [
+    ("nested", "more than 100,000 statements"), ("doubling", "more than 1,000,000"),
+    ("outer", "200000 x 200000 entries"), ("huge", "1 x 3000000000 entries")])
+def test_outlines_that_would_run_for_minutes_or_take_gigabytes(tmp_path, shape_id, match):
+    _write(tmp_path)
+    with pytest.raises(datasets.DatasetFormatError, match=match):
+        datasets.read_outline(tmp_path / "get_shape.m", shape_id)
+
+
+def test_an_outline_nested_beyond_the_stack_is_one_error(tmp_path):
+    path = tmp_path / "get_shape.m"
+    path.write_text("if strcmp(shape_id,'x')\n  shape = " + "(" * 5000 + "1" + ")" * 5000
+                    + ";\nend\n")
+    with pytest.raises(datasets.DatasetFormatError, match="RecursionError"):
+        datasets.read_outline(path, "x")

@@ -178,3 +178,11 @@ def test_mit_butterfly_keeps_its_waist():
     # follow's push-out is along one side's normal at a time: it zigzags by 0.1 mm in the notch
     assert np.abs(pred[:, 1]).max() < 2e-4
     np.testing.assert_allclose(pred[:, 2:], np.broadcast_to(obj[2:], (len(pred), 5)), atol=1e-12)
+
+
+def test_an_outline_of_too_many_vertices_is_refused_before_it_is_cut():
+    m = shapes.MAX_OUTLINE_VERTICES // 2 + 100
+    t = np.linspace(0, 2 * np.pi, 2 * m, endpoint=False)
+    r = np.where(np.arange(2 * m) % 2 == 0, 0.05, 0.03)  # a star: no straight runs to merge
+    with pytest.raises(ValueError, match="outline: .* at most 2,000"):
+        shapes.convex_parts(np.c_[r * np.cos(t), r * np.sin(t)])

@@ -257,10 +257,28 @@ def test_raw_h5_of_the_wrong_layout(tmp_path):
         datasets.mit_push(path)
 
 
-def test_raw_push_with_a_speed_that_is_not_a_number(tmp_path):
-    path = _write_raw(tmp_path, "json", name=NAME.replace("v=10", "v=abc"))
-    with pytest.raises(datasets.DatasetFormatError, match="v='abc' is not a number"):
+@pytest.mark.parametrize("v", ["abc", "nan", "inf", "-5"])
+def test_raw_push_with_a_speed_that_is_not_a_positive_number(tmp_path, v):
+    path = _write_raw(tmp_path, "json", name=NAME.replace("v=10", f"v={v}"))
+    with pytest.raises(datasets.DatasetFormatError, match=f"v='{v}' is not a positive number"):
         datasets.mit_push(path)
+
+
+def test_raw_push_with_an_integer_beyond_a_float(tmp_path):
+    path = _write_raw(tmp_path, "json")
+    text = path.read_text()
+    path.write_text(text.replace("[100.0", "[" + "9" * 400, 1))
+    with pytest.raises(datasets.DatasetFormatError, match="out of the range of a float"):
+        datasets.mit_push(path)
+
+
+def test_an_hdf5_cycle_of_hard_links_is_walked_once(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    path = _write_raw(tmp_path, "h5")
+    with h5py.File(path, "a") as f:
+        g = f.create_group("g")
+        g["loop"] = g
+    assert len(datasets.mit_push(path)) == 1
 
 
 def test_mit_file_fields():

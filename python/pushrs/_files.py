@@ -219,12 +219,13 @@ def hdf5_groups(f: Any, path: str) -> list[Any]:
     """The file's groups (itself first) reached by hard links, at most `MAX_HDF5_OBJECTS` walked.
 
     Raises:
-        ValueError: for an external or soft link anywhere, or more objects than the ceiling
-            (which also ends a cycle of hard links).
+        ValueError: for an external or soft link anywhere, or more objects than the ceiling (a
+            group reached by several hard links, a cycle among them, is walked once).
     """
     import h5py
 
     out, todo, seen = [], [f], 0
+    visited = {f.id}  # h5py's ids compare by the object: a group reached twice is walked once
     while todo:
         g = todo.pop(0)
         out.append(g)
@@ -232,9 +233,10 @@ def hdf5_groups(f: Any, path: str) -> list[Any]:
             seen += 1
             if seen > MAX_HDF5_OBJECTS:
                 raise ValueError(f"path: {path!r} is refused: more than {MAX_HDF5_OBJECTS} "
-                                 "HDF5 objects (or a cycle of links)")
+                                 "HDF5 objects")
             member = hdf5_member(g, key, path)
-            if isinstance(member, h5py.Group):
+            if isinstance(member, h5py.Group) and member.id not in visited:
+                visited.add(member.id)
                 todo.append(member)
     return out
 

@@ -128,12 +128,28 @@ class _Matlab:
             raise ValueError(f"expected {want!r}, got {self._peek()!r}")
         self.i += 1
 
+    @staticmethod
+    def _fits(shape) -> None:
+        """Refuses a value of more than `_MAX_ELEMENTS` entries before it is made."""
+        if math.prod(int(d) for d in shape) > _MAX_ELEMENTS:
+            raise ValueError(f"a value of {' x '.join(str(int(d)) for d in shape)} entries, "
+                             f"more than {_MAX_ELEMENTS:,}")
+
+    def _broadcast(self, v: np.ndarray, w: np.ndarray) -> None:
+        try:
+            self._fits(np.broadcast_shapes(v.shape, w.shape))
+        except ValueError as exc:
+            if "entries" in str(exc):
+                raise
+            raise ValueError(f"sizes {v.shape} and {w.shape} do not agree") from None
+
     def _expr(self) -> np.ndarray:
         v = self._term()
         while self._peek() in ("+", "-"):
             op = self.toks[self.i][1]
             self.i += 1
             w = self._term()
+            self._broadcast(v, w)
             v = v + w if op == "+" else v - w
         return v
 
@@ -143,6 +159,10 @@ class _Matlab:
             op = self.toks[self.i][1]
             self.i += 1
             w = self._unary()
+            if op in "^/" or v.size == 1 or w.size == 1:
+                self._broadcast(v, w)
+            elif v.shape[1] == w.shape[0]:
+                self._fits((v.shape[0], w.shape[1]))
             if op == "^":
                 v = v ** w
             elif op == "/":
@@ -220,7 +240,11 @@ class _Matlab:
         if name in ("cos", "sin", "sqrt") and args is not None and len(args) == 1:
             return getattr(np, name)(args[0])
         if name == "linspace" and args is not None and len(args) in (2, 3):
-            n = _LINSPACE_DEFAULT if len(args) == 2 else int(args[2].item())
+            n = _LINSPACE_DEFAULT if len(args) == 2 else args[2].item()
+            if not (math.isfinite(n) and n == int(n)):
+                raise ValueError(f"linspace of {n!r} points")
+            n = int(n)
+            self._fits((1, max(n, 0)))
             return np.linspace(args[0].item(), args[1].item(), n)[None, :]
         raise ValueError(f"unknown name {name!r}")
 
@@ -247,12 +271,17 @@ class _Matlab:
         self._take("]")
         if row:
             rows.append(np.hstack(row))
+        self._fits((sum(r.size for r in rows),))
         rows = [r for r in rows if r.size]
         return np.vstack(rows) if rows else np.zeros((0, 0))
 
 
 #: Iterations a `for` loop of get_shape.m may run (its outlines loop over a few vertices).
 _MAX_LOOP = 10_000
+#: Statements one shape's definition may run, loops unrolled, and entries of any value in it:
+#: nested loops or a value doubled in a loop are refused before they take minutes or gigabytes.
+_MAX_STATEMENTS = 100_000
+_MAX_ELEMENTS = 1_000_000
 
 
 def _statements(body: str) -> list[str]:
@@ -273,12 +302,17 @@ def _statements(body: str) -> list[str]:
     return out
 
 
-def _run(statements: list[str], env: dict[str, np.ndarray]) -> int:
+def _run(statements: list[str], env: dict[str, np.ndarray], budget: list[int] | None = None
+         ) -> int:
     """Run ``name = expression`` statements and ``for name = a:b ... end`` loops (nested) into
     ``env``, up to the first ``else``, ``elseif`` or ``end`` outside a loop; returns how many
-    statements it consumed."""
+    statements it consumed. ``budget`` ([statements left]) is shared by the nested calls."""
+    budget = [_MAX_STATEMENTS] if budget is None else budget
     i = 0
     while i < len(statements):
+        budget[0] -= 1
+        if budget[0] < 0:
+            raise ValueError(f"runs more than {_MAX_STATEMENTS:,} statements")
         text = statements[i]
         word = re.match(r"[A-Za-z_]\w*", text)
         head = word.group(0) if word else ""
@@ -294,16 +328,17 @@ def _run(statements: list[str], env: dict[str, np.ndarray]) -> int:
             if lo.size != 1 or hi.size != 1 or not np.isfinite([lo.item(), hi.item()]).all():
                 raise ValueError(f"the loop {text[:60]!r} has no scalar bounds")
             span = hi.item() - lo.item()  # MATLAB's a:b: a, a + 1, ... up to b
-            values = lo.item() + np.arange(math.floor(span + 1e-10) + 1 if span >= 0 else 0)
-            if len(values) > _MAX_LOOP:
+            count = math.floor(span + 1e-10) + 1 if span >= 0 else 0
+            if count > _MAX_LOOP:
                 raise ValueError(f"the loop {text[:60]!r} runs more than {_MAX_LOOP} times")
+            values = lo.item() + np.arange(count)
             body = statements[i + 1:]
             used = 0
             for v in values:
                 env[m.group(1)] = np.array([[float(v)]])
-                used = _run(body, env)
-            if not len(values):
-                used = _run(body, {**env})  # consume the body without running it
+                used = _run(body, env, budget)
+            if not len(values):  # find the body's end on a copy; the loop variable is []
+                used = _run(body, {**env, m.group(1): np.zeros((0, 0))}, budget)
             if used >= len(body) or not re.match(r"end\b", body[used]):
                 raise ValueError(f"the loop {text[:60]!r} has no end")
             i += used + 2
@@ -342,8 +377,10 @@ def read_outline(path: str | os.PathLike[str], shape_id: str) -> np.ndarray:
     try:
         _run(_statements(body), env)
         outline = env["shape"]
-    except (ValueError, KeyError, IndexError) as exc:
-        raise DatasetFormatError(f"{path!r}: cannot read shape {shape_id!r} ({exc})") from None
+    except (ValueError, KeyError, IndexError, ArithmeticError, RecursionError,
+            MemoryError) as exc:
+        raise DatasetFormatError(f"{path!r}: cannot read shape {shape_id!r} "
+                                 f"({type(exc).__name__}: {exc})") from None
     if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(
             np.isfinite(outline)):
         raise DatasetFormatError(f"{path!r}: shape {shape_id!r} is not M x 2 vertices "
@@ -574,6 +611,8 @@ def _mit_push_file(path: str, shapes_file: str | None, dt: float, height: float,
                   else logs.read_json(path))
     except ValueError as exc:
         raise DatasetFormatError(str(exc).removeprefix("path: ")) from None
+    except OverflowError:
+        raise DatasetFormatError(f"{path!r}: a number out of the range of a float") from None
     trials: list[Trial] = []
     for push in pushes:
         for key, prefix in (("tip_pose", "pusher"), ("object_pose", "object")):
@@ -593,9 +632,11 @@ def _mit_push_file(path: str, shapes_file: str | None, dt: float, height: float,
             raise DatasetFormatError(f"{path!r}: {exc}") from None
         try:
             velocity = float(fields["v"]) if "v" in fields else None
+            if velocity is not None and not (math.isfinite(velocity) and velocity > 0):
+                raise ValueError
         except ValueError:
             raise DatasetFormatError(f"{path!r}: its name's v={fields['v']!r} is not a "
-                                     "number") from None
+                                     "positive number") from None
         for t in data:
             t.meta.update({"surface": fields.get("surface"), "shape": fields["shape"],
                            "velocity": velocity, "fields": fields})

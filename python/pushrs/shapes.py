@@ -54,6 +54,9 @@ _ROUND_POINTS = 96
 MIN_SIZE = 1e-3
 MAX_SIZE = 10.0
 MIN_THICKNESS = 1e-3
+#: Most vertices of a non-convex outline cut into convex parts (after its straight runs are
+#: merged): the cut grows as their square, about 2 s at this many; the MIT butterfly has 114.
+MAX_OUTLINE_VERTICES = 2_000
 #: Largest mesh read: faces (binary or ASCII STL triangles, OBJ `f` lines) and vertices.
 MAX_MESH_FACES = 1_000_000
 MAX_MESH_VERTICES = 3_000_000
@@ -797,7 +800,14 @@ def convex_parts(outline: Any) -> list[np.ndarray]:
     pts = np.asarray(outline, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
         raise ValueError(f"outline: expected (M >= 3, 2) finite vertices, got shape {pts.shape}")
+    if len(pts) > MAX_OUTLINE_VERTICES * 50:
+        raise ValueError(f"outline: {len(pts):,} vertices; at most "
+                         f"{MAX_OUTLINE_VERTICES * 50:,} are read")
     pts = _simple_ccw(pts)
+    if len(pts) > MAX_OUTLINE_VERTICES:
+        raise ValueError(f"outline: {len(pts):,} vertices once its straight runs are merged; a "
+                         f"non-convex outline is cut with at most {MAX_OUTLINE_VERTICES:,} "
+                         "(simplify it first)")
     scale = float(np.ptp(pts, axis=0).max())
     tol = _POLY_EPS * scale * scale
     polys: dict[int, list[int]] = dict(enumerate(_triangulate(pts)))
