@@ -228,3 +228,55 @@ def test_with_config_gives_the_copy_its_own_residuals(truth):
     model.with_config(n_modes=2).add(b)
     assert model._physics.n_residuals == n_before
     np.testing.assert_array_equal(model.predict_trajectories(RECT, s, f), before)
+
+
+@pytest.mark.parametrize("mode", ["residual", "expert"])
+def test_path_steps_with_zero_residuals_give_the_engines_whole_path(truth, mode):
+    """``physics_steps="path"``: learning trials that are the engine's own whole-path rollouts
+    have zero residuals against it, and the product then reproduces the engine's whole-path
+    prediction of the test trials (the increments of its rollout, chained from the start)."""
+    b0, f = _paths(20, 6, 4)
+    learn = [Trial(RECT, f[i], truth.predict_trajectory(RECT, b0[i], f[i]), 1.0,
+                   pusher=pushers.sphere(R)) for i in range(20)]
+    model = PushPredictor(physics=truth, physics_mode=mode, physics_steps="path",
+                          fit_physics=False).fit(learn)
+    b, f = _batch(_trials(truth, 5, 6, 5))
+    out = model.predict_trajectories(RECT, b, f)
+    engine = truth.predict_trajectories(RECT, b, f)
+    tol = 1e-12 if mode == "residual" else 5e-4  # the expert: the learnt experts pull too
+    np.testing.assert_allclose(out, engine, atol=tol)
+    assert model.with_config(seed=2)._physics.steps == "path"
+
+
+def test_path_steps_chain_to_the_whole_path(truth):
+    """`path_steps` applied from the start reproduces the paths to rounding, and the residual
+    trials of a biased engine are taken against each learning trial's own whole rollout."""
+    from pushrs.model import physics
+
+    b, f = _batch(_trials(truth, 4, 5, 16))
+    e = physics.PhysicsExpert(_ls(0.2), steps="path", fit_engine=False)
+    paths = e.paths(RECT, b, f)
+    pose = b.copy()
+    for t in range(f.shape[1] - 1):
+        pose = physics.path_steps(pose, paths, t)
+        np.testing.assert_allclose(pose, paths[:, t + 1], atol=1e-12)
+    learn = _trials(truth, 3, 5, 17)
+    for t, p in zip(learn, e.trial_steps(learn)):
+        whole = e.engine.predict_trajectory(RECT, t.object_pose[0], t.finger_pose)
+        np.testing.assert_allclose(p[0], whole[1], atol=1e-12)
+        assert p.shape == (t.n_steps - 1, 7)
+
+
+def test_bad_physics_steps_name_themselves(truth):
+    for bad in ("whole", None, 1):
+        with pytest.raises(ValueError, match="physics_steps"):
+            PushPredictor(physics=truth, physics_steps=bad)
+        with pytest.raises(ValueError, match="physics_steps"):
+            PushPredictor(physics_steps=bad)
+
+    class StepsOnly:
+        def predict_steps(self, shape, b, a, a1):
+            return b
+
+    with pytest.raises(ValueError, match="physics_steps"):
+        PushPredictor(physics=StepsOnly(), physics_steps="path")

@@ -65,6 +65,10 @@ PHYSICS_MODE = "residual"
 """How the ``poe+physics-*`` rows use their engine by default (``physics_mode`` of
 :class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
 
+PHYSICS_STEPS = "replay"
+"""Where the ``poe+physics-*`` rows take their engine's motion at a step (``physics_steps`` of
+:class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
+
 
 def with_physics(methods) -> tuple[str, ...]:
     """``methods`` and, after them, the ``poe+physics-*`` row of each physics row among them."""
@@ -153,7 +157,8 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
                 engine = out[name]
             if m != name:
                 out[m] = PushPredictor(physics=engine, physics_mode=physics_mode,
-                                       fit_physics=False, **(config or {})).fit(learn)
+                                       physics_steps=PHYSICS_STEPS, fit_physics=False,
+                                       **(config or {})).fit(learn)
             continue
         if m == "poe-paper":
             out[m] = PushPredictor(**{**(config or {}), **PAPER_CONFIG}).fit(learn)

@@ -21,6 +21,19 @@ and the learnt experts work with that prediction in one of two ways (:data:`PHYS
   differences of the core's ``Step.log_score``, :func:`_ascend`); the contact rule then applies
   as without an engine, scoring with all three experts.
 
+Where the engine's motion at a step comes from (:data:`PHYSICS_STEPS`, ``physics_steps``):
+
+- ``"replay"`` (default): the engine's one-step prediction from the current predicted pose
+  (:meth:`PhysicsExpert.predict_steps`), for MuJoCo a kinematic world reset at every step.
+- ``"path"``: the increments of the engine's own whole-path rollout, open loop with its full
+  dynamics (:meth:`PhysicsExpert.paths`, one ``predict_trajectory`` per trial): at step ``t``
+  the engine's motion is ``E_t^-1 E_{t+1}`` of its poses ``E``, and its "prediction" from the
+  current pose ``b`` is ``b E_t^-1 E_{t+1}`` (:func:`path_steps`). The learning trials'
+  residuals are taken against each learning trial's own whole-path rollout the same way. With
+  zero residuals the product reproduces the engine's whole-path prediction, so a good engine
+  cannot be spoilt by the chaining of its one-step predictions (lost velocity, a kinematic
+  pusher that does not yield).
+
 A whole push (a trial of two poses, the MIT records) is one step in both modes; the residual
 mode is then exactly a learner on the engine's end-pose correction.
 """
@@ -37,11 +50,14 @@ from pushrs import features, se3
 from pushrs.data import Trial
 from pushrs.model import step as step_mod
 
-__all__ = ["PHYSICS_MODES", "RESIDUAL_DEFAULTS", "PhysicsExpert", "physics_config",
-           "residual_trials", "rollouts"]
+__all__ = ["PHYSICS_MODES", "PHYSICS_STEPS", "RESIDUAL_DEFAULTS", "PhysicsExpert", "path_steps",
+           "physics_config", "residual_trials", "rollouts"]
 
 PHYSICS_MODES = ("residual", "expert")
 """How ``PushPredictor(physics=...)`` uses the engine (module doc)."""
+
+PHYSICS_STEPS = ("replay", "path")
+"""Where the engine's motion at a step comes from (module doc)."""
 
 RESIDUAL_DEFAULTS = {"contact_constraint": "off", "rest_shortcut": False}
 """Settings of the residual mode that differ from :class:`pushrs.model.config.PredictorConfig`'s
@@ -62,6 +78,18 @@ def check_mode(mode) -> str:
     if mode not in PHYSICS_MODES:
         raise ValueError(f"physics_mode: expected one of {PHYSICS_MODES}, got {mode!r}")
     return mode
+
+
+def check_steps(steps) -> str:
+    if steps not in PHYSICS_STEPS:
+        raise ValueError(f"physics_steps: expected one of {PHYSICS_STEPS}, got {steps!r}")
+    return steps
+
+
+def path_steps(b: np.ndarray, paths: np.ndarray, t: int) -> np.ndarray:
+    """(K, 7) the engine's step ``t`` of its whole paths ``paths`` (K, T, 7) applied to the
+    poses ``b`` (K, 7): ``b E_t^-1 E_{t+1}``, the increment in the object's frame."""
+    return se3.compose(b, se3.relative(paths[:, t], paths[:, t + 1]))
 
 
 def check_engine(engine):
@@ -162,6 +190,7 @@ class PhysicsExpert:
         engine: any predictor with ``predict_steps(shape, object_poses, finger_poses,
             next_finger_poses)`` or ``predict_trajectory(shape, pose, finger_pose)``.
         mode: one of :data:`PHYSICS_MODES`.
+        steps: one of :data:`PHYSICS_STEPS` (``"path"`` needs ``predict_trajectory``).
         fit_engine: whether :meth:`fit` calls the engine's ``fit`` on the learning trials (when
             it has one); False keeps an engine fitted by the caller as it is.
         weight: the engine expert's exponent in the product (``"expert"`` mode): its log density
@@ -174,9 +203,13 @@ class PhysicsExpert:
     """
 
     def __init__(self, engine, mode: str = "residual", *, fit_engine: bool = True,
-                 weight: float = 1.0) -> None:
+                 weight: float = 1.0, steps: str = "replay") -> None:
         self.engine = check_engine(engine)
         self.mode = check_mode(mode)
+        self.steps = check_steps(steps)
+        if steps == "path" and not (callable(getattr(engine, "predict_trajectory", None))
+                                    or callable(getattr(engine, "predict_trajectories", None))):
+            raise ValueError("physics_steps: 'path' needs an engine with predict_trajectory")
         if (isinstance(weight, bool) or not isinstance(weight, (int, float, np.number))
                 or not np.isfinite(weight) or weight <= 0):
             raise ValueError(f"physics_weight: expected a positive number, got {weight!r}")
@@ -191,7 +224,7 @@ class PhysicsExpert:
         self._jumps = callable(steps) and "jumps" in inspect.signature(steps).parameters
 
     def __repr__(self) -> str:
-        return f"PhysicsExpert({self.engine!r}, mode={self.mode!r})"
+        return f"PhysicsExpert({self.engine!r}, mode={self.mode!r}, steps={self.steps!r})"
 
     def copy(self) -> PhysicsExpert:
         """The same engine and what was learnt of its errors, with a cache and residuals of its
@@ -236,9 +269,40 @@ class PhysicsExpert:
                         for k in range(len(b))])
         return np.where(flags[:, None], b, out)
 
+    def paths(self, shape, init: np.ndarray, fing: np.ndarray,
+              jumps: np.ndarray | None = None) -> np.ndarray:
+        """(K, T, 7) the engine's whole-path rollouts from the (K, 7) poses ``init`` along the
+        (K, T, 7) finger poses ``fing``, open loop (``predict_trajectories`` where the engine has
+        it, else ``predict_trajectory`` per trial).
+
+        Raises:
+            ValueError: naming ``physics_steps`` for jumps (K, T) that the engine's whole
+                rollout cannot take (a pusher jumping through the object would push it).
+        """
+        many = getattr(self.engine, "predict_trajectories", None)
+        if jumps is not None and np.any(jumps):
+            if not (callable(many) and "jumps" in inspect.signature(many).parameters):
+                raise ValueError("physics_steps: 'path' with pusher jumps needs an engine whose "
+                                 "predict_trajectories takes jumps")
+            return np.asarray(many(shape, init, fing, jumps=np.asarray(jumps, dtype=bool)),
+                              dtype=np.float64)
+        if callable(many):
+            return np.asarray(many(shape, init, fing), dtype=np.float64)
+        return np.stack([np.asarray(self.engine.predict_trajectory(shape, init[k], fing[k]),
+                                    dtype=np.float64) for k in range(len(init))])
+
     def trial_steps(self, trials) -> list[np.ndarray]:
         """Each trial's (T_i - 1, 7) engine predictions of its steps from its true poses,
-        batched over the trials of one shape."""
+        batched over the trials of one shape (with ``steps="path"``: the increments of the
+        trial's own whole-path rollout applied to its true poses, :func:`path_steps`)."""
+        if self.steps == "path":
+            out_path = []
+            for t in trials:
+                flags = np.concatenate([[False], _jump_steps(t)])
+                e = self.paths(t.shape, t.object_pose[:1], t.finger_pose[None],
+                               flags[None] if flags.any() else None)[0]
+                out_path.append(se3.compose(t.object_pose[:-1], se3.relative(e[:-1], e[1:])))
+            return out_path
         out: list[np.ndarray | None] = [None] * len(trials)
         groups: dict[str, list[int]] = {}
         for i, t in enumerate(trials):
@@ -366,9 +430,15 @@ def rollouts(cfg, state, product, query, expert: PhysicsExpert, shape, init, fin
     poses[:, 0] = init
     at_rest = np.full(k, bool(at_rest))
     steps: list[list] = [[] for _ in range(k)]
+    paths = (expert.paths(shape, init, fing, jumps) if expert.steps == "path" and t_len > 1
+             else None)
     for t in range(t_len - 1):
         b, a, a1 = poses[:, t], fing[:, t], fing[:, t + 1]
-        eng = expert.predict_steps(shape, b, a, a1, None if jumps is None else jumps[:, t + 1])
+        if paths is not None:
+            eng = path_steps(b, paths, t)
+        else:
+            eng = expert.predict_steps(shape, b, a, a1,
+                                       None if jumps is None else jumps[:, t + 1])
         prox = query.query(a, b)
         batch = features.step_inputs_batch(a, a1, b, prox, cfg.representation, state.pusher,
                                            state.symmetries)

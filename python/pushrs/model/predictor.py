@@ -49,6 +49,9 @@ class PushPredictor:
             :meth:`fit`: its one-step answers are cached until the next ``fit``.
         physics_weight: the engine expert's exponent in the product (``"expert"`` mode; default
             1, its learnt spread as it is).
+        physics_steps: where the engine's motion at a step comes from: ``"replay"`` (default;
+            its one-step prediction from the current predicted pose) or ``"path"`` (the
+            increments of its own whole-path rollout; :data:`pushrs.model.physics.PHYSICS_STEPS`).
         **config: fields of :class:`pushrs.model.config.PredictorConfig`.
 
     Attributes:
@@ -62,15 +65,16 @@ class PushPredictor:
     """
 
     def __init__(self, *, physics=None, physics_mode: str = "residual", fit_physics=True,
-                 physics_weight: float = 1.0, **config):
+                 physics_weight: float = 1.0, physics_steps: str = "replay", **config):
         self._physics = None
         if physics is not None:
             self._physics = physics_mod.PhysicsExpert(physics, physics_mode,
                                                       fit_engine=fit_physics,
-                                                      weight=physics_weight)
+                                                      weight=physics_weight, steps=physics_steps)
             config = physics_mod.physics_config(physics_mode, config)
         else:
             physics_mod.check_mode(physics_mode)
+            physics_mod.check_steps(physics_steps)
         self.config: PredictorConfig = make_config(config)
         self.state: ModelState | None = None
         self._poe: dict[str, ProductOfExperts] = {}
@@ -455,7 +459,7 @@ class PushPredictor:
             other = PushPredictor(**settings)
         else:  # the same engine and its learnt spread
             other = PushPredictor(physics=self.physics, physics_mode=self.physics_mode,
-                                  **settings)
+                                  physics_steps=self._physics.steps, **settings)
             other._physics = self._physics.copy()
         if self.state is not None:
             other.state = dataclasses.replace(self.state)
