@@ -65,7 +65,7 @@ PHYSICS_MODE = "residual"
 """How the ``poe+physics-*`` rows use their engine by default (``physics_mode`` of
 :class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
 
-PHYSICS_STEPS = "replay"
+PHYSICS_STEPS = "path"
 """Where the ``poe+physics-*`` rows take their engine's motion at a step (``physics_steps`` of
 :class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
 
