@@ -448,7 +448,8 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
             "pushrs_version": __version__, "config": config or {},
-            **({"physics_mode": physics_mode} if physics else {}),
+            **({"physics_mode": physics_mode, "physics_steps": PHYSICS_STEPS} if physics
+               else {}),
             "pusher": (ROD_PUSHER if name == "rod" else pushers.DEFAULT).to_dict(),
             "date": time.strftime("%Y-%m-%d")}
     files = save_rows(rows, out_dir, name, meta=meta)
