@@ -280,3 +280,19 @@ def test_bad_physics_steps_name_themselves(truth):
 
     with pytest.raises(ValueError, match="physics_steps"):
         PushPredictor(physics=StepsOnly(), physics_steps="path")
+
+
+def test_path_steps_refuse_jumps_the_engine_cannot_take(truth):
+    """An engine whose whole rollout has no pusher jumps cannot give the path of a trial that
+    repositions: a ValueError naming ``physics_steps``, not a rollout through the object."""
+
+    class TrajectoryOnly:
+        def predict_trajectory(self, shape, pose, fingers):
+            return truth.predict_trajectory(shape, pose, fingers)
+
+    learn = _trials(truth, 5, 2, 18)
+    model = PushPredictor(physics=TrajectoryOnly(), physics_steps="path").fit(learn)
+    b, f = _batch(_trials(truth, 1, 2, 19))
+    np.testing.assert_allclose(model.predict_trajectory(RECT, b[0], f[0])[0], b[0])
+    with pytest.raises(ValueError, match="physics_steps"):
+        model.predict_trajectory(RECT, b[0], f[0], jumps=np.array([False, True, False]))
