@@ -65,6 +65,10 @@ PHYSICS_MODE = "residual"
 """How the ``poe+physics-*`` rows use their engine by default (``physics_mode`` of
 :class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
 
+PHYSICS_STEPS = "path"
+"""Where the ``poe+physics-*`` rows take their engine's motion at a step (``physics_steps`` of
+:class:`PushPredictor`), chosen on the validation seeds (docs/physics-expert.md)."""
+
 
 def with_physics(methods) -> tuple[str, ...]:
     """``methods`` and, after them, the ``poe+physics-*`` row of each physics row among them."""
@@ -153,7 +157,8 @@ def predictors(learn, methods=METHODS, config: dict | None = None, *,
                 engine = out[name]
             if m != name:
                 out[m] = PushPredictor(physics=engine, physics_mode=physics_mode,
-                                       fit_physics=False, **(config or {})).fit(learn)
+                                       physics_steps=PHYSICS_STEPS, fit_physics=False,
+                                       **(config or {})).fit(learn)
             continue
         if m == "poe-paper":
             out[m] = PushPredictor(**{**(config or {}), **PAPER_CONFIG}).fit(learn)
@@ -443,7 +448,8 @@ def run(name: str, *, scale: str = "small", seed: int = 0, out_dir="out", worker
     seconds = time.perf_counter() - start
     meta = {"experiment": name, "scale": scale, "seed": seed, "seconds": seconds,
             "pushrs_version": __version__, "config": config or {},
-            **({"physics_mode": physics_mode} if physics else {}),
+            **({"physics_mode": physics_mode, "physics_steps": PHYSICS_STEPS} if physics
+               else {}),
             "pusher": (ROD_PUSHER if name == "rod" else pushers.DEFAULT).to_dict(),
             "date": time.strftime("%Y-%m-%d")}
     files = save_rows(rows, out_dir, name, meta=meta)
