@@ -138,3 +138,10 @@ def test_replay_pushes_with_both_rods():
                     world=ReplayWorld(block, pusher=pushers.rod(0.0025, 0.05)))
     turn_one = 2 * math.degrees(math.atan2(single[-1, 6], single[-1, 3]))
     assert abs(turn) < 1.0 and abs(turn_one) > 10.0  # 0.01 and 23 degrees
+
+
+@pytest.mark.parametrize("args, match", [((True, 0.018), "radius"), ((0.0025, 1e300), "spacing"),
+                                         ((0.0025, 0.018, 20.0), "length")])
+def test_two_rods_refuse_bools_and_absurd_sizes(args, match):
+    with pytest.raises(ValueError, match=match):
+        pushers.two_rods(*args)

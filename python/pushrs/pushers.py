@@ -50,14 +50,20 @@ KINDS: dict[str, tuple[str, ...]] = {
 }
 
 
+#: Largest pusher size (m), that of the largest object (`pushrs.shapes.MAX_SIZE`).
+MAX_SIZE = 10.0
+
+
 def _size(kind: str, name: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}: {kind} {name} must be a number in metres, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: {kind} {name} must be a number in metres, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
+    if not (math.isfinite(v) and 0 < v <= MAX_SIZE):
         raise ValueError(f"{name}: {kind} {name} must be a positive finite number in metres, "
-                         f"got {v!r}")
+                         f"got {v!r} (at most {MAX_SIZE:g})")
     return v
 
 
