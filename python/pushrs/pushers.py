@@ -55,9 +55,9 @@ MAX_SIZE = 10.0
 
 
 def _size(kind: str, name: str, value: Any) -> float:
-    if isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name}: {kind} {name} must be a number in metres, got {value!r}")
     try:
+        if isinstance(value, (bool, np.bool_)):  # float(True) is 1.0: not a size
+            raise TypeError(value)
         v = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: {kind} {name} must be a number in metres, got {value!r}") from None
