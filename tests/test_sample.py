@@ -65,7 +65,7 @@ def test_hessian_matches_finite_differences_of_the_log_score(model, trial):
 
 
 def test_laplace_mixture_weights_and_density():
-    means = np.array([[0.0] * 6, [0.01] * 6])
+    means = np.array([[0.005] * 6, [0.015] * 6])  # both moving (not at rest)
     prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
     covs, w = sample.laplace(means, np.array([0.0, 0.0]), np.array([-prec, -4 * prec]))
     assert np.allclose(covs[0], np.linalg.inv(prec)) and np.allclose(covs[1],
@@ -131,8 +131,8 @@ def test_render_draws_sampled_trajectories_as_ghosts(model, trial):
 def test_inflation_per_coordinate_scales_the_laplace_spread():
     prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
     c = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 3.0])
-    base, w0 = sample.laplace(np.zeros((1, 6)), np.zeros(1), -prec[None])
-    wide, w1 = sample.laplace(np.zeros((1, 6)), np.zeros(1), -prec[None], c)
+    base, w0 = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None])
+    wide, w1 = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None], c)
     assert np.allclose(wide[0], base[0] * np.outer(c, c)) and np.array_equal(w0, w1)
     assert np.array_equal(sample.check_inflation(2.0), np.full(6, 2.0))
     for bad in (0.0, -1.0, [1.0, 2.0], np.inf, [1.0] * 5 + [np.nan]):
@@ -152,3 +152,33 @@ def test_fit_inflation_and_calibration_error():
     off = {"coverage_position": {"0.5": 0.3, "0.9": 0.9},
            "coverage_yaw": {"0.5": 0.5, "0.9": 0.5}}
     assert uncertainty.calibration_error(off) == pytest.approx((0.2 + 0.4) / 4)
+
+
+def test_a_still_mode_is_one_narrow_gaussian_in_the_draws_and_the_density():
+    prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
+    means = np.array([[0.0] * 6, [0.01] * 6])
+    covs, w = sample.laplace(means, np.zeros(2), np.array([-prec, -prec]))
+    assert np.allclose(covs[0], np.diag(sample.STILL_STD**2))
+    assert np.allclose(covs[1], np.linalg.inv(prec)) and w[0] == pytest.approx(0.5)
+    dist = sample.StepDistribution(means, covs, w)
+    draws = dist.sample(np.random.default_rng(1), 4000)
+    still = np.array([step_mod.motion_at_rest(m) for m in draws])
+    # The still mode's draws spread (not a point) and stay at rest.
+    assert np.mean(still) == pytest.approx(0.5, abs=0.03)
+    assert np.std(draws[still, 0]) == pytest.approx(sample.STILL_STD[0], rel=0.1)
+    # The density is the one the draws come from: its mean log density at the draws matches
+    # minus the mixture's entropy estimated from them (both ~ -log of a narrow Gaussian).
+    lp = dist.log_density(draws)
+    assert np.all(np.isfinite(lp))
+    near = sample.gaussian_mixture_logpdf(draws[still], means[:1], covs[:1], np.ones(1))
+    assert np.allclose(lp[still], near + np.log(0.5), atol=1e-6)
+
+
+def test_the_laplace_spread_is_floored_at_min_std():
+    prec = np.diag(1.0 / np.array([1e-6, 1e-3, 1e-3, 1e-5, 1e-2, 1e-2]) ** 2)
+    covs, _ = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None])
+    sd = np.sqrt(np.diag(covs[0]))
+    assert np.allclose(sd[[0, 3]], sample.MIN_STD[[0, 3]])
+    assert np.allclose(sd[[1, 2, 4, 5]], [1e-3, 1e-3, 1e-2, 1e-2])
+    wide, _ = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None], 2.0)
+    assert np.allclose(wide[0], 4 * covs[0])

@@ -19,11 +19,11 @@ from __future__ import annotations
 import numpy as np
 
 from pushrs import se3
+from pushrs.model.sample import MIN_STD
 from pushrs.model.step import motion_at_rest, wrap_motion
 
-MIN_STD = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
-"""Smallest standard deviation (m, m, m, rad, rad, rad) of a fitted residual: residuals of a few
-exact predictions must not make a singular covariance."""
+# MIN_STD (the smallest standard deviation of a fitted residual, added to its variance so that a
+# few exact predictions make no singular covariance) is the Laplace mixture's floor too.
 
 
 def _cov(residuals: np.ndarray) -> np.ndarray:

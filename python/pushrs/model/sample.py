@@ -25,6 +25,7 @@ from pushrs import features, se3, shapes
 from pushrs._check import check_seed
 from pushrs.geometry import proximity_query
 from pushrs.model import contact, rollout, step
+from pushrs.model.config import REST_ROTATION, REST_TRANSLATION
 
 DEFAULT_INFLATION = 1.0
 """Factor on the Laplace standard deviations of every mode: 1, the Laplace approximation itself,
@@ -36,6 +37,19 @@ MAX_STD = np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05])
 not concave at a mode (a pushed-out mode of the contact rule need not be a maximum): the
 precision's eigenvalues are floored at ``1 / MAX_STD^2`` in these units, about a bandwidth of the
 learning data, so that such a direction spreads like the kernels, not without bound."""
+
+MIN_STD = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+"""Smallest standard deviation (m, m, m, rad, rad, rad) of a mode's Laplace covariance, before
+the inflation, and of the fixed spread's residual covariance
+(:mod:`pushrs.baselines.homoscedastic`): the same floor for both, so that a motion the kernels
+pin to a sharp width (``tz``, ``rx``, ``ry`` of a planar slide) is not scored against a width
+finer than the simulation's own creep."""
+
+STILL_STD = np.array([REST_TRANSLATION / 5] * 3 + [REST_ROTATION / 5] * 3)
+"""Standard deviation (m, m, m, rad, rad, rad) of a mode at rest
+(:func:`pushrs.model.step.motion_at_rest`): a fifth of the rest thresholds, so that a draw from
+it is at rest too (chi-square of 3 degrees of freedom beyond 25: about 1e-5), and both the draws
+and the density see the same narrow Gaussian."""
 
 
 @dataclass
@@ -56,18 +70,14 @@ class StepDistribution:
     deterministic: bool = False
 
     def sample(self, rng: np.random.Generator, n: int = 1) -> np.ndarray:
-        """(n, 6) motions drawn from the mixture; a drawn mode at rest
-        (:func:`pushrs.model.step.motion_at_rest`) gives its mean: the learning samples of a
-        still object all have zero motion, and a still object does not creep."""
+        """(n, 6) motions drawn from the mixture (the distribution :meth:`log_density`
+        evaluates)."""
         if self.deterministic:
             return np.repeat(self.means[:1], n, axis=0)
         k = rng.choice(len(self.weights), size=n, p=self.weights)
         z = rng.standard_normal((n, 6))
         chol = np.linalg.cholesky(self.covariances)
-        out = self.means[k] + np.einsum("nij,nj->ni", chol[k], z)
-        still = np.array([step.motion_at_rest(m) for m in self.means])
-        out[still[k]] = self.means[k][still[k]]
-        return out
+        return self.means[k] + np.einsum("nij,nj->ni", chol[k], z)
 
     def log_density(self, motions) -> np.ndarray:
         """(M,) log density (nats, per m^3 rad^3) of the motions (M, 6) under the mixture
@@ -110,11 +120,14 @@ def check_inflation(value) -> np.ndarray:
     return arr
 
 
-def laplace(means, scores, hessians, inflation=DEFAULT_INFLATION):
+def laplace(means, scores, hessians, inflation=DEFAULT_INFLATION, *, min_std=MIN_STD):
     """Covariances (k, 6, 6) and weights (k,) of the Laplace mixture at modes ``means`` (k, 6)
     of log scores ``scores`` and Hessians ``hessians`` (k, 6, 6); ``inflation``: see
-    :func:`check_inflation` (the weights do not depend on it)."""
+    :func:`check_inflation` (the weights do not depend on it). The covariance's eigenvalues lie
+    between ``min_std^2`` and ``MAX_STD^2`` (each in the units that make that bound isotropic);
+    a mode at rest gets ``diag(STILL_STD^2)`` (:func:`still_narrowed`), its weight unchanged."""
     c = check_inflation(inflation)
+    lo = np.asarray(min_std, dtype=np.float64)
     scale = MAX_STD  # in units of MAX_STD the floor on the precision's eigenvalues is 1
     h = np.asarray(hessians, dtype=np.float64)
     prec = -0.5 * (h + np.swapaxes(h, 1, 2)) * np.outer(scale, scale)
@@ -123,13 +136,30 @@ def laplace(means, scores, hessians, inflation=DEFAULT_INFLATION):
     val, vec = np.linalg.eigh(prec)
     val = np.maximum(val, 1.0)
     cov = np.einsum("kij,kj,klj->kil", vec, 1.0 / val, vec)
-    covs = cov * np.outer(scale * c, scale * c)
-    logw = np.asarray(scores, dtype=np.float64) - 0.5 * np.sum(np.log(val), axis=1)
+    # In units of min_std the floor on the covariance's eigenvalues is 1.
+    cov = cov * np.outer(scale / lo, scale / lo)
+    val, vec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
+    val = np.maximum(val, 1.0)
+    cov = np.einsum("kij,kj,klj->kil", vec, val, vec)
+    covs = still_narrowed(means, cov * np.outer(lo * c, lo * c))
+    logw = np.asarray(scores, dtype=np.float64) + 0.5 * np.sum(np.log(val), axis=1)
     finite = np.isfinite(logw)
     if not finite.any():
         logw, finite = np.zeros(len(logw)), np.ones(len(logw), dtype=bool)
     w = np.where(finite, np.exp(logw - logw[finite].max()), 0.0)
     return covs, w / w.sum()
+
+
+def still_narrowed(means, covs) -> np.ndarray:
+    """``covs`` (k, 6, 6) with the covariance of every mode at rest (``means`` (k, 6),
+    :func:`pushrs.model.step.motion_at_rest`) replaced by ``diag(STILL_STD^2)``: the learning
+    samples of a still object all have zero motion, so its Laplace width, which the kernels'
+    bandwidths set, would make a still object creep."""
+    out = np.array(covs, dtype=np.float64, copy=True)
+    for j, m in enumerate(np.asarray(means, dtype=np.float64)):
+        if step.motion_at_rest(m):
+            out[j] = np.diag(STILL_STD**2)
+    return out
 
 
 def _wide(cfg):
