@@ -182,3 +182,40 @@ def test_the_laplace_spread_is_floored_at_min_std():
     assert np.allclose(sd[[1, 2, 4, 5]], [1e-3, 1e-3, 1e-2, 1e-2])
     wide, _ = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None], 2.0)
     assert np.allclose(wide[0], 4 * covs[0])
+
+
+def test_defensive_mixture_bounds_the_density_far_from_the_modes():
+    prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
+    means = np.full((1, 6), 0.01)
+    covs, w = sample.laplace(means, np.zeros(1), -prec[None])
+    base = sample.StepDistribution(means, covs, w)
+    wide = np.diag([1e-2, 1e-2, 1e-2, 1e-1, 1e-1, 1e-1]) ** 2
+    dist = sample.with_defensive(base, np.zeros(6), (0.1, wide))
+    assert dist.weights == pytest.approx([0.9, 0.1]) and np.allclose(dist.covariances[1], wide)
+    far = np.array([[0.05, 0.0, 0.0, 0.0, 0.0, 0.3]])
+    floor = np.log(0.1) + sample.gaussian_mixture_logpdf(far, np.zeros((1, 6)), wide[None],
+                                                         np.ones(1))[0]
+    assert dist.log_density(far)[0] == pytest.approx(floor, abs=1e-9)
+    assert base.log_density(far)[0] < floor - 100
+    # Its draws come from the same mixture: a tenth from the wide component.
+    draws = dist.sample(np.random.default_rng(2), 4000)
+    assert np.mean(np.abs(draws[:, 5] - 0.01) > 0.05) == pytest.approx(0.1 * 0.62, abs=0.02)
+    assert sample.with_defensive(base, np.zeros(6), None) is base
+    assert sample.with_defensive(base, np.zeros(6), (0.0, wide)) is base
+    for bad in ((1.0, wide), (-0.1, wide), (0.1, np.eye(5)), (0.1, -np.eye(6)), 0.1):
+        with pytest.raises(ValueError, match="defensive"):
+            sample.check_defensive(bad)
+
+
+def test_sample_trajectories_with_a_defensive_spread(model, trial):
+    fingers = trial.finger_pose[:30]
+    a = model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3)
+    b = model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
+                                  defensive=(0.0, np.eye(6)))
+    assert np.array_equal(a, b)
+    c = model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
+                                  defensive=(0.5, np.diag([1e-4] * 3 + [1e-2] * 3) ** 2))
+    assert c.shape == a.shape and np.array_equal(c[:, 0], a[:, 0]) and not np.array_equal(a, c)
+    with pytest.raises(ValueError, match="defensive"):
+        model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
+                                  defensive=(1.5, np.eye(6)))

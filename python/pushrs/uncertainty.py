@@ -38,6 +38,12 @@ small scale's physics baseline)."""
 
 TABLES = ("table1", "table2", "table3")
 
+PLANAR = (0, 1, 5)
+"""The motion coordinates of a planar push: ``tx``, ``ty``, ``rz`` (the planar NLPD's)."""
+
+DEFAULT_DEFENSIVE = 0.0
+"""Weight of the fixed spread in ``poe``'s step mixtures (:func:`score_row`)."""
+
 RELIABILITY_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 """The levels whose coverage the reliability diagram draws (they hold the reported 50% / 90%)."""
 
@@ -49,6 +55,7 @@ class Scores:
     coverage_position: dict = field(default_factory=dict)
     coverage_yaw: dict = field(default_factory=dict)
     nlpd: float | None = None
+    nlpd_planar: float | None = None
     energy_cm: float | None = None
     brier: float | None = None
     n_steps: int = 0
@@ -82,10 +89,18 @@ def _energy(shape, finals_list, truths, seed) -> float:
                                   for f, y in zip(finals_list, truths)]))
 
 
-def step_scores(model, shape, trials, *, seed: int, inflation, fixed=None):
+def step_scores(model, shape, trials, *, seed: int, inflation, fixed=None, defensive=0.0,
+                coordinates=None):
     """Per step the product decides from the *true* pose: the log density of the true motion
-    under the Laplace mixture, and under ``fixed`` (a :class:`HomoscedasticGaussian`) around the
-    step's point prediction. Returns (poe log densities, fixed log densities)."""
+    under the Laplace mixture (mixed with ``fixed``'s spread around the point prediction at
+    weight ``defensive``, :func:`pushrs.model.sample.with_defensive`), and under ``fixed`` (a
+    :class:`HomoscedasticGaussian`) around the step's point prediction. ``coordinates``: the
+    motion coordinates whose marginal density is scored (default: all six). Returns (poe log
+    densities, fixed log densities)."""
+    dfn = (defensive, fixed.step_cov) if defensive and fixed is not None else None
+    if defensive and fixed is None:
+        raise ValueError("fixed: a defensive weight needs the fixed spread")
+    idx = np.arange(6) if coordinates is None else np.asarray(coordinates)
     mine, theirs = [], []
     for k, tr in enumerate(trials):
         at_rest = True
@@ -93,14 +108,18 @@ def step_scores(model, shape, trials, *, seed: int, inflation, fixed=None):
             dist, st = sample.step_distribution(
                 model, shape, tr.object_pose[t], tr.finger_pose[t], tr.finger_pose[t + 1],
                 seed=seed_for(seed, "step", str(k), str(t)), at_rest=at_rest,
-                inflation=inflation)
+                inflation=inflation, defensive=dfn)
             true = wrap_motion(se3.log(se3.relative(tr.object_pose[t], tr.object_pose[t + 1])))
             at_rest = motion_at_rest(true)
             if dist.deterministic:
                 continue
-            mine.append(float(dist.log_density(true[None])[0]))
+            mine.append(float(sample.gaussian_mixture_logpdf(
+                true[None, idx], dist.means[:, idx], dist.covariances[:, idx][:, :, idx],
+                dist.weights)[0]))
             if fixed is not None:
-                theirs.append(float(fixed.step_log_density(st.motion[None], true[None])[0]))
+                c = fixed.step_cov[np.ix_(idx, idx)]
+                theirs.append(float(HomoscedasticGaussian(c).step_log_density(
+                    st.motion[None, idx], true[None, idx])[0]))
     return np.array(mine), np.array(theirs)
 
 
@@ -142,8 +161,12 @@ def _class_frequencies(trials) -> dict:
 
 
 def score_row(model, fixed_poe, physics, fixed_physics, learn_freq, shape, test, *, seed: int,
-              n_draws: int, inflation, threads=None) -> dict[str, Scores]:
-    """Every method's :class:`Scores` on one row's test trials."""
+              n_draws: int, inflation, threads=None,
+              defensive: float = DEFAULT_DEFENSIVE) -> dict[str, Scores]:
+    """Every method's :class:`Scores` on one row's test trials; ``poe``'s steps are mixed with
+    ``fixed_poe``'s spread at weight ``defensive`` (:func:`pushrs.model.sample.with_defensive`)
+    in its draws and its NLPD alike."""
+    dfn = (defensive, fixed_poe.step_cov) if defensive else None
     truths = [tr.object_pose[-1] for tr in test]
     true_classes = [outcomes.classify(tr.object_pose) for tr in test]
     out: dict[str, Scores] = {}
@@ -151,7 +174,7 @@ def score_row(model, fixed_poe, physics, fixed_physics, learn_freq, shape, test,
     # poe's drawn trajectories.
     draws = [model.sample_trajectories(shape, tr.object_pose[0], tr.finger_pose, n_draws,
                                        seed=seed_for(seed, "draw", str(k)), threads=threads,
-                                       inflation=inflation)
+                                       inflation=inflation, defensive=dfn)
              for k, tr in enumerate(test)]
     s = Scores()
     s.coverage_position, s.coverage_yaw = _coverage([d[:, -1] for d in draws], truths)
@@ -159,8 +182,11 @@ def score_row(model, fixed_poe, physics, fixed_physics, learn_freq, shape, test,
     s.brier = float(np.mean([metrics.brier_score(outcomes.class_probabilities(d), c)
                              for d, c in zip(draws, true_classes)]))
     mine, theirs = step_scores(model, shape, test, seed=seed, inflation=inflation,
-                               fixed=fixed_poe)
+                               fixed=fixed_poe, defensive=defensive)
+    mine_p, theirs_p = step_scores(model, shape, test, seed=seed, inflation=inflation,
+                                   fixed=fixed_poe, defensive=defensive, coordinates=PLANAR)
     s.nlpd, s.n_steps = metrics.nlpd(mine), len(mine)
+    s.nlpd_planar = metrics.nlpd(mine_p)
     out["poe"] = s
 
     # A fixed spread around poe's and the engine's point predictions.
@@ -178,6 +204,7 @@ def score_row(model, fixed_poe, physics, fixed_physics, learn_freq, shape, test,
         f.energy_cm = _energy(shape, finals, truths, seed)
         if name == "poe+fixed":
             f.nlpd, f.n_steps = metrics.nlpd(theirs), len(theirs)
+            f.nlpd_planar = metrics.nlpd(theirs_p)
         out[name] = f
 
     out["class-frequencies"] = Scores(brier=float(np.mean(
@@ -213,7 +240,8 @@ def fit_fixed(learn, config=None, *, seed: int, physics: bool = True):
 
 def run(tables=TABLES, *, scale: str = "small", seed: int = 0, n_draws: int = DEFAULT_DRAWS,
         inflation=sample.DEFAULT_INFLATION, workers: int = 1, physics: bool = True,
-        rows=None, progress: bool = False, config=None) -> list[ScoreRow]:
+        rows=None, progress: bool = False, config=None,
+        defensive: float = DEFAULT_DEFENSIVE) -> list[ScoreRow]:
     """Score every row of ``tables`` (or only the ``(learned, predicted)`` pairs in ``rows``)."""
     sizes = SCALES[scale]
     learned_cache: dict = {}
@@ -236,7 +264,8 @@ def run(tables=TABLES, *, scale: str = "small", seed: int = 0, n_draws: int = DE
                                seed=seed_for(seed, "test", predicted), workers=workers,
                                progress=progress)
             scores = score_row(model, fixed_poe, eng, fixed_eng, freq, test.shape, test,
-                               seed=seed, n_draws=n_draws, inflation=inflation)
+                               seed=seed, n_draws=n_draws, inflation=inflation,
+                               defensive=defensive)
             n_classes = sum(v > 0 for v in outcomes.outcome_counts(test).values())
             out.append(ScoreRow(table, learned, predicted, len(test), n_classes,
                                 {k: asdict(v) for k, v in scores.items()},
@@ -251,8 +280,6 @@ VALIDATION_SEEDS = (1001, 1002, 1003)
 
 VALIDATION_ROWS = (("polyflap", "polyflap"), ("box", "box"))
 
-PLANAR = (0, 1, 5)
-"""The motion coordinates of a planar push: ``tx``, ``ty``, ``rz``."""
 """The rows the settings are chosen on: each object predicted after learning itself."""
 
 MULTIPLIERS = (0.5, 1.0, 1.5, 2.0)
@@ -270,12 +297,17 @@ def calibration_error(s: Scores | dict) -> float:
 
 def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_ROWS,
              multipliers=MULTIPLIERS, n_draws: int = DEFAULT_DRAWS, workers: int = 1,
-             coordinates=tuple(range(6)), base=None, log=print) -> dict:
+             coordinates=tuple(range(6)), base=None, defensive=(DEFAULT_DEFENSIVE,),
+             log=print) -> dict:
     """Choose the inflation on the validation rows and seeds: first the per-coordinate
     inflation that matches the one-step spread (:func:`fit_inflation`, pooled; ``base`` when
     given), kept on ``coordinates`` only (1 on the others), then the multiple of it whose drawn
     final poses are best calibrated (:func:`calibration_error`, mean over rows and seeds).
-    Returns {"per_coordinate", "runs", "errors", "choice", "multiplier"}."""
+    Every multiple is run with every weight in ``defensive`` (the fixed spread's share of each
+    step's mixture, :func:`score_row`); a run with a weight above 0 also scores the NLPD (6-D
+    and planar) of ``poe`` and of the fixed spread. Returns {"per_coordinate", "runs",
+    "errors", "choice", "multiplier"} (``errors`` and the choice over the runs of the first
+    weight)."""
     sizes = SCALES[scale]
     cases = []
     for seed in seeds:
@@ -285,37 +317,51 @@ def validate(*, scale: str = "small", seeds=VALIDATION_SEEDS, rows=VALIDATION_RO
                 learn = sim.collect(learned, sizes.learn_trials,
                                     seed=seed_for(seed, "learn", learned), workers=workers,
                                     progress=False)
-                models[learned] = PushPredictor().fit(learn)
+                fixed = (fit_fixed(learn, seed=seed, physics=False)[0]
+                         if any(w > 0 for w in defensive) else None)
+                models[learned] = (PushPredictor().fit(learn), fixed)
             test = sim.collect(predicted, sizes.test_trials,
                                seed=seed_for(seed, "test", predicted), workers=workers,
                                progress=False)
-            cases.append((seed, learned, predicted, models[learned], test))
+            cases.append((seed, learned, predicted, *models[learned], test))
     if base is None:
         res = np.concatenate([standardised_residuals(m, t.shape, t, seed=s)
-                              for s, _, _, m, t in cases])
+                              for s, _, _, m, _, t in cases])
         base = fit_inflation(res)
         log(json.dumps({"per_coordinate": base.tolist(), "steps": len(res)}))
     base = np.where(np.isin(np.arange(6), coordinates), np.asarray(base, dtype=np.float64), 1.0)
     runs = []
     for mult in multipliers:
         c = base * mult
-        for seed, learned, predicted, model, test in cases:
-            truths = [tr.object_pose[-1] for tr in test]
-            draws = [model.sample_trajectories(test.shape, tr.object_pose[0], tr.finger_pose,
-                                               n_draws, seed=seed_for(seed, "draw", str(k)),
-                                               inflation=c)
-                     for k, tr in enumerate(test)]
-            sc = Scores()
-            sc.coverage_position, sc.coverage_yaw = _coverage([d[:, -1] for d in draws], truths)
-            sc.energy_cm = _energy(test.shape, [d[:, -1] for d in draws], truths, seed)
-            sc.brier = float(np.mean([metrics.brier_score(
-                outcomes.class_probabilities(d), outcomes.classify(tr.object_pose))
-                for d, tr in zip(draws, test)]))
-            runs.append({"seed": seed, "learned": learned, "predicted": predicted,
-                         "multiplier": mult, "scores": asdict(sc),
-                         "calibration_error": calibration_error(sc)})
-            log(json.dumps(runs[-1]))
-    err = {m: float(np.mean([r["calibration_error"] for r in runs if r["multiplier"] == m]))
+        for weight in defensive:
+            for seed, learned, predicted, model, fixed, test in cases:
+                dfn = (weight, fixed.step_cov) if weight else None
+                truths = [tr.object_pose[-1] for tr in test]
+                draws = [model.sample_trajectories(test.shape, tr.object_pose[0], tr.finger_pose,
+                                                   n_draws, seed=seed_for(seed, "draw", str(k)),
+                                                   inflation=c, defensive=dfn)
+                         for k, tr in enumerate(test)]
+                sc = Scores()
+                sc.coverage_position, sc.coverage_yaw = _coverage([d[:, -1] for d in draws],
+                                                                  truths)
+                sc.energy_cm = _energy(test.shape, [d[:, -1] for d in draws], truths, seed)
+                sc.brier = float(np.mean([metrics.brier_score(
+                    outcomes.class_probabilities(d), outcomes.classify(tr.object_pose))
+                    for d, tr in zip(draws, test)]))
+                run = {"seed": seed, "learned": learned, "predicted": predicted,
+                       "multiplier": mult, "defensive": weight, "scores": asdict(sc),
+                       "calibration_error": calibration_error(sc)}
+                if fixed is not None:
+                    for key, coords in (("nlpd", None), ("nlpd_planar", PLANAR)):
+                        mine, theirs = step_scores(model, test.shape, test, seed=seed,
+                                                   inflation=c, fixed=fixed, defensive=weight,
+                                                   coordinates=coords)
+                        run["scores"][key] = metrics.nlpd(mine)
+                        run[f"fixed_{key}"] = metrics.nlpd(theirs)
+                runs.append(run)
+                log(json.dumps(runs[-1]))
+    first = [r for r in runs if r["defensive"] == defensive[0]]
+    err = {m: float(np.mean([r["calibration_error"] for r in first if r["multiplier"] == m]))
            for m in multipliers}
     best = min(multipliers, key=lambda m: err[m])
     return {"per_coordinate": base.tolist(), "runs": runs, "errors": err,
@@ -345,23 +391,25 @@ def _fmt(v, spec=".2f") -> str:
 
 
 def format_rows(rows: list[ScoreRow]) -> str:
-    """A plain-text table: per row and method, coverage 50/90 (position, yaw), NLPD, energy
-    score (cm) and Brier score."""
-    lines = ["table   learned -> predicted  method  pos50 pos90 yaw50 yaw90  nlpd  ES_cm  brier"]
+    """A plain-text table: per row and method, coverage 50/90 (position, yaw), NLPD (6-D and
+    planar), energy score (cm) and Brier score."""
+    head = "table   learned -> predicted  method  pos50 pos90 yaw50 yaw90  nlpd  nlpd_planar"
+    lines = [head + "  ES_cm  brier"]
     for r in rows:
         for name, s in r.scores.items():
             cp, cy = s["coverage_position"], s["coverage_yaw"]
             lines.append(
                 f"{r.table} {r.learned} -> {r.predicted}  {name}  "
                 f"{_fmt(cp.get('0.5'))} {_fmt(cp.get('0.9'))} {_fmt(cy.get('0.5'))} "
-                f"{_fmt(cy.get('0.9'))}  {_fmt(s['nlpd'], '.1f')}  {_fmt(s['energy_cm'])}  "
+                f"{_fmt(cy.get('0.9'))}  {_fmt(s['nlpd'], '.1f')}  "
+                f"{_fmt(s.get('nlpd_planar'), '.1f')}  {_fmt(s['energy_cm'])}  "
                 f"{_fmt(s['brier'], '.3f')}")
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     """``pushrs experiment scores [--tables ...] [--scale S] [--seed N] [--draws N]
-    [--inflation C] [--out DIR]``."""
+    [--inflation C] [--defensive W] [--out DIR]``."""
     p = argparse.ArgumentParser(
         prog="pushrs experiment scores",
         description="Score poe's predictive distributions on the rows of Tables I-III: "
@@ -375,6 +423,9 @@ def main(argv=None) -> int:
     p.add_argument("--inflation", type=float, nargs="+", default=None,
                    help="factor on the Laplace standard deviations, one or six (per motion "
                         "coordinate; default: pushrs.model.sample.DEFAULT_INFLATION)")
+    p.add_argument("--defensive", type=float, default=DEFAULT_DEFENSIVE,
+                   help="weight of the fixed spread in poe's step mixtures, in [0, 1) "
+                        f"(default: {DEFAULT_DEFENSIVE})")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--no-physics", action="store_true", help="leave out the engine's row")
     p.add_argument("--out", default="out")
@@ -382,6 +433,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.draws < 2:
         p.error(f"--draws: expected at least 2, got {args.draws}")
+    if not 0.0 <= args.defensive < 1.0:
+        p.error(f"--defensive: expected a weight in [0, 1), got {args.defensive}")
     try:
         inflation = sample.check_inflation(args.inflation[0] if args.inflation
                                            and len(args.inflation) == 1 else args.inflation)
@@ -390,7 +443,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows = run(args.tables, scale=args.scale, seed=args.seed, n_draws=args.draws,
                inflation=inflation, workers=args.workers, physics=not args.no_physics,
-               progress=not args.no_progress)
+               progress=not args.no_progress, defensive=args.defensive)
     total = time.perf_counter() - t0
     text = format_rows(rows)
     print(text)
@@ -400,6 +453,7 @@ def main(argv=None) -> int:
     plots.reliability_diagram(pooled_reliability(rows), out / "scores_reliability.png")
     atomic_write_text(out / "scores.json", json.dumps(
         {"meta": {"scale": args.scale, "seed": args.seed, "draws": args.draws,
-                  "inflation": inflation.tolist(), "seconds": total},
+                  "inflation": inflation.tolist(), "defensive": args.defensive,
+                  "seconds": total},
          "rows": [asdict(r) for r in rows]}, indent=1))
     return 0

@@ -369,7 +369,7 @@ class PushPredictor:
                                        all_seeds, threads)
 
     def sample_trajectories(self, shape, initial_pose, finger_pose, n: int, *, seed=None,
-                            threads=None, inflation=None) -> np.ndarray:
+                            threads=None, inflation=None, defensive=None) -> np.ndarray:
         """Draw ``n`` trajectories from the model's predictive distribution along one finger
         path: each step's motion from the Laplace mixture of the product's modes, given the
         drawn pose (:mod:`pushrs.model.sample`, docs/uncertainty.md).
@@ -384,13 +384,16 @@ class PushPredictor:
             threads: rayon threads of each step's batch (default: all).
             inflation: factor on the Laplace standard deviations, one or six (per motion
                 coordinate; default: :data:`pushrs.model.sample.DEFAULT_INFLATION`).
+            defensive: None, or ``(weight, covariance)``: each step's mixture mixed with
+                ``N(point prediction, covariance)`` of that weight
+                (:func:`pushrs.model.sample.with_defensive`).
 
         Returns:
             (n, T, 7) drawn object poses, each starting at ``initial_pose``.
 
         Raises:
             PushrsError: if the predictor is not fitted.
-            ValueError: on malformed poses, a bad ``n`` or ``inflation``, a method without a
+            ValueError: on malformed poses, a bad ``n``, ``inflation`` or ``defensive``, a method without a
                 product of experts, or a predictor with a physics engine.
         """
         self._require_fitted()
@@ -402,13 +405,14 @@ class PushPredictor:
             raise ValueError(f"method: sampling needs a product of experts, got "
                              f"{self.config.method!r}")
         inflation = sample.check_inflation(inflation)
+        defensive = sample.check_defensive(defensive)
         shape = shapes.as_shape(shape)
         b = step.as_pose(initial_pose, "initial_pose")
         fingers = validate_poses("finger_pose", finger_pose, min_rows=1)
         seed = self.config.seed if seed is None else check_seed(seed)
         return sample.sample_rollouts(self.config, self.state, self._method_product(),
                                       proximity_query(shape, self.state.pusher), b, fingers,
-                                      n, int(seed), threads, inflation)
+                                      n, int(seed), threads, inflation, defensive)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> None:

@@ -120,6 +120,46 @@ def check_inflation(value) -> np.ndarray:
     return arr
 
 
+def check_defensive(value):
+    """``value``, None or ``(weight, covariance)``, as None or ``(float, (6, 6) array)``.
+
+    Raises:
+        ValueError: naming ``defensive`` unless the weight is in [0, 1) and the covariance a
+            finite symmetric positive definite (6, 6) matrix.
+    """
+    if value is None:
+        return None
+    try:
+        weight, cov = value
+        weight, cov = float(weight), np.asarray(cov, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"defensive: expected None or (weight, (6, 6) covariance), got "
+                         f"{value!r}") from None
+    if not 0.0 <= weight < 1.0:
+        raise ValueError(f"defensive: expected a weight in [0, 1), got {weight!r}")
+    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T):
+        raise ValueError(f"defensive: expected a finite symmetric (6, 6) covariance, got shape "
+                         f"{cov.shape}")
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ValueError("defensive: the covariance is not positive definite") from None
+    return weight, cov
+
+
+def with_defensive(dist: StepDistribution, point, defensive) -> StepDistribution:
+    """``dist`` mixed with a Gaussian ``N(point, cov)`` of weight ``w``, ``defensive = (w,
+    cov)`` (:func:`check_defensive`): a floor under the density far from every mode, so that one
+    true motion the modes miss costs ``-log(w N)`` nats, not an unbounded amount. A
+    deterministic step, and ``w = 0``, stay as they are."""
+    if defensive is None or dist.deterministic or defensive[0] == 0.0:
+        return dist
+    w, cov = defensive
+    return StepDistribution(np.vstack([dist.means, np.asarray(point, dtype=np.float64)[None]]),
+                            np.concatenate([dist.covariances, cov[None]]),
+                            np.append((1.0 - w) * dist.weights, w))
+
+
 def laplace(means, scores, hessians, inflation=DEFAULT_INFLATION, *, min_std=MIN_STD):
     """Covariances (k, 6, 6) and weights (k,) of the Laplace mixture at modes ``means`` (k, 6)
     of log scores ``scores`` and Hessians ``hessians`` (k, 6, 6); ``inflation``: see
@@ -167,10 +207,11 @@ def _wide(cfg):
     return dataclasses.replace(cfg, n_modes=max(cfg.n_modes, cfg.candidate_modes))
 
 
-def distribution_of(wide, pending, conditioned, res, query, state, inflation):
+def distribution_of(wide, pending, conditioned, res, query, state, inflation, defensive=None):
     """The :class:`StepDistribution` of a pending step from its conditioned step and search
     result, and the step's point prediction (:func:`pushrs.model.step.finish` under ``wide``,
-    the config of :func:`_wide`)."""
+    the config of :func:`_wide`); ``defensive``: see :func:`with_defensive` (around the point
+    prediction)."""
     st, _ = step.finish(wide, state, query, pending, conditioned, res)
     modes = np.asarray(st.modes, dtype=np.float64)
     keep = np.isfinite(st.mode_scores)
@@ -179,13 +220,16 @@ def distribution_of(wide, pending, conditioned, res, query, state, inflation):
     modes, scores = modes[keep], np.asarray(st.mode_scores)[keep]
     hess = np.asarray(conditioned.hessian(modes))
     covs, w = laplace(modes, scores, hess, inflation)
-    return StepDistribution(modes, covs, w), st
+    return with_defensive(StepDistribution(modes, covs, w), st.motion, defensive), st
 
 
 def step_distribution(model, shape, object_pose, finger_pose, next_finger_pose, *, seed=None,
-                      at_rest: bool = False, inflation: float = DEFAULT_INFLATION):
+                      at_rest: bool = False, inflation: float = DEFAULT_INFLATION,
+                      defensive=None):
     """The predictive distribution of one step (:class:`StepDistribution`) and its point
-    prediction, as :meth:`PushPredictor.predict_step` takes the step."""
+    prediction, as :meth:`PushPredictor.predict_step` takes the step; ``defensive``: see
+    :func:`with_defensive`."""
+    defensive = check_defensive(defensive)
     model._require_fitted()
     cfg, state = model.config, model.state
     shape = shapes.as_shape(shape)
@@ -203,12 +247,14 @@ def step_distribution(model, shape, object_pose, finger_pose, next_finger_pose, 
     conditioned = product.condition(pending.ys, pending.offsets,
                                     step.cond_options(cfg, pending.d_max), threads=1)
     res = conditioned.search(step.search_of(cfg), int(seed), n_modes=pending.n_modes, threads=1)
-    return distribution_of(_wide(cfg), pending, conditioned, res, query, state, inflation)
+    return distribution_of(_wide(cfg), pending, conditioned, res, query, state, inflation,
+                           defensive)
 
 
 def sample_rollouts(cfg, state, product, query, init, fingers, n, seed, threads,
-                    inflation=DEFAULT_INFLATION):
-    """(n, T, 7) trajectories drawn from the model along one finger path.
+                    inflation=DEFAULT_INFLATION, defensive=None):
+    """(n, T, 7) trajectories drawn from the model along one finger path (each step's
+    distribution mixed with ``defensive``, :func:`with_defensive`, when given).
 
     Draw ``i`` searches its steps with the seeds of trial ``i`` of
     :func:`pushrs.model.rollout.trial_seeds` and draws its motions from
@@ -247,7 +293,8 @@ def sample_rollouts(cfg, state, product, query, init, fingers, n, seed, threads,
                                            seeds=[int(seeds[i, t]) for i in pending],
                                            n_modes=first.n_modes, threads=threads)
             for i, c, res in zip(pending, cond, results):
-                dist, _ = distribution_of(wide, plans[i], c, res, query, state, inflation)
+                dist, _ = distribution_of(wide, plans[i], c, res, query, state, inflation,
+                                          defensive)
                 motions[i] = step.wrap_motion(dist.sample(rngs[i], 1)[0])
         for i in range(n):
             poses[i, t + 1] = se3.compose(poses[i, t], se3.exp(motions[i]))
