@@ -219,3 +219,19 @@ def test_sample_trajectories_with_a_defensive_spread(model, trial):
     with pytest.raises(ValueError, match="defensive"):
         model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
                                   defensive=(1.5, np.eye(6)))
+
+
+def test_step_scores_defensive_bound_and_planar_marginal(model):
+    from pushrs import uncertainty
+    from pushrs.baselines.homoscedastic import HomoscedasticGaussian
+
+    short = pushrs.sim.collect("box", 1, seed=22, workers=1, progress=False)
+    fixed = HomoscedasticGaussian(np.diag([2e-3] * 3 + [2e-2] * 3) ** 2)
+    for coords in (None, uncertainty.PLANAR):
+        mine, theirs = uncertainty.step_scores(model, "box", short, seed=0, inflation=1.0,
+                                               fixed=fixed, defensive=0.03, coordinates=coords)
+        assert len(mine) == len(theirs) > 0 and np.all(np.isfinite(mine))
+        # The fixed spread's share bounds the density from below: at most -log(w) nats worse.
+        assert np.all(mine >= np.log(0.03) + theirs - 1e-9)
+    with pytest.raises(ValueError, match="fixed"):
+        uncertainty.step_scores(model, "box", short, seed=0, inflation=1.0, defensive=0.03)
