@@ -41,11 +41,11 @@ TABLES = ("table1", "table2", "table3")
 PLANAR = (0, 1, 5)
 """The motion coordinates of a planar push: ``tx``, ``ty``, ``rz`` (the planar NLPD's)."""
 
-DEFAULT_DEFENSIVE = 0.03
+DEFAULT_DEFENSIVE = 0.003
 """Weight of the fixed spread in ``poe``'s step mixtures (:func:`score_row`): on the validation
-seeds it puts ``poe``'s NLPD below the fixed spread's on every run (without it, on 3 of 6) and
-its energy score a little lower, at a higher Brier score than without; 0.1 doubles the Brier
-score for no better NLPD (docs/uncertainty.md, "Choices on validation")."""
+seeds every weight tried (0.003 to 0.1) puts ``poe``'s NLPD below the fixed spread's on every
+run (without it, on 3 of 6); 0.003 has the lowest Brier score of them at an energy score no
+worse than without (docs/uncertainty.md, "Choices on validation")."""
 
 RELIABILITY_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 """The levels whose coverage the reliability diagram draws (they hold the reported 50% / 90%)."""
