@@ -65,7 +65,7 @@ def test_hessian_matches_finite_differences_of_the_log_score(model, trial):
 
 
 def test_laplace_mixture_weights_and_density():
-    means = np.array([[0.0] * 6, [0.01] * 6])
+    means = np.array([[0.005] * 6, [0.015] * 6])  # both moving (not at rest)
     prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
     covs, w = sample.laplace(means, np.array([0.0, 0.0]), np.array([-prec, -4 * prec]))
     assert np.allclose(covs[0], np.linalg.inv(prec)) and np.allclose(covs[1],
@@ -131,8 +131,8 @@ def test_render_draws_sampled_trajectories_as_ghosts(model, trial):
 def test_inflation_per_coordinate_scales_the_laplace_spread():
     prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
     c = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 3.0])
-    base, w0 = sample.laplace(np.zeros((1, 6)), np.zeros(1), -prec[None])
-    wide, w1 = sample.laplace(np.zeros((1, 6)), np.zeros(1), -prec[None], c)
+    base, w0 = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None])
+    wide, w1 = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None], c)
     assert np.allclose(wide[0], base[0] * np.outer(c, c)) and np.array_equal(w0, w1)
     assert np.array_equal(sample.check_inflation(2.0), np.full(6, 2.0))
     for bad in (0.0, -1.0, [1.0, 2.0], np.inf, [1.0] * 5 + [np.nan]):
@@ -152,3 +152,86 @@ def test_fit_inflation_and_calibration_error():
     off = {"coverage_position": {"0.5": 0.3, "0.9": 0.9},
            "coverage_yaw": {"0.5": 0.5, "0.9": 0.5}}
     assert uncertainty.calibration_error(off) == pytest.approx((0.2 + 0.4) / 4)
+
+
+def test_a_still_mode_is_one_narrow_gaussian_in_the_draws_and_the_density():
+    prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
+    means = np.array([[0.0] * 6, [0.01] * 6])
+    covs, w = sample.laplace(means, np.zeros(2), np.array([-prec, -prec]))
+    assert np.allclose(covs[0], np.diag(sample.STILL_STD**2))
+    assert np.allclose(covs[1], np.linalg.inv(prec)) and w[0] == pytest.approx(0.5)
+    dist = sample.StepDistribution(means, covs, w)
+    draws = dist.sample(np.random.default_rng(1), 4000)
+    still = np.array([step_mod.motion_at_rest(m) for m in draws])
+    # The still mode's draws spread (not a point) and stay at rest.
+    assert np.mean(still) == pytest.approx(0.5, abs=0.03)
+    assert np.std(draws[still, 0]) == pytest.approx(sample.STILL_STD[0], rel=0.1)
+    # The density is the one the draws come from: its mean log density at the draws matches
+    # minus the mixture's entropy estimated from them (both ~ -log of a narrow Gaussian).
+    lp = dist.log_density(draws)
+    assert np.all(np.isfinite(lp))
+    near = sample.gaussian_mixture_logpdf(draws[still], means[:1], covs[:1], np.ones(1))
+    assert np.allclose(lp[still], near + np.log(0.5), atol=1e-6)
+
+
+def test_the_laplace_spread_is_floored_at_min_std():
+    prec = np.diag(1.0 / np.array([1e-6, 1e-3, 1e-3, 1e-5, 1e-2, 1e-2]) ** 2)
+    covs, _ = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None])
+    sd = np.sqrt(np.diag(covs[0]))
+    assert np.allclose(sd[[0, 3]], sample.MIN_STD[[0, 3]])
+    assert np.allclose(sd[[1, 2, 4, 5]], [1e-3, 1e-3, 1e-2, 1e-2])
+    wide, _ = sample.laplace(np.full((1, 6), 0.01), np.zeros(1), -prec[None], 2.0)
+    assert np.allclose(wide[0], 4 * covs[0])
+
+
+def test_defensive_mixture_bounds_the_density_far_from_the_modes():
+    prec = np.diag(1.0 / np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]) ** 2)
+    means = np.full((1, 6), 0.01)
+    covs, w = sample.laplace(means, np.zeros(1), -prec[None])
+    base = sample.StepDistribution(means, covs, w)
+    wide = np.diag([1e-2, 1e-2, 1e-2, 1e-1, 1e-1, 1e-1]) ** 2
+    dist = sample.with_defensive(base, np.zeros(6), (0.1, wide))
+    assert dist.weights == pytest.approx([0.9, 0.1]) and np.allclose(dist.covariances[1], wide)
+    far = np.array([[0.05, 0.0, 0.0, 0.0, 0.0, 0.3]])
+    floor = np.log(0.1) + sample.gaussian_mixture_logpdf(far, np.zeros((1, 6)), wide[None],
+                                                         np.ones(1))[0]
+    assert dist.log_density(far)[0] == pytest.approx(floor, abs=1e-9)
+    assert base.log_density(far)[0] < floor - 100
+    # Its draws come from the same mixture: a tenth from the wide component.
+    draws = dist.sample(np.random.default_rng(2), 4000)
+    assert np.mean(np.abs(draws[:, 5] - 0.01) > 0.05) == pytest.approx(0.1 * 0.62, abs=0.02)
+    assert sample.with_defensive(base, np.zeros(6), None) is base
+    assert sample.with_defensive(base, np.zeros(6), (0.0, wide)) is base
+    for bad in ((1.0, wide), (-0.1, wide), (0.1, np.eye(5)), (0.1, -np.eye(6)), 0.1):
+        with pytest.raises(ValueError, match="defensive"):
+            sample.check_defensive(bad)
+
+
+def test_sample_trajectories_with_a_defensive_spread(model, trial):
+    fingers = trial.finger_pose[:30]
+    a = model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3)
+    b = model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
+                                  defensive=(0.0, np.eye(6)))
+    assert np.array_equal(a, b)
+    c = model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
+                                  defensive=(0.5, np.diag([1e-4] * 3 + [1e-2] * 3) ** 2))
+    assert c.shape == a.shape and np.array_equal(c[:, 0], a[:, 0]) and not np.array_equal(a, c)
+    with pytest.raises(ValueError, match="defensive"):
+        model.sample_trajectories("box", trial.object_pose[0], fingers, 4, seed=3,
+                                  defensive=(1.5, np.eye(6)))
+
+
+def test_step_scores_defensive_bound_and_planar_marginal(model):
+    from pushrs import uncertainty
+    from pushrs.baselines.homoscedastic import HomoscedasticGaussian
+
+    short = pushrs.sim.collect("box", 1, seed=22, workers=1, progress=False)
+    fixed = HomoscedasticGaussian(np.diag([2e-3] * 3 + [2e-2] * 3) ** 2)
+    for coords in (None, uncertainty.PLANAR):
+        mine, theirs = uncertainty.step_scores(model, "box", short, seed=0, inflation=1.0,
+                                               fixed=fixed, defensive=0.03, coordinates=coords)
+        assert len(mine) == len(theirs) > 0 and np.all(np.isfinite(mine))
+        # The fixed spread's share bounds the density from below: at most -log(w) nats worse.
+        assert np.all(mine >= np.log(0.03) + theirs - 1e-9)
+    with pytest.raises(ValueError, match="fixed"):
+        uncertainty.step_scores(model, "box", short, seed=0, inflation=1.0, defensive=0.03)
