@@ -173,15 +173,21 @@ def _twists(r: np.ndarray, n: np.ndarray, v: np.ndarray, mu: float, rho: float) 
     return xi / un[:, None]
 
 
+def _centroid_in_world(fp: _Footprint, xy: np.ndarray, th: np.ndarray) -> np.ndarray:
+    """(N, 2) the footprint's centroid in the world for objects at (N, 2) positions and (N,)
+    yaws."""
+    c, s = np.cos(th), np.sin(th)
+    return xy + np.stack([c * fp.centroid[0] - s * fp.centroid[1],
+                          s * fp.centroid[0] + c * fp.centroid[1]], axis=1)
+
+
 def _rollout(fp: _Footprint, b0: np.ndarray, fingers: np.ndarray, radius: float,
              mu: float) -> np.ndarray:
     """(N, T, 7) object poses for (N, 7) start poses and (N, T, 2) pusher centres."""
     n_t = fingers.shape[1]
     out = np.repeat(b0[:, None, :], n_t, axis=1)
     th = _yaw(b0[:, 3:])
-    cth, sth = np.cos(th), np.sin(th)
-    pos = b0[:, :2] + np.stack([cth * fp.centroid[0] - sth * fp.centroid[1],
-                                sth * fp.centroid[0] + cth * fp.centroid[1]], axis=1)
+    pos = _centroid_in_world(fp, b0[:, :2], th)
     for t in range(n_t - 1):
         p0, p1 = fingers[:, t], fingers[:, t + 1]
         k = max(1, math.ceil(float(np.linalg.norm(p1 - p0, axis=1).max()) / STEP))
@@ -342,9 +348,7 @@ def _rollout_two(fp: _Footprint, b0: np.ndarray, rods: np.ndarray, jumps: np.nda
     n_t = rods.shape[2]
     out = np.repeat(b0[:, None, :], n_t, axis=1)
     th = _yaw(b0[:, 3:])
-    cth, sth = np.cos(th), np.sin(th)
-    pos = b0[:, :2] + np.stack([cth * fp.centroid[0] - sth * fp.centroid[1],
-                                sth * fp.centroid[0] + cth * fp.centroid[1]], axis=1)
+    pos = _centroid_in_world(fp, b0[:, :2], th)
     for t in range(n_t - 1):
         p0, p1 = rods[:, :, t], rods[:, :, t + 1]
         live = ~jumps[:, t + 1]
