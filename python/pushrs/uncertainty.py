@@ -158,9 +158,7 @@ def fit_inflation(residuals) -> np.ndarray:
 
 
 def _class_frequencies(trials) -> dict:
-    counts = outcomes.outcome_counts(trials)
-    n = sum(counts.values())
-    return {k: v / n for k, v in counts.items()}
+    return outcomes.class_probabilities(t.object_pose for t in trials)
 
 
 def score_row(model, fixed_poe, physics, fixed_physics, learn_freq, shape, test, *, seed: int,
